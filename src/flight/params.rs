@@ -1,0 +1,144 @@
+//! Quadrotor parameters and kinodynamic limits.
+
+use serde::{Deserialize, Serialize};
+
+/// How the heading (body x-axis) is chosen; the thrust axis is fixed by the acceleration.
+///
+/// The body x-axis is the projection of a *heading vector* `h` onto the plane orthogonal to the
+/// thrust axis `z`: `x_b = normalize(h - (h·z) z)`. This is regular wherever `h` is not parallel
+/// to `z`, in particular through inverted flight (`z = -e3`), where the usual tilt ⊗ yaw
+/// (Hopf) construction is singular.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "mode")]
+pub enum Heading {
+    /// `h = v + blend_speed · (cos ψ, sin ψ, 0)`: the nose follows the velocity, as an aerobatic
+    /// pilot flies, and falls back to the yaw ψ when the drone is slow. Singular only where
+    /// `h ∥ z`, a set of codimension two that a generic trajectory never meets (a loop, a roll, a
+    /// split-S and a wall ride all keep the velocity across the thrust axis).
+    Velocity {
+        /// Speed (m/s) at which the yaw reference weighs as much as the velocity.
+        blend_speed: f64,
+    },
+    /// `h = (cos ψ, sin ψ, 0)`: the classic fixed-yaw construction (body x towards the yaw).
+    /// Singular where the thrust axis is horizontal and points along the yaw direction, e.g.
+    /// halfway up a loop flown along the yaw direction; use it for gentle flight only.
+    Yaw,
+}
+
+impl Default for Heading {
+    fn default() -> Self {
+        Heading::Velocity { blend_speed: 1.0 }
+    }
+}
+
+/// A quadrotor and its kinodynamic limits.
+///
+/// Thrust is *mass-normalized* (collective thrust force divided by mass, m/s²), so the limits
+/// do not depend on the mass; the force in newtons is `mass · thrust`.
+///
+/// Defaults describe a ~1 kg aerobatic quadrotor (5-inch to 7-inch class with a thrust-to-weight
+/// ratio of about 2): a top speed of 8 m/s (what the paper's maneuvers reach in a 12 × 6 × 4 m
+/// room, and inside what a motion-capture arena or a cluttered venue allows), thrust from
+/// 2 m/s² (motors kept spinning above idle so the attitude controller keeps authority while
+/// inverted) to 20 m/s² (≈ 2 g, what such a vehicle sustains without saturating), roll/pitch
+/// rates up to 6 rad/s (well inside a racing quad's 15+ rad/s, leaving the controller margin to
+/// track), and a yaw rate up to 3 rad/s (yaw torque comes from rotor drag and is the weakest
+/// axis; Aerobatic-Planner limits it to π rad/s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Quadrotor {
+    /// Mass in kg (only used to report thrust in newtons).
+    pub mass: f64,
+    /// Gravitational acceleration in m/s².
+    pub gravity: f64,
+    /// Heading construction of the flatness map.
+    pub heading: Heading,
+    /// Maximum speed |v| in m/s.
+    pub v_max: f64,
+    /// Minimum mass-normalized collective thrust in m/s².
+    pub thrust_min: f64,
+    /// Maximum mass-normalized collective thrust in m/s².
+    pub thrust_max: f64,
+    /// Maximum roll/pitch body rate |(ω_x, ω_y)| in rad/s.
+    pub omega_xy_max: f64,
+    /// Maximum yaw body rate |ω_z| in rad/s.
+    pub omega_z_max: f64,
+}
+
+impl Default for Quadrotor {
+    fn default() -> Self {
+        Quadrotor {
+            mass: 1.0,
+            gravity: 9.81,
+            heading: Heading::default(),
+            v_max: 8.0,
+            thrust_min: 2.0,
+            thrust_max: 20.0,
+            omega_xy_max: 6.0,
+            omega_z_max: 3.0,
+        }
+    }
+}
+
+/// A parameter that is out of its valid range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("vehicle field `{field}`: {expected}, got {value}")]
+pub struct InvalidParameter {
+    /// The field name, as in the JSON file.
+    pub field: &'static str,
+    /// What was expected.
+    pub expected: &'static str,
+    /// What was found.
+    pub value: f64,
+}
+
+impl Quadrotor {
+    /// Checks every field; the first invalid one is reported by name.
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        let positive = |field, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(InvalidParameter { field, expected: "a finite number > 0", value })
+            }
+        };
+        positive("mass", self.mass)?;
+        positive("gravity", self.gravity)?;
+        positive("v_max", self.v_max)?;
+        positive("thrust_max", self.thrust_max)?;
+        positive("omega_xy_max", self.omega_xy_max)?;
+        positive("omega_z_max", self.omega_z_max)?;
+        if !(self.thrust_min.is_finite() && self.thrust_min >= 0.0) {
+            return Err(InvalidParameter {
+                field: "thrust_min",
+                expected: "a finite number >= 0",
+                value: self.thrust_min,
+            });
+        }
+        if self.thrust_min >= self.thrust_max {
+            return Err(InvalidParameter {
+                field: "thrust_min",
+                expected: "less than thrust_max",
+                value: self.thrust_min,
+            });
+        }
+        if self.thrust_min >= self.gravity {
+            return Err(InvalidParameter {
+                field: "thrust_min",
+                expected: "less than gravity (the vehicle must be able to hover)",
+                value: self.thrust_min,
+            });
+        }
+        if self.thrust_max <= self.gravity {
+            return Err(InvalidParameter {
+                field: "thrust_max",
+                expected: "greater than gravity (the vehicle must be able to hover)",
+                value: self.thrust_max,
+            });
+        }
+        if let Heading::Velocity { blend_speed } = self.heading {
+            positive("heading.blend_speed", blend_speed)?;
+        }
+        Ok(())
+    }
+}
