@@ -6,3 +6,4 @@
 //! (L-BFGS and the spatial-temporal optimizer).
 
 pub mod flight;
+pub mod minco;

@@ -1,0 +1,152 @@
+//! The one trajectory type of aerodm: a sequence of polynomial pieces in time.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::flight::{FlatOutput, FlatnessMap, Quadrotor};
+
+/// `k! / (k − d)!`, the factor of `t^(k−d)` in the d-th derivative of `t^k` (0 when `d > k`).
+#[inline]
+pub fn falling_factorial(k: usize, d: usize) -> f64 {
+    if d > k {
+        return 0.0;
+    }
+    ((k - d + 1)..=k).map(|x| x as f64).product()
+}
+
+/// One polynomial piece `p(t) = Σ_k c_k t^k`, `t ∈ [0, duration]`, coefficients in ascending
+/// powers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Piece {
+    /// Duration in seconds.
+    pub duration: f64,
+    /// Coefficients `c_0, c_1, …` (ascending powers), each an (x, y, z) vector.
+    pub coeffs: Vec<Vector3<f64>>,
+}
+
+impl Piece {
+    /// Polynomial degree.
+    pub fn degree(&self) -> usize {
+        self.coeffs.len().saturating_sub(1)
+    }
+
+    /// The `d`-th time derivative at local time `t` (Horner's rule).
+    pub fn eval(&self, t: f64, d: usize) -> Vector3<f64> {
+        let n = self.coeffs.len();
+        let mut acc = Vector3::zeros();
+        for k in (d..n).rev() {
+            acc = acc * t + self.coeffs[k] * falling_factorial(k, d);
+        }
+        acc
+    }
+}
+
+/// Kinematic state at one instant: position and its first four derivatives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct State {
+    /// Time from the start of the trajectory (s).
+    pub t: f64,
+    /// Position (m).
+    pub pos: Vector3<f64>,
+    /// Velocity (m/s).
+    pub vel: Vector3<f64>,
+    /// Acceleration (m/s²).
+    pub acc: Vector3<f64>,
+    /// Jerk (m/s³).
+    pub jerk: Vector3<f64>,
+    /// Snap (m/s⁴).
+    pub snap: Vector3<f64>,
+}
+
+/// A piecewise-polynomial trajectory with a constant yaw reference for its attitude.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Trajectory {
+    /// The pieces, in time order.
+    pub pieces: Vec<Piece>,
+    /// Yaw reference ψ (rad) of the flatness map's heading (see [`crate::flight::Heading`]).
+    #[serde(default)]
+    pub yaw: f64,
+}
+
+impl Trajectory {
+    /// Total duration (s).
+    pub fn duration(&self) -> f64 {
+        self.pieces.iter().map(|p| p.duration).sum()
+    }
+
+    /// Start time of each piece.
+    pub fn piece_starts(&self) -> Vec<f64> {
+        let mut t = 0.0;
+        self.pieces
+            .iter()
+            .map(|p| {
+                let s = t;
+                t += p.duration;
+                s
+            })
+            .collect()
+    }
+
+    /// The piece index and local time at global time `t` (clamped to the trajectory).
+    pub fn locate(&self, t: f64) -> (usize, f64) {
+        let mut rest = t.max(0.0);
+        let last = self.pieces.len().saturating_sub(1);
+        for (i, p) in self.pieces.iter().enumerate() {
+            if rest <= p.duration || i == last {
+                return (i, rest.min(p.duration));
+            }
+            rest -= p.duration;
+        }
+        (0, 0.0)
+    }
+
+    /// The `d`-th derivative of position at global time `t`.
+    pub fn eval(&self, t: f64, d: usize) -> Vector3<f64> {
+        if self.pieces.is_empty() {
+            return Vector3::zeros();
+        }
+        let (i, tl) = self.locate(t);
+        self.pieces[i].eval(tl, d)
+    }
+
+    /// Position and derivatives at global time `t`.
+    pub fn state(&self, t: f64) -> State {
+        if self.pieces.is_empty() {
+            let z = Vector3::zeros();
+            return State { t, pos: z, vel: z, acc: z, jerk: z, snap: z };
+        }
+        let (i, tl) = self.locate(t);
+        let p = &self.pieces[i];
+        State { t, pos: p.eval(tl, 0), vel: p.eval(tl, 1), acc: p.eval(tl, 2), jerk: p.eval(tl, 3), snap: p.eval(tl, 4) }
+    }
+
+    /// States at `0, dt, 2 dt, …` and at the very end.
+    pub fn sample(&self, dt: f64) -> Vec<State> {
+        let total = self.duration();
+        let n = if dt > 0.0 { (total / dt).floor() as usize } else { 0 };
+        let mut out: Vec<State> = (0..=n).map(|k| self.state(k as f64 * dt)).collect();
+        if out.last().is_none_or(|s| total - s.t > 1e-9) {
+            out.push(self.state(total));
+        }
+        out
+    }
+
+    /// Thrust, attitude and body rates at global time `t` through the flatness map, or `None`
+    /// where the map is singular.
+    pub fn flat_output(&self, quad: &Quadrotor, t: f64) -> Option<FlatOutput> {
+        let s = self.state(t);
+        FlatnessMap::new(quad).forward(&s.vel, &s.acc, &s.jerk, self.yaw, 0.0)
+    }
+
+    /// The junction positions: start, each inner waypoint, end.
+    pub fn waypoints(&self) -> Vec<Vector3<f64>> {
+        let mut out = Vec::with_capacity(self.pieces.len() + 1);
+        if let Some(first) = self.pieces.first() {
+            out.push(first.eval(0.0, 0));
+        }
+        for p in &self.pieces {
+            out.push(p.eval(p.duration, 0));
+        }
+        out
+    }
+}
