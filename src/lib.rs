@@ -7,3 +7,4 @@
 
 pub mod flight;
 pub mod minco;
+pub mod optim;

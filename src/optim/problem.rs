@@ -1,0 +1,357 @@
+//! The optimization problem as a file: start and end states, waypoints with optional key
+//! body-z attitudes, initial times and position tolerances, optional corridor polytopes, the
+//! vehicle and the optimizer settings. Validation names the offending field.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::flight::Quadrotor;
+
+/// Derivatives of the trajectory at its start or end (position comes from the waypoints).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BoundaryState {
+    /// Velocity (m/s).
+    pub vel: [f64; 3],
+    /// Acceleration (m/s²).
+    pub acc: [f64; 3],
+    /// Jerk (m/s³), used when the order is 4.
+    pub jerk: [f64; 3],
+}
+
+/// A point the trajectory passes through at a piece boundary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Waypoint {
+    /// Position (m). Inner waypoints are optimization variables initialized here.
+    pub pos: [f64; 3],
+    /// Key body-z (thrust) direction at this waypoint's time: the reference of the paper's
+    /// attitude-alignment cost `L_att`. Need not be normalized.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body_z: Option<[f64; 3]>,
+    /// Initial duration (s) of the piece that ends here; estimated from distance if absent.
+    /// Not allowed on the first waypoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time: Option<f64>,
+    /// If set, the optimized waypoint must stay within this distance (m) of `pos`; otherwise it
+    /// moves freely (within its corridor, if any).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<f64>,
+}
+
+/// A convex polytope `{p : A p ≤ b}` in H-representation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Polytope {
+    /// Face normals (rows of A); need not be unit length.
+    pub a: Vec<[f64; 3]>,
+    /// Offsets.
+    pub b: Vec<f64>,
+}
+
+impl Polytope {
+    /// Faces normalized to unit normals: `(n, d)` with `n·p ≤ d` inside.
+    pub fn unit_faces(&self) -> Vec<(Vector3<f64>, f64)> {
+        self.a
+            .iter()
+            .zip(&self.b)
+            .map(|(a, &b)| {
+                let n = Vector3::from(*a);
+                let len = n.norm();
+                (n / len, b / len)
+            })
+            .collect()
+    }
+
+    /// Largest signed distance of `p` outside any face (≤ 0 inside).
+    pub fn violation(&self, p: &Vector3<f64>) -> f64 {
+        self.unit_faces().iter().fold(f64::NEG_INFINITY, |m, (n, d)| m.max(n.dot(p) - d))
+    }
+}
+
+/// Weights, tolerances and stopping rules of the optimizer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Settings {
+    /// MINCO order: 3 (minimum jerk) or 4 (minimum snap).
+    pub order: usize,
+    /// Weight of the control energy `L_s`.
+    pub weight_energy: f64,
+    /// Weight ρ of the total time `L_T = ρ Σ T`.
+    pub weight_time: f64,
+    /// Weight of the paper's attitude-alignment cost `L_att = Σ (1 − cos ∠(f_t, z_ref))`.
+    pub weight_attitude: f64,
+    /// Penalty weight on keyframe attitude errors beyond `attitude_funnel_deg`.
+    pub chi_attitude: f64,
+    /// Keyframe attitude error (deg) beyond which the penalty acts.
+    pub attitude_funnel_deg: f64,
+    /// Penalty weight of corridor violation.
+    pub chi_corridor: f64,
+    /// Penalty weight of speed violation.
+    pub chi_speed: f64,
+    /// Penalty weight of thrust violation.
+    pub chi_thrust: f64,
+    /// Penalty weight of roll/pitch rate violation.
+    pub chi_omega_xy: f64,
+    /// Penalty weight of yaw rate violation.
+    pub chi_omega_z: f64,
+    /// Penalty weight of waypoints leaving their radius.
+    pub chi_waypoint: f64,
+    /// Smoothing width μ of the smoothed-L1 penalties.
+    pub smoothing: f64,
+    /// Target spacing (s) of quadrature nodes; each piece gets at least `min_quadrature`.
+    pub quadrature_dt: f64,
+    /// Minimum quadrature intervals per piece.
+    pub min_quadrature: usize,
+    /// Solve hierarchically (stage 1 without the yaw-rate limit, stage 2 with all).
+    pub hierarchical: bool,
+    /// Retries after a failed post-check (each raises the weights of what failed ×10).
+    pub max_retries: usize,
+    /// Post-check sampling period (s).
+    pub check_dt: f64,
+    /// Relative tolerance on speed, thrust and body-rate limits in the post-check.
+    pub limit_tolerance: f64,
+    /// Allowed corridor violation (m) in the post-check.
+    pub corridor_tolerance: f64,
+    /// Allowed keyframe attitude error (deg) in the post-check.
+    pub attitude_tolerance_deg: f64,
+    /// L-BFGS iteration limit per stage.
+    pub max_iterations: usize,
+    /// L-BFGS relative cost decrease to stop.
+    pub rel_cost_tol: f64,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            order: 4,
+            weight_energy: 1.0,
+            weight_time: 500.0,
+            weight_attitude: 1e3,
+            chi_attitude: 1e5,
+            attitude_funnel_deg: 8.0,
+            chi_corridor: 1e5,
+            chi_speed: 1e3,
+            chi_thrust: 1e3,
+            chi_omega_xy: 1e3,
+            chi_omega_z: 1e3,
+            chi_waypoint: 1e4,
+            smoothing: 1e-2,
+            quadrature_dt: 0.02,
+            min_quadrature: 8,
+            hierarchical: true,
+            max_retries: 3,
+            check_dt: 0.01,
+            limit_tolerance: 0.05,
+            corridor_tolerance: 0.05,
+            attitude_tolerance_deg: 15.0,
+            max_iterations: 3000,
+            rel_cost_tol: 1e-7,
+        }
+    }
+}
+
+/// A spatial-temporal optimization problem.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Problem {
+    /// Vehicle and limits (defaults if absent).
+    #[serde(default)]
+    pub vehicle: Quadrotor,
+    /// Derivatives at the start (rest if absent).
+    #[serde(default)]
+    pub start: BoundaryState,
+    /// Derivatives at the end (rest if absent).
+    #[serde(default)]
+    pub end: BoundaryState,
+    /// At least two: the first is the start position, the last the end position.
+    pub waypoints: Vec<Waypoint>,
+    /// Either empty (open space) or one polytope per piece (`waypoints.len() − 1`).
+    #[serde(default)]
+    pub polytopes: Vec<Polytope>,
+    /// Yaw reference ψ (rad) of the heading; the direction of the first piece if absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw: Option<f64>,
+    /// Optimizer settings (defaults if absent).
+    #[serde(default)]
+    pub settings: Settings,
+}
+
+/// A problem field with an invalid value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("`{field}`: expected {expected}, got {got}")]
+pub struct ProblemError {
+    /// Path of the field, e.g. `waypoints[2].time`.
+    pub field: String,
+    /// What was expected.
+    pub expected: String,
+    /// What was found.
+    pub got: String,
+}
+
+fn err(field: impl Into<String>, expected: impl Into<String>, got: impl std::fmt::Display) -> ProblemError {
+    ProblemError { field: field.into(), expected: expected.into(), got: got.to_string() }
+}
+
+fn finite3(field: String, v: &[f64; 3]) -> Result<(), ProblemError> {
+    if v.iter().all(|x| x.is_finite()) { Ok(()) } else { Err(err(field, "three finite numbers", format!("{v:?}"))) }
+}
+
+impl Problem {
+    /// Number of pieces (`waypoints − 1`).
+    pub fn pieces(&self) -> usize {
+        self.waypoints.len().saturating_sub(1)
+    }
+
+    /// Checks every field and the consistency between them; the first problem is reported by
+    /// field path.
+    pub fn validate(&self) -> Result<(), ProblemError> {
+        self.vehicle.validate().map_err(|e| err(format!("vehicle.{}", e.field), e.expected, e.value))?;
+        let st = &self.settings;
+        if st.order != 3 && st.order != 4 {
+            return Err(err("settings.order", "3 or 4", st.order));
+        }
+        let positive: [(&str, f64); 13] = [
+            ("weight_energy", st.weight_energy),
+            ("weight_time", st.weight_time),
+            ("chi_attitude", st.chi_attitude),
+            ("chi_corridor", st.chi_corridor),
+            ("chi_speed", st.chi_speed),
+            ("chi_thrust", st.chi_thrust),
+            ("chi_omega_xy", st.chi_omega_xy),
+            ("chi_omega_z", st.chi_omega_z),
+            ("chi_waypoint", st.chi_waypoint),
+            ("smoothing", st.smoothing),
+            ("quadrature_dt", st.quadrature_dt),
+            ("check_dt", st.check_dt),
+            ("rel_cost_tol", st.rel_cost_tol),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(err(format!("settings.{name}"), "a finite number > 0", v));
+            }
+        }
+        let non_negative: [(&str, f64); 5] = [
+            ("weight_attitude", st.weight_attitude),
+            ("attitude_funnel_deg", st.attitude_funnel_deg),
+            ("limit_tolerance", st.limit_tolerance),
+            ("corridor_tolerance", st.corridor_tolerance),
+            ("attitude_tolerance_deg", st.attitude_tolerance_deg),
+        ];
+        for (name, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(err(format!("settings.{name}"), "a finite number >= 0", v));
+            }
+        }
+        if st.min_quadrature == 0 {
+            return Err(err("settings.min_quadrature", "an integer >= 1", 0));
+        }
+        if self.waypoints.len() < 2 {
+            return Err(err(
+                "waypoints",
+                "at least two waypoints (the first is the start, the last the end)",
+                format!("{} waypoint(s)", self.waypoints.len()),
+            ));
+        }
+        if let Some(y) = self.yaw
+            && !y.is_finite()
+        {
+            return Err(err("yaw", "a finite angle in radians", y));
+        }
+        for (name, s) in [("start", &self.start), ("end", &self.end)] {
+            finite3(format!("{name}.vel"), &s.vel)?;
+            finite3(format!("{name}.acc"), &s.acc)?;
+            finite3(format!("{name}.jerk"), &s.jerk)?;
+            let v = Vector3::from(s.vel).norm();
+            if v > self.vehicle.v_max {
+                return Err(err(format!("{name}.vel"), format!("a speed within v_max = {} m/s", self.vehicle.v_max), format!("{v:.3} m/s")));
+            }
+            let f = (Vector3::from(s.acc) + Vector3::new(0.0, 0.0, self.vehicle.gravity)).norm();
+            if f > self.vehicle.thrust_max || f < self.vehicle.thrust_min {
+                return Err(err(
+                    format!("{name}.acc"),
+                    format!("an acceleration whose thrust lies in [{}, {}] m/s²", self.vehicle.thrust_min, self.vehicle.thrust_max),
+                    format!("thrust {f:.3} m/s²"),
+                ));
+            }
+        }
+        let last = self.waypoints.len() - 1;
+        for (i, w) in self.waypoints.iter().enumerate() {
+            finite3(format!("waypoints[{i}].pos"), &w.pos)?;
+            if let Some(z) = &w.body_z {
+                finite3(format!("waypoints[{i}].body_z"), z)?;
+                let n = Vector3::from(*z).norm();
+                if !(n > 1e-9) {
+                    return Err(err(format!("waypoints[{i}].body_z"), "a nonzero direction", format!("{z:?}")));
+                }
+                // At the ends the thrust direction is fixed by the boundary acceleration.
+                if i == 0 || i == last {
+                    let b = if i == 0 { &self.start } else { &self.end };
+                    let tau = Vector3::from(b.acc) + Vector3::new(0.0, 0.0, self.vehicle.gravity);
+                    let ang = (tau.normalize().dot(&(Vector3::from(*z) / n))).clamp(-1.0, 1.0).acos().to_degrees();
+                    if ang > st.attitude_tolerance_deg {
+                        let which = if i == 0 { "start.acc" } else { "end.acc" };
+                        return Err(err(
+                            format!("waypoints[{i}].body_z"),
+                            format!("a direction within {}° of the thrust fixed by `{which}`", st.attitude_tolerance_deg),
+                            format!("{ang:.1}° away"),
+                        ));
+                    }
+                }
+            }
+            match (i, w.time) {
+                (0, Some(t)) => return Err(err("waypoints[0].time", "no time on the first waypoint (times are per piece, on the waypoint that ends it)", t)),
+                (_, Some(t)) if !(t.is_finite() && t > 0.0) => {
+                    return Err(err(format!("waypoints[{i}].time"), "a finite duration > 0 s", t));
+                }
+                _ => {}
+            }
+            if let Some(r) = w.radius
+                && !(r.is_finite() && r >= 0.0)
+            {
+                return Err(err(format!("waypoints[{i}].radius"), "a finite distance >= 0 m", r));
+            }
+            if i > 0 {
+                let d = (Vector3::from(w.pos) - Vector3::from(self.waypoints[i - 1].pos)).norm();
+                if d < 1e-6 && w.time.is_none() {
+                    return Err(err(format!("waypoints[{i}]"), "a position apart from the previous waypoint, or an explicit `time`", "the same position"));
+                }
+            }
+        }
+        if !self.polytopes.is_empty() {
+            if self.polytopes.len() != self.pieces() {
+                return Err(err("polytopes", format!("none, or one per piece ({})", self.pieces()), format!("{} polytopes", self.polytopes.len())));
+            }
+            for (k, poly) in self.polytopes.iter().enumerate() {
+                if poly.a.is_empty() {
+                    return Err(err(format!("polytopes[{k}].a"), "at least one face", "none"));
+                }
+                if poly.a.len() != poly.b.len() {
+                    return Err(err(format!("polytopes[{k}].b"), format!("one offset per face ({})", poly.a.len()), format!("{} offsets", poly.b.len())));
+                }
+                for (f, a) in poly.a.iter().enumerate() {
+                    finite3(format!("polytopes[{k}].a[{f}]"), a)?;
+                    if Vector3::from(*a).norm() < 1e-12 {
+                        return Err(err(format!("polytopes[{k}].a[{f}]"), "a nonzero face normal", format!("{a:?}")));
+                    }
+                    if !poly.b[f].is_finite() {
+                        return Err(err(format!("polytopes[{k}].b[{f}]"), "a finite number", poly.b[f]));
+                    }
+                }
+                // The piece's two waypoints must lie in its polytope (consecutive polytopes then
+                // overlap at the shared waypoint, so the corridor is connected).
+                for (end, wi) in [("start", k), ("end", k + 1)] {
+                    let v = poly.violation(&Vector3::from(self.waypoints[wi].pos));
+                    if v > st.corridor_tolerance {
+                        return Err(err(
+                            format!("polytopes[{k}]"),
+                            format!("a polytope containing its piece's {end} waypoints[{wi}]"),
+                            format!("that waypoint {v:.3} m outside"),
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}

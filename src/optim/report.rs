@@ -1,0 +1,185 @@
+//! The post-check of an optimized trajectory: every limit on a dense sampling, the corridor,
+//! the keyframe attitudes, and the verdict with what failed and where.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use super::problem::Problem;
+use super::spatial_temporal::StageReport;
+use crate::flight::FlatnessMap;
+use crate::minco::Trajectory;
+
+/// The worst violation of one constraint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Violation {
+    /// Which constraint: `speed`, `thrust`, `omega_xy`, `omega_z`, `corridor`,
+    /// `keyframe attitude` or `singular attitude`.
+    pub constraint: String,
+    /// The worst value found.
+    pub value: f64,
+    /// The limit it was checked against (tolerance included).
+    pub limit: f64,
+    /// Where (s from the start).
+    pub t: f64,
+    /// In which piece.
+    pub piece: usize,
+}
+
+/// What an optimization did and how its trajectory fares.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// Whether the trajectory passed every check.
+    pub passed: bool,
+    /// Duration (s).
+    pub duration: f64,
+    /// Number of pieces.
+    pub pieces: usize,
+    /// The stages run, in order.
+    pub stages: Vec<StageReport>,
+    /// Retries after failed post-checks.
+    pub retries: usize,
+    /// Total optimization wall time (s).
+    pub total_seconds: f64,
+    /// Maximum speed (m/s).
+    pub max_speed: f64,
+    /// Minimum mass-normalized thrust (m/s²).
+    pub thrust_min: f64,
+    /// Maximum mass-normalized thrust (m/s²).
+    pub thrust_max: f64,
+    /// Maximum |(ω_x, ω_y)| (rad/s).
+    pub max_omega_xy: f64,
+    /// Maximum |ω_z| (rad/s).
+    pub max_omega_z: f64,
+    /// Worst distance outside a corridor polytope (m); ≤ 0 means inside everywhere, `None`
+    /// without a corridor.
+    pub corridor_violation: Option<f64>,
+    /// Angle (deg) between thrust and key body-z at each waypoint that has one:
+    /// `(waypoint index, angle)`.
+    pub keyframe_errors_deg: Vec<(usize, f64)>,
+    /// Minimum over time of body-z · e3 (below −0.95 means the trajectory really flies
+    /// inverted).
+    pub min_body_z: f64,
+    /// Samples where the attitude was singular.
+    pub singular_samples: usize,
+    /// The worst violation of each failed constraint.
+    pub violations: Vec<Violation>,
+}
+
+fn keep_worst(vs: &mut Vec<Violation>, v: Violation) {
+    if let Some(old) = vs.iter_mut().find(|o| o.constraint == v.constraint) {
+        if v.value - v.limit > old.value - old.limit {
+            *old = v;
+        }
+    } else {
+        vs.push(v);
+    }
+}
+
+/// Checks a trajectory against the problem's limits (with the settings' tolerances), its
+/// corridor and its keyframes, sampled every `settings.check_dt`.
+pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
+    let q = &problem.vehicle;
+    let st = &problem.settings;
+    let tol = 1.0 + st.limit_tolerance;
+    let mut map = FlatnessMap::new(q);
+    let starts = traj.piece_starts();
+    let duration = traj.duration();
+    let mut r = Report {
+        passed: false,
+        duration,
+        pieces: traj.pieces.len(),
+        stages: Vec::new(),
+        retries: 0,
+        total_seconds: 0.0,
+        max_speed: 0.0,
+        thrust_min: f64::INFINITY,
+        thrust_max: 0.0,
+        max_omega_xy: 0.0,
+        max_omega_z: 0.0,
+        corridor_violation: None,
+        keyframe_errors_deg: Vec::new(),
+        min_body_z: 1.0,
+        singular_samples: 0,
+        violations: Vec::new(),
+    };
+    let mut vs = Vec::new();
+    let n_samples = (duration / st.check_dt).ceil() as usize;
+    for k in 0..=n_samples {
+        let t = (k as f64 * st.check_dt).min(duration);
+        let (piece, tl) = traj.locate(t);
+        let p = &traj.pieces[piece];
+        let (pos, vel, acc, jerk) = (p.eval(tl, 0), p.eval(tl, 1), p.eval(tl, 2), p.eval(tl, 3));
+        let speed = vel.norm();
+        r.max_speed = r.max_speed.max(speed);
+        if speed > q.v_max * tol {
+            keep_worst(&mut vs, Violation { constraint: "speed".into(), value: speed, limit: q.v_max * tol, t, piece });
+        }
+        if let Some(poly) = problem.polytopes.get(piece) {
+            // A sample exactly on a junction belongs to both pieces: take the better polytope.
+            let mut viol = poly.violation(&pos);
+            if (tl - p.duration).abs() < 1e-12
+                && let Some(next) = problem.polytopes.get(piece + 1)
+            {
+                viol = viol.min(next.violation(&pos));
+            }
+            let _ = starts.len();
+            r.corridor_violation = Some(r.corridor_violation.map_or(viol, |c: f64| c.max(viol)));
+            if viol > st.corridor_tolerance {
+                keep_worst(&mut vs, Violation { constraint: "corridor".into(), value: viol, limit: st.corridor_tolerance, t, piece });
+            }
+        }
+        let Some(out) = map.forward(&vel, &acc, &jerk, traj.yaw, 0.0) else {
+            r.singular_samples += 1;
+            keep_worst(&mut vs, Violation { constraint: "singular attitude".into(), value: 1.0, limit: 0.0, t, piece });
+            continue;
+        };
+        r.thrust_min = r.thrust_min.min(out.thrust);
+        r.thrust_max = r.thrust_max.max(out.thrust);
+        if out.thrust > q.thrust_max * tol {
+            keep_worst(&mut vs, Violation { constraint: "thrust".into(), value: out.thrust, limit: q.thrust_max * tol, t, piece });
+        }
+        let low = q.thrust_min * (1.0 - st.limit_tolerance);
+        if out.thrust < low {
+            // Stored as an excess over the limit so "worst" compares alike.
+            keep_worst(&mut vs, Violation { constraint: "thrust".into(), value: out.thrust, limit: low, t, piece });
+            if let Some(v) = vs.iter_mut().find(|v| v.constraint == "thrust" && v.value < v.limit) {
+                v.limit = low;
+            }
+        }
+        let wxy = out.omega.xy().norm();
+        let wz = out.omega.z.abs();
+        r.max_omega_xy = r.max_omega_xy.max(wxy);
+        r.max_omega_z = r.max_omega_z.max(wz);
+        if wxy > q.omega_xy_max * tol {
+            keep_worst(&mut vs, Violation { constraint: "omega_xy".into(), value: wxy, limit: q.omega_xy_max * tol, t, piece });
+        }
+        if wz > q.omega_z_max * tol {
+            keep_worst(&mut vs, Violation { constraint: "omega_z".into(), value: wz, limit: q.omega_z_max * tol, t, piece });
+        }
+        r.min_body_z = r.min_body_z.min(out.body_z().z);
+    }
+    // Keyframes at the waypoint times.
+    let mut t_acc = 0.0;
+    for (i, w) in problem.waypoints.iter().enumerate() {
+        if i > 0 {
+            t_acc += traj.pieces.get(i - 1).map_or(0.0, |p| p.duration);
+        }
+        let Some(z) = w.body_z else { continue };
+        let zr = Vector3::from(z).normalize();
+        let tau = traj.eval(t_acc, 2) + Vector3::new(0.0, 0.0, q.gravity);
+        let ang = (tau.normalize().dot(&zr)).clamp(-1.0, 1.0).acos().to_degrees();
+        r.keyframe_errors_deg.push((i, ang));
+        if ang > st.attitude_tolerance_deg {
+            keep_worst(
+                &mut vs,
+                Violation { constraint: "keyframe attitude".into(), value: ang, limit: st.attitude_tolerance_deg, t: t_acc, piece: i.saturating_sub(1) },
+            );
+        }
+    }
+    if !r.thrust_min.is_finite() {
+        r.thrust_min = 0.0;
+    }
+    r.passed = vs.is_empty();
+    r.violations = vs;
+    r
+}

@@ -1,0 +1,573 @@
+//! The spatial-temporal optimizer (paper Sec. IV, eq. for `J = L_s + L_T + L_att` with `G_v`,
+//! `G_ft`, `G_ω` and `G_safe`), in the MINCO formulation of GCOPTER.
+//!
+//! Decision variables: the durations through the time map `T = forward_t(τ)` and the inner
+//! waypoints. The cost is
+//!
+//! * `L_s`: MINCO control energy, `L_T = ρ Σ T_i`;
+//! * `L_att = w Σ_k (1 − cos ∠(f_t(T_s(k)), z_ref_k))` at every waypoint with a key body-z, plus
+//!   a smoothed-L1 penalty where that angle exceeds a funnel (so the optimum really meets the
+//!   keyframe, not only leans toward it);
+//! * integrated smoothed-L1 penalties (trapezoid rule per piece) on speed, thrust range,
+//!   roll/pitch rate, yaw rate (only in the last stage of the hierarchical solve) and corridor
+//!   faces; a penalty on waypoints leaving their radius.
+//!
+//! Every gradient flows through the flatness map's reverse mode and MINCO's adjoint.
+
+use std::time::Instant;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use super::lbfgs::{self, LbfgsParams, LbfgsStatus};
+use super::penalty::{backward_t, forward_t, forward_t_grad, smoothed_l1};
+use super::problem::{Problem, ProblemError, Settings};
+use super::report::{Report, post_check};
+use crate::flight::{FlatnessMap, Quadrotor};
+use crate::minco::{Minco, Trajectory};
+
+/// One stage of a solve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageReport {
+    /// What the stage does.
+    pub name: String,
+    /// L-BFGS iterations.
+    pub iterations: usize,
+    /// Cost evaluations.
+    pub evaluations: usize,
+    /// Wall time (s).
+    pub seconds: f64,
+    /// Final cost.
+    pub cost: f64,
+    /// Why L-BFGS stopped.
+    pub status: String,
+}
+
+/// An optimized trajectory and the post-check of it.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    /// The trajectory (check `report.passed` before flying it).
+    pub trajectory: Trajectory,
+    /// What the solve did and how the result fares against every limit.
+    pub report: Report,
+}
+
+/// The optimizer for one problem, with its buffers; [`solve`] drives it.
+pub struct SpatialTemporal {
+    quad: Quadrotor,
+    settings: Settings,
+    minco: Minco,
+    n: usize,
+    faces: Vec<Vec<(Vector3<f64>, f64)>>,
+    /// Unit key body-z per waypoint.
+    keyframes: Vec<Option<Vector3<f64>>>,
+    /// Anchor and radius of each inner waypoint.
+    anchors: Vec<(Vector3<f64>, Option<f64>)>,
+    yaw: f64,
+    omega_z_on: bool,
+    quad_k: Vec<usize>,
+    flat: FlatnessMap,
+    gc: Vec<Vector3<f64>>,
+    gt: Vec<f64>,
+    q: Vec<Vector3<f64>>,
+    t: Vec<f64>,
+    ff: [[f64; 8]; 5],
+}
+
+/// Time derivatives 0..=4 of a piece with coefficients `c` at local time `t`.
+fn derivs(c: &[Vector3<f64>], ff: &[[f64; 8]; 5], t: f64) -> [Vector3<f64>; 5] {
+    let m = c.len();
+    let mut tp = [1.0; 8];
+    for k in 1..m {
+        tp[k] = tp[k - 1] * t;
+    }
+    let mut out = [Vector3::zeros(); 5];
+    for (d, o) in out.iter_mut().enumerate() {
+        for k in d..m {
+            *o += c[k] * (ff[d][k] * tp[k - d]);
+        }
+    }
+    out
+}
+
+/// Adds `scale · Σ_d g_d β_d(t)` to the coefficient gradient of one piece.
+fn add_basis(gc: &mut [Vector3<f64>], ff: &[[f64; 8]; 5], t: f64, g: &[Vector3<f64>; 4], scale: f64) {
+    let m = gc.len();
+    let mut tp = [1.0; 8];
+    for k in 1..m {
+        tp[k] = tp[k - 1] * t;
+    }
+    for k in 0..m {
+        let mut acc = g[0] * tp[k];
+        for d in 1..4.min(k + 1) {
+            acc += g[d] * (ff[d][k] * tp[k - d]);
+        }
+        gc[k] += acc * scale;
+    }
+}
+
+impl SpatialTemporal {
+    /// Sets up the optimizer for a validated problem.
+    pub fn new(problem: &Problem) -> Result<Self, ProblemError> {
+        problem.validate()?;
+        let settings = problem.settings;
+        let s = settings.order;
+        let n = problem.pieces();
+        let mut minco = Minco::new(s, n).map_err(|e| ProblemError {
+            field: "settings.order".into(),
+            expected: "3 or 4".into(),
+            got: e.to_string(),
+        })?;
+        let wp = &problem.waypoints;
+        let p0 = Vector3::from(wp[0].pos);
+        let pn = Vector3::from(wp[n].pos);
+        let b = |st: &super::problem::BoundaryState, p: Vector3<f64>| {
+            let mut v = vec![p, Vector3::from(st.vel), Vector3::from(st.acc), Vector3::from(st.jerk)];
+            v.truncate(s);
+            v
+        };
+        minco
+            .set_conditions(&b(&problem.start, p0), &b(&problem.end, pn))
+            .map_err(|e| ProblemError { field: "start".into(), expected: "boundary states".into(), got: e.to_string() })?;
+        let yaw = problem.yaw.unwrap_or_else(|| {
+            let d = Vector3::from(wp[1].pos) - p0;
+            if d.xy().norm() > 1e-6 { d.y.atan2(d.x) } else { 0.0 }
+        });
+        let mut ff = [[0.0; 8]; 5];
+        for (d, row) in ff.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate() {
+                *v = crate::minco::falling_factorial(k, d);
+            }
+        }
+        Ok(SpatialTemporal {
+            quad: problem.vehicle,
+            settings,
+            minco,
+            n,
+            faces: problem.polytopes.iter().map(|p| p.unit_faces()).collect(),
+            keyframes: wp.iter().map(|w| w.body_z.map(|z| Vector3::from(z).normalize())).collect(),
+            anchors: wp[1..n].iter().map(|w| (Vector3::from(w.pos), w.radius)).collect(),
+            yaw,
+            omega_z_on: true,
+            quad_k: vec![settings.min_quadrature; n],
+            flat: FlatnessMap::new(&problem.vehicle),
+            gc: vec![Vector3::zeros(); 2 * s * n],
+            gt: vec![0.0; n],
+            q: vec![Vector3::zeros(); n.saturating_sub(1)],
+            t: vec![1.0; n],
+            ff,
+        })
+    }
+
+    /// Number of decision variables.
+    pub fn dim(&self) -> usize {
+        self.n + 3 * (self.n - 1)
+    }
+
+    /// The initial decision vector: the problem's waypoints and times (or times estimated from
+    /// distance at half the top speed).
+    pub fn initial(&self, problem: &Problem) -> Vec<f64> {
+        let wp = &problem.waypoints;
+        let mut x = Vec::with_capacity(self.dim());
+        for i in 0..self.n {
+            let t = wp[i + 1].time.unwrap_or_else(|| {
+                let d = (Vector3::from(wp[i + 1].pos) - Vector3::from(wp[i].pos)).norm();
+                (d / (0.5 * self.quad.v_max)).max(0.2)
+            });
+            x.push(backward_t(t));
+        }
+        for w in &wp[1..self.n] {
+            x.extend_from_slice(&w.pos);
+        }
+        x
+    }
+
+    /// Enables or disables the yaw-rate penalty (stage 2 vs stage 1 of the hierarchy).
+    pub fn set_omega_z(&mut self, on: bool) {
+        self.omega_z_on = on;
+    }
+
+    /// Current weights and tolerances.
+    pub fn settings_mut(&mut self) -> &mut Settings {
+        &mut self.settings
+    }
+
+    /// Recomputes the quadrature counts from the durations in `x`.
+    pub fn update_quadrature(&mut self, x: &[f64]) {
+        for i in 0..self.n {
+            let t = forward_t(x[i]);
+            self.quad_k[i] = ((t / self.settings.quadrature_dt).ceil() as usize).clamp(self.settings.min_quadrature, 512);
+        }
+    }
+
+    fn unpack(&mut self, x: &[f64]) {
+        for i in 0..self.n {
+            self.t[i] = forward_t(x[i]);
+        }
+        for i in 0..self.n - 1 {
+            self.q[i] = Vector3::new(x[self.n + 3 * i], x[self.n + 3 * i + 1], x[self.n + 3 * i + 2]);
+        }
+    }
+
+    /// The trajectory of a decision vector.
+    pub fn trajectory(&mut self, x: &[f64]) -> Option<Trajectory> {
+        self.unpack(x);
+        self.minco.set_parameters(&self.q, &self.t).ok()?;
+        let mut traj = self.minco.trajectory();
+        traj.yaw = self.yaw;
+        Some(traj)
+    }
+
+    /// The cost and its gradient at `x`; infinite where MINCO cannot be solved.
+    pub fn cost(&mut self, x: &[f64], grad: &mut [f64]) -> f64 {
+        self.unpack(x);
+        if self.minco.set_parameters(&self.q, &self.t).is_err() {
+            return f64::INFINITY;
+        }
+        let st = self.settings;
+        let m = 2 * st.order;
+        self.gc.iter_mut().for_each(|v| *v = Vector3::zeros());
+        self.gt.iter_mut().for_each(|v| *v = 0.0);
+        let mut cost = st.weight_energy * self.minco.energy();
+        self.minco.add_energy_grad(st.weight_energy, &mut self.gc, &mut self.gt);
+        cost += st.weight_time * self.t.iter().sum::<f64>();
+        self.gt.iter_mut().for_each(|v| *v += st.weight_time);
+
+        let g = self.quad.gravity;
+        let mu = st.smoothing;
+        let (vmax2, wxy2, wz2) = (self.quad.v_max.powi(2), self.quad.omega_xy_max.powi(2), self.quad.omega_z_max.powi(2));
+        let f_mean = 0.5 * (self.quad.thrust_max + self.quad.thrust_min);
+        let f_rad2 = (0.5 * (self.quad.thrust_max - self.quad.thrust_min)).powi(2);
+        let coeffs = self.minco.coeffs().to_vec();
+        for i in 0..self.n {
+            let c = &coeffs[m * i..m * (i + 1)];
+            let ti = self.t[i];
+            let k = self.quad_k[i];
+            let step = ti / k as f64;
+            let mut g_t = 0.0;
+            for j in 0..=k {
+                let alpha = j as f64 / k as f64;
+                let tl = alpha * ti;
+                let w = if j == 0 || j == k { 0.5 } else { 1.0 };
+                let [p, v, a, jr, sn] = derivs(c, &self.ff, tl);
+                let mut pen = 0.0;
+                let (mut gp, mut gv) = (Vector3::zeros(), Vector3::zeros());
+                if let Some(faces) = self.faces.get(i) {
+                    for (nrm, d) in faces {
+                        let viol = nrm.dot(&p) - d;
+                        if viol > 0.0 {
+                            let (f, df) = smoothed_l1(viol, mu);
+                            pen += st.chi_corridor * f;
+                            gp += nrm * (st.chi_corridor * df);
+                        }
+                    }
+                }
+                let viol = v.norm_squared() - vmax2;
+                if viol > 0.0 {
+                    let (f, df) = smoothed_l1(viol, mu);
+                    pen += st.chi_speed * f;
+                    gv += v * (2.0 * st.chi_speed * df);
+                }
+                let (mut ga, mut gj) = (Vector3::zeros(), Vector3::zeros());
+                if let Some(out) = self.flat.forward(&v, &a, &jr, self.yaw, 0.0) {
+                    let mut g_thr = 0.0;
+                    let mut g_om = Vector3::zeros();
+                    let viol = (out.thrust - f_mean).powi(2) - f_rad2;
+                    if viol > 0.0 {
+                        let (f, df) = smoothed_l1(viol, mu);
+                        pen += st.chi_thrust * f;
+                        g_thr = 2.0 * st.chi_thrust * df * (out.thrust - f_mean);
+                    }
+                    let om = out.omega;
+                    let viol = om.x * om.x + om.y * om.y - wxy2;
+                    if viol > 0.0 {
+                        let (f, df) = smoothed_l1(viol, mu);
+                        pen += st.chi_omega_xy * f;
+                        g_om.x = 2.0 * st.chi_omega_xy * df * om.x;
+                        g_om.y = 2.0 * st.chi_omega_xy * df * om.y;
+                    }
+                    if self.omega_z_on {
+                        let viol = om.z * om.z - wz2;
+                        if viol > 0.0 {
+                            let (f, df) = smoothed_l1(viol, mu);
+                            pen += st.chi_omega_z * f;
+                            g_om.z = 2.0 * st.chi_omega_z * df * om.z;
+                        }
+                    }
+                    if g_thr != 0.0 || g_om != Vector3::zeros() {
+                        let fg = self.flat.backward(g_thr, &nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0), &g_om);
+                        gv += fg.vel;
+                        ga += fg.acc;
+                        gj += fg.jerk;
+                    }
+                }
+                if pen > 0.0 {
+                    let ws = w * step;
+                    cost += ws * pen;
+                    add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, tl, &[gp, gv, ga, gj], ws);
+                    g_t += (gp.dot(&v) + gv.dot(&a) + ga.dot(&jr) + gj.dot(&sn)) * alpha * ws + w * pen / k as f64;
+                }
+            }
+            self.gt[i] += g_t;
+        }
+
+        // Attitude alignment at the inner waypoints (the ends are fixed by the boundary).
+        let cos_funnel = st.attitude_funnel_deg.to_radians().cos();
+        for kf in 1..self.n {
+            let Some(zr) = self.keyframes[kf] else { continue };
+            let i = kf - 1;
+            let c = &coeffs[m * i..m * (i + 1)];
+            let ti = self.t[i];
+            let [_, _, a, jr, _] = derivs(c, &self.ff, ti);
+            let tau = a + Vector3::new(0.0, 0.0, g);
+            let nt = tau.norm();
+            if nt < 1e-9 {
+                continue;
+            }
+            let cosv = tau.dot(&zr) / nt;
+            let dcos = (zr - tau * (cosv / nt)) / nt;
+            cost += st.weight_attitude * (1.0 - cosv);
+            let mut ga = -dcos * st.weight_attitude;
+            let viol = cos_funnel - cosv;
+            if viol > 0.0 {
+                let (f, df) = smoothed_l1(viol, mu);
+                cost += st.chi_attitude * f;
+                ga -= dcos * (st.chi_attitude * df);
+            }
+            add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, ti, &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros()], 1.0);
+            self.gt[i] += ga.dot(&jr);
+        }
+
+        let (mut gq, gtt) = self.minco.propagate_grad(&mut self.gc, &self.gt);
+        for (i, (anchor, radius)) in self.anchors.iter().enumerate() {
+            if let Some(r) = radius {
+                let d = self.q[i] - anchor;
+                let viol = d.norm_squared() - r * r;
+                if viol > 0.0 {
+                    let (f, df) = smoothed_l1(viol, mu);
+                    cost += st.chi_waypoint * f;
+                    gq[i] += d * (2.0 * st.chi_waypoint * df);
+                }
+            }
+        }
+        for i in 0..self.n {
+            grad[i] = gtt[i] * forward_t_grad(x[i]);
+        }
+        for i in 0..self.n - 1 {
+            for c in 0..3 {
+                grad[self.n + 3 * i + c] = gq[i][c];
+            }
+        }
+        cost
+    }
+
+    /// Runs one L-BFGS stage from `x` (updated in place).
+    pub fn run_stage(&mut self, name: &str, x: &mut [f64]) -> StageReport {
+        self.update_quadrature(x);
+        let params = LbfgsParams {
+            mem_size: 32,
+            g_epsilon: 1e-6,
+            past: 3,
+            delta: self.settings.rel_cost_tol,
+            max_iterations: self.settings.max_iterations,
+            max_linesearch: 256,
+            min_step: 1e-32,
+            ..LbfgsParams::default()
+        };
+        let start = Instant::now();
+        let r = lbfgs::minimize(x, |x, g| self.cost(x, g), &params);
+        StageReport {
+            name: name.to_string(),
+            iterations: r.iterations,
+            evaluations: r.evaluations,
+            seconds: start.elapsed().as_secs_f64(),
+            cost: r.cost,
+            status: status_name(r.status).to_string(),
+        }
+    }
+}
+
+fn status_name(s: LbfgsStatus) -> &'static str {
+    match s {
+        LbfgsStatus::Converged => "converged",
+        LbfgsStatus::Stalled => "relative decrease below tolerance",
+        LbfgsStatus::MaxIterations => "iteration limit",
+        LbfgsStatus::LineSearchFailed => "line search ended at a kink",
+        LbfgsStatus::NotDescent => "not a descent direction",
+        LbfgsStatus::InvalidStart => "invalid start (non-finite cost)",
+    }
+}
+
+/// Optimizes a problem: validation, the hierarchical (or single-stage) solve, the post-check
+/// and retries with raised weights for whatever failed. The returned report says whether the
+/// trajectory passed; a failed one is returned for inspection, never as if it passed.
+pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
+    let start = Instant::now();
+    let mut opt = SpatialTemporal::new(problem)?;
+    let mut x = opt.initial(problem);
+    let mut stages = Vec::new();
+    if problem.settings.hierarchical {
+        opt.set_omega_z(false);
+        stages.push(opt.run_stage("stage 1: all limits but the yaw rate", &mut x));
+        opt.set_omega_z(true);
+        stages.push(opt.run_stage("stage 2: every limit", &mut x));
+    } else {
+        opt.set_omega_z(true);
+        stages.push(opt.run_stage("single stage: every limit", &mut x));
+    }
+    let invalid = || ProblemError {
+        field: "waypoints".into(),
+        expected: "a problem MINCO can solve".into(),
+        got: "a singular system".into(),
+    };
+    let mut traj = opt.trajectory(&x).ok_or_else(invalid)?;
+    let mut report = post_check(problem, &traj);
+    let mut retries = 0;
+    while !report.passed && retries < problem.settings.max_retries {
+        retries += 1;
+        let s = opt.settings_mut();
+        for v in &report.violations {
+            match v.constraint.as_str() {
+                "speed" => s.chi_speed *= 10.0,
+                "thrust" => s.chi_thrust *= 10.0,
+                "omega_xy" => s.chi_omega_xy *= 10.0,
+                "omega_z" => s.chi_omega_z *= 10.0,
+                "corridor" => s.chi_corridor *= 10.0,
+                "keyframe attitude" => s.chi_attitude *= 10.0,
+                _ => {}
+            }
+        }
+        stages.push(opt.run_stage(&format!("retry {retries}: raised weights of what failed"), &mut x));
+        traj = opt.trajectory(&x).ok_or_else(invalid)?;
+        report = post_check(problem, &traj);
+    }
+    report.stages = stages;
+    report.retries = retries;
+    report.total_seconds = start.elapsed().as_secs_f64();
+    Ok(Solution { trajectory: traj, report })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::optim::problem::{Polytope, Waypoint};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn wp(p: [f64; 3], z: Option<[f64; 3]>) -> Waypoint {
+        Waypoint { pos: p, body_z: z, time: None, radius: Some(0.3) }
+    }
+
+    /// A problem where every penalty is active at the starting point.
+    fn busy_problem(order: usize) -> Problem {
+        let box_around = |lo: [f64; 3], hi: [f64; 3]| Polytope {
+            a: vec![[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]],
+            b: vec![hi[0], -lo[0], hi[1], -lo[1], hi[2], -lo[2]],
+        };
+        Problem {
+            vehicle: Quadrotor { v_max: 3.0, thrust_max: 14.0, omega_xy_max: 1.0, omega_z_max: 0.3, ..Quadrotor::default() },
+            start: Default::default(),
+            end: Default::default(),
+            waypoints: vec![
+                wp([0.0, 0.0, 1.0], None),
+                Waypoint { time: Some(0.6), ..wp([2.0, 0.5, 1.6], Some([-1.0, 0.2, 0.3])) },
+                Waypoint { time: Some(0.5), ..wp([3.0, -0.5, 2.5], Some([0.1, 0.3, -1.0])) },
+                wp([5.0, 0.0, 1.0], None),
+            ],
+            polytopes: vec![
+                box_around([-0.5, -0.3, 0.5], [2.2, 0.6, 1.7]),
+                box_around([1.5, -0.6, 1.2], [3.2, 0.7, 2.6]),
+                box_around([2.5, -0.6, 0.8], [5.5, 0.4, 2.7]),
+            ],
+            yaw: Some(0.3),
+            settings: Settings { order, ..Settings::default() },
+        }
+    }
+
+    #[test]
+    fn whole_objective_matches_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for order in [3, 4] {
+            let problem = busy_problem(order);
+            let mut opt = SpatialTemporal::new(&problem).unwrap();
+            let x0 = opt.initial(&problem);
+            opt.update_quadrature(&x0);
+            for trial in 0..4 {
+                let x: Vec<f64> = x0.iter().map(|v| v + rng.random_range(-0.05..0.05) * (trial as f64)).collect();
+                let mut g = vec![0.0; x.len()];
+                let f0 = opt.cost(&x, &mut g);
+                assert!(f0.is_finite() && f0 > 0.0);
+                let h = 1e-6;
+                let mut scratch = vec![0.0; x.len()];
+                for i in 0..x.len() {
+                    let mut at = |d: f64| {
+                        let mut xx = x.clone();
+                        xx[i] += d;
+                        opt.cost(&xx, &mut scratch)
+                    };
+                    let fd = (-at(2.0 * h) + 8.0 * at(h) - 8.0 * at(-h) + at(-2.0 * h)) / (12.0 * h);
+                    let rel = (fd - g[i]).abs() / (1.0 + fd.abs().max(g[i].abs()));
+                    assert!(rel < 1e-5, "order {order} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn each_penalty_term_alone_matches_finite_differences() {
+        // Switch all but one term off (weights to ~0), so a cancellation between terms cannot
+        // hide a wrong gradient.
+        let base = busy_problem(4);
+        let tiny = 1e-30;
+        let only = |f: &dyn Fn(&mut Settings)| {
+            let mut p = base.clone();
+            let s = &mut p.settings;
+            s.weight_energy = tiny;
+            s.weight_time = tiny;
+            s.weight_attitude = 0.0;
+            s.chi_attitude = tiny;
+            s.chi_corridor = tiny;
+            s.chi_speed = tiny;
+            s.chi_thrust = tiny;
+            s.chi_omega_xy = tiny;
+            s.chi_omega_z = tiny;
+            s.chi_waypoint = tiny;
+            f(s);
+            p
+        };
+        let cases: Vec<(&str, Problem)> = vec![
+            ("energy", only(&|s| s.weight_energy = 1.0)),
+            ("time", only(&|s| s.weight_time = 1.0)),
+            ("attitude", only(&|s| s.weight_attitude = 1.0)),
+            ("attitude funnel", only(&|s| s.chi_attitude = 1.0)),
+            ("corridor", only(&|s| s.chi_corridor = 1.0)),
+            ("speed", only(&|s| s.chi_speed = 1.0)),
+            ("thrust", only(&|s| s.chi_thrust = 1.0)),
+            ("omega_xy", only(&|s| s.chi_omega_xy = 1.0)),
+            ("omega_z", only(&|s| s.chi_omega_z = 1.0)),
+            ("waypoint radius", only(&|s| s.chi_waypoint = 1.0)),
+        ];
+        for (name, problem) in cases {
+            let mut opt = SpatialTemporal::new(&problem).unwrap();
+            let mut x = opt.initial(&problem);
+            // Move the inner waypoints off their anchors so the waypoint term is active too.
+            x[problem.pieces()] += 0.5;
+            opt.update_quadrature(&x);
+            let mut g = vec![0.0; x.len()];
+            let f0 = opt.cost(&x, &mut g);
+            assert!(f0 > 1e-6, "{name}: the term must be active (cost {f0})");
+            let h = 1e-6;
+            let mut scratch = vec![0.0; x.len()];
+            for i in 0..x.len() {
+                let mut at = |d: f64| {
+                    let mut xx = x.clone();
+                    xx[i] += d;
+                    opt.cost(&xx, &mut scratch)
+                };
+                let fd = (-at(2.0 * h) + 8.0 * at(h) - 8.0 * at(-h) + at(-2.0 * h)) / (12.0 * h);
+                let rel = (fd - g[i]).abs() / (1e-3 * f0.abs() + fd.abs().max(g[i].abs()));
+                assert!(rel < 1e-5, "{name} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
+            }
+        }
+    }
+}
