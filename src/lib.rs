@@ -8,3 +8,5 @@
 pub mod flight;
 pub mod minco;
 pub mod optim;
+pub mod io;
+pub mod bench;

@@ -4,13 +4,15 @@
 //! smoothed-L1 penalties), solved hierarchically — first without the z body-rate limit, then
 //! warm-started with every constraint — and checked afterwards on a dense sampling.
 
+pub mod file;
 pub mod lbfgs;
 pub mod penalty;
 pub mod problem;
 pub mod report;
 pub mod spatial_temporal;
 
+pub use file::{TRAJECTORY_FORMAT, TrajectoryFile};
 pub use lbfgs::{LbfgsParams, LbfgsResult, LbfgsStatus};
 pub use problem::{BoundaryState, Polytope, Problem, ProblemError, Settings, Waypoint};
 pub use report::{Report, Violation};
-pub use spatial_temporal::{Solution, SpatialTemporal, StageReport, solve};
+pub use spatial_temporal::{Solution, SpatialTemporal, StageKind, StageReport, solve};

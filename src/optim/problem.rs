@@ -103,6 +103,16 @@ pub struct Settings {
     pub quadrature_dt: f64,
     /// Minimum quadrature intervals per piece.
     pub min_quadrature: usize,
+    /// Shortest piece duration (s); shorter ones are a barrier (infinite cost), so a piece
+    /// cannot collapse to cheat the time-integrated penalties.
+    pub min_piece_time: f64,
+    /// Iterations of the seeding stage, which pulls the thrust *vector* at each keyframe towards
+    /// `(thrust_min + thrust_max)/2 · z_ref` with energy and time only (0 skips it). Unlike the
+    /// angle, this has a gradient when the thrust points opposite to the key (a straight
+    /// initial path under an inverted key), where `L_att` is stationary.
+    pub seed_iterations: usize,
+    /// Weight of the seeding stage's thrust-vector term.
+    pub weight_seed: f64,
     /// Solve hierarchically (stage 1 without the yaw-rate limit, stage 2 with all).
     pub hierarchical: bool,
     /// Retries after a failed post-check (each raises the weights of what failed ×10).
@@ -139,6 +149,9 @@ impl Default for Settings {
             smoothing: 1e-2,
             quadrature_dt: 0.02,
             min_quadrature: 8,
+            min_piece_time: 0.05,
+            seed_iterations: 200,
+            weight_seed: 100.0,
             hierarchical: true,
             max_retries: 3,
             check_dt: 0.01,
@@ -155,6 +168,9 @@ impl Default for Settings {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Problem {
+    /// Free text for people reading the file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub description: Option<String>,
     /// Vehicle and limits (defaults if absent).
     #[serde(default)]
     pub vehicle: Quadrotor,
@@ -211,7 +227,7 @@ impl Problem {
         if st.order != 3 && st.order != 4 {
             return Err(err("settings.order", "3 or 4", st.order));
         }
-        let positive: [(&str, f64); 13] = [
+        let positive: [(&str, f64); 15] = [
             ("weight_energy", st.weight_energy),
             ("weight_time", st.weight_time),
             ("chi_attitude", st.chi_attitude),
@@ -225,6 +241,8 @@ impl Problem {
             ("quadrature_dt", st.quadrature_dt),
             ("check_dt", st.check_dt),
             ("rel_cost_tol", st.rel_cost_tol),
+            ("min_piece_time", st.min_piece_time),
+            ("weight_seed", st.weight_seed),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -303,6 +321,9 @@ impl Problem {
                 (0, Some(t)) => return Err(err("waypoints[0].time", "no time on the first waypoint (times are per piece, on the waypoint that ends it)", t)),
                 (_, Some(t)) if !(t.is_finite() && t > 0.0) => {
                     return Err(err(format!("waypoints[{i}].time"), "a finite duration > 0 s", t));
+                }
+                (_, Some(t)) if t < st.min_piece_time => {
+                    return Err(err(format!("waypoints[{i}].time"), format!("a duration >= settings.min_piece_time = {} s", st.min_piece_time), t));
                 }
                 _ => {}
             }

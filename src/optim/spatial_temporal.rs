@@ -26,6 +26,17 @@ use super::report::{Report, post_check};
 use crate::flight::{FlatnessMap, Quadrotor};
 use crate::minco::{Minco, Trajectory};
 
+/// What a stage optimizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StageKind {
+    /// Energy, time and the thrust-vector pull towards the keys (no limits): an initial guess.
+    Seed,
+    /// Every term but the yaw-rate limit (stage 1 of the paper's hierarchy).
+    Relaxed,
+    /// Every term (stage 2, or the only stage of a single-stage solve).
+    Full,
+}
+
 /// One stage of a solve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StageReport {
@@ -64,7 +75,7 @@ pub struct SpatialTemporal {
     /// Anchor and radius of each inner waypoint.
     anchors: Vec<(Vector3<f64>, Option<f64>)>,
     yaw: f64,
-    omega_z_on: bool,
+    stage: StageKind,
     quad_k: Vec<usize>,
     flat: FlatnessMap,
     gc: Vec<Vector3<f64>>,
@@ -148,7 +159,7 @@ impl SpatialTemporal {
             keyframes: wp.iter().map(|w| w.body_z.map(|z| Vector3::from(z).normalize())).collect(),
             anchors: wp[1..n].iter().map(|w| (Vector3::from(w.pos), w.radius)).collect(),
             yaw,
-            omega_z_on: true,
+            stage: StageKind::Full,
             quad_k: vec![settings.min_quadrature; n],
             flat: FlatnessMap::new(&problem.vehicle),
             gc: vec![Vector3::zeros(); 2 * s * n],
@@ -164,15 +175,24 @@ impl SpatialTemporal {
         self.n + 3 * (self.n - 1)
     }
 
-    /// The initial decision vector: the problem's waypoints and times (or times estimated from
-    /// distance at half the top speed).
+    /// The initial decision vector: the problem's waypoints and times. A missing time is
+    /// estimated as the longer of the distance at half the top speed and the key-attitude
+    /// change at half the roll/pitch rate limit (the thrust axis cannot turn faster).
     pub fn initial(&self, problem: &Problem) -> Vec<f64> {
         let wp = &problem.waypoints;
+        let up = Vector3::z();
+        // The thrust direction known at each waypoint: the key, or level flight at the ends.
+        let key = |i: usize| self.keyframes[i].or(if i == 0 || i == self.n { Some(up) } else { None });
         let mut x = Vec::with_capacity(self.dim());
         for i in 0..self.n {
             let t = wp[i + 1].time.unwrap_or_else(|| {
                 let d = (Vector3::from(wp[i + 1].pos) - Vector3::from(wp[i].pos)).norm();
-                (d / (0.5 * self.quad.v_max)).max(0.2)
+                let by_distance = d / (0.5 * self.quad.v_max);
+                let by_attitude = match (key(i), key(i + 1)) {
+                    (Some(a), Some(b)) => a.dot(&b).clamp(-1.0, 1.0).acos() / (0.5 * self.quad.omega_xy_max),
+                    _ => 0.0,
+                };
+                by_distance.max(by_attitude).max(2.0 * self.settings.min_piece_time)
             });
             x.push(backward_t(t));
         }
@@ -182,9 +202,9 @@ impl SpatialTemporal {
         x
     }
 
-    /// Enables or disables the yaw-rate penalty (stage 2 vs stage 1 of the hierarchy).
-    pub fn set_omega_z(&mut self, on: bool) {
-        self.omega_z_on = on;
+    /// Selects the terms of the cost (see [`StageKind`]).
+    pub fn set_stage(&mut self, stage: StageKind) {
+        self.stage = stage;
     }
 
     /// Current weights and tolerances.
@@ -221,7 +241,7 @@ impl SpatialTemporal {
     /// The cost and its gradient at `x`; infinite where MINCO cannot be solved.
     pub fn cost(&mut self, x: &[f64], grad: &mut [f64]) -> f64 {
         self.unpack(x);
-        if self.minco.set_parameters(&self.q, &self.t).is_err() {
+        if self.t.iter().any(|&t| t < self.settings.min_piece_time) || self.minco.set_parameters(&self.q, &self.t).is_err() {
             return f64::INFINITY;
         }
         let st = self.settings;
@@ -239,7 +259,12 @@ impl SpatialTemporal {
         let f_mean = 0.5 * (self.quad.thrust_max + self.quad.thrust_min);
         let f_rad2 = (0.5 * (self.quad.thrust_max - self.quad.thrust_min)).powi(2);
         let coeffs = self.minco.coeffs().to_vec();
+        let limits_on = self.stage != StageKind::Seed;
+        let omega_z_on = self.stage == StageKind::Full;
         for i in 0..self.n {
+            if !limits_on {
+                break;
+            }
             let c = &coeffs[m * i..m * (i + 1)];
             let ti = self.t[i];
             let k = self.quad_k[i];
@@ -286,7 +311,7 @@ impl SpatialTemporal {
                         g_om.x = 2.0 * st.chi_omega_xy * df * om.x;
                         g_om.y = 2.0 * st.chi_omega_xy * df * om.y;
                     }
-                    if self.omega_z_on {
+                    if omega_z_on {
                         let viol = om.z * om.z - wz2;
                         if viol > 0.0 {
                             let (f, df) = smoothed_l1(viol, mu);
@@ -322,6 +347,15 @@ impl SpatialTemporal {
             let tau = a + Vector3::new(0.0, 0.0, g);
             let nt = tau.norm();
             if nt < 1e-9 {
+                continue;
+            }
+            if !limits_on {
+                let f_ref = 0.5 * (self.quad.thrust_min + self.quad.thrust_max);
+                let d = tau - zr * f_ref;
+                cost += st.weight_seed * d.norm_squared();
+                let ga = d * (2.0 * st.weight_seed);
+                add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, ti, &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros()], 1.0);
+                self.gt[i] += ga.dot(&jr);
                 continue;
             }
             let cosv = tau.dot(&zr) / nt;
@@ -361,15 +395,17 @@ impl SpatialTemporal {
         cost
     }
 
-    /// Runs one L-BFGS stage from `x` (updated in place).
-    pub fn run_stage(&mut self, name: &str, x: &mut [f64]) -> StageReport {
+    /// Runs one L-BFGS stage of the given kind from `x` (updated in place).
+    pub fn run_stage(&mut self, kind: StageKind, name: &str, x: &mut [f64]) -> StageReport {
+        self.stage = kind;
         self.update_quadrature(x);
+        let max_iterations = if kind == StageKind::Seed { self.settings.seed_iterations } else { self.settings.max_iterations };
         let params = LbfgsParams {
             mem_size: 32,
             g_epsilon: 1e-6,
             past: 3,
             delta: self.settings.rel_cost_tol,
-            max_iterations: self.settings.max_iterations,
+            max_iterations,
             max_linesearch: 256,
             min_step: 1e-32,
             ..LbfgsParams::default()
@@ -406,14 +442,14 @@ pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
     let mut opt = SpatialTemporal::new(problem)?;
     let mut x = opt.initial(problem);
     let mut stages = Vec::new();
+    if problem.settings.seed_iterations > 0 && opt.keyframes.iter().any(Option::is_some) {
+        stages.push(opt.run_stage(StageKind::Seed, "seed: thrust vectors towards the keys", &mut x));
+    }
     if problem.settings.hierarchical {
-        opt.set_omega_z(false);
-        stages.push(opt.run_stage("stage 1: all limits but the yaw rate", &mut x));
-        opt.set_omega_z(true);
-        stages.push(opt.run_stage("stage 2: every limit", &mut x));
+        stages.push(opt.run_stage(StageKind::Relaxed, "stage 1: all limits but the yaw rate", &mut x));
+        stages.push(opt.run_stage(StageKind::Full, "stage 2: every limit", &mut x));
     } else {
-        opt.set_omega_z(true);
-        stages.push(opt.run_stage("single stage: every limit", &mut x));
+        stages.push(opt.run_stage(StageKind::Full, "single stage: every limit", &mut x));
     }
     let invalid = || ProblemError {
         field: "waypoints".into(),
@@ -437,7 +473,7 @@ pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
                 _ => {}
             }
         }
-        stages.push(opt.run_stage(&format!("retry {retries}: raised weights of what failed"), &mut x));
+        stages.push(opt.run_stage(StageKind::Full, &format!("retry {retries}: raised weights of what failed"), &mut x));
         traj = opt.trajectory(&x).ok_or_else(invalid)?;
         report = post_check(problem, &traj);
     }
@@ -465,6 +501,7 @@ mod tests {
             b: vec![hi[0], -lo[0], hi[1], -lo[1], hi[2], -lo[2]],
         };
         Problem {
+            description: None,
             vehicle: Quadrotor { v_max: 3.0, thrust_max: 14.0, omega_xy_max: 1.0, omega_z_max: 0.3, ..Quadrotor::default() },
             start: Default::default(),
             end: Default::default(),

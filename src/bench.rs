@@ -1,0 +1,244 @@
+//! Benchmarks behind `aerodm bench …`: MINCO cost per piece, full optimization of the example
+//! problems, and the single-stage vs hierarchical comparison on random keyframe problems.
+//! Each prints JSON so results can be recorded in BENCHMARKS.md as they are.
+
+use std::time::Instant;
+
+use nalgebra::{Rotation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::minco::Minco;
+use crate::optim::{Problem, Waypoint, solve};
+
+/// The example problems shipped in `assets/problems/`, embedded so the binary runs anywhere.
+pub const EXAMPLE_PROBLEMS: [(&str, &str); 3] = [
+    ("power_loop", include_str!("../assets/problems/power_loop.json")),
+    ("barrel_roll", include_str!("../assets/problems/barrel_roll.json")),
+    ("split_s", include_str!("../assets/problems/split_s.json")),
+];
+
+/// Parses one embedded example problem.
+pub fn example_problem(name: &str) -> Option<Problem> {
+    EXAMPLE_PROBLEMS.iter().find(|(n, _)| *n == name).and_then(|(_, text)| serde_json::from_str(text).ok())
+}
+
+/// MINCO timing at one size.
+#[derive(Debug, Clone, Serialize)]
+pub struct MincoTiming {
+    /// Order s.
+    pub s: usize,
+    /// Pieces.
+    pub pieces: usize,
+    /// µs per piece of `set_parameters` (build, factorize, solve).
+    pub solve_us_per_piece: f64,
+    /// µs per piece of solve + energy + energy gradient + adjoint propagation.
+    pub solve_grad_us_per_piece: f64,
+}
+
+fn time_per_call(mut f: impl FnMut(), min_seconds: f64) -> f64 {
+    f();
+    let mut reps = 1usize;
+    loop {
+        let start = Instant::now();
+        for _ in 0..reps {
+            f();
+        }
+        let el = start.elapsed().as_secs_f64();
+        if el >= min_seconds {
+            return el / reps as f64;
+        }
+        reps *= 2;
+    }
+}
+
+/// Times MINCO solve and solve + gradient for s = 3, 4 at the given sizes.
+pub fn minco_timings(sizes: &[usize], min_seconds: f64) -> Vec<MincoTiming> {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut out = Vec::new();
+    for s in [3usize, 4] {
+        for &n in sizes {
+            let Ok(mut m) = Minco::new(s, n) else { continue };
+            let bc: Vec<Vector3<f64>> = (0..s).map(|_| Vector3::new(rng.random(), rng.random(), rng.random())).collect();
+            let _ = m.set_conditions(&bc, &bc);
+            let q: Vec<Vector3<f64>> = (0..n - 1).map(|i| Vector3::new(i as f64, rng.random(), rng.random())).collect();
+            let t: Vec<f64> = (0..n).map(|_| rng.random_range(0.5..1.5)).collect();
+            let solve = time_per_call(|| {
+                let _ = m.set_parameters(&q, &t);
+            }, min_seconds);
+            let mut gc = vec![Vector3::zeros(); 2 * s * n];
+            let mut gt = vec![0.0; n];
+            let mut sink = 0.0;
+            let grad = time_per_call(|| {
+                let _ = m.set_parameters(&q, &t);
+                gc.iter_mut().for_each(|v| *v = Vector3::zeros());
+                gt.iter_mut().for_each(|v| *v = 0.0);
+                sink += m.energy();
+                m.add_energy_grad(1.0, &mut gc, &mut gt);
+                let (gq, gtt) = m.propagate_grad(&mut gc, &gt);
+                sink += gq.first().map_or(0.0, |v| v.x) + gtt[0];
+            }, min_seconds);
+            std::hint::black_box(sink);
+            out.push(MincoTiming {
+                s,
+                pieces: n,
+                solve_us_per_piece: solve * 1e6 / n as f64,
+                solve_grad_us_per_piece: grad * 1e6 / n as f64,
+            });
+        }
+    }
+    out
+}
+
+/// Optimization timing of one example problem.
+#[derive(Debug, Clone, Serialize)]
+pub struct OptimizeTiming {
+    /// Example name.
+    pub problem: String,
+    /// Pieces.
+    pub pieces: usize,
+    /// Median wall time of the whole solve (s).
+    pub median_seconds: f64,
+    /// Fastest and slowest run (s).
+    pub min_seconds: f64,
+    /// Slowest run (s).
+    pub max_seconds: f64,
+    /// L-BFGS iterations per stage (of the median run).
+    pub iterations: Vec<usize>,
+    /// Cost evaluations in all stages.
+    pub evaluations: usize,
+    /// µs per cost evaluation.
+    pub us_per_evaluation: f64,
+    /// Whether it passed the post-check.
+    pub passed: bool,
+}
+
+/// Solves each example `runs` times.
+pub fn optimize_timings(runs: usize) -> Vec<OptimizeTiming> {
+    let mut out = Vec::new();
+    for (name, _) in EXAMPLE_PROBLEMS {
+        let Some(problem) = example_problem(name) else { continue };
+        let mut results = Vec::new();
+        for _ in 0..runs.max(1) {
+            let Ok(sol) = solve(&problem) else { break };
+            results.push(sol.report);
+        }
+        if results.is_empty() {
+            continue;
+        }
+        results.sort_by(|a, b| a.total_seconds.total_cmp(&b.total_seconds));
+        let med = &results[results.len() / 2];
+        let evaluations: usize = med.stages.iter().map(|s| s.evaluations).sum();
+        let stage_seconds: f64 = med.stages.iter().map(|s| s.seconds).sum();
+        out.push(OptimizeTiming {
+            problem: name.to_string(),
+            pieces: med.pieces,
+            median_seconds: med.total_seconds,
+            min_seconds: results[0].total_seconds,
+            max_seconds: results[results.len() - 1].total_seconds,
+            iterations: med.stages.iter().map(|s| s.iterations).collect(),
+            evaluations,
+            us_per_evaluation: stage_seconds * 1e6 / evaluations.max(1) as f64,
+            passed: med.passed,
+        });
+    }
+    out
+}
+
+/// A random keyframe problem: one of the example maneuvers, scaled, rotated about z, with its
+/// waypoints and key attitudes jittered.
+pub fn random_keyframe_problem(rng: &mut ChaCha8Rng) -> Problem {
+    let (name, _) = EXAMPLE_PROBLEMS[rng.random_range(0..EXAMPLE_PROBLEMS.len())];
+    let mut p = example_problem(name).unwrap_or_else(|| unreachable_problem());
+    let scale = rng.random_range(0.8..1.4);
+    let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+    let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
+    let origin = Vector3::from(p.waypoints[0].pos);
+    let last = p.waypoints.len() - 1;
+    for (i, w) in p.waypoints.iter_mut().enumerate() {
+        let mut d = (Vector3::from(w.pos) - origin) * scale;
+        if i != 0 && i != last {
+            d += Vector3::new(rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3));
+        }
+        let mut pos = origin + rot * d;
+        pos.z = pos.z.max(0.5);
+        w.pos = pos.into();
+        if let Some(z) = w.body_z {
+            let jitter = Vector3::new(rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15));
+            w.body_z = Some((rot * (Vector3::from(z).normalize() + jitter)).into());
+        }
+    }
+    p.yaw = Some(yaw);
+    p.description = Some(format!("random {name}: scale {scale:.2}, heading {:.0}°", yaw.to_degrees()));
+    p
+}
+
+fn unreachable_problem() -> Problem {
+    Problem {
+        description: None,
+        vehicle: Default::default(),
+        start: Default::default(),
+        end: Default::default(),
+        waypoints: vec![
+            Waypoint { pos: [0.0, 0.0, 1.0], body_z: None, time: None, radius: None },
+            Waypoint { pos: [1.0, 0.0, 1.0], body_z: None, time: None, radius: None },
+        ],
+        polytopes: vec![],
+        yaw: None,
+        settings: Default::default(),
+    }
+}
+
+/// Outcome of one mode on the random problems.
+#[derive(Debug, Clone, Serialize)]
+pub struct HierarchyRow {
+    /// `single-stage` or `hierarchical`.
+    pub mode: String,
+    /// Problems.
+    pub problems: usize,
+    /// Problems whose result passed the post-check.
+    pub passed: usize,
+    /// passed / problems.
+    pub success_rate: f64,
+    /// Worst |ω_z| over all problems (rad/s).
+    pub worst_omega_z: f64,
+    /// Median |ω_z| maximum per problem (rad/s).
+    pub median_omega_z: f64,
+    /// Total wall time (s).
+    pub seconds: f64,
+}
+
+/// Runs `count` seeded random keyframe problems single-stage and hierarchically.
+pub fn hierarchy_comparison(count: usize, seed: u64) -> Vec<HierarchyRow> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let problems: Vec<Problem> = (0..count).map(|_| random_keyframe_problem(&mut rng)).collect();
+    let mut rows = Vec::new();
+    for hierarchical in [false, true] {
+        let start = Instant::now();
+        let mut passed = 0;
+        let mut wz = Vec::new();
+        for p in &problems {
+            let mut p = p.clone();
+            p.settings.hierarchical = hierarchical;
+            if let Ok(sol) = solve(&p) {
+                passed += usize::from(sol.report.passed);
+                wz.push(sol.report.max_omega_z);
+            } else {
+                wz.push(f64::INFINITY);
+            }
+        }
+        let mut sorted = wz.clone();
+        sorted.sort_by(f64::total_cmp);
+        rows.push(HierarchyRow {
+            mode: if hierarchical { "hierarchical" } else { "single-stage" }.to_string(),
+            problems: count,
+            passed,
+            success_rate: passed as f64 / count.max(1) as f64,
+            worst_omega_z: sorted.last().copied().unwrap_or(0.0),
+            median_omega_z: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
+            seconds: start.elapsed().as_secs_f64(),
+        });
+    }
+    rows
+}
