@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::minco::Minco;
-use crate::optim::{Problem, Waypoint, solve};
+use crate::optim::{Problem, solve};
 
 /// The example problems shipped in `assets/problems/`, embedded so the binary runs anywhere.
 pub const EXAMPLE_PROBLEMS: [(&str, &str); 3] = [
@@ -148,9 +148,9 @@ pub fn optimize_timings(runs: usize) -> Vec<OptimizeTiming> {
 
 /// A random keyframe problem: one of the example maneuvers, scaled, rotated about z, with its
 /// waypoints and key attitudes jittered.
-pub fn random_keyframe_problem(rng: &mut ChaCha8Rng) -> Problem {
+pub fn random_keyframe_problem(rng: &mut ChaCha8Rng) -> Option<Problem> {
     let (name, _) = EXAMPLE_PROBLEMS[rng.random_range(0..EXAMPLE_PROBLEMS.len())];
-    let mut p = example_problem(name).unwrap_or_else(|| unreachable_problem());
+    let mut p = example_problem(name)?;
     let scale = rng.random_range(0.8..1.4);
     let yaw = rng.random_range(0.0..std::f64::consts::TAU);
     let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
@@ -171,23 +171,7 @@ pub fn random_keyframe_problem(rng: &mut ChaCha8Rng) -> Problem {
     }
     p.yaw = Some(yaw);
     p.description = Some(format!("random {name}: scale {scale:.2}, heading {:.0}°", yaw.to_degrees()));
-    p
-}
-
-fn unreachable_problem() -> Problem {
-    Problem {
-        description: None,
-        vehicle: Default::default(),
-        start: Default::default(),
-        end: Default::default(),
-        waypoints: vec![
-            Waypoint { pos: [0.0, 0.0, 1.0], body_z: None, time: None, radius: None },
-            Waypoint { pos: [1.0, 0.0, 1.0], body_z: None, time: None, radius: None },
-        ],
-        polytopes: vec![],
-        yaw: None,
-        settings: Default::default(),
-    }
+    Some(p)
 }
 
 /// Outcome of one mode on the random problems.
@@ -212,7 +196,7 @@ pub struct HierarchyRow {
 /// Runs `count` seeded random keyframe problems single-stage and hierarchically.
 pub fn hierarchy_comparison(count: usize, seed: u64) -> Vec<HierarchyRow> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let problems: Vec<Problem> = (0..count).map(|_| random_keyframe_problem(&mut rng)).collect();
+    let problems: Vec<Problem> = (0..count).filter_map(|_| random_keyframe_problem(&mut rng)).collect();
     let mut rows = Vec::new();
     for hierarchical in [false, true] {
         let start = Instant::now();
@@ -232,9 +216,9 @@ pub fn hierarchy_comparison(count: usize, seed: u64) -> Vec<HierarchyRow> {
         sorted.sort_by(f64::total_cmp);
         rows.push(HierarchyRow {
             mode: if hierarchical { "hierarchical" } else { "single-stage" }.to_string(),
-            problems: count,
+            problems: problems.len(),
             passed,
-            success_rate: passed as f64 / count.max(1) as f64,
+            success_rate: passed as f64 / problems.len().max(1) as f64,
             worst_omega_z: sorted.last().copied().unwrap_or(0.0),
             median_omega_z: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
             seconds: start.elapsed().as_secs_f64(),

@@ -55,7 +55,11 @@ struct VehicleArgs {
 impl VehicleArgs {
     fn apply(&self, base: Quadrotor) -> Result<Quadrotor> {
         let mut q = match &self.vehicle {
-            Some(path) => read_json::<Quadrotor>(path)?,
+            Some(path) => {
+                let q = read_json::<Quadrotor>(path)?;
+                q.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                q
+            }
             None => base,
         };
         for (flag, field) in [
@@ -69,10 +73,7 @@ impl VehicleArgs {
                 *field = v;
             }
         }
-        q.validate().map_err(|e| {
-            let origin = self.vehicle.as_ref().map_or("vehicle".to_string(), |p| p.display().to_string());
-            anyhow::anyhow!("{origin}: {e}")
-        })?;
+        // The merged result is validated with the problem, which names `vehicle.<field>`.
         Ok(q)
     }
 }

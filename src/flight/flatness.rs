@@ -111,7 +111,7 @@ impl FlatnessMap {
     ) -> Option<FlatOutput> {
         let tau = acc + Vector3::new(0.0, 0.0, self.gravity);
         let f = tau.norm();
-        if !(f > SINGULAR_EPS) {
+        if f.is_nan() || f <= SINGULAR_EPS {
             return None;
         }
         let z = tau / f;
@@ -124,7 +124,7 @@ impl FlatnessMap {
         let hz = h.dot(&z);
         let u = h - z * hz;
         let n = u.norm();
-        if !(n > SINGULAR_EPS) {
+        if n.is_nan() || n <= SINGULAR_EPS {
             return None;
         }
         let x = u / n;

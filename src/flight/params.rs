@@ -82,7 +82,7 @@ impl Default for Quadrotor {
 
 /// A parameter that is out of its valid range.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("vehicle field `{field}`: {expected}, got {value}")]
+#[error("`{field}`: expected {expected}, got {value}")]
 pub struct InvalidParameter {
     /// The field name, as in the JSON file.
     pub field: &'static str,

@@ -214,7 +214,7 @@ where
 {
     let finit = *f;
     let dginit = dot(gp, d);
-    if !(dginit < 0.0) {
+    if dginit.is_nan() || dginit >= 0.0 {
         return LineSearch { evaluations: 0, result: Err(LbfgsStatus::NotDescent) };
     }
     let dgtest = p.f_dec_coeff * dginit;

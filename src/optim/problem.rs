@@ -299,7 +299,7 @@ impl Problem {
             if let Some(z) = &w.body_z {
                 finite3(format!("waypoints[{i}].body_z"), z)?;
                 let n = Vector3::from(*z).norm();
-                if !(n > 1e-9) {
+                if n <= 1e-9 {
                     return Err(err(format!("waypoints[{i}].body_z"), "a nonzero direction", format!("{z:?}")));
                 }
                 // At the ends the thrust direction is fixed by the boundary acceleration.

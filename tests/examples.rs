@@ -1,0 +1,49 @@
+//! The example problems in `assets/problems/` optimize to trajectories that pass the post-check,
+//! meet every key attitude within 15°, really fly inverted, and have no NaN anywhere.
+
+use aerodm::bench::{EXAMPLE_PROBLEMS, example_problem};
+use aerodm::flight::FlatnessMap;
+use aerodm::optim::solve;
+use nalgebra::Vector3;
+
+#[test]
+fn example_problems_optimize_to_flyable_inverted_trajectories() {
+    for (name, _) in EXAMPLE_PROBLEMS {
+        let problem = example_problem(name).unwrap_or_else(|| panic!("{name} parses"));
+        let sol = solve(&problem).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let r = &sol.report;
+        assert!(r.passed, "{name}: post-check failed: {:?}", r.violations);
+
+        // Independently of the report: thrust direction at each keyframe time.
+        let traj = &sol.trajectory;
+        let mut t = 0.0;
+        let mut keys = 0;
+        for (i, w) in problem.waypoints.iter().enumerate() {
+            if i > 0 {
+                t += traj.pieces[i - 1].duration;
+            }
+            if let Some(z) = w.body_z {
+                let thrust = traj.eval(t, 2) + Vector3::new(0.0, 0.0, problem.vehicle.gravity);
+                let ang = thrust.normalize().dot(&Vector3::from(z).normalize()).clamp(-1.0, 1.0).acos().to_degrees();
+                assert!(ang < 15.0, "{name}: keyframe {i} is {ang:.1}° off its reference");
+                keys += 1;
+            }
+        }
+        assert!(keys >= 4, "{name}: a maneuver given by its key attitudes");
+
+        // A 1 ms sampling: no NaN, no singular attitude, and inverted flight.
+        let mut map = FlatnessMap::new(&problem.vehicle);
+        let mut min_z = 1.0_f64;
+        let steps = (traj.duration() / 1e-3).ceil() as usize;
+        for k in 0..=steps {
+            let s = traj.state((k as f64 * 1e-3).min(traj.duration()));
+            for v in [s.pos, s.vel, s.acc, s.jerk, s.snap] {
+                assert!(v.iter().all(|x| x.is_finite()), "{name}: NaN at t = {}", s.t);
+            }
+            let out = map.forward(&s.vel, &s.acc, &s.jerk, traj.yaw, 0.0).unwrap_or_else(|| panic!("{name}: singular at t = {}", s.t));
+            assert!(out.thrust.is_finite() && out.omega.iter().all(|x| x.is_finite()) && out.quat.coords.iter().all(|x| x.is_finite()));
+            min_z = min_z.min(out.body_z().z);
+        }
+        assert!(min_z < -0.95, "{name}: must fly inverted, min body-z·e3 = {min_z}");
+    }
+}
