@@ -109,6 +109,24 @@ impl FlatnessMap {
         psi: f64,
         dpsi: f64,
     ) -> Option<FlatOutput> {
+        let (thrust, rotation, omega) = self.forward_rates(vel, acc, jerk, psi, dpsi)?;
+        let quat = matrix_to_quat(&rotation);
+        if !quat.coords.iter().all(|c| c.is_finite()) {
+            return None;
+        }
+        Some(FlatOutput { thrust, rotation, quat, omega })
+    }
+
+    /// As [`forward`](Self::forward) without the quaternion: `(thrust, R, ω)`. The optimizer's
+    /// inner loop uses this; [`backward`](Self::backward) works after either.
+    pub fn forward_rates(
+        &mut self,
+        vel: &Vector3<f64>,
+        acc: &Vector3<f64>,
+        jerk: &Vector3<f64>,
+        psi: f64,
+        dpsi: f64,
+    ) -> Option<(f64, Matrix3<f64>, Vector3<f64>)> {
         let tau = acc + Vector3::new(0.0, 0.0, self.gravity);
         let f = tau.norm();
         if f.is_nan() || f <= SINGULAR_EPS {
@@ -133,20 +151,23 @@ impl FlatnessMap {
         let wy = zd.dot(&x);
         let wz = (hd.dot(&y) + hz * wx) / n;
         let omega = Vector3::new(wx, wy, wz);
-        let rot = Matrix3::from_columns(&[x, y, z]);
-        let quat = matrix_to_quat(&rot);
-        if !(omega.iter().all(|c| c.is_finite()) && quat.coords.iter().all(|c| c.is_finite())) {
+        if !omega.iter().all(|c| c.is_finite()) {
             return None;
         }
+        let rot = Matrix3::from_columns(&[x, y, z]);
         self.cache = Cache { f, z, zd, j: *jerk, h, hd, hz, n, x, y, omega, rot, psi, dpsi };
-        Some(FlatOutput { thrust: f, rotation: rot, quat, omega })
+        Some((f, rot, omega))
     }
 
     /// Reverse mode at the last successful forward point: given ∂L/∂f, ∂L/∂q and ∂L/∂ω, returns
     /// ∂L/∂(v, a, j, ψ, ψ̇).
     pub fn backward(&self, g_thrust: f64, g_quat: &Quaternion<f64>, g_omega: &Vector3<f64>) -> FlatGrad {
         let c = &self.cache;
-        let g_rot = matrix_to_quat_backward(&c.rot, g_quat);
+        let g_rot = if g_quat.coords == nalgebra::Vector4::zeros() {
+            Matrix3::zeros()
+        } else {
+            matrix_to_quat_backward(&c.rot, g_quat)
+        };
         let mut gx: Vector3<f64> = g_rot.column(0).into_owned();
         let mut gy: Vector3<f64> = g_rot.column(1).into_owned();
         let mut gz: Vector3<f64> = g_rot.column(2).into_owned();

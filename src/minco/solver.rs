@@ -58,8 +58,8 @@ pub struct Minco {
     times: Vec<f64>,
     a: BandMatrix,
     c: Vec<Vector3<f64>>,
-    /// `ff[d][k] = k!/(k−d)!` for `d, k < 2s`.
-    ff: Vec<Vec<f64>>,
+    /// `ff[d][k] = k!/(k−d)!` for `d ≤ 2s`, `k < 2s`.
+    ff: [[f64; 8]; 9],
 }
 
 impl Minco {
@@ -73,7 +73,12 @@ impl Minco {
             return Err(MincoError::NoPieces);
         }
         let n = 2 * s * pieces;
-        let ff = (0..2 * s + 1).map(|d| (0..2 * s).map(|k| falling_factorial(k, d)).collect()).collect();
+        let mut ff = [[0.0; 8]; 9];
+        for (d, row) in ff.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate() {
+                *v = falling_factorial(k, d);
+            }
+        }
         Ok(Minco {
             s,
             pieces,

@@ -294,16 +294,15 @@ impl SpatialTemporal {
                     gv += v * (2.0 * st.chi_speed * df);
                 }
                 let (mut ga, mut gj) = (Vector3::zeros(), Vector3::zeros());
-                if let Some(out) = self.flat.forward(&v, &a, &jr, self.yaw, 0.0) {
+                if let Some((thrust, _, om)) = self.flat.forward_rates(&v, &a, &jr, self.yaw, 0.0) {
                     let mut g_thr = 0.0;
                     let mut g_om = Vector3::zeros();
-                    let viol = (out.thrust - f_mean).powi(2) - f_rad2;
+                    let viol = (thrust - f_mean).powi(2) - f_rad2;
                     if viol > 0.0 {
                         let (f, df) = smoothed_l1(viol, mu);
                         pen += st.chi_thrust * f;
-                        g_thr = 2.0 * st.chi_thrust * df * (out.thrust - f_mean);
+                        g_thr = 2.0 * st.chi_thrust * df * (thrust - f_mean);
                     }
-                    let om = out.omega;
                     let viol = om.x * om.x + om.y * om.y - wxy2;
                     if viol > 0.0 {
                         let (f, df) = smoothed_l1(viol, mu);
