@@ -52,31 +52,35 @@ impl BandMatrix {
         self.data[k] = v;
     }
 
+    /// Row `i` of the band as a slice, with the column of its first element: entry `(i, j)` is
+    /// `slice[j - first]`. For building rows without per-entry index arithmetic.
+    pub fn row_mut(&mut self, i: usize) -> (&mut [f64], isize) {
+        let w = self.width;
+        (&mut self.data[i * w..(i + 1) * w], i as isize - self.lower as isize)
+    }
+
     /// In-place LU factorization without pivoting (unit lower L below the diagonal, U on and
     /// above it). Returns `false` if a pivot is zero or not finite.
     pub fn factorize(&mut self) -> bool {
         let (n, lo, up, w) = (self.n, self.lower, self.upper, self.width);
         for k in 0..n {
-            let pivot = self.data[k * w + lo];
+            let (head, tail) = self.data.split_at_mut((k + 1) * w);
+            let prow = &head[k * w + lo..(k + 1) * w];
+            let pivot = prow[0];
             if !(pivot != 0.0 && pivot.is_finite()) {
                 return false;
             }
-            let iend = (k + lo).min(n - 1);
-            let jend = (k + up).min(n - 1);
-            let (head, tail) = self.data.split_at_mut((k + 1) * w);
-            let prow = &head[k * w..];
-            for i in k + 1..=iend {
-                let row = &mut tail[(i - k - 1) * w..(i - k) * w];
-                // Column k of row i sits at offset k + lo - i.
-                let off = k + lo - i;
-                let l = row[off] / pivot;
+            let inv = 1.0 / pivot;
+            let rows = (k + lo).min(n - 1) - k;
+            let cnt = (k + up).min(n - 1) - k;
+            let src = &prow[1..=cnt];
+            for (r, row) in tail.chunks_exact_mut(w).take(rows).enumerate() {
+                // Row i = k + 1 + r holds column k at offset lo - 1 - r.
+                let off = lo - 1 - r;
+                let l = row[off] * inv;
                 row[off] = l;
                 if l != 0.0 {
-                    // Row i, columns k+1..=jend sit at offsets off+1..; pivot row at lo+1...
-                    let cnt = jend - k;
-                    let dst = &mut row[off + 1..off + 1 + cnt];
-                    let src = &prow[lo + 1..lo + 1 + cnt];
-                    for (d, s) in dst.iter_mut().zip(src) {
+                    for (d, s) in row[off + 1..off + 1 + cnt].iter_mut().zip(src) {
                         *d -= l * s;
                     }
                 }
@@ -89,45 +93,48 @@ impl BandMatrix {
     pub fn solve(&self, b: &mut [Vector3<f64>]) {
         let (n, lo, up, w) = (self.n, self.lower, self.upper, self.width);
         for i in 0..n {
-            let row = &self.data[i * w..(i + 1) * w];
             let j0 = i.saturating_sub(lo);
-            let mut acc = b[i];
-            for j in j0..i {
-                acc -= b[j] * row[j + lo - i];
+            let row = &self.data[i * w + lo - (i - j0)..i * w + lo];
+            let (done, rest) = b.split_at_mut(i);
+            let mut acc = rest[0];
+            for (bj, l) in done[j0..].iter().zip(row) {
+                acc -= bj * *l;
             }
-            b[i] = acc;
+            rest[0] = acc;
         }
         for i in (0..n).rev() {
-            let row = &self.data[i * w..(i + 1) * w];
             let j1 = (i + up).min(n - 1);
-            let mut acc = b[i];
-            for j in i + 1..=j1 {
-                acc -= b[j] * row[j + lo - i];
+            let row = &self.data[i * w + lo..i * w + lo + 1 + (j1 - i)];
+            let (head, later) = b.split_at_mut(i + 1);
+            let mut acc = head[i];
+            for (bj, u) in later[..j1 - i].iter().zip(&row[1..]) {
+                acc -= bj * *u;
             }
-            b[i] = acc / row[lo];
+            head[i] = acc / row[0];
         }
     }
 
     /// Solves `Aᵀ x = b` in place with the same factors (`Aᵀ = Uᵀ Lᵀ`), for adjoint gradients.
     pub fn solve_transpose(&self, b: &mut [Vector3<f64>]) {
         let (n, lo, up, w) = (self.n, self.lower, self.upper, self.width);
-        // Uᵀ z = b: forward; U(j, i) for j in i-up..i.
+        // Uᵀ z = b, forward: the finished z_i scatters into the later rows (column i of U).
         for i in 0..n {
-            let j0 = i.saturating_sub(up);
-            let mut acc = b[i];
-            for j in j0..i {
-                acc -= b[j] * self.data[j * w + i + lo - j];
+            let zi = b[i] / self.data[i * w + lo];
+            b[i] = zi;
+            let j1 = (i + up).min(n - 1);
+            let row = &self.data[i * w + lo + 1..i * w + lo + 1 + (j1 - i)];
+            for (bj, u) in b[i + 1..=j1].iter_mut().zip(row) {
+                *bj -= zi * *u;
             }
-            b[i] = acc / self.data[i * w + lo];
         }
-        // Lᵀ x = z: backward; L(j, i) for j in i+1..=i+lo.
+        // Lᵀ x = z, backward: x_i scatters into the earlier rows (row i of L).
         for i in (0..n).rev() {
-            let j1 = (i + lo).min(n - 1);
-            let mut acc = b[i];
-            for j in i + 1..=j1 {
-                acc -= b[j] * self.data[j * w + i + lo - j];
+            let xi = b[i];
+            let j0 = i.saturating_sub(lo);
+            let row = &self.data[i * w + lo - (i - j0)..i * w + lo];
+            for (bj, l) in b[j0..i].iter_mut().zip(row) {
+                *bj -= xi * *l;
             }
-            b[i] = acc;
         }
     }
 }

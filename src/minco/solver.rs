@@ -140,25 +140,27 @@ impl Minco {
         let m = 2 * s;
         self.a.clear();
         self.c.iter_mut().for_each(|v| *v = Vector3::zeros());
-        let mut tp = vec![0.0; m];
+        let ff = &self.ff;
         for d in 0..s {
-            self.a.set(d, d, self.ff[d][d]);
+            self.a.set(d, d, ff[d][d]);
             self.c[d] = self.head[d];
         }
+        let mut tp = [1.0; 8];
         for i in 0..np {
             let t = times[i];
-            tp[0] = 1.0;
             for k in 1..m {
                 tp[k] = tp[k - 1] * t;
             }
             let base = m * i;
             // Row with the d-th derivative of piece i at T_i; minus d!·c_{i+1,d} if linked.
             let deriv_row = |a: &mut BandMatrix, row: usize, d: usize, link: bool| {
+                let (slice, first) = a.row_mut(row);
+                let off = (base as isize - first) as usize;
                 for k in d..m {
-                    a.set(row, base + k, self.ff[d][k] * tp[k - d]);
+                    slice[off + k] = ff[d][k] * tp[k - d];
                 }
                 if link {
-                    a.set(row, base + m + d, -self.ff[d][d]);
+                    slice[off + m + d] = -ff[d][d];
                 }
             };
             if i + 1 < np {
