@@ -162,14 +162,23 @@ pub fn random_keyframe_problem(rng: &mut ChaCha8Rng) -> Option<Problem> {
             d += Vector3::new(rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3));
         }
         let mut pos = origin + rot * d;
-        pos.z = pos.z.max(0.5);
+        pos.z = pos.z.max(1.0);
         w.pos = pos.into();
         if let Some(z) = w.body_z {
             let jitter = Vector3::new(rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15));
             w.body_z = Some((rot * (Vector3::from(z).normalize() + jitter)).into());
         }
     }
-    p.yaw = Some(yaw);
+    if p.bounds.is_some() {
+        // The venue box around the rotated maneuver: 2 m of room around it horizontally, the
+        // example's floor, and 1.5 m above its highest waypoint.
+        let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+        for w in &p.waypoints {
+            lo = lo.inf(&Vector3::from(w.pos));
+            hi = hi.sup(&Vector3::from(w.pos));
+        }
+        p.bounds = Some(crate::optim::Bounds { min: [lo.x - 2.0, lo.y - 2.0, 0.5], max: [hi.x + 2.0, hi.y + 2.0, hi.z + 1.5] });
+    }
     p.description = Some(format!("random {name}: scale {scale:.2}, heading {:.0}°", yaw.to_degrees()));
     Some(p)
 }
@@ -225,4 +234,26 @@ pub fn hierarchy_comparison(count: usize, seed: u64) -> Vec<HierarchyRow> {
         });
     }
     rows
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[ignore = "diagnostic"]
+    fn print_failures() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for i in 0..50 {
+            let Some(p) = random_keyframe_problem(&mut rng) else { continue };
+            for h in [false, true] {
+                let mut p = p.clone();
+                p.settings.hierarchical = h;
+                let s = solve(&p).unwrap();
+                if !s.report.passed {
+                    println!("{i} hier={h} {:?}: {:?}", p.description, s.report.violations.iter().map(|v| (v.constraint.clone(), (v.value * 100.0).round() / 100.0, (v.limit * 100.0).round() / 100.0)).collect::<Vec<_>>());
+                }
+            }
+        }
+    }
 }

@@ -40,7 +40,7 @@ fn example_problems_optimize_to_flyable_inverted_trajectories() {
             for v in [s.pos, s.vel, s.acc, s.jerk, s.snap] {
                 assert!(v.iter().all(|x| x.is_finite()), "{name}: NaN at t = {}", s.t);
             }
-            let out = map.forward(&s.vel, &s.acc, &s.jerk, traj.yaw, 0.0).unwrap_or_else(|| panic!("{name}: singular at t = {}", s.t));
+            let out = traj.flat_output_with(&mut map, s.t).unwrap_or_else(|| panic!("{name}: singular at t = {}", s.t));
             assert!(out.thrust.is_finite() && out.omega.iter().all(|x| x.is_finite()) && out.quat.coords.iter().all(|x| x.is_finite()));
             min_z = min_z.min(out.body_z().z);
         }

@@ -13,4 +13,4 @@ pub mod solver;
 pub mod trajectory;
 
 pub use solver::{Minco, MincoError};
-pub use trajectory::{Piece, State, Trajectory, falling_factorial};
+pub use trajectory::{Piece, State, Trajectory, falling_factorial, smoothstep};

@@ -286,7 +286,7 @@ impl Minco {
             pieces: (0..self.pieces)
                 .map(|i| Piece { duration: self.times[i], coeffs: self.c[m * i..m * (i + 1)].to_vec() })
                 .collect(),
-            yaw: 0.0,
+            yaw: Vec::new(),
         }
     }
 }

@@ -58,14 +58,25 @@ pub struct State {
     pub snap: Vector3<f64>,
 }
 
-/// A piecewise-polynomial trajectory with a constant yaw reference for its attitude.
+/// Smoothstep `3s² − 2s³` and its derivative: the yaw reference's shape within a piece.
+#[inline]
+pub fn smoothstep(s: f64) -> (f64, f64) {
+    (s * s * (3.0 - 2.0 * s), 6.0 * s * (1.0 - s))
+}
+
+/// A piecewise-polynomial trajectory with the yaw reference of its attitude.
+///
+/// The yaw reference ψ(t) (see [`crate::flight::Heading`]) passes through one knot per piece
+/// boundary and follows a smoothstep within each piece, so ψ̇ is continuous (zero at the knots)
+/// and each piece's yaw is a cubic polynomial in time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Trajectory {
     /// The pieces, in time order.
     pub pieces: Vec<Piece>,
-    /// Yaw reference ψ (rad) of the flatness map's heading (see [`crate::flight::Heading`]).
+    /// Yaw reference knots ψ_k (rad, unwrapped), one per piece boundary (pieces + 1); empty
+    /// means ψ = 0 throughout.
     #[serde(default)]
-    pub yaw: f64,
+    pub yaw: Vec<f64>,
 }
 
 impl Trajectory {
@@ -131,11 +142,35 @@ impl Trajectory {
         out
     }
 
+    /// Yaw reference and its rate `(ψ, ψ̇)` at local time `tl` of piece `i`.
+    pub fn yaw_in_piece(&self, i: usize, tl: f64) -> (f64, f64) {
+        match (self.yaw.get(i), self.yaw.get(i + 1), self.pieces.get(i)) {
+            (Some(&a), Some(&b), Some(p)) if p.duration > 0.0 => {
+                let (s, ds) = smoothstep((tl / p.duration).clamp(0.0, 1.0));
+                (a + (b - a) * s, (b - a) * ds / p.duration)
+            }
+            (Some(&a), _, _) => (a, 0.0),
+            _ => (0.0, 0.0),
+        }
+    }
+
+    /// Yaw reference and its rate `(ψ, ψ̇)` at global time `t`.
+    pub fn yaw_at(&self, t: f64) -> (f64, f64) {
+        let (i, tl) = self.locate(t);
+        self.yaw_in_piece(i, tl)
+    }
+
     /// Thrust, attitude and body rates at global time `t` through the flatness map, or `None`
     /// where the map is singular.
     pub fn flat_output(&self, quad: &Quadrotor, t: f64) -> Option<FlatOutput> {
+        self.flat_output_with(&mut FlatnessMap::new(quad), t)
+    }
+
+    /// As [`flat_output`](Self::flat_output) with a caller's map (no per-call set-up).
+    pub fn flat_output_with(&self, map: &mut FlatnessMap, t: f64) -> Option<FlatOutput> {
         let s = self.state(t);
-        FlatnessMap::new(quad).forward(&s.vel, &s.acc, &s.jerk, self.yaw, 0.0)
+        let (psi, dpsi) = self.yaw_at(t);
+        map.forward(&s.vel, &s.acc, &s.jerk, psi, dpsi)
     }
 
     /// The junction positions: start, each inner waypoint, end.

@@ -13,6 +13,6 @@ pub mod spatial_temporal;
 
 pub use file::{TRAJECTORY_FORMAT, TrajectoryFile};
 pub use lbfgs::{LbfgsParams, LbfgsResult, LbfgsStatus};
-pub use problem::{BoundaryState, Polytope, Problem, ProblemError, Settings, Waypoint};
+pub use problem::{BoundaryState, Bounds, Polytope, Problem, ProblemError, Settings, Waypoint};
 pub use report::{Report, Violation};
 pub use spatial_temporal::{Solution, SpatialTemporal, StageKind, StageReport, solve};

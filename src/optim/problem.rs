@@ -37,6 +37,9 @@ pub struct Waypoint {
     /// moves freely (within its corridor, if any).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub radius: Option<f64>,
+    /// Yaw reference (rad) at this waypoint; the direction of travel there if absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw: Option<f64>,
 }
 
 /// A convex polytope `{p : A p ≤ b}` in H-representation.
@@ -66,6 +69,27 @@ impl Polytope {
     /// Largest signed distance of `p` outside any face (≤ 0 inside).
     pub fn violation(&self, p: &Vector3<f64>) -> f64 {
         self.unit_faces().iter().fold(f64::NEG_INFINITY, |m, (n, d)| m.max(n.dot(p) - d))
+    }
+}
+
+/// An axis-aligned box that the whole trajectory must stay in (the venue's free volume, e.g.
+/// above the floor and below the ceiling).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bounds {
+    /// Lower corner (m).
+    pub min: [f64; 3],
+    /// Upper corner (m).
+    pub max: [f64; 3],
+}
+
+impl Bounds {
+    /// The box as a polytope.
+    pub fn polytope(&self) -> Polytope {
+        Polytope {
+            a: vec![[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]],
+            b: vec![self.max[0], -self.min[0], self.max[1], -self.min[1], self.max[2], -self.min[2]],
+        }
     }
 }
 
@@ -145,7 +169,7 @@ impl Default for Settings {
             chi_thrust: 1e3,
             chi_omega_xy: 1e3,
             chi_omega_z: 1e3,
-            chi_waypoint: 1e4,
+            chi_waypoint: 1e5,
             smoothing: 1e-2,
             quadrature_dt: 0.02,
             min_quadrature: 8,
@@ -185,7 +209,11 @@ pub struct Problem {
     /// Either empty (open space) or one polytope per piece (`waypoints.len() − 1`).
     #[serde(default)]
     pub polytopes: Vec<Polytope>,
-    /// Yaw reference ψ (rad) of the heading; the direction of the first piece if absent.
+    /// A box the whole trajectory must stay in, in addition to the per-piece polytopes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<Bounds>,
+    /// A constant yaw reference ψ (rad) for the whole trajectory; if absent, the reference at
+    /// each waypoint is its own `yaw` or else the direction of travel there.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub yaw: Option<f64>,
     /// Optimizer settings (defaults if absent).
@@ -327,6 +355,11 @@ impl Problem {
                 }
                 _ => {}
             }
+            if let Some(y) = w.yaw
+                && !y.is_finite()
+            {
+                return Err(err(format!("waypoints[{i}].yaw"), "a finite angle in radians", y));
+            }
             if let Some(r) = w.radius
                 && !(r.is_finite() && r >= 0.0)
             {
@@ -336,6 +369,22 @@ impl Problem {
                 let d = (Vector3::from(w.pos) - Vector3::from(self.waypoints[i - 1].pos)).norm();
                 if d < 1e-6 && w.time.is_none() {
                     return Err(err(format!("waypoints[{i}]"), "a position apart from the previous waypoint, or an explicit `time`", "the same position"));
+                }
+            }
+        }
+        if let Some(b) = &self.bounds {
+            finite3("bounds.min".into(), &b.min)?;
+            finite3("bounds.max".into(), &b.max)?;
+            for k in 0..3 {
+                if b.min[k] >= b.max[k] {
+                    return Err(err(format!("bounds.min[{k}]"), "less than bounds.max", format!("{} >= {}", b.min[k], b.max[k])));
+                }
+            }
+            let poly = b.polytope();
+            for (i, w) in self.waypoints.iter().enumerate() {
+                let v = poly.violation(&Vector3::from(w.pos));
+                if v > st.corridor_tolerance {
+                    return Err(err(format!("waypoints[{i}].pos"), "a position inside `bounds`", format!("{v:.3} m outside")));
                 }
             }
         }

@@ -12,8 +12,8 @@ use crate::minco::Trajectory;
 /// The worst violation of one constraint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Violation {
-    /// Which constraint: `speed`, `thrust`, `omega_xy`, `omega_z`, `corridor`,
-    /// `keyframe attitude` or `singular attitude`.
+    /// Which constraint: `speed`, `thrust`, `omega_xy`, `omega_z`, `corridor`, `bounds`,
+    /// `waypoint radius`, `keyframe attitude` or `singular attitude`.
     pub constraint: String,
     /// The worst value found.
     pub value: f64,
@@ -53,6 +53,10 @@ pub struct Report {
     /// Worst distance outside a corridor polytope (m); ≤ 0 means inside everywhere, `None`
     /// without a corridor.
     pub corridor_violation: Option<f64>,
+    /// Worst distance outside `bounds` (m); `None` without bounds.
+    pub bounds_violation: Option<f64>,
+    /// Largest distance (m) of a waypoint beyond its `radius` (≤ 0: all within).
+    pub waypoint_excess: f64,
     /// Angle (deg) between thrust and key body-z at each waypoint that has one:
     /// `(waypoint index, angle)`.
     pub keyframe_errors_deg: Vec<(usize, f64)>,
@@ -82,7 +86,7 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
     let st = &problem.settings;
     let tol = 1.0 + st.limit_tolerance;
     let mut map = FlatnessMap::new(q);
-    let starts = traj.piece_starts();
+    let bounds = problem.bounds.map(|b| b.polytope());
     let duration = traj.duration();
     let mut r = Report {
         passed: false,
@@ -97,6 +101,8 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         max_omega_xy: 0.0,
         max_omega_z: 0.0,
         corridor_violation: None,
+        bounds_violation: None,
+        waypoint_excess: f64::NEG_INFINITY,
         keyframe_errors_deg: Vec::new(),
         min_body_z: 1.0,
         singular_samples: 0,
@@ -122,13 +128,20 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
             {
                 viol = viol.min(next.violation(&pos));
             }
-            let _ = starts.len();
             r.corridor_violation = Some(r.corridor_violation.map_or(viol, |c: f64| c.max(viol)));
             if viol > st.corridor_tolerance {
                 keep_worst(&mut vs, Violation { constraint: "corridor".into(), value: viol, limit: st.corridor_tolerance, t, piece });
             }
         }
-        let Some(out) = map.forward(&vel, &acc, &jerk, traj.yaw, 0.0) else {
+        if let Some(b) = &bounds {
+            let viol = b.violation(&pos);
+            r.bounds_violation = Some(r.bounds_violation.map_or(viol, |c: f64| c.max(viol)));
+            if viol > st.corridor_tolerance {
+                keep_worst(&mut vs, Violation { constraint: "bounds".into(), value: viol, limit: st.corridor_tolerance, t, piece });
+            }
+        }
+        let (psi, dpsi) = traj.yaw_in_piece(piece, tl);
+        let Some(out) = map.forward(&vel, &acc, &jerk, psi, dpsi) else {
             r.singular_samples += 1;
             keep_worst(&mut vs, Violation { constraint: "singular attitude".into(), value: 1.0, limit: 0.0, t, piece });
             continue;
@@ -158,11 +171,21 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         }
         r.min_body_z = r.min_body_z.min(out.body_z().z);
     }
-    // Keyframes at the waypoint times.
+    // Waypoint radii and keyframes at the waypoint times.
     let mut t_acc = 0.0;
     for (i, w) in problem.waypoints.iter().enumerate() {
         if i > 0 {
             t_acc += traj.pieces.get(i - 1).map_or(0.0, |p| p.duration);
+        }
+        if let Some(radius) = w.radius {
+            let d = (traj.eval(t_acc, 0) - Vector3::from(w.pos)).norm();
+            r.waypoint_excess = r.waypoint_excess.max(d - radius);
+            if d > radius + st.corridor_tolerance {
+                keep_worst(
+                    &mut vs,
+                    Violation { constraint: "waypoint radius".into(), value: d, limit: radius + st.corridor_tolerance, t: t_acc, piece: i.saturating_sub(1) },
+                );
+            }
         }
         let Some(z) = w.body_z else { continue };
         let zr = Vector3::from(z).normalize();
@@ -175,6 +198,9 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
                 Violation { constraint: "keyframe attitude".into(), value: ang, limit: st.attitude_tolerance_deg, t: t_acc, piece: i.saturating_sub(1) },
             );
         }
+    }
+    if !r.waypoint_excess.is_finite() {
+        r.waypoint_excess = 0.0;
     }
     if !r.thrust_min.is_finite() {
         r.thrust_min = 0.0;

@@ -24,12 +24,13 @@ use super::penalty::{backward_t, forward_t, forward_t_grad, smoothed_l1};
 use super::problem::{Problem, ProblemError, Settings};
 use super::report::{Report, post_check};
 use crate::flight::{FlatnessMap, Quadrotor};
-use crate::minco::{Minco, Trajectory};
+use crate::minco::{Minco, Trajectory, smoothstep};
 
 /// What a stage optimizes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StageKind {
-    /// Energy, time and the thrust-vector pull towards the keys (no limits): an initial guess.
+    /// Energy, time, corridor and the thrust-vector pull towards the keys (no dynamic limits):
+    /// an initial guess.
     Seed,
     /// Every term but the yaw-rate limit (stage 1 of the paper's hierarchy).
     Relaxed,
@@ -74,7 +75,8 @@ pub struct SpatialTemporal {
     keyframes: Vec<Option<Vector3<f64>>>,
     /// Anchor and radius of each inner waypoint.
     anchors: Vec<(Vector3<f64>, Option<f64>)>,
-    yaw: f64,
+    /// Yaw reference knots, one per waypoint (unwrapped).
+    yaw: Vec<f64>,
     stage: StageKind,
     quad_k: Vec<usize>,
     flat: FlatnessMap,
@@ -117,6 +119,59 @@ fn add_basis(gc: &mut [Vector3<f64>], ff: &[[f64; 8]; 5], t: f64, g: &[Vector3<f
     }
 }
 
+/// The yaw reference at each waypoint. A constant `yaw` of the problem wins; otherwise the
+/// anchors are the waypoints with their own `yaw` and the two ends, whose reference is the
+/// horizontal direction of travel there (the boundary velocity if moving, else towards the
+/// neighbouring waypoint). Between anchors the knots turn linearly in path length, the shorter
+/// way round. The nose then follows the velocity through a maneuver (the velocity dominates
+/// the heading vector), while the reference turns slowly from the entry heading to the exit
+/// heading, so a loop keeps a constant reference (no yaw rate) and a split-S turns it once.
+pub fn yaw_knots(problem: &Problem) -> Vec<f64> {
+    let wp = &problem.waypoints;
+    let n = wp.len();
+    if let Some(y) = problem.yaw {
+        return vec![y; n];
+    }
+    let pos = |k: usize| Vector3::from(wp[k].pos);
+    let heading = |d: Vector3<f64>| if d.xy().norm() > 1e-3 { Some(d.y.atan2(d.x)) } else { None };
+    let along = |from: usize, step: isize| {
+        let mut k = from as isize + step;
+        while k >= 0 && (k as usize) < n {
+            let d = (pos(k as usize) - pos(from)) * step as f64;
+            if let Some(h) = heading(d) {
+                return Some(h);
+            }
+            k += step;
+        }
+        None
+    };
+    let mut anchors: Vec<Option<f64>> = wp.iter().map(|w| w.yaw).collect();
+    if anchors[0].is_none() {
+        anchors[0] = Some(heading(Vector3::from(problem.start.vel)).or_else(|| along(0, 1)).unwrap_or(0.0));
+    }
+    if anchors[n - 1].is_none() {
+        anchors[n - 1] = Some(heading(Vector3::from(problem.end.vel)).or_else(|| along(n - 1, -1)).unwrap_or(anchors[0].unwrap_or(0.0)));
+    }
+    let mut arc = vec![0.0; n];
+    for k in 1..n {
+        arc[k] = arc[k - 1] + (pos(k) - pos(k - 1)).norm();
+    }
+    let tau = std::f64::consts::TAU;
+    let mut out = vec![0.0; n];
+    let mut last = 0;
+    out[0] = anchors[0].unwrap_or(0.0);
+    for k in 1..n {
+        let Some(raw) = anchors[k] else { continue };
+        let y = raw + tau * ((out[last] - raw) / tau).round();
+        let span = (arc[k] - arc[last]).max(1e-12);
+        for m in last + 1..=k {
+            out[m] = out[last] + (y - out[last]) * (arc[m] - arc[last]) / span;
+        }
+        last = k;
+    }
+    out
+}
+
 impl SpatialTemporal {
     /// Sets up the optimizer for a validated problem.
     pub fn new(problem: &Problem) -> Result<Self, ProblemError> {
@@ -140,10 +195,7 @@ impl SpatialTemporal {
         minco
             .set_conditions(&b(&problem.start, p0), &b(&problem.end, pn))
             .map_err(|e| ProblemError { field: "start".into(), expected: "boundary states".into(), got: e.to_string() })?;
-        let yaw = problem.yaw.unwrap_or_else(|| {
-            let d = Vector3::from(wp[1].pos) - p0;
-            if d.xy().norm() > 1e-6 { d.y.atan2(d.x) } else { 0.0 }
-        });
+        let yaw = yaw_knots(problem);
         let mut ff = [[0.0; 8]; 5];
         for (d, row) in ff.iter_mut().enumerate() {
             for (k, v) in row.iter_mut().enumerate() {
@@ -155,7 +207,15 @@ impl SpatialTemporal {
             settings,
             minco,
             n,
-            faces: problem.polytopes.iter().map(|p| p.unit_faces()).collect(),
+            faces: (0..n)
+                .map(|i| {
+                    let mut f = problem.polytopes.get(i).map(|p| p.unit_faces()).unwrap_or_default();
+                    if let Some(b) = &problem.bounds {
+                        f.extend(b.polytope().unit_faces());
+                    }
+                    f
+                })
+                .collect(),
             keyframes: wp.iter().map(|w| w.body_z.map(|z| Vector3::from(z).normalize())).collect(),
             anchors: wp[1..n].iter().map(|w| (Vector3::from(w.pos), w.radius)).collect(),
             yaw,
@@ -234,7 +294,7 @@ impl SpatialTemporal {
         self.unpack(x);
         self.minco.set_parameters(&self.q, &self.t).ok()?;
         let mut traj = self.minco.trajectory();
-        traj.yaw = self.yaw;
+        traj.yaw = self.yaw.clone();
         Some(traj)
     }
 
@@ -262,9 +322,6 @@ impl SpatialTemporal {
         let limits_on = self.stage != StageKind::Seed;
         let omega_z_on = self.stage == StageKind::Full;
         for i in 0..self.n {
-            if !limits_on {
-                break;
-            }
             let c = &coeffs[m * i..m * (i + 1)];
             let ti = self.t[i];
             let k = self.quad_k[i];
@@ -277,8 +334,8 @@ impl SpatialTemporal {
                 let [p, v, a, jr, sn] = derivs(c, &self.ff, tl);
                 let mut pen = 0.0;
                 let (mut gp, mut gv) = (Vector3::zeros(), Vector3::zeros());
-                if let Some(faces) = self.faces.get(i) {
-                    for (nrm, d) in faces {
+                {
+                    for (nrm, d) in &self.faces[i] {
                         let viol = nrm.dot(&p) - d;
                         if viol > 0.0 {
                             let (f, df) = smoothed_l1(viol, mu);
@@ -288,13 +345,18 @@ impl SpatialTemporal {
                     }
                 }
                 let viol = v.norm_squared() - vmax2;
-                if viol > 0.0 {
+                if limits_on && viol > 0.0 {
                     let (f, df) = smoothed_l1(viol, mu);
                     pen += st.chi_speed * f;
                     gv += v * (2.0 * st.chi_speed * df);
                 }
                 let (mut ga, mut gj) = (Vector3::zeros(), Vector3::zeros());
-                if let Some((thrust, _, om)) = self.flat.forward_rates(&v, &a, &jr, self.yaw, 0.0) {
+                let (sm, dsm) = smoothstep(alpha);
+                let dyaw = self.yaw[i + 1] - self.yaw[i];
+                let (psi, dpsi) = (self.yaw[i] + dyaw * sm, dyaw * dsm / ti);
+                let mut g_dpsi = 0.0;
+                let flat = if limits_on { self.flat.forward_rates(&v, &a, &jr, psi, dpsi) } else { None };
+                if let Some((thrust, _, om)) = flat {
                     let mut g_thr = 0.0;
                     let mut g_om = Vector3::zeros();
                     let viol = (thrust - f_mean).powi(2) - f_rad2;
@@ -323,13 +385,16 @@ impl SpatialTemporal {
                         gv += fg.vel;
                         ga += fg.acc;
                         gj += fg.jerk;
+                        g_dpsi = fg.yaw_rate;
                     }
                 }
                 if pen > 0.0 {
                     let ws = w * step;
                     cost += ws * pen;
                     add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, tl, &[gp, gv, ga, gj], ws);
-                    g_t += (gp.dot(&v) + gv.dot(&a) + ga.dot(&jr) + gj.dot(&sn)) * alpha * ws + w * pen / k as f64;
+                    // ψ̇ = Δψ·S′(α)/T_i at a fixed node α, so ∂ψ̇/∂T_i = −ψ̇/T_i.
+                    g_t += (gp.dot(&v) + gv.dot(&a) + ga.dot(&jr) + gj.dot(&sn)) * alpha * ws + w * pen / k as f64
+                        - g_dpsi * dpsi / ti * ws;
                 }
             }
             self.gt[i] += g_t;
@@ -467,8 +532,9 @@ pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
                 "thrust" => s.chi_thrust *= 10.0,
                 "omega_xy" => s.chi_omega_xy *= 10.0,
                 "omega_z" => s.chi_omega_z *= 10.0,
-                "corridor" => s.chi_corridor *= 10.0,
+                "corridor" | "bounds" => s.chi_corridor *= 10.0,
                 "keyframe attitude" => s.chi_attitude *= 10.0,
+                "waypoint radius" => s.chi_waypoint *= 10.0,
                 _ => {}
             }
         }
@@ -490,7 +556,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn wp(p: [f64; 3], z: Option<[f64; 3]>) -> Waypoint {
-        Waypoint { pos: p, body_z: z, time: None, radius: Some(0.3) }
+        Waypoint { pos: p, body_z: z, time: None, radius: Some(0.3), yaw: None }
     }
 
     /// A problem where every penalty is active at the starting point.
@@ -510,12 +576,13 @@ mod tests {
                 Waypoint { time: Some(0.5), ..wp([3.0, -0.5, 2.5], Some([0.1, 0.3, -1.0])) },
                 wp([5.0, 0.0, 1.0], None),
             ],
+            bounds: Some(crate::optim::problem::Bounds { min: [-1.0, -2.0, 0.6], max: [5.4, 2.0, 2.6] }),
             polytopes: vec![
                 box_around([-0.5, -0.3, 0.5], [2.2, 0.6, 1.7]),
                 box_around([1.5, -0.6, 1.2], [3.2, 0.7, 2.6]),
                 box_around([2.5, -0.6, 0.8], [5.5, 0.4, 2.7]),
             ],
-            yaw: Some(0.3),
+            yaw: None,
             settings: Settings { order, ..Settings::default() },
         }
     }
