@@ -202,8 +202,9 @@ pub struct HierarchyRow {
     pub seconds: f64,
 }
 
-/// Runs `count` seeded random keyframe problems single-stage and hierarchically.
-pub fn hierarchy_comparison(count: usize, seed: u64) -> Vec<HierarchyRow> {
+/// Runs `count` seeded random keyframe problems single-stage and hierarchically; `relax`
+/// overrides stage 1's yaw-rate factor (infinite: no limit in stage 1, as the paper words it).
+pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>) -> Vec<HierarchyRow> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let problems: Vec<Problem> = (0..count).filter_map(|_| random_keyframe_problem(&mut rng)).collect();
     let mut rows = Vec::new();
@@ -214,6 +215,9 @@ pub fn hierarchy_comparison(count: usize, seed: u64) -> Vec<HierarchyRow> {
         for p in &problems {
             let mut p = p.clone();
             p.settings.hierarchical = hierarchical;
+            if let Some(r) = relax {
+                p.settings.relaxed_omega_z_factor = r;
+            }
             if let Ok(sol) = solve(&p) {
                 passed += usize::from(sol.report.passed);
                 wz.push(sol.report.max_omega_z);
@@ -234,26 +238,4 @@ pub fn hierarchy_comparison(count: usize, seed: u64) -> Vec<HierarchyRow> {
         });
     }
     rows
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    #[ignore = "diagnostic"]
-    fn print_failures() {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        for i in 0..50 {
-            let Some(p) = random_keyframe_problem(&mut rng) else { continue };
-            for h in [false, true] {
-                let mut p = p.clone();
-                p.settings.hierarchical = h;
-                let s = solve(&p).unwrap();
-                if !s.report.passed {
-                    println!("{i} hier={h} {:?}: {:?}", p.description, s.report.violations.iter().map(|v| (v.constraint.clone(), (v.value * 100.0).round() / 100.0, (v.limit * 100.0).round() / 100.0)).collect::<Vec<_>>());
-                }
-            }
-        }
-    }
 }

@@ -118,6 +118,9 @@ enum BenchCommand {
         /// Seed of the problem generator.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Stage 1's yaw-rate limit as a multiple of the limit (`inf`: none, the paper's wording).
+        #[arg(long)]
+        stage1_omega_z_factor: Option<f64>,
     },
 }
 
@@ -174,11 +177,17 @@ fn run() -> Result<ExitCode> {
                         "examples": aerodm::bench::optimize_timings(runs),
                     })
                 }
-                BenchCommand::Hierarchy { problems, seed } => {
+                BenchCommand::Hierarchy { problems, seed, stage1_omega_z_factor } => {
                     if problems == 0 {
                         bail!("--problems: expected at least 1");
                     }
-                    serde_json::json!({ "seed": seed, "rows": aerodm::bench::hierarchy_comparison(problems, seed) })
+                    if let Some(f) = stage1_omega_z_factor
+                        && (f.is_nan() || f < 1.0)
+                    {
+                        bail!("--stage1-omega-z-factor: expected a number >= 1 or inf, got {f}");
+                    }
+                    let rows = aerodm::bench::hierarchy_comparison(problems, seed, stage1_omega_z_factor);
+                    serde_json::json!({ "seed": seed, "stage1_omega_z_factor": stage1_omega_z_factor.map(|f| f.to_string()), "rows": rows })
                 }
             };
             println!("{}", serde_json::to_string_pretty(&json).context("serializing the benchmark")?);

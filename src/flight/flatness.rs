@@ -5,16 +5,21 @@
 //!
 //! * thrust vector `τ = a + g e3`, collective thrust `f = |τ|`, body z-axis `z = τ / f`,
 //!   `ż = (I − z zᵀ) j / f`;
-//! * heading vector `h = c_v v + k (cos ψ, sin ψ, 0)` with `(c_v, k) = (1, blend_speed)` for
-//!   [`Heading::Velocity`] and `(0, 1)` for [`Heading::Yaw`], and its rate `ḣ = c_v a + k ė`;
-//! * body x-axis `x = u / |u|` with `u = h − (h·z) z`, body y-axis `y = z × x`, `R = [x y z]`;
+//! * a *lateral reference* `m = c_v (z × v) + k ℓ` with `ℓ = (−sin ψ, cos ψ, 0)` the yaw's
+//!   left-hand direction, `(c_v, k) = (1, blend_speed)` for [`Heading::Velocity`] and `(0, 1)`
+//!   for [`Heading::Yaw`]; its rate `ṁ = c_v (ż × v + z × a) + k ℓ̇`;
+//! * body y-axis `y = u / |u|` with `u = m − (m·z) z`, body x-axis `x = y × z`, `R = [x y z]`;
 //! * body rates from `Ṙ = R [ω]×`: `ω_x = −ż·y`, `ω_y = ż·x` and
-//!   `ω_z = ẋ·y = (ḣ·y + (h·z) ω_x) / |u|`.
+//!   `ω_z = −(x·ṁ − (m·z) ω_y) / |u|`.
 //!
-//! Note `|ω_xy| = |ż|` whatever the heading. Nothing here divides by `1 + z₂`, so the map is
-//! regular through inverted flight (`z = −e3`), unlike the tilt ⊗ yaw construction of GCOPTER.
-//! It is singular only where `u = 0` (`h ∥ z`) or `f = 0` (free fall); [`FlatnessMap::forward`]
-//! reports those as `None`.
+//! `z × v` is the lateral axis of a body flying along its velocity, so when the drone moves
+//! across its thrust axis the nose follows the velocity; when it is slow the yaw reference takes
+//! over. Nothing divides by `1 + z₂`, so the map is regular through inverted flight (`z = −e3`),
+//! unlike the tilt ⊗ yaw construction of GCOPTER. A loop flown in the vertical plane of the yaw
+//! keeps `z × v` along `+ℓ` all the way round (inside loop), so even a slow pass over the top —
+//! what a thrust-limited power loop does — has no heading flip. `|ω_xy| = |ż|` whatever the
+//! heading. The map is singular only where `u = 0` (`m ∥ z`) or `f = 0` (free fall);
+//! [`FlatnessMap::forward`] reports those as `None`.
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
@@ -65,10 +70,12 @@ struct Cache {
     f: f64,
     z: Vector3<f64>,
     zd: Vector3<f64>,
+    v: Vector3<f64>,
+    a: Vector3<f64>,
     j: Vector3<f64>,
-    h: Vector3<f64>,
-    hd: Vector3<f64>,
-    hz: f64,
+    m: Vector3<f64>,
+    md: Vector3<f64>,
+    mz: f64,
     n: f64,
     x: Vector3<f64>,
     y: Vector3<f64>,
@@ -135,27 +142,27 @@ impl FlatnessMap {
         let z = tau / f;
         let zd = (jerk - z * z.dot(jerk)) / f;
         let (sp, cp) = psi.sin_cos();
-        let e = Vector3::new(cp, sp, 0.0);
-        let ed = Vector3::new(-sp, cp, 0.0) * dpsi;
-        let h = vel * self.vel_weight + e * self.yaw_weight;
-        let hd = acc * self.vel_weight + ed * self.yaw_weight;
-        let hz = h.dot(&z);
-        let u = h - z * hz;
+        let l = Vector3::new(-sp, cp, 0.0);
+        let ld = Vector3::new(-cp, -sp, 0.0) * dpsi;
+        let m = z.cross(vel) * self.vel_weight + l * self.yaw_weight;
+        let md = (zd.cross(vel) + z.cross(acc)) * self.vel_weight + ld * self.yaw_weight;
+        let mz = m.dot(&z);
+        let u = m - z * mz;
         let n = u.norm();
         if n.is_nan() || n <= SINGULAR_EPS {
             return None;
         }
-        let x = u / n;
-        let y = z.cross(&x);
+        let y = u / n;
+        let x = y.cross(&z);
         let wx = -zd.dot(&y);
         let wy = zd.dot(&x);
-        let wz = (hd.dot(&y) + hz * wx) / n;
+        let wz = -(x.dot(&md) - mz * wy) / n;
         let omega = Vector3::new(wx, wy, wz);
         if !omega.iter().all(|c| c.is_finite()) {
             return None;
         }
         let rot = Matrix3::from_columns(&[x, y, z]);
-        self.cache = Cache { f, z, zd, j: *jerk, h, hd, hz, n, x, y, omega, rot, psi, dpsi };
+        self.cache = Cache { f, z, zd, v: *vel, a: *acc, j: *jerk, m, md, mz, n, x, y, omega, rot, psi, dpsi };
         Some((f, rot, omega))
     }
 
@@ -174,38 +181,44 @@ impl FlatnessMap {
         let mut gzd = Vector3::zeros();
         let mut gf = g_thrust;
 
-        // ω_z = m / n, m = ḣ·y + hz ω_x.
-        let m = c.hd.dot(&c.y) + c.hz * c.omega.x;
-        let g_m = g_omega.z / c.n;
-        let g_n = -g_omega.z * m / (c.n * c.n);
-        let g_hd = c.y * g_m;
-        gy += c.hd * g_m;
-        let mut g_hz = g_m * c.omega.x;
-        let g_wx = g_omega.x + g_m * c.hz;
-        // ω_x = −ż·y, ω_y = ż·x.
-        gzd -= c.y * g_wx;
-        gy -= c.zd * g_wx;
-        gzd += c.x * g_omega.y;
-        gx += c.zd * g_omega.y;
-        // y = z × x.
-        gz += c.x.cross(&gy);
-        gx += gy.cross(&c.z);
-        // x = u / n with n = |u|.
-        let gu = (gx - c.x * gx.dot(&c.x)) / c.n + c.x * g_n;
-        // u = h − hz z, hz = h·z.
-        let mut gh = gu;
-        g_hz -= gu.dot(&c.z);
-        gz -= gu * c.hz;
-        gh += c.z * g_hz;
-        gz += c.h * g_hz;
-        // h = c_v v + k e, ḣ = c_v a + k ė.
-        let g_vel = gh * self.vel_weight;
-        let ge = gh * self.yaw_weight;
-        let mut g_acc = g_hd * self.vel_weight;
-        let ged = g_hd * self.yaw_weight;
+        // ω_z = −q / n, q = x·ṁ − mz ω_y.
+        let q = c.x.dot(&c.md) - c.mz * c.omega.y;
+        let g_q = -g_omega.z / c.n;
+        let g_n = g_omega.z * q / (c.n * c.n);
+        gx += c.md * g_q;
+        let g_md = c.x * g_q;
+        let mut g_mz = -g_q * c.omega.y;
+        let g_wy = g_omega.y - g_q * c.mz;
+        // ω_y = ż·x, ω_x = −ż·y.
+        gzd += c.x * g_wy;
+        gx += c.zd * g_wy;
+        gzd -= c.y * g_omega.x;
+        gy -= c.zd * g_omega.x;
+        // x = y × z.
+        gy += c.z.cross(&gx);
+        gz += gx.cross(&c.y);
+        // y = u / n with n = |u|.
+        let gu = (gy - c.y * gy.dot(&c.y)) / c.n + c.y * g_n;
+        // u = m − mz z, mz = m·z.
+        let mut gm = gu;
+        g_mz -= gu.dot(&c.z);
+        gz -= gu * c.mz;
+        gm += c.z * g_mz;
+        gz += c.m * g_mz;
+        // m = c_v (z × v) + k ℓ, ṁ = c_v (ż × v + z × a) + k ℓ̇.
+        let gw = gm * self.vel_weight;
+        let gl = gm * self.yaw_weight;
+        let gwd = g_md * self.vel_weight;
+        let gld = g_md * self.yaw_weight;
+        gz += c.v.cross(&gw);
+        let mut g_vel = gw.cross(&c.z);
+        gzd += c.v.cross(&gwd);
+        g_vel += gwd.cross(&c.zd);
+        gz += c.a.cross(&gwd);
+        let mut g_acc = gwd.cross(&c.z);
         let (sp, cp) = c.psi.sin_cos();
-        let g_yaw = ge.dot(&Vector3::new(-sp, cp, 0.0)) + c.dpsi * ged.dot(&Vector3::new(-cp, -sp, 0.0));
-        let g_yaw_rate = ged.dot(&Vector3::new(-sp, cp, 0.0));
+        let g_yaw = gl.dot(&Vector3::new(-cp, -sp, 0.0)) + c.dpsi * gld.dot(&Vector3::new(sp, -cp, 0.0));
+        let g_yaw_rate = gld.dot(&Vector3::new(-cp, -sp, 0.0));
         // ż = (j − (z·j) z) / f.
         let g_jerk = (gzd - c.z * gzd.dot(&c.z)) / c.f;
         let zj = c.z.dot(&c.j);

@@ -2,26 +2,29 @@
 
 use serde::{Deserialize, Serialize};
 
-/// How the heading (body x-axis) is chosen; the thrust axis is fixed by the acceleration.
+/// How the heading (rotation about the thrust axis) is chosen; the thrust axis itself is fixed
+/// by the acceleration.
 ///
-/// The body x-axis is the projection of a *heading vector* `h` onto the plane orthogonal to the
-/// thrust axis `z`: `x_b = normalize(h - (h·z) z)`. This is regular wherever `h` is not parallel
-/// to `z`, in particular through inverted flight (`z = -e3`), where the usual tilt ⊗ yaw
-/// (Hopf) construction is singular.
+/// The body y-axis is the projection of a *lateral reference* `m` onto the plane orthogonal to
+/// the thrust axis `z`: `y_b = normalize(m − (m·z) z)`, `x_b = y_b × z`. This is regular
+/// wherever `m` is not parallel to `z`, in particular through inverted flight (`z = −e3`),
+/// where the usual tilt ⊗ yaw (Hopf) construction is singular. See [`crate::flight::flatness`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "mode")]
 pub enum Heading {
-    /// `h = v + blend_speed · (cos ψ, sin ψ, 0)`: the nose follows the velocity, as an aerobatic
-    /// pilot flies, and falls back to the yaw ψ when the drone is slow. Singular only where
-    /// `h ∥ z`, a set of codimension two that a generic trajectory never meets (a loop, a roll, a
-    /// split-S and a wall ride all keep the velocity across the thrust axis).
+    /// `m = z × v + blend_speed · ℓ(ψ)`, `ℓ(ψ) = (−sin ψ, cos ψ, 0)`: the nose follows the
+    /// velocity, as an aerobatic pilot flies, and falls back to the yaw ψ when the drone is slow.
+    /// Loops, rolls, split-S, Immelmann turns and wall rides stay regular; it is singular only
+    /// where `z × v` cancels `blend_speed · ℓ` across the thrust axis (slower than
+    /// `blend_speed` with the velocity's lateral axis opposite the yaw's), a set a generic
+    /// trajectory does not meet.
     Velocity {
         /// Speed (m/s) at which the yaw reference weighs as much as the velocity.
         blend_speed: f64,
     },
-    /// `h = (cos ψ, sin ψ, 0)`: the classic fixed-yaw construction (body x towards the yaw).
-    /// Singular where the thrust axis is horizontal and points along the yaw direction, e.g.
-    /// halfway up a loop flown along the yaw direction; use it for gentle flight only.
+    /// `m = ℓ(ψ)`: fixed yaw (body x towards ψ when level). Regular through loops flown along
+    /// ψ; singular where the thrust axis is horizontal and along `ℓ` (a 90° bank sideways), so
+    /// not for rolls or wall rides.
     Yaw,
 }
 

@@ -137,8 +137,16 @@ pub struct Settings {
     pub seed_iterations: usize,
     /// Weight of the seeding stage's thrust-vector term.
     pub weight_seed: f64,
-    /// Solve hierarchically (stage 1 without the yaw-rate limit, stage 2 with all).
+    /// Solve hierarchically (stage 1 with the yaw-rate limit relaxed, stage 2 with all).
     pub hierarchical: bool,
+    /// How stage 1 relaxes the yaw-rate limit: `null` (the default, infinite) removes it as the
+    /// paper does; a number ≥ 1 instead loosens it to that multiple of `omega_z_max`. Every
+    /// heading construction has a singular set (hairy-ball theorem); with no yaw-rate term,
+    /// stage 1 may cross it, where the heading flips by π, and stage 2 cannot undo a flip by
+    /// small moves. With this crate's heading the maneuvers avoid that set and removal does best
+    /// (BENCHMARKS.md); a loosened limit is the safer choice for a heading that does not.
+    #[serde(with = "finite_or_null")]
+    pub relaxed_omega_z_factor: f64,
     /// Retries after a failed post-check (each raises the weights of what failed ×10).
     pub max_retries: usize,
     /// Post-check sampling period (s).
@@ -165,10 +173,10 @@ impl Default for Settings {
             chi_attitude: 1e5,
             attitude_funnel_deg: 8.0,
             chi_corridor: 1e5,
-            chi_speed: 1e3,
-            chi_thrust: 1e3,
-            chi_omega_xy: 1e3,
-            chi_omega_z: 1e3,
+            chi_speed: 1e4,
+            chi_thrust: 1e4,
+            chi_omega_xy: 1e4,
+            chi_omega_z: 1e4,
             chi_waypoint: 1e5,
             smoothing: 1e-2,
             quadrature_dt: 0.02,
@@ -177,6 +185,7 @@ impl Default for Settings {
             seed_iterations: 200,
             weight_seed: 100.0,
             hierarchical: true,
+            relaxed_omega_z_factor: f64::INFINITY,
             max_retries: 3,
             check_dt: 0.01,
             limit_tolerance: 0.05,
@@ -185,6 +194,19 @@ impl Default for Settings {
             max_iterations: 3000,
             rel_cost_tol: 1e-7,
         }
+    }
+}
+
+/// Serde for a factor where `null` means infinity (JSON has no infinite numbers).
+mod finite_or_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() { s.serialize_f64(*v) } else { s.serialize_none() }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
     }
 }
 
@@ -288,6 +310,9 @@ impl Problem {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(err(format!("settings.{name}"), "a finite number >= 0", v));
             }
+        }
+        if st.relaxed_omega_z_factor.is_nan() || st.relaxed_omega_z_factor < 1.0 {
+            return Err(err("settings.relaxed_omega_z_factor", "a number >= 1, or null (no limit in stage 1)", st.relaxed_omega_z_factor));
         }
         if st.min_quadrature == 0 {
             return Err(err("settings.min_quadrature", "an integer >= 1", 0));

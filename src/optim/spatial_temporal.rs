@@ -32,7 +32,8 @@ pub enum StageKind {
     /// Energy, time, corridor and the thrust-vector pull towards the keys (no dynamic limits):
     /// an initial guess.
     Seed,
-    /// Every term but the yaw-rate limit (stage 1 of the paper's hierarchy).
+    /// Every term, with the yaw-rate limit removed or loosened (stage 1 of the paper's
+    /// hierarchy; see [`Settings::relaxed_omega_z_factor`]).
     Relaxed,
     /// Every term (stage 2, or the only stage of a single-stage solve).
     Full,
@@ -315,12 +316,13 @@ impl SpatialTemporal {
 
         let g = self.quad.gravity;
         let mu = st.smoothing;
-        let (vmax2, wxy2, wz2) = (self.quad.v_max.powi(2), self.quad.omega_xy_max.powi(2), self.quad.omega_z_max.powi(2));
+        let (vmax, wxy_max, wz_max) = (self.quad.v_max, self.quad.omega_xy_max, self.quad.omega_z_max);
         let f_mean = 0.5 * (self.quad.thrust_max + self.quad.thrust_min);
-        let f_rad2 = (0.5 * (self.quad.thrust_max - self.quad.thrust_min)).powi(2);
+        let f_rad = 0.5 * (self.quad.thrust_max - self.quad.thrust_min);
         let coeffs = self.minco.coeffs().to_vec();
         let limits_on = self.stage != StageKind::Seed;
-        let omega_z_on = self.stage == StageKind::Full;
+        let omega_z_on = self.stage == StageKind::Full || (self.stage == StageKind::Relaxed && st.relaxed_omega_z_factor.is_finite());
+        let wz_max = if self.stage == StageKind::Relaxed { wz_max * st.relaxed_omega_z_factor } else { wz_max };
         for i in 0..self.n {
             let c = &coeffs[m * i..m * (i + 1)];
             let ti = self.t[i];
@@ -344,11 +346,16 @@ impl SpatialTemporal {
                         }
                     }
                 }
-                let viol = v.norm_squared() - vmax2;
+                // Limits are penalized on the excess itself (m/s, m/s², rad/s), not on a
+                // difference of squares: the gradient stays bounded far from feasibility (a
+                // near-singular heading can reach hundreds of rad/s in stage 1, which a squared
+                // penalty would turn into a cost that swamps every other term in stage 2).
+                let speed = v.norm();
+                let viol = speed - vmax;
                 if limits_on && viol > 0.0 {
                     let (f, df) = smoothed_l1(viol, mu);
                     pen += st.chi_speed * f;
-                    gv += v * (2.0 * st.chi_speed * df);
+                    gv += v * (st.chi_speed * df / speed);
                 }
                 let (mut ga, mut gj) = (Vector3::zeros(), Vector3::zeros());
                 let (sm, dsm) = smoothstep(alpha);
@@ -359,25 +366,26 @@ impl SpatialTemporal {
                 if let Some((thrust, _, om)) = flat {
                     let mut g_thr = 0.0;
                     let mut g_om = Vector3::zeros();
-                    let viol = (thrust - f_mean).powi(2) - f_rad2;
+                    let viol = (thrust - f_mean).abs() - f_rad;
                     if viol > 0.0 {
                         let (f, df) = smoothed_l1(viol, mu);
                         pen += st.chi_thrust * f;
-                        g_thr = 2.0 * st.chi_thrust * df * (thrust - f_mean);
+                        g_thr = st.chi_thrust * df * (thrust - f_mean).signum();
                     }
-                    let viol = om.x * om.x + om.y * om.y - wxy2;
+                    let wxy = (om.x * om.x + om.y * om.y).sqrt();
+                    let viol = wxy - wxy_max;
                     if viol > 0.0 {
                         let (f, df) = smoothed_l1(viol, mu);
                         pen += st.chi_omega_xy * f;
-                        g_om.x = 2.0 * st.chi_omega_xy * df * om.x;
-                        g_om.y = 2.0 * st.chi_omega_xy * df * om.y;
+                        g_om.x = st.chi_omega_xy * df * om.x / wxy;
+                        g_om.y = st.chi_omega_xy * df * om.y / wxy;
                     }
                     if omega_z_on {
-                        let viol = om.z * om.z - wz2;
+                        let viol = om.z.abs() - wz_max;
                         if viol > 0.0 {
                             let (f, df) = smoothed_l1(viol, mu);
                             pen += st.chi_omega_z * f;
-                            g_om.z = 2.0 * st.chi_omega_z * df * om.z;
+                            g_om.z = st.chi_omega_z * df * om.z.signum();
                         }
                     }
                     if g_thr != 0.0 || g_om != Vector3::zeros() {
