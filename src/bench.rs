@@ -196,6 +196,10 @@ pub struct HierarchyRow {
     pub success_rate: f64,
     /// Worst |ω_z| over all problems (rad/s).
     pub worst_omega_z: f64,
+    /// Worst |ω_z| over the problems that passed (rad/s).
+    pub worst_omega_z_passed: f64,
+    /// 95th percentile of the per-problem maximum |ω_z| (rad/s).
+    pub p95_omega_z: f64,
     /// Median |ω_z| maximum per problem (rad/s).
     pub median_omega_z: f64,
     /// Total wall time (s).
@@ -204,15 +208,21 @@ pub struct HierarchyRow {
 
 /// Runs `count` seeded random keyframe problems single-stage and hierarchically; `relax`
 /// overrides stage 1's yaw-rate factor (infinite: no limit in stage 1, as the paper words it).
-pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>) -> Vec<HierarchyRow> {
+pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>) -> (Vec<HierarchyRow>, Vec<HierarchyCase>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let problems: Vec<Problem> = (0..count).filter_map(|_| random_keyframe_problem(&mut rng)).collect();
     let mut rows = Vec::new();
+    let mut cases: Vec<HierarchyCase> = problems
+        .iter()
+        .enumerate()
+        .map(|(index, p)| HierarchyCase { index, problem: p.clone(), single_stage: None, hierarchical: None })
+        .collect();
     for hierarchical in [false, true] {
         let start = Instant::now();
         let mut passed = 0;
         let mut wz = Vec::new();
-        for p in &problems {
+        let mut wz_passed = 0.0_f64;
+        for (case, p) in cases.iter_mut().zip(&problems) {
             let mut p = p.clone();
             p.settings.hierarchical = hierarchical;
             if let Some(r) = relax {
@@ -221,6 +231,11 @@ pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>) -> Vec<
             if let Ok(sol) = solve(&p) {
                 passed += usize::from(sol.report.passed);
                 wz.push(sol.report.max_omega_z);
+                if sol.report.passed {
+                    wz_passed = wz_passed.max(sol.report.max_omega_z);
+                }
+                let outcome = Some((sol.report.passed, sol.report.max_omega_z));
+                if hierarchical { case.hierarchical = outcome } else { case.single_stage = outcome }
             } else {
                 wz.push(f64::INFINITY);
             }
@@ -233,9 +248,24 @@ pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>) -> Vec<
             passed,
             success_rate: passed as f64 / problems.len().max(1) as f64,
             worst_omega_z: sorted.last().copied().unwrap_or(0.0),
+            worst_omega_z_passed: wz_passed,
+            p95_omega_z: sorted.get((sorted.len() * 95 / 100).min(sorted.len().saturating_sub(1))).copied().unwrap_or(0.0),
             median_omega_z: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
             seconds: start.elapsed().as_secs_f64(),
         });
     }
-    rows
+    (rows, cases)
+}
+
+/// One random problem of [`hierarchy_comparison`] and how each mode fared on it.
+#[derive(Debug, Clone, Serialize)]
+pub struct HierarchyCase {
+    /// Index in the seeded sequence.
+    pub index: usize,
+    /// The problem (loadable by `aerodm optimize`).
+    pub problem: Problem,
+    /// Single-stage `(passed, max |ω_z|)`.
+    pub single_stage: Option<(bool, f64)>,
+    /// Hierarchical `(passed, max |ω_z|)`.
+    pub hierarchical: Option<(bool, f64)>,
 }

@@ -121,6 +121,10 @@ enum BenchCommand {
         /// Stage 1's yaw-rate limit as a multiple of the limit (`inf`: none, the paper's wording).
         #[arg(long)]
         stage1_omega_z_factor: Option<f64>,
+        /// Write each problem that failed in either mode to this folder (as `case_N.json`, an
+        /// `aerodm optimize` problem) to reproduce it.
+        #[arg(long, value_name = "DIR")]
+        save_failures: Option<PathBuf>,
     },
 }
 
@@ -177,7 +181,7 @@ fn run() -> Result<ExitCode> {
                         "examples": aerodm::bench::optimize_timings(runs),
                     })
                 }
-                BenchCommand::Hierarchy { problems, seed, stage1_omega_z_factor } => {
+                BenchCommand::Hierarchy { problems, seed, stage1_omega_z_factor, save_failures } => {
                     if problems == 0 {
                         bail!("--problems: expected at least 1");
                     }
@@ -186,8 +190,22 @@ fn run() -> Result<ExitCode> {
                     {
                         bail!("--stage1-omega-z-factor: expected a number >= 1 or inf, got {f}");
                     }
-                    let rows = aerodm::bench::hierarchy_comparison(problems, seed, stage1_omega_z_factor);
-                    serde_json::json!({ "seed": seed, "stage1_omega_z_factor": stage1_omega_z_factor.map(|f| f.to_string()), "rows": rows })
+                    let (rows, cases) = aerodm::bench::hierarchy_comparison(problems, seed, stage1_omega_z_factor);
+                    let failed: Vec<_> = cases
+                        .iter()
+                        .filter(|c| !matches!((c.single_stage, c.hierarchical), (Some((true, _)), Some((true, _)))))
+                        .collect();
+                    if let Some(dir) = &save_failures {
+                        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+                        for c in &failed {
+                            write_json(&dir.join(format!("case_{}.json", c.index)), &c.problem, true)?;
+                        }
+                    }
+                    let summary: Vec<_> = failed
+                        .iter()
+                        .map(|c| serde_json::json!({ "index": c.index, "description": c.problem.description, "single_stage": c.single_stage, "hierarchical": c.hierarchical }))
+                        .collect();
+                    serde_json::json!({ "seed": seed, "stage1_omega_z_factor": stage1_omega_z_factor.map(|f| f.to_string()), "rows": rows, "failed": summary })
                 }
             };
             println!("{}", serde_json::to_string_pretty(&json).context("serializing the benchmark")?);
