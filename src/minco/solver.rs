@@ -60,6 +60,8 @@ pub struct Minco {
     c: Vec<Vector3<f64>>,
     /// `ff[d][k] = k!/(k−d)!` for `d ≤ 2s`, `k < 2s`.
     ff: [[f64; 8]; 9],
+    /// `ff[s][k] ff[s][l] / (k + l − 2s + 1)`: the energy is `Σ coef (c_k·c_l) T^(k+l−2s+1)`.
+    energy_coef: [[f64; 8]; 8],
 }
 
 impl Minco {
@@ -79,7 +81,14 @@ impl Minco {
                 *v = falling_factorial(k, d);
             }
         }
+        let mut energy_coef = [[0.0; 8]; 8];
+        for k in s..2 * s {
+            for l in s..2 * s {
+                energy_coef[k][l] = ff[s][k] * ff[s][l] / (k + l - 2 * s + 1) as f64;
+            }
+        }
         Ok(Minco {
+            energy_coef,
             s,
             pieces,
             head: vec![Vector3::zeros(); s],
@@ -201,13 +210,19 @@ impl Minco {
     pub fn energy(&self) -> f64 {
         let (s, m) = (self.s, 2 * self.s);
         let mut e = 0.0;
+        let mut tp = [1.0; 8];
         for i in 0..self.pieces {
             let c = &self.c[m * i..m * (i + 1)];
             let t = self.times[i];
+            tp[0] = t;
+            for p in 1..m - 1 {
+                tp[p] = tp[p - 1] * t;
+            }
+            // Symmetric in (k, l): diagonal once, off-diagonal twice; tp[p] = T^(p+1).
             for k in s..m {
-                for l in s..m {
-                    let p = k + l - 2 * s + 1;
-                    e += self.ff[s][k] * self.ff[s][l] * c[k].dot(&c[l]) * t.powi(p as i32) / p as f64;
+                e += self.energy_coef[k][k] * c[k].norm_squared() * tp[2 * (k - s)];
+                for l in k + 1..m {
+                    e += 2.0 * self.energy_coef[k][l] * c[k].dot(&c[l]) * tp[k + l - 2 * s];
                 }
             }
         }
@@ -221,11 +236,15 @@ impl Minco {
         for i in 0..self.pieces {
             let c = &self.c[m * i..m * (i + 1)];
             let t = self.times[i];
+            let mut tp = [1.0; 8];
+            tp[0] = t;
+            for p in 1..m - 1 {
+                tp[p] = tp[p - 1] * t;
+            }
             for k in s..m {
                 let mut g = Vector3::zeros();
                 for l in s..m {
-                    let p = k + l - 2 * s + 1;
-                    g += c[l] * (self.ff[s][k] * self.ff[s][l] * t.powi(p as i32) / p as f64);
+                    g += c[l] * (self.energy_coef[k][l] * tp[k + l - 2 * s]);
                 }
                 gc[m * i + k] += g * (2.0 * weight);
             }
