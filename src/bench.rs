@@ -37,20 +37,32 @@ pub struct MincoTiming {
     pub solve_grad_us_per_piece: f64,
 }
 
+/// Seconds per call: calibrates a repetition count that runs `min_seconds / 5`, then takes the
+/// fastest of five such rounds (the minimum is the estimator least disturbed by other load on
+/// a shared machine).
 fn time_per_call(mut f: impl FnMut(), min_seconds: f64) -> f64 {
     f();
+    let round = min_seconds / 5.0;
     let mut reps = 1usize;
-    loop {
+    let mut best = loop {
         let start = Instant::now();
         for _ in 0..reps {
             f();
         }
         let el = start.elapsed().as_secs_f64();
-        if el >= min_seconds {
-            return el / reps as f64;
+        if el >= round {
+            break el / reps as f64;
         }
         reps *= 2;
+    };
+    for _ in 0..4 {
+        let start = Instant::now();
+        for _ in 0..reps {
+            f();
+        }
+        best = best.min(start.elapsed().as_secs_f64() / reps as f64);
     }
+    best
 }
 
 /// Times MINCO solve and solve + gradient for s = 3, 4 at the given sizes.
