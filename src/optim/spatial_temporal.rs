@@ -567,6 +567,18 @@ mod tests {
         Waypoint { pos: p, body_z: z, time: None, radius: Some(0.3), yaw: None }
     }
 
+    /// ∂cost/∂x_i by the fourth-order central stencil (step 1e-6).
+    fn fd_partial(opt: &mut SpatialTemporal, x: &[f64], i: usize) -> f64 {
+        let h = 1e-6;
+        let mut scratch = vec![0.0; x.len()];
+        let mut at = |d: f64| {
+            let mut xx = x.to_vec();
+            xx[i] += d;
+            opt.cost(&xx, &mut scratch)
+        };
+        (-at(2.0 * h) + 8.0 * at(h) - 8.0 * at(-h) + at(-2.0 * h)) / (12.0 * h)
+    }
+
     /// A problem where every penalty is active at the starting point.
     fn busy_problem(order: usize) -> Problem {
         let box_around = |lo: [f64; 3], hi: [f64; 3]| Polytope {
@@ -608,15 +620,8 @@ mod tests {
                 let mut g = vec![0.0; x.len()];
                 let f0 = opt.cost(&x, &mut g);
                 assert!(f0.is_finite() && f0 > 0.0);
-                let h = 1e-6;
-                let mut scratch = vec![0.0; x.len()];
                 for i in 0..x.len() {
-                    let mut at = |d: f64| {
-                        let mut xx = x.clone();
-                        xx[i] += d;
-                        opt.cost(&xx, &mut scratch)
-                    };
-                    let fd = (-at(2.0 * h) + 8.0 * at(h) - 8.0 * at(-h) + at(-2.0 * h)) / (12.0 * h);
+                    let fd = fd_partial(&mut opt, &x, i);
                     let rel = (fd - g[i]).abs() / (1.0 + fd.abs().max(g[i].abs()));
                     assert!(rel < 1e-5, "order {order} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
                 }
@@ -667,15 +672,8 @@ mod tests {
             let mut g = vec![0.0; x.len()];
             let f0 = opt.cost(&x, &mut g);
             assert!(f0 > 1e-6, "{name}: the term must be active (cost {f0})");
-            let h = 1e-6;
-            let mut scratch = vec![0.0; x.len()];
             for i in 0..x.len() {
-                let mut at = |d: f64| {
-                    let mut xx = x.clone();
-                    xx[i] += d;
-                    opt.cost(&xx, &mut scratch)
-                };
-                let fd = (-at(2.0 * h) + 8.0 * at(h) - 8.0 * at(-h) + at(-2.0 * h)) / (12.0 * h);
+                let fd = fd_partial(&mut opt, &x, i);
                 let rel = (fd - g[i]).abs() / (1e-3 * f0.abs() + fd.abs().max(g[i].abs()));
                 assert!(rel < 1e-5, "{name} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
             }
