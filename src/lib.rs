@@ -10,3 +10,4 @@ pub mod minco;
 pub mod optim;
 pub mod io;
 pub mod bench;
+pub mod world;

@@ -1,0 +1,289 @@
+//! The scene as exact geometry (parry3d, f64): signed distance, and the precise collision check
+//! of frames and of the swept sphere between consecutive frames.
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use parry3d_f64::query::{ShapeCastOptions, cast_shapes};
+use parry3d_f64::shape::{Ball, Capsule, Cuboid, Cylinder, SharedShape, TriMesh, TriMeshFlags};
+use serde::Serialize;
+
+use super::mesh::{TriangleMesh, load_mesh};
+use super::scene::{Scene, SceneError, Shape};
+
+/// One obstacle as a parry shape.
+pub struct Body {
+    /// Name for reports.
+    pub name: String,
+    /// The shape in its local frame.
+    pub shape: SharedShape,
+    /// Pose of the shape.
+    pub iso: Isometry3<f64>,
+    /// World-space bounding box (lower, upper).
+    pub aabb: (Vector3<f64>, Vector3<f64>),
+    /// Whether the distance is signed (a solid); `false` for open meshes (thin surfaces).
+    pub solid: bool,
+}
+
+/// A loaded venue: the scene and its obstacles as exact shapes.
+pub struct World {
+    /// The scene file's content.
+    pub scene: Scene,
+    /// The obstacles.
+    pub bodies: Vec<Body>,
+    /// Warnings collected while loading (e.g. an open mesh treated as a thin surface).
+    pub warnings: Vec<String>,
+}
+
+/// Where a path first collides.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Collision {
+    /// Time (s) of the first contact.
+    pub t: f64,
+    /// Drone center at that time (m).
+    pub point: [f64; 3],
+    /// What it hits: an obstacle's name, or `bounds`.
+    pub obstacle: String,
+    /// `frame` (a frame itself is in collision) or `segment` (the swept sphere between two
+    /// free frames hits).
+    pub kind: String,
+}
+
+/// Result of a precise check.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CheckReport {
+    /// Frames checked.
+    pub frames: usize,
+    /// Smallest distance from a frame's center to any surface (m; negative inside).
+    pub min_clearance: f64,
+    /// The first collision, if any.
+    pub collision: Option<Collision>,
+}
+
+fn pt(v: &Vector3<f64>) -> Point3<f64> {
+    Point3::from(*v)
+}
+
+impl World {
+    /// Builds the exact geometry of a validated scene; mesh paths are relative to `base_dir`;
+    /// `origin` names the scene file in errors.
+    pub fn new(scene: Scene, base_dir: &Path, origin: &str) -> Result<World, SceneError> {
+        scene.validate(origin)?;
+        let mut bodies = Vec::with_capacity(scene.obstacles.len());
+        let mut warnings = Vec::new();
+        for (i, o) in scene.obstacles.iter().enumerate() {
+            let name = o.name.clone().unwrap_or_else(|| format!("obstacle {i}"));
+            let (shape, iso, solid) = match &o.shape {
+                Shape::Box { center, half_extents, yaw } => (
+                    SharedShape::new(Cuboid::new(Vector3::from(*half_extents))),
+                    Isometry3::from_parts(Translation3::from(Vector3::from(*center)), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), *yaw)),
+                    true,
+                ),
+                Shape::Cylinder { base, radius, height } => (
+                    // parry's cylinder is along y: turn it upright.
+                    SharedShape::new(Cylinder::new(0.5 * height, *radius)),
+                    Isometry3::from_parts(
+                        Translation3::from(Vector3::from(*base) + Vector3::new(0.0, 0.0, 0.5 * height)),
+                        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
+                    ),
+                    true,
+                ),
+                Shape::Sphere { center, radius } => {
+                    (SharedShape::new(Ball::new(*radius)), Isometry3::translation(center[0], center[1], center[2]), true)
+                }
+                Shape::Capsule { a, b, radius } => {
+                    (SharedShape::new(Capsule::new(Point3::from(*a), Point3::from(*b), *radius)), Isometry3::identity(), true)
+                }
+                Shape::Mesh { path, scale, offset, z_up } => {
+                    let field = format!("obstacles[{i}].shape.path");
+                    let file = base_dir.join(path);
+                    let mesh = load_mesh(&file, *z_up).map_err(|e| SceneError::Mesh {
+                        path: file.display().to_string(),
+                        field: field.clone(),
+                        message: e.to_string(),
+                    })?;
+                    let (shape, solid) = mesh_shape(&mesh, *scale, Vector3::from(*offset)).map_err(|message| SceneError::Mesh {
+                        path: file.display().to_string(),
+                        field,
+                        message,
+                    })?;
+                    if !solid {
+                        warnings.push(format!(
+                            "{}: mesh is open or not a consistently oriented manifold; treated as a thin surface (unsigned distance, no inside)",
+                            file.display()
+                        ));
+                    }
+                    (shape, Isometry3::identity(), solid)
+                }
+            };
+            let aabb = shape.compute_aabb(&iso);
+            bodies.push(Body { name, shape, iso, aabb: (aabb.mins.coords, aabb.maxs.coords), solid });
+        }
+        Ok(World { scene, bodies, warnings })
+    }
+
+    /// Loads a scene file and its meshes.
+    pub fn load(path: &Path) -> Result<World, SceneError> {
+        let scene = Scene::load(path)?;
+        World::new(scene, &Scene::base_dir(path), &path.display().to_string())
+    }
+
+    /// Signed distance from `p` to the bounds' faces: positive inside the flyable box.
+    pub fn bounds_distance(&self, p: &Vector3<f64>) -> f64 {
+        let (lo, hi) = (self.scene.bounds.lo(), self.scene.bounds.hi());
+        let inside = (0..3).map(|k| (p[k] - lo[k]).min(hi[k] - p[k])).fold(f64::INFINITY, f64::min);
+        if inside >= 0.0 {
+            inside
+        } else {
+            let out = Vector3::from_fn(|k, _| (lo[k] - p[k]).max(0.0) + (p[k] - hi[k]).max(0.0));
+            -out.norm()
+        }
+    }
+
+    /// Signed distance from `p` to body `i` (negative inside a solid).
+    pub fn body_distance(&self, i: usize, p: &Vector3<f64>) -> f64 {
+        let b = &self.bodies[i];
+        let proj = b.shape.project_point(&b.iso, &pt(p), false);
+        let d = (proj.point.coords - p).norm();
+        let inside = if b.solid {
+            if b.shape.as_trimesh().is_some() { b.shape.contains_point(&b.iso, &pt(p)) } else { proj.is_inside }
+        } else {
+            false
+        };
+        if inside { -d } else { d }
+    }
+
+    /// Lower bound on the distance from `p` to body `i` (its bounding box).
+    fn aabb_distance(&self, i: usize, p: &Vector3<f64>) -> f64 {
+        let (lo, hi) = &self.bodies[i].aabb;
+        Vector3::from_fn(|k, _| (lo[k] - p[k]).max(0.0) + (p[k] - hi[k]).max(0.0)).norm()
+    }
+
+    /// The scene's signed distance at `p` and what is nearest (`None`: the bounds).
+    pub fn nearest(&self, p: &Vector3<f64>) -> (f64, Option<usize>) {
+        let mut best = (self.bounds_distance(p), None);
+        for i in 0..self.bodies.len() {
+            // A box that does not contain `p` bounds the body's distance from below; one that
+            // does bounds nothing (the signed distance inside may be negative).
+            let ad = self.aabb_distance(i, p);
+            if ad > 0.0 && ad >= best.0 {
+                continue;
+            }
+            let d = self.body_distance(i, p);
+            if d < best.0 {
+                best = (d, Some(i));
+            }
+        }
+        best
+    }
+
+    /// The scene's exact signed distance at `p` (positive in free space).
+    pub fn signed_distance(&self, p: &Vector3<f64>) -> f64 {
+        self.nearest(p).0
+    }
+
+    fn name_of(&self, i: Option<usize>) -> String {
+        i.map_or_else(|| "bounds".to_string(), |i| self.bodies[i].name.clone())
+    }
+
+    /// First time in `[0, 1]` at which a sphere of `radius` moving from `a` to `b` touches
+    /// something, and what.
+    pub fn sweep(&self, a: &Vector3<f64>, b: &Vector3<f64>, radius: f64) -> Option<(f64, Option<usize>)> {
+        let mut best: Option<(f64, Option<usize>)> = None;
+        // Bounds: the center must stay inside the box shrunk by the radius.
+        let (lo, hi) = (self.scene.bounds.lo().add_scalar(radius), self.scene.bounds.hi().add_scalar(-radius));
+        let d = b - a;
+        for k in 0..3 {
+            for (wall, outward) in [(lo[k], -1.0), (hi[k], 1.0)] {
+                let gap = outward * (wall - a[k]);
+                let rate = outward * d[k];
+                let t = if gap < 0.0 { 0.0 } else if rate > 0.0 { gap / rate } else { f64::INFINITY };
+                if t <= 1.0 && best.is_none_or(|(bt, _)| t < bt) {
+                    best = Some((t, None));
+                }
+            }
+        }
+        let seg_lo = a.inf(b).add_scalar(-radius);
+        let seg_hi = a.sup(b).add_scalar(radius);
+        let ball = Ball::new(radius);
+        let start = Isometry3::translation(a.x, a.y, a.z);
+        for (i, body) in self.bodies.iter().enumerate() {
+            let (blo, bhi) = &body.aabb;
+            if (0..3).any(|k| blo[k] > seg_hi[k] || bhi[k] < seg_lo[k]) {
+                continue;
+            }
+            let opts = ShapeCastOptions { max_time_of_impact: 1.0, stop_at_penetration: true, ..ShapeCastOptions::default() };
+            let hit = cast_shapes(&start, &d, &ball, &body.iso, &Vector3::zeros(), body.shape.as_ref(), opts).ok().flatten();
+            let t = match hit {
+                Some(h) => Some(h.time_of_impact),
+                // A sphere starting inside a solid is a hit at once even if the cast reports none.
+                None if body.solid && self.body_distance(i, a) < radius => Some(0.0),
+                None => None,
+            };
+            if let Some(t) = t
+                && t <= 1.0
+                && best.is_none_or(|(bt, _)| t < bt)
+            {
+                best = Some((t, Some(i)));
+            }
+        }
+        best
+    }
+
+    /// The precise check of timed frames `(t, p)` with a sphere of `radius`: every frame against
+    /// the exact geometry, then the swept sphere between consecutive frames.
+    pub fn check_frames(&self, frames: &[(f64, Vector3<f64>)], radius: f64) -> CheckReport {
+        let mut min_clearance = f64::INFINITY;
+        let mut collision = None;
+        for (k, (t, p)) in frames.iter().enumerate() {
+            let (d, what) = self.nearest(p);
+            min_clearance = min_clearance.min(d);
+            if collision.is_none() && d < radius {
+                collision = Some(Collision { t: *t, point: (*p).into(), obstacle: self.name_of(what), kind: "frame".into() });
+            }
+            if collision.is_none()
+                && let Some((t1, p1)) = frames.get(k + 1)
+                && let Some((s, what)) = self.sweep(p, p1, radius)
+            {
+                let at = p + (p1 - p) * s;
+                collision = Some(Collision { t: t + (t1 - t) * s, point: at.into(), obstacle: self.name_of(what), kind: "segment".into() });
+            }
+        }
+        CheckReport { frames: frames.len(), min_clearance, collision }
+    }
+}
+
+impl World {
+    /// The precise check of a polynomial trajectory, sampled every `dt` (with the swept sphere
+    /// between samples, so nothing between them is missed by more than the chord error).
+    pub fn check_trajectory(&self, traj: &crate::minco::Trajectory, dt: f64, radius: f64) -> CheckReport {
+        let frames: Vec<(f64, Vector3<f64>)> = traj.sample(dt).iter().map(|s| (s.t, s.pos)).collect();
+        self.check_frames(&frames, radius)
+    }
+}
+
+/// Timed positions, as a file (`aerodm scene check` accepts these as well as trajectories).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FramesFile {
+    /// Always `aerodm.frames`.
+    pub format: String,
+    /// Time between frames (s).
+    pub dt: f64,
+    /// Frame positions (m).
+    pub positions: Vec<[f64; 3]>,
+}
+
+/// A parry trimesh for a mesh, solid if it is a closed oriented manifold.
+fn mesh_shape(mesh: &TriangleMesh, scale: f64, offset: Vector3<f64>) -> Result<(SharedShape, bool), String> {
+    let verts: Vec<Point3<f64>> = mesh.vertices.iter().map(|v| Point3::from(v * scale + offset)).collect();
+    let closed = mesh.is_closed_manifold();
+    if closed {
+        let flags = TriMeshFlags::ORIENTED | TriMeshFlags::MERGE_DUPLICATE_VERTICES | TriMeshFlags::HALF_EDGE_TOPOLOGY;
+        if let Ok(t) = TriMesh::with_flags(verts.clone(), mesh.triangles.clone(), flags) {
+            return Ok((SharedShape::new(t), true));
+        }
+    }
+    let t = TriMesh::with_flags(verts, mesh.triangles.clone(), TriMeshFlags::MERGE_DUPLICATE_VERTICES).map_err(|e| e.to_string())?;
+    Ok((SharedShape::new(t), false))
+}

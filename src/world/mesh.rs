@@ -1,0 +1,261 @@
+//! Triangle meshes: loading glTF 2.0 (`.glb`, `.gltf`) and OBJ files, and writing binary glTF
+//! (the venue render meshes the editor draws).
+//!
+//! aerodm is z-up; glTF is y-up (its spec), so loading maps glTF `(x, y, z)` to `(x, −z, y)` and
+//! writing does the inverse. OBJ has no convention; it is read as z-up unless told otherwise.
+
+use std::path::Path;
+
+use nalgebra::Vector3;
+
+/// Triangles: vertices and index triples.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TriangleMesh {
+    /// Vertex positions (m, z-up).
+    pub vertices: Vec<Vector3<f64>>,
+    /// Triangles as vertex index triples (counter-clockwise seen from outside).
+    pub triangles: Vec<[u32; 3]>,
+}
+
+impl TriangleMesh {
+    /// Appends another mesh.
+    pub fn append(&mut self, other: &TriangleMesh) {
+        let base = self.vertices.len() as u32;
+        self.vertices.extend_from_slice(&other.vertices);
+        self.triangles.extend(other.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+    }
+
+    /// Whether every edge is shared by exactly two triangles in opposite directions (a closed,
+    /// consistently oriented 2-manifold), after merging vertices at identical positions.
+    pub fn is_closed_manifold(&self) -> bool {
+        use std::collections::HashMap;
+        let mut id: HashMap<[u64; 3], u32> = HashMap::new();
+        let canon: Vec<u32> = self
+            .vertices
+            .iter()
+            .map(|v| {
+                let key = [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()];
+                let n = id.len() as u32;
+                *id.entry(key).or_insert(n)
+            })
+            .collect();
+        let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+        for t in &self.triangles {
+            let c = [canon[t[0] as usize], canon[t[1] as usize], canon[t[2] as usize]];
+            if c[0] == c[1] || c[1] == c[2] || c[0] == c[2] {
+                return false;
+            }
+            for k in 0..3 {
+                let (a, b) = (c[k], c[(k + 1) % 3]);
+                *edges.entry((a, b)).or_insert(0) += 1;
+            }
+        }
+        !edges.is_empty() && edges.iter().all(|(&(a, b), &n)| n == 1 && edges.get(&(b, a)) == Some(&1))
+    }
+}
+
+/// Why a mesh file could not be read.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MeshError {
+    /// Unknown extension.
+    #[error("unsupported mesh format (expected .glb, .gltf or .obj)")]
+    Format,
+    /// The file is missing or unreadable or corrupt.
+    #[error("{0}")]
+    Read(String),
+    /// No triangles.
+    #[error("the mesh has no triangles")]
+    Empty,
+}
+
+/// Loads every triangle of a mesh file (all meshes of all nodes of a glTF scene, with their
+/// node transforms), in z-up coordinates. `z_up` overrides the file convention.
+pub fn load_mesh(path: &Path, z_up: Option<bool>) -> Result<TriangleMesh, MeshError> {
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    let mut mesh = match ext.as_deref() {
+        Some("glb") | Some("gltf") => load_gltf(path, z_up.unwrap_or(false))?,
+        Some("obj") => load_obj(path, z_up.unwrap_or(true))?,
+        _ => return Err(MeshError::Format),
+    };
+    mesh.triangles.retain(|t| t.iter().all(|&i| (i as usize) < mesh.vertices.len()));
+    if mesh.triangles.is_empty() {
+        return Err(MeshError::Empty);
+    }
+    if mesh.vertices.iter().any(|v| !v.iter().all(|c| c.is_finite())) {
+        return Err(MeshError::Read("a vertex position is not finite".into()));
+    }
+    Ok(mesh)
+}
+
+fn y_up_to_z_up(p: [f32; 3]) -> Vector3<f64> {
+    Vector3::new(p[0] as f64, -(p[2] as f64), p[1] as f64)
+}
+
+fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
+    let (doc, buffers, _) = gltf::import(path).map_err(|e| MeshError::Read(e.to_string()))?;
+    let mut out = TriangleMesh::default();
+    let scenes: Vec<gltf::Scene> = doc.scenes().collect();
+    let mut stack: Vec<(gltf::Node, nalgebra::Matrix4<f64>)> = Vec::new();
+    if scenes.is_empty() {
+        for node in doc.nodes() {
+            stack.push((node, nalgebra::Matrix4::identity()));
+        }
+    } else {
+        for s in &scenes {
+            for node in s.nodes() {
+                stack.push((node, nalgebra::Matrix4::identity()));
+            }
+        }
+    }
+    while let Some((node, parent)) = stack.pop() {
+        let local = node.transform().matrix();
+        let m = nalgebra::Matrix4::from_fn(|r, c| local[c][r] as f64);
+        let world = parent * m;
+        if let Some(mesh) = node.mesh() {
+            for prim in mesh.primitives() {
+                if prim.mode() != gltf::mesh::Mode::Triangles {
+                    continue;
+                }
+                let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+                let Some(pos) = reader.read_positions() else { continue };
+                let base = out.vertices.len() as u32;
+                for p in pos {
+                    let q = world * nalgebra::Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
+                    let v = [q.x as f32, q.y as f32, q.z as f32];
+                    out.vertices.push(if z_up { Vector3::new(q.x, q.y, q.z) } else { y_up_to_z_up(v) });
+                }
+                let n = out.vertices.len() as u32 - base;
+                match reader.read_indices() {
+                    Some(idx) => {
+                        let idx: Vec<u32> = idx.into_u32().collect();
+                        for t in idx.chunks_exact(3) {
+                            out.triangles.push([t[0] + base, t[1] + base, t[2] + base]);
+                        }
+                    }
+                    None => {
+                        for k in (0..n).step_by(3) {
+                            if k + 2 < n {
+                                out.triangles.push([base + k, base + k + 1, base + k + 2]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for child in node.children() {
+            stack.push((child, world));
+        }
+    }
+    Ok(out)
+}
+
+fn load_obj(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
+    let (models, _) = tobj::load_obj(path, &tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() })
+        .map_err(|e| MeshError::Read(e.to_string()))?;
+    let mut out = TriangleMesh::default();
+    for m in models {
+        let base = out.vertices.len() as u32;
+        for p in m.mesh.positions.chunks_exact(3) {
+            let v = [p[0], p[1], p[2]];
+            out.vertices.push(if z_up { Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64) } else { y_up_to_z_up(v) });
+        }
+        for t in m.mesh.indices.chunks_exact(3) {
+            out.triangles.push([t[0] + base, t[1] + base, t[2] + base]);
+        }
+    }
+    Ok(out)
+}
+
+/// A coloured part of a render mesh.
+#[derive(Debug, Clone)]
+pub struct RenderPart {
+    /// Material name.
+    pub name: String,
+    /// Base colour, linear RGBA.
+    pub color: [f32; 4],
+    /// The triangles (z-up).
+    pub mesh: TriangleMesh,
+}
+
+/// Writes parts as one binary glTF 2.0 file (y-up, flat-shaded: vertices are not shared between
+/// triangles, so each face gets its own normal).
+pub fn write_glb(parts: &[RenderPart]) -> Vec<u8> {
+    let mut bin: Vec<u8> = Vec::new();
+    let mut accessors = Vec::new();
+    let mut views = Vec::new();
+    let mut primitives = Vec::new();
+    let mut materials = Vec::new();
+    for part in parts {
+        let mut pos: Vec<[f32; 3]> = Vec::new();
+        let mut nrm: Vec<[f32; 3]> = Vec::new();
+        for t in &part.mesh.triangles {
+            let v: Vec<Vector3<f64>> = t.iter().map(|&i| part.mesh.vertices[i as usize]).collect();
+            let n = (v[1] - v[0]).cross(&(v[2] - v[0])).try_normalize(1e-15).unwrap_or_else(Vector3::z);
+            for p in &v {
+                pos.push([p.x as f32, p.z as f32, -p.y as f32]);
+                nrm.push([n.x as f32, n.z as f32, -n.y as f32]);
+            }
+        }
+        if pos.is_empty() {
+            continue;
+        }
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for p in &pos {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let mut push_view = |data: &[[f32; 3]]| {
+            let offset = bin.len();
+            for p in data {
+                for c in p {
+                    bin.extend_from_slice(&c.to_le_bytes());
+                }
+            }
+            views.push(serde_json::json!({ "buffer": 0, "byteOffset": offset, "byteLength": data.len() * 12, "target": 34962 }));
+            views.len() - 1
+        };
+        let vp = push_view(&pos);
+        let vn = push_view(&nrm);
+        accessors.push(serde_json::json!({ "bufferView": vp, "componentType": 5126, "count": pos.len(), "type": "VEC3", "min": lo, "max": hi }));
+        let ap = accessors.len() - 1;
+        accessors.push(serde_json::json!({ "bufferView": vn, "componentType": 5126, "count": nrm.len(), "type": "VEC3" }));
+        let an = accessors.len() - 1;
+        materials.push(serde_json::json!({
+            "name": part.name,
+            "pbrMetallicRoughness": { "baseColorFactor": part.color, "metallicFactor": 0.0, "roughnessFactor": 0.85 }
+        }));
+        primitives.push(serde_json::json!({ "attributes": { "POSITION": ap, "NORMAL": an }, "material": materials.len() - 1, "mode": 4 }));
+    }
+    let json = serde_json::json!({
+        "asset": { "version": "2.0", "generator": concat!("aerodm ", env!("CARGO_PKG_VERSION")) },
+        "scene": 0,
+        "scenes": [ { "nodes": [0] } ],
+        "nodes": [ { "mesh": 0, "name": "venue" } ],
+        "meshes": [ { "name": "venue", "primitives": primitives } ],
+        "materials": materials,
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [ { "byteLength": bin.len() } ],
+    });
+    let mut js = json.to_string().into_bytes();
+    while js.len() % 4 != 0 {
+        js.push(b' ');
+    }
+    while bin.len() % 4 != 0 {
+        bin.push(0);
+    }
+    let total = 12 + 8 + js.len() + 8 + bin.len();
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(js.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&js);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&bin);
+    out
+}
