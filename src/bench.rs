@@ -281,3 +281,70 @@ pub struct HierarchyCase {
     /// Hierarchical `(passed, max |ω_z|)`.
     pub hierarchical: Option<(bool, f64)>,
 }
+
+/// Speed of one venue's field.
+#[derive(Debug, Clone, Serialize)]
+pub struct WorldTiming {
+    /// Venue.
+    pub venue: String,
+    /// Obstacles.
+    pub obstacles: usize,
+    /// Grid nodes.
+    pub nodes: usize,
+    /// SDF build (s) on all cores.
+    pub build_seconds: f64,
+    /// SDF build (s) on one core.
+    pub build_seconds_one_core: f64,
+    /// Interpolated value + gradient queries per second, one core.
+    pub query_per_s_one_core: f64,
+    /// The same on all cores.
+    pub query_per_s_all_cores: f64,
+    /// Exact signed-distance queries (parry) per second, one core.
+    pub exact_per_s_one_core: f64,
+}
+
+/// Times the SDF build and batch queries for each generated venue at `resolution`.
+pub fn world_timings(resolution: f64, queries: usize) -> Vec<WorldTiming> {
+    use crate::world::{SdfGrid, World, generate};
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().ok();
+    let mut out = Vec::new();
+    for venue in generate::VENUES {
+        let Some(scene) = generate::generate(venue, 1) else { continue };
+        let Ok(world) = World::new(scene, std::path::Path::new("."), venue) else { continue };
+        let start = Instant::now();
+        let Ok(grid) = SdfGrid::build(&world, resolution, 0.5) else { continue };
+        let build = start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        let build_one = one.as_ref().map_or(f64::NAN, |pool| {
+            pool.install(|| {
+                let _ = SdfGrid::build(&world, resolution, 0.5);
+            });
+            start.elapsed().as_secs_f64()
+        });
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (lo, hi) = (world.scene.bounds.lo(), world.scene.bounds.hi());
+        let pts: Vec<Vector3<f64>> = (0..queries).map(|_| Vector3::from_fn(|k, _| rng.random_range(lo[k]..hi[k]))).collect();
+        let mut res = vec![(0.0, Vector3::zeros()); queries];
+        let all = time_per_call(|| grid.value_grads_at(&pts, &mut res), 0.5);
+        let single = one.as_ref().map_or(f64::NAN, |pool| pool.install(|| time_per_call(|| grid.value_grads_at(&pts, &mut res), 0.5)));
+        let exact_n = queries.min(20_000);
+        let mut sink = 0.0;
+        let exact = time_per_call(|| {
+            for p in &pts[..exact_n] {
+                sink += world.signed_distance(p);
+            }
+        }, 0.5);
+        std::hint::black_box(sink);
+        out.push(WorldTiming {
+            venue: venue.to_string(),
+            obstacles: world.bodies.len(),
+            nodes: grid.values.len(),
+            build_seconds: build,
+            build_seconds_one_core: build_one,
+            query_per_s_one_core: queries as f64 / single,
+            query_per_s_all_cores: queries as f64 / all,
+            exact_per_s_one_core: exact_n as f64 / exact,
+        });
+    }
+    out
+}

@@ -293,6 +293,15 @@ enum BenchCommand {
         #[arg(long)]
         quick: bool,
     },
+    /// SDF build time per venue and batch query throughput on one and on all cores.
+    World {
+        /// SDF resolution (m).
+        #[arg(long, default_value_t = 0.1)]
+        resolution: f64,
+        /// Points per batch query (the sampler asks 500 × 60 per step).
+        #[arg(long, default_value_t = 30_000)]
+        queries: usize,
+    },
     /// Single-stage vs hierarchical solve on seeded random keyframe problems.
     Hierarchy {
         /// Number of problems.
@@ -364,6 +373,12 @@ fn run() -> Result<ExitCode> {
                         "minco": aerodm::bench::minco_timings(sizes, secs),
                         "examples": aerodm::bench::optimize_timings(runs),
                     })
+                }
+                BenchCommand::World { resolution, queries } => {
+                    if !(resolution.is_finite() && resolution > 0.0) || queries == 0 {
+                        bail!("--resolution must be > 0 and --queries >= 1");
+                    }
+                    serde_json::json!({ "resolution": resolution, "queries": queries, "venues": aerodm::bench::world_timings(resolution, queries) })
                 }
                 BenchCommand::Hierarchy { problems, seed, stage1_omega_z_factor, save_failures } => {
                     if problems == 0 {

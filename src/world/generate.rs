@@ -2,7 +2,8 @@
 //! render meshes.
 //!
 //! * `forest`: a 40 × 40 × 10 m random forest — trunks (vertical cylinders) with canopies
-//!   (spheres), Poisson-disc spaced ~3.6 m apart, a clearing at the start.
+//!   (spheres) from 3 m up, Poisson-disc spaced ≥ 3 m apart (closer than a loop is wide, so an
+//!   unguided maneuver meets trees), a clearing at the start.
 //! * `factory`: a 40 × 30 × 12 m outdoor plant — pipe runs (capsules) on supports, tanks,
 //!   girder frames, stacked crates and a gantry crane.
 //! * `workshop`: a 24 × 12 × 4 m indoor workshop with a low ceiling — partition walls with
@@ -72,17 +73,17 @@ fn poisson(rng: &mut ChaCha8Rng, lo: [f64; 2], hi: [f64; 2], spacing: f64, keep_
 fn forest(seed: u64) -> Scene {
     let mut b = Builder { obstacles: Vec::new(), rng: ChaCha8Rng::seed_from_u64(seed) };
     let start = [2.0, 0.0, 1.5];
-    let pts = poisson(&mut b.rng, [0.8, -19.2], [39.2, 19.2], 3.6, &[([2.0, 0.0], 3.0)]);
+    let pts = poisson(&mut b.rng, [0.8, -19.2], [39.2, 19.2], 3.0, &[([2.0, 0.0], 2.5)]);
     for (i, p) in pts.iter().enumerate() {
         let trunk_r = b.r(0.15, 0.3);
-        let height = b.r(4.0, 7.0);
-        let canopy = b.r(0.9, 1.6);
+        let height = b.r(3.0, 6.5);
+        let canopy = b.r(0.8, 1.5);
         b.add(format!("tree {i} trunk"), Shape::Cylinder { base: [p[0], p[1], 0.0], radius: trunk_r, height });
         b.add(format!("tree {i} canopy"), Shape::Sphere { center: [p[0], p[1], height + 0.6 * canopy], radius: canopy });
     }
     let bounds = Aabb { min: [0.0, -20.0, 0.0], max: [40.0, 20.0, 10.0] };
     let target = Aabb { min: [1.0, -19.0, 0.8], max: [39.0, 19.0, 4.0] };
-    scene("forest", seed, "Random forest: trunks and canopies at ~3.6 m spacing; the free space under the canopies is what a routine uses.", bounds, target, start, b.obstacles)
+    scene("forest", seed, "Random forest: trunks and low canopies at >= 3 m spacing, closer than a loop is wide.", bounds, target, start, b.obstacles)
 }
 
 fn factory(seed: u64) -> Scene {

@@ -97,16 +97,14 @@ impl World {
                 Shape::Mesh { path, scale, offset, z_up } => {
                     let field = format!("obstacles[{i}].shape.path");
                     let file = base_dir.join(path);
-                    let mesh = load_mesh(&file, *z_up).map_err(|e| SceneError::Mesh {
-                        path: file.display().to_string(),
+                    let mesh_err = |message: String| SceneError::Mesh {
+                        scene: origin.to_string(),
                         field: field.clone(),
-                        message: e.to_string(),
-                    })?;
-                    let (shape, solid) = mesh_shape(&mesh, *scale, Vector3::from(*offset)).map_err(|message| SceneError::Mesh {
-                        path: file.display().to_string(),
-                        field,
+                        mesh: file.display().to_string(),
                         message,
-                    })?;
+                    };
+                    let mesh = load_mesh(&file, *z_up).map_err(|e| mesh_err(e.to_string()))?;
+                    let (shape, solid) = mesh_shape(&mesh, *scale, Vector3::from(*offset)).map_err(mesh_err)?;
                     if !solid {
                         warnings.push(format!(
                             "{}: mesh is open or not a consistently oriented manifold; treated as a thin surface (unsigned distance, no inside)",

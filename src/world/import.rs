@@ -13,8 +13,12 @@ use super::scene::{Aabb, Obstacle, SCENE_FORMAT, SCENE_VERSION, Scene, SceneErro
 /// bounds less a 0.5 m margin. The mesh path is stored relative to the scene file. Returns the
 /// scene and the loader's warnings (e.g. an open mesh treated as a thin surface).
 pub fn scene_from_mesh(mesh_path: &Path, scene_path: &Path, scale: f64, z_up: Option<bool>) -> Result<(Scene, Vec<String>), SceneError> {
-    let field = "mesh".to_string();
-    let mesh_err = |message: String| SceneError::Mesh { path: mesh_path.display().to_string(), field: field.clone(), message };
+    let mesh_err = |message: String| SceneError::Mesh {
+        scene: "scene import".to_string(),
+        field: "MESH".to_string(),
+        mesh: mesh_path.display().to_string(),
+        message,
+    };
     if !(scale.is_finite() && scale > 0.0) {
         return Err(mesh_err(format!("--scale must be a finite number > 0, got {scale}")));
     }

@@ -240,10 +240,10 @@ pub fn write_glb(parts: &[RenderPart]) -> Vec<u8> {
         "buffers": [ { "byteLength": bin.len() } ],
     });
     let mut js = json.to_string().into_bytes();
-    while js.len() % 4 != 0 {
+    while !js.len().is_multiple_of(4) {
         js.push(b' ');
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let total = 12 + 8 + js.len() + 8 + bin.len();

@@ -178,12 +178,14 @@ pub enum SceneError {
         got: String,
     },
     /// A mesh could not be loaded.
-    #[error("{path}: `{field}`: {message}")]
+    #[error("{scene}: `{field}`: {mesh}: {message}")]
     Mesh {
-        /// The mesh file.
-        path: String,
+        /// The scene file (or the command) that names the mesh.
+        scene: String,
         /// Field of the scene that names it.
         field: String,
+        /// The mesh file.
+        mesh: String,
         /// What went wrong.
         message: String,
     },
