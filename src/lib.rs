@@ -11,3 +11,4 @@ pub mod optim;
 pub mod io;
 pub mod bench;
 pub mod world;
+pub mod export;

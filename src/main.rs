@@ -26,6 +26,9 @@ enum Command {
         #[command(subcommand)]
         what: SceneCommand,
     },
+    /// Export a trajectory file for another tool: full-state CSV, Crazyflie polynomial CSV,
+    /// Skybrush `.skyc`, or aerodm JSON.
+    Export(ExportArgs),
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
@@ -105,6 +108,41 @@ struct OptimizeArgs {
     /// Replace existing output files.
     #[arg(long)]
     overwrite: bool,
+}
+
+#[derive(Args)]
+struct ExportArgs {
+    /// A trajectory file from `aerodm optimize`.
+    trajectory: PathBuf,
+    /// csv, crazyflie, skyc or json.
+    #[arg(long)]
+    format: aerodm::export::Format,
+    /// The file to write.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Full-state CSV sample rate (Hz).
+    #[arg(long, default_value_t = 100.0)]
+    rate: f64,
+    /// Skybrush Bézier fit tolerance (m).
+    #[arg(long, default_value_t = 0.001)]
+    tolerance: f64,
+    /// Crazyflie: split pieces longer than this (s).
+    #[arg(long, default_value_t = 60.0)]
+    max_piece_duration: f64,
+    /// Replace an existing file.
+    #[arg(long)]
+    overwrite: bool,
+}
+
+fn export(args: &ExportArgs) -> Result<ExitCode> {
+    let file: TrajectoryFile = read_json(&args.trajectory)?;
+    let options = aerodm::export::Options { rate_hz: args.rate, tolerance: args.tolerance, max_piece_duration: args.max_piece_duration };
+    let summary = aerodm::export::export(&file, &args.trajectory.display().to_string(), args.format, &args.output, &options, args.overwrite)?;
+    eprintln!("{}: {} items, max position error {:.2e} m", args.output.display(), summary.items, summary.max_error);
+    for n in &summary.notes {
+        eprintln!("note: {n}");
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(Subcommand)]
@@ -332,7 +370,7 @@ fn optimize(args: &OptimizeArgs) -> Result<ExitCode> {
         write_json(path, report, args.overwrite)?;
     }
     if report.passed || args.keep_failed {
-        let file = TrajectoryFile::new(problem.vehicle, solution.trajectory.clone(), report.clone());
+        let file = TrajectoryFile::new(problem.vehicle, solution.trajectory.clone(), report.clone()).with_problem(problem.clone());
         write_json(&args.output, &file, args.overwrite)?;
     }
     eprintln!(
@@ -364,6 +402,7 @@ fn run() -> Result<ExitCode> {
     match cli.command {
         Command::Optimize(args) => optimize(&args),
         Command::Scene { what } => scene_command(what),
+        Command::Export(args) => export(&args),
         Command::Bench { what } => {
             let json = match what {
                 BenchCommand::Optimize { quick } => {

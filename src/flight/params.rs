@@ -46,7 +46,9 @@ impl Default for Heading {
 /// inverted) to 20 m/s² (≈ 2 g, what such a vehicle sustains without saturating), roll/pitch
 /// rates up to 6 rad/s (well inside a racing quad's 15+ rad/s, leaving the controller margin to
 /// track), and a yaw rate up to 3 rad/s (yaw torque comes from rotor drag and is the weakest
-/// axis; Aerobatic-Planner limits it to π rad/s).
+/// axis; Aerobatic-Planner limits it to π rad/s). The rotor geometry and inertia (a 250 mm X
+/// frame, J = diag(4.5, 4.5, 8)·10⁻³ kg m², κ = 0.016 m) only serve to report single-rotor
+/// thrusts in exports.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Quadrotor {
@@ -66,6 +68,12 @@ pub struct Quadrotor {
     pub omega_xy_max: f64,
     /// Maximum yaw body rate |ω_z| in rad/s.
     pub omega_z_max: f64,
+    /// Distance from the center to each rotor (m), X configuration (rotors at ±45°).
+    pub arm_length: f64,
+    /// Principal moments of inertia (kg m²) about body x, y, z.
+    pub inertia: [f64; 3],
+    /// Rotor drag torque per unit thrust (m): yaw torque = κ · thrust, alternating sign.
+    pub torque_ratio: f64,
 }
 
 impl Default for Quadrotor {
@@ -79,6 +87,9 @@ impl Default for Quadrotor {
             thrust_max: 20.0,
             omega_xy_max: 6.0,
             omega_z_max: 3.0,
+            arm_length: 0.12,
+            inertia: [0.0045, 0.0045, 0.008],
+            torque_ratio: 0.016,
         }
     }
 }
@@ -138,6 +149,11 @@ impl Quadrotor {
                 expected: "greater than gravity (the vehicle must be able to hover)",
                 value: self.thrust_max,
             });
+        }
+        positive("arm_length", self.arm_length)?;
+        positive("torque_ratio", self.torque_ratio)?;
+        for (k, j) in self.inertia.iter().enumerate() {
+            positive(["inertia[0]", "inertia[1]", "inertia[2]"][k], *j)?;
         }
         if let Heading::Velocity { blend_speed } = self.heading {
             positive("heading.blend_speed", blend_speed)?;

@@ -30,6 +30,20 @@ impl Piece {
         self.coeffs.len().saturating_sub(1)
     }
 
+    /// The piece re-expanded about local time `tau` (an exact Taylor shift): coefficients of
+    /// `q(s) = p(tau + s)`, with the remaining duration.
+    pub fn shifted(&self, tau: f64) -> Piece {
+        let n = self.coeffs.len();
+        let coeffs = (0..n).map(|k| self.eval(tau, k) / (1..=k).map(|x| x as f64).product::<f64>()).collect();
+        Piece { duration: self.duration - tau, coeffs }
+    }
+
+    /// Splits the piece at local time `tau` into two exact pieces.
+    pub fn split_at(&self, tau: f64) -> (Piece, Piece) {
+        let first = Piece { duration: tau, coeffs: self.coeffs.clone() };
+        (first, self.shifted(tau))
+    }
+
     /// The `d`-th time derivative at local time `t` (Horner's rule).
     pub fn eval(&self, t: f64, d: usize) -> Vector3<f64> {
         let n = self.coeffs.len();
@@ -183,5 +197,24 @@ impl Trajectory {
             out.push(p.eval(p.duration, 0));
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_pieces_are_exact() {
+        let p = Piece { duration: 2.0, coeffs: (0..8).map(|k| Vector3::new(k as f64, -0.5 * k as f64, 0.1 * (k * k) as f64)).collect() };
+        let (a, b) = p.split_at(0.7);
+        assert!((a.duration - 0.7).abs() < 1e-15 && (b.duration - 1.3).abs() < 1e-15);
+        for k in 0..=20 {
+            let t = 2.0 * k as f64 / 20.0;
+            for d in 0..4 {
+                let q = if t <= 0.7 { a.eval(t, d) } else { b.eval(t - 0.7, d) };
+                assert!((q - p.eval(t, d)).norm() < 1e-9 * (1.0 + p.eval(t, d).norm()), "t={t} d={d}");
+            }
+        }
     }
 }

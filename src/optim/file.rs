@@ -25,6 +25,9 @@ pub struct TrajectoryFile {
     pub trajectory: Trajectory,
     /// The post-check.
     pub report: Report,
+    /// The problem it was optimized from (with its settings), to reproduce it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub problem: Option<super::Problem>,
 }
 
 impl TrajectoryFile {
@@ -37,6 +40,13 @@ impl TrajectoryFile {
             vehicle,
             trajectory,
             report,
+            problem: None,
         }
+    }
+
+    /// Records the problem the trajectory came from.
+    pub fn with_problem(mut self, problem: super::Problem) -> Self {
+        self.problem = Some(problem);
+        self
     }
 }

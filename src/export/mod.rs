@@ -1,0 +1,161 @@
+//! Exports that real consumers load, each written from the optimized [`Trajectory`]'s
+//! polynomials (`../shared/reference/formats.md` gives each format as its consumer parses it):
+//!
+//! * [`state_csv`]: full-state CSV at a chosen rate, RPG/agilicious column names;
+//! * [`crazyflie`]: `uav_trajectories` / Crazyswarm polynomial CSV, exact for degree ≤ 7;
+//! * [`skyc`]: Skybrush compiled show, cubic Bézier segments fitted to a tolerance;
+//! * aerodm JSON: the [`TrajectoryFile`] itself (trajectory, the problem it came from, vehicle,
+//!   report, version).
+//!
+//! [`Trajectory`]: crate::minco::Trajectory
+
+pub mod crazyflie;
+pub mod skyc;
+pub mod state_csv;
+
+use std::path::Path;
+
+use crate::io::{FileError, write_atomic};
+use crate::optim::{TRAJECTORY_FORMAT, TrajectoryFile};
+
+/// Export formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// Full-state CSV.
+    Csv,
+    /// Crazyflie polynomial CSV.
+    Crazyflie,
+    /// Skybrush `.skyc`.
+    Skyc,
+    /// aerodm JSON.
+    Json,
+}
+
+impl std::str::FromStr for Format {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "csv" => Ok(Format::Csv),
+            "crazyflie" => Ok(Format::Crazyflie),
+            "skyc" => Ok(Format::Skyc),
+            "json" => Ok(Format::Json),
+            _ => Err(format!("unknown format `{s}` (expected csv, crazyflie, skyc or json)")),
+        }
+    }
+}
+
+/// Options of the writers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Options {
+    /// Full-state CSV sample rate (Hz).
+    pub rate_hz: f64,
+    /// Skybrush Bézier fit tolerance (m).
+    pub tolerance: f64,
+    /// Longest Crazyflie piece (s); longer pieces are split exactly.
+    pub max_piece_duration: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options { rate_hz: 100.0, tolerance: 1e-3, max_piece_duration: 60.0 }
+    }
+}
+
+/// Why an export failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The input is not a trajectory this version can export.
+    #[error("{path}: `{field}`: expected {expected}, got {got}")]
+    Input {
+        /// The trajectory file.
+        path: String,
+        /// The field.
+        field: String,
+        /// What was expected.
+        expected: String,
+        /// What was found.
+        got: String,
+    },
+    /// An option is out of range.
+    #[error("`{0}`")]
+    Option(String),
+    /// Writing failed.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// Building the archive failed.
+    #[error("building the archive: {0}")]
+    Archive(String),
+}
+
+/// What an export did, for the user.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Summary {
+    /// Rows, pieces or segments written.
+    pub items: usize,
+    /// Largest position error of the written representation against the trajectory (m).
+    pub max_error: f64,
+    /// Notes (splits, firmware limits).
+    pub notes: Vec<String>,
+}
+
+/// Checks that a trajectory file can be exported: its format and version, and that every
+/// number in it is finite.
+pub fn validate(file: &TrajectoryFile, origin: &str) -> Result<(), ExportError> {
+    let bad = |field: String, expected: &str, got: String| ExportError::Input { path: origin.to_string(), field, expected: expected.to_string(), got };
+    if file.format != TRAJECTORY_FORMAT {
+        return Err(bad("format".into(), &format!("\"{TRAJECTORY_FORMAT}\""), format!("{:?}", file.format)));
+    }
+    if file.version != 1 {
+        return Err(bad("version".into(), "1 (this aerodm writes and reads version 1)", file.version.to_string()));
+    }
+    if file.trajectory.pieces.is_empty() {
+        return Err(bad("trajectory.pieces".into(), "at least one piece", "none".into()));
+    }
+    for (i, p) in file.trajectory.pieces.iter().enumerate() {
+        if !(p.duration.is_finite() && p.duration > 0.0) {
+            return Err(bad(format!("trajectory.pieces[{i}].duration"), "a finite duration > 0", p.duration.to_string()));
+        }
+        if p.coeffs.is_empty() {
+            return Err(bad(format!("trajectory.pieces[{i}].coeffs"), "at least one coefficient", "none".into()));
+        }
+        for (k, c) in p.coeffs.iter().enumerate() {
+            if !c.iter().all(|x| x.is_finite()) {
+                return Err(bad(format!("trajectory.pieces[{i}].coeffs[{k}]"), "finite numbers", format!("{c:?}")));
+            }
+        }
+    }
+    if let Some((k, y)) = file.trajectory.yaw.iter().enumerate().find(|(_, y)| !y.is_finite()) {
+        return Err(bad(format!("trajectory.yaw[{k}]"), "a finite angle", y.to_string()));
+    }
+    file.vehicle.validate().map_err(|e| bad(format!("vehicle.{}", e.field), e.expected, e.value.to_string()))?;
+    Ok(())
+}
+
+/// Writes `file` in `format` to `out` atomically (refusing to replace an existing file unless
+/// `overwrite`); `origin` names the input in errors.
+pub fn export(file: &TrajectoryFile, origin: &str, format: Format, out: &Path, options: &Options, overwrite: bool) -> Result<Summary, ExportError> {
+    validate(file, origin)?;
+    if !(options.rate_hz.is_finite() && options.rate_hz > 0.0 && options.rate_hz <= 10_000.0) {
+        return Err(ExportError::Option(format!("--rate: expected a rate in (0, 10000] Hz, got {}", options.rate_hz)));
+    }
+    if !(options.tolerance.is_finite() && options.tolerance >= 1e-6) {
+        return Err(ExportError::Option(format!("--tolerance: expected at least 1e-6 m, got {}", options.tolerance)));
+    }
+    if !(options.max_piece_duration.is_finite() && options.max_piece_duration > 0.0) {
+        return Err(ExportError::Option(format!("--max-piece-duration: expected > 0 s, got {}", options.max_piece_duration)));
+    }
+    if !overwrite && out.exists() {
+        return Err(FileError::Exists { path: out.to_path_buf() }.into());
+    }
+    let (bytes, summary) = match format {
+        Format::Csv => state_csv::write(file, options.rate_hz),
+        Format::Crazyflie => crazyflie::write(file, options.max_piece_duration),
+        Format::Skyc => skyc::write(file, options.tolerance)?,
+        Format::Json => {
+            let text = serde_json::to_string_pretty(file).map_err(|e| ExportError::Archive(e.to_string()))?;
+            (text.into_bytes(), Summary { items: file.trajectory.pieces.len(), max_error: 0.0, notes: vec![] })
+        }
+    };
+    write_atomic(out, &bytes, overwrite)?;
+    Ok(summary)
+}
