@@ -129,3 +129,32 @@ pub fn write(file: &TrajectoryFile, max_piece: f64) -> (Vec<u8>, Summary) {
     }
     (out.into_bytes(), Summary { items: rows.len(), max_error: max_err, notes })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn low_degree_is_exact_and_high_degree_is_refitted_with_its_error() {
+        let exact = Piece { duration: 1.5, coeffs: (0..8).map(|k| Vector3::new(0.1 * k as f64, 1.0, -0.2)).collect() };
+        let (c, err) = eight(&exact);
+        assert_eq!(err, 0.0);
+        assert_eq!(c[0][7], exact.coeffs[7].x, "copied, not refitted");
+        // Degree 9: cannot be written exactly; the refit's error is measured, small for a
+        // smooth piece, and what is reported matches an independent evaluation.
+        let high = Piece { duration: 1.0, coeffs: (0..10).map(|k| Vector3::new(1.0 / (k + 1) as f64, 0.0, if k == 9 { 0.5 } else { 0.0 })).collect() };
+        let (c, err) = eight(&high);
+        assert!(err > 0.0 && err < 1e-2, "{err}");
+        let mut worst = 0.0_f64;
+        for s in 0..=200 {
+            let t = s as f64 / 200.0;
+            let w = Vector3::from_fn(|a, _| c[a].iter().rev().fold(0.0, |acc, &x| acc * t + x));
+            worst = worst.max((w - high.eval(t, 0)).amax());
+        }
+        assert!(worst <= 2.0 * err + 1e-12, "{worst} vs reported {err}");
+        let shifted = shift_1d(&[1.0, 2.0, 3.0], 0.5);
+        let p = |t: f64| 1.0 + 2.0 * t + 3.0 * t * t;
+        assert!((shifted[0] + shifted[1] * 0.25 + shifted[2] * 0.0625 - p(0.75)).abs() < 1e-12);
+    }
+}

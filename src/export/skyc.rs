@@ -1,9 +1,19 @@
-//! Skybrush compiled show `.skyc` (formats.md §2.1, §2.9): a ZIP with `show.json` (version 1,
-//! `settings.validation`, `swarm.drones[].settings` with `home` and a `$ref` to the
-//! trajectory) and `drones/drone_01/trajectory.json` (`version` 1, `points` of
-//! `[t, [x, y, z], controlPoints]` with times relative to `takeoffTime`). The loader takes
-//! segments of degree ≤ 3, so each polynomial piece is split in time until a cubic Hermite
-//! Bézier (end points and end velocities matched) is within the tolerance of the polynomial.
+//! Skybrush compiled show `.skyc` (formats.md §2.1, §2.9): a ZIP (deflated entries) with
+//! `show.json` and `drones/drone_01/trajectory.json`, laid out as Skybrush's test fixture
+//! `packages/show-format/test/fixtures/test-show-with-assets.skyc`. Fields written:
+//!
+//! * `show.json`: `version: 1`; `settings.cues {version, items}`; `settings.validation`
+//!   (`maxAltitude`, `maxVelocityXY`, `maxVelocityZ`, `maxVelocityZUp`, `minDistance` from
+//!   `viewer:src/features/show/types.ts`, and `maxAccelerationXY/Z/ZUp`, `maxYawRate` from
+//!   `viewer:src/features/validation/types.ts`); `meta.title`; `environment.type`;
+//!   `swarm.drones[] = {type: "generic", settings: {name, home, trajectory: {$ref:
+//!   "./drones/drone_01/trajectory.json#"}}}`.
+//! * the trajectory: `version: 1`, `points: [[t, [x, y, z], controlPoints], …]` (always three
+//!   elements; the first point has none; each later point ends a segment with 2 control
+//!   points, a cubic), `takeoffTime`, `landingTime`; times in s relative to `takeoffTime`.
+//!
+//! The loader takes segments of degree ≤ 3, so each polynomial piece is split in time until a
+//! cubic Hermite Bézier (end points and end velocities matched) is within the tolerance.
 
 use std::io::Write;
 

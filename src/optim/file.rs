@@ -28,6 +28,10 @@ pub struct TrajectoryFile {
     /// The problem it was optimized from (with its settings), to reproduce it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub problem: Option<super::Problem>,
+    /// The seed of the randomness that produced it. The optimizer itself is deterministic
+    /// (`null`); routines sampled by the diffusion model record their sampler seed here.
+    #[serde(default)]
+    pub seed: Option<u64>,
 }
 
 impl TrajectoryFile {
@@ -41,6 +45,7 @@ impl TrajectoryFile {
             trajectory,
             report,
             problem: None,
+            seed: None,
         }
     }
 
