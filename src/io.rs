@@ -86,6 +86,25 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: bool) -> Result<(), Fi
     Ok(())
 }
 
+/// `target` as a path relative to the folder `dir` (both absolute, or both relative to the same
+/// folder); `target` unchanged when one is absolute and the other is not.
+pub fn relative_path(target: &Path, dir: &Path) -> String {
+    if target.is_absolute() != dir.is_absolute() {
+        return target.display().to_string();
+    }
+    let t: Vec<_> = target.components().collect();
+    let d: Vec<_> = dir.components().collect();
+    let common = t.iter().zip(&d).take_while(|(a, b)| a == b).count();
+    let mut out = PathBuf::new();
+    for _ in common..d.len() {
+        out.push("..");
+    }
+    for c in &t[common..] {
+        out.push(c);
+    }
+    out.display().to_string()
+}
+
 /// Serializes `value` as pretty JSON and writes it atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T, overwrite: bool) -> Result<(), FileError> {
     let text = serde_json::to_string_pretty(value).map_err(|e| FileError::Write { path: path.to_path_buf(), source: std::io::Error::other(e) })?;

@@ -233,7 +233,7 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
             let mesh_out = mesh_path.unwrap_or_else(|| PathBuf::from(format!("assets/venues/{venue}.glb")));
             let mut scene = scene;
             // The render mesh path is stored relative to the scene file.
-            scene.render_mesh = Some(relative_to(&mesh_out, out.parent().unwrap_or(std::path::Path::new("."))));
+            scene.render_mesh = Some(aerodm::io::relative_path(&mesh_out, out.parent().unwrap_or(std::path::Path::new("."))));
             for p in [&out, &mesh_out] {
                 if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
                     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
@@ -302,25 +302,6 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
-}
-
-/// `target` relative to `dir` when both are relative paths in the same tree (for the scene's
-/// render-mesh reference), else `target` as given.
-fn relative_to(target: &std::path::Path, dir: &std::path::Path) -> String {
-    let t: Vec<_> = target.components().collect();
-    let d: Vec<_> = dir.components().collect();
-    if target.is_absolute() != dir.is_absolute() {
-        return target.display().to_string();
-    }
-    let common = t.iter().zip(&d).take_while(|(a, b)| a == b).count();
-    let mut out = std::path::PathBuf::new();
-    for _ in common..d.len() {
-        out.push("..");
-    }
-    for c in &t[common..] {
-        out.push(c);
-    }
-    out.display().to_string()
 }
 
 #[derive(Subcommand)]

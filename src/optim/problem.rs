@@ -73,15 +73,8 @@ impl Polytope {
 }
 
 /// An axis-aligned box that the whole trajectory must stay in (the venue's free volume, e.g.
-/// above the floor and below the ceiling).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Bounds {
-    /// Lower corner (m).
-    pub min: [f64; 3],
-    /// Upper corner (m).
-    pub max: [f64; 3],
-}
+/// above the floor and below the ceiling): the venue's own box type.
+pub use crate::world::Aabb as Bounds;
 
 impl Bounds {
     /// The box as a polytope.

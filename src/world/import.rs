@@ -39,7 +39,7 @@ pub fn scene_from_mesh(mesh_path: &Path, scene_path: &Path, scale: f64, z_up: Op
     let base = mesh_path.canonicalize().unwrap_or_else(|_| mesh_path.to_path_buf());
     let dir = scene_path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let dir = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
-    let rel = relative(&base, &dir);
+    let rel = crate::io::relative_path(&base, &dir);
     let bounds = Aabb { min: lo.into(), max: hi.into() };
     let margin = 0.5f64.min(0.25 * (hi - lo).min());
     let target = Aabb { min: (lo.add_scalar(margin)).into(), max: (hi.add_scalar(-margin)).into() };
@@ -79,18 +79,4 @@ pub fn scene_from_mesh(mesh_path: &Path, scene_path: &Path, scale: f64, z_up: Op
     }
     scene.start.pos = best.1;
     Ok((scene, world.warnings))
-}
-
-fn relative(target: &Path, dir: &Path) -> String {
-    let t: Vec<_> = target.components().collect();
-    let d: Vec<_> = dir.components().collect();
-    let common = t.iter().zip(&d).take_while(|(a, b)| a == b).count();
-    let mut out = std::path::PathBuf::new();
-    for _ in common..d.len() {
-        out.push("..");
-    }
-    for c in &t[common..] {
-        out.push(c);
-    }
-    out.display().to_string()
 }
