@@ -13,7 +13,7 @@ use crate::minco::Trajectory;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Violation {
     /// Which constraint: `speed`, `thrust`, `omega_xy`, `omega_z`, `corridor`, `bounds`,
-    /// `waypoint radius`, `keyframe attitude` or `singular attitude`.
+    /// `waypoint radius`, `keyframe attitude`, `singular attitude` or `attitude jump`.
     pub constraint: String,
     /// The worst value found.
     pub value: f64,
@@ -65,6 +65,8 @@ pub struct Report {
     pub min_body_z: f64,
     /// Samples where the attitude was singular.
     pub singular_samples: usize,
+    /// Largest attitude change between consecutive samples (rad).
+    pub max_attitude_step: f64,
     /// The worst violation of each failed constraint.
     pub violations: Vec<Violation>,
 }
@@ -106,10 +108,12 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         keyframe_errors_deg: Vec::new(),
         min_body_z: 1.0,
         singular_samples: 0,
+        max_attitude_step: 0.0,
         violations: Vec::new(),
     };
     let mut vs = Vec::new();
     let n_samples = (duration / st.check_dt).ceil() as usize;
+    let mut prev_att: Option<(nalgebra::Matrix3<f64>, f64)> = None;
     for k in 0..=n_samples {
         let t = (k as f64 * st.check_dt).min(duration);
         let (piece, tl) = traj.locate(t);
@@ -170,6 +174,19 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
             keep_worst(&mut vs, Violation { constraint: "omega_z".into(), value: wz, limit: q.omega_z_max * tol, t, piece });
         }
         r.min_body_z = r.min_body_z.min(out.body_z().z);
+        // Attitude continuity: between samples the attitude may turn no more than the body
+        // rates allow. A heading that flips where the rates do not show it (the heading
+        // construction's singular set, crossed in exactly planar motion) fails here.
+        if let Some((pr, pw)) = prev_att {
+            let rel: nalgebra::Matrix3<f64> = pr.transpose() * out.rotation;
+            let angle = ((rel.trace() - 1.0) * 0.5).clamp(-1.0, 1.0).acos();
+            let allowed = out.omega.norm().max(pw) * st.check_dt * (1.0 + st.limit_tolerance) * 1.5 + 0.02;
+            r.max_attitude_step = r.max_attitude_step.max(angle);
+            if angle > allowed {
+                keep_worst(&mut vs, Violation { constraint: "attitude jump".into(), value: angle, limit: allowed, t, piece });
+            }
+        }
+        prev_att = Some((out.rotation, out.omega.norm()));
     }
     // Waypoint radii and keyframes at the waypoint times.
     let mut t_acc = 0.0;

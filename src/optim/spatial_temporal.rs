@@ -78,6 +78,8 @@ pub struct SpatialTemporal {
     anchors: Vec<(Vector3<f64>, Option<f64>)>,
     /// Yaw reference knots, one per waypoint (unwrapped).
     yaw: Vec<f64>,
+    /// Knots the problem fixes (its own `yaw`s); the others follow the trajectory.
+    yaw_fixed: Vec<bool>,
     stage: StageKind,
     quad_k: Vec<usize>,
     flat: FlatnessMap,
@@ -219,6 +221,7 @@ impl SpatialTemporal {
                 .collect(),
             keyframes: wp.iter().map(|w| w.body_z.map(|z| Vector3::from(z).normalize())).collect(),
             anchors: wp[1..n].iter().map(|w| (Vector3::from(w.pos), w.radius)).collect(),
+            yaw_fixed: (0..=n).map(|k| problem.yaw.is_some() || wp[k].yaw.is_some()).collect(),
             yaw,
             stage: StageKind::Full,
             quad_k: vec![settings.min_quadrature; n],
@@ -229,6 +232,47 @@ impl SpatialTemporal {
             t: vec![1.0; n],
             ff,
         })
+    }
+
+    /// Re-aims the free yaw knots at the trajectory of `x`: at each waypoint the reference's
+    /// lateral axis `ℓ(ψ)` is set along the horizontal part of `z × v` there (the body y-axis
+    /// of a drone flying along its velocity, upright or inverted), so the heading construction
+    /// is far from its singular set (`z × v = −k ℓ`) where the drone is slow. Ends at rest use
+    /// the first (last) moment the drone moves. Knots with no horizontal lateral axis keep
+    /// their value. Consecutive knots are unwrapped to differ by at most π.
+    pub fn refresh_yaw(&mut self, x: &[f64]) {
+        let Some(traj) = self.trajectory(x) else { return };
+        let g = self.quad.gravity;
+        let lateral = |t: f64| {
+            let s = traj.state(t);
+            let tau = s.acc + Vector3::new(0.0, 0.0, g);
+            let w = tau.normalize().cross(&s.vel);
+            (w.xy().norm() >= 0.3).then(|| (-w.x).atan2(w.y))
+        };
+        let starts = traj.piece_starts();
+        let total = traj.duration();
+        let tau = std::f64::consts::TAU;
+        for k in 0..=self.n {
+            if self.yaw_fixed[k] {
+                continue;
+            }
+            let t = if k == self.n { total } else { starts[k] };
+            let found = lateral(t).or_else(|| {
+                // At rest: the nearest moment it moves, within the adjacent piece.
+                let (from, to) = if k == self.n { (t, starts[k - 1]) } else { (t, t + traj.pieces[k].duration) };
+                (1..=50).find_map(|i| lateral(from + (to - from) * i as f64 / 50.0))
+            });
+            if let Some(y) = found {
+                let prev = if k == 0 { self.yaw[0] } else { self.yaw[k - 1] };
+                self.yaw[k] = y + tau * ((prev - y) / tau).round();
+            }
+        }
+        for k in 1..=self.n {
+            let (prev, y) = (self.yaw[k - 1], self.yaw[k]);
+            if !self.yaw_fixed[k] {
+                self.yaw[k] = y + tau * ((prev - y) / tau).round();
+            }
+        }
     }
 
     /// Number of decision variables.
@@ -516,9 +560,11 @@ pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
     let mut stages = Vec::new();
     if problem.settings.seed_iterations > 0 && opt.keyframes.iter().any(Option::is_some) {
         stages.push(opt.run_stage(StageKind::Seed, "seed: thrust vectors towards the keys", &mut x));
+        opt.refresh_yaw(&x);
     }
     if problem.settings.hierarchical {
         stages.push(opt.run_stage(StageKind::Relaxed, "stage 1: all limits but the yaw rate", &mut x));
+        opt.refresh_yaw(&x);
         stages.push(opt.run_stage(StageKind::Full, "stage 2: every limit", &mut x));
     } else {
         stages.push(opt.run_stage(StageKind::Full, "single stage: every limit", &mut x));
@@ -542,9 +588,13 @@ pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
                 "omega_z" => s.chi_omega_z *= 10.0,
                 "corridor" | "bounds" => s.chi_corridor *= 10.0,
                 "keyframe attitude" => s.chi_attitude *= 10.0,
+                "attitude jump" | "singular attitude" => {}
                 "waypoint radius" => s.chi_waypoint *= 10.0,
                 _ => {}
             }
+        }
+        if report.violations.iter().any(|v| v.constraint == "attitude jump" || v.constraint == "singular attitude") {
+            opt.refresh_yaw(&x);
         }
         stages.push(opt.run_stage(StageKind::Full, &format!("retry {retries}: raised weights of what failed"), &mut x));
         traj = opt.trajectory(&x).ok_or_else(invalid)?;
