@@ -220,7 +220,7 @@ pub struct HierarchyRow {
 
 /// Runs `count` seeded random keyframe problems single-stage and hierarchically; `relax`
 /// overrides stage 1's yaw-rate factor (infinite: no limit in stage 1, as the paper words it).
-pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>) -> (Vec<HierarchyRow>, Vec<HierarchyCase>) {
+pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>, omega_z_max: Option<f64>) -> (Vec<HierarchyRow>, Vec<HierarchyCase>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let problems: Vec<Problem> = (0..count).filter_map(|_| random_keyframe_problem(&mut rng)).collect();
     let mut rows = Vec::new();
@@ -239,6 +239,9 @@ pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>) -> (Vec
             p.settings.hierarchical = hierarchical;
             if let Some(r) = relax {
                 p.settings.relaxed_omega_z_factor = r;
+            }
+            if let Some(w) = omega_z_max {
+                p.vehicle.omega_z_max = w;
             }
             if let Ok(sol) = solve(&p) {
                 passed += usize::from(sol.report.passed);

@@ -332,6 +332,9 @@ enum BenchCommand {
         /// Stage 1's yaw-rate limit as a multiple of the limit (`inf`: none, the paper's wording).
         #[arg(long)]
         stage1_omega_z_factor: Option<f64>,
+        /// Yaw-rate limit of the vehicle (rad/s) instead of the default.
+        #[arg(long)]
+        omega_z_max: Option<f64>,
         /// Write each problem that failed in either mode to this folder (as `case_N.json`, an
         /// `aerodm optimize` problem) to reproduce it.
         #[arg(long, value_name = "DIR")]
@@ -400,7 +403,7 @@ fn run() -> Result<ExitCode> {
                     }
                     serde_json::json!({ "resolution": resolution, "queries": queries, "venues": aerodm::bench::world_timings(resolution, queries) })
                 }
-                BenchCommand::Hierarchy { problems, seed, stage1_omega_z_factor, save_failures } => {
+                BenchCommand::Hierarchy { problems, seed, stage1_omega_z_factor, omega_z_max, save_failures } => {
                     if problems == 0 {
                         bail!("--problems: expected at least 1");
                     }
@@ -409,7 +412,12 @@ fn run() -> Result<ExitCode> {
                     {
                         bail!("--stage1-omega-z-factor: expected a number >= 1 or inf, got {f}");
                     }
-                    let (rows, cases) = aerodm::bench::hierarchy_comparison(problems, seed, stage1_omega_z_factor);
+                    if let Some(w) = omega_z_max
+                        && !(w.is_finite() && w > 0.0)
+                    {
+                        bail!("--omega-z-max: expected a finite number > 0, got {w}");
+                    }
+                    let (rows, cases) = aerodm::bench::hierarchy_comparison(problems, seed, stage1_omega_z_factor, omega_z_max);
                     let failed: Vec<_> = cases
                         .iter()
                         .filter(|c| !matches!((c.single_stage, c.hierarchical), (Some((true, _)), Some((true, _)))))
