@@ -47,3 +47,29 @@ fn example_problems_optimize_to_flyable_inverted_trajectories() {
         assert!(min_z < -0.95, "{name}: must fly inverted, min body-z·e3 = {min_z}");
     }
 }
+
+#[test]
+fn immelmann_and_wall_ride_problems_optimize() {
+    // The two maneuvers the reference gives no key sequence for, derived here (see the
+    // problems' descriptions): Immelmann = half loop up + half roll to upright; wall ride =
+    // a bank of ~90° held over three keys.
+    for (name, text) in [
+        ("immelmann", include_str!("../assets/problems/immelmann.json")),
+        ("wall_ride", include_str!("../assets/problems/wall_ride.json")),
+    ] {
+        let problem: aerodm::optim::Problem = serde_json::from_str(text).unwrap();
+        let sol = solve(&problem).unwrap();
+        assert!(sol.report.passed, "{name}: {:?}", sol.report.violations);
+        let traj = &sol.trajectory;
+        let start = traj.eval(0.0, 0);
+        let end = traj.eval(traj.duration(), 0);
+        if name == "immelmann" {
+            assert!(sol.report.min_body_z < -0.95, "inverted at the top");
+            assert!(end.z > start.z + 2.0 && end.x < start.x, "ends higher, heading reversed");
+        } else {
+            // Banked near 90°: thrust nearly horizontal at every wall key.
+            assert!(sol.report.keyframe_errors_deg.iter().all(|(_, e)| *e < 15.0));
+            assert!(end.x > start.x + 10.0, "advances along the wall");
+        }
+    }
+}
