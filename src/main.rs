@@ -293,6 +293,11 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
                 bail!("--scale: expected pixels per metre in (0, 400], got {scale}");
             }
             let world = World::load(&scene)?;
+            let (lo, hi) = (world.scene.bounds.lo(), world.scene.bounds.hi());
+            let pixels = (hi.x - lo.x) * scale * (2.0 * (hi.y - lo.y) + (hi.z - lo.z)) * scale;
+            if pixels > 40e6 {
+                bail!("--scale: {scale} px/m makes a {:.0} Mpixel image of this venue; use a smaller scale", pixels / 1e6);
+            }
             let (grid, _): (SdfGrid, bool) = sdf::load_or_build(&scene, &world, resolution, SDF_PADDING)?;
             let img = aerodm::world::plot::plot(&world.scene, &grid, scale);
             let mut png = std::io::Cursor::new(Vec::new());
