@@ -41,17 +41,12 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Summary) {
     );
     let _ = writeln!(out, "{HEADER}");
     let total = traj.duration();
-    let n = (total * rate_hz).floor() as usize;
     let j = Vector3::from(q.inertia);
     let mut rows = 0;
     let omega_at = |map: &mut FlatnessMap, t: f64| traj.flat_output_with(map, t.clamp(0.0, total)).map(|o| o.omega);
     let mut prev_q: Option<nalgebra::Quaternion<f64>> = None;
-    for k in 0..=n + 1 {
-        let t = if k <= n { k as f64 / rate_hz } else { total };
-        if k == n + 1 && (total - n as f64 / rate_hz) < 1e-9 {
-            break;
-        }
-        let s = traj.state(t);
+    for s in traj.sample(1.0 / rate_hz) {
+        let t = s.t;
         let (piece, _) = traj.locate(t);
         let (yaw, yaw_rate) = traj.yaw_at(t);
         let Some(o) = traj.flat_output_with(&mut map, t) else { continue };
