@@ -151,8 +151,9 @@ impl World {
         if inside { -d } else { d }
     }
 
-    /// Lower bound on the distance from `p` to body `i` (its bounding box).
-    fn aabb_distance(&self, i: usize, p: &Vector3<f64>) -> f64 {
+    /// Distance from `p` to body `i`'s bounding box (0 inside it): a lower bound on the body's
+    /// distance when `p` is outside the box.
+    pub fn aabb_distance(&self, i: usize, p: &Vector3<f64>) -> f64 {
         let (lo, hi) = &self.bodies[i].aabb;
         Vector3::from_fn(|k, _| (lo[k] - p[k]).max(0.0) + (p[k] - hi[k]).max(0.0)).norm()
     }

@@ -109,8 +109,7 @@ impl SdfGrid {
                     let (dc, _) = world.nearest(&c);
                     candidates.clear();
                     for i in 0..world.bodies.len() {
-                        let (lo, hi) = &world.bodies[i].aabb;
-                        let ad = Vector3::from_fn(|k, _| (lo[k] - c[k]).max(0.0) + (c[k] - hi[k]).max(0.0)).norm();
+                        let ad = world.aabb_distance(i, &c);
                         // Inside a body's box its signed distance may be negative, so the box
                         // distance bounds nothing there: always keep it.
                         if ad == 0.0 || ad <= dc + 2.0 * half_diag {
