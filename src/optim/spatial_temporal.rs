@@ -363,7 +363,7 @@ impl SpatialTemporal {
         let (vmax, wxy_max, wz_max) = (self.quad.v_max, self.quad.omega_xy_max, self.quad.omega_z_max);
         let f_mean = 0.5 * (self.quad.thrust_max + self.quad.thrust_min);
         let f_rad = 0.5 * (self.quad.thrust_max - self.quad.thrust_min);
-        let coeffs = self.minco.coeffs().to_vec();
+        let coeffs = self.minco.coeffs();
         let limits_on = self.stage != StageKind::Seed;
         let omega_z_on = self.stage == StageKind::Full || (self.stage == StageKind::Relaxed && st.relaxed_omega_z_factor.is_finite());
         let wz_max = if self.stage == StageKind::Relaxed { wz_max * st.relaxed_omega_z_factor } else { wz_max };
