@@ -71,9 +71,11 @@ pub struct Report {
     pub violations: Vec<Violation>,
 }
 
+/// Keeps, per constraint, the violation farthest from its limit (either side: thrust has a
+/// lower and an upper limit).
 fn keep_worst(vs: &mut Vec<Violation>, v: Violation) {
     if let Some(old) = vs.iter_mut().find(|o| o.constraint == v.constraint) {
-        if v.value - v.limit > old.value - old.limit {
+        if (v.value - v.limit).abs() > (old.value - old.limit).abs() {
             *old = v;
         }
     } else {
@@ -157,11 +159,7 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         }
         let low = q.thrust_min * (1.0 - st.limit_tolerance);
         if out.thrust < low {
-            // Stored as an excess over the limit so "worst" compares alike.
             keep_worst(&mut vs, Violation { constraint: "thrust".into(), value: out.thrust, limit: low, t, piece });
-            if let Some(v) = vs.iter_mut().find(|v| v.constraint == "thrust" && v.value < v.limit) {
-                v.limit = low;
-            }
         }
         let wxy = out.omega.xy().norm();
         let wz = out.omega.z.abs();
