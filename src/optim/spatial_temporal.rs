@@ -262,16 +262,10 @@ impl SpatialTemporal {
                 let (from, to) = if k == self.n { (t, starts[k - 1]) } else { (t, t + traj.pieces[k].duration) };
                 (1..=50).find_map(|i| lateral(from + (to - from) * i as f64 / 50.0))
             });
-            if let Some(y) = found {
-                let prev = if k == 0 { self.yaw[0] } else { self.yaw[k - 1] };
-                self.yaw[k] = y + tau * ((prev - y) / tau).round();
-            }
-        }
-        for k in 1..=self.n {
-            let (prev, y) = (self.yaw[k - 1], self.yaw[k]);
-            if !self.yaw_fixed[k] {
-                self.yaw[k] = y + tau * ((prev - y) / tau).round();
-            }
+            // Unwrapped against the knot before (the old value for the first).
+            let y = found.unwrap_or(self.yaw[k]);
+            let prev = if k == 0 { self.yaw[0] } else { self.yaw[k - 1] };
+            self.yaw[k] = y + tau * ((prev - y) / tau).round();
         }
     }
 
