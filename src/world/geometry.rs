@@ -122,7 +122,8 @@ impl World {
 
     /// Loads a scene file and its meshes.
     pub fn load(path: &Path) -> Result<World, SceneError> {
-        let scene = Scene::load(path)?;
+        // `new` validates, so read without `Scene::load`'s own validation pass.
+        let scene: Scene = crate::io::read_json(path)?;
         World::new(scene, &Scene::base_dir(path), &path.display().to_string())
     }
 
