@@ -12,3 +12,7 @@ pub mod io;
 pub mod bench;
 pub mod world;
 pub mod export;
+pub mod maneuver;
+pub mod dataset;
+pub mod progress;
+pub mod plot;

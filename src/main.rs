@@ -10,6 +10,8 @@ use aerodm::flight::Quadrotor;
 use aerodm::io::{read_json, write_json};
 use aerodm::optim::{Problem, TrajectoryFile, solve};
 
+mod cli_dataset;
+
 #[derive(Parser)]
 #[command(name = "aerodm", version, about = "Aerobatic quadrotor routines: diffusion-proposed maneuvers made flyable by trajectory optimization")]
 struct Cli {
@@ -29,6 +31,11 @@ enum Command {
     /// Export a trajectory file for another tool: full-state CSV, Crazyflie polynomial CSV,
     /// Skybrush `.skyc`, or aerodm JSON.
     Export(ExportArgs),
+    /// The expert dataset: generate, summarize, plot.
+    Dataset {
+        #[command(subcommand)]
+        what: cli_dataset::DatasetCommand,
+    },
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
@@ -392,6 +399,7 @@ fn run() -> Result<ExitCode> {
         Command::Optimize(args) => optimize(&args),
         Command::Scene { what } => scene_command(what),
         Command::Export(args) => export(&args),
+        Command::Dataset { what } => cli_dataset::run(what),
         Command::Bench { what } => {
             let json = match what {
                 BenchCommand::Optimize { quick } => {

@@ -1,0 +1,196 @@
+//! The maneuver classifier: names the maneuver a sequence of frames flies from its attitude
+//! signature alone (never a label), or [`NONE`]. It is the judge of action accuracy for the
+//! model, so it reads only what a generated primitive has: positions and 6-D rotations.
+//!
+//! Features, from the body z-axis (thrust direction) `z_b` and finite-difference velocity:
+//! - the *core*: the frames tilted more than 50° from upright, first to last;
+//! - *inverted*: `z_b · e₃ < −0.5` somewhere, with the *apex* the most inverted frame;
+//! - *bank hold*: the longest run of frames with `z_b` within 25° of horizontal, in seconds;
+//! - *heading change* over the core: between the horizontal travel just before it and just
+//!   after it;
+//! - *altitude change* over the core;
+//! - *roll share* before and after the apex: how much of `z_b`'s turning is about the
+//!   direction of travel (a roll) rather than about the lateral axis `v × z_b` (a loop's pitch).
+//!
+//! Each maneuver file's [`Signature`] states what these must be; the first maneuver (by id)
+//! whose signature holds is the answer.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use super::{AltitudeChange, HeadingChange, Library, Rotation, Signature};
+use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos};
+
+/// The classifier's answer when no maneuver's signature holds.
+pub const NONE: &str = "none";
+
+/// Thresholds of the features (defaults chosen on the expert data; see the dataset notes).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Thresholds {
+    /// Tilt (deg) beyond which a frame belongs to the core.
+    pub core_tilt_deg: f64,
+    /// `z_b · e₃` below which a frame is inverted.
+    pub inverted_dot: f64,
+    /// `|z_b · e₃|` below which a frame is banked near 90°.
+    pub bank_dot: f64,
+    /// Heading change (deg) below which the heading is kept …
+    pub keep_deg: f64,
+    /// … and above which it is reversed.
+    pub reverse_deg: f64,
+    /// Altitude change (m) beyond which the core climbs or descends.
+    pub altitude_m: f64,
+    /// Roll share above which the turning is a roll.
+    pub roll_share: f64,
+    /// Frames before and after the core over which the heading is measured.
+    pub heading_frames: usize,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Thresholds {
+            core_tilt_deg: 50.0,
+            inverted_dot: -0.5,
+            bank_dot: 0.42,
+            keep_deg: 75.0,
+            reverse_deg: 105.0,
+            altitude_m: 1.0,
+            roll_share: 0.5,
+            heading_frames: 4,
+        }
+    }
+}
+
+/// What the classifier measured.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Features {
+    /// First and last frame of the core, if any frame is tilted enough.
+    pub core: Option<(usize, usize)>,
+    /// Minimum of `z_b · e₃`.
+    pub min_up: f64,
+    /// Most inverted frame, if inverted.
+    pub apex: Option<usize>,
+    /// Longest hold near 90° bank (s).
+    pub bank_hold_s: f64,
+    /// Heading change over the core (deg), if the travel before and after is horizontal
+    /// enough to have a heading.
+    pub heading_change_deg: Option<f64>,
+    /// Altitude change over the core (m).
+    pub altitude_change: f64,
+    /// Roll share of the turning before and after the apex.
+    pub roll_share: (f64, f64),
+}
+
+/// The classifier: the library's signatures and the thresholds.
+#[derive(Debug, Clone)]
+pub struct Classifier {
+    signatures: Vec<(String, Signature)>,
+    /// Thresholds in use.
+    pub thresholds: Thresholds,
+}
+
+/// Roll share of `z_b`'s turning over frames `a..b`.
+fn roll_share(pos: &[Vector3<f64>], z: &[Vector3<f64>], a: usize, b: usize) -> f64 {
+    let (mut roll, mut pitch) = (0.0, 0.0);
+    for k in a..b.min(z.len() - 1) {
+        let w = z[k].cross(&z[k + 1]);
+        let lo = k.saturating_sub(1);
+        let hi = (k + 2).min(pos.len() - 1);
+        let Some(v) = (pos[hi] - pos[lo]).try_normalize(1e-6) else { continue };
+        let Some(l) = v.cross(&z[k]).try_normalize(1e-6) else { continue };
+        roll += w.dot(&v).abs();
+        pitch += w.dot(&l).abs();
+    }
+    if roll + pitch > 1e-9 { roll / (roll + pitch) } else { 0.0 }
+}
+
+impl Classifier {
+    /// The classifier of a library with the default thresholds.
+    pub fn new(library: &Library) -> Self {
+        Classifier { signatures: library.maneuvers.iter().map(|m| (m.name.clone(), m.signature)).collect(), thresholds: Thresholds::default() }
+    }
+
+    /// Measures the features of a frame sequence (padding frames, `s = 1`, are ignored).
+    pub fn features(&self, frames: &[Frame]) -> Features {
+        let th = &self.thresholds;
+        let real: Vec<&Frame> = frames.iter().filter(|f| f[0] < 0.5).collect();
+        let pos: Vec<Vector3<f64>> = real.iter().map(|f| frame_pos(f)).collect();
+        let z: Vec<Vector3<f64>> = real.iter().map(|f| frame_body_z(f)).collect();
+        let n = pos.len();
+        let mut f = Features {
+            core: None,
+            min_up: z.iter().map(|z| z.z).fold(f64::INFINITY, f64::min),
+            apex: None,
+            bank_hold_s: 0.0,
+            heading_change_deg: None,
+            altitude_change: 0.0,
+            roll_share: (0.0, 0.0),
+        };
+        if n < 2 {
+            return f;
+        }
+        let cos_core = th.core_tilt_deg.to_radians().cos();
+        let tilted: Vec<usize> = (0..n).filter(|&k| z[k].z < cos_core).collect();
+        let (Some(&c0), Some(&c1)) = (tilted.first(), tilted.last()) else { return f };
+        f.core = Some((c0, c1));
+        let (mut run, mut best) = (0usize, 0usize);
+        for zk in &z {
+            run = if zk.z.abs() < th.bank_dot { run + 1 } else { 0 };
+            best = best.max(run);
+        }
+        f.bank_hold_s = best as f64 * DT;
+        let apex = (c0..=c1).min_by(|&a, &b| z[a].z.total_cmp(&z[b].z)).unwrap_or(c0);
+        if z[apex].z < th.inverted_dot {
+            f.apex = Some(apex);
+        }
+        let before = pos[c0] - pos[c0.saturating_sub(th.heading_frames)];
+        let after = pos[(c1 + th.heading_frames).min(n - 1)] - pos[c1];
+        let (hb, ha) = (Vector3::new(before.x, before.y, 0.0), Vector3::new(after.x, after.y, 0.0));
+        if hb.norm() > 0.15 && ha.norm() > 0.15 {
+            f.heading_change_deg = Some(hb.angle(&ha).to_degrees());
+        }
+        f.altitude_change = pos[c1].z - pos[c0].z;
+        f.roll_share = (roll_share(&pos, &z, c0.saturating_sub(1), apex), roll_share(&pos, &z, apex, (c1 + 1).min(n - 1)));
+        f
+    }
+
+    fn matches(&self, s: &Signature, f: &Features) -> bool {
+        let th = &self.thresholds;
+        if f.core.is_none() || s.inverted != f.apex.is_some() {
+            return false;
+        }
+        if let Some(h) = s.bank_hold_s
+            && f.bank_hold_s + 1e-9 < h
+        {
+            return false;
+        }
+        let heading_ok = match (s.heading, f.heading_change_deg) {
+            (HeadingChange::Keep, Some(d)) => d <= th.keep_deg,
+            (HeadingChange::Reverse, Some(d)) => d >= th.reverse_deg,
+            (_, None) => false,
+        };
+        let altitude_ok = match s.altitude {
+            AltitudeChange::Level => f.altitude_change.abs() <= th.altitude_m,
+            AltitudeChange::Up => f.altitude_change > th.altitude_m,
+            AltitudeChange::Down => f.altitude_change < -th.altitude_m,
+        };
+        let rot = |r: Option<Rotation>, share: f64| match r {
+            None => true,
+            Some(Rotation::Roll) => share > th.roll_share,
+            Some(Rotation::Pitch) => share <= th.roll_share,
+        };
+        heading_ok && altitude_ok && rot(s.before_apex, f.roll_share.0) && rot(s.after_apex, f.roll_share.1)
+    }
+
+    /// Names the maneuver flown by `frames`, or [`NONE`].
+    pub fn classify(&self, frames: &[Frame]) -> &str {
+        let f = self.features(frames);
+        self.signatures.iter().find(|(_, s)| self.matches(s, &f)).map_or(NONE, |(n, _)| n.as_str())
+    }
+
+    /// Names the maneuver of a primitive: its history and real frames.
+    pub fn classify_primitive(&self, p: &Primitive) -> &str {
+        let mut frames: Vec<Frame> = p.history.to_vec();
+        frames.extend_from_slice(p.real_frames());
+        self.classify(&frames)
+    }
+}
