@@ -44,6 +44,9 @@ pub enum DatasetCommand {
         /// Also write the JSON here.
         #[arg(short, long)]
         output: Option<PathBuf>,
+        /// Library whose classifier signatures to use (default: the shipped one).
+        #[arg(long, value_name = "DIR")]
+        maneuvers: Option<PathBuf>,
     },
     /// PNG figures: each maneuver's examples in 3-D with body axes, length histograms.
     Plot {
@@ -52,6 +55,9 @@ pub enum DatasetCommand {
         /// Output directory.
         #[arg(short, long, default_value = "reports/dataset")]
         output: PathBuf,
+        /// Library whose classifier signatures to use (default: the shipped one).
+        #[arg(long, value_name = "DIR")]
+        maneuvers: Option<PathBuf>,
     },
     /// Lay out one demonstration as the generator would (a problem file for `aerodm optimize`).
     Design {
@@ -84,6 +90,9 @@ pub enum DatasetCommand {
         /// At most this many lines.
         #[arg(long, default_value_t = 50)]
         count: usize,
+        /// Library whose classifier signatures to use (default: the shipped one).
+        #[arg(long, value_name = "DIR")]
+        maneuvers: Option<PathBuf>,
     },
 }
 
@@ -122,9 +131,9 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
-        DatasetCommand::Stats { dir, output } => {
+        DatasetCommand::Stats { dir, output, maneuvers } => {
             let ds = Dataset::open(&dir)?;
-            let classifier = Classifier::new(&Library { maneuvers: ds.config.maneuvers.clone() });
+            let classifier = Classifier::new(&library(&maneuvers)?);
             let s = stats(&ds, &classifier);
             if let Some(o) = &output {
                 write_json(o, &s, true)?;
@@ -151,17 +160,17 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
             eprintln!("{}: {}", output.display(), d.problem.description.as_deref().unwrap_or(""));
             Ok(ExitCode::SUCCESS)
         }
-        DatasetCommand::Plot { dir, output } => {
+        DatasetCommand::Plot { dir, output, maneuvers } => {
             let ds = Dataset::open(&dir)?;
-            let classifier = Classifier::new(&Library { maneuvers: ds.config.maneuvers.clone() });
+            let classifier = Classifier::new(&library(&maneuvers)?);
             for p in aerodm::dataset::plot::plot(&ds, &classifier, &output)? {
                 println!("{}", p.display());
             }
             Ok(ExitCode::SUCCESS)
         }
-        DatasetCommand::Features { dir, maneuver, wrong, count } => {
+        DatasetCommand::Features { dir, maneuver, wrong, count, maneuvers } => {
             let ds = Dataset::open(&dir)?;
-            let lib = Library { maneuvers: ds.config.maneuvers.clone() };
+            let lib = library(&maneuvers)?;
             let classifier = Classifier::new(&lib);
             let want = match maneuver.as_deref() {
                 None => None,

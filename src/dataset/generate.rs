@@ -110,15 +110,15 @@ pub struct GenerateConfig {
 }
 
 impl GenerateConfig {
-    /// The defaults for a seed and library: 8 designs per target and maneuver, 10 windows
-    /// each, 4 rotations.
+    /// The defaults for a seed and library: 6 designs per target and maneuver, up to 20
+    /// windows each, 4 rotations.
     pub fn new(seed: u64, library: &Library) -> Self {
         GenerateConfig {
             seed,
             grid: Grid::default(),
             limit: None,
-            variants: 8,
-            windows: 10,
+            variants: 6,
+            windows: 20,
             transits: 2,
             augment: true,
             validation_every: 10,
@@ -133,8 +133,18 @@ impl GenerateConfig {
     }
 
     /// Hex SHA-256 of the configuration's JSON: the identity chunks are checked against.
+    /// The maneuvers' classifier signatures are left out: they do not change the data, and
+    /// the classifier is the program's, not the dataset's.
     pub fn hash(&self) -> String {
-        let json = serde_json::to_string(self).expect("config serializes");
+        let mut value = serde_json::to_value(self).expect("config serializes");
+        if let Some(ms) = value.get_mut("maneuvers").and_then(|m| m.as_array_mut()) {
+            for m in ms {
+                if let Some(o) = m.as_object_mut() {
+                    o.remove("signature");
+                }
+            }
+        }
+        let json = serde_json::to_string(&value).expect("config serializes");
         Sha256::digest(json.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
     }
 
