@@ -209,7 +209,10 @@ pub fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
     let mut t = (lo / step).ceil() * step;
     let mut out = Vec::new();
     while t <= hi + 1e-9 * step {
-        out.push(if t.abs() < 1e-12 * step { 0.0 } else { t });
+        // Rounded to the step's decimals so labels and tests see 0.3, not 0.30000000000000004.
+        let decimals = (-step.log10().floor()).max(0.0) as i32;
+        let r = 10f64.powi(decimals);
+        out.push(if t.abs() < 1e-12 * step { 0.0 } else { (t * r).round() / r });
         t += step;
     }
     out
@@ -363,7 +366,8 @@ mod tests {
     fn every_glyph_char_has_a_glyph_and_ticks_are_nice() {
         assert_eq!(GLYPH_CHARS.chars().count(), GLYPHS.len());
         assert_eq!(ticks(0.0, 10.0, 5), vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
-        assert_eq!(ticks(0.13, 0.61, 4), vec![0.2, 0.3, 0.4, 0.5, 0.6]);
+        assert_eq!(ticks(0.13, 0.61, 4), vec![0.2, 0.4, 0.6]);
+        assert_eq!(ticks(0.13, 0.61, 8), vec![0.2, 0.3, 0.4, 0.5, 0.6]);
     }
 
     #[test]

@@ -173,7 +173,7 @@ impl GenerateConfig {
 
     /// Whether grid target `t` is held out for validation.
     pub fn is_validation(&self, t: usize) -> bool {
-        self.validation_every > 0 && mix(self.seed, 0x7a11, t as u64) % self.validation_every as u64 == 0
+        self.validation_every > 0 && mix(self.seed, 0x7a11, t as u64).is_multiple_of(self.validation_every as u64)
     }
 }
 
@@ -274,7 +274,7 @@ pub struct Demonstration {
     pub primitives: Vec<Primitive>,
     /// The optimization's record.
     pub record: TrajectoryRecord,
-    /// The optimized trajectory, if it passed.
+    /// The optimized trajectory placed in the world, if it passed.
     pub trajectory: Option<crate::minco::Trajectory>,
 }
 
@@ -328,16 +328,17 @@ pub fn demonstrate(d: &Design, action: u32, name: &str, id: u32, target_index: u
         return Demonstration { primitives: Vec::new(), record, trajectory: None };
     }
     let mut map = FlatnessMap::new(&problem.vehicle);
-    let Some(sampled) = Sampled::from_trajectory(&sol.trajectory, &mut map) else {
+    let placed = d.place.place(&sol.trajectory);
+    let Some(sampled) = Sampled::from_trajectory(&placed, &mut map) else {
         record.passed = false;
         record.failed.push("singular attitude at a frame".into());
         return Demonstration { primitives: Vec::new(), record, trajectory: None };
     };
-    let times = waypoint_times(&sol.trajectory);
+    let times = waypoint_times(&placed);
     let primitives: Vec<Primitive> =
         windows(d, &times, sampled.len(), cfg, rng).into_iter().filter_map(|(s, e)| Primitive::slice(&sampled, s, e, action)).collect();
     record.windows = primitives.len() as u32;
-    Demonstration { primitives, record, trajectory: Some(sol.trajectory) }
+    Demonstration { primitives, record, trajectory: Some(placed) }
 }
 
 fn run_unit(cfg: &GenerateConfig, targets: &[[f64; 3]], unit: usize) -> UnitOutput {

@@ -4,13 +4,16 @@
 //!
 //! Features, from the body z-axis (thrust direction) `z_b` and finite-difference velocity:
 //! - the *core*: the frames tilted more than 50° from upright, first to last;
-//! - *inverted*: `z_b · e₃ < −0.5` somewhere, with the *apex* the most inverted frame;
+//! - *inverted*: `z_b · e₃ < −0.8` somewhere, with the *apex* the most inverted frame;
 //! - *bank hold*: the longest run of frames with `z_b` within 25° of horizontal, in seconds;
-//! - *heading change* over the core: between the horizontal travel just before it and just
-//!   after it;
-//! - *altitude change* over the core;
-//! - *roll share* before and after the apex: how much of `z_b`'s turning is about the
-//!   direction of travel (a roll) rather than about the lateral axis `v × z_b` (a loop's pitch).
+//! - *anchors*: for an inverted maneuver the last upright (tilt below 50°) frame before the
+//!   apex and the first after it — the bottom of a loop, the top and the bottom of a Split-S
+//!   — otherwise the frames just outside the core;
+//! - *heading change* between the horizontal travel at the two anchors;
+//! - *altitude change* from the first anchor to the second;
+//! - *roll share* from the first anchor to the apex and from the apex to the second: how much
+//!   of `z_b`'s turning is about the direction of travel (a roll) rather than about the
+//!   lateral axis `v × z_b` (a loop's pitch).
 //!
 //! Each maneuver file's [`Signature`] states what these must be; the first maneuver (by id)
 //! whose signature holds is the answer.
@@ -49,7 +52,7 @@ impl Default for Thresholds {
     fn default() -> Self {
         Thresholds {
             core_tilt_deg: 50.0,
-            inverted_dot: -0.5,
+            inverted_dot: -0.8,
             bank_dot: 0.42,
             keep_deg: 75.0,
             reverse_deg: 105.0,
@@ -142,14 +145,27 @@ impl Classifier {
         if z[apex].z < th.inverted_dot {
             f.apex = Some(apex);
         }
-        let before = pos[c0] - pos[c0.saturating_sub(th.heading_frames)];
-        let after = pos[(c1 + th.heading_frames).min(n - 1)] - pos[c1];
-        let (hb, ha) = (Vector3::new(before.x, before.y, 0.0), Vector3::new(after.x, after.y, 0.0));
+        // Anchors: for an inverted maneuver, the last upright frame before the apex and the
+        // first after it (the bottom of a loop, the top of an Immelmann, …); otherwise the
+        // frames just outside the core.
+        let (b, a) = match f.apex {
+            Some(ap) => (
+                (0..ap).rev().find(|&k| z[k].z >= cos_core).unwrap_or(0),
+                (ap..n).find(|&k| z[k].z >= cos_core).unwrap_or(n - 1),
+            ),
+            None => (c0.saturating_sub(1), (c1 + 1).min(n - 1)),
+        };
+        let travel = |k: usize| {
+            let v = pos[(k + th.heading_frames / 2).min(n - 1)] - pos[k.saturating_sub(th.heading_frames / 2)];
+            Vector3::new(v.x, v.y, 0.0)
+        };
+        let (hb, ha) = (travel(b), travel(a));
         if hb.norm() > 0.15 && ha.norm() > 0.15 {
             f.heading_change_deg = Some(hb.angle(&ha).to_degrees());
         }
-        f.altitude_change = pos[c1].z - pos[c0].z;
-        f.roll_share = (roll_share(&pos, &z, c0.saturating_sub(1), apex), roll_share(&pos, &z, apex, (c1 + 1).min(n - 1)));
+        f.altitude_change = pos[a].z - pos[b].z;
+        let mid = f.apex.unwrap_or((b + a) / 2);
+        f.roll_share = (roll_share(&pos, &z, b, mid), roll_share(&pos, &z, mid, a));
         f
     }
 
@@ -192,5 +208,56 @@ impl Classifier {
         let mut frames: Vec<Frame> = p.history.to_vec();
         frames.extend_from_slice(p.real_frames());
         self.classify(&frames)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::make_frame;
+    use nalgebra::Matrix3;
+
+    /// Frames of a parametric flight: position, and thrust direction; body x along the
+    /// velocity made orthogonal to the thrust.
+    fn frames(n: usize, pos: impl Fn(f64) -> Vector3<f64>, thrust: impl Fn(f64) -> Vector3<f64>) -> Vec<Frame> {
+        (0..n)
+            .map(|k| {
+                let t = k as f64 * DT;
+                let z = thrust(t).normalize();
+                let v = pos(t + 1e-4) - pos(t - 1e-4);
+                let x = (v - z * z.dot(&v)).try_normalize(1e-9).unwrap_or_else(|| z.cross(&Vector3::y()).normalize());
+                let r = Matrix3::from_columns(&[x, z.cross(&x), z]);
+                make_frame(false, &pos(t), &r)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn ideal_loop_is_a_power_loop_and_plain_flight_is_none() {
+        let c = Classifier::new(&Library::builtin().unwrap());
+        // A loop of radius 2 m at 1 rad/s in the x-z plane between straight legs along +x.
+        let lp = |t: f64| {
+            let (a, b) = (2.0, 2.0 + 2.0 * std::f64::consts::PI);
+            if t < a {
+                Vector3::new(2.0 * (t - a), 0.0, 0.0)
+            } else if t < b {
+                let th = t - a;
+                Vector3::new(2.0 * th.sin(), 0.0, 2.0 - 2.0 * th.cos())
+            } else {
+                Vector3::new(2.0 * (t - b), 0.0, 0.0)
+            }
+        };
+        let centre = |t: f64| {
+            let p = lp(t);
+            let (a, b) = (2.0, 2.0 + 2.0 * std::f64::consts::PI);
+            if t < a || t >= b { Vector3::z() } else { Vector3::new(0.0, 0.0, 2.0) - p }
+        };
+        assert_eq!(c.classify(&frames(110, lp, centre)), "power_loop");
+        // Hover, straight flight, and a 45° banked level turn are no maneuver.
+        assert_eq!(c.classify(&frames(60, |_| Vector3::zeros(), |_| Vector3::z())), NONE);
+        assert_eq!(c.classify(&frames(60, |t| Vector3::new(5.0 * t, 0.0, 0.0), |_| Vector3::new(0.3, 0.0, 1.0))), NONE);
+        let turn = |t: f64| Vector3::new(3.0 * (t / 1.5).sin(), 3.0 - 3.0 * (t / 1.5).cos(), 0.0);
+        let bank = |t: f64| (Vector3::new(0.0, 3.0, 0.0) - Vector3::new(turn(t).x, turn(t).y - 0.0, 0.0)).normalize() + Vector3::z();
+        assert_eq!(c.classify(&frames(60, turn, bank)), NONE);
     }
 }

@@ -17,9 +17,10 @@
 //!   0.5–4 m/s) continues the flight, so primitives may end anywhere after the maneuver and
 //!   the next primitive's history is real flight.
 //!
-//! Every random number is drawn in a fixed order from the caller's generator, independent of
-//! where the design is placed in the world: a design turned by 90° about z is the same
-//! design turned (the round trip the augmentation relies on).
+//! Every random number is drawn in a fixed order from the caller's generator, and the flight
+//! is optimized in the design frame and only then placed in the world, so a design placed
+//! with a start turned by 90° about z is the same flight turned (the round trip the
+//! augmentation relies on).
 
 use std::f64::consts::PI;
 
@@ -79,8 +80,14 @@ impl Default for DesignRules {
 /// One laid-out demonstration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Design {
-    /// The problem for the optimizer (world frame).
+    /// The problem for the optimizer, in the design frame (start at [`DESIGN_ORIGIN`],
+    /// heading `+x`). It is optimized there and the flight is then placed in the world by
+    /// `place`: the optimizer is a nonconvex search whose branch decisions depend on
+    /// round-off, so optimizing each placement separately would not give the same flight
+    /// turned; placing the optimized flight does, exactly.
     pub problem: Problem,
+    /// Where the flight goes in the world.
+    pub place: Placement3,
     /// Waypoint index of the primitive's start.
     pub start_index: usize,
     /// Waypoint indices of the maneuver's first and last keys.
@@ -119,15 +126,21 @@ pub struct Placement3 {
     pub heading: f64,
 }
 
+/// Where the design frame's origin is in the optimizer's coordinates (open space: only the
+/// height matters, for readability of the problem files).
+pub const DESIGN_ORIGIN: [f64; 3] = [0.0, 0.0, 10.0];
+
 impl Default for Placement3 {
     fn default() -> Self {
-        Placement3 { origin: Vector3::new(0.0, 0.0, 10.0), heading: 0.0 }
+        Placement3 { origin: Vector3::from(DESIGN_ORIGIN), heading: 0.0 }
     }
 }
 
 impl Placement3 {
-    fn rotation(&self) -> Rotation3<f64> {
-        Rotation3::from_axis_angle(&Vector3::z_axis(), self.heading)
+    /// Places a flight optimized in the design frame.
+    pub fn place(&self, traj: &crate::minco::Trajectory) -> crate::minco::Trajectory {
+        let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), self.heading);
+        traj.placed(self.heading, &(self.origin - rot * Vector3::from(DESIGN_ORIGIN)))
     }
 }
 
@@ -155,21 +168,20 @@ fn anchor(pos: Vector3<f64>, radius: f64) -> Waypoint {
     Waypoint { pos: pos.into(), body_z: None, time: None, radius: Some(radius), yaw: None }
 }
 
-fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<f64>, place: &Placement3, description: String) -> Problem {
-    let rot = place.rotation();
+fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<f64>, description: String) -> Problem {
+    let origin = Vector3::from(DESIGN_ORIGIN);
     let waypoints = waypoints
         .into_iter()
         .map(|mut w| {
-            w.pos = (place.origin + rot * Vector3::from(w.pos)).into();
-            w.body_z = w.body_z.map(|z| (rot * Vector3::from(z)).into());
+            w.pos = (origin + Vector3::from(w.pos)).into();
             w
         })
         .collect();
     Problem {
         description: Some(description),
         vehicle: Default::default(),
-        start: BoundaryState { vel: (rot * start_vel).into(), ..Default::default() },
-        end: BoundaryState { vel: (rot * end_vel).into(), ..Default::default() },
+        start: BoundaryState { vel: start_vel.into(), ..Default::default() },
+        end: BoundaryState { vel: end_vel.into(), ..Default::default() },
         waypoints,
         polytopes: Vec::new(),
         bounds: None,
@@ -220,7 +232,8 @@ pub fn design(m: &Maneuver, g: Vector3<f64>, rules: &DesignRules, place: &Placem
         params.iter().map(|(k, v)| format!("{k} = {v:.2} m")).collect::<Vec<_>>().join(", ")
     );
     Design {
-        problem: assemble(waypoints, start_vel, end_vel, place, description),
+        problem: assemble(waypoints, start_vel, end_vel, description),
+        place: *place,
         start_index: 1,
         keys: (2, last_key),
         target_index: last_key + 1,
@@ -250,7 +263,8 @@ pub fn design_transit(g: Vector3<f64>, rules: &DesignRules, place: &Placement3, 
     waypoints.push(Waypoint { pos: post.into(), body_z: None, time: None, radius: None, yaw: None });
     let description = format!("transit to target ({:.1}, {:.1}, {:.1}) m", target.x, target.y, target.z);
     Design {
-        problem: assemble(waypoints, start_vel, end_vel, place, description),
+        problem: assemble(waypoints, start_vel, end_vel, description),
+        place: *place,
         start_index: 1,
         keys: (1, last + 1),
         target_index: last + 1,

@@ -274,8 +274,8 @@ impl Maneuver {
         {
             return Err(bad("signature.bank_hold_s", "a duration > 0 (s)", h.to_string()));
         }
-        if self.signature.inverted != self.signature.before_apex.is_some() || self.signature.inverted != self.signature.after_apex.is_some() {
-            return Err(bad("signature", "before_apex and after_apex exactly when inverted is true", format!("{:?}", self.signature)));
+        if !self.signature.inverted && (self.signature.before_apex.is_some() || self.signature.after_apex.is_some()) {
+            return Err(bad("signature", "before_apex and after_apex only when inverted is true", format!("{:?}", self.signature)));
         }
         Ok(())
     }

@@ -94,6 +94,22 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
+    /// The trajectory turned by `heading` (rad) about the vertical and then moved by
+    /// `offset`: the same flight placed elsewhere (the yaw reference turns with it).
+    pub fn placed(&self, heading: f64, offset: &Vector3<f64>) -> Trajectory {
+        let rot = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), heading);
+        let pieces = self
+            .pieces
+            .iter()
+            .map(|p| Piece {
+                duration: p.duration,
+                coeffs: p.coeffs.iter().enumerate().map(|(k, c)| rot * c + if k == 0 { *offset } else { Vector3::zeros() }).collect(),
+            })
+            .collect();
+        let yaw = if self.yaw.is_empty() { Vec::new() } else { self.yaw.iter().map(|y| y + heading).collect() };
+        Trajectory { pieces, yaw }
+    }
+
     /// Total duration (s).
     pub fn duration(&self) -> f64 {
         self.pieces.iter().map(|p| p.duration).sum()
