@@ -230,12 +230,17 @@ fn waypoint_times(traj: &crate::minco::Trajectory) -> Vec<f64> {
 }
 
 /// Start and end frames of the primitives to cut: the designed one (start waypoint to
-/// target) first, then random ones, all containing the maneuver's keys and ending at least
-/// `exit_margin` frames after its last key.
-pub fn windows(design: &Design, times: &[f64], frames: usize, cfg: &GenerateConfig, rng: &mut ChaCha8Rng) -> Vec<(usize, usize)> {
+/// target) first, then random ones. Every window contains the maneuver's keys and its
+/// aerobatic core (`core`: first and last frame tilted beyond 50°, if any) with at least
+/// `exit_margin` frames of margin on either side, so the whole maneuver is in the primitive.
+pub fn windows(design: &Design, times: &[f64], frames: usize, core: Option<(usize, usize)>, cfg: &GenerateConfig, rng: &mut ChaCha8Rng) -> Vec<(usize, usize)> {
     let frame_at = |t: f64| (t / DT).round() as usize;
-    let s_max = (times[design.keys.0] / DT).floor() as usize;
-    let e_min = (times[design.keys.1] / DT).ceil() as usize + cfg.exit_margin;
+    let mut s_max = (times[design.keys.0] / DT).floor() as usize;
+    let mut e_min = (times[design.keys.1] / DT).ceil() as usize + cfg.exit_margin;
+    if let Some((c0, c1)) = core {
+        s_max = s_max.min(c0.saturating_sub(cfg.exit_margin));
+        e_min = e_min.max(c1 + cfg.exit_margin);
+    }
     let s_min = HISTORY - 1;
     let ok = |s: usize, e: usize| s >= s_min && s <= s_max && e >= e_min && e < frames && e > s && e - s <= HORIZON && e - s >= cfg.min_length;
     let mut out = Vec::new();
@@ -335,8 +340,11 @@ pub fn demonstrate(d: &Design, action: u32, name: &str, id: u32, target_index: u
         return Demonstration { primitives: Vec::new(), record, trajectory: None };
     };
     let times = waypoint_times(&placed);
+    let cos_core = 50f64.to_radians().cos();
+    let tilted: Vec<usize> = (0..sampled.len()).filter(|&k| sampled.rot[k][(2, 2)] < cos_core).collect();
+    let core = tilted.first().zip(tilted.last()).map(|(a, b)| (*a, *b));
     let primitives: Vec<Primitive> =
-        windows(d, &times, sampled.len(), cfg, rng).into_iter().filter_map(|(s, e)| Primitive::slice(&sampled, s, e, action)).collect();
+        windows(d, &times, sampled.len(), if action == NO_ACTION { None } else { core }, cfg, rng).into_iter().filter_map(|(s, e)| Primitive::slice(&sampled, s, e, action)).collect();
     record.windows = primitives.len() as u32;
     Demonstration { primitives, record, trajectory: Some(placed) }
 }
