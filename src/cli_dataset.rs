@@ -26,7 +26,8 @@ pub enum DatasetCommand {
         /// Use only this many grid targets, spread evenly (a small sample).
         #[arg(long)]
         limit: Option<usize>,
-        /// Random designs per target and maneuver.
+        /// Designs that must pass per target and maneuver (at most three times as many are
+        /// tried).
         #[arg(long)]
         variants: Option<usize>,
         /// Primitives cut from each trajectory (before the ×4 rotation).
@@ -75,6 +76,12 @@ pub enum DatasetCommand {
         /// Maneuver library directory (default: the shipped assets/maneuvers).
         #[arg(long, value_name = "DIR")]
         maneuvers: Option<PathBuf>,
+        /// Also optimize it as the generator does and draw its primitives into this PNG.
+        #[arg(long, value_name = "PNG")]
+        plot: Option<PathBuf>,
+        /// Weight of the total time in the optimizer (default: the optimizer's).
+        #[arg(long)]
+        weight_time: Option<f64>,
     },
     /// The classifier's features of primitives, one JSON object per line (for calibrating a
     /// new maneuver's signature).
@@ -111,6 +118,7 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
             cfg.limit = limit;
             if let Some(v) = variants {
                 cfg.variants = v;
+                cfg.max_attempts = 3 * v;
             }
             if let Some(w) = windows {
                 cfg.windows = w;
@@ -141,7 +149,7 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&s).context("serializing the statistics")?);
             Ok(ExitCode::SUCCESS)
         }
-        DatasetCommand::Design { maneuver, target, seed, output, maneuvers } => {
+        DatasetCommand::Design { maneuver, target, seed, output, maneuvers, plot, weight_time } => {
             use rand::SeedableRng;
             let lib = library(&maneuvers)?;
             let m = lib.get(&maneuver)?;
@@ -158,6 +166,34 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
             );
             write_json(&output, &d.problem, true)?;
             eprintln!("{}: {}", output.display(), d.problem.description.as_deref().unwrap_or(""));
+            if let Some(png) = plot {
+                let mut cfg = GenerateConfig::new(seed, &lib);
+                if let Some(w) = weight_time {
+                    cfg.settings.weight_time = w;
+                }
+                let demo = aerodm::dataset::generate::demonstrate(&d, m.id, &m.name, 0, 0, &cfg, &mut rng);
+                let classifier = Classifier::new(&lib);
+                eprintln!(
+                    "passed: {} {:?}, {:.2} s flight, {} primitives, classified: {:?}",
+                    demo.record.passed,
+                    demo.record.failed,
+                    demo.record.duration,
+                    demo.primitives.len(),
+                    demo.primitives.iter().map(|p| classifier.classify_primitive(p).to_string()).collect::<Vec<_>>()
+                );
+                if let Some(p) = demo.primitives.first() {
+                    let mut frames = p.history.to_vec();
+                    frames.extend_from_slice(p.real_frames());
+                    eprintln!("features of the first: {}", serde_json::to_string(&classifier.features(&frames))?);
+                }
+                let n = demo.primitives.len().min(3);
+                let mut cv = aerodm::plot::Canvas::new(520 * n.max(1) as u32, 440);
+                for (i, p) in demo.primitives.iter().take(n).enumerate() {
+                    let title = format!("{} frames, classified: {}", p.length, classifier.classify_primitive(p));
+                    aerodm::dataset::plot::draw_primitive(&mut cv, (520.0 * i as f64, 0.0, 520.0, 440.0), p, &title, 3);
+                }
+                cv.save(&png)?;
+            }
             Ok(ExitCode::SUCCESS)
         }
         DatasetCommand::Plot { dir, output, maneuvers } => {

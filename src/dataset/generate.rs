@@ -25,7 +25,7 @@ use crate::io::{FileError, read_json, write_json};
 use crate::maneuver::design::{Design, DesignRules, Placement3, design, design_transit};
 use crate::maneuver::{Library, Maneuver};
 use crate::optim::report::post_check;
-use crate::optim::solve;
+use crate::optim::{Settings, solve};
 use crate::progress::Progress;
 
 /// Bumped whenever the generator's output for a configuration changes.
@@ -82,8 +82,10 @@ pub struct GenerateConfig {
     pub grid: Grid,
     /// With `Some(k)`, only `k` targets spread evenly over the grid (a small sample).
     pub limit: Option<usize>,
-    /// Random designs per target and maneuver.
+    /// Designs that must pass per target and maneuver …
     pub variants: usize,
+    /// … out of at most this many tried.
+    pub max_attempts: usize,
     /// Primitives cut from each passed trajectory (before augmentation).
     pub windows: usize,
     /// Plain transits per target (negatives for the classifier; not training data).
@@ -105,19 +107,22 @@ pub struct GenerateConfig {
     /// The optimizer aims at limits this fraction tighter (speed, thrust range, body rates),
     /// so that what it returns passes the post-check on the real limits more often.
     pub design_margin: f64,
-    /// The maneuver library (by id).
+    /// Optimizer settings of every demonstration.
+    pub settings: Settings,
+    /// The maneuver library (by id), without the classifier signatures.
     pub maneuvers: Vec<Maneuver>,
 }
 
 impl GenerateConfig {
-    /// The defaults for a seed and library: 6 designs per target and maneuver, up to 20
-    /// windows each, 4 rotations.
+    /// The defaults for a seed and library: 5 passed designs (of at most 15 tried) per target
+    /// and maneuver, up to 20 windows each, 4 rotations.
     pub fn new(seed: u64, library: &Library) -> Self {
         GenerateConfig {
             seed,
             grid: Grid::default(),
             limit: None,
-            variants: 6,
+            variants: 5,
+            max_attempts: 15,
             windows: 20,
             transits: 2,
             augment: true,
@@ -128,23 +133,16 @@ impl GenerateConfig {
             rules: DesignRules::default(),
             vehicle: Quadrotor::default(),
             design_margin: 0.05,
-            maneuvers: library.maneuvers.clone(),
+            settings: Settings::default(),
+            maneuvers: library.maneuvers.iter().map(|m| Maneuver { signature: None, ..m.clone() }).collect(),
         }
     }
 
     /// Hex SHA-256 of the configuration's JSON: the identity chunks are checked against.
-    /// The maneuvers' classifier signatures are left out: they do not change the data, and
-    /// the classifier is the program's, not the dataset's.
+    /// The maneuvers' classifier signatures are not in it ([`new`](Self::new) leaves them
+    /// out): they do not change the data.
     pub fn hash(&self) -> String {
-        let mut value = serde_json::to_value(self).expect("config serializes");
-        if let Some(ms) = value.get_mut("maneuvers").and_then(|m| m.as_array_mut()) {
-            for m in ms {
-                if let Some(o) = m.as_object_mut() {
-                    o.remove("signature");
-                }
-            }
-        }
-        let json = serde_json::to_string(&value).expect("config serializes");
+        let json = serde_json::to_string(self).expect("config serializes");
         Sha256::digest(json.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
     }
 
@@ -287,6 +285,7 @@ pub struct Demonstration {
 pub fn demonstrate(d: &Design, action: u32, name: &str, id: u32, target_index: u32, cfg: &GenerateConfig, rng: &mut ChaCha8Rng) -> Demonstration {
     let mut problem = d.problem.clone();
     problem.vehicle = cfg.vehicle;
+    problem.settings = cfg.settings;
     let mut aimed = problem.clone();
     let (q, k) = (&mut aimed.vehicle, 1.0 - cfg.design_margin);
     q.v_max *= k;
@@ -360,8 +359,15 @@ fn run_unit(cfg: &GenerateConfig, targets: &[[f64; 3]], unit: usize) -> UnitOutp
     let mut records = Records::default();
     let mut trajectories = Vec::new();
     let rotations = if cfg.augment { 4 } else { 1 };
-    for v in 0..variants {
-        let id = (unit * cfg.variants.max(cfg.transits) + v) as u32;
+    // Designs are tried in a fixed order until `variants` have passed (or `max_attempts`
+    // were tried), so maneuvers the optimizer finds harder are not under-represented.
+    let attempts = if maneuver.is_some() { cfg.max_attempts.max(variants) } else { variants };
+    let mut passed = 0;
+    for v in 0..attempts {
+        if passed >= variants {
+            break;
+        }
+        let id = (unit * cfg.max_attempts.max(cfg.variants).max(cfg.transits) + v) as u32;
         let mut rng = ChaCha8Rng::seed_from_u64(mix(cfg.seed, unit as u64, v as u64));
         let (d, action, name) = match maneuver {
             Some(m) => (design(m, target, &cfg.rules, &place, &mut rng), m.id, m.name.as_str()),
@@ -373,6 +379,7 @@ fn run_unit(cfg: &GenerateConfig, targets: &[[f64; 3]], unit: usize) -> UnitOutp
                 records.push(&p.rotated(k), split, id);
             }
         }
+        passed += usize::from(demo.record.passed);
         trajectories.push(demo.record);
     }
     UnitOutput { records, trajectories }

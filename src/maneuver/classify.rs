@@ -9,19 +9,22 @@
 //! - *anchors*: for an inverted maneuver the last upright (tilt below 50°) frame before the
 //!   apex and the first after it — the bottom of a loop, the top and the bottom of a Split-S
 //!   — otherwise the frames just outside the core;
-//! - *heading change* between the horizontal travel at the two anchors;
-//! - *altitude change* from the first anchor to the second;
-//! - *roll share* from the first anchor to the apex and from the apex to the second: how much
-//!   of `z_b`'s turning is about the direction of travel (a roll) rather than about the
-//!   lateral axis `v × z_b` (a loop's pitch).
+//! - *heading change* between the horizontal travel from the first frame to the first anchor
+//!   (the approach) and over the half second after the second anchor (the exit);
+//! - *altitude change* to the second anchor from the apex (inverted maneuvers: an Immelmann
+//!   leaves upright near the altitude of its inverted top, a Split-S or a loop far below it)
+//!   or from the first anchor (others);
+//! - *roll share* from the first anchor to the second: how much of `z_b`'s turning is about
+//!   the direction of travel (a roll) rather than about the lateral axis `v × z_b` (a loop's
+//!   pitch).
 //!
-//! Each maneuver file's [`Signature`] states what these must be; the first maneuver (by id)
-//! whose signature holds is the answer.
+//! Each maneuver file's [`Signature`] gives the ranges these must lie in; the first maneuver
+//! (by id) whose signature holds is the answer.
 
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use super::{AltitudeChange, HeadingChange, Library, Rotation, Signature};
+use super::{Library, Signature};
 use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos};
 
 /// The classifier's answer when no maneuver's signature holds.
@@ -36,15 +39,7 @@ pub struct Thresholds {
     pub inverted_dot: f64,
     /// `|z_b · e₃|` below which a frame is banked near 90°.
     pub bank_dot: f64,
-    /// Heading change (deg) below which the heading is kept …
-    pub keep_deg: f64,
-    /// … and above which it is reversed.
-    pub reverse_deg: f64,
-    /// Altitude change (m) beyond which the core climbs or descends.
-    pub altitude_m: f64,
-    /// Roll share above which the turning is a roll.
-    pub roll_share: f64,
-    /// Frames before and after the core over which the heading is measured.
+    /// Frames after the second anchor over which the exit heading is measured.
     pub heading_frames: usize,
 }
 
@@ -54,11 +49,7 @@ impl Default for Thresholds {
             core_tilt_deg: 50.0,
             inverted_dot: -0.8,
             bank_dot: 0.42,
-            keep_deg: 75.0,
-            reverse_deg: 105.0,
-            altitude_m: 1.0,
-            roll_share: 0.5,
-            heading_frames: 4,
+            heading_frames: 5,
         }
     }
 }
@@ -79,8 +70,8 @@ pub struct Features {
     pub heading_change_deg: Option<f64>,
     /// Altitude change over the core (m).
     pub altitude_change: f64,
-    /// Roll share of the turning before and after the apex.
-    pub roll_share: (f64, f64),
+    /// Roll share of the thrust direction's turning from the first anchor to the second.
+    pub roll_share: f64,
 }
 
 /// The classifier: the library's signatures and the thresholds.
@@ -109,7 +100,10 @@ fn roll_share(pos: &[Vector3<f64>], z: &[Vector3<f64>], a: usize, b: usize) -> f
 impl Classifier {
     /// The classifier of a library with the default thresholds.
     pub fn new(library: &Library) -> Self {
-        Classifier { signatures: library.maneuvers.iter().map(|m| (m.name.clone(), m.signature)).collect(), thresholds: Thresholds::default() }
+        Classifier {
+            signatures: library.maneuvers.iter().filter_map(|m| m.signature.map(|s| (m.name.clone(), s))).collect(),
+            thresholds: Thresholds::default(),
+        }
     }
 
     /// Measures the features of a frame sequence (padding frames, `s = 1`, are ignored).
@@ -126,7 +120,7 @@ impl Classifier {
             bank_hold_s: 0.0,
             heading_change_deg: None,
             altitude_change: 0.0,
-            roll_share: (0.0, 0.0),
+            roll_share: 0.0,
         };
         if n < 2 {
             return f;
@@ -155,22 +149,22 @@ impl Classifier {
             ),
             None => (c0.saturating_sub(1), (c1 + 1).min(n - 1)),
         };
-        let travel = |k: usize| {
-            let v = pos[(k + th.heading_frames / 2).min(n - 1)] - pos[k.saturating_sub(th.heading_frames / 2)];
-            Vector3::new(v.x, v.y, 0.0)
-        };
-        let (hb, ha) = (travel(b), travel(a));
+        // Travel before: from the first frame to the first anchor (the approach, which a
+        // steep climb past the vertical does not disturb); after: the half second after the
+        // second anchor (or what there is of it).
+        let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
+        let hb = flat(pos[b] - pos[0]);
+        let end = (a + th.heading_frames).min(n - 1);
+        let ha = if end > a { flat(pos[end] - pos[a]) } else { flat(pos[a] - pos[a.saturating_sub(2)]) };
         if hb.norm() > 0.15 && ha.norm() > 0.15 {
             f.heading_change_deg = Some(hb.angle(&ha).to_degrees());
         }
-        f.altitude_change = pos[a].z - pos[b].z;
-        let mid = f.apex.unwrap_or((b + a) / 2);
-        f.roll_share = (roll_share(&pos, &z, b, mid), roll_share(&pos, &z, mid, a));
+        f.altitude_change = pos[a].z - f.apex.map_or(pos[b].z, |ap| pos[ap].z);
+        f.roll_share = roll_share(&pos, &z, b, a);
         f
     }
 
     fn matches(&self, s: &Signature, f: &Features) -> bool {
-        let th = &self.thresholds;
         if f.core.is_none() || s.inverted != f.apex.is_some() {
             return false;
         }
@@ -179,22 +173,13 @@ impl Classifier {
         {
             return false;
         }
-        let heading_ok = match (s.heading, f.heading_change_deg) {
-            (HeadingChange::Keep, Some(d)) => d <= th.keep_deg,
-            (HeadingChange::Reverse, Some(d)) => d >= th.reverse_deg,
-            (_, None) => false,
+        // An unmeasurable feature (no horizontal travel to take a heading from, as in a loop
+        // entered straight up) does not rule a maneuver out; the others decide.
+        let within = |r: Option<[f64; 2]>, v: Option<f64>| match (r, v) {
+            (Some([lo, hi]), Some(v)) => lo <= v && v <= hi,
+            _ => true,
         };
-        let altitude_ok = match s.altitude {
-            AltitudeChange::Level => f.altitude_change.abs() <= th.altitude_m,
-            AltitudeChange::Up => f.altitude_change > th.altitude_m,
-            AltitudeChange::Down => f.altitude_change < -th.altitude_m,
-        };
-        let rot = |r: Option<Rotation>, share: f64| match r {
-            None => true,
-            Some(Rotation::Roll) => share > th.roll_share,
-            Some(Rotation::Pitch) => share <= th.roll_share,
-        };
-        heading_ok && altitude_ok && rot(s.before_apex, f.roll_share.0) && rot(s.after_apex, f.roll_share.1)
+        within(s.heading_change_deg, f.heading_change_deg) && within(s.altitude_change_m, Some(f.altitude_change)) && within(s.roll_share, Some(f.roll_share))
     }
 
     /// Names the maneuver flown by `frames`, or [`NONE`].

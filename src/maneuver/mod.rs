@@ -59,58 +59,27 @@ pub struct Jitter {
     pub height: f64,
 }
 
-/// Expected heading change over the maneuver.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum HeadingChange {
-    /// Leaves in about the direction it entered.
-    Keep,
-    /// Leaves in about the opposite direction.
-    Reverse,
-}
-
-/// Expected altitude change from the start of the maneuver's aerobatic core to its end.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AltitudeChange {
-    /// Ends near the altitude it began at.
-    Level,
-    /// Ends clearly higher.
-    Up,
-    /// Ends clearly lower.
-    Down,
-}
-
-/// How the thrust direction turns on one side of the inverted apex.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Rotation {
-    /// Body z sweeps in the vertical plane of travel (a loop's pitch).
-    Pitch,
-    /// Body z turns about the direction of travel (a roll).
-    Roll,
-}
-
-/// What the classifier looks for: measured only from frames (positions and attitudes).
+/// What the classifier looks for, measured only from frames (positions and attitudes); see
+/// [`classify`] for how each feature is measured. Every range given must hold.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Signature {
-    /// The thrust points below the horizon at some frame (flight through inverted).
+    /// The thrust points well below the horizon at some frame (flight through inverted).
     pub inverted: bool,
-    /// If set, a bank beyond `bank_deg` from upright (body z within ~20° of horizontal) held
-    /// for at least this many seconds.
+    /// If set, a bank near 90° (body z within ~25° of horizontal) held at least this long (s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bank_hold_s: Option<f64>,
-    /// Heading change from before the core to after it.
-    pub heading: HeadingChange,
-    /// Altitude change over the core.
-    pub altitude: AltitudeChange,
-    /// How the thrust turns towards the inverted apex (inverted maneuvers only).
+    /// Range of the heading change (deg, 0–180) from the approach to the exit.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub before_apex: Option<Rotation>,
-    /// How the thrust turns away from the inverted apex (inverted maneuvers only).
+    pub heading_change_deg: Option<[f64; 2]>,
+    /// Range of the altitude change (m) at the exit: from the inverted apex for inverted
+    /// maneuvers, from the start of the core otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub after_apex: Option<Rotation>,
+    pub altitude_change_m: Option<[f64; 2]>,
+    /// Range of the share of the thrust direction's turning that is a roll about the
+    /// direction of travel (0 = a pure loop's pitch, 1 = a pure roll).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub roll_share: Option<[f64; 2]>,
 }
 
 /// A maneuver as stored in its file.
@@ -144,8 +113,10 @@ pub struct Maneuver {
     pub keys: Vec<Key>,
     /// Heading of travel when leaving the last key, in the local frame.
     pub exit_direction: [f64; 3],
-    /// What the classifier recognizes it by.
-    pub signature: Signature,
+    /// What the classifier recognizes it by. Required in a maneuver file; absent in a
+    /// dataset's copy of the library (the classifier is the program's, not the data's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signature: Option<Signature>,
 }
 
 /// A maneuver file that cannot be used.
@@ -269,13 +240,20 @@ impl Maneuver {
         if !(e.iter().all(|c| c.is_finite()) && e.norm() > 1e-6) {
             return Err(bad("exit_direction", "a finite non-zero direction", format!("{:?}", self.exit_direction)));
         }
-        if let Some(h) = self.signature.bank_hold_s
+        let Some(sig) = &self.signature else {
+            return Err(bad("signature", "the classifier signature of the maneuver", "none".into()));
+        };
+        if let Some(h) = sig.bank_hold_s
             && !(h.is_finite() && h > 0.0)
         {
             return Err(bad("signature.bank_hold_s", "a duration > 0 (s)", h.to_string()));
         }
-        if !self.signature.inverted && (self.signature.before_apex.is_some() || self.signature.after_apex.is_some()) {
-            return Err(bad("signature", "before_apex and after_apex only when inverted is true", format!("{:?}", self.signature)));
+        for (name, r) in [("heading_change_deg", sig.heading_change_deg), ("altitude_change_m", sig.altitude_change_m), ("roll_share", sig.roll_share)] {
+            if let Some([lo, hi]) = r
+                && !(lo <= hi && !lo.is_nan() && !hi.is_nan())
+            {
+                return Err(bad(&format!("signature.{name}"), "[lo, hi] with lo ≤ hi", format!("{:?}", [lo, hi])));
+            }
         }
         Ok(())
     }
