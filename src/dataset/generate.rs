@@ -82,7 +82,7 @@ pub struct GenerateConfig {
     pub grid: Grid,
     /// With `Some(k)`, only `k` targets spread evenly over the grid (a small sample).
     pub limit: Option<usize>,
-    /// Designs that must pass per target and maneuver …
+    /// Designs that must pass and give primitives per target and maneuver …
     pub variants: usize,
     /// … out of at most this many tried.
     pub max_attempts: usize,
@@ -114,14 +114,14 @@ pub struct GenerateConfig {
 }
 
 impl GenerateConfig {
-    /// The defaults for a seed and library: 5 passed designs (of at most 15 tried) per target
+    /// The defaults for a seed and library: 4 passed designs (of at most 15 tried) per target
     /// and maneuver, up to 20 windows each, 4 rotations.
     pub fn new(seed: u64, library: &Library) -> Self {
         GenerateConfig {
             seed,
             grid: Grid::default(),
             limit: None,
-            variants: 5,
+            variants: 4,
             max_attempts: 15,
             windows: 20,
             transits: 2,
@@ -359,8 +359,9 @@ fn run_unit(cfg: &GenerateConfig, targets: &[[f64; 3]], unit: usize) -> UnitOutp
     let mut records = Records::default();
     let mut trajectories = Vec::new();
     let rotations = if cfg.augment { 4 } else { 1 };
-    // Designs are tried in a fixed order until `variants` have passed (or `max_attempts`
-    // were tried), so maneuvers the optimizer finds harder are not under-represented.
+    // Designs are tried in a fixed order until `variants` have passed and given primitives
+    // (or `max_attempts` were tried), so maneuvers the optimizer finds harder, or that fit
+    // the 6 s window less often, are not under-represented.
     let attempts = if maneuver.is_some() { cfg.max_attempts.max(variants) } else { variants };
     let mut passed = 0;
     for v in 0..attempts {
@@ -379,7 +380,7 @@ fn run_unit(cfg: &GenerateConfig, targets: &[[f64; 3]], unit: usize) -> UnitOutp
                 records.push(&p.rotated(k), split, id);
             }
         }
-        passed += usize::from(demo.record.passed);
+        passed += usize::from(demo.record.passed && !demo.primitives.is_empty());
         trajectories.push(demo.record);
     }
     UnitOutput { records, trajectories }

@@ -9,8 +9,8 @@
 //! - *anchors*: for an inverted maneuver the last upright (tilt below 50°) frame before the
 //!   apex and the first after it — the bottom of a loop, the top and the bottom of a Split-S
 //!   — otherwise the frames just outside the core;
-//! - *heading change* between the horizontal travel from the first frame to the first anchor
-//!   (the approach) and over the half second after the second anchor (the exit);
+//! - *heading change*: the angle between the horizontal projections of the body y-axis (the
+//!   "wing") at the two anchors — kept through a loop or a full roll, reversed by a half roll;
 //! - *altitude change* to the second anchor from the apex (inverted maneuvers: an Immelmann
 //!   leaves upright near the altitude of its inverted top, a Split-S or a loop far below it)
 //!   or from the first anchor (others);
@@ -25,7 +25,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 use super::{Library, Signature};
-use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos};
+use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos, frame_rot};
 
 /// The classifier's answer when no maneuver's signature holds.
 pub const NONE: &str = "none";
@@ -39,8 +39,6 @@ pub struct Thresholds {
     pub inverted_dot: f64,
     /// `|z_b · e₃|` below which a frame is banked near 90°.
     pub bank_dot: f64,
-    /// Frames after the second anchor over which the exit heading is measured.
-    pub heading_frames: usize,
 }
 
 impl Default for Thresholds {
@@ -49,7 +47,6 @@ impl Default for Thresholds {
             core_tilt_deg: 50.0,
             inverted_dot: -0.8,
             bank_dot: 0.42,
-            heading_frames: 5,
         }
     }
 }
@@ -149,15 +146,17 @@ impl Classifier {
             ),
             None => (c0.saturating_sub(1), (c1 + 1).min(n - 1)),
         };
-        // Travel before: from the first frame to the first anchor (the approach, which a
-        // steep climb past the vertical does not disturb); after: the half second after the
-        // second anchor (or what there is of it).
-        let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
-        let hb = flat(pos[b] - pos[0]);
-        let end = (a + th.heading_frames).min(n - 1);
-        let ha = if end > a { flat(pos[end] - pos[a]) } else { flat(pos[a] - pos[a.saturating_sub(2)]) };
-        if hb.norm() > 0.15 && ha.norm() > 0.15 {
-            f.heading_change_deg = Some(hb.angle(&ha).to_degrees());
+        // Heading change: the body y-axis (the "wing") at the two upright anchors, projected on
+        // the horizontal. It keeps its direction through a loop (a pitch about it) and comes
+        // back to it after a full roll; a half roll (Immelmann, Split-S) reverses it. Unlike
+        // the direction of travel it is defined when the drone climbs or dives vertically.
+        let wing = |k: usize| {
+            let y = frame_rot(real[k]).column(1).into_owned();
+            Vector3::new(y.x, y.y, 0.0)
+        };
+        let (wb, wa) = (wing(b), wing(a));
+        if wb.norm() > 0.3 && wa.norm() > 0.3 {
+            f.heading_change_deg = Some(wb.angle(&wa).to_degrees());
         }
         f.altitude_change = pos[a].z - f.apex.map_or(pos[b].z, |ap| pos[ap].z);
         f.roll_share = roll_share(&pos, &z, b, a);
