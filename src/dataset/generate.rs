@@ -114,16 +114,16 @@ pub struct GenerateConfig {
 }
 
 impl GenerateConfig {
-    /// The defaults for a seed and library: 4 passed designs (of at most 15 tried) per target
-    /// and maneuver, up to 20 windows each, 4 rotations.
+    /// The defaults for a seed and library: 3 passed designs (of at most 15 tried) per target
+    /// and maneuver, up to 24 windows each, 4 rotations.
     pub fn new(seed: u64, library: &Library) -> Self {
         GenerateConfig {
             seed,
             grid: Grid::default(),
             limit: None,
-            variants: 4,
+            variants: 3,
             max_attempts: 15,
-            windows: 20,
+            windows: 24,
             transits: 2,
             augment: true,
             validation_every: 10,

@@ -4,8 +4,10 @@
 //!
 //! Features, from the body z-axis (thrust direction) `z_b` and finite-difference velocity:
 //! - the *core*: the frames tilted more than 50° from upright, first to last;
-//! - *inverted*: `z_b · e₃ < −0.8` somewhere, with the *apex* the most inverted frame;
-//! - *bank hold*: the longest run of frames with `z_b` within 25° of horizontal, in seconds;
+//! - *largest tilt* from upright, and *inverted*: `z_b · e₃ < −0.8` somewhere, with the *apex* the most inverted frame;
+//! - *bank hold*: the longest run of frames with `z_b` within 25° of horizontal, across a
+//!   direction of travel that is itself within 30° of horizontal (a bank, not the climbing side
+//!   of a loop), in seconds;
 //! - *anchors*: for an inverted maneuver the last upright (tilt below 50°) frame before the
 //!   apex and the first after it — the bottom of a loop, the top and the bottom of a Split-S
 //!   — otherwise the frames just outside the core;
@@ -127,8 +129,13 @@ impl Classifier {
         let (Some(&c0), Some(&c1)) = (tilted.first(), tilted.last()) else { return f };
         f.core = Some((c0, c1));
         let (mut run, mut best) = (0usize, 0usize);
-        for zk in &z {
-            run = if zk.z.abs() < th.bank_dot { run + 1 } else { 0 };
+        for k in 0..n {
+            // Banked in level-ish flight: the thrust near horizontal, across a travel that is
+            // itself near horizontal (the climbing side of a loop also has horizontal thrust
+            // across the travel, but the travel is vertical).
+            let v = pos[(k + 1).min(n - 1)] - pos[k.saturating_sub(1)];
+            let across = v.try_normalize(1e-6).is_none_or(|v| z[k].dot(&v).abs() < 0.5 && v.z.abs() < 0.5);
+            run = if z[k].z.abs() < th.bank_dot && across { run + 1 } else { 0 };
             best = best.max(run);
         }
         f.bank_hold_s = best as f64 * DT;
@@ -178,7 +185,8 @@ impl Classifier {
             (Some([lo, hi]), Some(v)) => lo <= v && v <= hi,
             _ => true,
         };
-        within(s.heading_change_deg, f.heading_change_deg) && within(s.altitude_change_m, Some(f.altitude_change)) && within(s.roll_share, Some(f.roll_share))
+        let tilt = f.min_up.clamp(-1.0, 1.0).acos().to_degrees();
+        within(s.max_tilt_deg, Some(tilt)) && within(s.heading_change_deg, f.heading_change_deg) && within(s.altitude_change_m, Some(f.altitude_change)) && within(s.roll_share, Some(f.roll_share))
     }
 
     /// Names the maneuver flown by `frames`, or [`NONE`].
@@ -243,5 +251,13 @@ mod tests {
         let turn = |t: f64| Vector3::new(3.0 * (t / 1.5).sin(), 3.0 - 3.0 * (t / 1.5).cos(), 0.0);
         let bank = |t: f64| (Vector3::new(0.0, 3.0, 0.0) - Vector3::new(turn(t).x, turn(t).y - 0.0, 0.0)).normalize() + Vector3::z();
         assert_eq!(c.classify(&frames(60, turn, bank)), NONE);
+        // A pull-up into a vertical climb (thrust horizontal, across a vertical travel) is no
+        // wall ride, and a 60° banked level turn at full thrust is no maneuver either.
+        let climb = |t: f64| if t < 2.0 { Vector3::new(4.0 * t, 0.0, 0.0) } else { Vector3::new(8.0 + 1.0 * (t - 2.0), 0.0, 4.0 * (t - 2.0)) };
+        let pitch = |t: f64| if t < 2.0 { Vector3::z() } else { Vector3::new(-1.0, 0.0, 0.35) };
+        assert_eq!(c.classify(&frames(50, climb, pitch)), NONE);
+        let hard = |t: f64| Vector3::new(4.0 * (t / 1.0).sin(), 4.0 - 4.0 * (t / 1.0).cos(), 0.0);
+        let hard_bank = |t: f64| (Vector3::new(0.0, 4.0, 0.0) - hard(t)).normalize() * 16.0_f64.sqrt() * 1.0 + Vector3::z() * 9.81 / 4.0;
+        assert_eq!(c.classify(&frames(60, hard, hard_bank)), NONE);
     }
 }

@@ -69,6 +69,9 @@ pub struct Signature {
     /// If set, a bank near 90° (body z within ~25° of horizontal) held at least this long (s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bank_hold_s: Option<f64>,
+    /// Range of the largest tilt from upright (deg, 0–180) over the frames.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_tilt_deg: Option<[f64; 2]>,
     /// Range of the heading change (deg, 0–180) from the approach to the exit.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub heading_change_deg: Option<[f64; 2]>,
@@ -248,7 +251,7 @@ impl Maneuver {
         {
             return Err(bad("signature.bank_hold_s", "a duration > 0 (s)", h.to_string()));
         }
-        for (name, r) in [("heading_change_deg", sig.heading_change_deg), ("altitude_change_m", sig.altitude_change_m), ("roll_share", sig.roll_share)] {
+        for (name, r) in [("max_tilt_deg", sig.max_tilt_deg), ("heading_change_deg", sig.heading_change_deg), ("altitude_change_m", sig.altitude_change_m), ("roll_share", sig.roll_share)] {
             if let Some([lo, hi]) = r
                 && !(lo <= hi && !lo.is_nan() && !hi.is_nan())
             {
