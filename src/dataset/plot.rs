@@ -36,10 +36,14 @@ pub fn draw_primitive(cv: &mut Canvas, rect: (f64, f64, f64, f64), p: &Primitive
     for w in hist.windows(2) {
         cv.line(view.project(&w[0]), view.project(&w[1]), colors::ORANGE, 3);
     }
+    // The path coloured by attitude: grey upright, purple banked beyond 60°, red inverted
+    // (thrust below the horizon), so a maneuver's attitude signature is visible in print.
     let mut prev = hist.last().copied();
-    for q in &real {
+    for (q, f) in real.iter().zip(p.real_frames()) {
+        let up = frame_rot(f)[(2, 2)];
+        let c = if up < -0.1 { colors::RED } else if up < 0.5 { colors::SERIES[4] } else { colors::GREY };
         if let Some(a) = prev {
-            cv.line(view.project(&a), view.project(q), colors::GREY, 2);
+            cv.line(view.project(&a), view.project(q), c, 3);
         }
         prev = Some(*q);
     }
@@ -74,7 +78,7 @@ pub fn plot(ds: &Dataset, classifier: &Classifier, out: &Path) -> Result<Vec<Pat
     for m in &ds.config.maneuvers {
         let Some(idx) = firsts.get(&m.id) else { continue };
         let mut cv = Canvas::new((cols as f64 * pw) as u32, (rows as f64 * ph + 40.0) as u32);
-        cv.text(12, 10, &format!("{} - expert primitives (history orange, body x red, y green, z blue)", m.title), 2, colors::BLACK);
+        cv.text(12, 10, &format!("{} - history orange, path grey upright, purple banked over 60°, red inverted, body x red, y green, z blue", m.title), 2, colors::BLACK);
         let step = (idx.len() / (cols * rows)).max(1);
         for (slot, &i) in idx.iter().step_by(step).take(cols * rows).enumerate() {
             let p = r.get(i);
