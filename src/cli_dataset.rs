@@ -82,6 +82,9 @@ pub enum DatasetCommand {
         /// Weight of the total time in the optimizer (default: the optimizer's).
         #[arg(long)]
         weight_time: Option<f64>,
+        /// Keep the flight within this many metres above and below its waypoints.
+        #[arg(long)]
+        vertical_room: Option<f64>,
     },
     /// The classifier's features of primitives, one JSON object per line (for calibrating a
     /// new maneuver's signature).
@@ -149,7 +152,7 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&s).context("serializing the statistics")?);
             Ok(ExitCode::SUCCESS)
         }
-        DatasetCommand::Design { maneuver, target, seed, output, maneuvers, plot, weight_time } => {
+        DatasetCommand::Design { maneuver, target, seed, output, maneuvers, plot, weight_time, vertical_room } => {
             use rand::SeedableRng;
             let lib = library(&maneuvers)?;
             let m = lib.get(&maneuver)?;
@@ -157,10 +160,11 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                 bail!("--target: expected three finite numbers x,y,z");
             }
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let rules = aerodm::maneuver::design::DesignRules { vertical_room, ..Default::default() };
             let d = aerodm::maneuver::design::design(
                 m,
                 nalgebra::Vector3::new(target[0], target[1], target[2]),
-                &Default::default(),
+                &rules,
                 &Default::default(),
                 &mut rng,
             );

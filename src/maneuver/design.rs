@@ -58,6 +58,11 @@ pub struct DesignRules {
     pub end_speed: [f64; 2],
     /// Tolerance radius (m) of the start and the target waypoints.
     pub anchor_radius: f64,
+    /// If set, the flight must stay within this many metres above the highest waypoint and
+    /// below the lowest (a box, unbounded horizontally): keeps the optimizer from diving for
+    /// speed and looping tall.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vertical_room: Option<f64>,
 }
 
 impl Default for DesignRules {
@@ -73,6 +78,7 @@ impl Default for DesignRules {
             post_turn_deg: 45.0,
             end_speed: [0.5, 4.0],
             anchor_radius: 0.3,
+            vertical_room: None,
         }
     }
 }
@@ -168,8 +174,12 @@ fn anchor(pos: Vector3<f64>, radius: f64) -> Waypoint {
     Waypoint { pos: pos.into(), body_z: None, time: None, radius: Some(radius), yaw: None }
 }
 
-fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<f64>, description: String) -> Problem {
+fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<f64>, description: String, room: Option<f64>) -> Problem {
     let origin = Vector3::from(DESIGN_ORIGIN);
+    let bounds = room.map(|m| {
+        let (lo, hi) = waypoints.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| (lo.min(w.pos[2]), hi.max(w.pos[2])));
+        crate::optim::Bounds { min: [-1e3, -1e3, origin.z + lo - m], max: [1e3, 1e3, origin.z + hi + m] }
+    });
     let waypoints = waypoints
         .into_iter()
         .map(|mut w| {
@@ -184,7 +194,7 @@ fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<
         end: BoundaryState { vel: end_vel.into(), ..Default::default() },
         waypoints,
         polytopes: Vec::new(),
-        bounds: None,
+        bounds,
         yaw: None,
         settings: Default::default(),
     }
@@ -232,7 +242,7 @@ pub fn design(m: &Maneuver, g: Vector3<f64>, rules: &DesignRules, place: &Placem
         params.iter().map(|(k, v)| format!("{k} = {v:.2} m")).collect::<Vec<_>>().join(", ")
     );
     Design {
-        problem: assemble(waypoints, start_vel, end_vel, description),
+        problem: assemble(waypoints, start_vel, end_vel, description, rules.vertical_room),
         place: *place,
         start_index: 1,
         keys: (2, last_key),
@@ -263,7 +273,7 @@ pub fn design_transit(g: Vector3<f64>, rules: &DesignRules, place: &Placement3, 
     waypoints.push(Waypoint { pos: post.into(), body_z: None, time: None, radius: None, yaw: None });
     let description = format!("transit to target ({:.1}, {:.1}, {:.1}) m", target.x, target.y, target.z);
     Design {
-        problem: assemble(waypoints, start_vel, end_vel, description),
+        problem: assemble(waypoints, start_vel, end_vel, description, rules.vertical_room),
         place: *place,
         start_index: 1,
         keys: (1, last + 1),
@@ -282,4 +292,27 @@ pub fn wrap_angle(a: f64) -> f64 {
         a += 2.0 * PI;
     }
     a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::maneuver::Library;
+    use rand::SeedableRng;
+
+    #[test]
+    fn vertical_room_bounds_enclose_every_waypoint_with_the_room() {
+        let lib = Library::builtin().unwrap();
+        let rules = DesignRules { vertical_room: Some(1.5), ..Default::default() };
+        for m in &lib.maneuvers {
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let d = design(m, Vector3::new(2.0, -3.0, 1.0), &rules, &Placement3::default(), &mut rng);
+            let b = d.problem.bounds.expect("bounds with a vertical room");
+            let (lo, hi) = d.problem.waypoints.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| (lo.min(w.pos[2]), hi.max(w.pos[2])));
+            assert!((b.min[2] - (lo - 1.5)).abs() < 1e-9 && (b.max[2] - (hi + 1.5)).abs() < 1e-9, "{}", m.name);
+            d.problem.validate().unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            assert!(design(m, Vector3::new(2.0, -3.0, 1.0), &DesignRules::default(), &Placement3::default(), &mut rng).problem.bounds.is_none());
+        }
+    }
 }
