@@ -242,7 +242,7 @@ pub fn design(m: &Maneuver, g: Vector3<f64>, rules: &DesignRules, place: &Placem
         params.iter().map(|(k, v)| format!("{k} = {v:.2} m")).collect::<Vec<_>>().join(", ")
     );
     Design {
-        problem: assemble(waypoints, start_vel, end_vel, description, rules.vertical_room),
+        problem: assemble(waypoints, start_vel, end_vel, description, m.vertical_room.or(rules.vertical_room)),
         place: *place,
         start_index: 1,
         keys: (2, last_key),

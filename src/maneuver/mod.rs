@@ -110,6 +110,10 @@ pub struct Maneuver {
     pub entry_height: Expr<f64>,
     /// Whether a mirror image (local y → −y) is equally valid (roll direction, wall side).
     pub mirror: bool,
+    /// If set, the flight stays within this many metres above its highest and below its
+    /// lowest waypoint (overrides the shared rules' `vertical_room`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vertical_room: Option<f64>,
     /// Random perturbations.
     pub jitter: Jitter,
     /// The key sequence.
@@ -203,6 +207,11 @@ impl Maneuver {
         let known = |k: &String| k == "m" || self.params.contains_key(k);
         if let Some(k) = self.entry_height.keys().find(|k| !known(k)) {
             return Err(bad("entry_height", "terms in the declared params or `m`", format!("{k:?}")));
+        }
+        if let Some(r) = self.vertical_room
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(bad("vertical_room", "a finite number > 0 (m)", r.to_string()));
         }
         let j = self.jitter;
         for (name, v) in [("position", j.position), ("body_z", j.body_z), ("heading_deg", j.heading_deg), ("height", j.height)] {
