@@ -351,3 +351,43 @@ pub fn world_timings(resolution: f64, queries: usize) -> Vec<WorldTiming> {
     }
     out
 }
+
+/// Timing of the plain candle denoiser's forward pass at one batch size.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelTiming {
+    /// Batch size.
+    pub batch: usize,
+    /// Seconds per forward pass (median of the runs).
+    pub seconds: f64,
+    /// Samples per second.
+    pub samples_per_second: f64,
+}
+
+/// Forward timings of the plain (unoptimized) candle denoiser with random weights.
+pub fn model_forward_timings(cfg: crate::diffusion::Config, batches: &[usize], runs: usize) -> candle_core::Result<Vec<ModelTiming>> {
+    use candle_core::{DType, Device, Tensor};
+    use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
+    let dev = Device::Cpu;
+    let vm = candle_nn::VarMap::new();
+    let m = crate::diffusion::Denoiser::new(candle_nn::VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?;
+    let mut out = Vec::new();
+    for &b in batches {
+        let h = Tensor::randn(0f32, 1.0, (b, HISTORY, FRAME_DIM), &dev)?;
+        let x = Tensor::randn(0f32, 1.0, (b, HORIZON, FRAME_DIM), &dev)?;
+        let t = Tensor::from_vec((0..b as u32).map(|i| i % 30).collect::<Vec<_>>(), b, &dev)?;
+        let p = Tensor::randn(0f32, 1.0, (b, 3), &dev)?;
+        let pm = Tensor::ones(b, DType::F32, &dev)?;
+        let a = Tensor::from_vec((0..b as u32).map(|i| i % 6).collect::<Vec<_>>(), b, &dev)?;
+        m.forward(&h, &x, &t, &p, &pm, &a)?;
+        let mut times = Vec::new();
+        for _ in 0..runs.max(1) {
+            let s = Instant::now();
+            m.forward(&h, &x, &t, &p, &pm, &a)?;
+            times.push(s.elapsed().as_secs_f64());
+        }
+        times.sort_by(f64::total_cmp);
+        let med = times[times.len() / 2];
+        out.push(ModelTiming { batch: b, seconds: med, samples_per_second: b as f64 / med });
+    }
+    Ok(out)
+}

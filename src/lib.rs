@@ -14,5 +14,6 @@ pub mod world;
 pub mod export;
 pub mod maneuver;
 pub mod dataset;
+pub mod diffusion;
 pub mod progress;
 pub mod plot;

@@ -324,6 +324,12 @@ enum BenchCommand {
         #[arg(long)]
         quick: bool,
     },
+    /// Forward time of the denoiser (the plain candle model, paper size) at B = 1, 64, 500.
+    Model {
+        /// Small batches only (a smoke run).
+        #[arg(long)]
+        quick: bool,
+    },
     /// SDF build time per venue and batch query throughput on one and on all cores.
     World {
         /// SDF resolution (m).
@@ -409,6 +415,11 @@ fn run() -> Result<ExitCode> {
                         "minco": aerodm::bench::minco_timings(sizes, secs),
                         "examples": aerodm::bench::optimize_timings(runs),
                     })
+                }
+                BenchCommand::Model { quick } => {
+                    let batches: &[usize] = if quick { &[1, 8] } else { &[1, 64, 500] };
+                    let t = aerodm::bench::model_forward_timings(aerodm::diffusion::Config::default(), batches, if quick { 1 } else { 3 })?;
+                    serde_json::json!({ "model": "plain candle denoiser, paper size", "forward": t })
                 }
                 BenchCommand::World { resolution, queries } => {
                     if !(resolution.is_finite() && resolution > 0.0) || queries == 0 {
