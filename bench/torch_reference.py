@@ -6,7 +6,7 @@ architecture is the one in DESIGN.md ("The denoiser"); parameter names are the c
 
 Usage:
   python bench/torch_reference.py time [--d 256 --layers 4 --heads 4 --ff 1024] [--threads 2]
-  python bench/torch_reference.py check WEIGHTS.safetensors INPUTS.safetensors OUT.safetensors
+  python bench/torch_reference.py check DIR   # after `aerodm bench model --export-check DIR`
 """
 import argparse, json, math, sys, time
 
@@ -132,15 +132,37 @@ def time_all(args):
     print(json.dumps(out))
 
 
+def check(args):
+    from safetensors.torch import load_file
+    w = load_file(f"{args.dir}/weights.safetensors")
+    x = load_file(f"{args.dir}/inputs.safetensors")
+    want = load_file(f"{args.dir}/outputs.safetensors")["output"]
+    d = w["pos"].shape[1]
+    layers = len({k.split(".")[1] for k in w if k.startswith("layers.")})
+    ff = w["layers.0.fc1.weight"].shape[0]
+    m = Denoiser(d, layers, args.heads, ff)
+    m.load_state_dict(w, strict=True)
+    with torch.no_grad():
+        got = m(x["history"], x["noisy"], x["t"].long(), x["target"], x["target_mask"], x["action"].long())
+    diff = (got - want).abs().max().item()
+    print(json.dumps({"max_abs_difference": diff, "max_abs_output": want.abs().max().item(), "batch": want.shape[0]}))
+    return diff
+
+
 def main():
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("time")
     for k, v in (("d", 256), ("layers", 4), ("heads", 4), ("ff", 1024), ("threads", 2), ("train_batch", 256)):
         t.add_argument(f"--{k.replace('_', '-')}", type=int, default=v)
+    c = sub.add_parser("check")
+    c.add_argument("dir")
+    c.add_argument("--heads", type=int, default=4)
     a = p.parse_args()
     if a.cmd == "time":
         time_all(a)
+    else:
+        sys.exit(0 if check(a) < 1e-4 else 1)
 
 
 if __name__ == "__main__":

@@ -391,3 +391,28 @@ pub fn model_forward_timings(cfg: crate::diffusion::Config, batches: &[usize], r
     }
     Ok(out)
 }
+
+/// Writes random weights (`weights.safetensors`), a batch of inputs (`inputs.safetensors`)
+/// and the plain candle model's outputs on them (`outputs.safetensors`) into `dir`, for the
+/// PyTorch reference to check equality on the same weights.
+pub fn export_model_check(cfg: crate::diffusion::Config, batch: usize, dir: &std::path::Path) -> candle_core::Result<()> {
+    use candle_core::{DType, Device, Tensor};
+    use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
+    let dev = Device::Cpu;
+    let vm = candle_nn::VarMap::new();
+    let m = crate::diffusion::Denoiser::new(candle_nn::VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?;
+    let h = Tensor::randn(0f32, 1.0, (batch, HISTORY, FRAME_DIM), &dev)?;
+    let x = Tensor::randn(0f32, 1.0, (batch, HORIZON, FRAME_DIM), &dev)?;
+    let t = Tensor::from_vec((0..batch as u32).map(|i| (7 * i) % 30).collect::<Vec<_>>(), batch, &dev)?;
+    let p = Tensor::randn(0f32, 1.0, (batch, 3), &dev)?;
+    let pm = Tensor::from_vec((0..batch).map(|i| if i % 3 == 2 { 0f32 } else { 1.0 }).collect::<Vec<_>>(), batch, &dev)?;
+    let a = Tensor::from_vec((0..batch as u32).map(|i| i % 6).collect::<Vec<_>>(), batch, &dev)?;
+    let y = m.forward(&h, &x, &t, &p, &pm, &a)?;
+    std::fs::create_dir_all(dir).map_err(candle_core::Error::wrap)?;
+    vm.save(dir.join("weights.safetensors"))?;
+    let inputs: std::collections::HashMap<String, Tensor> =
+        [("history", h), ("noisy", x), ("t", t), ("target", p), ("target_mask", pm), ("action", a)].into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    candle_core::safetensors::save(&inputs, dir.join("inputs.safetensors"))?;
+    candle_core::safetensors::save(&std::collections::HashMap::from([("output".to_string(), y)]), dir.join("outputs.safetensors"))?;
+    Ok(())
+}

@@ -329,6 +329,10 @@ enum BenchCommand {
         /// Small batches only (a smoke run).
         #[arg(long)]
         quick: bool,
+        /// Instead of timing, write random weights, inputs and outputs here for
+        /// `bench/torch_reference.py check DIR`.
+        #[arg(long, value_name = "DIR")]
+        export_check: Option<PathBuf>,
     },
     /// SDF build time per venue and batch query throughput on one and on all cores.
     World {
@@ -416,7 +420,11 @@ fn run() -> Result<ExitCode> {
                         "examples": aerodm::bench::optimize_timings(runs),
                     })
                 }
-                BenchCommand::Model { quick } => {
+                BenchCommand::Model { export_check: Some(dir), .. } => {
+                    aerodm::bench::export_model_check(aerodm::diffusion::Config::default(), 16, &dir)?;
+                    serde_json::json!({ "exported": dir })
+                }
+                BenchCommand::Model { quick, export_check: None } => {
                     let batches: &[usize] = if quick { &[1, 8] } else { &[1, 64, 500] };
                     let t = aerodm::bench::model_forward_timings(aerodm::diffusion::Config::default(), batches, if quick { 1 } else { 3 })?;
                     serde_json::json!({ "model": "plain candle denoiser, paper size", "forward": t })
