@@ -416,3 +416,28 @@ pub fn export_model_check(cfg: crate::diffusion::Config, batch: usize, dir: &std
     candle_core::safetensors::save(&std::collections::HashMap::from([("output".to_string(), y)]), dir.join("outputs.safetensors"))?;
     Ok(())
 }
+
+/// Seconds for one gradient of `Σ y²` with respect to the noisy input (what guidance needs)
+/// through the plain candle denoiser at batch `b`, random weights.
+pub fn model_input_gradient_seconds(cfg: crate::diffusion::Config, b: usize) -> candle_core::Result<f64> {
+    use candle_core::{DType, Device, Tensor, Var};
+    use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
+    let dev = Device::Cpu;
+    let vm = candle_nn::VarMap::new();
+    let m = crate::diffusion::Denoiser::new(candle_nn::VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?;
+    let h = Tensor::randn(0f32, 1.0, (b, HISTORY, FRAME_DIM), &dev)?;
+    let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, HORIZON, FRAME_DIM), &dev)?)?;
+    let t = Tensor::from_vec((0..b as u32).map(|i| i % 30).collect::<Vec<_>>(), b, &dev)?;
+    let p = Tensor::randn(0f32, 1.0, (b, 3), &dev)?;
+    let pm = Tensor::ones(b, DType::F32, &dev)?;
+    let a = Tensor::from_vec((0..b as u32).map(|i| i % 6).collect::<Vec<_>>(), b, &dev)?;
+    let s = Instant::now();
+    let y = m.forward(&h, x.as_tensor(), &t, &p, &pm, &a)?;
+    let grads = y.sqr()?.sum_all()?.backward()?;
+    let g = grads.get(x.as_tensor()).ok_or_else(|| candle_core::Error::Msg("no gradient reached the input".into()))?;
+    let secs = s.elapsed().as_secs_f64();
+    if g.dims() != x.dims() {
+        candle_core::bail!("gradient shape {:?} differs from the input's {:?}", g.dims(), x.dims());
+    }
+    Ok(secs)
+}

@@ -426,8 +426,11 @@ fn run() -> Result<ExitCode> {
                 }
                 BenchCommand::Model { quick, export_check: None } => {
                     let batches: &[usize] = if quick { &[1, 8] } else { &[1, 64, 500] };
-                    let t = aerodm::bench::model_forward_timings(aerodm::diffusion::Config::default(), batches, if quick { 1 } else { 3 })?;
-                    serde_json::json!({ "model": "plain candle denoiser, paper size", "forward": t })
+                    let cfg = aerodm::diffusion::Config::default();
+                    let t = aerodm::bench::model_forward_timings(cfg, batches, if quick { 1 } else { 3 })?;
+                    let gb = *batches.last().unwrap_or(&1);
+                    let g = aerodm::bench::model_input_gradient_seconds(cfg, gb)?;
+                    serde_json::json!({ "model": "plain candle denoiser, paper size", "forward": t, "input_gradient": { "batch": gb, "seconds": g } })
                 }
                 BenchCommand::World { resolution, queries } => {
                     if !(resolution.is_finite() && resolution > 0.0) || queries == 0 {
