@@ -186,9 +186,7 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                     demo.primitives.iter().map(|p| classifier.classify_primitive(p).to_string()).collect::<Vec<_>>()
                 );
                 if let Some(p) = demo.primitives.first() {
-                    let mut frames = p.history.to_vec();
-                    frames.extend_from_slice(p.real_frames());
-                    eprintln!("features of the first: {}", serde_json::to_string(&classifier.features(&frames))?);
+                    eprintln!("features of the first: {}", serde_json::to_string(&classifier.features(&p.flown_frames()))?);
                 }
                 let n = demo.primitives.len().min(3);
                 let mut cv = aerodm::plot::Canvas::new(520 * n.max(1) as u32, 440);
@@ -232,9 +230,7 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                 if wrong && got == truth {
                     continue;
                 }
-                let mut frames = p.history.to_vec();
-                frames.extend_from_slice(p.real_frames());
-                let f = classifier.features(&frames);
+                let f = classifier.features(&p.flown_frames());
                 println!("{}", serde_json::json!({ "record": i, "trajectory": r.trajectory[i], "truth": truth, "classified": got, "features": f }));
                 shown += 1;
             }

@@ -220,10 +220,8 @@ pub enum GenerateError {
 
 /// Time of each waypoint along an optimized trajectory.
 fn waypoint_times(traj: &crate::minco::Trajectory) -> Vec<f64> {
-    let mut t = vec![0.0];
-    for p in &traj.pieces {
-        t.push(t.last().copied().unwrap_or(0.0) + p.duration);
-    }
+    let mut t = traj.piece_starts();
+    t.push(traj.duration());
     t
 }
 
@@ -339,7 +337,7 @@ pub fn demonstrate(d: &Design, action: u32, name: &str, id: u32, target_index: u
         return Demonstration { primitives: Vec::new(), record, trajectory: None };
     };
     let times = waypoint_times(&placed);
-    let cos_core = 50f64.to_radians().cos();
+    let cos_core = crate::maneuver::classify::CORE_TILT_DEG.to_radians().cos();
     let tilted: Vec<usize> = (0..sampled.len()).filter(|&k| sampled.rot[k][(2, 2)] < cos_core).collect();
     let core = tilted.first().zip(tilted.last()).map(|(a, b)| (*a, *b));
     let primitives: Vec<Primitive> =

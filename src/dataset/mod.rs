@@ -181,6 +181,13 @@ impl Primitive {
     pub fn real_frames(&self) -> &[Frame] {
         &self.frames[..self.length as usize]
     }
+
+    /// The history followed by the real frames: the flight the primitive shows.
+    pub fn flown_frames(&self) -> Vec<Frame> {
+        let mut frames = self.history.to_vec();
+        frames.extend_from_slice(self.real_frames());
+        frames
+    }
 }
 
 /// The rotation of a quarter turn, for tests and callers that rotate world data to match.

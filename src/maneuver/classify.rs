@@ -32,6 +32,10 @@ use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos, frame_rot};
 /// The classifier's answer when no maneuver's signature holds.
 pub const NONE: &str = "none";
 
+/// Tilt (deg) beyond which a frame belongs to a maneuver's aerobatic core (the default of
+/// [`Thresholds::core_tilt_deg`]; the dataset's windows are cut around the same core).
+pub const CORE_TILT_DEG: f64 = 50.0;
+
 /// Thresholds of the features (defaults chosen on the expert data; see the dataset notes).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Thresholds {
@@ -46,7 +50,7 @@ pub struct Thresholds {
 impl Default for Thresholds {
     fn default() -> Self {
         Thresholds {
-            core_tilt_deg: 50.0,
+            core_tilt_deg: CORE_TILT_DEG,
             inverted_dot: -0.8,
             bank_dot: 0.42,
         }
@@ -197,9 +201,7 @@ impl Classifier {
 
     /// Names the maneuver of a primitive: its history and real frames.
     pub fn classify_primitive(&self, p: &Primitive) -> &str {
-        let mut frames: Vec<Frame> = p.history.to_vec();
-        frames.extend_from_slice(p.real_frames());
-        self.classify(&frames)
+        self.classify(&p.flown_frames())
     }
 }
 
