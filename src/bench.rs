@@ -363,26 +363,24 @@ pub struct ModelTiming {
     pub samples_per_second: f64,
 }
 
+/// The plain candle denoiser with random weights, and the map holding them.
+fn random_model(cfg: crate::diffusion::Config) -> candle_core::Result<(crate::diffusion::Denoiser, candle_nn::VarMap)> {
+    let vm = candle_nn::VarMap::new();
+    let m = crate::diffusion::Denoiser::new(candle_nn::VarBuilder::from_varmap(&vm, candle_core::DType::F32, &candle_core::Device::Cpu), cfg)?;
+    Ok((m, vm))
+}
+
 /// Forward timings of the plain (unoptimized) candle denoiser with random weights.
 pub fn model_forward_timings(cfg: crate::diffusion::Config, batches: &[usize], runs: usize) -> candle_core::Result<Vec<ModelTiming>> {
-    use candle_core::{DType, Device, Tensor};
-    use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
-    let dev = Device::Cpu;
-    let vm = candle_nn::VarMap::new();
-    let m = crate::diffusion::Denoiser::new(candle_nn::VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?;
+    let (m, _) = random_model(cfg)?;
     let mut out = Vec::new();
     for &b in batches {
-        let h = Tensor::randn(0f32, 1.0, (b, HISTORY, FRAME_DIM), &dev)?;
-        let x = Tensor::randn(0f32, 1.0, (b, HORIZON, FRAME_DIM), &dev)?;
-        let t = Tensor::from_vec((0..b as u32).map(|i| i % 30).collect::<Vec<_>>(), b, &dev)?;
-        let p = Tensor::randn(0f32, 1.0, (b, 3), &dev)?;
-        let pm = Tensor::ones(b, DType::F32, &dev)?;
-        let a = Tensor::from_vec((0..b as u32).map(|i| i % 6).collect::<Vec<_>>(), b, &dev)?;
-        m.forward(&h, &x, &t, &p, &pm, &a)?;
+        let x = crate::diffusion::Batch::random(b, &candle_core::Device::Cpu)?;
+        m.forward_batch(&x, &x.noisy)?;
         let mut times = Vec::new();
         for _ in 0..runs.max(1) {
             let s = Instant::now();
-            m.forward(&h, &x, &t, &p, &pm, &a)?;
+            m.forward_batch(&x, &x.noisy)?;
             times.push(s.elapsed().as_secs_f64());
         }
         times.sort_by(f64::total_cmp);
@@ -396,22 +394,16 @@ pub fn model_forward_timings(cfg: crate::diffusion::Config, batches: &[usize], r
 /// and the plain candle model's outputs on them (`outputs.safetensors`) into `dir`, for the
 /// PyTorch reference to check equality on the same weights.
 pub fn export_model_check(cfg: crate::diffusion::Config, batch: usize, dir: &std::path::Path) -> candle_core::Result<()> {
-    use candle_core::{DType, Device, Tensor};
-    use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
-    let dev = Device::Cpu;
-    let vm = candle_nn::VarMap::new();
-    let m = crate::diffusion::Denoiser::new(candle_nn::VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?;
-    let h = Tensor::randn(0f32, 1.0, (batch, HISTORY, FRAME_DIM), &dev)?;
-    let x = Tensor::randn(0f32, 1.0, (batch, HORIZON, FRAME_DIM), &dev)?;
-    let t = Tensor::from_vec((0..batch as u32).map(|i| (7 * i) % 30).collect::<Vec<_>>(), batch, &dev)?;
-    let p = Tensor::randn(0f32, 1.0, (batch, 3), &dev)?;
-    let pm = Tensor::from_vec((0..batch).map(|i| if i % 3 == 2 { 0f32 } else { 1.0 }).collect::<Vec<_>>(), batch, &dev)?;
-    let a = Tensor::from_vec((0..batch as u32).map(|i| i % 6).collect::<Vec<_>>(), batch, &dev)?;
-    let y = m.forward(&h, &x, &t, &p, &pm, &a)?;
+    let (m, vm) = random_model(cfg)?;
+    let x = crate::diffusion::Batch::random(batch, &candle_core::Device::Cpu)?;
+    let y = m.forward_batch(&x, &x.noisy)?;
     std::fs::create_dir_all(dir).map_err(candle_core::Error::wrap)?;
     vm.save(dir.join("weights.safetensors"))?;
-    let inputs: std::collections::HashMap<String, Tensor> =
-        [("history", h), ("noisy", x), ("t", t), ("target", p), ("target_mask", pm), ("action", a)].into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    let inputs: std::collections::HashMap<String, candle_core::Tensor> =
+        [("history", x.history), ("noisy", x.noisy), ("t", x.t), ("target", x.target), ("target_mask", x.target_mask), ("action", x.action)]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
     candle_core::safetensors::save(&inputs, dir.join("inputs.safetensors"))?;
     candle_core::safetensors::save(&std::collections::HashMap::from([("output".to_string(), y)]), dir.join("outputs.safetensors"))?;
     Ok(())
@@ -420,24 +412,16 @@ pub fn export_model_check(cfg: crate::diffusion::Config, batch: usize, dir: &std
 /// Seconds for one gradient of `Σ y²` with respect to the noisy input (what guidance needs)
 /// through the plain candle denoiser at batch `b`, random weights.
 pub fn model_input_gradient_seconds(cfg: crate::diffusion::Config, b: usize) -> candle_core::Result<f64> {
-    use candle_core::{DType, Device, Tensor, Var};
-    use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
-    let dev = Device::Cpu;
-    let vm = candle_nn::VarMap::new();
-    let m = crate::diffusion::Denoiser::new(candle_nn::VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?;
-    let h = Tensor::randn(0f32, 1.0, (b, HISTORY, FRAME_DIM), &dev)?;
-    let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, HORIZON, FRAME_DIM), &dev)?)?;
-    let t = Tensor::from_vec((0..b as u32).map(|i| i % 30).collect::<Vec<_>>(), b, &dev)?;
-    let p = Tensor::randn(0f32, 1.0, (b, 3), &dev)?;
-    let pm = Tensor::ones(b, DType::F32, &dev)?;
-    let a = Tensor::from_vec((0..b as u32).map(|i| i % 6).collect::<Vec<_>>(), b, &dev)?;
+    let (m, _) = random_model(cfg)?;
+    let x = crate::diffusion::Batch::random(b, &candle_core::Device::Cpu)?;
+    let noisy = candle_core::Var::from_tensor(&x.noisy)?;
     let s = Instant::now();
-    let y = m.forward(&h, x.as_tensor(), &t, &p, &pm, &a)?;
+    let y = m.forward_batch(&x, noisy.as_tensor())?;
     let grads = y.sqr()?.sum_all()?.backward()?;
-    let g = grads.get(x.as_tensor()).ok_or_else(|| candle_core::Error::Msg("no gradient reached the input".into()))?;
+    let g = grads.get(noisy.as_tensor()).ok_or_else(|| candle_core::Error::Msg("no gradient reached the input".into()))?;
     let secs = s.elapsed().as_secs_f64();
-    if g.dims() != x.dims() {
-        candle_core::bail!("gradient shape {:?} differs from the input's {:?}", g.dims(), x.dims());
+    if g.dims() != noisy.dims() {
+        candle_core::bail!("gradient shape {:?} differs from the input's {:?}", g.dims(), noisy.dims());
     }
     Ok(secs)
 }

@@ -6,4 +6,4 @@
 
 pub mod model;
 
-pub use model::{Config, Denoiser};
+pub use model::{Batch, Config, Denoiser};

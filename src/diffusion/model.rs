@@ -213,22 +213,50 @@ impl Denoiser {
 }
 
 
+/// One batch of the denoiser's inputs.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// `[B, 5, 10]`.
+    pub history: Tensor,
+    /// `[B, 60, 10]`.
+    pub noisy: Tensor,
+    /// `[B]` steps (u32).
+    pub t: Tensor,
+    /// `[B, 3]`.
+    pub target: Tensor,
+    /// `[B]` target mask (f32).
+    pub target_mask: Tensor,
+    /// `[B]` actions (u32).
+    pub action: Tensor,
+}
+
+impl Batch {
+    /// Random frames and targets with every step, action (none included) and a dropped
+    /// target every third sample: what benchmarks and equality checks feed the network.
+    pub fn random(b: usize, dev: &candle_core::Device) -> Result<Batch> {
+        Ok(Batch {
+            history: Tensor::randn(0f32, 1.0, (b, HISTORY, FRAME_DIM), dev)?,
+            noisy: Tensor::randn(0f32, 1.0, (b, HORIZON, FRAME_DIM), dev)?,
+            t: Tensor::from_vec((0..b as u32).map(|i| (7 * i) % 30).collect::<Vec<_>>(), b, dev)?,
+            target: Tensor::randn(0f32, 1.0, (b, 3), dev)?,
+            target_mask: Tensor::from_vec((0..b).map(|i| if i % 3 == 2 { 0f32 } else { 1.0 }).collect::<Vec<_>>(), b, dev)?,
+            action: Tensor::from_vec((0..b as u32).map(|i| i % 6).collect::<Vec<_>>(), b, dev)?,
+        })
+    }
+}
+
+impl Denoiser {
+    /// The forward pass on a [`Batch`] with `noisy` in place of the batch's own.
+    pub fn forward_batch(&self, b: &Batch, noisy: &Tensor) -> Result<Tensor> {
+        self.forward(&b.history, noisy, &b.t, &b.target, &b.target_mask, &b.action)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use candle_core::Device;
     use candle_nn::VarMap;
-
-    fn inputs(b: usize, dev: &Device) -> Result<(Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)> {
-        Ok((
-            Tensor::randn(0f32, 1.0, (b, HISTORY, FRAME_DIM), dev)?,
-            Tensor::randn(0f32, 1.0, (b, HORIZON, FRAME_DIM), dev)?,
-            Tensor::from_vec((0..b as u32).map(|i| i % 30).collect::<Vec<_>>(), b, dev)?,
-            Tensor::randn(0f32, 1.0, (b, 3), dev)?,
-            Tensor::ones(b, DType::F32, dev)?,
-            Tensor::from_vec((0..b as u32).map(|i| i % 6).collect::<Vec<_>>(), b, dev)?,
-        ))
-    }
 
     #[test]
     fn shapes_and_determinism() -> Result<()> {
@@ -236,12 +264,12 @@ mod tests {
         let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 64, actions: 5 };
         let vm = VarMap::new();
         let m = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?;
-        let (h, x, t, p, pm, a) = inputs(3, &dev)?;
-        let y1 = m.forward(&h, &x, &t, &p, &pm, &a)?;
-        let y2 = m.forward(&h, &x, &t, &p, &pm, &a)?;
+        let b = Batch::random(3, &dev)?;
+        let y1 = m.forward_batch(&b, &b.noisy)?;
+        let y2 = m.forward_batch(&b, &b.noisy)?;
         assert_eq!(y1.dims(), &[3, HORIZON, FRAME_DIM]);
         assert_eq!((y1 - y2)?.abs()?.max_all()?.to_scalar::<f32>()?, 0.0);
-        let z = Denoiser::new(VarBuilder::zeros(DType::F32, &dev), cfg)?.forward(&h, &x, &t, &p, &pm, &a)?;
+        let z = Denoiser::new(VarBuilder::zeros(DType::F32, &dev), cfg)?.forward_batch(&b, &b.noisy)?;
         assert_eq!(z.abs()?.max_all()?.to_scalar::<f32>()?, 0.0, "all-zero weights give zero output");
         Ok(())
     }
