@@ -4,6 +4,8 @@
 //! The architecture is specified in DESIGN.md ("The denoiser") and mirrored by
 //! `bench/torch_reference.py`; parameter names are the same in both.
 
+pub mod fast;
+pub mod kernels;
 pub mod model;
 
-pub use model::{Batch, Config, Denoiser};
+pub use model::{Batch, BlockWeights, Config, Denoiser, Path};

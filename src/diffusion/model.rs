@@ -1,11 +1,41 @@
-//! The denoiser network in candle, written plainly from candle's differentiable operations
-//! (composite layer norm and softmax, which have backward rules).
+//! The denoiser network in candle. Two implementations of the same function share the
+//! weights: the *plain* one written from candle's differentiable operations (composite
+//! layer norm and softmax, which have backward rules) — the reference and the fallback —
+//! and the *fast* one ([`super::fast`]) that runs each block as one custom op with a
+//! hand-written backward. [`Path`] selects; `AERODM_DENOISER=plain` forces the plain one.
 
 use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::{Embedding, Linear, VarBuilder, embedding, linear};
 use serde::{Deserialize, Serialize};
 
+use super::fast::{BlockOp, BlockParams, LayerNormOp};
+use super::kernels::Kernels;
 use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
+
+/// Which implementation of the blocks runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Path {
+    /// candle's composite operations (the reference, and the fallback).
+    Plain,
+    /// One custom op per block with the given kernels.
+    Fast(Kernels),
+}
+
+impl Path {
+    /// `AERODM_DENOISER=plain` gives [`Path::Plain`]; otherwise the fast path with the best
+    /// kernels the CPU supports (see [`Kernels::detect`]).
+    pub fn from_env() -> Path {
+        if std::env::var("AERODM_DENOISER").is_ok_and(|v| v.eq_ignore_ascii_case("plain")) { Path::Plain } else { Path::Fast(Kernels::detect()) }
+    }
+
+    /// A short name for reports.
+    pub fn name(&self) -> String {
+        match self {
+            Path::Plain => "plain".into(),
+            Path::Fast(k) => format!("fast-{}", k.name()),
+        }
+    }
+}
 
 /// Size of the network (the paper's values by default).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -55,6 +85,12 @@ struct Norm {
 impl Norm {
     fn new(vb: VarBuilder, d: usize) -> Result<Self> {
         Ok(Norm { weight: vb.get_with_hints(d, "weight", candle_nn::Init::Const(1.0))?, bias: vb.get_with_hints(d, "bias", candle_nn::Init::Const(0.0))? })
+    }
+    fn forward_path(&self, x: &Tensor, path: Path) -> Result<Tensor> {
+        match path {
+            Path::Plain => self.forward(x),
+            Path::Fast(kernels) => x.contiguous()?.apply_op3(&self.weight, &self.bias, LayerNormOp { kernels }),
+        }
     }
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mean = x.mean_keepdim(D::Minus1)?;
@@ -113,6 +149,36 @@ impl Block {
         })
     }
 
+    /// The parameters flattened in [`super::fast::block_param_shapes`] order (differentiable: a `cat` of
+    /// the variables).
+    fn flat(&self) -> Result<Tensor> {
+        let lin = |l: &Linear| -> Result<[Tensor; 2]> {
+            let b = l.bias().ok_or_else(|| candle_core::Error::Msg("linear without bias".into()))?;
+            Ok([l.weight().flatten_all()?, b.clone()])
+        };
+        let norm = |n: &Norm| [n.weight.clone(), n.bias.clone()];
+        let mut parts = Vec::with_capacity(20);
+        parts.extend(norm(&self.ln1));
+        parts.extend(lin(&self.qkv)?);
+        parts.extend(lin(&self.out)?);
+        parts.extend(norm(&self.ln2));
+        parts.extend(lin(&self.cq)?);
+        parts.extend(lin(&self.ckv)?);
+        parts.extend(lin(&self.cout)?);
+        parts.extend(norm(&self.ln3));
+        parts.extend(lin(&self.fc1)?);
+        parts.extend(lin(&self.fc2)?);
+        Tensor::cat(&parts, 0)
+    }
+
+    fn forward_fast(&self, x: &Tensor, cond: &Tensor, flat: &Tensor, kernels: Kernels, ff: usize) -> Result<Tensor> {
+        let (b, n, d) = x.dims3()?;
+        let c = cond.dim(1)?;
+        let save = x.track_op() || cond.track_op() || flat.track_op();
+        let op = BlockOp::new(b, n, c, self.heads, BlockParams { d, f: ff }, kernels, save);
+        x.contiguous()?.apply_op3(&cond.contiguous()?, flat, op)
+    }
+
     fn forward(&self, x: &Tensor, cond: &Tensor) -> Result<Tensor> {
         let qkv = self.qkv.forward(&self.ln1.forward(x)?)?;
         let d = x.dim(D::Minus1)?;
@@ -127,10 +193,15 @@ impl Block {
     }
 }
 
+/// Each block's parameters flattened for the fast path ([`Denoiser::block_weights`]).
+#[derive(Debug, Clone)]
+pub struct BlockWeights(Vec<Tensor>);
+
 /// The denoiser.
 #[derive(Debug, Clone)]
 pub struct Denoiser {
     cfg: Config,
+    path: Path,
     input: Linear,
     pos: Tensor,
     time: Mlp,
@@ -161,6 +232,7 @@ impl Denoiser {
         }
         Ok(Denoiser {
             cfg,
+            path: Path::from_env(),
             input: linear(FRAME_DIM, d, vb.pp("input"))?,
             pos: vb.get_with_hints((HISTORY + HORIZON, d), "pos", candle_nn::Init::Randn { mean: 0.0, stdev: 0.02 })?,
             time: Mlp::new(vb.pp("time"), d, d)?,
@@ -177,6 +249,30 @@ impl Denoiser {
     /// The configuration.
     pub fn config(&self) -> &Config {
         &self.cfg
+    }
+
+    /// The implementation that runs (by default [`Path::from_env`]).
+    pub fn path(&self) -> Path {
+        self.path
+    }
+
+    /// Selects the implementation (the weights are shared).
+    pub fn with_path(mut self, path: Path) -> Self {
+        self.path = path;
+        self
+    }
+
+    /// Every block's parameters flattened for the fast path: `trainable` keeps them in the
+    /// graph (gradients reach the variables; build them anew after each optimizer step),
+    /// otherwise they are detached copies for inference, built once per use of fixed
+    /// weights (the copy costs about as much as a B = 1 block).
+    pub fn block_weights(&self, trainable: bool) -> Result<BlockWeights> {
+        let mut v = Vec::with_capacity(self.layers.len());
+        for b in &self.layers {
+            let f = b.flat()?;
+            v.push(if trainable { f } else { f.detach() });
+        }
+        Ok(BlockWeights(v))
     }
 
     /// The three condition tokens `[B, 3, d]`: step `t` `[B]` (u32), target `[B, 3]`, target
@@ -202,13 +298,33 @@ impl Denoiser {
 
     /// As [`forward`](Self::forward) with precomputed condition tokens.
     pub fn forward_with(&self, history: &Tensor, noisy: &Tensor, cond: &Tensor) -> Result<Tensor> {
-        let x = self.input.forward(&Tensor::cat(&[history, noisy], 1)?)?.broadcast_add(&self.pos)?;
-        let mut x = x;
-        for b in &self.layers {
-            x = b.forward(&x, cond)?;
+        match self.path {
+            Path::Plain => self.forward_weights(history, noisy, cond, None),
+            Path::Fast(_) => self.forward_weights(history, noisy, cond, Some(&self.block_weights(true)?)),
         }
-        let y = self.output.forward(&self.final_ln.forward(&x.narrow(1, HISTORY, HORIZON)?)?)?;
-        Ok(y)
+    }
+
+    /// As [`forward_with`](Self::forward_with) with the fast path's flattened weights built
+    /// by the caller (ignored on the plain path).
+    pub fn forward_weights(&self, history: &Tensor, noisy: &Tensor, cond: &Tensor, weights: Option<&BlockWeights>) -> Result<Tensor> {
+        let mut x = self.input.forward(&Tensor::cat(&[history, noisy], 1)?)?.broadcast_add(&self.pos)?;
+        match (self.path, weights) {
+            (Path::Fast(kernels), Some(w)) => {
+                if w.0.len() != self.layers.len() {
+                    candle_core::bail!("block weights for {} blocks, the model has {}", w.0.len(), self.layers.len());
+                }
+                for (b, flat) in self.layers.iter().zip(&w.0) {
+                    x = b.forward_fast(&x, cond, flat, kernels, self.cfg.ff)?;
+                }
+            }
+            (Path::Fast(_), None) => return self.forward_with(history, noisy, cond),
+            (Path::Plain, _) => {
+                for b in &self.layers {
+                    x = b.forward(&x, cond)?;
+                }
+            }
+        }
+        self.output.forward(&self.final_ln.forward_path(&x.narrow(1, HISTORY, HORIZON)?, self.path)?)
     }
 }
 
@@ -250,6 +366,12 @@ impl Denoiser {
     pub fn forward_batch(&self, b: &Batch, noisy: &Tensor) -> Result<Tensor> {
         self.forward(&b.history, noisy, &b.t, &b.target, &b.target_mask, &b.action)
     }
+
+    /// As [`forward_batch`](Self::forward_batch) with prebuilt block weights.
+    pub fn forward_batch_weights(&self, b: &Batch, noisy: &Tensor, w: Option<&BlockWeights>) -> Result<Tensor> {
+        let cond = self.conditions(&b.t, &b.target, &b.target_mask, &b.action)?;
+        self.forward_weights(&b.history, noisy, &cond, w)
+    }
 }
 
 #[cfg(test)]
@@ -271,6 +393,115 @@ mod tests {
         assert_eq!((y1 - y2)?.abs()?.max_all()?.to_scalar::<f32>()?, 0.0);
         let z = Denoiser::new(VarBuilder::zeros(DType::F32, &dev), cfg)?.forward_batch(&b, &b.noisy)?;
         assert_eq!(z.abs()?.max_all()?.to_scalar::<f32>()?, 0.0, "all-zero weights give zero output");
+        Ok(())
+    }
+
+    /// A small model with every variable randomized (layer norms too, so their gradients
+    /// are exercised away from the identity).
+    fn small_model(path: Path) -> Result<(Denoiser, VarMap)> {
+        small_model_spread(path, 0.1)
+    }
+
+    fn small_model_spread(path: Path, spread: f32) -> Result<(Denoiser, VarMap)> {
+        let dev = Device::Cpu;
+        let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
+        let vm = VarMap::new();
+        let m = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?.with_path(path);
+        for (i, v) in vm.all_vars().iter().enumerate() {
+            let r = (Tensor::randn(0f32, spread, v.shape(), &dev)? + if i % 2 == 0 { 0.2 } else { -0.1 } * spread as f64 / 0.3)?;
+            v.set(&(v.as_tensor() + r)?)?;
+        }
+        Ok((m, vm))
+    }
+
+    fn paths() -> Vec<Path> {
+        let mut v = vec![Path::Fast(Kernels::portable())];
+        if Kernels::detect() != Kernels::portable() {
+            v.push(Path::Fast(Kernels::detect()));
+        }
+        v
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
+        (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+    }
+
+    #[test]
+    fn fast_path_equals_plain_outputs_and_gradients() -> Result<()> {
+        let (plain, vm) = small_model(Path::Plain)?;
+        let b = Batch::random(3, &Device::Cpu)?;
+        let noisy = candle_core::Var::from_tensor(&b.noisy)?;
+        let r = Tensor::randn(0f32, 1.0, (3, HORIZON, FRAME_DIM), &Device::Cpu)?;
+        let run = |m: &Denoiser| -> Result<(Tensor, candle_core::backprop::GradStore)> {
+            let y = m.forward_batch(&b, noisy.as_tensor())?;
+            let g = (&y * &r)?.sum_all()?.backward()?;
+            Ok((y, g))
+        };
+        let (y0, g0) = run(&plain)?;
+        for path in paths() {
+            let fast = plain.clone().with_path(path);
+            let (y1, g1) = run(&fast)?;
+            let dy = max_diff(&y0, &y1)?;
+            assert!(dy < 1e-4, "{}: outputs differ by {dy}", path.name());
+            let gi = (g0.get(noisy.as_tensor()).unwrap(), g1.get(noisy.as_tensor()).expect("input gradient"));
+            let scale = gi.0.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?.max(1.0);
+            assert!(max_diff(gi.0, gi.1)? < 1e-4 * scale, "{}: input gradients differ by {} (scale {scale})", path.name(), max_diff(gi.0, gi.1)?);
+            for (name, v) in vm.data().lock().unwrap().iter() {
+                let (a, c) = (g0.get(v.as_tensor()).expect("plain gradient"), g1.get(v.as_tensor()).unwrap_or_else(|| panic!("{}: no gradient for {name}", path.name())));
+                let scale = a.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?.max(1.0);
+                let diff = max_diff(a, c)?;
+                assert!(diff < 2e-4 * scale, "{}: gradient of {name} differs by {diff} (scale {scale})", path.name());
+            }
+            // Detached block weights: the same output, the input gradient still flows.
+            let w = fast.block_weights(false)?;
+            let y2 = fast.forward_batch_weights(&b, noisy.as_tensor(), Some(&w))?;
+            assert!(max_diff(&y1, &y2)? == 0.0);
+            let g2 = (&y2 * &r)?.sum_all()?.backward()?;
+            assert!(max_diff(g2.get(noisy.as_tensor()).unwrap(), gi.1)? < 1e-5);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn fast_path_input_gradient_matches_finite_differences() -> Result<()> {
+        for path in paths() {
+            let (m, _) = small_model(path)?;
+            let b = Batch::random(2, &Device::Cpu)?;
+            let r = Tensor::randn(0f32, 1.0, (2, HORIZON, FRAME_DIM), &Device::Cpu)?;
+            let loss = |noisy: &Tensor| -> Result<f64> { Ok((m.forward_batch(&b, noisy)? * &r)?.sum_all()?.to_scalar::<f32>()? as f64) };
+            let noisy = candle_core::Var::from_tensor(&b.noisy)?;
+            let g = (m.forward_batch(&b, noisy.as_tensor())? * &r)?.sum_all()?.backward()?;
+            let g = g.get(noisy.as_tensor()).unwrap().flatten_all()?.to_vec1::<f32>()?;
+            let base = b.noisy.flatten_all()?.to_vec1::<f32>()?;
+            let h = 1e-2f32;
+            for i in [0usize, 17, 333, 901, 1199] {
+                let mut p = base.clone();
+                let mut q = base.clone();
+                p[i] += h;
+                q[i] -= h;
+                let shape = b.noisy.shape();
+                let fd = (loss(&Tensor::from_vec(p, shape, &Device::Cpu)?)? - loss(&Tensor::from_vec(q, shape, &Device::Cpu)?)?) / (2.0 * h as f64);
+                assert!((fd - g[i] as f64).abs() < 1e-2 * (1.0 + fd.abs()), "{}: d/dnoisy[{i}] fd {fd} vs {}", path.name(), g[i]);
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn flat_block_weights_follow_the_documented_layout() -> Result<()> {
+        let (m, vm) = small_model(Path::Fast(Kernels::portable()))?;
+        let w = m.block_weights(false)?;
+        let data = vm.data().lock().unwrap();
+        for (l, flat) in w.0.iter().enumerate() {
+            let mut off = 0;
+            for (name, [r, c]) in super::super::fast::block_param_shapes(32, 48) {
+                let v = data.get(&format!("layers.{l}.{name}")).unwrap_or_else(|| panic!("no variable layers.{l}.{name}"));
+                let seg = flat.narrow(0, off, r * c)?;
+                assert_eq!(max_diff(&seg, &v.as_tensor().flatten_all()?)?, 0.0, "layers.{l}.{name}");
+                off += r * c;
+            }
+            assert_eq!(off, flat.dim(0)?);
+        }
         Ok(())
     }
 }
