@@ -90,7 +90,7 @@ def inputs(b, gen):
             torch.ones(b), torch.randint(0, ACTIONS + 1, (b,), generator=gen))
 
 
-def timed(f, min_s=1.0, min_runs=3):
+def timed(f, min_s, min_runs=3):
     f()
     runs, start = 0, time.perf_counter()
     while runs < min_runs or time.perf_counter() - start < min_s:
@@ -106,17 +106,17 @@ def time_all(args):
     out = {"torch": torch.__version__, "threads": args.threads, "d": args.d, "layers": args.layers,
            "heads": args.heads, "ff": args.ff, "params": sum(p.numel() for p in m.parameters())}
     with torch.no_grad():
-        for b in (1, 64, 500):
+        for b in args.batches:
             x = inputs(b, gen)
-            out[f"forward_b{b}_s"] = timed(lambda: m(*x))
-    x = list(inputs(500, gen))
+            out[f"forward_b{b}_s"] = timed(lambda: m(*x), args.min_seconds)
+    x = list(inputs(args.grad_batch, gen))
 
     def grad():
         noisy = x[1].clone().requires_grad_(True)
         y = m(x[0], noisy, *x[2:])
         (g,) = torch.autograd.grad(y.square().sum(), noisy)
         return g
-    out["input_grad_b500_s"] = timed(grad)
+    out[f"input_grad_b{args.grad_batch}_s"] = timed(grad, args.min_seconds)
     opt = torch.optim.AdamW(m.parameters(), lr=1e-4)
     xb = inputs(args.train_batch, gen)
     clean = torch.randn(args.train_batch, HORIZON, FRAME, generator=gen)
@@ -127,7 +127,7 @@ def time_all(args):
         loss = (y - clean).square().mean() + ((y[:, 1:] - y[:, :-1]) - (clean[:, 1:] - clean[:, :-1])).square().mean()
         loss.backward()
         opt.step()
-    out[f"train_step_b{args.train_batch}_s"] = timed(step)
+    out[f"train_step_b{args.train_batch}_s"] = timed(step, args.min_seconds)
     out["train_samples_per_s"] = args.train_batch / out[f"train_step_b{args.train_batch}_s"]
     print(json.dumps(out))
 
@@ -155,6 +155,9 @@ def main():
     t = sub.add_parser("time")
     for k, v in (("d", 256), ("layers", 4), ("heads", 4), ("ff", 1024), ("threads", 2), ("train_batch", 256)):
         t.add_argument(f"--{k.replace('_', '-')}", type=int, default=v)
+    t.add_argument("--batches", type=lambda s: [int(b) for b in s.split(",")], default=[1, 64, 500])
+    t.add_argument("--grad-batch", type=int, default=500)
+    t.add_argument("--min-seconds", type=float, default=1.0)
     c = sub.add_parser("check")
     c.add_argument("dir")
     c.add_argument("--heads", type=int, default=4)

@@ -324,11 +324,22 @@ enum BenchCommand {
         #[arg(long)]
         quick: bool,
     },
-    /// Forward time of the denoiser (the plain candle model, paper size) at B = 1, 64, 500.
+    /// The denoiser: forward at B = 1, 64, 500, input gradient at B = 500, training step at
+    /// B = 256, for the paper's size and a smaller one, with the PyTorch reference side by side.
     Model {
-        /// Small batches only (a smoke run).
+        /// Small batches and the small size only (a smoke run).
         #[arg(long)]
         quick: bool,
+        /// Also time the plain candle path.
+        #[arg(long)]
+        plain: bool,
+        /// The PyTorch reference's interpreter (default: ~/.cache/aerodm-torch/bin/python if it
+        /// exists; `bench/setup_torch.sh` makes it).
+        #[arg(long, value_name = "PYTHON")]
+        torch: Option<PathBuf>,
+        /// Do not run the PyTorch reference.
+        #[arg(long)]
+        no_torch: bool,
         /// Instead of timing, write random weights, inputs and outputs here for
         /// `bench/torch_reference.py check DIR`.
         #[arg(long, value_name = "DIR")]
@@ -421,16 +432,23 @@ fn run() -> Result<ExitCode> {
                     })
                 }
                 BenchCommand::Model { export_check: Some(dir), .. } => {
-                    aerodm::bench::export_model_check(aerodm::diffusion::Config::default(), 16, &dir)?;
+                    aerodm::bench::model::export_check(aerodm::diffusion::Config::default(), 16, &dir)?;
                     serde_json::json!({ "exported": dir })
                 }
-                BenchCommand::Model { quick, export_check: None } => {
-                    let batches: &[usize] = if quick { &[1, 8] } else { &[1, 64, 500] };
-                    let cfg = aerodm::diffusion::Config::default();
-                    let t = aerodm::bench::model_forward_timings(cfg, batches, if quick { 1 } else { 3 })?;
-                    let gb = *batches.last().unwrap_or(&1);
-                    let g = aerodm::bench::model_input_gradient_seconds(cfg, gb)?;
-                    serde_json::json!({ "model": "plain candle denoiser, paper size", "forward": t, "input_gradient": { "batch": gb, "seconds": g } })
+                BenchCommand::Model { quick, plain, torch, no_torch, export_check: None } => {
+                    let mut o = if quick { aerodm::bench::model::ModelBenchOptions::quick() } else { aerodm::bench::model::ModelBenchOptions::full() };
+                    o.plain = plain;
+                    o.torch_python = if no_torch {
+                        None
+                    } else {
+                        torch.or_else(|| {
+                            let p = PathBuf::from(std::env::var_os("HOME")?).join(".cache/aerodm-torch/bin/python");
+                            p.exists().then_some(p)
+                        })
+                    };
+                    let r = aerodm::bench::model::run(&o)?;
+                    eprintln!("{}", aerodm::bench::model::table(&r));
+                    serde_json::to_value(&r)?
                 }
                 BenchCommand::World { resolution, queries } => {
                     if !(resolution.is_finite() && resolution > 0.0) || queries == 0 {

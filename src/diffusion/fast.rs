@@ -24,7 +24,9 @@ use super::kernels::{self, Kernels, Mat, MatMut, Par};
 
 /// Offsets of one block's parameters in its flat vector, in the order
 /// `ln1.{weight,bias}, qkv.{weight,bias}, out, ln2, cq, ckv, cout, ln3, fc1, fc2` with
-/// every linear's `[out, in]` weight row-major followed by its bias.
+/// every linear's weight stored *transposed* — `[in, out]` row-major, the layout that
+/// `gemm` multiplies without a strided repacking (measured at B = 1: 123 GFLOP/s against
+/// 76 for the `[out, in]` layout on the 65×256·256×768 product) — followed by its bias.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BlockParams {
     /// Width.
@@ -33,8 +35,8 @@ pub struct BlockParams {
     pub f: usize,
 }
 
-/// The parameter tensors of a block in flat order: `(name, [rows, cols])` (a vector has
-/// `rows = 1`).
+/// The parameter tensors of a block in flat order: `(name, [rows, cols])` of the variable
+/// (a vector has `rows = 1`; a weight `[out, in]` is stored as its transpose).
 pub fn block_param_shapes(d: usize, f: usize) -> [(&'static str, [usize; 2]); 20] {
     [
         ("ln1.weight", [1, d]),
@@ -115,6 +117,13 @@ struct Saved {
     hact: Vec<f32>,
 }
 
+impl Saved {
+    fn into_buffers(self) -> [Vec<f32>; 20] {
+        let Saved { a1, s1, qkv, p1, o1, x2, a2, s2, q2, ckv, p2, o2, x3, a3, s3, hpre, hact } = self;
+        [a1, s1.0, s1.1, qkv, p1, o1, x2, a2, s2.0, s2.1, q2, ckv, p2, o2, x3, a3, s3.0, s3.1, hpre, hact]
+    }
+}
+
 /// One transformer block as a custom op (see the module docs).
 #[derive(Debug)]
 pub struct BlockOp {
@@ -143,34 +152,85 @@ fn cpu_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     }
 }
 
-fn tensor_f32(t: &Tensor) -> Result<Vec<f32>> {
-    t.flatten_all()?.to_vec1::<f32>()
+/// Runs `f` on the f32 contents of contiguous tensors without copying them.
+fn with_f32<R, const N: usize>(ts: [&Tensor; N], f: impl FnOnce([&[f32]; N]) -> R) -> Result<R> {
+    let guards: Vec<_> = ts.iter().map(|t| t.storage_and_layout()).collect();
+    let mut slices: Vec<&[f32]> = Vec::with_capacity(N);
+    for (g, t) in guards.iter().zip(ts) {
+        let candle_core::Storage::Cpu(s) = &*g.0 else { bail!("the fast denoiser runs on the CPU") };
+        slices.push(cpu_f32(s, g.1, "tensor").map_err(|e| e.context(format!("shape {:?}", t.dims())))?);
+    }
+    let arr: [&[f32]; N] = slices.try_into().unwrap_or_else(|_| unreachable!("N slices"));
+    Ok(f(arr))
 }
 
-/// `y = x Wᵀ + b` over `m` rows.
-fn linear(k: Kernels, x: &[f32], m: usize, i: usize, w: &[f32], b: &[f32], o: usize) -> Vec<f32> {
-    let mut y = vec![0f32; m * o];
-    kernels::matmul(MatMut::new(&mut y, m, o, o), Mat::new(x, m, i, i), Mat::new(w, o, i, i).t(), false, Par::Pool);
+/// Reused buffers. The block's intermediates are tens to hundreds of MB at B = 500; fresh
+/// ones would be new `mmap`s every call (glibc maps blocks over 32 MB directly) whose every
+/// page faults on first touch — measured as a tenth of the forward time. Buffers keep their
+/// length when returned, so taking one never reads uninitialized memory; every user
+/// overwrites the whole buffer.
+static POOL: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+/// Most bytes the pool keeps.
+const POOL_MAX_BYTES: usize = 6 << 30;
+
+fn take(len: usize) -> Vec<f32> {
+    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    // Only a close fit: handing a much larger buffer to a small request would leave the next
+    // large request to a fresh allocation (the block's output leaves the pool every call).
+    let best = pool.iter().enumerate().filter(|(_, v)| v.capacity() >= len && v.capacity() <= len + len / 4).min_by_key(|(_, v)| v.capacity()).map(|(i, _)| i);
+    match best {
+        Some(i) => {
+            let mut v = pool.swap_remove(i);
+            drop(pool);
+            if v.len() >= len {
+                v.truncate(len);
+            } else {
+                v.resize(len, 0.0);
+            }
+            v
+        }
+        None => {
+            drop(pool);
+            vec![0f32; len]
+        }
+    }
+}
+
+fn give(bufs: impl IntoIterator<Item = Vec<f32>>) {
+    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut bytes: usize = pool.iter().map(|v| v.capacity() * 4).sum();
+    for v in bufs {
+        if bytes + v.capacity() * 4 <= POOL_MAX_BYTES {
+            bytes += v.capacity() * 4;
+            pool.push(v);
+        }
+    }
+}
+
+/// `y = x Wᵀ + b` over `m` rows, `wt` = `Wᵀ` (`[i, o]` row-major).
+fn linear(k: Kernels, x: &[f32], m: usize, i: usize, wt: &[f32], b: &[f32], o: usize) -> Vec<f32> {
+    let mut y = take(m * o);
+    kernels::matmul(MatMut::new(&mut y, m, o, o), Mat::new(x, m, i, i), Mat::new(wt, i, o, o), false, Par::Pool);
     kernels::add_bias(k, &mut y, b);
     y
 }
 
-/// Backward of [`linear`]: `gW = gyᵀ x`, `gb = Σ gy`, and `gx = gy W` (accumulated into `gx`
-/// when `accumulate`).
+/// Backward of [`linear`]: `gWᵀ = xᵀ gy` (the stored layout), `gb = Σ gy`, and
+/// `gx = gy W` (accumulated into `gx` when `accumulate`).
 #[allow(clippy::too_many_arguments)]
-fn linear_bwd(k: Kernels, gy: &[f32], x: &[f32], m: usize, i: usize, w: &[f32], o: usize, gx: Option<(&mut [f32], bool)>, gwb: Option<(&mut [f32], &mut [f32])>) {
+fn linear_bwd(k: Kernels, gy: &[f32], x: &[f32], m: usize, i: usize, wt: &[f32], o: usize, gx: Option<(&mut [f32], bool)>, gwb: Option<(&mut [f32], &mut [f32])>) {
     if let Some((gw, gb)) = gwb {
-        kernels::matmul(MatMut::new(gw, o, i, i), Mat::new(gy, m, o, o).t(), Mat::new(x, m, i, i), false, Par::Pool);
+        kernels::matmul(MatMut::new(gw, i, o, o), Mat::new(x, m, i, i).t(), Mat::new(gy, m, o, o), false, Par::Pool);
         kernels::col_sum(k, gy, gb);
     }
     if let Some((gx, acc)) = gx {
-        kernels::matmul(MatMut::new(gx, m, i, i), Mat::new(gy, m, o, o), Mat::new(w, o, i, i), acc, Par::Pool);
+        kernels::matmul(MatMut::new(gx, m, i, i), Mat::new(gy, m, o, o), Mat::new(wt, i, o, o).t(), acc, Par::Pool);
     }
 }
 
 fn norm(k: Kernels, x: &[f32], d: usize, w: &[f32], b: &[f32]) -> (Vec<f32>, (Vec<f32>, Vec<f32>)) {
     let rows = x.len() / d;
-    let (mut y, mut m, mut r) = (vec![0f32; x.len()], vec![0f32; rows], vec![0f32; rows]);
+    let (mut y, mut m, mut r) = (take(x.len()), take(rows), take(rows));
     kernels::layer_norm(k, x, d, w, b, &mut y, &mut m, &mut r);
     (y, (m, r))
 }
@@ -229,8 +289,8 @@ impl BlockOp {
         // Self-attention.
         let (a1, s1) = norm(k, x, d, ln1w, ln1b);
         let qkv = linear(k, &a1, m, d, wqkv, bqkv, 3 * d);
-        let mut o1 = vec![0f32; m * d];
-        let mut p1 = vec![0f32; b * h * n * n];
+        let mut o1 = take(m * d);
+        let mut p1 = take(b * h * n * n);
         o1.par_chunks_mut(n * d).zip(p1.par_chunks_mut(h * n * n)).zip(qkv.par_chunks(n * 3 * d)).for_each(|((o, p), qkv)| {
             attend_one(k, qkv, 3 * d, &qkv[d..], 3 * d, d, n, n, h, d, o, p);
         });
@@ -240,8 +300,8 @@ impl BlockOp {
         let (a2, s2) = norm(k, &x2, d, ln2w, ln2b);
         let q2 = linear(k, &a2, m, d, wcq, bcq, d);
         let ckv = linear(k, cond, b * c, d, wckv, bckv, 2 * d);
-        let mut o2 = vec![0f32; m * d];
-        let mut p2 = vec![0f32; b * h * n * c];
+        let mut o2 = take(m * d);
+        let mut p2 = take(b * h * n * c);
         o2.par_chunks_mut(n * d).zip(p2.par_chunks_mut(h * n * c)).zip(q2.par_chunks(n * d).zip(ckv.par_chunks(c * 2 * d))).for_each(|((o, p), (q, kv))| {
             attend_one(k, q, d, kv, 2 * d, d, n, c, h, d, o, p);
         });
@@ -250,7 +310,7 @@ impl BlockOp {
         // Feed-forward.
         let (a3, s3) = norm(k, &x3, d, ln3w, ln3b);
         let hpre = linear(k, &a3, m, d, w1, b1, f);
-        let mut hact = vec![0f32; m * f];
+        let mut hact = take(m * f);
         kernels::gelu(k, &hpre, &mut hact);
         let mut y = linear(k, &hact, m, f, w2, b2, d);
         kernels::add(k, &mut y, &x3);
@@ -277,15 +337,15 @@ impl BlockOp {
             };
         }
         // Feed-forward: y = x3 + fc2(gelu(fc1(ln3(x3)))).
-        let mut g_hact = vec![0f32; m * f];
+        let mut g_hact = take(m * f);
         linear_bwd(k, gy, &s.hact, m, f, w2, d, Some((&mut g_hact, false)), wb!(18));
-        let mut g_hpre = vec![0f32; m * f];
+        let mut g_hpre = take(m * f);
         kernels::gelu_bwd(k, &s.hpre, &g_hact, &mut g_hpre);
-        drop(g_hact);
-        let mut g_a = vec![0f32; m * d];
+        let mut g_a = take(m * d);
         linear_bwd(k, &g_hpre, &s.a3, m, d, w1, f, Some((&mut g_a, false)), wb!(16));
-        drop(g_hpre);
-        let mut gx3 = gy.to_vec();
+        give([g_hact, g_hpre]);
+        let mut gx3 = take(m * d);
+        gx3.copy_from_slice(gy);
         let (mut gw, mut gb) = (vec![0f32; d], vec![0f32; d]);
         kernels::layer_norm_bwd(k, &g_a, &s.x3, d, &s.s3.0, &s.s3.1, ln3w, &mut gx3, true, &mut gw, &mut gb);
         if let Some((w, bb)) = wb!(14) {
@@ -293,10 +353,10 @@ impl BlockOp {
             bb.copy_from_slice(&gb);
         }
         // Cross-attention: x3 = x2 + cout(attn(cq(ln2(x2)), ckv(cond))).
-        let mut g_o = vec![0f32; m * d];
+        let mut g_o = take(m * d);
         linear_bwd(k, &gx3, &s.o2, m, d, wcout, d, Some((&mut g_o, false)), wb!(12));
-        let mut g_q = vec![0f32; m * d];
-        let mut g_ckv = vec![0f32; b * c * 2 * d];
+        let mut g_q = take(m * d);
+        let mut g_ckv = take(b * c * 2 * d);
         g_q.par_chunks_mut(n * d)
             .zip(g_ckv.par_chunks_mut(c * 2 * d))
             .zip(g_o.par_chunks(n * d).zip(s.q2.par_chunks(n * d)))
@@ -316,7 +376,7 @@ impl BlockOp {
         }
         // Self-attention: x2 = x + out(attn(qkv(ln1(x)))).
         linear_bwd(k, &gx2, &s.o1, m, d, wout, d, Some((&mut g_o, false)), wb!(4));
-        let mut g_qkv = vec![0f32; m * 3 * d];
+        let mut g_qkv = take(m * 3 * d);
         g_qkv.par_chunks_mut(n * 3 * d).zip(g_o.par_chunks(n * d)).zip(s.qkv.par_chunks(n * 3 * d).zip(s.p1.par_chunks(h * n * n))).for_each(|((gqkv, go), (qkv, p))| {
             let mut tmp = vec![0f32; n * n];
             // Queries and keys/values share a row of `qkv`: their gradients go to two buffers
@@ -336,6 +396,7 @@ impl BlockOp {
             w.copy_from_slice(&gw);
             bb.copy_from_slice(&gb);
         }
+        give([g_a, g_o, g_q, g_ckv, g_qkv]);
         (gx, g_cond, want_params.then_some(gp))
     }
 }
@@ -356,20 +417,26 @@ impl CustomOp3 for BlockOp {
         let (y, saved) = self.forward_impl(x, cond, p);
         if self.save {
             *self.saved.lock().unwrap_or_else(|e| e.into_inner()) = Some(saved);
+        } else {
+            give(saved.into_buffers());
         }
         Ok((CpuStorage::F32(y), Shape::from((b, n, d))))
     }
 
     fn bwd(&self, x: &Tensor, cond: &Tensor, p: &Tensor, _res: &Tensor, gy: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (xv, cv, pv, gv) = (tensor_f32(x)?, tensor_f32(cond)?, tensor_f32(p)?, tensor_f32(&gy.contiguous()?)?);
         let saved = self.saved.lock().unwrap_or_else(|e| e.into_inner()).take();
-        // A second backward through the same graph (or a forward that did not save)
-        // recomputes the activations.
-        let saved = match saved {
-            Some(s) => s,
-            None => self.forward_impl(&xv, &cv, &pv).1,
-        };
-        let (gx, gc, gp) = self.backward_impl(&saved, &xv, &cv, &pv, &gv, p.track_op());
+        let gy = gy.contiguous()?;
+        let (gx, gc, gp) = with_f32([x, cond, p, &gy], |[xv, cv, pv, gv]| {
+            // A second backward through the same graph (or a forward that did not save)
+            // recomputes the activations.
+            let saved = match saved {
+                Some(s) => s,
+                None => self.forward_impl(xv, cv, pv).1,
+            };
+            let out = self.backward_impl(&saved, xv, cv, pv, gv, p.track_op());
+            give(saved.into_buffers());
+            out
+        })?;
         let dev = x.device();
         let gx = Tensor::from_vec(gx, x.shape(), dev)?;
         let gc = if cond.track_op() { Some(Tensor::from_vec(gc, cond.shape(), dev)?) } else { None };
@@ -406,14 +473,16 @@ impl CustomOp3 for LayerNormOp {
     }
 
     fn bwd(&self, x: &Tensor, w: &Tensor, b: &Tensor, _res: &Tensor, gy: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (xv, wv, gv) = (tensor_f32(x)?, tensor_f32(w)?, tensor_f32(&gy.contiguous()?)?);
-        let d = wv.len();
-        let rows = xv.len() / d;
-        let (mut m, mut r, mut y) = (vec![0f32; rows], vec![0f32; rows], vec![0f32; xv.len()]);
-        let bv = tensor_f32(b)?;
-        kernels::layer_norm(self.kernels, &xv, d, &wv, &bv, &mut y, &mut m, &mut r);
-        let (mut gx, mut gw, mut gb) = (vec![0f32; xv.len()], vec![0f32; d], vec![0f32; d]);
-        kernels::layer_norm_bwd(self.kernels, &gv, &xv, d, &m, &r, &wv, &mut gx, false, &mut gw, &mut gb);
+        let gy = gy.contiguous()?;
+        let k = self.kernels;
+        let (gx, gw, gb) = with_f32([x, w, b, &gy], |[xv, wv, bv, gv]| {
+            let d = wv.len();
+            let (y, (m, r)) = norm(k, xv, d, wv, bv);
+            let (mut gx, mut gw, mut gb) = (vec![0f32; xv.len()], vec![0f32; d], vec![0f32; d]);
+            kernels::layer_norm_bwd(k, gv, xv, d, &m, &r, wv, &mut gx, false, &mut gw, &mut gb);
+            give([y, m, r]);
+            (gx, gw, gb)
+        })?;
         let dev = x.device();
         Ok((Some(Tensor::from_vec(gx, x.shape(), dev)?), Some(Tensor::from_vec(gw, w.shape(), dev)?), Some(Tensor::from_vec(gb, b.shape(), dev)?)))
     }

@@ -136,10 +136,15 @@ pub fn exp(x: f32) -> f32 {
     const LN2_LO: f32 = 1.428_606_8e-6;
     const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
-    let k = (x * LOG2E + ROUND) - ROUND;
+    let shifted = x * LOG2E + ROUND;
+    let k = shifted - ROUND;
     let r = x - k * LN2_HI - k * LN2_LO;
     let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let two_k = f32::from_bits((((k as i32) + 127) as u32) << 23);
+    // The integer k sits in the low mantissa bits of `shifted` (|k| ≤ 127 ≪ 2²²): reading it
+    // from the bits instead of `k as i32` keeps the loop free of saturating conversions,
+    // which do not vectorize.
+    let k_int = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    let two_k = f32::from_bits(k_int.wrapping_add(127) << 23);
     p * two_k
 }
 
@@ -456,6 +461,9 @@ pub enum Par {
     Serial,
 }
 
+/// Fewest output rows for which a [`Par::Pool`] GEMM uses the rayon pool.
+const POOL_MIN_ROWS: usize = 128;
+
 /// `c = a·b` (or `c += a·b` when `accumulate`).
 ///
 /// # Panics
@@ -476,10 +484,41 @@ pub fn matmul(c: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, par: Par)
         }
         return;
     }
-    let parallelism = match par {
-        Par::Pool => gemm::Parallelism::Rayon(0),
-        Par::Serial => gemm::Parallelism::None,
-    };
+    // gemm's own threading pays from a few hundred rows; below that (B = 1: 65 rows) the
+    // hand-off costs more than the second core gives (measured: 65×256·256×768 runs at 62
+    // GFLOP/s serial, 49 split over 2 threads, also when split by rows).
+    let threads = rayon::current_num_threads();
+    if par == Par::Pool && c.rows < POOL_MIN_ROWS && threads > 1 && c.cols >= 64 * threads && c.rows * c.cols * a.cols >= 1 << 20 {
+        // Few rows (B = 1): split the *columns* of `b` instead, so each thread packs only its
+        // share of the weights (packing dominates at this size); each part is computed into
+        // its own buffer and copied into place.
+        let per = c.cols.div_ceil(threads).next_multiple_of(16);
+        let parts: Vec<(usize, usize)> = (0..c.cols).step_by(per).map(|j| (j, per.min(c.cols - j))).collect();
+        let outs: Vec<Vec<f32>> = parts
+            .par_iter()
+            .map(|&(j, w)| {
+                let mut out = vec![0f32; c.rows * w];
+                let bj = Mat { data: &b.data[j * b.cs..], cols: w, ..b };
+                matmul(MatMut::new(&mut out, c.rows, w, w), a, bj, false, Par::Serial);
+                out
+            })
+            .collect();
+        for (&(j, w), out) in parts.iter().zip(&outs) {
+            for i in 0..c.rows {
+                let dst = &mut c.data[i * c.rs + j..i * c.rs + j + w];
+                let src = &out[i * w..(i + 1) * w];
+                if accumulate {
+                    for (d, s) in dst.iter_mut().zip(src) {
+                        *d += s;
+                    }
+                } else {
+                    dst.copy_from_slice(src);
+                }
+            }
+        }
+        return;
+    }
+    let parallelism = if par == Par::Pool && c.rows >= POOL_MIN_ROWS { gemm::Parallelism::Rayon(0) } else { gemm::Parallelism::None };
     // SAFETY: the asserts above keep every element the strides address inside its slice; `c`
     // is borrowed mutably and `a`, `b` shared, so the output does not alias the operands,
     // and distinct output elements are distinct memory (columns within a row are contiguous

@@ -66,7 +66,14 @@ struct Mlp {
     fc2: Linear,
 }
 
+fn detach_linear(l: &Linear) -> Linear {
+    Linear::new(l.weight().detach(), l.bias().map(|b| b.detach()))
+}
+
 impl Mlp {
+    fn detached(&self) -> Mlp {
+        Mlp { fc1: detach_linear(&self.fc1), fc2: detach_linear(&self.fc2) }
+    }
     fn new(vb: VarBuilder, i: usize, d: usize) -> Result<Self> {
         Ok(Mlp { fc1: linear(i, d, vb.pp("fc1"))?, fc2: linear(d, d, vb.pp("fc2"))? })
     }
@@ -83,6 +90,9 @@ struct Norm {
 }
 
 impl Norm {
+    fn detached(&self) -> Norm {
+        Norm { weight: self.weight.detach(), bias: self.bias.detach() }
+    }
     fn new(vb: VarBuilder, d: usize) -> Result<Self> {
         Ok(Norm { weight: vb.get_with_hints(d, "weight", candle_nn::Init::Const(1.0))?, bias: vb.get_with_hints(d, "bias", candle_nn::Init::Const(0.0))? })
     }
@@ -132,6 +142,21 @@ fn attend(q: &Tensor, k: &Tensor, v: &Tensor, h: usize) -> Result<Tensor> {
 }
 
 impl Block {
+    fn detached(&self) -> Block {
+        Block {
+            heads: self.heads,
+            ln1: self.ln1.detached(),
+            ln2: self.ln2.detached(),
+            ln3: self.ln3.detached(),
+            qkv: detach_linear(&self.qkv),
+            out: detach_linear(&self.out),
+            cq: detach_linear(&self.cq),
+            ckv: detach_linear(&self.ckv),
+            cout: detach_linear(&self.cout),
+            fc1: detach_linear(&self.fc1),
+            fc2: detach_linear(&self.fc2),
+        }
+    }
     fn new(vb: VarBuilder, c: &Config) -> Result<Self> {
         let d = c.d_model;
         Ok(Block {
@@ -149,12 +174,12 @@ impl Block {
         })
     }
 
-    /// The parameters flattened in [`super::fast::block_param_shapes`] order (differentiable: a `cat` of
-    /// the variables).
+    /// The parameters flattened in [`super::fast::block_param_shapes`] order, weights
+    /// transposed (differentiable: a `cat` of the variables' transposes).
     fn flat(&self) -> Result<Tensor> {
         let lin = |l: &Linear| -> Result<[Tensor; 2]> {
             let b = l.bias().ok_or_else(|| candle_core::Error::Msg("linear without bias".into()))?;
-            Ok([l.weight().flatten_all()?, b.clone()])
+            Ok([l.weight().t()?.contiguous()?.flatten_all()?, b.clone()])
         };
         let norm = |n: &Norm| [n.weight.clone(), n.bias.clone()];
         let mut parts = Vec::with_capacity(20);
@@ -262,6 +287,28 @@ impl Denoiser {
         self
     }
 
+    /// The same network with every weight detached from its variable: for inference and
+    /// guidance, where no weight gradient is wanted, so the graph tracks only what depends
+    /// on a tracked input and the fast blocks keep no activations unless one is. (The
+    /// weights are shared, not copied; an optimizer step on the variables does not reach a
+    /// detached model made before it.)
+    pub fn detached(&self) -> Denoiser {
+        Denoiser {
+            cfg: self.cfg,
+            path: self.path,
+            input: detach_linear(&self.input),
+            pos: self.pos.detach(),
+            time: self.time.detached(),
+            target: self.target.detached(),
+            target_none: self.target_none.detach(),
+            action_embed: Embedding::new(self.action_embed.embeddings().detach(), self.cfg.d_model),
+            action: self.action.detached(),
+            layers: self.layers.iter().map(Block::detached).collect(),
+            final_ln: self.final_ln.detached(),
+            output: detach_linear(&self.output),
+        }
+    }
+
     /// Every block's parameters flattened for the fast path: `trainable` keeps them in the
     /// graph (gradients reach the variables; build them anew after each optimizer step),
     /// otherwise they are detached copies for inference, built once per use of fixed
@@ -346,15 +393,35 @@ pub struct Batch {
     pub action: Tensor,
 }
 
+/// `n` standard normal values from a seeded generator (Box–Muller), deterministic on every
+/// machine.
+pub fn seeded_normal(n: usize, seed: u64) -> Vec<f32> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let u: f64 = rng.random_range(f64::EPSILON..1.0);
+            let v: f64 = rng.random();
+            ((-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()) as f32
+        })
+        .collect()
+}
+
 impl Batch {
     /// Random frames and targets with every step, action (none included) and a dropped
     /// target every third sample: what benchmarks and equality checks feed the network.
+    /// Deterministic (seed 0).
     pub fn random(b: usize, dev: &candle_core::Device) -> Result<Batch> {
+        Self::seeded(b, 0, dev)
+    }
+
+    /// As [`random`](Self::random) from `seed`.
+    pub fn seeded(b: usize, seed: u64, dev: &candle_core::Device) -> Result<Batch> {
         Ok(Batch {
-            history: Tensor::randn(0f32, 1.0, (b, HISTORY, FRAME_DIM), dev)?,
-            noisy: Tensor::randn(0f32, 1.0, (b, HORIZON, FRAME_DIM), dev)?,
+            history: Tensor::from_vec(seeded_normal(b * HISTORY * FRAME_DIM, seed), (b, HISTORY, FRAME_DIM), dev)?,
+            noisy: Tensor::from_vec(seeded_normal(b * HORIZON * FRAME_DIM, seed + 1), (b, HORIZON, FRAME_DIM), dev)?,
             t: Tensor::from_vec((0..b as u32).map(|i| (7 * i) % 30).collect::<Vec<_>>(), b, dev)?,
-            target: Tensor::randn(0f32, 1.0, (b, 3), dev)?,
+            target: Tensor::from_vec(seeded_normal(b * 3, seed + 2), (b, 3), dev)?,
             target_mask: Tensor::from_vec((0..b).map(|i| if i % 3 == 2 { 0f32 } else { 1.0 }).collect::<Vec<_>>(), b, dev)?,
             action: Tensor::from_vec((0..b as u32).map(|i| i % 6).collect::<Vec<_>>(), b, dev)?,
         })
@@ -399,18 +466,31 @@ mod tests {
     /// A small model with every variable randomized (layer norms too, so their gradients
     /// are exercised away from the identity).
     fn small_model(path: Path) -> Result<(Denoiser, VarMap)> {
-        small_model_spread(path, 0.1)
+        small_model_seeded(path, 7)
     }
 
-    fn small_model_spread(path: Path, spread: f32) -> Result<(Denoiser, VarMap)> {
+    /// A small model with every variable set from `seed`: weights N(0, 1/fan-in), layer-norm
+    /// gains 1 ± 0.1, biases and the rest N(0, 0.1) — so layer-norm and bias gradients are
+    /// exercised away from the identity, and every run sees the same numbers.
+    fn small_model_seeded(path: Path, seed: u64) -> Result<(Denoiser, VarMap)> {
         let dev = Device::Cpu;
         let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
         let vm = VarMap::new();
         let m = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?.with_path(path);
-        for (i, v) in vm.all_vars().iter().enumerate() {
-            let r = (Tensor::randn(0f32, spread, v.shape(), &dev)? + if i % 2 == 0 { 0.2 } else { -0.1 } * spread as f64 / 0.3)?;
-            v.set(&(v.as_tensor() + r)?)?;
+        let data = vm.data().lock().unwrap();
+        let mut names: Vec<&String> = data.keys().collect();
+        names.sort();
+        for (i, name) in names.into_iter().enumerate() {
+            let v = &data[name];
+            let z = Tensor::from_vec(seeded_normal(v.elem_count(), seed * 1000 + i as u64), v.shape(), &dev)?;
+            let val = match v.dims() {
+                [_, cols] => (z / (*cols as f64).sqrt())?,
+                _ if name.contains("ln") && name.ends_with("weight") => ((z * 0.1)? + 1.0)?,
+                _ => (z * 0.1)?,
+            };
+            v.set(&val)?;
         }
+        drop(data);
         Ok((m, vm))
     }
 
@@ -431,7 +511,7 @@ mod tests {
         let (plain, vm) = small_model(Path::Plain)?;
         let b = Batch::random(3, &Device::Cpu)?;
         let noisy = candle_core::Var::from_tensor(&b.noisy)?;
-        let r = Tensor::randn(0f32, 1.0, (3, HORIZON, FRAME_DIM), &Device::Cpu)?;
+        let r = Tensor::from_vec(seeded_normal(3 * HORIZON * FRAME_DIM, 99), (3, HORIZON, FRAME_DIM), &Device::Cpu)?;
         let run = |m: &Denoiser| -> Result<(Tensor, candle_core::backprop::GradStore)> {
             let y = m.forward_batch(&b, noisy.as_tensor())?;
             let g = (&y * &r)?.sum_all()?.backward()?;
@@ -464,24 +544,30 @@ mod tests {
 
     #[test]
     fn fast_path_input_gradient_matches_finite_differences() -> Result<()> {
-        for path in paths() {
+        for path in paths().into_iter().chain([Path::Plain]) {
             let (m, _) = small_model(path)?;
             let b = Batch::random(2, &Device::Cpu)?;
-            let r = Tensor::randn(0f32, 1.0, (2, HORIZON, FRAME_DIM), &Device::Cpu)?;
+            let r = Tensor::from_vec(seeded_normal(2 * HORIZON * FRAME_DIM, 98), (2, HORIZON, FRAME_DIM), &Device::Cpu)?;
             let loss = |noisy: &Tensor| -> Result<f64> { Ok((m.forward_batch(&b, noisy)? * &r)?.sum_all()?.to_scalar::<f32>()? as f64) };
             let noisy = candle_core::Var::from_tensor(&b.noisy)?;
             let g = (m.forward_batch(&b, noisy.as_tensor())? * &r)?.sum_all()?.backward()?;
             let g = g.get(noisy.as_tensor()).unwrap().flatten_all()?.to_vec1::<f32>()?;
-            let base = b.noisy.flatten_all()?.to_vec1::<f32>()?;
-            let h = 1e-2f32;
-            for i in [0usize, 17, 333, 901, 1199] {
-                let mut p = base.clone();
-                let mut q = base.clone();
-                p[i] += h;
-                q[i] -= h;
-                let shape = b.noisy.shape();
-                let fd = (loss(&Tensor::from_vec(p, shape, &Device::Cpu)?)? - loss(&Tensor::from_vec(q, shape, &Device::Cpu)?)?) / (2.0 * h as f64);
-                assert!((fd - g[i] as f64).abs() < 1e-2 * (1.0 + fd.abs()), "{}: d/dnoisy[{i}] fd {fd} vs {}", path.name(), g[i]);
+            // Directional derivatives along random directions: every input moves at once, so
+            // the difference quotient is far above f32 round-off.
+            let g = Tensor::from_vec(g, b.noisy.shape(), &Device::Cpu)?;
+            // Richardson extrapolation of two central differences cancels the h² term of
+            // this strongly nonlinear function (the plain central difference is off by ~2 %
+            // for the plain path as much as for the fast one).
+            let h = 2e-3;
+            for dir in 0..3 {
+                let v = Tensor::from_vec(seeded_normal(b.noisy.elem_count(), 50 + dir), b.noisy.shape(), &Device::Cpu)?;
+                let cd = |h: f64| -> Result<f64> { Ok((loss(&(&b.noisy + (&v * h)?)?)? - loss(&(&b.noisy - (&v * h)?)?)?) / (2.0 * h)) };
+                let fd = (4.0 * cd(h / 2.0)? - cd(h)?) / 3.0;
+                let an = (&g * &v)?.sum_all()?.to_scalar::<f32>()? as f64;
+                // 2 %: what f32 forward passes resolve on this function (the exact check is the
+                // 1e-4 equality with candle's own autograd above); a missing or wrong term is
+                // off by far more.
+                assert!((fd - an).abs() < 2e-2 * (1.0 + an.abs()), "{}: directional derivative fd {fd} vs {an}", path.name());
             }
         }
         Ok(())
@@ -497,7 +583,9 @@ mod tests {
             for (name, [r, c]) in super::super::fast::block_param_shapes(32, 48) {
                 let v = data.get(&format!("layers.{l}.{name}")).unwrap_or_else(|| panic!("no variable layers.{l}.{name}"));
                 let seg = flat.narrow(0, off, r * c)?;
-                assert_eq!(max_diff(&seg, &v.as_tensor().flatten_all()?)?, 0.0, "layers.{l}.{name}");
+                // Weights are stored transposed, vectors as they are.
+                let want = if r > 1 { v.as_tensor().t()?.contiguous()?.flatten_all()? } else { v.as_tensor().flatten_all()? };
+                assert_eq!(max_diff(&seg, &want)?, 0.0, "layers.{l}.{name}");
                 off += r * c;
             }
             assert_eq!(off, flat.dim(0)?);

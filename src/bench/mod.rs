@@ -12,11 +12,13 @@ use serde::Serialize;
 use crate::minco::Minco;
 use crate::optim::{Problem, solve};
 
+pub mod model;
+
 /// The example problems shipped in `assets/problems/`, embedded so the binary runs anywhere.
 pub const EXAMPLE_PROBLEMS: [(&str, &str); 3] = [
-    ("power_loop", include_str!("../assets/problems/power_loop.json")),
-    ("barrel_roll", include_str!("../assets/problems/barrel_roll.json")),
-    ("split_s", include_str!("../assets/problems/split_s.json")),
+    ("power_loop", include_str!("../../assets/problems/power_loop.json")),
+    ("barrel_roll", include_str!("../../assets/problems/barrel_roll.json")),
+    ("split_s", include_str!("../../assets/problems/split_s.json")),
 ];
 
 /// Parses one embedded example problem.
@@ -350,78 +352,4 @@ pub fn world_timings(resolution: f64, queries: usize) -> Vec<WorldTiming> {
         });
     }
     out
-}
-
-/// Timing of the plain candle denoiser's forward pass at one batch size.
-#[derive(Debug, Clone, Serialize)]
-pub struct ModelTiming {
-    /// Batch size.
-    pub batch: usize,
-    /// Seconds per forward pass (median of the runs).
-    pub seconds: f64,
-    /// Samples per second.
-    pub samples_per_second: f64,
-}
-
-/// The plain candle denoiser with random weights, and the map holding them.
-fn random_model(cfg: crate::diffusion::Config) -> candle_core::Result<(crate::diffusion::Denoiser, candle_nn::VarMap)> {
-    let vm = candle_nn::VarMap::new();
-    let m = crate::diffusion::Denoiser::new(candle_nn::VarBuilder::from_varmap(&vm, candle_core::DType::F32, &candle_core::Device::Cpu), cfg)?;
-    Ok((m, vm))
-}
-
-/// Forward timings of the plain (unoptimized) candle denoiser with random weights.
-pub fn model_forward_timings(cfg: crate::diffusion::Config, batches: &[usize], runs: usize) -> candle_core::Result<Vec<ModelTiming>> {
-    let (m, _) = random_model(cfg)?;
-    let mut out = Vec::new();
-    for &b in batches {
-        let x = crate::diffusion::Batch::random(b, &candle_core::Device::Cpu)?;
-        m.forward_batch(&x, &x.noisy)?;
-        let mut times = Vec::new();
-        for _ in 0..runs.max(1) {
-            let s = Instant::now();
-            m.forward_batch(&x, &x.noisy)?;
-            times.push(s.elapsed().as_secs_f64());
-        }
-        times.sort_by(f64::total_cmp);
-        let med = times[times.len() / 2];
-        out.push(ModelTiming { batch: b, seconds: med, samples_per_second: b as f64 / med });
-    }
-    Ok(out)
-}
-
-/// Writes random weights (`weights.safetensors`), a batch of inputs (`inputs.safetensors`)
-/// and the plain candle model's outputs on them (`outputs.safetensors`) into `dir`, for the
-/// PyTorch reference to check equality on the same weights.
-pub fn export_model_check(cfg: crate::diffusion::Config, batch: usize, dir: &std::path::Path) -> candle_core::Result<()> {
-    let (m, vm) = random_model(cfg)?;
-    let x = crate::diffusion::Batch::random(batch, &candle_core::Device::Cpu)?;
-    let y = m.forward_batch(&x, &x.noisy)?;
-    std::fs::create_dir_all(dir).map_err(candle_core::Error::wrap)?;
-    vm.save(dir.join("weights.safetensors"))?;
-    let inputs: std::collections::HashMap<String, candle_core::Tensor> =
-        [("history", x.history), ("noisy", x.noisy), ("t", x.t), ("target", x.target), ("target_mask", x.target_mask), ("action", x.action)]
-            .into_iter()
-            .map(|(k, v)| (k.to_string(), v))
-            .collect();
-    candle_core::safetensors::save(&inputs, dir.join("inputs.safetensors"))?;
-    candle_core::safetensors::save(&std::collections::HashMap::from([("output".to_string(), y)]), dir.join("outputs.safetensors"))?;
-    Ok(())
-}
-
-/// Seconds for one gradient of `Σ y²` with respect to the noisy input (what guidance needs)
-/// through the plain candle denoiser at batch `b`, random weights.
-pub fn model_input_gradient_seconds(cfg: crate::diffusion::Config, b: usize) -> candle_core::Result<f64> {
-    let (m, _) = random_model(cfg)?;
-    let x = crate::diffusion::Batch::random(b, &candle_core::Device::Cpu)?;
-    let noisy = candle_core::Var::from_tensor(&x.noisy)?;
-    let s = Instant::now();
-    let y = m.forward_batch(&x, noisy.as_tensor())?;
-    let grads = y.sqr()?.sum_all()?.backward()?;
-    let g = grads.get(noisy.as_tensor()).ok_or_else(|| candle_core::Error::Msg("no gradient reached the input".into()))?;
-    let secs = s.elapsed().as_secs_f64();
-    if g.dims() != noisy.dims() {
-        candle_core::bail!("gradient shape {:?} differs from the input's {:?}", g.dims(), noisy.dims());
-    }
-    Ok(secs)
 }
