@@ -309,10 +309,13 @@ mod tests {
             let d = design(m, Vector3::new(2.0, -3.0, 1.0), &rules, &Placement3::default(), &mut rng);
             let b = d.problem.bounds.expect("bounds with a vertical room");
             let (lo, hi) = d.problem.waypoints.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| (lo.min(w.pos[2]), hi.max(w.pos[2])));
-            assert!((b.min[2] - (lo - 1.5)).abs() < 1e-9 && (b.max[2] - (hi + 1.5)).abs() < 1e-9, "{}", m.name);
+            // A maneuver's own room overrides the shared rules'.
+            let room = m.vertical_room.unwrap_or(1.5);
+            assert!((b.min[2] - (lo - room)).abs() < 1e-9 && (b.max[2] - (hi + room)).abs() < 1e-9, "{}", m.name);
             d.problem.validate().unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(3);
-            assert!(design(m, Vector3::new(2.0, -3.0, 1.0), &DesignRules::default(), &Placement3::default(), &mut rng).problem.bounds.is_none());
+            let plain = design(m, Vector3::new(2.0, -3.0, 1.0), &DesignRules::default(), &Placement3::default(), &mut rng);
+            assert_eq!(plain.problem.bounds.is_some(), m.vertical_room.is_some(), "{}", m.name);
         }
     }
 }
