@@ -309,10 +309,11 @@ pub fn table(r: &ModelBench) -> String {
 }
 
 /// Writes random weights (`weights.safetensors`), a batch of inputs (`inputs.safetensors`)
-/// and the plain candle model's outputs on them (`outputs.safetensors`) into `dir`, for the
-/// PyTorch reference to check equality on the same weights.
+/// and the candle model's outputs on them (`outputs.safetensors`, the path
+/// [`Path::from_env`] selects: the fast one unless `AERODM_DENOISER=plain`) into `dir`, for
+/// the PyTorch reference to check equality on the same weights.
 pub fn export_check(cfg: Config, batch: usize, dir: &FsPath) -> Result<()> {
-    let (m, vm) = random_model(cfg, Path::Plain)?;
+    let (m, vm) = random_model(cfg, Path::from_env())?;
     let x = Batch::random(batch, &Device::Cpu)?;
     let y = m.forward_batch(&x, &x.noisy)?;
     std::fs::create_dir_all(dir).map_err(candle_core::Error::wrap)?;
