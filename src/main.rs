@@ -11,6 +11,7 @@ use aerodm::io::{read_json, write_json};
 use aerodm::optim::{Problem, TrajectoryFile, solve};
 
 mod cli_dataset;
+mod cli_train;
 
 #[derive(Parser)]
 #[command(name = "aerodm", version, about = "Aerobatic quadrotor routines: diffusion-proposed maneuvers made flyable by trajectory optimization")]
@@ -36,6 +37,8 @@ enum Command {
         #[command(subcommand)]
         what: cli_dataset::DatasetCommand,
     },
+    /// Train (or resume) the denoiser on a dataset.
+    Train(cli_train::TrainArgs),
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
@@ -421,6 +424,7 @@ fn run() -> Result<ExitCode> {
         Command::Scene { what } => scene_command(what),
         Command::Export(args) => export(&args),
         Command::Dataset { what } => cli_dataset::run(what),
+        Command::Train(args) => cli_train::run(&args).map(|_| ExitCode::SUCCESS),
         Command::Bench { what } => {
             let json = match what {
                 BenchCommand::Optimize { quick } => {

@@ -7,5 +7,7 @@
 pub mod fast;
 pub mod kernels;
 pub mod model;
+pub mod schedule;
+pub mod train;
 
 pub use model::{Batch, BlockWeights, Config, Denoiser, Path};

@@ -1,0 +1,709 @@
+//! Training (paper Sec. III-D, V-A): x⁰-prediction on the expert primitives with the
+//! reconstruction loss plus MDM's velocity loss, AdamW with warm-up and cosine decay,
+//! gradient clipping by global norm, EMA weights, condition dropout (target and action
+//! independently, so one model serves "target + action", "target only" and "unconditional"),
+//! validation on a fixed held-out subset, a CSV log, a loss-curve PNG and checkpoints that
+//! resume exactly.
+//!
+//! **Exact resume.** Every random draw of step `k` (the batch, the diffusion steps, the noise,
+//! the condition drops) comes from a generator seeded by `(seed, k)`, and the optimizer state
+//! (AdamW moments, EMA, step) is in the checkpoint, so a run killed and resumed from its last
+//! checkpoint computes the same weights as one that was never stopped (the kernels are
+//! deterministic: every parallel reduction is combined in a fixed order).
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::model::{Config, Denoiser, seeded_normal};
+use super::schedule::Schedule;
+use crate::dataset::store::Records;
+use crate::dataset::{FRAME_DIM, HISTORY, HORIZON, NO_ACTION};
+
+/// Per-channel affine map of frames and targets to `[−1, 1]` (MPD's limits normalizer): the
+/// sampler clamps its x⁰ predictions to that box, so no sample leaves the data's range.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalizer {
+    /// Per frame channel `[min, max]` over the training frames and histories.
+    pub frame: [[f32; 2]; FRAME_DIM],
+    /// Per target coordinate `[min, max]`.
+    pub target: [[f32; 2]; 3],
+}
+
+fn to_unit(v: f32, [lo, hi]: [f32; 2]) -> f32 {
+    if hi > lo { 2.0 * (v - lo) / (hi - lo) - 1.0 } else { 0.0 }
+}
+
+fn from_unit(u: f32, [lo, hi]: [f32; 2]) -> f32 {
+    if hi > lo { lo + (u + 1.0) * 0.5 * (hi - lo) } else { lo }
+}
+
+impl Normalizer {
+    /// The ranges over the given records' training rows.
+    pub fn fit(r: &Records) -> Normalizer {
+        let mut frame = [[f32::INFINITY, f32::NEG_INFINITY]; FRAME_DIM];
+        let mut target = [[f32::INFINITY, f32::NEG_INFINITY]; 3];
+        for i in 0..r.len() {
+            if r.split[i] != 0 {
+                continue;
+            }
+            let rows = r.history[i * HISTORY * FRAME_DIM..(i + 1) * HISTORY * FRAME_DIM].chunks(FRAME_DIM).chain(r.frames[i * HORIZON * FRAME_DIM..(i + 1) * HORIZON * FRAME_DIM].chunks(FRAME_DIM));
+            for row in rows {
+                for (c, &v) in frame.iter_mut().zip(row) {
+                    c[0] = c[0].min(v);
+                    c[1] = c[1].max(v);
+                }
+            }
+            for (c, &v) in target.iter_mut().zip(&r.target[i * 3..i * 3 + 3]) {
+                c[0] = c[0].min(v);
+                c[1] = c[1].max(v);
+            }
+        }
+        // The padding flag and the rotation columns have known ranges; keep them exact.
+        frame[0] = [0.0, 1.0];
+        for c in frame.iter_mut().skip(4) {
+            *c = [-1.0, 1.0];
+        }
+        Normalizer { frame, target }
+    }
+    /// Frames (rows of `FRAME_DIM`) to the unit box, in place.
+    pub fn frames_to_unit(&self, x: &mut [f32]) {
+        for row in x.chunks_mut(FRAME_DIM) {
+            for (v, r) in row.iter_mut().zip(&self.frame) {
+                *v = to_unit(*v, *r);
+            }
+        }
+    }
+    /// Frames back from the unit box, in place.
+    pub fn frames_from_unit(&self, x: &mut [f32]) {
+        for row in x.chunks_mut(FRAME_DIM) {
+            for (v, r) in row.iter_mut().zip(&self.frame) {
+                *v = from_unit(*v, *r);
+            }
+        }
+    }
+    /// Targets (rows of 3) to the unit box, in place.
+    pub fn targets_to_unit(&self, x: &mut [f32]) {
+        for row in x.chunks_mut(3) {
+            for (v, r) in row.iter_mut().zip(&self.target) {
+                *v = to_unit(*v, *r);
+            }
+        }
+    }
+}
+
+/// Everything that defines a training run (`--config` file; missing fields take these
+/// defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The network.
+    pub model: Config,
+    /// Denoising steps `T`.
+    pub diffusion_steps: usize,
+    /// Optimizer steps in all.
+    pub steps: usize,
+    /// Samples per step.
+    pub batch: usize,
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Final learning rate as a fraction of the peak (cosine decay).
+    pub lr_final_fraction: f64,
+    /// Linear warm-up steps.
+    pub warmup: usize,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// AdamW β₁, β₂, ε.
+    pub betas: [f64; 2],
+    /// AdamW ε.
+    pub eps: f64,
+    /// Gradient clipping by global norm.
+    pub grad_clip: f64,
+    /// EMA decay (warmed up as `min(decay, (1+k)/(10+k))`).
+    pub ema_decay: f64,
+    /// Weight of the velocity loss.
+    pub velocity_weight: f64,
+    /// Probability that a sample's target is dropped (the learned "none").
+    pub drop_target: f64,
+    /// Probability that a sample's action is dropped ("none").
+    pub drop_action: f64,
+    /// Whether the history frames are given (false: the no-history ablation, which sees zeros).
+    pub history: bool,
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Log a CSV row every this many steps.
+    pub log_every: usize,
+    /// Validate (EMA weights) every this many steps.
+    pub validate_every: usize,
+    /// Held-out samples of the validation loss.
+    pub validation_samples: usize,
+    /// Write a checkpoint every this many steps.
+    pub checkpoint_every: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            model: Config::default(),
+            diffusion_steps: 30,
+            steps: 10_000,
+            batch: 256,
+            lr: 3e-4,
+            lr_final_fraction: 0.05,
+            warmup: 300,
+            weight_decay: 0.01,
+            betas: [0.9, 0.999],
+            eps: 1e-8,
+            grad_clip: 1.0,
+            ema_decay: 0.999,
+            velocity_weight: 1.0,
+            drop_target: 0.15,
+            drop_action: 0.15,
+            history: true,
+            seed: 1,
+            log_every: 20,
+            validate_every: 250,
+            validation_samples: 1024,
+            checkpoint_every: 100,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The learning rate at step `k`.
+    pub fn lr_at(&self, k: usize) -> f64 {
+        if k < self.warmup {
+            return self.lr * (k + 1) as f64 / self.warmup as f64;
+        }
+        let span = (self.steps.saturating_sub(self.warmup)).max(1) as f64;
+        let f = ((k - self.warmup) as f64 / span).min(1.0);
+        let lo = self.lr * self.lr_final_fraction;
+        lo + (self.lr - lo) * 0.5 * (1.0 + (std::f64::consts::PI * f).cos())
+    }
+
+    /// Checks the values, naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |f: &str, want: &str| Err(format!("{f}: expected {want}"));
+        if self.steps == 0 || self.batch == 0 {
+            return bad("steps/batch", "at least 1");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", "a finite number > 0");
+        }
+        if !(0.0..=1.0).contains(&self.drop_target) || !(0.0..=1.0).contains(&self.drop_action) {
+            return bad("drop_target/drop_action", "probabilities in [0, 1]");
+        }
+        if !(0.0..1.0).contains(&self.ema_decay) {
+            return bad("ema_decay", "a number in [0, 1)");
+        }
+        if self.diffusion_steps < 2 {
+            return bad("diffusion_steps", "at least 2");
+        }
+        if self.model.heads == 0 || !self.model.d_model.is_multiple_of(self.model.heads) {
+            return bad("model.heads", "a divisor of model.d_model");
+        }
+        Ok(())
+    }
+}
+
+/// One batch of training inputs in normalized space.
+struct TrainBatch {
+    history: Tensor,
+    x0: Tensor,
+    /// 1 where frame `i+1` is real (the velocity loss's mask), `[B, 59, 1]`.
+    vel_mask: Tensor,
+    target: Tensor,
+    target_mask: Tensor,
+    action: Tensor,
+}
+
+/// The training data: the records in normalized space, by split.
+pub struct TrainData {
+    records: Records,
+    norm: Normalizer,
+    train: Vec<usize>,
+    validation: Vec<usize>,
+    actions: usize,
+}
+
+impl TrainData {
+    /// Normalizes `records` with `norm`.
+    pub fn new(mut records: Records, norm: Normalizer, actions: usize) -> TrainData {
+        norm.frames_to_unit(&mut records.history);
+        norm.frames_to_unit(&mut records.frames);
+        norm.targets_to_unit(&mut records.target);
+        let train = (0..records.len()).filter(|&i| records.split[i] == 0).collect();
+        let validation = (0..records.len()).filter(|&i| records.split[i] != 0).collect();
+        TrainData { records, norm, train, validation, actions }
+    }
+
+    /// Training and validation rows.
+    pub fn sizes(&self) -> (usize, usize) {
+        (self.train.len(), self.validation.len())
+    }
+
+    /// The normalizer.
+    pub fn normalizer(&self) -> &Normalizer {
+        &self.norm
+    }
+
+    fn batch(&self, rows: &[usize], drops: &[(bool, bool)], with_history: bool, dev: &Device) -> candle_core::Result<TrainBatch> {
+        let b = rows.len();
+        let r = &self.records;
+        let mut h = Vec::with_capacity(b * HISTORY * FRAME_DIM);
+        let mut x = Vec::with_capacity(b * HORIZON * FRAME_DIM);
+        let mut vm = Vec::with_capacity(b * (HORIZON - 1));
+        let mut tg = Vec::with_capacity(b * 3);
+        let mut tm = Vec::with_capacity(b);
+        let mut ac = Vec::with_capacity(b);
+        for (&i, &(drop_t, drop_a)) in rows.iter().zip(drops) {
+            if with_history {
+                h.extend_from_slice(&r.history[i * HISTORY * FRAME_DIM..(i + 1) * HISTORY * FRAME_DIM]);
+            } else {
+                h.extend(std::iter::repeat_n(0f32, HISTORY * FRAME_DIM));
+            }
+            x.extend_from_slice(&r.frames[i * HORIZON * FRAME_DIM..(i + 1) * HORIZON * FRAME_DIM]);
+            let len = r.length[i] as usize;
+            vm.extend((1..HORIZON).map(|k| if k < len { 1f32 } else { 0.0 }));
+            tg.extend_from_slice(&r.target[i * 3..i * 3 + 3]);
+            tm.push(if drop_t { 0f32 } else { 1.0 });
+            let a = r.action[i];
+            ac.push(if drop_a || a == NO_ACTION || a as usize >= self.actions { self.actions as u32 } else { a });
+        }
+        Ok(TrainBatch {
+            history: Tensor::from_vec(h, (b, HISTORY, FRAME_DIM), dev)?,
+            x0: Tensor::from_vec(x, (b, HORIZON, FRAME_DIM), dev)?,
+            vel_mask: Tensor::from_vec(vm, (b, HORIZON - 1, 1), dev)?,
+            target: Tensor::from_vec(tg, (b, 3), dev)?,
+            target_mask: Tensor::from_vec(tm, b, dev)?,
+            action: Tensor::from_vec(ac, b, dev)?,
+        })
+    }
+}
+
+/// Reconstruction MSE plus `w` × the velocity MSE over the position and rotation channels,
+/// the latter only between real frames.
+pub fn loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, w: f64) -> candle_core::Result<Tensor> {
+    let rec = (pred - x0)?.sqr()?.mean_all()?;
+    let n = pred.dim(1)?;
+    let dp = (pred.narrow(1, 1, n - 1)? - pred.narrow(1, 0, n - 1)?)?.narrow(2, 1, FRAME_DIM - 1)?;
+    let dx = (x0.narrow(1, 1, n - 1)? - x0.narrow(1, 0, n - 1)?)?.narrow(2, 1, FRAME_DIM - 1)?;
+    let se = (dp - dx)?.sqr()?.broadcast_mul(vel_mask)?.sum_all()?;
+    let count = (vel_mask.sum_all()? * (FRAME_DIM - 1) as f64)?.maximum(1.0)?;
+    rec + ((se / count)? * w)?
+}
+
+/// The step's random draws.
+struct Draws {
+    rows: Vec<usize>,
+    k: Vec<u32>,
+    drops: Vec<(bool, bool)>,
+    noise: Vec<f32>,
+}
+
+fn draws(cfg: &TrainConfig, step: usize, pool: &[usize]) -> Draws {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step as u64);
+    let rows = (0..cfg.batch).map(|_| pool[rng.random_range(0..pool.len())]).collect();
+    let k = (0..cfg.batch).map(|_| rng.random_range(0..cfg.diffusion_steps as u32)).collect();
+    let drops = (0..cfg.batch).map(|_| (rng.random_bool(cfg.drop_target), rng.random_bool(cfg.drop_action))).collect();
+    let noise = seeded_normal(cfg.batch * HORIZON * FRAME_DIM, rng.random());
+    Draws { rows, k, drops, noise }
+}
+
+/// `x_k = √ᾱ_k x⁰ + √(1−ᾱ_k) ε` per sample.
+fn noised(x0: &Tensor, k: &[u32], noise: Vec<f32>, s: &Schedule) -> candle_core::Result<Tensor> {
+    let b = k.len();
+    let dev = x0.device();
+    let (a, c): (Vec<f32>, Vec<f32>) = k.iter().map(|&k| s.q_coefficients(k as usize)).map(|(a, c)| (a as f32, c as f32)).unzip();
+    let a = Tensor::from_vec(a, (b, 1, 1), dev)?;
+    let c = Tensor::from_vec(c, (b, 1, 1), dev)?;
+    let eps = Tensor::from_vec(noise, x0.shape(), dev)?;
+    x0.broadcast_mul(&a)? + eps.broadcast_mul(&c)?
+}
+
+/// AdamW moments and the EMA of every variable, by name.
+struct OptState {
+    m: HashMap<String, Tensor>,
+    v: HashMap<String, Tensor>,
+    ema: HashMap<String, Tensor>,
+}
+
+fn sorted_vars(vm: &VarMap) -> Vec<(String, Var)> {
+    let data = vm.data().lock().unwrap_or_else(|e| e.into_inner());
+    let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// A checkpoint's description (its safetensors metadata).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointInfo {
+    /// Steps done.
+    pub step: usize,
+    /// The run's configuration.
+    pub config: TrainConfig,
+    /// The data's normalizer.
+    pub normalizer: Normalizer,
+    /// Seconds of training so far (all runs).
+    pub train_seconds: f64,
+    /// Dataset seed and config hash it was trained on.
+    pub data: String,
+}
+
+/// Errors of training, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A file could not be read or written.
+    #[error("{path}: {msg}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        msg: String,
+    },
+    /// The network failed.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+fn file_err(path: &Path, msg: impl std::fmt::Display) -> TrainError {
+    TrainError::File { path: path.to_path_buf(), msg: msg.to_string() }
+}
+
+fn save_checkpoint(path: &Path, vars: &[(String, Var)], st: &OptState, info: &CheckpointInfo) -> Result<(), TrainError> {
+    let mut t: HashMap<String, Tensor> = HashMap::new();
+    for (n, v) in vars {
+        t.insert(format!("w/{n}"), v.as_tensor().clone());
+        t.insert(format!("m/{n}"), st.m[n].clone());
+        t.insert(format!("v/{n}"), st.v[n].clone());
+        t.insert(format!("ema/{n}"), st.ema[n].clone());
+    }
+    let meta = serde_json::to_string(info).map_err(|e| file_err(path, e))?;
+    let tmp = path.with_extension("tmp");
+    let views: Vec<(String, Tensor)> = t.into_iter().collect();
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = views
+        .iter()
+        .map(|(n, t)| -> candle_core::Result<_> {
+            let v = t.flatten_all()?.to_vec1::<f32>()?;
+            Ok((n.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect(), t.dims().to_vec()))
+        })
+        .collect::<candle_core::Result<_>>()?;
+    let tv: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+        .iter()
+        .map(|(n, b, s)| safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)))
+        .collect::<Result<_, _>>()
+        .map_err(|e| file_err(path, e))?;
+    let serialized = safetensors::serialize(tv, Some(HashMap::from([("aerodm".to_string(), meta)]))).map_err(|e| file_err(path, e))?;
+    std::fs::write(&tmp, serialized).map_err(|e| file_err(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| file_err(path, e))?;
+    Ok(())
+}
+
+fn load_checkpoint(path: &Path, vars: &[(String, Var)]) -> Result<(OptState, CheckpointInfo), TrainError> {
+    let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| file_err(path, format!("not a checkpoint: {e}")))?;
+    let info: CheckpointInfo = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("aerodm"))
+        .ok_or_else(|| file_err(path, "not an aerodm checkpoint (no description)"))
+        .and_then(|s| serde_json::from_str(s).map_err(|e| file_err(path, format!("description: {e}"))))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(path, format!("corrupt: {e}")))?;
+    let get = |name: &str, want: &[usize]| -> Result<Tensor, TrainError> {
+        let t = st.tensor(name).map_err(|_| file_err(path, format!("tensor {name} missing")))?;
+        if t.dtype() != safetensors::Dtype::F32 || t.shape() != want {
+            return Err(file_err(path, format!("tensor {name}: expected f32 {want:?}, found {:?} {:?}", t.dtype(), t.shape())));
+        }
+        let v: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        Ok(Tensor::from_vec(v, want, &Device::Cpu)?)
+    };
+    let mut s = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
+    for (n, var) in vars {
+        let dims = var.dims().to_vec();
+        var.set(&get(&format!("w/{n}"), &dims)?)?;
+        s.m.insert(n.clone(), get(&format!("m/{n}"), &dims)?);
+        s.v.insert(n.clone(), get(&format!("v/{n}"), &dims)?);
+        s.ema.insert(n.clone(), get(&format!("ema/{n}"), &dims)?);
+    }
+    Ok((s, info))
+}
+
+/// What a run reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    /// Steps done (all runs).
+    pub step: usize,
+    /// Last validation loss (EMA weights), if any.
+    pub validation_loss: Option<f64>,
+    /// Training seconds (all runs).
+    pub train_seconds: f64,
+    /// Samples per second in this run.
+    pub samples_per_second: f64,
+}
+
+/// The EMA weights as a model.
+fn ema_model(st: &OptState, cfg: &Config) -> candle_core::Result<Denoiser> {
+    let vb = VarBuilder::from_tensors(st.ema.clone(), DType::F32, &Device::Cpu);
+    Ok(Denoiser::new(vb, *cfg)?.detached())
+}
+
+fn validation_loss(m: &Denoiser, data: &TrainData, cfg: &TrainConfig, s: &Schedule) -> candle_core::Result<f64> {
+    let dev = Device::Cpu;
+    let n = cfg.validation_samples.min(data.validation.len());
+    if n == 0 {
+        return Ok(f64::NAN);
+    }
+    // A fixed subset, fixed steps and fixed noise: comparable across validations.
+    let stride = (data.validation.len() / n).max(1);
+    let rows: Vec<usize> = (0..n).map(|i| data.validation[i * stride]).collect();
+    let mut total = 0.0;
+    let mut count = 0;
+    let w = m.block_weights(false)?;
+    for (ci, chunk) in rows.chunks(256).enumerate() {
+        let drops = vec![(false, false); chunk.len()];
+        let b = data.batch(chunk, &drops, cfg.history, &dev)?;
+        let k: Vec<u32> = (0..chunk.len()).map(|i| ((ci * 256 + i) % cfg.diffusion_steps) as u32).collect();
+        let x = noised(&b.x0, &k, seeded_normal(chunk.len() * HORIZON * FRAME_DIM, 1_000_003 + ci as u64), s)?;
+        let kt = Tensor::from_vec(k, chunk.len(), &dev)?;
+        let cond = m.conditions(&kt, &b.target, &b.target_mask, &b.action)?;
+        let pred = m.forward_weights(&b.history, &x, &cond, Some(&w))?;
+        total += loss(&pred, &b.x0, &b.vel_mask, cfg.velocity_weight)?.to_scalar::<f32>()? as f64 * chunk.len() as f64;
+        count += chunk.len();
+    }
+    Ok(total / count as f64)
+}
+
+/// Files of a run directory.
+pub struct RunFiles {
+    /// `checkpoint.safetensors`.
+    pub checkpoint: PathBuf,
+    /// `log.csv`.
+    pub log: PathBuf,
+    /// `loss.png`.
+    pub plot: PathBuf,
+    /// `config.json` (the run's configuration).
+    pub config: PathBuf,
+}
+
+impl RunFiles {
+    /// The files under `dir`.
+    pub fn new(dir: &Path) -> RunFiles {
+        RunFiles { checkpoint: dir.join("checkpoint.safetensors"), log: dir.join("log.csv"), plot: dir.join("loss.png"), config: dir.join("config.json") }
+    }
+}
+
+const LOG_HEADER: &str = "step,lr,train_loss,validation_loss,samples_per_second,train_seconds";
+
+/// Reads the CSV log's rows `(step, train_loss, validation_loss)`.
+pub fn read_log(path: &Path) -> Vec<(usize, f64, f64)> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Vec::new() };
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((f.first()?.parse().ok()?, f.get(2)?.parse().unwrap_or(f64::NAN), f.get(3)?.parse().unwrap_or(f64::NAN)))
+        })
+        .collect()
+}
+
+/// Draws the loss curves of a log.
+pub fn plot_log(log: &Path, png: &Path, title: &str) -> Result<(), crate::io::FileError> {
+    let rows = read_log(log);
+    let train: Vec<(f64, f64)> = rows.iter().filter(|r| r.1.is_finite()).map(|r| (r.0 as f64, r.1)).collect();
+    let val: Vec<(f64, f64)> = rows.iter().filter(|r| r.2.is_finite()).map(|r| (r.0 as f64, r.2)).collect();
+    let mut cv = crate::plot::Canvas::new(900, 500);
+    let series = [
+        crate::plot::Series { label: "training loss", points: &train, color: crate::plot::colors::SERIES[0] },
+        crate::plot::Series { label: "validation loss (EMA)", points: &val, color: crate::plot::colors::SERIES[1] },
+    ];
+    crate::plot::line_chart(&mut cv, (0, 0, 900, 500), title, "step", &series, true);
+    cv.save(png)
+}
+
+/// Trains (or resumes) the run in `dir` on `data` up to `cfg.steps` or `stop_after` more
+/// steps, whichever comes first; checkpoints every `cfg.checkpoint_every` steps and at the
+/// end. `data_id` names the data in the checkpoint.
+pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, stop_after: Option<usize>, quiet: bool) -> Result<TrainSummary, TrainError> {
+    cfg.validate().map_err(|e| file_err(&dir.join("config.json"), e))?;
+    std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
+    let files = RunFiles::new(dir);
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let model = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg.model)?;
+    // Initial weights from the seed (candle's own initializers are not seeded).
+    let vars = sorted_vars(&vm);
+    for (i, (name, v)) in vars.iter().enumerate() {
+        let z = Tensor::from_vec(seeded_normal(v.elem_count(), cfg.seed.wrapping_mul(7919).wrapping_add(i as u64)), v.shape(), &dev)?;
+        let init = match v.dims() {
+            [_, _] if name == "pos" => (z * 0.02)?,
+            [_, cols] => (z / (*cols as f64).sqrt())?,
+            _ if name.ends_with("weight") && name.contains("ln") => Tensor::ones(v.shape(), DType::F32, &dev)?,
+            _ => Tensor::zeros(v.shape(), DType::F32, &dev)?,
+        };
+        v.set(&init)?;
+    }
+    let (mut st, mut step, mut train_seconds) = if files.checkpoint.exists() {
+        let (st, info) = load_checkpoint(&files.checkpoint, &vars)?;
+        if info.config != *cfg {
+            return Err(file_err(&files.checkpoint, "was written with another configuration (start a new run directory, or use the same --config)"));
+        }
+        if info.data != data_id {
+            return Err(file_err(&files.checkpoint, format!("was trained on data {}, not {data_id}", info.data)));
+        }
+        (st, info.step, info.train_seconds)
+    } else {
+        let zeros = |v: &Var| Tensor::zeros(v.shape(), DType::F32, &dev);
+        let mut st = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
+        for (n, v) in &vars {
+            st.m.insert(n.clone(), zeros(v)?);
+            st.v.insert(n.clone(), zeros(v)?);
+            st.ema.insert(n.clone(), v.as_tensor().copy()?);
+        }
+        (st, 0, 0.0)
+    };
+    std::fs::write(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default()).map_err(|e| file_err(&files.config, e))?;
+    // The log keeps only rows up to the checkpoint (a killed run may have logged past it).
+    let mut rows: Vec<String> = std::fs::read_to_string(&files.log)
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_some_and(|s| s <= step))
+        .map(String::from)
+        .collect();
+    rows.insert(0, LOG_HEADER.to_string());
+    std::fs::write(&files.log, rows.join("\n") + "\n").map_err(|e| file_err(&files.log, e))?;
+    let mut log = std::fs::OpenOptions::new().append(true).open(&files.log).map_err(|e| file_err(&files.log, e))?;
+
+    let schedule = Schedule::exponential(cfg.diffusion_steps);
+    let end = stop_after.map_or(cfg.steps, |n| (step + n).min(cfg.steps));
+    let start_step = step;
+    let mut progress = crate::progress::Progress::new("training steps", cfg.steps as u64, step as u64);
+    let run_start = std::time::Instant::now();
+    let (mut loss_acc, mut loss_n) = (0.0, 0usize);
+    let mut last_val = None;
+    let info = |step: usize, secs: f64| CheckpointInfo { step, config: cfg.clone(), normalizer: data.norm.clone(), train_seconds: secs, data: data_id.to_string() };
+    while step < end {
+        let t0 = std::time::Instant::now();
+        let d = draws(cfg, step, &data.train);
+        let b = data.batch(&d.rows, &d.drops, cfg.history, &dev)?;
+        let x = noised(&b.x0, &d.k, d.noise, &schedule)?;
+        let kt = Tensor::from_vec(d.k.clone(), cfg.batch, &dev)?;
+        let pred = model.forward(&b.history, &x, &kt, &b.target, &b.target_mask, &b.action)?;
+        let l = loss(&pred, &b.x0, &b.vel_mask, cfg.velocity_weight)?;
+        let lv = l.to_scalar::<f32>()? as f64;
+        if !lv.is_finite() {
+            return Err(file_err(&files.checkpoint, format!("the loss became {lv} at step {step}; the last checkpoint is kept")));
+        }
+        let grads = l.backward()?;
+        // Global gradient norm, then clipping.
+        let mut sq = 0.0;
+        for (_, v) in &vars {
+            if let Some(g) = grads.get(v.as_tensor()) {
+                sq += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+            }
+        }
+        let scale = if sq.sqrt() > cfg.grad_clip { cfg.grad_clip / sq.sqrt() } else { 1.0 };
+        let lr = cfg.lr_at(step);
+        let t = (step + 1) as i32;
+        let (b1, b2) = (cfg.betas[0], cfg.betas[1]);
+        let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
+        let ema_d = cfg.ema_decay.min((1.0 + step as f64) / (10.0 + step as f64));
+        for (n, v) in &vars {
+            let Some(g) = grads.get(v.as_tensor()) else { continue };
+            let g = (g * scale)?;
+            let m = ((&st.m[n] * b1)? + (&g * (1.0 - b1))?)?;
+            let vv = ((&st.v[n] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let upd = ((&m / c1)? / ((&vv / c2)?.sqrt()? + cfg.eps)?)?;
+            let w = ((v.as_tensor() * (1.0 - lr * cfg.weight_decay))? - (upd * lr)?)?;
+            v.set(&w)?;
+            let e = ((&st.ema[n] * ema_d)? + (&w * (1.0 - ema_d))?)?;
+            st.m.insert(n.clone(), m);
+            st.v.insert(n.clone(), vv);
+            st.ema.insert(n.clone(), e);
+        }
+        step += 1;
+        train_seconds += t0.elapsed().as_secs_f64();
+        loss_acc += lv;
+        loss_n += 1;
+        let mut val = None;
+        if step.is_multiple_of(cfg.validate_every) || step == cfg.steps {
+            val = Some(validation_loss(&ema_model(&st, &cfg.model)?, data, cfg, &schedule)?);
+            last_val = val;
+        }
+        if step.is_multiple_of(cfg.log_every) || val.is_some() || step == end {
+            let sps = (step - start_step) as f64 * cfg.batch as f64 / run_start.elapsed().as_secs_f64().max(1e-9);
+            writeln!(log, "{step},{lr:.6e},{:.6},{},{sps:.1},{train_seconds:.1}", loss_acc / loss_n.max(1) as f64, val.map(|v| format!("{v:.6}")).unwrap_or_default())
+                .map_err(|e| file_err(&files.log, e))?;
+            (loss_acc, loss_n) = (0.0, 0);
+        }
+        if step.is_multiple_of(cfg.checkpoint_every) || step == end {
+            save_checkpoint(&files.checkpoint, &vars, &st, &info(step, train_seconds))?;
+            let _ = plot_log(&files.log, &files.plot, "AeroDM training");
+        }
+        if !quiet {
+            progress.advance(1, &format!("loss {lv:.4}, lr {lr:.2e}, {:.0} samples/s", cfg.batch as f64 / t0.elapsed().as_secs_f64()));
+        }
+    }
+    Ok(TrainSummary {
+        step,
+        validation_loss: last_val,
+        train_seconds,
+        samples_per_second: (step - start_step) as f64 * cfg.batch as f64 / run_start.elapsed().as_secs_f64().max(1e-9),
+    })
+}
+
+/// The EMA weights of a run's checkpoint, under the model's variable names.
+pub fn checkpoint_ema(path: &Path) -> Result<(HashMap<String, Tensor>, CheckpointInfo), TrainError> {
+    let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| file_err(path, format!("not a checkpoint: {e}")))?;
+    let info: CheckpointInfo = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("aerodm"))
+        .ok_or_else(|| file_err(path, "not an aerodm checkpoint (no description)"))
+        .and_then(|s| serde_json::from_str(s).map_err(|e| file_err(path, format!("description: {e}"))))?;
+    let all = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
+    let ema = all.into_iter().filter_map(|(k, v)| k.strip_prefix("ema/").map(|n| (n.to_string(), v))).collect();
+    Ok((ema, info))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn velocity_loss_matches_a_hand_computation() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        // Two frames, one sample: x0 all zeros, prediction moves channel 1 by 1 and channel 0
+        // (the flag, excluded from the velocity term) by 2 at the second frame.
+        let mut p = vec![0f32; 2 * FRAME_DIM];
+        p[FRAME_DIM] = 2.0;
+        p[FRAME_DIM + 1] = 1.0;
+        let pred = Tensor::from_vec(p, (1, 2, FRAME_DIM), &dev)?;
+        let x0 = Tensor::zeros((1, 2, FRAME_DIM), DType::F32, &dev)?;
+        let mask = Tensor::ones((1, 1, 1), DType::F32, &dev)?;
+        // Reconstruction: (4 + 1) / 20. Velocity: Δ = 1 on one of 9 channels → 1/9.
+        let l = loss(&pred, &x0, &mask, 1.0)?.to_scalar::<f32>()?;
+        assert!((l - (5.0 / 20.0 + 1.0 / 9.0)).abs() < 1e-6, "{l}");
+        // A masked (padded) next frame removes the velocity term.
+        let l0 = loss(&pred, &x0, &Tensor::zeros((1, 1, 1), DType::F32, &dev)?, 1.0)?.to_scalar::<f32>()?;
+        assert!((l0 - 5.0 / 20.0).abs() < 1e-6, "{l0}");
+        Ok(())
+    }
+
+    #[test]
+    fn learning_rate_warms_up_and_decays() {
+        let c = TrainConfig { steps: 1000, warmup: 100, lr: 1e-3, lr_final_fraction: 0.1, ..Default::default() };
+        assert!((c.lr_at(0) - 1e-5).abs() < 1e-12);
+        assert!((c.lr_at(99) - 1e-3).abs() < 1e-12);
+        assert!((c.lr_at(100) - 1e-3).abs() < 1e-12);
+        assert!((c.lr_at(1000) - 1e-4).abs() < 1e-12);
+        assert!(c.lr_at(550) < 1e-3 && c.lr_at(550) > 1e-4);
+    }
+}
