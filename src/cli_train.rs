@@ -45,3 +45,97 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     println!("{}", serde_json::to_string_pretty(&s)?);
     Ok(())
 }
+
+#[derive(Args)]
+pub struct ExportModelArgs {
+    /// Run directory of `aerodm train`.
+    #[arg(long)]
+    run: PathBuf,
+    /// The dataset it was trained on (for the maneuver names).
+    #[arg(long)]
+    data: PathBuf,
+    /// Model directory to write (`aerodm.safetensors` with the EMA weights, `config.json`).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn export_model(a: &ExportModelArgs) -> Result<()> {
+    use aerodm::diffusion::sampler::{Model, ModelFile};
+    let ckpt = aerodm::diffusion::train::RunFiles::new(&a.run).checkpoint;
+    let (ema, info) = aerodm::diffusion::train::checkpoint_ema(&ckpt)?;
+    let ds: aerodm::dataset::stats::Manifest = aerodm::io::read_json(&a.data.join("manifest.json"))?;
+    let file = ModelFile {
+        format: "aerodm.model".into(),
+        version: 1,
+        model: info.config.model,
+        diffusion_steps: info.config.diffusion_steps,
+        history: info.config.history,
+        normalizer: info.normalizer.clone(),
+        actions: ds.actions.clone(),
+        trained: serde_json::json!({ "steps": info.step, "batch": info.config.batch, "train_seconds": info.train_seconds, "data": info.data }),
+    };
+    Model::save(&a.out, &file, &ema)?;
+    // Load it back: the check every user of the directory will run.
+    Model::load(&a.out)?;
+    let log = aerodm::diffusion::train::RunFiles::new(&a.run).log;
+    if log.exists() {
+        std::fs::copy(&log, a.out.join("training_log.csv")).with_context(|| format!("{}: cannot copy the log", log.display()))?;
+    }
+    println!("{}: step {}, {:.0} s of training", a.out.display(), info.step, info.train_seconds);
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct SampleArgs {
+    /// Model directory.
+    #[arg(long, default_value = "weights")]
+    model: PathBuf,
+    /// Target `x,y,z` (m, relative to the start).
+    #[arg(long)]
+    target: Option<String>,
+    /// Maneuver name.
+    #[arg(long)]
+    action: Option<String>,
+    /// History: a JSON file of 5 frames `[s, x, y, z, r6…]` (default: hovering at the origin).
+    #[arg(long)]
+    history: Option<PathBuf>,
+    /// Samples.
+    #[arg(long, default_value_t = 1)]
+    batch: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output JSON: per sample its real frames (truncated by the flag).
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+pub fn sample(a: &SampleArgs) -> Result<()> {
+    use aerodm::diffusion::sampler::{Model, Request, hover_history, truncate};
+    let m = Model::load(&a.model)?;
+    let target = match &a.target {
+        None => None,
+        Some(s) => {
+            let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>()).collect::<Result<_, _>>().map_err(|_| anyhow::anyhow!("--target: expected x,y,z in metres, got {s:?}"))?;
+            if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+                bail!("--target: expected three finite numbers x,y,z, got {s:?}");
+            }
+            Some([v[0], v[1], v[2]])
+        }
+    };
+    let action = match &a.action {
+        None => None,
+        Some(n) => Some(m.action_id(n).ok_or_else(|| anyhow::anyhow!("--action: unknown maneuver {n:?}; expected one of {}", m.file.actions.join(", ")))?),
+    };
+    let history = match &a.history {
+        None => hover_history(),
+        Some(p) => {
+            let v: Vec<[f32; 10]> = aerodm::io::read_json(p)?;
+            v.try_into().map_err(|v: Vec<[f32; 10]>| anyhow::anyhow!("{}: expected 5 history frames, found {}", p.display(), v.len()))?
+        }
+    };
+    let out = m.sample(&Request { history, target, action, batch: a.batch, seed: a.seed }, |_, _| std::ops::ControlFlow::Continue(()))?;
+    let frames: Vec<Vec<[f32; 10]>> = out.iter().map(|s| truncate(s).to_vec()).collect();
+    aerodm::io::write_json(&a.output, &serde_json::json!({ "frame": "[s, x, y, z, r6 (first two columns of R_wb)], positions relative to the start, 0.1 s apart", "samples": frames }), true)?;
+    Ok(())
+}

@@ -39,6 +39,10 @@ enum Command {
     },
     /// Train (or resume) the denoiser on a dataset.
     Train(cli_train::TrainArgs),
+    /// Write a model directory (EMA weights + config.json) from a training run.
+    ExportModel(cli_train::ExportModelArgs),
+    /// Sample primitives from a trained model.
+    Sample(cli_train::SampleArgs),
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
@@ -425,6 +429,8 @@ fn run() -> Result<ExitCode> {
         Command::Export(args) => export(&args),
         Command::Dataset { what } => cli_dataset::run(what),
         Command::Train(args) => cli_train::run(&args).map(|_| ExitCode::SUCCESS),
+        Command::ExportModel(args) => cli_train::export_model(&args).map(|_| ExitCode::SUCCESS),
+        Command::Sample(args) => cli_train::sample(&args).map(|_| ExitCode::SUCCESS),
         Command::Bench { what } => {
             let json = match what {
                 BenchCommand::Optimize { quick } => {

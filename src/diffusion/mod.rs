@@ -7,6 +7,7 @@
 pub mod fast;
 pub mod kernels;
 pub mod model;
+pub mod sampler;
 pub mod schedule;
 pub mod train;
 

@@ -1,0 +1,268 @@
+//! A trained model on disk (`weights/`: `aerodm.safetensors` + `config.json`) and the DDPM
+//! sampler for x⁰-prediction (paper Sec. III-D; MPD's `ddpm_sample_fn` without guidance):
+//! from `x_{T−1} ~ N(0, I)`, each step predicts `x̂⁰`, clamps it to the data's box `[−1, 1]`
+//! (normalized space) and draws `x_{k−1}` from the posterior `q(x_{k−1} | x_k, x̂⁰)`; the last
+//! step returns `x̂⁰`. Batched, seeded (the same seed gives the same samples), with a callback
+//! after every step that sees the current prediction and may stop the run.
+
+use std::collections::HashMap;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+
+use super::model::{Config, Denoiser, seeded_normal};
+use super::schedule::Schedule;
+use super::train::Normalizer;
+use crate::dataset::{FRAME_DIM, Frame, HISTORY, HORIZON};
+
+/// `config.json` of a model directory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelFile {
+    /// `aerodm.model`.
+    pub format: String,
+    /// 1.
+    pub version: u32,
+    /// The network.
+    pub model: Config,
+    /// Denoising steps.
+    pub diffusion_steps: usize,
+    /// Whether the model sees the history (false: the no-history ablation).
+    pub history: bool,
+    /// The data's normalizer.
+    pub normalizer: Normalizer,
+    /// Maneuver names by action id.
+    pub actions: Vec<String>,
+    /// Free-form facts about the training (steps, data, time).
+    #[serde(default)]
+    pub trained: serde_json::Value,
+}
+
+/// Errors loading a model, naming the file and what was expected.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// A file problem.
+    #[error("{path}: {msg}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        msg: String,
+    },
+    /// The network failed.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+fn err(path: &Path, msg: impl std::fmt::Display) -> ModelError {
+    ModelError::File { path: path.to_path_buf(), msg: msg.to_string() }
+}
+
+/// A loaded model.
+#[derive(Debug, Clone)]
+pub struct Model {
+    /// Its description.
+    pub file: ModelFile,
+    /// The network (weights detached: inference only).
+    pub net: Denoiser,
+    /// The schedule.
+    pub schedule: Schedule,
+}
+
+/// The names and shapes a network of `cfg` has.
+pub fn expected_tensors(cfg: &Config) -> candle_core::Result<Vec<(String, Vec<usize>)>> {
+    let vm = candle_nn::VarMap::new();
+    Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu), *cfg)?;
+    let data = vm.data().lock().unwrap_or_else(|e| e.into_inner());
+    let mut v: Vec<(String, Vec<usize>)> = data.iter().map(|(k, t)| (k.clone(), t.dims().to_vec())).collect();
+    v.sort();
+    Ok(v)
+}
+
+impl Model {
+    /// Loads `dir/config.json` and `dir/aerodm.safetensors` (or the weights file `weights` if
+    /// given), checking every tensor's name, shape and dtype against the configuration.
+    pub fn load(dir: &Path) -> Result<Model, ModelError> {
+        let cfg_path = dir.join("config.json");
+        let file: ModelFile = crate::io::read_json(&cfg_path).map_err(|e| ModelError::File { path: cfg_path.clone(), msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1) })?;
+        if file.format != "aerodm.model" || file.version != 1 {
+            return Err(err(&cfg_path, format!("format: expected \"aerodm.model\" version 1, found {:?} version {}", file.format, file.version)));
+        }
+        if file.actions.len() != file.model.actions {
+            return Err(err(&cfg_path, format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions)));
+        }
+        Self::from_parts(file, &dir.join("aerodm.safetensors"))
+    }
+
+    /// A model from its description and a weights file.
+    pub fn from_parts(file: ModelFile, weights: &Path) -> Result<Model, ModelError> {
+        let bytes = std::fs::read(weights).map_err(|e| err(weights, e))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| err(weights, format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
+        let want = expected_tensors(&file.model)?;
+        let mut tensors = HashMap::new();
+        for (name, shape) in &want {
+            let t = st.tensor(name).map_err(|_| err(weights, format!("tensor {name} missing (the configuration expects it with shape {shape:?})")))?;
+            if t.dtype() != safetensors::Dtype::F32 {
+                return Err(err(weights, format!("tensor {name}: expected dtype F32, found {:?}", t.dtype())));
+            }
+            if t.shape() != shape.as_slice() {
+                return Err(err(weights, format!("tensor {name}: expected shape {shape:?} (from config.json), found {:?}", t.shape())));
+            }
+            let v: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(err(weights, format!("tensor {name}: holds a NaN or infinity")));
+            }
+            tensors.insert(name.clone(), Tensor::from_vec(v, shape.as_slice(), &Device::Cpu)?);
+        }
+        let extra: Vec<String> = st.names().into_iter().filter(|n| !tensors.contains_key(*n)).map(String::from).collect();
+        if !extra.is_empty() {
+            return Err(err(weights, format!("tensors the configuration does not have: {}", extra.join(", "))));
+        }
+        let net = Denoiser::new(VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu), file.model)?.detached();
+        let schedule = Schedule::exponential(file.diffusion_steps);
+        Ok(Model { file, net, schedule })
+    }
+
+    /// Writes `dir/config.json` and `dir/aerodm.safetensors` from `tensors` (the model's
+    /// variable names).
+    pub fn save(dir: &Path, file: &ModelFile, tensors: &HashMap<String, Tensor>) -> Result<(), ModelError> {
+        std::fs::create_dir_all(dir).map_err(|e| err(dir, e))?;
+        let w = dir.join("aerodm.safetensors");
+        candle_core::safetensors::save(tensors, &w).map_err(|e| err(&w, e))?;
+        crate::io::write_json(&dir.join("config.json"), file, true).map_err(|e| err(&dir.join("config.json"), e))?;
+        Ok(())
+    }
+
+    /// The action id of a maneuver name.
+    pub fn action_id(&self, name: &str) -> Option<u32> {
+        self.file.actions.iter().position(|a| a == name).map(|i| i as u32)
+    }
+}
+
+/// What to sample: all in the dataset's frame convention (positions relative to the last
+/// history frame, world axes).
+#[derive(Debug, Clone)]
+pub struct Request {
+    /// The 5 history frames (the last one at the origin).
+    pub history: [Frame; HISTORY],
+    /// The target position, or none (unconditional in the target).
+    pub target: Option<[f32; 3]>,
+    /// The action id, or none.
+    pub action: Option<u32>,
+    /// Samples.
+    pub batch: usize,
+    /// Seed of the initial noise and of every step's noise.
+    pub seed: u64,
+}
+
+/// A hovering history: five frames at the origin, level, flag 0.
+pub fn hover_history() -> [Frame; HISTORY] {
+    let mut f = [0f32; FRAME_DIM];
+    f[4] = 1.0; // R e_x = e_x
+    f[8] = 1.0; // R e_y = e_y
+    [f; HISTORY]
+}
+
+/// Why sampling stopped early.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Cancelled;
+
+/// Errors of a sampling request.
+#[derive(Debug, thiserror::Error)]
+pub enum SampleError {
+    /// A bad request, naming the field.
+    #[error("{0}")]
+    Request(String),
+    /// The callback stopped the run.
+    #[error("cancelled")]
+    Cancelled,
+    /// The network failed.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+impl Model {
+    /// Samples `req.batch` primitives: `[batch][HORIZON]` frames in physical units (the
+    /// flag included; see [`truncate`]). `on_step(k, x̂⁰)` runs after each denoising step with
+    /// the step index (from `T−1` down to 0) and the clamped prediction in normalized space;
+    /// returning `Break` cancels.
+    pub fn sample(&self, req: &Request, mut on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
+        if req.batch == 0 {
+            return Err(SampleError::Request("batch: expected at least 1".into()));
+        }
+        if let Some(t) = req.target
+            && t.iter().any(|v| !v.is_finite())
+        {
+            return Err(SampleError::Request(format!("target: expected three finite numbers, got {t:?}")));
+        }
+        if req.history.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(SampleError::Request("history: holds a NaN or infinity".into()));
+        }
+        if let Some(a) = req.action
+            && a as usize >= self.file.actions.len()
+        {
+            return Err(SampleError::Request(format!("action: expected an id below {}, got {a}", self.file.actions.len())));
+        }
+        let dev = Device::Cpu;
+        let b = req.batch;
+        let norm = &self.file.normalizer;
+        let mut h: Vec<f32> = req.history.iter().flatten().copied().collect();
+        norm.frames_to_unit(&mut h);
+        if !self.file.history {
+            h.fill(0.0);
+        }
+        let hist = Tensor::from_vec(h, (1, HISTORY, FRAME_DIM), &dev)?.repeat((b, 1, 1))?;
+        let mut tg = req.target.unwrap_or([0.0; 3]).to_vec();
+        norm.targets_to_unit(&mut tg);
+        let target = Tensor::from_vec(tg, (1, 3), &dev)?.repeat((b, 1))?;
+        let mask = Tensor::from_vec(vec![if req.target.is_some() { 1f32 } else { 0.0 }; b], b, &dev)?;
+        let action = Tensor::from_vec(vec![req.action.unwrap_or(self.file.model.actions as u32); b], b, &dev)?;
+        let weights = self.net.block_weights(false)?;
+        let n = b * HORIZON * FRAME_DIM;
+        let mut x = Tensor::from_vec(seeded_normal(n, req.seed), (b, HORIZON, FRAME_DIM), &dev)?;
+        let steps = self.schedule.steps();
+        let mut x0 = x.clone();
+        for k in (0..steps).rev() {
+            let kt = Tensor::from_vec(vec![k as u32; b], b, &dev)?;
+            let cond = self.net.conditions(&kt, &target, &mask, &action)?;
+            x0 = self.net.forward_weights(&hist, &x, &cond, Some(&weights))?.clamp(-1f32, 1f32)?;
+            if on_step(k, &x0).is_break() {
+                return Err(SampleError::Cancelled);
+            }
+            if k == 0 {
+                break;
+            }
+            let (c1, c2, var) = self.schedule.posterior(k);
+            let z = Tensor::from_vec(seeded_normal(n, req.seed.wrapping_mul(31).wrapping_add(k as u64 + 1)), (b, HORIZON, FRAME_DIM), &dev)?;
+            x = (((&x0 * c1)? + (&x * c2)?)? + (z * var.sqrt())?)?;
+        }
+        let mut v = x0.flatten_all()?.to_vec1::<f32>()?;
+        norm.frames_from_unit(&mut v);
+        Ok(v.chunks(HORIZON * FRAME_DIM).map(|s| s.chunks(FRAME_DIM).map(|f| std::array::from_fn(|j| f[j])).collect()).collect())
+    }
+}
+
+/// The real frames of a sampled primitive: up to the first frame whose flag says padding
+/// (`s > 0.5`), at least one.
+pub fn truncate(frames: &[Frame]) -> &[Frame] {
+    let n = frames.iter().position(|f| f[0] > 0.5).unwrap_or(frames.len()).max(1);
+    &frames[..n.min(frames.len())]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn truncation_keeps_at_least_one_frame() {
+        let mut f = vec![[0f32; FRAME_DIM]; 4];
+        assert_eq!(truncate(&f).len(), 4);
+        f[2][0] = 1.0;
+        assert_eq!(truncate(&f).len(), 2);
+        f[0][0] = 0.9;
+        assert_eq!(truncate(&f).len(), 1);
+    }
+}
