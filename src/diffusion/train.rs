@@ -354,6 +354,10 @@ pub struct CheckpointInfo {
     pub train_seconds: f64,
     /// Dataset seed and config hash it was trained on.
     pub data: String,
+    /// Sum and count of the training losses since the last log row (so a resumed run logs
+    /// the same rows as an uninterrupted one).
+    #[serde(default)]
+    pub pending_loss: (f64, usize),
 }
 
 /// Errors of training, naming the file.
@@ -548,7 +552,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         };
         v.set(&init)?;
     }
-    let (mut st, mut step, mut train_seconds) = if files.checkpoint.exists() {
+    let (mut st, mut step, mut train_seconds, pending) = if files.checkpoint.exists() {
         let (st, info) = load_checkpoint(&files.checkpoint, &vars)?;
         if info.config != *cfg {
             return Err(file_err(&files.checkpoint, "was written with another configuration (start a new run directory, or use the same --config)"));
@@ -556,7 +560,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         if info.data != data_id {
             return Err(file_err(&files.checkpoint, format!("was trained on data {}, not {data_id}", info.data)));
         }
-        (st, info.step, info.train_seconds)
+        (st, info.step, info.train_seconds, info.pending_loss)
     } else {
         let zeros = |v: &Var| Tensor::zeros(v.shape(), DType::F32, &dev);
         let mut st = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
@@ -565,7 +569,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             st.v.insert(n.clone(), zeros(v)?);
             st.ema.insert(n.clone(), v.as_tensor().copy()?);
         }
-        (st, 0, 0.0)
+        (st, 0, 0.0, (0.0, 0))
     };
     std::fs::write(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default()).map_err(|e| file_err(&files.config, e))?;
     // The log keeps only rows up to the checkpoint (a killed run may have logged past it).
@@ -585,9 +589,9 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     let start_step = step;
     let mut progress = crate::progress::Progress::new("training steps", cfg.steps as u64, step as u64);
     let run_start = std::time::Instant::now();
-    let (mut loss_acc, mut loss_n) = (0.0, 0usize);
+    let (mut loss_acc, mut loss_n) = pending;
     let mut last_val = None;
-    let info = |step: usize, secs: f64| CheckpointInfo { step, config: cfg.clone(), normalizer: data.norm.clone(), train_seconds: secs, data: data_id.to_string() };
+    let info = |step: usize, secs: f64, pending_loss: (f64, usize)| CheckpointInfo { step, config: cfg.clone(), normalizer: data.norm.clone(), train_seconds: secs, data: data_id.to_string(), pending_loss };
     while step < end {
         let t0 = std::time::Instant::now();
         let d = draws(cfg, step, &data.train);
@@ -636,14 +640,14 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             val = Some(validation_loss(&ema_model(&st, &cfg.model)?, data, cfg, &schedule)?);
             last_val = val;
         }
-        if step.is_multiple_of(cfg.log_every) || val.is_some() || step == end {
+        if step.is_multiple_of(cfg.log_every) || val.is_some() || step == cfg.steps {
             let sps = (step - start_step) as f64 * cfg.batch as f64 / run_start.elapsed().as_secs_f64().max(1e-9);
             writeln!(log, "{step},{lr:.6e},{:.6},{},{sps:.1},{train_seconds:.1}", loss_acc / loss_n.max(1) as f64, val.map(|v| format!("{v:.6}")).unwrap_or_default())
                 .map_err(|e| file_err(&files.log, e))?;
             (loss_acc, loss_n) = (0.0, 0);
         }
         if step.is_multiple_of(cfg.checkpoint_every) || step == end {
-            save_checkpoint(&files.checkpoint, &vars, &st, &info(step, train_seconds))?;
+            save_checkpoint(&files.checkpoint, &vars, &st, &info(step, train_seconds, (loss_acc, loss_n)))?;
             let _ = plot_log(&files.log, &files.plot, "AeroDM training");
         }
         if !quiet {

@@ -1,0 +1,156 @@
+//! Training and sampling without the shipped weights: a short overfit on a few primitives,
+//! exact resume after an interruption, the model directory's checks, and the sampler's
+//! determinism and cancellation. Small networks, seconds each.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+
+use aerodm::dataset::stats::Dataset;
+use aerodm::dataset::store::Records;
+use aerodm::diffusion::Config;
+use aerodm::diffusion::sampler::{Model, ModelFile, Request, SampleError, hover_history};
+use aerodm::diffusion::train::{Normalizer, RunFiles, TrainConfig, TrainData, checkpoint_ema, read_log, train};
+
+fn sample_records(n: usize) -> Records {
+    let ds = Dataset::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample")).unwrap();
+    let mut r = Records::default();
+    // Every 37th primitive: several maneuvers and transits.
+    for i in (0..ds.records.len()).step_by(37).take(n) {
+        r.push(&ds.records.get(i), 0, i as u32);
+    }
+    r
+}
+
+fn tiny(steps: usize) -> TrainConfig {
+    TrainConfig {
+        model: Config { d_model: 32, layers: 2, heads: 4, ff: 64, actions: 5 },
+        steps,
+        batch: 8,
+        lr: 3e-3,
+        warmup: 10,
+        lr_final_fraction: 0.1,
+        drop_target: 0.0,
+        drop_action: 0.0,
+        log_every: 10,
+        validate_every: 1_000_000,
+        checkpoint_every: 10,
+        ..Default::default()
+    }
+}
+
+fn data(n: usize) -> TrainData {
+    let r = sample_records(n);
+    let norm = Normalizer::fit(&r);
+    TrainData::new(r, norm, 5)
+}
+
+#[test]
+fn overfits_a_few_primitives() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny(300);
+    let d = data(4);
+    train(dir.path(), &cfg, &d, "test", None, true).unwrap();
+    let log = read_log(&RunFiles::new(dir.path()).log);
+    let (first, last) = (log.first().unwrap().1, log.last().unwrap().1);
+    assert!(first / last >= 10.0, "training loss {first} → {last}");
+    assert!(RunFiles::new(dir.path()).plot.exists());
+}
+
+#[test]
+fn resuming_after_an_interruption_gives_the_same_weights() {
+    let cfg = tiny(30);
+    let d = data(12);
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    train(a.path(), &cfg, &d, "test", None, true).unwrap();
+    // The second run stops after 15 steps (as if killed after its checkpoint), then resumes.
+    train(b.path(), &cfg, &d, "test", Some(15), true).unwrap();
+    let mid = read_log(&RunFiles::new(b.path()).log);
+    assert_eq!(mid.last().unwrap().0, 10, "rows only at multiples of log_every");
+    assert_eq!(checkpoint_ema(&RunFiles::new(b.path()).checkpoint).unwrap().1.step, 15);
+    train(b.path(), &cfg, &d, "test", None, true).unwrap();
+    let (wa, _) = checkpoint_ema(&RunFiles::new(a.path()).checkpoint).unwrap();
+    let (wb, ib) = checkpoint_ema(&RunFiles::new(b.path()).checkpoint).unwrap();
+    assert_eq!(ib.step, 30);
+    for (k, t) in &wa {
+        let diff = (t - &wb[k]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        assert_eq!(diff, 0.0, "{k}");
+    }
+    let la: Vec<_> = read_log(&RunFiles::new(a.path()).log).iter().map(|r| (r.0, r.1.to_bits())).collect();
+    let lb: Vec<_> = read_log(&RunFiles::new(b.path()).log).iter().map(|r| (r.0, r.1.to_bits())).collect();
+    assert_eq!(la, lb, "the logs agree too");
+    // Another configuration in the same directory is refused.
+    let other = TrainConfig { lr: 1e-3, ..cfg };
+    let e = train(b.path(), &other, &d, "test", None, true).unwrap_err().to_string();
+    assert!(e.contains("checkpoint.safetensors") && e.contains("another configuration"), "{e}");
+}
+
+fn trained_model(dir: &Path) -> (ModelFile, std::path::PathBuf) {
+    let cfg = tiny(20);
+    let d = data(8);
+    train(dir, &cfg, &d, "test", None, true).unwrap();
+    let (ema, info) = checkpoint_ema(&RunFiles::new(dir).checkpoint).unwrap();
+    let file = ModelFile {
+        format: "aerodm.model".into(),
+        version: 1,
+        model: info.config.model,
+        diffusion_steps: info.config.diffusion_steps,
+        history: true,
+        normalizer: info.normalizer,
+        actions: ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"].map(String::from).to_vec(),
+        trained: serde_json::Value::Null,
+    };
+    let out = dir.join("model");
+    Model::save(&out, &file, &ema).unwrap();
+    (file, out)
+}
+
+#[test]
+fn model_directories_are_checked_on_load() {
+    let dir = tempfile::tempdir().unwrap();
+    let (file, out) = trained_model(dir.path());
+    Model::load(&out).unwrap();
+    // A configuration that does not match the weights.
+    let wider = ModelFile { model: Config { d_model: 64, ..file.model }, ..file.clone() };
+    let e = Model::from_parts(wider, &out.join("aerodm.safetensors")).unwrap_err().to_string();
+    assert!(e.contains("aerodm.safetensors") && e.contains("expected shape"), "{e}");
+    // A truncated weights file.
+    let bytes = std::fs::read(out.join("aerodm.safetensors")).unwrap();
+    let cut = dir.path().join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = Model::from_parts(file.clone(), &cut).unwrap_err().to_string();
+    assert!(e.contains("cut.safetensors") && e.contains("truncated or corrupt"), "{e}");
+    // A config.json of another format.
+    let bad = dir.path().join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::copy(out.join("aerodm.safetensors"), bad.join("aerodm.safetensors")).unwrap();
+    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { format: "other".into(), ..file }).unwrap()).unwrap();
+    let e = Model::load(&bad).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("aerodm.model"), "{e}");
+}
+
+#[test]
+fn sampling_is_seeded_cancellable_and_checks_its_request() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, out) = trained_model(dir.path());
+    let m = Model::load(&out).unwrap();
+    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 3, seed: 5 };
+    let mut steps = Vec::new();
+    let a = m
+        .sample(&req, |k, _| {
+            steps.push(k);
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+    assert_eq!(steps, (0..30).rev().collect::<Vec<_>>());
+    let b = m.sample(&req, |_, _| ControlFlow::Continue(())).unwrap();
+    assert_eq!(a, b, "same seed, same samples");
+    let c = m.sample(&Request { seed: 6, ..req.clone() }, |_, _| ControlFlow::Continue(())).unwrap();
+    assert_ne!(a, c);
+    assert!(a.iter().all(|s| s.len() == 60) && a[0] != a[1], "a batch of different samples");
+    let r = m.sample(&req, |k, _| if k == 20 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) });
+    assert!(matches!(r, Err(SampleError::Cancelled)));
+    let e = m.sample(&Request { target: Some([f32::NAN, 0.0, 0.0]), ..req.clone() }, |_, _| ControlFlow::Continue(())).unwrap_err();
+    assert!(e.to_string().contains("target"), "{e}");
+    let e = m.sample(&Request { action: Some(9), ..req }, |_, _| ControlFlow::Continue(())).unwrap_err();
+    assert!(e.to_string().contains("action"), "{e}");
+}
