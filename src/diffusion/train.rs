@@ -605,31 +605,47 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             return Err(file_err(&files.checkpoint, format!("the loss became {lv} at step {step}; the last checkpoint is kept")));
         }
         let grads = l.backward()?;
-        // Global gradient norm, then clipping.
-        let mut sq = 0.0;
+        // Global gradient norm, then clipping, AdamW and the EMA in one pass per variable
+        // over plain slices (candle's elementwise ops would take ~17 passes with a thread
+        // hand-off each: measured as a third of a B = 128 step).
+        let mut gs: Vec<Option<Vec<f32>>> = Vec::with_capacity(vars.len());
+        let mut sq = 0f64;
         for (_, v) in &vars {
-            if let Some(g) = grads.get(v.as_tensor()) {
-                sq += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+            let g = match grads.get(v.as_tensor()) {
+                Some(g) => Some(g.flatten_all()?.to_vec1::<f32>()?),
+                None => None,
+            };
+            if let Some(g) = &g {
+                sq += g.iter().map(|x| (*x as f64) * (*x as f64)).sum::<f64>();
             }
+            gs.push(g);
         }
-        let scale = if sq.sqrt() > cfg.grad_clip { cfg.grad_clip / sq.sqrt() } else { 1.0 };
+        drop(grads);
+        let scale = if sq.sqrt() > cfg.grad_clip { (cfg.grad_clip / sq.sqrt()) as f32 } else { 1.0 };
         let lr = cfg.lr_at(step);
         let t = (step + 1) as i32;
-        let (b1, b2) = (cfg.betas[0], cfg.betas[1]);
-        let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
-        let ema_d = cfg.ema_decay.min((1.0 + step as f64) / (10.0 + step as f64));
-        for (n, v) in &vars {
-            let Some(g) = grads.get(v.as_tensor()) else { continue };
-            let g = (g * scale)?;
-            let m = ((&st.m[n] * b1)? + (&g * (1.0 - b1))?)?;
-            let vv = ((&st.v[n] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
-            let upd = ((&m / c1)? / ((&vv / c2)?.sqrt()? + cfg.eps)?)?;
-            let w = ((v.as_tensor() * (1.0 - lr * cfg.weight_decay))? - (upd * lr)?)?;
-            v.set(&w)?;
-            let e = ((&st.ema[n] * ema_d)? + (&w * (1.0 - ema_d))?)?;
-            st.m.insert(n.clone(), m);
-            st.v.insert(n.clone(), vv);
-            st.ema.insert(n.clone(), e);
+        let (b1, b2) = (cfg.betas[0] as f32, cfg.betas[1] as f32);
+        let (c1, c2) = ((1.0 - cfg.betas[0].powi(t)) as f32, (1.0 - cfg.betas[1].powi(t)) as f32);
+        let ema_d = cfg.ema_decay.min((1.0 + step as f64) / (10.0 + step as f64)) as f32;
+        let (lr32, decay, eps) = (lr as f32, (1.0 - lr * cfg.weight_decay) as f32, cfg.eps as f32);
+        for ((n, v), g) in vars.iter().zip(gs) {
+            let Some(g) = g else { continue };
+            let mut w = v.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+            let mut m = st.m[n].flatten_all()?.to_vec1::<f32>()?;
+            let mut vv = st.v[n].flatten_all()?.to_vec1::<f32>()?;
+            let mut e = st.ema[n].flatten_all()?.to_vec1::<f32>()?;
+            for i in 0..w.len() {
+                let gi = g[i] * scale;
+                m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                vv[i] = b2 * vv[i] + (1.0 - b2) * gi * gi;
+                w[i] = w[i] * decay - lr32 * (m[i] / c1) / ((vv[i] / c2).sqrt() + eps);
+                e[i] = ema_d * e[i] + (1.0 - ema_d) * w[i];
+            }
+            let shape = v.shape().clone();
+            v.set(&Tensor::from_vec(w, shape.clone(), &dev)?)?;
+            st.m.insert(n.clone(), Tensor::from_vec(m, shape.clone(), &dev)?);
+            st.v.insert(n.clone(), Tensor::from_vec(vv, shape.clone(), &dev)?);
+            st.ema.insert(n.clone(), Tensor::from_vec(e, shape, &dev)?);
         }
         step += 1;
         train_seconds += t0.elapsed().as_secs_f64();
