@@ -139,3 +139,45 @@ pub fn sample(a: &SampleArgs) -> Result<()> {
     aerodm::io::write_json(&a.output, &serde_json::json!({ "frame": "[s, x, y, z, r6 (first two columns of R_wb)], positions relative to the start, 0.1 s apart", "samples": frames }), true)?;
     Ok(())
 }
+
+#[derive(Args)]
+pub struct EvalModelArgs {
+    /// Model directory.
+    #[arg(long, default_value = "weights")]
+    model: PathBuf,
+    /// Dataset whose validation split is held out.
+    #[arg(long)]
+    data: PathBuf,
+    /// Held-out primitives per maneuver.
+    #[arg(long, default_value_t = 100)]
+    per: usize,
+    /// Seed of the samples.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Samples per batch.
+    #[arg(long, default_value_t = 250)]
+    batch: usize,
+    /// Also write the JSON report here.
+    #[arg(short, long)]
+    output: Option<PathBuf>,
+}
+
+pub fn eval_model(a: &EvalModelArgs) -> Result<()> {
+    use aerodm::diffusion::sampler::Model;
+    let m = Model::load(&a.model)?;
+    let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
+    if ds.manifest.actions != m.file.actions {
+        bail!("{}: the dataset's maneuvers {:?} differ from the model's {:?}", a.data.display(), ds.manifest.actions, m.file.actions);
+    }
+    let lib = aerodm::maneuver::Library::builtin()?;
+    let classifier = aerodm::maneuver::classify::Classifier::new(&lib);
+    let t = std::time::Instant::now();
+    let r = aerodm::diffusion::eval::evaluate(&m, &ds.records, &classifier, a.per, a.seed, a.batch)?;
+    let json = serde_json::to_value(&r)?;
+    if let Some(o) = &a.output {
+        aerodm::io::write_json(o, &json, true)?;
+    }
+    println!("{}", serde_json::to_string_pretty(&json)?);
+    eprintln!("evaluated in {:.0} s", t.elapsed().as_secs_f64());
+    Ok(())
+}

@@ -43,6 +43,8 @@ enum Command {
     ExportModel(cli_train::ExportModelArgs),
     /// Sample primitives from a trained model.
     Sample(cli_train::SampleArgs),
+    /// Measure a trained model's quality bars on the held-out data.
+    EvalModel(cli_train::EvalModelArgs),
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
@@ -431,6 +433,7 @@ fn run() -> Result<ExitCode> {
         Command::Train(args) => cli_train::run(&args).map(|_| ExitCode::SUCCESS),
         Command::ExportModel(args) => cli_train::export_model(&args).map(|_| ExitCode::SUCCESS),
         Command::Sample(args) => cli_train::sample(&args).map(|_| ExitCode::SUCCESS),
+        Command::EvalModel(args) => cli_train::eval_model(&args).map(|_| ExitCode::SUCCESS),
         Command::Bench { what } => {
             let json = match what {
                 BenchCommand::Optimize { quick } => {

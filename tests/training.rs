@@ -154,3 +154,19 @@ fn sampling_is_seeded_cancellable_and_checks_its_request() {
     let e = m.sample(&Request { action: Some(9), ..req }, |_, _| ControlFlow::Continue(())).unwrap_err();
     assert!(e.to_string().contains("action"), "{e}");
 }
+
+/// The quality metrics pass on the expert data itself (so a model that reproduces it would
+/// pass them): finite-difference thrust agrees with the body z, and the first frame continues
+/// the history.
+#[test]
+fn quality_metrics_accept_the_expert_data() {
+    use aerodm::diffusion::eval::{thrust_angles, transitions};
+    let ds = Dataset::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample")).unwrap();
+    let prims: Vec<_> = (0..ds.records.len()).map(|i| ds.records.get(i)).collect();
+    let angles: Vec<f64> = prims.iter().flat_map(|p| thrust_angles(p.real_frames())).collect();
+    let within = angles.iter().filter(|a| **a <= 25.0).count() as f64 / angles.len() as f64;
+    assert!(within >= 0.95, "expert thrust within 25°: {within}");
+    let samples: Vec<Vec<_>> = prims.iter().map(|p| p.frames.to_vec()).collect();
+    let t = transitions(&prims, &samples);
+    assert!(t.share_position_within_0_15 >= 0.95 && t.share_attitude_within_0_3 >= 0.95, "{t:?}");
+}

@@ -6,6 +6,7 @@
 
 pub mod fast;
 pub mod kernels;
+pub mod eval;
 pub mod model;
 pub mod sampler;
 pub mod schedule;

@@ -184,45 +184,69 @@ pub enum SampleError {
     Candle(#[from] candle_core::Error),
 }
 
+/// The conditions of one sample (the dataset's frame convention).
+#[derive(Debug, Clone)]
+pub struct Conditions {
+    /// The 5 history frames (the last one at the origin).
+    pub history: [Frame; HISTORY],
+    /// The target, or none.
+    pub target: Option<[f32; 3]>,
+    /// The action id, or none.
+    pub action: Option<u32>,
+}
+
 impl Model {
-    /// Samples `req.batch` primitives: `[batch][HORIZON]` frames in physical units (the
-    /// flag included; see [`truncate`]). `on_step(k, x̂⁰)` runs after each denoising step with
-    /// the step index (from `T−1` down to 0) and the clamped prediction in normalized space;
-    /// returning `Break` cancels.
-    pub fn sample(&self, req: &Request, mut on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
+    /// Samples `req.batch` primitives under one set of conditions: `[batch][HORIZON]` frames
+    /// in physical units (the flag included; see [`truncate`]). `on_step(k, x̂⁰)` runs after
+    /// each denoising step with the step index (from `T−1` down to 0) and the clamped
+    /// prediction in normalized space; returning `Break` cancels.
+    pub fn sample(&self, req: &Request, on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
         if req.batch == 0 {
             return Err(SampleError::Request("batch: expected at least 1".into()));
         }
-        if let Some(t) = req.target
-            && t.iter().any(|v| !v.is_finite())
-        {
-            return Err(SampleError::Request(format!("target: expected three finite numbers, got {t:?}")));
+        let c = Conditions { history: req.history, target: req.target, action: req.action };
+        self.sample_each(&vec![c; req.batch], req.seed, on_step)
+    }
+
+    /// Samples one primitive per entry of `conds` (each with its own conditions) in one
+    /// batch.
+    pub fn sample_each(&self, conds: &[Conditions], seed: u64, mut on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
+        let b = conds.len();
+        if b == 0 {
+            return Err(SampleError::Request("batch: expected at least 1".into()));
         }
-        if req.history.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(SampleError::Request("history: holds a NaN or infinity".into()));
-        }
-        if let Some(a) = req.action
-            && a as usize >= self.file.actions.len()
-        {
-            return Err(SampleError::Request(format!("action: expected an id below {}, got {a}", self.file.actions.len())));
+        for (i, c) in conds.iter().enumerate() {
+            if let Some(t) = c.target
+                && t.iter().any(|v| !v.is_finite())
+            {
+                return Err(SampleError::Request(format!("target (sample {i}): expected three finite numbers, got {t:?}")));
+            }
+            if c.history.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(SampleError::Request(format!("history (sample {i}): holds a NaN or infinity")));
+            }
+            if let Some(a) = c.action
+                && a as usize >= self.file.actions.len()
+            {
+                return Err(SampleError::Request(format!("action (sample {i}): expected an id below {}, got {a}", self.file.actions.len())));
+            }
         }
         let dev = Device::Cpu;
-        let b = req.batch;
         let norm = &self.file.normalizer;
-        let mut h: Vec<f32> = req.history.iter().flatten().copied().collect();
+        let mut h: Vec<f32> = conds.iter().flat_map(|c| c.history.iter().flatten().copied()).collect();
         norm.frames_to_unit(&mut h);
         if !self.file.history {
             h.fill(0.0);
         }
-        let hist = Tensor::from_vec(h, (1, HISTORY, FRAME_DIM), &dev)?.repeat((b, 1, 1))?;
-        let mut tg = req.target.unwrap_or([0.0; 3]).to_vec();
+        let hist = Tensor::from_vec(h, (b, HISTORY, FRAME_DIM), &dev)?;
+        let mut tg: Vec<f32> = conds.iter().flat_map(|c| c.target.unwrap_or([0.0; 3])).collect();
         norm.targets_to_unit(&mut tg);
-        let target = Tensor::from_vec(tg, (1, 3), &dev)?.repeat((b, 1))?;
-        let mask = Tensor::from_vec(vec![if req.target.is_some() { 1f32 } else { 0.0 }; b], b, &dev)?;
-        let action = Tensor::from_vec(vec![req.action.unwrap_or(self.file.model.actions as u32); b], b, &dev)?;
+        let target = Tensor::from_vec(tg, (b, 3), &dev)?;
+        let mask = Tensor::from_vec(conds.iter().map(|c| if c.target.is_some() { 1f32 } else { 0.0 }).collect::<Vec<_>>(), b, &dev)?;
+        let none = self.file.model.actions as u32;
+        let action = Tensor::from_vec(conds.iter().map(|c| c.action.unwrap_or(none)).collect::<Vec<_>>(), b, &dev)?;
         let weights = self.net.block_weights(false)?;
         let n = b * HORIZON * FRAME_DIM;
-        let mut x = Tensor::from_vec(seeded_normal(n, req.seed), (b, HORIZON, FRAME_DIM), &dev)?;
+        let mut x = Tensor::from_vec(seeded_normal(n, seed), (b, HORIZON, FRAME_DIM), &dev)?;
         let steps = self.schedule.steps();
         let mut x0 = x.clone();
         for k in (0..steps).rev() {
@@ -236,7 +260,7 @@ impl Model {
                 break;
             }
             let (c1, c2, var) = self.schedule.posterior(k);
-            let z = Tensor::from_vec(seeded_normal(n, req.seed.wrapping_mul(31).wrapping_add(k as u64 + 1)), (b, HORIZON, FRAME_DIM), &dev)?;
+            let z = Tensor::from_vec(seeded_normal(n, seed.wrapping_mul(31).wrapping_add(k as u64 + 1)), (b, HORIZON, FRAME_DIM), &dev)?;
             x = (((&x0 * c1)? + (&x * c2)?)? + (z * var.sqrt())?)?;
         }
         let mut v = x0.flatten_all()?.to_vec1::<f32>()?;
