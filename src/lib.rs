@@ -17,3 +17,4 @@ pub mod dataset;
 pub mod diffusion;
 pub mod progress;
 pub mod plot;
+pub mod sim;

@@ -73,3 +73,20 @@ fn immelmann_and_wall_ride_problems_optimize() {
         }
     }
 }
+
+/// The optimized example maneuvers are tracked in simulation by the geometric controller:
+/// thrust direction within 10° and position within 0.10 m (the post-processing issue's bars;
+/// the full attitude, yaw included, is reported: at low thrust the rotors' drag torque gives
+/// little yaw authority, which this vehicle model keeps).
+#[test]
+fn optimized_examples_are_tracked_in_simulation() {
+    for (name, _) in aerodm::bench::EXAMPLE_PROBLEMS {
+        let p = aerodm::bench::example_problem(name).unwrap();
+        let quad = p.vehicle;
+        let sol = aerodm::optim::solve(&p).unwrap();
+        assert!(sol.report.passed, "{name} passes its post-check");
+        let r = aerodm::sim::fly_trajectory(&quad, &sol.trajectory, &aerodm::sim::SimSettings::default()).expect("flies");
+        eprintln!("{name}: tilt {:.2}°, attitude {:.2}°, position {:.3} m", r.max_tilt_error_deg, r.max_att_error_deg, r.max_pos_error);
+        assert!(r.max_tilt_error_deg < 10.0 && r.max_pos_error < 0.10, "{name}: tilt {:.2}°, attitude {:.2}°, position {:.3} m", r.max_tilt_error_deg, r.max_att_error_deg, r.max_pos_error);
+    }
+}

@@ -1,0 +1,219 @@
+//! Simulated flight: a rigid-body quadrotor with a body-rate inner loop and first-order motor
+//! lag, flown by a geometric SE(3) tracking controller (Lee, Leok and McClamroch, CDC 2010)
+//! that follows a trajectory's flat outputs with feed-forward thrust and body rates. It is how
+//! aerodm checks a routine before it is exported: the tracking errors say whether a real
+//! vehicle could follow the references.
+//!
+//! Model (mass-normalized): `ṗ = v`, `v̇ = f R e₃ − g e₃`, `Ṙ = R [ω]×`,
+//! `J ω̇ = τ − ω × J ω`. The inner loop turns a body-rate command into a torque
+//! `τ = J K_ω (ω_c − ω) + ω × J ω`, limited by what the rotors can give (X layout: roll/pitch
+//! torque ≤ arm · thrust margin, yaw ≤ κ · thrust); thrust and torque reach the body through a
+//! first-order lag (time constant `motor_tau`). Commanded thrust is clamped to the vehicle's
+//! range and commanded rates to its body-rate limits. Fixed-step integration (semi-implicit
+//! Euler with the exponential map for the attitude).
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::flight::{FlatnessMap, Quadrotor};
+use crate::minco::Trajectory;
+
+/// Controller and simulation settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimSettings {
+    /// Integration step (s).
+    pub dt: f64,
+    /// Position gain (1/s²).
+    pub k_p: f64,
+    /// Velocity gain (1/s).
+    pub k_v: f64,
+    /// Attitude gain (1/s): rate command per radian of attitude error.
+    pub k_r: f64,
+    /// Inner rate-loop gain (1/s).
+    pub k_omega: f64,
+    /// Motor (thrust and torque) time constant (s).
+    pub motor_tau: f64,
+    /// Body-rate command limit as a multiple of the vehicle's planning limits (the planner
+    /// keeps a margin below what the airframe can turn; its references sit at the planning
+    /// limits, so a follower needs some rate beyond them to correct errors).
+    pub rate_limit_factor: f64,
+    /// Record a sample every this many steps.
+    pub record_every: usize,
+}
+
+impl Default for SimSettings {
+    fn default() -> Self {
+        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, record_every: 20 }
+    }
+}
+
+/// One recorded instant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SimSample {
+    /// Time (s).
+    pub t: f64,
+    /// Position (m).
+    pub pos: [f64; 3],
+    /// Position error (m).
+    pub pos_error: f64,
+    /// Attitude error: angle between the flown and the reference attitude (deg).
+    pub att_error_deg: f64,
+    /// Tilt error: angle between the flown and the reference thrust direction (deg).
+    pub tilt_error_deg: f64,
+    /// Thrust reaching the body (m/s²).
+    pub thrust: f64,
+    /// Body rates (rad/s).
+    pub omega: [f64; 3],
+}
+
+/// A simulated flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimResult {
+    /// Largest position error (m).
+    pub max_pos_error: f64,
+    /// Largest attitude error (deg).
+    pub max_att_error_deg: f64,
+    /// Largest tilt (thrust-direction) error (deg).
+    pub max_tilt_error_deg: f64,
+    /// RMS position error (m).
+    pub rms_pos_error: f64,
+    /// Samples over time.
+    pub samples: Vec<SimSample>,
+}
+
+fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
+    Vector3::new(m[(2, 1)], m[(0, 2)], m[(1, 0)])
+}
+
+fn angle_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    (((a.transpose() * b).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
+}
+
+/// A reference the controller follows at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    /// Position, velocity, acceleration (m, m/s, m/s²).
+    pub pos: Vector3<f64>,
+    /// Velocity.
+    pub vel: Vector3<f64>,
+    /// Acceleration.
+    pub acc: Vector3<f64>,
+    /// Reference attitude (its x axis sets the heading).
+    pub rot: Matrix3<f64>,
+    /// Feed-forward body rates (rad/s).
+    pub omega: Vector3<f64>,
+}
+
+/// Flies `reference(t)` for `duration` seconds from the reference's initial state.
+pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl FnMut(f64) -> Option<Reference>) -> Option<SimResult> {
+    let g = Vector3::new(0.0, 0.0, quad.gravity);
+    let j = Matrix3::from_diagonal(&Vector3::from(quad.inertia));
+    let r0 = reference(0.0)?;
+    let (mut p, mut v, mut rot, mut w) = (r0.pos, r0.vel, r0.rot, r0.omega);
+    let mut thrust = (r0.acc + g).norm().clamp(quad.thrust_min, quad.thrust_max);
+    let mut torque = Vector3::zeros();
+    let steps = (duration / s.dt).ceil() as usize;
+    let mut samples = Vec::with_capacity(steps / s.record_every.max(1) + 2);
+    let (mut max_p, mut max_a, mut max_t, mut sum_p2, mut n) = (0f64, 0f64, 0f64, 0f64, 0usize);
+    let lag = (s.dt / s.motor_tau.max(s.dt)).min(1.0);
+    for k in 0..=steps {
+        let t = (k as f64 * s.dt).min(duration);
+        let r = reference(t)?;
+        // Outer loop: desired force (mass-normalized) and attitude.
+        let ep = p - r.pos;
+        let ev = v - r.vel;
+        let f_des = r.acc + g - s.k_p * ep - s.k_v * ev;
+        let b3 = f_des.try_normalize(1e-9).unwrap_or_else(|| r.rot.column(2).into_owned());
+        let b1c = r.rot.column(0).into_owned();
+        let b2 = b3.cross(&b1c).try_normalize(1e-9).unwrap_or_else(|| r.rot.column(1).into_owned());
+        let r_des = Matrix3::from_columns(&[b2.cross(&b3), b2, b3]);
+        let thrust_cmd = f_des.dot(&rot.column(2).into_owned()).clamp(quad.thrust_min, quad.thrust_max);
+        let e_r = 0.5 * vee(&(r_des.transpose() * rot - rot.transpose() * r_des));
+        // Feed-forward rates of the reference, seen from the flown attitude.
+        let ff = rot.transpose() * r.rot * r.omega;
+        let mut w_cmd = ff - s.k_r * e_r;
+        let (wxy_max, wz_max) = (quad.omega_xy_max * s.rate_limit_factor, quad.omega_z_max * s.rate_limit_factor);
+        let xy = w_cmd.xy().norm();
+        if xy > wxy_max {
+            let k = wxy_max / xy;
+            w_cmd.x *= k;
+            w_cmd.y *= k;
+        }
+        w_cmd.z = w_cmd.z.clamp(-wz_max, wz_max);
+        // Inner loop and rotor limits.
+        let mut tau_cmd = j * (s.k_omega * (w_cmd - w)) + w.cross(&(j * w));
+        let margin = thrust_cmd.min(quad.thrust_max - thrust_cmd).max(0.0) * quad.mass;
+        let lim_xy = quad.arm_length * margin * std::f64::consts::SQRT_2;
+        let xy = tau_cmd.xy().norm();
+        if xy > lim_xy {
+            let k = lim_xy / xy;
+            tau_cmd.x *= k;
+            tau_cmd.y *= k;
+        }
+        let lim_z = quad.torque_ratio * thrust_cmd * quad.mass;
+        tau_cmd.z = tau_cmd.z.clamp(-lim_z, lim_z);
+        thrust += lag * (thrust_cmd - thrust);
+        torque += lag * (tau_cmd - torque);
+        // Record.
+        let pe = ep.norm();
+        let ae = angle_between(&rot, &r.rot).to_degrees();
+        let te = rot.column(2).dot(&r.rot.column(2)).clamp(-1.0, 1.0).acos().to_degrees();
+        max_p = max_p.max(pe);
+        max_a = max_a.max(ae);
+        max_t = max_t.max(te);
+        sum_p2 += pe * pe;
+        n += 1;
+        if k % s.record_every.max(1) == 0 || k == steps {
+            samples.push(SimSample { t, pos: p.into(), pos_error: pe, att_error_deg: ae, tilt_error_deg: te, thrust, omega: w.into() });
+        }
+        if k == steps {
+            break;
+        }
+        // Integrate.
+        let wdot = j.try_inverse()? * (torque - w.cross(&(j * w)));
+        w += wdot * s.dt;
+        let a = thrust * rot.column(2).into_owned() - g;
+        v += a * s.dt;
+        p += v * s.dt;
+        rot *= Rotation3::new(w * s.dt).into_inner();
+        // Re-orthonormalize against drift (Gram–Schmidt on z, then x).
+        let z = rot.column(2).normalize();
+        let x = (rot.column(0) - z * z.dot(&rot.column(0))).normalize();
+        rot = Matrix3::from_columns(&[x, z.cross(&x), z]);
+        if !(p.iter().chain(v.iter()).chain(w.iter()).all(|x| x.is_finite())) {
+            return None;
+        }
+    }
+    Some(SimResult { max_pos_error: max_p, max_att_error_deg: max_a, max_tilt_error_deg: max_t, rms_pos_error: (sum_p2 / n.max(1) as f64).sqrt(), samples })
+}
+
+/// Flies a trajectory: its flat outputs are the references. `None` if the flatness map is
+/// singular somewhere along it or the flight diverges.
+pub fn fly_trajectory(quad: &Quadrotor, traj: &Trajectory, s: &SimSettings) -> Option<SimResult> {
+    let mut map = FlatnessMap::new(quad);
+    fly(quad, s, traj.duration(), |t| {
+        let st = traj.state(t);
+        let fo = traj.flat_output_with(&mut map, t)?;
+        Some(Reference { pos: st.pos, vel: st.vel, acc: st.acc, rot: fo.rotation, omega: fo.omega })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hover_is_tracked_exactly_and_a_step_is_recovered() {
+        let quad = Quadrotor::default();
+        let s = SimSettings::default();
+        let hover = |_: f64| Some(Reference { pos: Vector3::zeros(), vel: Vector3::zeros(), acc: Vector3::zeros(), rot: Matrix3::identity(), omega: Vector3::zeros() });
+        let r = fly(&quad, &s, 2.0, hover).unwrap();
+        assert!(r.max_pos_error < 1e-9 && r.max_att_error_deg < 1e-6, "{} {}", r.max_pos_error, r.max_att_error_deg);
+        // Reference 0.5 m to the side from t = 0.01 s: the error decays.
+        let step = |t: f64| Some(Reference { pos: Vector3::new(if t > 0.01 { 0.5 } else { 0.0 }, 0.0, 0.0), vel: Vector3::zeros(), acc: Vector3::zeros(), rot: Matrix3::identity(), omega: Vector3::zeros() });
+        let r = fly(&quad, &s, 4.0, step).unwrap();
+        assert!(r.max_pos_error > 0.49);
+        assert!(r.samples.last().unwrap().pos_error < 0.01, "{:?}", r.samples.last());
+    }
+}
