@@ -170,3 +170,36 @@ fn quality_metrics_accept_the_expert_data() {
     let t = transitions(&prims, &samples);
     assert!(t.share_position_within_0_15 >= 0.95 && t.share_attitude_within_0_3 >= 0.95, "{t:?}");
 }
+
+/// A model overfit on one primitive samples it back: the whole chain (normalization, noising,
+/// schedule, sampler, un-normalization) agrees with itself.
+#[test]
+fn a_model_overfit_on_one_primitive_samples_it_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = sample_records(1);
+    let norm = Normalizer::fit(&r);
+    let prim = r.get(0);
+    let d = TrainData::new(r, norm, 5);
+    let cfg = TrainConfig { steps: 1500, lr: 2e-3, ema_decay: 0.9, ..tiny(1500) };
+    train(dir.path(), &cfg, &d, "test", None, true).unwrap();
+    let (ema, info) = checkpoint_ema(&RunFiles::new(dir.path()).checkpoint).unwrap();
+    let file = ModelFile {
+        format: "aerodm.model".into(),
+        version: 1,
+        model: info.config.model,
+        diffusion_steps: info.config.diffusion_steps,
+        history: true,
+        normalizer: info.normalizer,
+        actions: ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"].map(String::from).to_vec(),
+        trained: serde_json::Value::Null,
+    };
+    Model::save(&dir.path().join("m"), &file, &ema).unwrap();
+    let m = Model::load(&dir.path().join("m")).unwrap();
+    let action = (prim.action != aerodm::dataset::NO_ACTION).then_some(prim.action);
+    let out = m.sample(&Request { history: prim.history, target: Some(prim.target), action, batch: 4, seed: 3 }, |_, _| ControlFlow::Continue(())).unwrap();
+    for s in &out {
+        let err: f64 = s.iter().zip(&prim.frames).map(|(a, b)| (aerodm::dataset::frame_pos(a) - aerodm::dataset::frame_pos(b)).norm()).fold(0.0, f64::max);
+        eprintln!("max position error {err:.3} m over {} frames", s.len());
+        assert!(err < 0.5, "max position error {err} m");
+    }
+}
