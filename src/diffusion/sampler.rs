@@ -1,7 +1,7 @@
 //! A trained model on disk (`weights/`: `aerodm.safetensors` + `config.json`) and the DDPM
 //! sampler for x⁰-prediction (paper Sec. III-D; MPD's `ddpm_sample_fn` without guidance):
-//! from `x_{T−1} ~ N(0, I)`, each step predicts `x̂⁰`, clamps it to the data's box `[−1, 1]`
-//! (normalized space) and draws `x_{k−1}` from the posterior `q(x_{k−1} | x_k, x̂⁰)`; the last
+//! from `x_{T−1} ~ N(0, I)`, each step predicts `x̂⁰`, clamps it to the box the normalized
+//! training data fills (per channel) and draws `x_{k−1}` from the posterior `q(x_{k−1} | x_k, x̂⁰)`; the last
 //! step returns `x̂⁰`. Batched, seeded (the same seed gives the same samples), with a callback
 //! after every step that sees the current prediction and may stop the run.
 
@@ -245,6 +245,8 @@ impl Model {
         let none = self.file.model.actions as u32;
         let action = Tensor::from_vec(conds.iter().map(|c| c.action.unwrap_or(none)).collect::<Vec<_>>(), b, &dev)?;
         let weights = self.net.block_weights(false)?;
+        let lo = Tensor::from_vec(norm.frame_box.iter().map(|b| b[0]).collect::<Vec<_>>(), (1, 1, FRAME_DIM), &dev)?;
+        let hi = Tensor::from_vec(norm.frame_box.iter().map(|b| b[1]).collect::<Vec<_>>(), (1, 1, FRAME_DIM), &dev)?;
         let n = b * HORIZON * FRAME_DIM;
         let mut x = Tensor::from_vec(seeded_normal(n, seed), (b, HORIZON, FRAME_DIM), &dev)?;
         let steps = self.schedule.steps();
@@ -252,7 +254,7 @@ impl Model {
         for k in (0..steps).rev() {
             let kt = Tensor::from_vec(vec![k as u32; b], b, &dev)?;
             let cond = self.net.conditions(&kt, &target, &mask, &action)?;
-            x0 = self.net.forward_weights(&hist, &x, &cond, Some(&weights))?.clamp(-1f32, 1f32)?;
+            x0 = self.net.forward_weights(&hist, &x, &cond, Some(&weights))?.broadcast_maximum(&lo)?.broadcast_minimum(&hi)?;
             if on_step(k, &x0).is_break() {
                 return Err(SampleError::Cancelled);
             }

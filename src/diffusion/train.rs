@@ -26,73 +26,107 @@ use super::schedule::Schedule;
 use crate::dataset::store::Records;
 use crate::dataset::{FRAME_DIM, HISTORY, HORIZON, NO_ACTION};
 
-/// Per-channel affine map of frames and targets to `[−1, 1]` (MPD's limits normalizer): the
-/// sampler clamps its x⁰ predictions to that box, so no sample leaves the data's range.
+/// Per-channel standardization of frames and targets (z-scores over the training frames), and
+/// the box the normalized training data fills, per channel, to which the sampler clamps its x⁰
+/// predictions (MPD clamps to its limits box the same way).
+///
+/// Why not MPD's min/max map to `[−1, 1]`: a few primitives reach 27 m from their start while
+/// the positions' standard deviation is 4.2 m, so min/max would squeeze the positions into a
+/// sixth of the range and the loss would all but ignore a 0.3 m error next to the rotation
+/// channels (measured: a first run's samples sat at a constant position after 500 steps).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Normalizer {
-    /// Per frame channel `[min, max]` over the training frames and histories.
-    pub frame: [[f32; 2]; FRAME_DIM],
-    /// Per target coordinate `[min, max]`.
-    pub target: [[f32; 2]; 3],
-}
-
-fn to_unit(v: f32, [lo, hi]: [f32; 2]) -> f32 {
-    if hi > lo { 2.0 * (v - lo) / (hi - lo) - 1.0 } else { 0.0 }
-}
-
-fn from_unit(u: f32, [lo, hi]: [f32; 2]) -> f32 {
-    if hi > lo { lo + (u + 1.0) * 0.5 * (hi - lo) } else { lo }
+    /// Per frame channel mean.
+    pub frame_mean: [f32; FRAME_DIM],
+    /// Per frame channel standard deviation.
+    pub frame_std: [f32; FRAME_DIM],
+    /// Per frame channel `[min, max]` of the normalized training frames and histories.
+    pub frame_box: [[f32; 2]; FRAME_DIM],
+    /// Per target coordinate mean.
+    pub target_mean: [f32; 3],
+    /// Per target coordinate standard deviation.
+    pub target_std: [f32; 3],
 }
 
 impl Normalizer {
-    /// The ranges over the given records' training rows.
+    /// The statistics of the given records' training rows.
     pub fn fit(r: &Records) -> Normalizer {
-        let mut frame = [[f32::INFINITY, f32::NEG_INFINITY]; FRAME_DIM];
-        let mut target = [[f32::INFINITY, f32::NEG_INFINITY]; 3];
-        for i in 0..r.len() {
-            if r.split[i] != 0 {
-                continue;
+        let mut sum = [0f64; FRAME_DIM];
+        let mut sq = [0f64; FRAME_DIM];
+        let mut n = 0f64;
+        let mut tsum = [0f64; 3];
+        let mut tsq = [0f64; 3];
+        let mut tn = 0f64;
+        let train = || (0..r.len()).filter(|&i| r.split[i] == 0);
+        for i in train() {
+            for row in r.frames[i * HORIZON * FRAME_DIM..(i + 1) * HORIZON * FRAME_DIM].chunks(FRAME_DIM) {
+                for c in 0..FRAME_DIM {
+                    sum[c] += row[c] as f64;
+                    sq[c] += (row[c] as f64).powi(2);
+                }
+                n += 1.0;
             }
+            for c in 0..3 {
+                let v = r.target[i * 3 + c] as f64;
+                tsum[c] += v;
+                tsq[c] += v * v;
+            }
+            tn += 1.0;
+        }
+        let stat = |s: f64, q: f64, n: f64| {
+            let m = if n > 0.0 { s / n } else { 0.0 };
+            let sd = if n > 0.0 { (q / n - m * m).max(0.0).sqrt() } else { 1.0 };
+            (m as f32, if sd > 1e-6 { sd as f32 } else { 1.0 })
+        };
+        let mut frame_mean = [0f32; FRAME_DIM];
+        let mut frame_std = [1f32; FRAME_DIM];
+        for c in 0..FRAME_DIM {
+            (frame_mean[c], frame_std[c]) = stat(sum[c], sq[c], n);
+        }
+        let mut target_mean = [0f32; 3];
+        let mut target_std = [1f32; 3];
+        for c in 0..3 {
+            (target_mean[c], target_std[c]) = stat(tsum[c], tsq[c], tn);
+        }
+        let mut frame_box = [[f32::INFINITY, f32::NEG_INFINITY]; FRAME_DIM];
+        for i in train() {
             let rows = r.history[i * HISTORY * FRAME_DIM..(i + 1) * HISTORY * FRAME_DIM].chunks(FRAME_DIM).chain(r.frames[i * HORIZON * FRAME_DIM..(i + 1) * HORIZON * FRAME_DIM].chunks(FRAME_DIM));
             for row in rows {
-                for (c, &v) in frame.iter_mut().zip(row) {
-                    c[0] = c[0].min(v);
-                    c[1] = c[1].max(v);
+                for c in 0..FRAME_DIM {
+                    let u = (row[c] - frame_mean[c]) / frame_std[c];
+                    frame_box[c][0] = frame_box[c][0].min(u);
+                    frame_box[c][1] = frame_box[c][1].max(u);
                 }
             }
-            for (c, &v) in target.iter_mut().zip(&r.target[i * 3..i * 3 + 3]) {
-                c[0] = c[0].min(v);
-                c[1] = c[1].max(v);
+        }
+        for b in frame_box.iter_mut() {
+            if !(b[0] <= b[1]) {
+                *b = [-1.0, 1.0];
             }
         }
-        // The padding flag and the rotation columns have known ranges; keep them exact.
-        frame[0] = [0.0, 1.0];
-        for c in frame.iter_mut().skip(4) {
-            *c = [-1.0, 1.0];
-        }
-        Normalizer { frame, target }
+        Normalizer { frame_mean, frame_std, frame_box, target_mean, target_std }
     }
-    /// Frames (rows of `FRAME_DIM`) to the unit box, in place.
+    /// Frames (rows of `FRAME_DIM`) to normalized units, in place.
     pub fn frames_to_unit(&self, x: &mut [f32]) {
         for row in x.chunks_mut(FRAME_DIM) {
-            for (v, r) in row.iter_mut().zip(&self.frame) {
-                *v = to_unit(*v, *r);
+            for c in 0..row.len() {
+                row[c] = (row[c] - self.frame_mean[c]) / self.frame_std[c];
             }
         }
     }
-    /// Frames back from the unit box, in place.
+    /// Frames back to physical units, in place.
     pub fn frames_from_unit(&self, x: &mut [f32]) {
         for row in x.chunks_mut(FRAME_DIM) {
-            for (v, r) in row.iter_mut().zip(&self.frame) {
-                *v = from_unit(*v, *r);
+            for c in 0..row.len() {
+                row[c] = row[c] * self.frame_std[c] + self.frame_mean[c];
             }
         }
     }
-    /// Targets (rows of 3) to the unit box, in place.
+    /// Targets (rows of 3) to normalized units, in place.
     pub fn targets_to_unit(&self, x: &mut [f32]) {
         for row in x.chunks_mut(3) {
-            for (v, r) in row.iter_mut().zip(&self.target) {
-                *v = to_unit(*v, *r);
+            for c in 0..row.len() {
+                row[c] = (row[c] - self.target_mean[c]) / self.target_std[c];
             }
         }
     }
@@ -559,6 +593,9 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         }
         if info.data != data_id {
             return Err(file_err(&files.checkpoint, format!("was trained on data {}, not {data_id}", info.data)));
+        }
+        if info.normalizer != data.norm {
+            return Err(file_err(&files.checkpoint, "was trained with another normalization of the data (an older aerodm?); start a new run directory"));
         }
         (st, info.step, info.train_seconds, info.pending_loss)
     } else {
