@@ -100,7 +100,7 @@ impl Normalizer {
             }
         }
         for b in frame_box.iter_mut() {
-            if !(b[0] <= b[1]) {
+            if !(b[0].is_finite() && b[1].is_finite()) || b[0] > b[1] {
                 *b = [-1.0, 1.0];
             }
         }
