@@ -222,6 +222,30 @@ fn tick_label(v: f64) -> String {
     if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) { format!("{v:.0e}") } else { format!("{}", (v * 1e6).round() / 1e6) }
 }
 
+/// `v` rounded to `digits` significant digits.
+fn round_sig(v: f64, digits: i32) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let scale = 10f64.powi(digits - 1 - v.abs().log10().floor() as i32);
+    (v * scale).round() / scale
+}
+
+/// Ticks of a log axis (in log10 units) at 1, 2 and 5 times the powers of ten inside
+/// `[lo, hi]`; evenly spaced ticks where the span holds fewer than two of those.
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    for e in (lo.floor() as i32 - 1)..=(hi.ceil() as i32) {
+        for m in [1.0f64, 2.0, 5.0] {
+            let t = (m * 10f64.powi(e)).log10();
+            if t >= lo && t <= hi {
+                out.push(t);
+            }
+        }
+    }
+    if out.len() < 2 { ticks(lo, hi, 5) } else { out }
+}
+
 /// One series of a line chart.
 pub struct Series<'a> {
     /// Legend label.
@@ -267,10 +291,11 @@ pub fn line_chart(cv: &mut Canvas, rect: (i64, i64, i64, i64), title: &str, x_la
         let l = tick_label(t);
         cv.text(tx as i64 - Canvas::text_width(&l, 1) / 2, py0 + ph + 6, &l, 1, colors::BLACK);
     }
-    for t in ticks(y0, y1, 5) {
+    let yticks = if log_y { log_ticks(y0, y1) } else { ticks(y0, y1, 5) };
+    for t in yticks {
         let ty = (py0 + ph) as f64 - (t - y0) / (y1 - y0) * ph as f64;
         cv.line((px0 as f64, ty), ((px0 + pw) as f64, ty), colors::GRID, 1);
-        let l = if log_y { tick_label(10f64.powf(t)) } else { tick_label(t) };
+        let l = if log_y { tick_label(round_sig(10f64.powf(t), 3)) } else { tick_label(t) };
         cv.text(px0 - 6 - Canvas::text_width(&l, 1), ty as i64 - 3, &l, 1, colors::BLACK);
     }
     cv.line((px0 as f64, (py0 + ph) as f64), ((px0 + pw) as f64, (py0 + ph) as f64), colors::BLACK, 1);
@@ -361,6 +386,15 @@ impl View {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn log_axis_ticks_fall_on_1_2_5_and_read_plainly() {
+        let t: Vec<f64> = log_ticks(0.15f64.log10(), 1.3f64.log10()).iter().map(|t| round_sig(10f64.powf(*t), 3)).collect();
+        assert_eq!(t, vec![0.2, 0.5, 1.0]);
+        assert_eq!(round_sig(0.630957, 3), 0.631);
+        // A span without two 1-2-5 values falls back to even ticks.
+        assert!(log_ticks(0.3f64.log10(), 0.45f64.log10()).len() >= 2);
+    }
 
     #[test]
     fn every_glyph_char_has_a_glyph_and_ticks_are_nice() {
