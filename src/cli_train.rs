@@ -64,16 +64,7 @@ pub fn export_model(a: &ExportModelArgs) -> Result<()> {
     let ckpt = aerodm::diffusion::train::RunFiles::new(&a.run).checkpoint;
     let (ema, info) = aerodm::diffusion::train::checkpoint_ema(&ckpt)?;
     let ds: aerodm::dataset::stats::Manifest = aerodm::io::read_json(&a.data.join("manifest.json"))?;
-    let file = ModelFile {
-        format: "aerodm.model".into(),
-        version: 1,
-        model: info.config.model,
-        diffusion_steps: info.config.diffusion_steps,
-        history: info.config.history,
-        normalizer: info.normalizer.clone(),
-        actions: ds.actions.clone(),
-        trained: serde_json::json!({ "steps": info.step, "batch": info.config.batch, "train_seconds": info.train_seconds, "data": info.data }),
-    };
+    let file = ModelFile::from_checkpoint(&info, ds.actions.clone());
     Model::save(&a.out, &file, &ema)?;
     // Load it back: the check every user of the directory will run.
     Model::load(&a.out)?;

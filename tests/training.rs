@@ -11,6 +11,8 @@ use aerodm::diffusion::Config;
 use aerodm::diffusion::sampler::{Model, ModelFile, Request, SampleError, hover_history};
 use aerodm::diffusion::train::{Normalizer, RunFiles, TrainConfig, TrainData, checkpoint_ema, read_log, train};
 
+const ACTIONS: [&str; 5] = ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"];
+
 fn sample_records(n: usize) -> Records {
     let ds = Dataset::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample")).unwrap();
     let mut r = Records::default();
@@ -89,16 +91,7 @@ fn trained_model(dir: &Path) -> (ModelFile, std::path::PathBuf) {
     let d = data(8);
     train(dir, &cfg, &d, "test", None, true).unwrap();
     let (ema, info) = checkpoint_ema(&RunFiles::new(dir).checkpoint).unwrap();
-    let file = ModelFile {
-        format: "aerodm.model".into(),
-        version: 1,
-        model: info.config.model,
-        diffusion_steps: info.config.diffusion_steps,
-        history: true,
-        normalizer: info.normalizer,
-        actions: ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"].map(String::from).to_vec(),
-        trained: serde_json::Value::Null,
-    };
+    let file = ModelFile::from_checkpoint(&info, ACTIONS.map(String::from).to_vec());
     let out = dir.join("model");
     Model::save(&out, &file, &ema).unwrap();
     (file, out)
@@ -183,16 +176,7 @@ fn a_model_overfit_on_one_primitive_samples_it_back() {
     let cfg = TrainConfig { steps: 1500, lr: 2e-3, ema_decay: 0.9, ..tiny(1500) };
     train(dir.path(), &cfg, &d, "test", None, true).unwrap();
     let (ema, info) = checkpoint_ema(&RunFiles::new(dir.path()).checkpoint).unwrap();
-    let file = ModelFile {
-        format: "aerodm.model".into(),
-        version: 1,
-        model: info.config.model,
-        diffusion_steps: info.config.diffusion_steps,
-        history: true,
-        normalizer: info.normalizer,
-        actions: ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"].map(String::from).to_vec(),
-        trained: serde_json::Value::Null,
-    };
+    let file = ModelFile::from_checkpoint(&info, ACTIONS.map(String::from).to_vec());
     Model::save(&dir.path().join("m"), &file, &ema).unwrap();
     let m = Model::load(&dir.path().join("m")).unwrap();
     let action = (prim.action != aerodm::dataset::NO_ACTION).then_some(prim.action);

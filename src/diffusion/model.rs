@@ -345,15 +345,20 @@ impl Denoiser {
 
     /// As [`forward`](Self::forward) with precomputed condition tokens.
     pub fn forward_with(&self, history: &Tensor, noisy: &Tensor, cond: &Tensor) -> Result<Tensor> {
-        match self.path {
-            Path::Plain => self.forward_weights(history, noisy, cond, None),
-            Path::Fast(_) => self.forward_weights(history, noisy, cond, Some(&self.block_weights(true)?)),
-        }
+        self.forward_weights(history, noisy, cond, None)
     }
 
     /// As [`forward_with`](Self::forward_with) with the fast path's flattened weights built
-    /// by the caller (ignored on the plain path).
+    /// by the caller (ignored on the plain path; built here, trainable, when not given).
     pub fn forward_weights(&self, history: &Tensor, noisy: &Tensor, cond: &Tensor, weights: Option<&BlockWeights>) -> Result<Tensor> {
+        let built;
+        let weights = match (self.path, weights) {
+            (Path::Fast(_), None) => {
+                built = self.block_weights(true)?;
+                Some(&built)
+            }
+            (_, w) => w,
+        };
         let mut x = self.input.forward(&Tensor::cat(&[history, noisy], 1)?)?.broadcast_add(&self.pos)?;
         match (self.path, weights) {
             (Path::Fast(kernels), Some(w)) => {
@@ -364,8 +369,7 @@ impl Denoiser {
                     x = b.forward_fast(&x, cond, flat, kernels, self.cfg.ff)?;
                 }
             }
-            (Path::Fast(_), None) => return self.forward_with(history, noisy, cond),
-            (Path::Plain, _) => {
+            (Path::Fast(_), None) | (Path::Plain, _) => {
                 for b in &self.layers {
                     x = b.forward(&x, cond)?;
                 }

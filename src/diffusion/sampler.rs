@@ -7,7 +7,7 @@
 
 use std::collections::HashMap;
 use std::ops::ControlFlow;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -15,7 +15,8 @@ use serde::{Deserialize, Serialize};
 
 use super::model::{Config, Denoiser, seeded_normal};
 use super::schedule::Schedule;
-use super::train::Normalizer;
+use super::train::{CheckpointInfo, Normalizer};
+use super::{Error, file_err, read_f32};
 use crate::dataset::{FRAME_DIM, Frame, HISTORY, HORIZON};
 
 /// `config.json` of a model directory.
@@ -41,24 +42,21 @@ pub struct ModelFile {
     pub trained: serde_json::Value,
 }
 
-/// Errors loading a model, naming the file and what was expected.
-#[derive(Debug, thiserror::Error)]
-pub enum ModelError {
-    /// A file problem.
-    #[error("{path}: {msg}")]
-    File {
-        /// The file.
-        path: PathBuf,
-        /// What was wrong.
-        msg: String,
-    },
-    /// The network failed.
-    #[error(transparent)]
-    Candle(#[from] candle_core::Error),
-}
-
-fn err(path: &Path, msg: impl std::fmt::Display) -> ModelError {
-    ModelError::File { path: path.to_path_buf(), msg: msg.to_string() }
+impl ModelFile {
+    /// The description of a model made from a training run's checkpoint, whose maneuvers are
+    /// `actions` (by id).
+    pub fn from_checkpoint(info: &CheckpointInfo, actions: Vec<String>) -> ModelFile {
+        ModelFile {
+            format: "aerodm.model".into(),
+            version: 1,
+            model: info.config.model,
+            diffusion_steps: info.config.diffusion_steps,
+            history: info.config.history,
+            normalizer: info.normalizer.clone(),
+            actions,
+            trained: serde_json::json!({ "steps": info.step, "batch": info.config.batch, "train_seconds": info.train_seconds, "data": info.data }),
+        }
+    }
 }
 
 /// A loaded model.
@@ -85,41 +83,34 @@ pub fn expected_tensors(cfg: &Config) -> candle_core::Result<Vec<(String, Vec<us
 impl Model {
     /// Loads `dir/config.json` and `dir/aerodm.safetensors` (or the weights file `weights` if
     /// given), checking every tensor's name, shape and dtype against the configuration.
-    pub fn load(dir: &Path) -> Result<Model, ModelError> {
+    pub fn load(dir: &Path) -> Result<Model, Error> {
         let cfg_path = dir.join("config.json");
-        let file: ModelFile = crate::io::read_json(&cfg_path).map_err(|e| ModelError::File { path: cfg_path.clone(), msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1) })?;
+        let file: ModelFile = crate::io::read_json(&cfg_path).map_err(|e| Error::File { path: cfg_path.clone(), msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1) })?;
         if file.format != "aerodm.model" || file.version != 1 {
-            return Err(err(&cfg_path, format!("format: expected \"aerodm.model\" version 1, found {:?} version {}", file.format, file.version)));
+            return Err(file_err(&cfg_path, format!("format: expected \"aerodm.model\" version 1, found {:?} version {}", file.format, file.version)));
         }
         if file.actions.len() != file.model.actions {
-            return Err(err(&cfg_path, format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions)));
+            return Err(file_err(&cfg_path, format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions)));
         }
         Self::from_parts(file, &dir.join("aerodm.safetensors"))
     }
 
     /// A model from its description and a weights file.
-    pub fn from_parts(file: ModelFile, weights: &Path) -> Result<Model, ModelError> {
-        let bytes = std::fs::read(weights).map_err(|e| err(weights, e))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| err(weights, format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
+    pub fn from_parts(file: ModelFile, weights: &Path) -> Result<Model, Error> {
+        let bytes = std::fs::read(weights).map_err(|e| file_err(weights, e))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(weights, format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
         let want = expected_tensors(&file.model)?;
         let mut tensors = HashMap::new();
         for (name, shape) in &want {
-            let t = st.tensor(name).map_err(|_| err(weights, format!("tensor {name} missing (the configuration expects it with shape {shape:?})")))?;
-            if t.dtype() != safetensors::Dtype::F32 {
-                return Err(err(weights, format!("tensor {name}: expected dtype F32, found {:?}", t.dtype())));
+            let t = read_f32(&st, name, shape, weights)?;
+            if t.flatten_all()?.to_vec1::<f32>()?.iter().any(|x| !x.is_finite()) {
+                return Err(file_err(weights, format!("tensor {name}: holds a NaN or infinity")));
             }
-            if t.shape() != shape.as_slice() {
-                return Err(err(weights, format!("tensor {name}: expected shape {shape:?} (from config.json), found {:?}", t.shape())));
-            }
-            let v: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-            if v.iter().any(|x| !x.is_finite()) {
-                return Err(err(weights, format!("tensor {name}: holds a NaN or infinity")));
-            }
-            tensors.insert(name.clone(), Tensor::from_vec(v, shape.as_slice(), &Device::Cpu)?);
+            tensors.insert(name.clone(), t);
         }
         let extra: Vec<String> = st.names().into_iter().filter(|n| !tensors.contains_key(*n)).map(String::from).collect();
         if !extra.is_empty() {
-            return Err(err(weights, format!("tensors the configuration does not have: {}", extra.join(", "))));
+            return Err(file_err(weights, format!("tensors the configuration does not have: {}", extra.join(", "))));
         }
         let net = Denoiser::new(VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu), file.model)?.detached();
         let schedule = Schedule::exponential(file.diffusion_steps);
@@ -128,11 +119,11 @@ impl Model {
 
     /// Writes `dir/config.json` and `dir/aerodm.safetensors` from `tensors` (the model's
     /// variable names).
-    pub fn save(dir: &Path, file: &ModelFile, tensors: &HashMap<String, Tensor>) -> Result<(), ModelError> {
-        std::fs::create_dir_all(dir).map_err(|e| err(dir, e))?;
+    pub fn save(dir: &Path, file: &ModelFile, tensors: &HashMap<String, Tensor>) -> Result<(), Error> {
+        std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
         let w = dir.join("aerodm.safetensors");
-        candle_core::safetensors::save(tensors, &w).map_err(|e| err(&w, e))?;
-        crate::io::write_json(&dir.join("config.json"), file, true).map_err(|e| err(&dir.join("config.json"), e))?;
+        candle_core::safetensors::save(tensors, &w).map_err(|e| file_err(&w, e))?;
+        crate::io::write_json(&dir.join("config.json"), file, true).map_err(|e| file_err(&dir.join("config.json"), e))?;
         Ok(())
     }
 

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use super::model::{Config, Denoiser, seeded_normal};
 use super::schedule::Schedule;
+use super::{Error, file_err, read_f32};
 use crate::dataset::store::Records;
 use crate::dataset::{FRAME_DIM, HISTORY, HORIZON, NO_ACTION};
 
@@ -394,27 +395,7 @@ pub struct CheckpointInfo {
     pub pending_loss: (f64, usize),
 }
 
-/// Errors of training, naming the file.
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    /// A file could not be read or written.
-    #[error("{path}: {msg}")]
-    File {
-        /// The file.
-        path: PathBuf,
-        /// What went wrong.
-        msg: String,
-    },
-    /// The network failed.
-    #[error(transparent)]
-    Candle(#[from] candle_core::Error),
-}
-
-fn file_err(path: &Path, msg: impl std::fmt::Display) -> TrainError {
-    TrainError::File { path: path.to_path_buf(), msg: msg.to_string() }
-}
-
-fn save_checkpoint(path: &Path, vars: &[(String, Var)], st: &OptState, info: &CheckpointInfo) -> Result<(), TrainError> {
+fn save_checkpoint(path: &Path, vars: &[(String, Var)], st: &OptState, info: &CheckpointInfo) -> Result<(), Error> {
     let mut t: HashMap<String, Tensor> = HashMap::new();
     for (n, v) in vars {
         t.insert(format!("w/{n}"), v.as_tensor().clone());
@@ -443,24 +424,21 @@ fn save_checkpoint(path: &Path, vars: &[(String, Var)], st: &OptState, info: &Ch
     Ok(())
 }
 
-fn load_checkpoint(path: &Path, vars: &[(String, Var)]) -> Result<(OptState, CheckpointInfo), TrainError> {
-    let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| file_err(path, format!("not a checkpoint: {e}")))?;
-    let info: CheckpointInfo = meta
-        .metadata()
+/// The description a checkpoint carries in its safetensors metadata.
+fn checkpoint_info(path: &Path, bytes: &[u8]) -> Result<CheckpointInfo, Error> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| file_err(path, format!("not a checkpoint: {e}")))?;
+    meta.metadata()
         .as_ref()
         .and_then(|m| m.get("aerodm"))
         .ok_or_else(|| file_err(path, "not an aerodm checkpoint (no description)"))
-        .and_then(|s| serde_json::from_str(s).map_err(|e| file_err(path, format!("description: {e}"))))?;
+        .and_then(|s| serde_json::from_str(s).map_err(|e| file_err(path, format!("description: {e}"))))
+}
+
+fn load_checkpoint(path: &Path, vars: &[(String, Var)]) -> Result<(OptState, CheckpointInfo), Error> {
+    let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
+    let info = checkpoint_info(path, &bytes)?;
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(path, format!("corrupt: {e}")))?;
-    let get = |name: &str, want: &[usize]| -> Result<Tensor, TrainError> {
-        let t = st.tensor(name).map_err(|_| file_err(path, format!("tensor {name} missing")))?;
-        if t.dtype() != safetensors::Dtype::F32 || t.shape() != want {
-            return Err(file_err(path, format!("tensor {name}: expected f32 {want:?}, found {:?} {:?}", t.dtype(), t.shape())));
-        }
-        let v: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-        Ok(Tensor::from_vec(v, want, &Device::Cpu)?)
-    };
+    let get = |name: &str, want: &[usize]| read_f32(&st, name, want, path);
     let mut s = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
     for (n, var) in vars {
         let dims = var.dims().to_vec();
@@ -567,7 +545,7 @@ pub fn plot_log(log: &Path, png: &Path, title: &str) -> Result<(), crate::io::Fi
 /// Trains (or resumes) the run in `dir` on `data` up to `cfg.steps` or `stop_after` more
 /// steps, whichever comes first; checkpoints every `cfg.checkpoint_every` steps and at the
 /// end. `data_id` names the data in the checkpoint.
-pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, stop_after: Option<usize>, quiet: bool) -> Result<TrainSummary, TrainError> {
+pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, stop_after: Option<usize>, quiet: bool) -> Result<TrainSummary, Error> {
     cfg.validate().map_err(|e| file_err(&dir.join("config.json"), e))?;
     std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
     let files = RunFiles::new(dir);
@@ -730,15 +708,9 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
 }
 
 /// The EMA weights of a run's checkpoint, under the model's variable names.
-pub fn checkpoint_ema(path: &Path) -> Result<(HashMap<String, Tensor>, CheckpointInfo), TrainError> {
+pub fn checkpoint_ema(path: &Path) -> Result<(HashMap<String, Tensor>, CheckpointInfo), Error> {
     let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| file_err(path, format!("not a checkpoint: {e}")))?;
-    let info: CheckpointInfo = meta
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("aerodm"))
-        .ok_or_else(|| file_err(path, "not an aerodm checkpoint (no description)"))
-        .and_then(|s| serde_json::from_str(s).map_err(|e| file_err(path, format!("description: {e}"))))?;
+    let info = checkpoint_info(path, &bytes)?;
     let all = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
     let ema = all.into_iter().filter_map(|(k, v)| k.strip_prefix("ema/").map(|n| (n.to_string(), v))).collect();
     Ok((ema, info))
