@@ -192,9 +192,6 @@ impl Model {
     /// each denoising step with the step index (from `T−1` down to 0) and the clamped
     /// prediction in normalized space; returning `Break` cancels.
     pub fn sample(&self, req: &Request, on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
-        if req.batch == 0 {
-            return Err(SampleError::Request("batch: expected at least 1".into()));
-        }
         let c = Conditions { history: req.history, target: req.target, action: req.action };
         self.sample_each(&vec![c; req.batch], req.seed, on_step)
     }
