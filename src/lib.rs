@@ -8,6 +8,7 @@
 pub mod flight;
 pub mod minco;
 pub mod optim;
+pub mod corridor;
 pub mod io;
 pub mod bench;
 pub mod world;

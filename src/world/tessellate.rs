@@ -8,7 +8,9 @@ use super::mesh::TriangleMesh;
 use super::scene::Shape;
 
 /// Segments around a circle.
-const SEGMENTS: usize = 24;
+pub const SEGMENTS: usize = 24;
+/// Ring steps from pole to pole of a sphere (a capsule's caps use half as many each).
+pub const SPHERE_STEPS: usize = 12;
 
 fn box_mesh(center: Vector3<f64>, half: Vector3<f64>, yaw: f64) -> TriangleMesh {
     let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
@@ -76,13 +78,13 @@ pub fn tessellate(shape: &Shape) -> Option<TriangleMesh> {
     Some(match shape {
         Shape::Box { center, half_extents, yaw } => box_mesh(Vector3::from(*center), Vector3::from(*half_extents), *yaw),
         Shape::Cylinder { base, radius, height } => revolve(Vector3::from(*base), &[(0.0, 0.0), (*radius, 0.0), (*radius, *height), (0.0, *height)]),
-        Shape::Sphere { center, radius } => revolve(Vector3::from(*center), &sphere_profile(*radius, 0.0, 0.0, PI, 12)),
+        Shape::Sphere { center, radius } => revolve(Vector3::from(*center), &sphere_profile(*radius, 0.0, 0.0, PI, SPHERE_STEPS)),
         Shape::Capsule { a, b, radius } => {
             let (a, b) = (Vector3::from(*a), Vector3::from(*b));
             let axis = b - a;
             let len = axis.norm();
-            let mut profile = sphere_profile(*radius, 0.0, 0.0, PI / 2.0, 6);
-            profile.extend(sphere_profile(*radius, len, PI / 2.0, PI, 6));
+            let mut profile = sphere_profile(*radius, 0.0, 0.0, PI / 2.0, SPHERE_STEPS / 2);
+            profile.extend(sphere_profile(*radius, len, PI / 2.0, PI, SPHERE_STEPS / 2));
             let mut m = revolve(Vector3::zeros(), &profile);
             let rot = Rotation3::rotation_between(&Vector3::z(), &axis).unwrap_or_else(|| {
                 if axis.z < 0.0 { Rotation3::from_axis_angle(&Vector3::x_axis(), PI) } else { Rotation3::identity() }
