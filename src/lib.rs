@@ -19,3 +19,5 @@ pub mod diffusion;
 pub mod progress;
 pub mod plot;
 pub mod sim;
+pub mod plan;
+pub mod eval;

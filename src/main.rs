@@ -11,6 +11,7 @@ use aerodm::io::{read_json, write_json};
 use aerodm::optim::{Problem, TrajectoryFile, solve};
 
 mod cli_dataset;
+mod cli_plan;
 mod cli_train;
 
 #[derive(Parser)]
@@ -45,6 +46,17 @@ enum Command {
     Sample(cli_train::SampleArgs),
     /// Measure a trained model's quality bars on the held-out data.
     EvalModel(cli_train::EvalModelArgs),
+    /// Post-process frames (key frames, FIRI corridor, hierarchical MINCO) into a checked,
+    /// flyable trajectory and a feasibility report.
+    Postprocess(cli_plan::PostprocessArgs),
+    /// Fly a trajectory in simulation (rigid body, SE(3) controller): tracking errors, thrust
+    /// and body rates over time.
+    Simulate(cli_plan::SimulateArgs),
+    /// The experiments: reports in Markdown.
+    Eval {
+        #[command(subcommand)]
+        what: cli_plan::EvalCommand,
+    },
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
@@ -327,6 +339,16 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// FIRI per polytope (random points as GCOPTER measures it, and in each venue) and the
+    /// corridor of each example maneuver placed in each venue.
+    Corridor {
+        /// Venues.
+        #[arg(long, value_delimiter = ',', default_value = "scenes/forest.json,scenes/factory.json,scenes/workshop.json")]
+        scenes: Vec<PathBuf>,
+        /// Polytopes per venue.
+        #[arg(long, default_value_t = 200)]
+        polytopes: usize,
+    },
     /// MINCO per-piece cost at 10..10,000 pieces and full optimization of the example problems.
     Optimize {
         /// Fewer repetitions (a smoke run).
@@ -434,6 +456,9 @@ fn run() -> Result<ExitCode> {
         Command::ExportModel(args) => cli_train::export_model(&args).map(|_| ExitCode::SUCCESS),
         Command::Sample(args) => cli_train::sample(&args).map(|_| ExitCode::SUCCESS),
         Command::EvalModel(args) => cli_train::eval_model(&args).map(|_| ExitCode::SUCCESS),
+        Command::Postprocess(args) => cli_plan::postprocess(&args),
+        Command::Simulate(args) => cli_plan::simulate(&args),
+        Command::Eval { what } => cli_plan::eval(&what),
         Command::Bench { what } => {
             let json = match what {
                 BenchCommand::Optimize { quick } => {
@@ -461,6 +486,16 @@ fn run() -> Result<ExitCode> {
                     };
                     let r = aerodm::bench::model::run(&o)?;
                     eprintln!("{}", aerodm::bench::model::table(&r));
+                    serde_json::to_value(&r)?
+                }
+                BenchCommand::Corridor { scenes, polytopes } => {
+                    let names = ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"];
+                    let (sources, errors) = aerodm::eval::postprocess::example_sources(std::path::Path::new("assets/problems"), &names);
+                    for e in errors {
+                        eprintln!("skipped: {e}");
+                    }
+                    let r = aerodm::bench::corridor::run(&scenes, &sources, polytopes)?;
+                    eprintln!("{}", aerodm::bench::corridor::table(&r));
                     serde_json::to_value(&r)?
                 }
                 BenchCommand::World { resolution, queries } => {

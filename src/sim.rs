@@ -199,6 +199,44 @@ pub fn fly_trajectory(quad: &Quadrotor, traj: &Trajectory, s: &SimSettings) -> O
     })
 }
 
+/// Flies dense frames directly, without post-processing: positions interpolated by a cubic
+/// Hermite (Catmull–Rom) spline whose derivatives give the velocity and acceleration, the
+/// attitude interpolated between frames (geodesic), and the feed-forward body rates from
+/// consecutive frames' relative rotation. This is what a drone would get if the model's
+/// output were sent to it as is.
+pub fn fly_frames(quad: &Quadrotor, s: &SimSettings, dt: f64, pos: &[Vector3<f64>], rot: &[Matrix3<f64>]) -> Option<SimResult> {
+    let n = pos.len().min(rot.len());
+    if n < 2 || !(dt > 0.0) {
+        return None;
+    }
+    // Central differences inside, second-order one-sided ones at the ends.
+    let tangent = |k: usize| {
+        if n < 3 {
+            (pos[1] - pos[0]) / dt
+        } else if k == 0 {
+            (pos[1] * 4.0 - pos[0] * 3.0 - pos[2]) / (2.0 * dt)
+        } else if k == n - 1 {
+            (pos[n - 1] * 3.0 - pos[n - 2] * 4.0 + pos[n - 3]) / (2.0 * dt)
+        } else {
+            (pos[k + 1] - pos[k - 1]) / (2.0 * dt)
+        }
+    };
+    let rel_rates: Vec<Vector3<f64>> = (0..n - 1).map(|k| Rotation3::from_matrix_unchecked(rot[k].transpose() * rot[k + 1]).scaled_axis() / dt).collect();
+    fly(quad, s, (n - 1) as f64 * dt, |t| {
+        let k = ((t / dt).floor() as usize).min(n - 2);
+        let u = (t / dt - k as f64).clamp(0.0, 1.0);
+        let (p0, p1, m0, m1) = (pos[k], pos[k + 1], tangent(k) * dt, tangent(k + 1) * dt);
+        // Cubic Hermite basis and its derivatives in u; d/dt = d/du / dt.
+        let (u2, u3) = (u * u, u * u * u);
+        let p = p0 * (2.0 * u3 - 3.0 * u2 + 1.0) + m0 * (u3 - 2.0 * u2 + u) + p1 * (-2.0 * u3 + 3.0 * u2) + m1 * (u3 - u2);
+        let v = (p0 * (6.0 * u2 - 6.0 * u) + m0 * (3.0 * u2 - 4.0 * u + 1.0) + p1 * (-6.0 * u2 + 6.0 * u) + m1 * (3.0 * u2 - 2.0 * u)) / dt;
+        let a = (p0 * (12.0 * u - 6.0) + m0 * (6.0 * u - 4.0) + p1 * (-12.0 * u + 6.0) + m1 * (6.0 * u - 2.0)) / (dt * dt);
+        let w = rel_rates[k];
+        let r = rot[k] * Rotation3::new(w * (u * dt)).into_inner();
+        Some(Reference { pos: p, vel: v, acc: a, rot: r, omega: w })
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -215,5 +253,26 @@ mod tests {
         let r = fly(&quad, &s, 4.0, step).unwrap();
         assert!(r.max_pos_error > 0.49);
         assert!(r.samples.last().unwrap().pos_error < 0.01, "{:?}", r.samples.last());
+    }
+
+    #[test]
+    fn frames_of_a_smooth_flight_are_tracked_when_flown_directly() {
+        // A slow horizontal circle (radius 2 m, 4 s per turn) sampled at 0.1 s with the attitude
+        // that flies it: the frame reference must be close to the truth.
+        let quad = Quadrotor::default();
+        let (r, w) = (2.0, std::f64::consts::TAU / 4.0);
+        let g = Vector3::new(0.0, 0.0, quad.gravity);
+        let (mut pos, mut rot) = (Vec::new(), Vec::new());
+        for k in 0..81 {
+            let t = k as f64 * 0.1;
+            pos.push(Vector3::new(r * (w * t).cos(), r * (w * t).sin(), 1.0));
+            let acc = -Vector3::new(r * (w * t).cos(), r * (w * t).sin(), 0.0) * w * w;
+            let z = (acc + g).normalize();
+            let xc = Vector3::new(-(w * t).sin(), (w * t).cos(), 0.0);
+            let y = z.cross(&xc).normalize();
+            rot.push(Matrix3::from_columns(&[y.cross(&z), y, z]));
+        }
+        let res = fly_frames(&quad, &SimSettings::default(), 0.1, &pos, &rot).unwrap();
+        assert!(res.max_pos_error < 0.05 && res.max_att_error_deg < 5.0, "{} m, {}°", res.max_pos_error, res.max_att_error_deg);
     }
 }

@@ -12,6 +12,7 @@ use serde::Serialize;
 use crate::minco::Minco;
 use crate::optim::{Problem, solve};
 
+pub mod corridor;
 pub mod model;
 
 /// The example problems shipped in `assets/problems/`, embedded so the binary runs anywhere.

@@ -10,9 +10,10 @@
 //! leaves the current polytope, the next is seeded at the segment from the last frame inside
 //! to that frame, so consecutive polytopes share a frame and always intersect. A polytope is
 //! dropped as redundant when the next one holds every frame it covers. Each polytope is the
-//! local box around its seed (±`range`) clipped to the venue bounds shrunk by the drone radius,
-//! and keeps `drone_radius + cover` from every obstacle sample, hence at least the drone radius
-//! from the exact geometry — unless a frame itself is closer, where faces stop at the frame.
+//! local box around its seed (±`range`) clipped to the venue bounds shrunk by the drone radius
+//! and the margin, and keeps `drone_radius + cover + margin` from every obstacle sample, hence
+//! at least the drone radius plus the margin from the exact geometry — unless a frame itself is
+//! closer, where faces stop at the frame.
 
 pub mod cloud;
 pub mod firi;
@@ -38,13 +39,15 @@ pub struct CorridorSettings {
     pub iterations: usize,
     /// Half-width added around each seed segment for its local box (m; GCOPTER: 3).
     pub range: f64,
-    /// Clearance each polytope keeps beyond the drone radius and the sampling cover (m).
+    /// Clearance each polytope keeps beyond the drone radius and the sampling cover, from the
+    /// obstacles and from the venue bounds (m). It should be at least the optimizer's
+    /// `corridor_tolerance`, which a trajectory may use beyond its polytope.
     pub margin: f64,
 }
 
 impl Default for CorridorSettings {
     fn default() -> Self {
-        CorridorSettings { spacing: 0.1, iterations: 4, range: 3.0, margin: 0.0 }
+        CorridorSettings { spacing: 0.1, iterations: 4, range: 3.0, margin: 0.05 }
     }
 }
 
@@ -92,7 +95,7 @@ pub enum CorridorError {
 impl<'w> CorridorBuilder<'w> {
     /// Samples the venue's obstacles (a one-off cost per venue).
     pub fn new(world: &'w World, settings: CorridorSettings) -> CorridorBuilder<'w> {
-        let r = world.scene.drone_radius;
+        let r = world.scene.drone_radius + settings.margin;
         let (lo, hi) = (world.scene.bounds.lo().add_scalar(r), world.scene.bounds.hi().add_scalar(-r));
         CorridorBuilder { world, cloud: ObstacleCloud::from_world(world, settings.spacing), settings, lo, hi }
     }
@@ -102,16 +105,18 @@ impl<'w> CorridorBuilder<'w> {
         self.world.scene.drone_radius + self.cloud.cover + self.settings.margin
     }
 
-    /// The flyable box for the drone's center: the bounds shrunk by its radius.
+    /// The box polytopes are clipped to: the bounds shrunk by the drone radius and the margin.
     pub fn flyable(&self) -> (Vector3<f64>, Vector3<f64>) {
         (self.lo, self.hi)
     }
 
-    /// One polytope around the segment `a–b`.
+    /// One polytope around the segment `a–b`. Its box is the local box clipped to the venue's
+    /// (shrunk) box, but always holds the seed: a frame nearer a wall than the margin keeps
+    /// the polytope's face at the frame.
     pub fn polytope(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> Result<Polytope, FiriError> {
         let r = self.settings.range;
-        let lo = a.inf(b).add_scalar(-r).sup(&self.lo);
-        let hi = a.sup(b).add_scalar(r).inf(&self.hi);
+        let lo = a.inf(b).add_scalar(-r).sup(&self.lo).inf(&a.inf(b));
+        let hi = a.sup(b).add_scalar(r).inf(&self.hi).sup(&a.sup(b));
         let pts = self.cloud.in_box(&lo.add_scalar(-self.inflate()), &hi.add_scalar(self.inflate()));
         firi(&lo, &hi, &pts, a, b, &FiriSettings { iterations: self.settings.iterations, inflate: self.inflate() }).map(|(p, _)| p)
     }

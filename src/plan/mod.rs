@@ -1,0 +1,6 @@
+//! A routine end to end. [`postprocess`]: dense frames → key frames → corridor → hierarchical
+//! optimization → a checked trajectory.
+
+pub mod postprocess;
+
+pub use postprocess::{FeasibilityReport, Frames, PostError, PostProcessor, PostResult, PostSettings, keyframes};

@@ -1,0 +1,604 @@
+//! Post-processing (Sec. IV of the paper): dense frames → key frames → FIRI corridor → initial
+//! times from the frames → hierarchical spatial-temporal optimization → a [`Trajectory`] and a
+//! feasibility report checked against every limit and the exact geometry.
+//!
+//! - **Key frames**: the first frame, then every frame whose body z-axis has turned more than
+//!   `alpha_deg` from the previous key frame, then the last frame. Their positions are
+//!   waypoints (allowed to move `key_radius`) and their body-z the references of `L_att`.
+//! - **Pieces**: the key frames plus every frame where the corridor passes from one polytope
+//!   to the next split the frames into pieces; each piece's frames lie in one polytope, which
+//!   becomes that piece's corridor, and its initial duration is its frames' time.
+//! - **Ends**: the first and last frames are fixed; their velocity and acceleration come from
+//!   the frames file or a least-squares cubic through the first (last) six frames, with the
+//!   acceleration put on the frame's thrust axis and the thrust and speed clamped to the limits.
+//! - **Fallbacks**: when the result fails a check, retry with 30 % more time, then with key
+//!   frames at half the threshold (denser references), then both; the best attempt is returned
+//!   with `passed: false` and what failed, never as if it passed.
+
+use std::time::Instant;
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::corridor::{Corridor, CorridorBuilder, CorridorError};
+use crate::flight::Quadrotor;
+use crate::flight::rotation::r6_to_matrix;
+use crate::minco::Trajectory;
+use crate::optim::problem::{BoundaryState, Problem, Settings, Waypoint};
+use crate::optim::report::{Report, Violation};
+use crate::optim::spatial_temporal::{Solution, solve};
+use crate::world::{FramesFile, World};
+
+/// Post-processing settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PostSettings {
+    /// Key-frame threshold α (deg): a frame whose body z has turned more than this from the
+    /// previous key frame becomes one.
+    pub alpha_deg: f64,
+    /// How far (m) a key frame's position may move.
+    pub key_radius: f64,
+    /// Period (s) of the precise clearance check of the result.
+    pub clearance_dt: f64,
+    /// Time factor of the "looser time" fallback.
+    pub time_factor: f64,
+    /// Whether to try the fallbacks.
+    pub fallbacks: bool,
+    /// The corridor (used where the caller builds the venue's [`CorridorBuilder`]).
+    pub corridor: crate::corridor::CorridorSettings,
+    /// The optimizer (its `attitude_tolerance_deg` is the key-attitude check).
+    pub optim: Settings,
+}
+
+impl Default for PostSettings {
+    fn default() -> Self {
+        PostSettings {
+            alpha_deg: 30.0,
+            key_radius: 0.5,
+            clearance_dt: 0.01,
+            time_factor: 1.3,
+            fallbacks: true,
+            corridor: Default::default(),
+            optim: Settings { attitude_tolerance_deg: 20.0, ..Settings::default() },
+        }
+    }
+}
+
+/// Frames ready for post-processing (world coordinates).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frames {
+    /// Time between frames (s).
+    pub dt: f64,
+    /// Positions (m).
+    pub pos: Vec<Vector3<f64>>,
+    /// Attitudes.
+    pub rot: Vec<Matrix3<f64>>,
+    /// Primitive index of each frame.
+    pub primitive: Vec<u32>,
+    /// Boundary derivatives, if known.
+    pub start: Option<BoundaryState>,
+    /// Boundary derivatives, if known.
+    pub end: Option<BoundaryState>,
+}
+
+/// Why post-processing could not run at all (a failed check is a report, not an error).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PostError {
+    /// The frames are malformed.
+    #[error("{field}: {message}")]
+    Input {
+        /// The offending field.
+        field: String,
+        /// What was expected and found.
+        message: String,
+    },
+    /// A frame is inside an obstacle or closer to it than the drone radius.
+    #[error("frame {frame} (primitive {primitive}, t = {t:.2} s) at ({:.2}, {:.2}, {:.2}) is {clearance:.3} m from {obstacle}, closer than the drone radius {radius} m: the frames are not collision-free", .point[0], .point[1], .point[2])]
+    FrameInObstacle {
+        /// Frame index.
+        frame: usize,
+        /// Its primitive.
+        primitive: u32,
+        /// Its time.
+        t: f64,
+        /// Its position.
+        point: [f64; 3],
+        /// Signed distance to the nearest surface.
+        clearance: f64,
+        /// What is nearest.
+        obstacle: String,
+        /// The drone radius.
+        radius: f64,
+    },
+    /// The corridor could not be built.
+    #[error("corridor: {0}")]
+    Corridor(#[from] CorridorError),
+    /// The optimization problem was invalid (a bug if it happens: the frames were validated).
+    #[error("optimization problem: {0}")]
+    Problem(String),
+}
+
+impl Frames {
+    /// Frames from a frames file, validated: `dt`, the counts of `r6` and `primitive`, finite
+    /// values, and the scene name if the file gives one.
+    pub fn from_file(f: &FramesFile, scene_name: &str) -> Result<Frames, PostError> {
+        let input = |field: &str, message: String| PostError::Input { field: field.into(), message };
+        if f.format != "aerodm.frames" {
+            return Err(input("format", format!("expected \"aerodm.frames\", found {:?}", f.format)));
+        }
+        if !(f.dt.is_finite() && f.dt > 0.0) {
+            return Err(input("dt", format!("expected a finite time step > 0 s, found {}", f.dt)));
+        }
+        let n = f.positions.len();
+        if n < 2 {
+            return Err(input("positions", format!("expected at least 2 frames, found {n}")));
+        }
+        if let Some(k) = f.positions.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+            return Err(input(&format!("positions[{k}]"), format!("expected finite numbers, found {:?}", f.positions[k])));
+        }
+        if let Some(s) = &f.scene
+            && s != scene_name
+        {
+            return Err(input("scene", format!("the frames were made for the venue {s:?}, but the scene given is {scene_name:?}")));
+        }
+        let r6 = f.r6.as_ref().ok_or_else(|| input("r6", "expected the frames' attitudes (6-D rotations); post-processing needs their body z-axes".into()))?;
+        if r6.len() != n {
+            return Err(input("r6", format!("expected one attitude per frame ({n}), found {}", r6.len())));
+        }
+        let mut rot = Vec::with_capacity(n);
+        for (k, r) in r6.iter().enumerate() {
+            let (a, b) = (Vector3::new(r[0], r[1], r[2]), Vector3::new(r[3], r[4], r[5]));
+            if !r.iter().all(|v| v.is_finite()) || a.norm() < 1e-6 || a.cross(&b).norm() < 1e-6 * a.norm() * b.norm().max(1e-12) {
+                return Err(input(&format!("r6[{k}]"), format!("expected two finite, non-parallel, non-zero columns, found {r:?}")));
+            }
+            rot.push(r6_to_matrix(r));
+        }
+        let primitive = match &f.primitive {
+            Some(p) if p.len() != n => return Err(input("primitive", format!("expected one index per frame ({n}), found {}", p.len()))),
+            Some(p) => {
+                if let Some(k) = p.windows(2).position(|w| w[1] < w[0]) {
+                    return Err(input(&format!("primitive[{}]", k + 1), "expected non-decreasing primitive indices".into()));
+                }
+                p.clone()
+            }
+            None => vec![0; n],
+        };
+        for (name, b) in [("start", &f.start), ("end", &f.end)] {
+            if let Some(b) = b
+                && !b.vel.iter().chain(&b.acc).chain(&b.jerk).all(|v| v.is_finite())
+            {
+                return Err(input(name, "expected finite velocity, acceleration and jerk".into()));
+            }
+        }
+        Ok(Frames { dt: f.dt, pos: f.positions.iter().map(|p| Vector3::from(*p)).collect(), rot, primitive, start: f.start, end: f.end })
+    }
+
+    /// Time of frame `k` (s).
+    pub fn time(&self, k: usize) -> f64 {
+        k as f64 * self.dt
+    }
+
+    fn body_z(&self, k: usize) -> Vector3<f64> {
+        self.rot[k].column(2).into_owned()
+    }
+}
+
+/// Key frames: the first, every frame whose body z has turned more than `alpha_deg` from the
+/// previous key, and the last.
+pub fn keyframes(frames: &Frames, alpha_deg: f64) -> Vec<usize> {
+    let n = frames.pos.len();
+    let cos_a = alpha_deg.to_radians().cos();
+    let mut keys = vec![0];
+    for k in 1..n - 1 {
+        let last = *keys.last().expect("non-empty");
+        if frames.body_z(k).dot(&frames.body_z(last)) < cos_a {
+            keys.push(k);
+        }
+    }
+    keys.push(n - 1);
+    keys
+}
+
+/// Velocity and acceleration at one end, from a least-squares cubic through up to six frames
+/// (`from_end`: the last ones, time reversed and the velocity negated back), the acceleration
+/// put on the frame's thrust axis with the thrust clamped to the vehicle's range.
+fn estimate_end(frames: &Frames, quad: &Quadrotor, from_end: bool) -> BoundaryState {
+    let n = frames.pos.len();
+    let m = n.min(6);
+    let idx: Vec<usize> = if from_end { (0..m).map(|i| n - 1 - i).collect() } else { (0..m).collect() };
+    let deg = (m - 1).min(3);
+    // Normal equations of the polynomial fit per axis (t in units of dt for conditioning).
+    let cols = deg + 1;
+    let mut ata = nalgebra::DMatrix::<f64>::zeros(cols, cols);
+    let mut atb = nalgebra::DMatrix::<f64>::zeros(cols, 3);
+    for (i, &k) in idx.iter().enumerate() {
+        let t = i as f64;
+        let pw: Vec<f64> = (0..cols).map(|e| t.powi(e as i32)).collect();
+        for r in 0..cols {
+            for c in 0..cols {
+                ata[(r, c)] += pw[r] * pw[c];
+            }
+            for ax in 0..3 {
+                atb[(r, ax)] += pw[r] * (frames.pos[k][ax] - frames.pos[idx[0]][ax]);
+            }
+        }
+    }
+    let coef = ata.lu().solve(&atb).unwrap_or_else(|| nalgebra::DMatrix::zeros(cols, 3));
+    let dt = frames.dt;
+    let sign = if from_end { -1.0 } else { 1.0 };
+    let mut vel = Vector3::from_fn(|ax, _| if cols > 1 { coef[(1, ax)] / dt * sign } else { 0.0 });
+    let acc_fit = Vector3::from_fn(|ax, _| if cols > 2 { 2.0 * coef[(2, ax)] / (dt * dt) } else { 0.0 });
+    let speed = vel.norm();
+    if speed > quad.v_max {
+        vel *= quad.v_max / speed;
+    }
+    let g = Vector3::new(0.0, 0.0, quad.gravity);
+    let z = frames.body_z(idx[0]);
+    let inset = 0.01 * (quad.thrust_max - quad.thrust_min);
+    let thrust = (acc_fit + g).dot(&z).clamp(quad.thrust_min + inset, quad.thrust_max - inset);
+    let acc = z * thrust - g;
+    BoundaryState { vel: vel.into(), acc: acc.into(), jerk: [0.0; 3] }
+}
+
+/// One primitive's (or the whole routine's) figures against the limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Primitive index (`None`: the whole trajectory).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub primitive: Option<u32>,
+    /// Time span in the trajectory (s).
+    pub t: [f64; 2],
+    /// Highest speed (m/s).
+    pub max_speed: f64,
+    /// Thrust range (m/s²).
+    pub thrust: [f64; 2],
+    /// Highest |ω_xy| (rad/s).
+    pub max_omega_xy: f64,
+    /// Highest |ω_z| (rad/s).
+    pub max_omega_z: f64,
+    /// Smallest distance from the drone's center to any surface (m).
+    pub min_clearance: f64,
+    /// Largest corridor violation (m; ≤ 0 inside).
+    pub corridor_violation: f64,
+    /// Largest key-attitude error (deg).
+    pub max_key_error_deg: f64,
+}
+
+/// The limits a report checks against.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Limits {
+    /// Speed (m/s).
+    pub v_max: f64,
+    /// Thrust range (m/s²).
+    pub thrust: [f64; 2],
+    /// |ω_xy| (rad/s).
+    pub omega_xy: f64,
+    /// |ω_z| (rad/s).
+    pub omega_z: f64,
+    /// Relative tolerance on the four above.
+    pub tolerance: f64,
+    /// Least clearance: the drone radius (m).
+    pub clearance: f64,
+    /// Allowed corridor violation (m).
+    pub corridor: f64,
+    /// Allowed key-attitude error (deg).
+    pub key_attitude_deg: f64,
+}
+
+/// What one attempt did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Attempt {
+    /// What was tried.
+    pub what: String,
+    /// Whether it passed every check.
+    pub passed: bool,
+    /// What failed.
+    pub failed: Vec<String>,
+    /// Key frames, polytopes and pieces.
+    pub keyframes: usize,
+    /// Polytopes.
+    pub polytopes: usize,
+    /// Pieces.
+    pub pieces: usize,
+    /// Wall time (s).
+    pub seconds: f64,
+}
+
+/// A failed check: which constraint, by how much, where.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Failure {
+    /// `speed`, `thrust`, `omega_xy`, `omega_z`, `corridor`, `keyframe attitude`, `collision`, …
+    pub constraint: String,
+    /// The worst value.
+    pub value: f64,
+    /// Its limit.
+    pub limit: f64,
+    /// When (s, trajectory time).
+    pub t: f64,
+    /// Which primitive.
+    pub primitive: u32,
+    /// Where (m).
+    pub point: [f64; 3],
+}
+
+/// The feasibility report of a post-processed trajectory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FeasibilityReport {
+    /// Whether every check passed.
+    pub passed: bool,
+    /// The limits.
+    pub limits: Limits,
+    /// The whole trajectory.
+    pub whole: Summary,
+    /// Each primitive.
+    pub primitives: Vec<Summary>,
+    /// Every failed check (empty when passed).
+    pub failures: Vec<Failure>,
+    /// The attempts, in order; the last one is the result.
+    pub attempts: Vec<Attempt>,
+    /// The optimizer's own report of the chosen attempt (stages, iterations, every figure).
+    pub optimizer: Report,
+    /// Time spent building corridors (s).
+    pub corridor_seconds: f64,
+    /// Time spent optimizing (s).
+    pub optimize_seconds: f64,
+}
+
+/// The result: the trajectory (check `report.passed`), its corridor and report.
+#[derive(Debug, Clone)]
+pub struct PostResult {
+    /// The trajectory.
+    pub trajectory: Trajectory,
+    /// The polytopes, one per piece.
+    pub corridor: Corridor,
+    /// The optimization problem that was solved.
+    pub problem: Problem,
+    /// Frame index of each waypoint.
+    pub waypoint_frames: Vec<usize>,
+    /// Its report.
+    pub report: FeasibilityReport,
+}
+
+/// Post-processing in one venue. The corridor builder holds the venue's obstacle samples
+/// (built once per venue with [`CorridorBuilder::new`] and `settings.corridor`).
+pub struct PostProcessor<'a, 'w> {
+    /// The venue and its corridor builder.
+    pub corridors: &'a CorridorBuilder<'w>,
+    /// The vehicle.
+    pub quad: Quadrotor,
+    /// The settings.
+    pub settings: PostSettings,
+}
+
+impl<'a, 'w> PostProcessor<'a, 'w> {
+    /// Sets up post-processing with a venue's corridor builder.
+    pub fn new(corridors: &'a CorridorBuilder<'w>, quad: Quadrotor, settings: PostSettings) -> PostProcessor<'a, 'w> {
+        PostProcessor { corridors, quad, settings }
+    }
+
+    fn world(&self) -> &World {
+        self.corridors.world
+    }
+
+    /// Checks that every frame is inside the flyable box and clear of obstacles by the drone
+    /// radius.
+    pub fn check_frames(&self, frames: &Frames) -> Result<(), PostError> {
+        let world = self.world();
+        let radius = world.scene.drone_radius;
+        for (k, p) in frames.pos.iter().enumerate() {
+            let (d, what) = world.nearest(p);
+            if d < radius {
+                return Err(PostError::FrameInObstacle {
+                    frame: k,
+                    primitive: frames.primitive[k],
+                    t: frames.time(k),
+                    point: (*p).into(),
+                    clearance: d,
+                    obstacle: what.map_or_else(|| "the venue bounds".to_string(), |i| format!("obstacle {:?}", world.bodies[i].name)),
+                    radius,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The optimization problem for frames with the given key frames and corridor.
+    pub fn problem(&self, frames: &Frames, keys: &[usize], corridor: &Corridor, time_factor: f64) -> (Problem, Vec<usize>) {
+        let n = frames.pos.len();
+        let mut cuts: Vec<usize> = keys.to_vec();
+        cuts.extend(corridor.spans.iter().map(|s| s.0));
+        cuts.push(0);
+        cuts.push(n - 1);
+        cuts.sort_unstable();
+        cuts.dedup();
+        let is_key: Vec<bool> = (0..n).map(|k| keys.binary_search(&k).is_ok()).collect();
+        let waypoints: Vec<Waypoint> = cuts
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| {
+                let inner = i > 0 && i + 1 < cuts.len();
+                Waypoint {
+                    pos: frames.pos[k].into(),
+                    body_z: (inner && is_key[k]).then(|| frames.body_z(k).into()),
+                    time: (i > 0).then(|| (k - cuts[i - 1]) as f64 * frames.dt * time_factor),
+                    radius: (inner && is_key[k]).then_some(self.settings.key_radius),
+                    yaw: None,
+                }
+            })
+            .collect();
+        // Each piece's frames lie in one polytope: the last whose span holds both ends.
+        let polytopes = cuts
+            .windows(2)
+            .map(|w| {
+                let j = corridor.spans.iter().rposition(|&(s, e)| s <= w[0] && w[1] <= e).expect("pieces are cut at every span boundary");
+                corridor.polytopes[j].clone()
+            })
+            .collect();
+        let start = frames.start.unwrap_or_else(|| estimate_end(frames, &self.quad, false));
+        let end = frames.end.unwrap_or_else(|| estimate_end(frames, &self.quad, true));
+        let problem = Problem {
+            description: Some("post-processed frames".into()),
+            vehicle: self.quad,
+            start,
+            end,
+            waypoints,
+            polytopes,
+            bounds: None,
+            yaw: None,
+            settings: self.settings.optim,
+        };
+        (problem, cuts)
+    }
+
+    /// Post-processes frames into a checked trajectory.
+    pub fn run(&self, frames: &Frames) -> Result<PostResult, PostError> {
+        self.check_frames(frames)?;
+        let t0 = Instant::now();
+        let corridor = self.corridors.along(&frames.pos)?;
+        let corridor_seconds = t0.elapsed().as_secs_f64();
+        let alpha = self.settings.alpha_deg;
+        let mut plans = vec![("as given".to_string(), alpha, 1.0)];
+        if self.settings.fallbacks {
+            let f = self.settings.time_factor;
+            plans.push((format!("{:.0} % more time", (f - 1.0) * 100.0), alpha, f));
+            plans.push((format!("key frames at α = {:.1}°", alpha / 2.0), alpha / 2.0, 1.0));
+            plans.push((format!("key frames at α = {:.1}° and {:.0} % more time", alpha / 2.0, (f - 1.0) * 100.0), alpha / 2.0, f));
+        }
+        let mut attempts = Vec::new();
+        let mut best: Option<(usize, PostResult)> = None;
+        let mut optimize_seconds = 0.0;
+        for (what, alpha, factor) in plans {
+            let ta = Instant::now();
+            let keys = keyframes(frames, alpha);
+            let (problem, cuts) = self.problem(frames, &keys, &corridor, factor);
+            let Solution { trajectory, report } = solve(&problem).map_err(|e| PostError::Problem(e.to_string()))?;
+            let (failures, whole, primitives) = self.check(frames, &problem, &cuts, &trajectory, &report);
+            let seconds = ta.elapsed().as_secs_f64();
+            optimize_seconds += seconds;
+            let passed = failures.is_empty();
+            let mut failed: Vec<String> = failures.iter().map(|f| f.constraint.clone()).collect();
+            failed.dedup();
+            attempts.push(Attempt { what, passed, failed, keyframes: keys.len(), polytopes: corridor.polytopes.len(), pieces: problem.pieces(), seconds });
+            let score = failures.len();
+            let result = PostResult {
+                trajectory,
+                corridor: corridor.clone(),
+                problem,
+                waypoint_frames: cuts,
+                report: FeasibilityReport {
+                    passed,
+                    limits: self.limits(),
+                    whole,
+                    primitives,
+                    failures,
+                    attempts: Vec::new(),
+                    optimizer: report,
+                    corridor_seconds,
+                    optimize_seconds: 0.0,
+                },
+            };
+            if best.as_ref().is_none_or(|(s, _)| score < *s) {
+                best = Some((score, result));
+            }
+            if passed {
+                break;
+            }
+        }
+        let (_, mut result) = best.expect("at least one attempt");
+        result.report.attempts = attempts;
+        result.report.optimize_seconds = optimize_seconds;
+        Ok(result)
+    }
+
+    fn limits(&self) -> Limits {
+        let q = &self.quad;
+        let s = &self.settings.optim;
+        Limits {
+            v_max: q.v_max,
+            thrust: [q.thrust_min, q.thrust_max],
+            omega_xy: q.omega_xy_max,
+            omega_z: q.omega_z_max,
+            tolerance: s.limit_tolerance,
+            clearance: self.world().scene.drone_radius,
+            corridor: s.corridor_tolerance,
+            key_attitude_deg: s.attitude_tolerance_deg,
+        }
+    }
+
+    /// Every check of a result: the optimizer's post-check (limits, corridor, key attitudes,
+    /// attitude continuity) and the precise collision check against the exact geometry; the
+    /// figures per primitive and whole.
+    fn check(&self, frames: &Frames, problem: &Problem, cuts: &[usize], traj: &Trajectory, report: &Report) -> (Vec<Failure>, Summary, Vec<Summary>) {
+        let world = self.world();
+        let radius = world.scene.drone_radius;
+        // Primitive of a trajectory time: that of the piece's first frame.
+        let primitive_at = |t: f64| {
+            let (piece, _) = traj.locate(t);
+            frames.primitive[cuts[piece.min(cuts.len() - 2)]]
+        };
+        let mut failures: Vec<Failure> = report
+            .violations
+            .iter()
+            .map(|v: &Violation| Failure {
+                constraint: v.constraint.clone(),
+                value: v.value,
+                limit: v.limit,
+                t: v.t,
+                primitive: primitive_at(v.t),
+                point: traj.eval(v.t, 0).into(),
+            })
+            .collect();
+        let check = world.check_trajectory(traj, self.settings.clearance_dt, radius);
+        if let Some(c) = &check.collision {
+            failures.push(Failure { constraint: format!("collision with {} ({})", c.obstacle, c.kind), value: check.min_clearance, limit: radius, t: c.t, primitive: primitive_at(c.t), point: c.point });
+        }
+        // Per-primitive figures over the pieces that start in each primitive.
+        let mut map = crate::flight::FlatnessMap::new(&self.quad);
+        let n_prim = frames.primitive.last().map_or(1, |&p| p as usize + 1);
+        let mut sums: Vec<Option<Summary>> = vec![None; n_prim];
+        let dt = problem.settings.check_dt;
+        let steps = (traj.duration() / dt).ceil() as usize;
+        let blank = |p: Option<u32>, t: f64| Summary {
+            primitive: p,
+            t: [t, t],
+            max_speed: 0.0,
+            thrust: [f64::INFINITY, 0.0],
+            max_omega_xy: 0.0,
+            max_omega_z: 0.0,
+            min_clearance: f64::INFINITY,
+            corridor_violation: f64::NEG_INFINITY,
+            max_key_error_deg: 0.0,
+        };
+        let mut whole = blank(None, 0.0);
+        for k in 0..=steps {
+            let t = (k as f64 * dt).min(traj.duration());
+            let (piece, _) = traj.locate(t);
+            let prim = primitive_at(t);
+            let s = traj.state(t);
+            let clearance = world.signed_distance(&s.pos);
+            let corr = problem.polytopes[piece].violation(&s.pos);
+            let fo = traj.flat_output_with(&mut map, t);
+            for sum in [sums[prim as usize].get_or_insert_with(|| blank(Some(prim), t)), &mut whole] {
+                sum.t[1] = t;
+                sum.max_speed = sum.max_speed.max(s.vel.norm());
+                sum.min_clearance = sum.min_clearance.min(clearance);
+                sum.corridor_violation = sum.corridor_violation.max(corr);
+                if let Some(fo) = &fo {
+                    sum.thrust = [sum.thrust[0].min(fo.thrust), sum.thrust[1].max(fo.thrust)];
+                    sum.max_omega_xy = sum.max_omega_xy.max(fo.omega.xy().norm());
+                    sum.max_omega_z = sum.max_omega_z.max(fo.omega.z.abs());
+                }
+            }
+        }
+        for &(i, err) in &report.keyframe_errors_deg {
+            let prim = frames.primitive[cuts[i]];
+            if let Some(s) = sums[prim as usize].as_mut() {
+                s.max_key_error_deg = s.max_key_error_deg.max(err);
+            }
+            whole.max_key_error_deg = whole.max_key_error_deg.max(err);
+        }
+        whole.min_clearance = whole.min_clearance.min(check.min_clearance);
+        let primitives = sums.into_iter().flatten().collect();
+        (failures, whole, primitives)
+    }
+}
