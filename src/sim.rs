@@ -40,11 +40,17 @@ pub struct SimSettings {
     pub rate_limit_factor: f64,
     /// Record a sample every this many steps.
     pub record_every: usize,
+    /// Weight of the heading (yaw) correction relative to the tilt correction. `None` is Lee
+    /// et al.'s full SO(3) error; a weight applies the tilt-prioritized error of PX4 and
+    /// Brescianini & D'Andrea (2018): the thrust axis is corrected first, the heading with
+    /// this fraction of the gain, so a heading the rotors cannot follow (weak yaw authority at
+    /// low thrust) does not tilt the thrust away from where the position loop needs it.
+    pub yaw_weight: Option<f64>,
 }
 
 impl Default for SimSettings {
     fn default() -> Self {
-        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, record_every: 20 }
+        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, record_every: 20, yaw_weight: Some(0.4) }
     }
 }
 
@@ -90,6 +96,27 @@ fn angle_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
     (((a.transpose() * b).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
 }
 
+/// The rotation vector (body frame) that takes `rot` to `r_des`, tilt first: the shortest
+/// turn of the body z-axis onto the desired one, plus `yaw_weight` times the remaining turn
+/// about z.
+fn tilt_first_correction(rot: &Matrix3<f64>, r_des: &Matrix3<f64>, yaw_weight: f64) -> Vector3<f64> {
+    let zd = rot.transpose() * r_des.column(2);
+    let axis = Vector3::z().cross(&zd);
+    let angle = zd.z.clamp(-1.0, 1.0).acos();
+    let tilt = if axis.norm() > 1e-9 {
+        axis.normalize() * angle
+    } else if zd.z < 0.0 {
+        // Exactly upside down: any horizontal axis.
+        Vector3::x() * std::f64::consts::PI
+    } else {
+        Vector3::zeros()
+    };
+    let reduced = rot * Rotation3::new(tilt).into_inner();
+    let rel = reduced.transpose() * r_des;
+    let yaw = rel[(1, 0)].atan2(rel[(0, 0)]);
+    tilt + Vector3::z() * (yaw_weight * yaw)
+}
+
 /// A reference the controller follows at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reference {
@@ -129,10 +156,12 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
         let b2 = b3.cross(&b1c).try_normalize(1e-9).unwrap_or_else(|| r.rot.column(1).into_owned());
         let r_des = Matrix3::from_columns(&[b2.cross(&b3), b2, b3]);
         let thrust_cmd = f_des.dot(&rot.column(2).into_owned()).clamp(quad.thrust_min, quad.thrust_max);
-        let e_r = 0.5 * vee(&(r_des.transpose() * rot - rot.transpose() * r_des));
         // Feed-forward rates of the reference, seen from the flown attitude.
         let ff = rot.transpose() * r.rot * r.omega;
-        let mut w_cmd = ff - s.k_r * e_r;
+        let mut w_cmd = match s.yaw_weight {
+            None => ff - s.k_r * 0.5 * vee(&(r_des.transpose() * rot - rot.transpose() * r_des)),
+            Some(yw) => ff + s.k_r * tilt_first_correction(&rot, &r_des, yw),
+        };
         let (wxy_max, wz_max) = (quad.omega_xy_max * s.rate_limit_factor, quad.omega_z_max * s.rate_limit_factor);
         let xy = w_cmd.xy().norm();
         if xy > wxy_max {
@@ -206,7 +235,7 @@ pub fn fly_trajectory(quad: &Quadrotor, traj: &Trajectory, s: &SimSettings) -> O
 /// output were sent to it as is.
 pub fn fly_frames(quad: &Quadrotor, s: &SimSettings, dt: f64, pos: &[Vector3<f64>], rot: &[Matrix3<f64>]) -> Option<SimResult> {
     let n = pos.len().min(rot.len());
-    if n < 2 || !(dt > 0.0) {
+    if n < 2 || dt.is_nan() || dt <= 0.0 {
         return None;
     }
     // Central differences inside, second-order one-sided ones at the ends.
@@ -274,5 +303,22 @@ mod tests {
         }
         let res = fly_frames(&quad, &SimSettings::default(), 0.1, &pos, &rot).unwrap();
         assert!(res.max_pos_error < 0.05 && res.max_att_error_deg < 5.0, "{} m, {}°", res.max_pos_error, res.max_att_error_deg);
+    }
+
+    #[test]
+    fn tilt_first_error_turns_the_thrust_axis_fully_and_the_heading_by_its_weight() {
+        let rot = Rotation3::from_euler_angles(0.3, -0.2, 1.0).into_inner();
+        let roll = rot * Rotation3::from_axis_angle(&Vector3::x_axis(), 0.1).into_inner();
+        let c = tilt_first_correction(&rot, &roll, 0.4);
+        assert!((c - Vector3::new(0.1, 0.0, 0.0)).norm() < 1e-9, "{c}");
+        let yaw = rot * Rotation3::from_axis_angle(&Vector3::z_axis(), 0.3).into_inner();
+        let c = tilt_first_correction(&rot, &yaw, 0.4);
+        assert!((c - Vector3::new(0.0, 0.0, 0.12)).norm() < 1e-9, "{c}");
+        // Both: applying the tilt part and then the full yaw part reaches the target.
+        let both = rot * Rotation3::from_axis_angle(&Vector3::y_axis(), 0.7).into_inner() * Rotation3::from_axis_angle(&Vector3::z_axis(), -0.5).into_inner();
+        let c = tilt_first_correction(&rot, &both, 1.0);
+        let tilt = Vector3::new(c.x, c.y, 0.0);
+        let reached = rot * Rotation3::new(tilt).into_inner() * Rotation3::from_axis_angle(&Vector3::z_axis(), c.z).into_inner();
+        assert!((reached - both).norm() < 1e-9);
     }
 }

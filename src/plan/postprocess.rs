@@ -12,7 +12,8 @@
 //!   the frames file or a least-squares cubic through the first (last) six frames, with the
 //!   acceleration put on the frame's thrust axis and the thrust and speed clamped to the limits.
 //! - **Fallbacks**: when the result fails a check, retry with 30 % more time, then with key
-//!   frames at half the threshold (denser references), then both; the best attempt is returned
+//!   frames at half the threshold (denser references), then both, then the time factor
+//!   squared; the best attempt is returned
 //!   with `passed: false` and what failed, never as if it passed.
 
 use std::time::Instant;
@@ -463,6 +464,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             plans.push((format!("{:.0} % more time", (f - 1.0) * 100.0), alpha, f));
             plans.push((format!("key frames at α = {:.1}°", alpha / 2.0), alpha / 2.0, 1.0));
             plans.push((format!("key frames at α = {:.1}° and {:.0} % more time", alpha / 2.0, (f - 1.0) * 100.0), alpha / 2.0, f));
+            plans.push((format!("{:.0} % more time", (f * f - 1.0) * 100.0), alpha, f * f));
         }
         let mut attempts = Vec::new();
         let mut best: Option<(usize, PostResult)> = None;
