@@ -8,8 +8,9 @@
 //! `J ω̇ = τ − ω × J ω`. The inner loop turns a body-rate command into a torque
 //! `τ = J K_ω (ω_c − ω) + ω × J ω`, limited by what the rotors can give (X layout: roll/pitch
 //! torque ≤ arm · thrust margin, yaw ≤ κ · thrust); thrust and torque reach the body through a
-//! first-order lag (time constant `motor_tau`). Commanded thrust is clamped to the vehicle's
-//! range and commanded rates to its body-rate limits. Fixed-step integration (semi-implicit
+//! first-order lag (time constant `motor_tau`). Commanded thrust is clamped to the airframe's
+//! range (the planning range widened by `thrust_headroom`) and commanded rates to the planning
+//! body-rate limits times `rate_limit_factor`. Fixed-step integration (semi-implicit
 //! Euler with the exponential map for the attitude).
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
@@ -38,6 +39,12 @@ pub struct SimSettings {
     /// keeps a margin below what the airframe can turn; its references sit at the planning
     /// limits, so a follower needs some rate beyond them to correct errors).
     pub rate_limit_factor: f64,
+    /// The airframe's thrust range as a multiple of the planning range: it can give
+    /// `thrust_max × this` and go down to `thrust_min / this`. A planner keeps headroom below
+    /// what the rotors give so that feedback has thrust left to correct with and, at the top of
+    /// the range, differential thrust left to turn (at the physical maximum no rotor can push
+    /// harder, so there is no roll or pitch torque at all).
+    pub thrust_headroom: f64,
     /// Record a sample every this many steps.
     pub record_every: usize,
     /// Weight of the heading (yaw) correction relative to the tilt correction. `None` is Lee
@@ -50,7 +57,7 @@ pub struct SimSettings {
 
 impl Default for SimSettings {
     fn default() -> Self {
-        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, record_every: 20, yaw_weight: Some(0.4) }
+        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, thrust_headroom: 1.25, record_every: 20, yaw_weight: Some(0.4) }
     }
 }
 
@@ -138,7 +145,9 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
     let j = Matrix3::from_diagonal(&Vector3::from(quad.inertia));
     let r0 = reference(0.0)?;
     let (mut p, mut v, mut rot, mut w) = (r0.pos, r0.vel, r0.rot, r0.omega);
-    let mut thrust = (r0.acc + g).norm().clamp(quad.thrust_min, quad.thrust_max);
+    let headroom = s.thrust_headroom.max(1.0);
+    let (f_lo, f_hi) = (quad.thrust_min / headroom, quad.thrust_max * headroom);
+    let mut thrust = (r0.acc + g).norm().clamp(f_lo, f_hi);
     let mut torque = Vector3::zeros();
     let steps = (duration / s.dt).ceil() as usize;
     let mut samples = Vec::with_capacity(steps / s.record_every.max(1) + 2);
@@ -155,7 +164,7 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
         let b1c = r.rot.column(0).into_owned();
         let b2 = b3.cross(&b1c).try_normalize(1e-9).unwrap_or_else(|| r.rot.column(1).into_owned());
         let r_des = Matrix3::from_columns(&[b2.cross(&b3), b2, b3]);
-        let thrust_cmd = f_des.dot(&rot.column(2).into_owned()).clamp(quad.thrust_min, quad.thrust_max);
+        let thrust_cmd = f_des.dot(&rot.column(2).into_owned()).clamp(f_lo, f_hi);
         // Feed-forward rates of the reference, seen from the flown attitude.
         let ff = rot.transpose() * r.rot * r.omega;
         let mut w_cmd = match s.yaw_weight {
@@ -172,7 +181,7 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
         w_cmd.z = w_cmd.z.clamp(-wz_max, wz_max);
         // Inner loop and rotor limits.
         let mut tau_cmd = j * (s.k_omega * (w_cmd - w)) + w.cross(&(j * w));
-        let margin = thrust_cmd.min(quad.thrust_max - thrust_cmd).max(0.0) * quad.mass;
+        let margin = thrust_cmd.min(f_hi - thrust_cmd).max(0.0) * quad.mass;
         let lim_xy = quad.arm_length * margin * std::f64::consts::SQRT_2;
         let xy = tau_cmd.xy().norm();
         if xy > lim_xy {

@@ -73,6 +73,9 @@ pub struct Outcome {
     pub passed: bool,
     /// What failed.
     pub failed: Vec<String>,
+    /// Each failure with its value, limit and time in the trajectory.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub details: Vec<String>,
     /// Worst body-rate excess over its limit, as a ratio (|ω_xy|/limit or |ω_z|/limit, ≤ 1 is
     /// within).
     pub worst_rate_ratio: f64,
@@ -220,7 +223,7 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
         maneuver: src.maneuver.clone(),
         venue: venue.to_string(),
         frames: src.pos.len(),
-        post: Outcome { passed: false, failed: Vec::new(), worst_rate_ratio: 0.0, seconds: 0.0 },
+        post: Outcome { passed: false, failed: Vec::new(), details: Vec::new(), worst_rate_ratio: 0.0, seconds: 0.0 },
         attempts: 0,
         max_key_error_deg: 0.0,
         min_clearance: 0.0,
@@ -244,7 +247,13 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
     match pp.run(&frames) {
         Ok(res) => {
             let r = &res.report;
-            out.post = Outcome { passed: r.passed, failed: r.failures.iter().map(|f| f.constraint.clone()).collect(), worst_rate_ratio: worst_rate_ratio(quad, &r.optimizer), seconds: t.elapsed().as_secs_f64() };
+            out.post = Outcome {
+                passed: r.passed,
+                failed: r.failures.iter().map(|f| f.constraint.clone()).collect(),
+                details: r.failures.iter().map(|f| format!("{} {:.3} vs {:.3} at t = {:.2} of {:.2} s", f.constraint, f.value, f.limit, f.t, r.whole.t[1])).collect(),
+                worst_rate_ratio: worst_rate_ratio(quad, &r.optimizer),
+                seconds: t.elapsed().as_secs_f64(),
+            };
             out.attempts = r.attempts.len();
             out.max_key_error_deg = r.whole.max_key_error_deg;
             out.min_clearance = r.whole.min_clearance;
@@ -261,6 +270,7 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
                     let o = PostProcessor::new(corridors, *quad, s).run(&frames).ok().map(|r| Outcome {
                         passed: r.report.passed,
                         failed: r.report.failures.iter().map(|f| f.constraint.clone()).collect(),
+                        details: Vec::new(),
                         worst_rate_ratio: worst_rate_ratio(quad, &r.report.optimizer),
                         seconds: t.elapsed().as_secs_f64(),
                     });

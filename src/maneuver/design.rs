@@ -188,6 +188,8 @@ fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<
         })
         .collect();
     Problem {
+        soft_start: None,
+        soft_end: None,
         description: Some(description),
         vehicle: Default::default(),
         start: BoundaryState { vel: start_vel.into(), ..Default::default() },

@@ -19,6 +19,20 @@ pub struct BoundaryState {
     pub jerk: [f64; 3],
 }
 
+/// Makes an end's derivatives decision variables tied to their given values by
+/// `w_vel |v − v̂|² + w_acc |a − â|² + w_jerk |j − ĵ|²`: for ends known only roughly (estimated
+/// from noisy frames), where holding them exactly can make the problem infeasible.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SoftEnd {
+    /// Weight on the velocity's departure (per (m/s)²).
+    pub vel: f64,
+    /// Weight on the acceleration's departure (per (m/s²)²).
+    pub acc: f64,
+    /// Weight on the jerk's departure (per (m/s³)²; order 4 only).
+    pub jerk: f64,
+}
+
 /// A point the trajectory passes through at a piece boundary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -219,6 +233,12 @@ pub struct Problem {
     /// Derivatives at the end (rest if absent).
     #[serde(default)]
     pub end: BoundaryState,
+    /// If set, the start's derivatives may move from `start` at this cost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub soft_start: Option<SoftEnd>,
+    /// If set, the end's derivatives may move from `end` at this cost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub soft_end: Option<SoftEnd>,
     /// At least two: the first is the start position, the last the end position.
     pub waypoints: Vec<Waypoint>,
     /// Either empty (open space) or one polytope per piece (`waypoints.len() − 1`).
@@ -302,6 +322,15 @@ impl Problem {
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(err(format!("settings.{name}"), "a finite number >= 0", v));
+            }
+        }
+        for (name, soft) in [("soft_start", &self.soft_start), ("soft_end", &self.soft_end)] {
+            if let Some(w) = soft {
+                for (f, v) in [("vel", w.vel), ("acc", w.acc), ("jerk", w.jerk)] {
+                    if !(v.is_finite() && v > 0.0) {
+                        return Err(err(format!("{name}.{f}"), "a finite weight > 0", v));
+                    }
+                }
             }
         }
         if st.relaxed_omega_z_factor.is_nan() || st.relaxed_omega_z_factor < 1.0 {

@@ -81,6 +81,12 @@ pub struct SpatialTemporal {
     /// Knots the problem fixes (its own `yaw`s); the others follow the trajectory.
     yaw_fixed: Vec<bool>,
     stage: StageKind,
+    /// Head and tail `[p, v, a(, j)]` as given; the soft ones' derivatives are variables.
+    head0: Vec<Vector3<f64>>,
+    tail0: Vec<Vector3<f64>>,
+    soft: [Option<super::problem::SoftEnd>; 2],
+    head: Vec<Vector3<f64>>,
+    tail: Vec<Vector3<f64>>,
     quad_k: Vec<usize>,
     flat: FlatnessMap,
     gc: Vec<Vector3<f64>>,
@@ -195,8 +201,9 @@ impl SpatialTemporal {
             v.truncate(s);
             v
         };
+        let (head0, tail0) = (b(&problem.start, p0), b(&problem.end, pn));
         minco
-            .set_conditions(&b(&problem.start, p0), &b(&problem.end, pn))
+            .set_conditions(&head0, &tail0)
             .map_err(|e| ProblemError { field: "start".into(), expected: "boundary states".into(), got: e.to_string() })?;
         let yaw = yaw_knots(problem);
         let mut ff = [[0.0; 8]; 5];
@@ -224,6 +231,11 @@ impl SpatialTemporal {
             yaw_fixed: (0..=n).map(|k| problem.yaw.is_some() || wp[k].yaw.is_some()).collect(),
             yaw,
             stage: StageKind::Full,
+            head: head0.clone(),
+            tail: tail0.clone(),
+            head0,
+            tail0,
+            soft: [problem.soft_start, problem.soft_end],
             quad_k: vec![settings.min_quadrature; n],
             flat: FlatnessMap::new(&problem.vehicle),
             gc: vec![Vector3::zeros(); 2 * s * n],
@@ -271,6 +283,16 @@ impl SpatialTemporal {
 
     /// Number of decision variables.
     pub fn dim(&self) -> usize {
+        self.n + 3 * (self.n - 1) + self.soft_dims()
+    }
+
+    /// Variables of the soft ends: 3 per derivative order above position, per soft end.
+    fn soft_dims(&self) -> usize {
+        self.soft.iter().filter(|s| s.is_some()).count() * 3 * (self.settings.order - 1)
+    }
+
+    /// Offset of the soft-end variables in the decision vector.
+    fn soft_offset(&self) -> usize {
         self.n + 3 * (self.n - 1)
     }
 
@@ -297,6 +319,13 @@ impl SpatialTemporal {
         }
         for w in &wp[1..self.n] {
             x.extend_from_slice(&w.pos);
+        }
+        for (end, given) in [(0, &self.head0), (1, &self.tail0)] {
+            if self.soft[end].is_some() {
+                for d in given.iter().skip(1) {
+                    x.extend_from_slice(d.as_slice());
+                }
+            }
         }
         x
     }
@@ -325,6 +354,21 @@ impl SpatialTemporal {
         }
         for i in 0..self.n - 1 {
             self.q[i] = Vector3::new(x[self.n + 3 * i], x[self.n + 3 * i + 1], x[self.n + 3 * i + 2]);
+        }
+        if self.soft_dims() > 0 {
+            let mut k = self.soft_offset();
+            for end in 0..2 {
+                if self.soft[end].is_none() {
+                    continue;
+                }
+                let target = if end == 0 { &mut self.head } else { &mut self.tail };
+                for d in target.iter_mut().skip(1) {
+                    *d = Vector3::new(x[k], x[k + 1], x[k + 2]);
+                    k += 3;
+                }
+            }
+            // Lengths match by construction.
+            let _ = self.minco.set_conditions(&self.head, &self.tail);
         }
     }
 
@@ -482,7 +526,7 @@ impl SpatialTemporal {
             self.gt[i] += ga.dot(&jr);
         }
 
-        let (mut gq, gtt) = self.minco.propagate_grad(&mut self.gc, &self.gt);
+        let (mut gq, gtt, ghead, gtail) = self.minco.propagate_grad_full(&mut self.gc, &self.gt);
         for (i, (anchor, radius)) in self.anchors.iter().enumerate() {
             if let Some(r) = radius {
                 let d = self.q[i] - anchor;
@@ -500,6 +544,20 @@ impl SpatialTemporal {
         for i in 0..self.n - 1 {
             for c in 0..3 {
                 grad[self.n + 3 * i + c] = gq[i][c];
+            }
+        }
+        // Soft ends: MINCO's gradient to the boundary derivatives plus the tie to the given ones.
+        let mut k = self.soft_offset();
+        for (end, g) in [(0, &ghead), (1, &gtail)] {
+            let Some(w) = self.soft[end] else { continue };
+            let (now, given) = if end == 0 { (&self.head, &self.head0) } else { (&self.tail, &self.tail0) };
+            for d in 1..st.order {
+                let wd = [0.0, w.vel, w.acc, w.jerk][d];
+                let dev = now[d] - given[d];
+                cost += wd * dev.norm_squared();
+                let gd = g[d] + dev * (2.0 * wd);
+                grad[k..k + 3].copy_from_slice(gd.as_slice());
+                k += 3;
             }
         }
         cost
@@ -634,6 +692,8 @@ mod tests {
             vehicle: Quadrotor { v_max: 3.0, thrust_max: 14.0, omega_xy_max: 1.0, omega_z_max: 0.3, ..Quadrotor::default() },
             start: Default::default(),
             end: Default::default(),
+            soft_start: None,
+            soft_end: None,
             waypoints: vec![
                 wp([0.0, 0.0, 1.0], None),
                 Waypoint { time: Some(0.6), ..wp([2.0, 0.5, 1.6], Some([-1.0, 0.2, 0.3])) },
@@ -670,6 +730,40 @@ mod tests {
                     assert!(rel < 1e-5, "order {order} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
                 }
             }
+        }
+    }
+
+    #[test]
+    fn soft_ends_gradient_matches_finite_differences() {
+        use crate::optim::problem::SoftEnd;
+        for order in [3, 4] {
+            let mut problem = busy_problem(order);
+            problem.start = crate::optim::problem::BoundaryState { vel: [1.0, 0.5, 0.0], acc: [0.0, 2.0, 1.0], jerk: [3.0, 0.0, 0.0] };
+            problem.end = crate::optim::problem::BoundaryState { vel: [0.5, -1.0, 0.3], acc: [1.0, 0.0, -2.0], jerk: [0.0, 1.0, 0.0] };
+            problem.soft_start = Some(SoftEnd { vel: 3.0, acc: 0.5, jerk: 0.1 });
+            problem.soft_end = Some(SoftEnd { vel: 2.0, acc: 0.7, jerk: 0.2 });
+            let mut opt = SpatialTemporal::new(&problem).unwrap();
+            let mut x = opt.initial(&problem);
+            assert_eq!(x.len(), opt.dim());
+            let k0 = problem.pieces() + 3 * (problem.pieces() - 1);
+            assert_eq!(x.len() - k0, 2 * 3 * (order - 1));
+            // Move the boundary derivatives off their given values so the tie is active.
+            for (i, v) in x[k0..].iter_mut().enumerate() {
+                *v += 0.3 * ((i as f64) * 1.7).sin();
+            }
+            opt.update_quadrature(&x);
+            let mut g = vec![0.0; x.len()];
+            let f0 = opt.cost(&x, &mut g);
+            assert!(f0.is_finite());
+            for i in 0..x.len() {
+                let fd = fd_partial(&mut opt, &x, i);
+                let rel = (fd - g[i]).abs() / (1.0 + fd.abs().max(g[i].abs()));
+                assert!(rel < 1e-5, "order {order} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
+            }
+            // The trajectory starts with the variables' derivatives.
+            let traj = opt.trajectory(&x).unwrap();
+            let v0 = traj.eval(0.0, 1);
+            assert!((v0 - Vector3::new(x[k0], x[k0 + 1], x[k0 + 2])).norm() < 1e-9);
         }
     }
 

@@ -9,8 +9,9 @@
 //!   to the next split the frames into pieces; each piece's frames lie in one polytope, which
 //!   becomes that piece's corridor, and its initial duration is its frames' time.
 //! - **Ends**: the first and last frames are fixed; their velocity and acceleration come from
-//!   the frames file or a least-squares cubic through the first (last) six frames, with the
-//!   acceleration put on the frame's thrust axis and the thrust and speed clamped to the limits.
+//!   the frames file (held exactly) or a least-squares cubic through the first (last) six
+//!   frames, with the acceleration put on the frame's thrust axis and the thrust and speed
+//!   clamped to the limits — an estimate the optimizer may depart from at a cost (soft ends).
 //! - **Fallbacks**: when the result fails a check, retry with 30 % more time, then with key
 //!   frames at half the threshold (denser references), then both, then the time factor
 //!   squared; the best attempt is returned
@@ -25,7 +26,7 @@ use crate::corridor::{Corridor, CorridorBuilder, CorridorError};
 use crate::flight::Quadrotor;
 use crate::flight::rotation::r6_to_matrix;
 use crate::minco::Trajectory;
-use crate::optim::problem::{BoundaryState, Problem, Settings, Waypoint};
+use crate::optim::problem::{BoundaryState, Problem, Settings, SoftEnd, Waypoint};
 use crate::optim::report::{Report, Violation};
 use crate::optim::spatial_temporal::{Solution, solve};
 use crate::world::{FramesFile, World};
@@ -437,11 +438,17 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             .collect();
         let start = frames.start.unwrap_or_else(|| estimate_end(frames, &self.quad, false));
         let end = frames.end.unwrap_or_else(|| estimate_end(frames, &self.quad, true));
+        // An estimated end is soft: each derivative may move at a cost of 100 per standard
+        // deviation² of its estimate from 5 cm frame noise (about 0.3 m/s, 2 m/s², 20 m/s³), as
+        // much as 0.2 s of flight time costs.
+        let soft = SoftEnd { vel: 100.0 / 0.09, acc: 100.0 / 4.0, jerk: 100.0 / 400.0 };
         let problem = Problem {
             description: Some("post-processed frames".into()),
             vehicle: self.quad,
             start,
             end,
+            soft_start: frames.start.is_none().then_some(soft),
+            soft_end: frames.end.is_none().then_some(soft),
             waypoints,
             polytopes,
             bounds: None,
