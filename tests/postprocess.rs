@@ -211,3 +211,30 @@ fn cli_post_processes_frames_and_simulates_the_result() {
     assert_ne!(code, 0);
     assert!(err.contains("scene") && err.contains("factory"), "{err}");
 }
+
+#[test]
+fn corridors_along_maneuvers_cover_every_frame_and_consecutive_polytopes_intersect() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    for name in ["forest", "factory"] {
+        let world = venue(name);
+        let b = CorridorBuilder::new(&world, CorridorSettings::default());
+        for m in ["power_loop", "barrel_roll", "wall_ride"] {
+            let src = example_source(m);
+            let (pos, _) = place(&world, &src, world.scene.drone_radius + world.scene.safety_margin, 3000, &mut rng).expect("fits");
+            let c = b.along(&pos).unwrap();
+            assert_eq!(c.polytopes.len(), c.spans.len());
+            assert_eq!(c.spans.first().unwrap().0, 0);
+            assert_eq!(c.spans.last().unwrap().1, pos.len() - 1);
+            for (j, (p, &(s, e))) in c.polytopes.iter().zip(&c.spans).enumerate() {
+                for (k, f) in pos.iter().enumerate().take(e + 1).skip(s) {
+                    assert!(p.contains(f, 1e-7), "{name} {m}: frame {k} outside polytope {j}");
+                }
+                if j + 1 < c.polytopes.len() {
+                    assert_eq!(e, c.spans[j + 1].0, "{name} {m}: spans share their boundary frame");
+                    let (x, _) = p.intersection_ball(&c.polytopes[j + 1], &pos[e], 20.0).unwrap_or_else(|| panic!("{name} {m}: polytopes {j} and {} do not intersect", j + 1));
+                    assert!(p.contains(&x, 1e-7) && c.polytopes[j + 1].contains(&x, 1e-7));
+                }
+            }
+        }
+    }
+}

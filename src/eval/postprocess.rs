@@ -66,6 +66,50 @@ pub struct Tracking {
     pub att_deg: f64,
 }
 
+/// How closely a trajectory follows the frames it was made from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Fidelity {
+    /// Largest position deviation (m).
+    pub max_pos: f64,
+    /// Median position deviation (m).
+    pub median_pos: f64,
+    /// Largest angle between the trajectory's thrust axis and a frame's body z (deg).
+    pub max_att_deg: f64,
+    /// Median of that angle (deg).
+    pub median_att_deg: f64,
+}
+
+/// The trajectory against frames: frame `k` between waypoint frames `cuts[i] ≤ k ≤ cuts[i+1]`
+/// maps linearly into piece `i`'s optimized duration.
+pub fn fidelity(traj: &crate::minco::Trajectory, cuts: &[usize], pos: &[Vector3<f64>], rot: &[Matrix3<f64>], gravity: f64) -> Fidelity {
+    let starts = traj.piece_starts();
+    let mut times = vec![0.0; pos.len()];
+    for i in 0..cuts.len() - 1 {
+        let (a, b) = (cuts[i], cuts[i + 1]);
+        for k in a..=b {
+            times[k] = starts[i] + traj.pieces[i].duration * (k - a) as f64 / (b - a) as f64;
+        }
+    }
+    fidelity_at(traj, &times, pos, rot, gravity)
+}
+
+/// The trajectory at `times[k]` against frame `k`.
+pub fn fidelity_at(traj: &crate::minco::Trajectory, times: &[f64], pos: &[Vector3<f64>], rot: &[Matrix3<f64>], gravity: f64) -> Fidelity {
+    let (mut dp, mut da): (Vec<f64>, Vec<f64>) = times
+        .iter()
+        .zip(pos.iter().zip(rot))
+        .map(|(&t, (p, r))| {
+            let thrust = traj.eval(t, 2) + Vector3::new(0.0, 0.0, gravity);
+            ((traj.eval(t, 0) - p).norm(), thrust.normalize().dot(&r.column(2)).clamp(-1.0, 1.0).acos().to_degrees())
+        })
+        .unzip();
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Fidelity { max_pos: dp.iter().copied().fold(0.0, f64::max), max_att_deg: da.iter().copied().fold(0.0, f64::max), median_pos: med(&mut dp), median_att_deg: med(&mut da) }
+}
+
 /// One solve's outcome.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Outcome {
@@ -100,6 +144,10 @@ pub struct CaseResult {
     pub max_key_error_deg: f64,
     /// Smallest clearance (m).
     pub min_clearance: f64,
+    /// Fidelity to the clean frames: the trajectory at each frame's time (mapped through the
+    /// optimized piece times) against the frame — largest and median position deviation (m)
+    /// and thrust-axis deviation (deg).
+    pub fidelity: Option<Fidelity>,
     /// Key frames, polytopes, pieces of the result.
     pub keyframes: usize,
     /// Polytopes.
@@ -227,6 +275,7 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
         attempts: 0,
         max_key_error_deg: 0.0,
         min_clearance: 0.0,
+        fidelity: None,
         keyframes: 0,
         polytopes: 0,
         corridor_seconds: 0.0,
@@ -259,6 +308,7 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
             out.min_clearance = r.whole.min_clearance;
             out.keyframes = r.attempts.last().map_or(0, |a| a.keyframes);
             out.polytopes = res.corridor.polytopes.len();
+            out.fidelity = Some(fidelity(&res.trajectory, &res.waypoint_frames, &pos, &rot, quad.gravity));
             out.corridor_seconds = r.corridor_seconds;
             out.tracking = fly_trajectory(quad, &res.trajectory, &SimSettings::default()).map(|s| tracking(&s));
             if ex.compare {
@@ -386,6 +436,20 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
         quantile(&mut clear.clone(), 0.5),
         clear.iter().copied().fold(f64::INFINITY, f64::min),
     );
+    let mut fp: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_pos)).collect();
+    let mut fa: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_att_deg)).collect();
+    let mut fam: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.median_att_deg)).collect();
+    let _ = writeln!(
+        s,
+        "Fidelity to the clean frames (the trajectory at each frame's time): largest position deviation per case median {:.3} m, max {:.3} m; largest thrust-axis deviation per case median {:.1}°, max {:.1}°; per-case median thrust-axis deviation median {:.1}°.\n",
+        quantile(&mut fp.clone(), 0.5),
+        fp.iter().copied().fold(0.0, f64::max),
+        quantile(&mut fa.clone(), 0.5),
+        fa.iter().copied().fold(0.0, f64::max),
+        quantile(&mut fam, 0.5)
+    );
+    fp.clear();
+    fa.clear();
     keys.clear();
     clear.clear();
     let mut failed: std::collections::BTreeMap<String, usize> = Default::default();
@@ -486,4 +550,28 @@ pub fn example_sources(dir: &std::path::Path, names: &[&str]) -> (Vec<Source>, V
         }
     }
     (out, errors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fidelity_of_a_trajectory_to_its_own_samples_is_zero_and_sees_a_shift() {
+        let (sources, errors) = example_sources(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems"), &["power_loop"]);
+        assert!(errors.is_empty(), "{errors:?}");
+        let s = &sources[0];
+        let problem: crate::optim::Problem = crate::io::read_json(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems/power_loop.json")).unwrap();
+        let traj = crate::optim::solve(&problem).unwrap().trajectory;
+        // The example sampled at 0.1 s (what `example_sources` gives) against the trajectory at
+        // those times: zero; shifted frames: the shift.
+        let n = s.pos.len();
+        let dur = (n - 1) as f64 * 0.1;
+        let f = fidelity_at(&traj, &(0..n).map(|k| k as f64 * 0.1).collect::<Vec<_>>(), &s.pos, &s.rot, problem.vehicle.gravity);
+        assert!(f.max_pos < 1e-9 && f.max_att_deg < 1e-4, "{f:?}"); // acos near 1 resolves ~1e-6°
+        let shifted: Vec<Vector3<f64>> = s.pos.iter().map(|p| p + Vector3::new(0.0, 0.3, 0.0)).collect();
+        let f = fidelity_at(&traj, &(0..n).map(|k| k as f64 * 0.1).collect::<Vec<_>>(), &shifted, &s.rot, problem.vehicle.gravity);
+        assert!((f.max_pos - 0.3).abs() < 1e-9 && (f.median_pos - 0.3).abs() < 1e-9);
+        assert!(dur <= traj.duration() + 1e-9);
+    }
 }

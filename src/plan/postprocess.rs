@@ -55,7 +55,7 @@ pub struct PostSettings {
 impl Default for PostSettings {
     fn default() -> Self {
         PostSettings {
-            alpha_deg: 30.0,
+            alpha_deg: 15.0,
             key_radius: 0.5,
             clearance_dt: 0.01,
             time_factor: 1.3,
