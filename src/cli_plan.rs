@@ -253,6 +253,9 @@ pub struct EvalPostArgs {
     /// Skip the single-stage and raw-frames comparisons.
     #[arg(long)]
     no_compare: bool,
+    /// Simulation settings for the tracking checks (JSON, fields of `SimSettings`).
+    #[arg(long)]
+    sim_settings: Option<PathBuf>,
     /// Markdown report.
     #[arg(short, long)]
     output: PathBuf,
@@ -296,7 +299,11 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
     }
     let worlds: Vec<(String, World)> = a.scenes.iter().map(|p| World::load(p).map(|w| (w.scene.name.clone(), w))).collect::<Result<_, _>>()?;
     let venues: Vec<(String, CorridorBuilder)> = worlds.iter().map(|(n, w)| (n.clone(), CorridorBuilder::new(w, settings.corridor))).collect();
-    let ex = ExperimentSettings { seed: a.seed, compare: !a.no_compare, ..ExperimentSettings::default() };
+    let sim = match &a.sim_settings {
+        Some(p) => read_json(p)?,
+        None => SimSettings::default(),
+    };
+    let ex = ExperimentSettings { seed: a.seed, compare: !a.no_compare, sim, ..ExperimentSettings::default() };
     let quad = Quadrotor::default();
     let (placed, skipped) = place_all(&worlds.iter().map(|(_, w)| w).collect::<Vec<_>>(), &src, a.per, a.seed);
     let bar = std::sync::Mutex::new(aerodm::progress::Progress::new("post-processing cases", placed.len() as u64, 0));

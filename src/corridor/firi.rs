@@ -139,24 +139,28 @@ pub fn firi(lo: &Vector3<f64>, hi: &Vector3<f64>, pts: &[Vector3<f64>], a: &Vect
         // Greedy selection: the closest remaining candidate (in the ellipsoid's metric) becomes
         // a face in the world, pulled back by `inflate`; every point at least `inflate` beyond
         // it is then excluded for good.
-        let mut order: Vec<usize> = (0..cands.len()).collect();
-        order.sort_by(|&p, &q| cands[p].off.total_cmp(&cands[q].off));
-        let mut alive = vec![true; pts.len()];
+        // Box faces exclude no point, so they go in first; then the live points shrink with
+        // each face (a scan for the closest live one per face: O(N·K), no sort).
         faces.clear();
-        for &c in &order {
+        let mut live: Vec<usize> = Vec::with_capacity(cands.len());
+        for (c, cand) in cands.iter().enumerate() {
+            if cand.point.is_some() {
+                live.push(c);
+            } else {
+                let nw = f.transpose() * cand.n;
+                let len = nw.norm();
+                faces.push((nw / len, (cand.off + nw.dot(&ell.center)) / len));
+            }
+        }
+        while !live.is_empty() {
+            let (pos, &c) = live.iter().enumerate().min_by(|x, y| cands[*x.1].off.total_cmp(&cands[*y.1].off)).expect("non-empty");
+            live.swap_remove(pos);
             let cand = &cands[c];
             // Back to the world: ñ·F(x − p) ≤ off ⇔ (Fᵀñ)·x ≤ off + (Fᵀñ)·p.
             let nw = f.transpose() * cand.n;
             let len = nw.norm();
             let (mut n, d0) = (nw / len, (cand.off + nw.dot(&ell.center)) / len);
-            let Some(i) = cand.point else {
-                faces.push((n, d0));
-                continue;
-            };
-            if !alive[i] {
-                continue;
-            }
-            let x = pts[i];
+            let x = pts[cand.point.expect("live candidates are points")];
             let mut d = d0 - s.inflate;
             if n.dot(a).max(n.dot(b)) > d {
                 // The metric's plane cannot keep the inflation without cutting the seed: face the
@@ -171,12 +175,8 @@ pub fn firi(lo: &Vector3<f64>, hi: &Vector3<f64>, pts: &[Vector3<f64>], a: &Vect
                 d = (n.dot(&x) - s.inflate).max(n.dot(a).max(n.dot(b)));
             }
             faces.push((n, d));
-            alive[i] = false;
-            for (j, p) in pts.iter().enumerate() {
-                if alive[j] && n.dot(p) - d >= s.inflate - eps {
-                    alive[j] = false;
-                }
-            }
+            let keep = d + s.inflate - eps;
+            live.retain(|&j| n.dot(&pts[cands[j].point.expect("points")]) < keep);
         }
         if it + 1 == iterations {
             break;

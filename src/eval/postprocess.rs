@@ -47,11 +47,13 @@ pub struct ExperimentSettings {
     pub seed: u64,
     /// Also solve in a single stage and fly the raw frames.
     pub compare: bool,
+    /// The simulated flights.
+    pub sim: SimSettings,
 }
 
 impl Default for ExperimentSettings {
     fn default() -> Self {
-        ExperimentSettings { sigma_pos: 0.05, sigma_att_deg: 3.0, dt: 0.1, seed: 0, compare: true }
+        ExperimentSettings { sigma_pos: 0.05, sigma_att_deg: 3.0, dt: 0.1, seed: 0, compare: true, sim: SimSettings::default() }
     }
 }
 
@@ -310,7 +312,7 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
             out.polytopes = res.corridor.polytopes.len();
             out.fidelity = Some(fidelity(&res.trajectory, &res.waypoint_frames, &pos, &rot, quad.gravity));
             out.corridor_seconds = r.corridor_seconds;
-            out.tracking = fly_trajectory(quad, &res.trajectory, &SimSettings::default()).map(|s| tracking(&s));
+            out.tracking = fly_trajectory(quad, &res.trajectory, &ex.sim).map(|s| tracking(&s));
             if ex.compare {
                 for hierarchical in [true, false] {
                     let mut s = *settings;
@@ -330,8 +332,8 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
                         out.single_stage = o;
                     }
                 }
-                out.raw_tracking = fly_frames(quad, &SimSettings::default(), ex.dt, &frames.pos, &frames.rot).map(|s| tracking(&s));
-                out.clean_tracking = fly_frames(quad, &SimSettings::default(), ex.dt, &pos, &rot).map(|s| tracking(&s));
+                out.raw_tracking = fly_frames(quad, &ex.sim, ex.dt, &frames.pos, &frames.rot).map(|s| tracking(&s));
+                out.clean_tracking = fly_frames(quad, &ex.sim, ex.dt, &pos, &rot).map(|s| tracking(&s));
             }
         }
         Err(e) => out.error = Some(e.to_string()),
