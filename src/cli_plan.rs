@@ -256,6 +256,9 @@ pub struct EvalPostArgs {
     /// Simulation settings for the tracking checks (JSON, fields of `SimSettings`).
     #[arg(long)]
     sim_settings: Option<PathBuf>,
+    /// Post-processing settings (JSON, fields of `PostSettings`); `--alpha` wins.
+    #[arg(long)]
+    settings: Option<PathBuf>,
     /// Markdown report.
     #[arg(short, long)]
     output: PathBuf,
@@ -293,10 +296,7 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
     let t = std::time::Instant::now();
     // A pool of 20 per case wanted: long maneuvers often fit nowhere in a cluttered venue.
     let src = sources(&a.data, 20 * a.per)?;
-    let mut settings = PostSettings::default();
-    if let Some(al) = a.alpha {
-        settings.alpha_deg = al;
-    }
+    let settings = settings_from(&a.settings, a.alpha, false)?;
     let worlds: Vec<(String, World)> = a.scenes.iter().map(|p| World::load(p).map(|w| (w.scene.name.clone(), w))).collect::<Result<_, _>>()?;
     let venues: Vec<(String, CorridorBuilder)> = worlds.iter().map(|(n, w)| (n.clone(), CorridorBuilder::new(w, settings.corridor))).collect();
     let sim = match &a.sim_settings {

@@ -128,6 +128,14 @@ pub struct Settings {
     pub chi_omega_z: f64,
     /// Penalty weight of waypoints leaving their radius.
     pub chi_waypoint: f64,
+    /// Penalty weight of yaw acceleration beyond what the rotors' drag torque gives
+    /// (`yaw_acc_share · κ · thrust · mass / J_z`); 0 (the default) leaves it unconstrained
+    /// and unchecked. A heading that follows the velocity can ask for more yaw acceleration
+    /// than drag torque allows, most at the low thrust of inverted flight; then the airframe
+    /// tracks the thrust axis but not the heading.
+    pub chi_yaw_acc: f64,
+    /// Share of the yaw torque authority the plan may use (the rest is left to feedback).
+    pub yaw_acc_share: f64,
     /// Smoothing width μ of the smoothed-L1 penalties.
     pub smoothing: f64,
     /// Target spacing (s) of quadrature nodes; each piece gets at least `min_quadrature`.
@@ -185,6 +193,8 @@ impl Default for Settings {
             chi_omega_xy: 1e4,
             chi_omega_z: 1e4,
             chi_waypoint: 1e5,
+            chi_yaw_acc: 0.0,
+            yaw_acc_share: 0.5,
             smoothing: 1e-2,
             quadrature_dt: 0.02,
             min_quadrature: 8,
@@ -311,6 +321,12 @@ impl Problem {
             if !(v.is_finite() && v > 0.0) {
                 return Err(err(format!("settings.{name}"), "a finite number > 0", v));
             }
+        }
+        if !(st.chi_yaw_acc.is_finite() && st.chi_yaw_acc >= 0.0) {
+            return Err(err("settings.chi_yaw_acc", "a finite number >= 0", st.chi_yaw_acc));
+        }
+        if !(st.yaw_acc_share.is_finite() && st.yaw_acc_share > 0.0) {
+            return Err(err("settings.yaw_acc_share", "a finite number > 0", st.yaw_acc_share));
         }
         let non_negative: [(&str, f64); 5] = [
             ("weight_attitude", st.weight_attitude),

@@ -67,6 +67,10 @@ pub struct Report {
     pub singular_samples: usize,
     /// Largest attitude change between consecutive samples (rad).
     pub max_attitude_step: f64,
+    /// Largest yaw acceleration as a share of what the rotors' drag torque gives at that
+    /// thrust (`κ f m / J_z`); checked against `yaw_acc_share` only when `chi_yaw_acc > 0`.
+    #[serde(default)]
+    pub max_yaw_acc_share: f64,
     /// The worst violation of each failed constraint.
     pub violations: Vec<Violation>,
 }
@@ -111,8 +115,11 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         min_body_z: 1.0,
         singular_samples: 0,
         max_attitude_step: 0.0,
+        max_yaw_acc_share: 0.0,
         violations: Vec::new(),
     };
+    let yaw_authority = q.torque_ratio * q.mass / q.inertia[2];
+    let mut prev_wz: Option<(f64, f64)> = None;
     let mut vs = Vec::new();
     let n_samples = (duration / st.check_dt).ceil() as usize;
     let mut prev_att: Option<(nalgebra::Matrix3<f64>, f64)> = None;
@@ -172,6 +179,14 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
             keep_worst(&mut vs, Violation { constraint: "omega_z".into(), value: wz, limit: q.omega_z_max * tol, t, piece });
         }
         r.min_body_z = r.min_body_z.min(out.body_z().z);
+        if let Some((w0, f0)) = prev_wz {
+            let share = ((out.omega.z - w0) / st.check_dt).abs() / (yaw_authority * 0.5 * (f0 + out.thrust)).max(1e-9);
+            r.max_yaw_acc_share = r.max_yaw_acc_share.max(share);
+            if st.chi_yaw_acc > 0.0 && share > st.yaw_acc_share * tol {
+                keep_worst(&mut vs, Violation { constraint: "yaw acceleration".into(), value: share, limit: st.yaw_acc_share * tol, t, piece });
+            }
+        }
+        prev_wz = Some((out.omega.z, out.thrust));
         // Attitude continuity: between samples the attitude may turn no more than the body
         // rates allow. A heading that flips where the rates do not show it (the heading
         // construction's singular set, crossed in exactly planar motion) fails here.

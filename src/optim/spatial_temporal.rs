@@ -405,12 +405,46 @@ impl SpatialTemporal {
         let limits_on = self.stage != StageKind::Seed;
         let omega_z_on = self.stage == StageKind::Full || (self.stage == StageKind::Relaxed && st.relaxed_omega_z_factor.is_finite());
         let wz_max = if self.stage == StageKind::Relaxed { wz_max * st.relaxed_omega_z_factor } else { wz_max };
+        // Yaw acceleration: ∫ χ L1(|Δω_z/h| − share·κ·f̄·m/J_z) over node pairs, in the stages
+        // that limit the yaw rate. Needs both nodes of a pair, so a first pass collects ω_z and
+        // thrust; its gradients enter the node loop below as extra densities.
+        let yaw_acc_on = omega_z_on && st.chi_yaw_acc > 0.0;
+        let yaw_gain = st.yaw_acc_share * self.quad.torque_ratio * self.quad.mass / self.quad.inertia[2];
         for i in 0..self.n {
             let c = &coeffs[m * i..m * (i + 1)];
             let ti = self.t[i];
             let k = self.quad_k[i];
             let step = ti / k as f64;
             let mut g_t = 0.0;
+            let (mut g_wz, mut g_f) = (vec![0.0; k + 1], vec![0.0; k + 1]);
+            if yaw_acc_on {
+                let dyaw = self.yaw[i + 1] - self.yaw[i];
+                let nodes: Vec<Option<(f64, f64)>> = (0..=k)
+                    .map(|j| {
+                        let alpha = j as f64 / k as f64;
+                        let [_, v, a, jr, _] = derivs(c, &self.ff, alpha * ti);
+                        let (sm, dsm) = smoothstep(alpha);
+                        self.flat.forward_rates(&v, &a, &jr, self.yaw[i] + dyaw * sm, dyaw * dsm / ti).map(|(f, _, om)| (om.z, f))
+                    })
+                    .collect();
+                for j in 0..k {
+                    let (Some((w0, f0)), Some((w1, f1))) = (nodes[j], nodes[j + 1]) else { continue };
+                    let r = (w1 - w0) / step;
+                    let viol = r.abs() - yaw_gain * 0.5 * (f0 + f1);
+                    if viol > 0.0 {
+                        let (fv, dfv) = smoothed_l1(viol, mu);
+                        cost += step * st.chi_yaw_acc * fv;
+                        let gr = st.chi_yaw_acc * dfv * r.signum();
+                        g_wz[j + 1] += gr;
+                        g_wz[j] -= gr;
+                        let gfl = -step * st.chi_yaw_acc * dfv * yaw_gain * 0.5;
+                        g_f[j] += gfl;
+                        g_f[j + 1] += gfl;
+                        // ∂/∂h of h·χ·F(|Δω|/h − lim), h = T_i/k.
+                        g_t += st.chi_yaw_acc * (fv - dfv * r.abs()) / k as f64;
+                    }
+                }
+            }
             for j in 0..=k {
                 let alpha = j as f64 / k as f64;
                 let tl = alpha * ti;
@@ -470,6 +504,12 @@ impl SpatialTemporal {
                             g_om.z = st.chi_omega_z * df * om.z.signum();
                         }
                     }
+                    let ws = w * step;
+                    if g_wz[j] != 0.0 || g_f[j] != 0.0 {
+                        // Absolute gradients of the pair terms, as densities of this node's weight.
+                        g_om.z += g_wz[j] / ws;
+                        g_thr += g_f[j] / ws;
+                    }
                     if g_thr != 0.0 || g_om != Vector3::zeros() {
                         let fg = self.flat.backward(g_thr, &nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0), &g_om);
                         gv += fg.vel;
@@ -478,7 +518,8 @@ impl SpatialTemporal {
                         g_dpsi = fg.yaw_rate;
                     }
                 }
-                if pen > 0.0 {
+                let extra = g_wz[j] != 0.0 || g_f[j] != 0.0;
+                if pen > 0.0 || extra {
                     let ws = w * step;
                     cost += ws * pen;
                     add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, tl, &[gp, gv, ga, gj], ws);
@@ -642,6 +683,7 @@ pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
                 "keyframe attitude" => s.chi_attitude *= 10.0,
                 "attitude jump" | "singular attitude" => {}
                 "waypoint radius" => s.chi_waypoint *= 10.0,
+                "yaw acceleration" => s.chi_yaw_acc *= 10.0,
                 _ => {}
             }
         }
@@ -800,6 +842,11 @@ mod tests {
             ("omega_xy", only(&|s| s.chi_omega_xy = 1.0)),
             ("omega_z", only(&|s| s.chi_omega_z = 1.0)),
             ("waypoint radius", only(&|s| s.chi_waypoint = 1.0)),
+            ("yaw acceleration", only(&|s| s.chi_yaw_acc = 1.0)),
+            ("yaw acceleration, tight", only(&|s| {
+                s.chi_yaw_acc = 1.0;
+                s.yaw_acc_share = 0.01;
+            })),
         ];
         for (name, problem) in cases {
             let mut opt = SpatialTemporal::new(&problem).unwrap();
