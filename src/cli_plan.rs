@@ -259,6 +259,8 @@ pub struct EvalPostArgs {
     /// Post-processing settings (JSON, fields of `PostSettings`); `--alpha` wins.
     #[arg(long)]
     settings: Option<PathBuf>,
+    #[command(flatten)]
+    vehicle: VehicleArgs,
     /// Markdown report.
     #[arg(short, long)]
     output: PathBuf,
@@ -304,7 +306,7 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
         None => SimSettings::default(),
     };
     let ex = ExperimentSettings { seed: a.seed, compare: !a.no_compare, sim, ..ExperimentSettings::default() };
-    let quad = Quadrotor::default();
+    let quad = a.vehicle.apply(Quadrotor::default())?;
     let (placed, skipped) = place_all(&worlds.iter().map(|(_, w)| w).collect::<Vec<_>>(), &src, a.per, a.seed);
     let bar = std::sync::Mutex::new(aerodm::progress::Progress::new("post-processing cases", placed.len() as u64, 0));
     let cases = run(&venues, &quad, &src, &placed, &settings, &ex, &|_, _| {
