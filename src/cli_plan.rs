@@ -170,7 +170,8 @@ pub fn simulate(a: &SimulateArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Three charts: errors, thrust with its limits, body rates with their limits.
+/// Three charts (rects are x, y, w, h): errors, thrust with its limits, body rates with their
+/// limits. The bitmap font has ASCII only.
 fn plot_sim(r: &SimResult, q: &Quadrotor, path: &Path) -> Result<()> {
     use aerodm::plot::{Canvas, Series, colors::SERIES, line_chart};
     let col = |f: &dyn Fn(&aerodm::sim::SimSample) -> f64| -> Vec<(f64, f64)> { r.samples.iter().map(|s| (s.t, f(s))).collect() };
@@ -196,8 +197,8 @@ fn plot_sim(r: &SimResult, q: &Quadrotor, path: &Path) -> Result<()> {
     let (lo, hi) = (flat(q.thrust_min), flat(q.thrust_max));
     line_chart(
         &mut cv,
-        (0, 350, 900, 700),
-        "collective thrust (m/s²)",
+        (0, 350, 900, 350),
+        "collective thrust (m/s/s)",
         "t (s)",
         &[
             Series { label: "thrust", points: &thrust, color: SERIES[0] },
@@ -211,12 +212,12 @@ fn plot_sim(r: &SimResult, q: &Quadrotor, path: &Path) -> Result<()> {
     let (lxy, lz) = (flat(q.omega_xy_max), flat(q.omega_z_max));
     line_chart(
         &mut cv,
-        (0, 700, 900, 1050),
+        (0, 700, 900, 350),
         "body rates (rad/s)",
         "t (s)",
         &[
-            Series { label: "|w_xy|", points: &wxy, color: SERIES[0] },
-            Series { label: "|w_z|", points: &wz, color: SERIES[1] },
+            Series { label: "w_xy", points: &wxy, color: SERIES[0] },
+            Series { label: "w_z (abs)", points: &wz, color: SERIES[1] },
             Series { label: "w_xy limit", points: &lxy, color: SERIES[3] },
             Series { label: "w_z limit", points: &lz, color: SERIES[4] },
         ],
