@@ -10,22 +10,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::corridor::{CorridorBuilder, CorridorSettings, FiriSettings, firi};
+use crate::eval::{ErrorStats as Spread, stats as spread};
 use crate::world::World;
-
-/// Median and 90th percentile.
-#[derive(Debug, Clone, Serialize)]
-pub struct Spread {
-    /// Median.
-    pub median: f64,
-    /// 90th percentile.
-    pub p90: f64,
-}
-
-fn spread(mut v: Vec<f64>) -> Spread {
-    v.sort_by(f64::total_cmp);
-    let at = |q: f64| if v.is_empty() { f64::NAN } else { v[((v.len() - 1) as f64 * q).round() as usize] };
-    Spread { median: at(0.5), p90: at(0.9) }
-}
 
 /// FIRI on random points, as GCOPTER's measurement.
 #[derive(Debug, Clone, Serialize)]

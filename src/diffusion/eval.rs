@@ -22,25 +22,7 @@ use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos};
 use crate::flight::rotation::r6_to_matrix;
 use crate::maneuver::classify::Classifier;
 
-/// Distribution of an error.
-#[derive(Debug, Clone, Serialize)]
-pub struct ErrorStats {
-    /// Samples.
-    pub n: usize,
-    /// Median.
-    pub median: f64,
-    /// 90th percentile.
-    pub p90: f64,
-    /// Mean.
-    pub mean: f64,
-}
-
-fn stats(mut v: Vec<f64>) -> ErrorStats {
-    v.retain(|x| x.is_finite());
-    v.sort_by(f64::total_cmp);
-    let q = |p: f64| if v.is_empty() { f64::NAN } else { v[((v.len() - 1) as f64 * p).round() as usize] };
-    ErrorStats { n: v.len(), median: q(0.5), p90: q(0.9), mean: v.iter().sum::<f64>() / v.len().max(1) as f64 }
-}
+pub use crate::eval::{ErrorStats, stats};
 
 /// Transition metrics.
 #[derive(Debug, Clone, Serialize)]

@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::flight::Quadrotor;
 use crate::plan::postprocess::{Frames, PostProcessor, PostSettings};
 use crate::sim::{SimSettings, fly_frames, fly_trajectory};
+use super::stats;
 use crate::corridor::CorridorBuilder;
 use crate::world::World;
 
@@ -97,7 +98,7 @@ pub fn fidelity(traj: &crate::minco::Trajectory, cuts: &[usize], pos: &[Vector3<
 
 /// The trajectory at `times[k]` against frame `k`.
 pub fn fidelity_at(traj: &crate::minco::Trajectory, times: &[f64], pos: &[Vector3<f64>], rot: &[Matrix3<f64>], gravity: f64) -> Fidelity {
-    let (mut dp, mut da): (Vec<f64>, Vec<f64>) = times
+    let (dp, da): (Vec<f64>, Vec<f64>) = times
         .iter()
         .zip(pos.iter().zip(rot))
         .map(|(&t, (p, r))| {
@@ -105,11 +106,12 @@ pub fn fidelity_at(traj: &crate::minco::Trajectory, times: &[f64], pos: &[Vector
             ((traj.eval(t, 0) - p).norm(), thrust.normalize().dot(&r.column(2)).clamp(-1.0, 1.0).acos().to_degrees())
         })
         .unzip();
-    let med = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    Fidelity { max_pos: dp.iter().copied().fold(0.0, f64::max), max_att_deg: da.iter().copied().fold(0.0, f64::max), median_pos: med(&mut dp), median_att_deg: med(&mut da) }
+    Fidelity {
+        max_pos: dp.iter().copied().fold(0.0, f64::max),
+        max_att_deg: da.iter().copied().fold(0.0, f64::max),
+        median_pos: super::stats(dp).median,
+        median_att_deg: super::stats(da).median,
+    }
 }
 
 /// One solve's outcome.
@@ -360,14 +362,6 @@ fn pct(k: usize, n: usize) -> String {
     if n == 0 { "–".into() } else { format!("{:.1} %", 100.0 * k as f64 / n as f64) }
 }
 
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
-}
-
 /// The experiment as a Markdown report.
 pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], settings: &PostSettings, ex: &ExperimentSettings, seconds: f64) -> String {
     use std::fmt::Write;
@@ -415,45 +409,41 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
         }
         let _ = writeln!(s, "{row}");
     }
-    let mut t_all: Vec<f64> = ran.iter().map(|c| c.post.seconds).collect();
-    let mut t_cor: Vec<f64> = ran.iter().map(|c| c.corridor_seconds).collect();
+    let t_all: Vec<f64> = ran.iter().map(|c| c.post.seconds).collect();
+    let t_cor: Vec<f64> = ran.iter().map(|c| c.corridor_seconds).collect();
     let first_try = ran.iter().filter(|c| c.post.passed && c.attempts == 1).count();
     let _ = writeln!(
         s,
         "\nTime per primitive (corridor + optimization + checks, all attempts): median {:.2} s, 90th percentile {:.2} s, max {:.2} s; corridor alone median {:.3} s. Passed at the first attempt: {}; after a fallback: {}.\n",
-        quantile(&mut t_all.clone(), 0.5),
-        quantile(&mut t_all, 0.9),
+        stats(t_all.clone()).median,
+        stats(t_all).p90,
         ran.iter().map(|c| c.post.seconds).fold(0.0, f64::max),
-        quantile(&mut t_cor, 0.5),
+        stats(t_cor).median,
         first_try,
         passed - first_try
     );
-    let mut keys: Vec<f64> = ran.iter().filter(|c| c.post.passed).map(|c| c.max_key_error_deg).collect();
-    let mut clear: Vec<f64> = ran.iter().filter(|c| c.post.passed).map(|c| c.min_clearance).collect();
+    let keys: Vec<f64> = ran.iter().filter(|c| c.post.passed).map(|c| c.max_key_error_deg).collect();
+    let clear: Vec<f64> = ran.iter().filter(|c| c.post.passed).map(|c| c.min_clearance).collect();
     let _ = writeln!(
         s,
         "Passed cases: largest key-attitude error median {:.1}°, max {:.1}°; smallest clearance to the exact geometry median {:.3} m, min {:.3} m.\n",
-        quantile(&mut keys.clone(), 0.5),
+        stats(keys.clone()).median,
         keys.iter().copied().fold(0.0, f64::max),
-        quantile(&mut clear.clone(), 0.5),
+        stats(clear.clone()).median,
         clear.iter().copied().fold(f64::INFINITY, f64::min),
     );
-    let mut fp: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_pos)).collect();
-    let mut fa: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_att_deg)).collect();
-    let mut fam: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.median_att_deg)).collect();
+    let fp: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_pos)).collect();
+    let fa: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_att_deg)).collect();
+    let fam: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.median_att_deg)).collect();
     let _ = writeln!(
         s,
         "Fidelity to the clean frames (the trajectory at each frame's time): largest position deviation per case median {:.3} m, max {:.3} m; largest thrust-axis deviation per case median {:.1}°, max {:.1}°; per-case median thrust-axis deviation median {:.1}°.\n",
-        quantile(&mut fp.clone(), 0.5),
+        stats(fp.clone()).median,
         fp.iter().copied().fold(0.0, f64::max),
-        quantile(&mut fa.clone(), 0.5),
+        stats(fa.clone()).median,
         fa.iter().copied().fold(0.0, f64::max),
-        quantile(&mut fam, 0.5)
+        stats(fam).median
     );
-    fp.clear();
-    fa.clear();
-    keys.clear();
-    clear.clear();
     let mut failed: std::collections::BTreeMap<String, usize> = Default::default();
     for c in ran.iter().filter(|c| !c.post.passed) {
         let mut f = c.post.failed.clone();
@@ -475,20 +465,19 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
         let _ = writeln!(s, "| --- | ---: | ---: | ---: | ---: | ---: |");
         for (name, get) in [("hierarchical", 0), ("single stage", 1)] {
             let o: Vec<&Outcome> = ran.iter().filter_map(|c| if get == 0 { c.hierarchical.as_ref() } else { c.single_stage.as_ref() }).collect();
-            let mut r: Vec<f64> = o.iter().map(|o| o.worst_rate_ratio).collect();
-            let mut t: Vec<f64> = o.iter().map(|o| o.seconds).collect();
+            let r: Vec<f64> = o.iter().map(|o| o.worst_rate_ratio).collect();
+            let t: Vec<f64> = o.iter().map(|o| o.seconds).collect();
             let _ = writeln!(
                 s,
                 "| {name} | {} ({}/{}) | {:.3} | {:.3} | {:.3} | {:.2} s |",
                 pct(o.iter().filter(|o| o.passed).count(), o.len()),
                 o.iter().filter(|o| o.passed).count(),
                 o.len(),
-                quantile(&mut r.clone(), 0.5),
-                quantile(&mut r.clone(), 0.9),
+                stats(r.clone()).median,
+                stats(r.clone()).p90,
                 r.iter().copied().fold(0.0, f64::max),
-                quantile(&mut t, 0.5)
+                stats(t).median
             );
-            r.clear();
         }
         let _ = writeln!(s);
     }
@@ -500,27 +489,24 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
             ran.iter().filter(|c| c.post.passed).map(|c| [c.tracking.as_ref(), c.raw_tracking.as_ref(), c.clean_tracking.as_ref()][which]).collect();
         let flown: Vec<&Tracking> = tr.iter().flatten().copied().collect();
         let ok = flown.iter().filter(|t| t.tilt_deg < 10.0 && t.pos < 0.10).count();
-        let mut tilt: Vec<f64> = flown.iter().map(|t| t.tilt_deg).collect();
-        let mut att: Vec<f64> = flown.iter().map(|t| t.att_deg).collect();
-        let mut pos: Vec<f64> = flown.iter().map(|t| t.pos).collect();
+        let tilt: Vec<f64> = flown.iter().map(|t| t.tilt_deg).collect();
+        let att: Vec<f64> = flown.iter().map(|t| t.att_deg).collect();
+        let pos: Vec<f64> = flown.iter().map(|t| t.pos).collect();
         let _ = writeln!(
             s,
             "| {name} | {} | {} (diverged {}) | {:.1}° / {:.1}° / {:.1}° | {:.1}° / {:.1}° | {:.3} / {:.3} / {:.3} m |",
             tr.len(),
             pct(ok, tr.len()),
             tr.len() - flown.len(),
-            quantile(&mut tilt.clone(), 0.5),
-            quantile(&mut tilt.clone(), 0.9),
+            stats(tilt.clone()).median,
+            stats(tilt.clone()).p90,
             tilt.iter().copied().fold(0.0, f64::max),
-            quantile(&mut att.clone(), 0.5),
+            stats(att.clone()).median,
             att.iter().copied().fold(0.0, f64::max),
-            quantile(&mut pos.clone(), 0.5),
-            quantile(&mut pos.clone(), 0.9),
+            stats(pos.clone()).median,
+            stats(pos.clone()).p90,
             pos.iter().copied().fold(0.0, f64::max)
         );
-        tilt.clear();
-        att.clear();
-        pos.clear();
     }
     s
 }
