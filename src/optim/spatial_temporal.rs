@@ -94,6 +94,8 @@ pub struct SpatialTemporal {
     q: Vec<Vector3<f64>>,
     t: Vec<f64>,
     ff: [[f64; 8]; 5],
+    /// Per-node yaw-acceleration gradients `[∂/∂ω_z, ∂/∂f]` of the current piece (reused).
+    yaw_grad: Vec<[f64; 2]>,
 }
 
 /// Time derivatives 0..=4 of a piece with coefficients `c` at local time `t`.
@@ -243,6 +245,7 @@ impl SpatialTemporal {
             q: vec![Vector3::zeros(); n.saturating_sub(1)],
             t: vec![1.0; n],
             ff,
+            yaw_grad: Vec::new(),
         })
     }
 
@@ -410,14 +413,16 @@ impl SpatialTemporal {
         // thrust; its gradients enter the node loop below as extra densities.
         let yaw_acc_on = omega_z_on && st.chi_yaw_acc > 0.0;
         let yaw_gain = st.yaw_acc_share * self.quad.torque_ratio * self.quad.mass / self.quad.inertia[2];
+        let mut yaw_g = std::mem::take(&mut self.yaw_grad);
         for i in 0..self.n {
             let c = &coeffs[m * i..m * (i + 1)];
             let ti = self.t[i];
             let k = self.quad_k[i];
             let step = ti / k as f64;
             let mut g_t = 0.0;
-            let (mut g_wz, mut g_f) = (vec![0.0; k + 1], vec![0.0; k + 1]);
             if yaw_acc_on {
+                yaw_g.clear();
+                yaw_g.resize(k + 1, [0.0; 2]);
                 let dyaw = self.yaw[i + 1] - self.yaw[i];
                 let nodes: Vec<Option<(f64, f64)>> = (0..=k)
                     .map(|j| {
@@ -435,11 +440,11 @@ impl SpatialTemporal {
                         let (fv, dfv) = smoothed_l1(viol, mu);
                         cost += step * st.chi_yaw_acc * fv;
                         let gr = st.chi_yaw_acc * dfv * r.signum();
-                        g_wz[j + 1] += gr;
-                        g_wz[j] -= gr;
+                        yaw_g[j + 1][0] += gr;
+                        yaw_g[j][0] -= gr;
                         let gfl = -step * st.chi_yaw_acc * dfv * yaw_gain * 0.5;
-                        g_f[j] += gfl;
-                        g_f[j + 1] += gfl;
+                        yaw_g[j][1] += gfl;
+                        yaw_g[j + 1][1] += gfl;
                         // ∂/∂h of h·χ·F(|Δω|/h − lim), h = T_i/k.
                         g_t += st.chi_yaw_acc * (fv - dfv * r.abs()) / k as f64;
                     }
@@ -478,6 +483,7 @@ impl SpatialTemporal {
                 let dyaw = self.yaw[i + 1] - self.yaw[i];
                 let (psi, dpsi) = (self.yaw[i] + dyaw * sm, dyaw * dsm / ti);
                 let mut g_dpsi = 0.0;
+                let extra = yaw_acc_on && yaw_g[j] != [0.0; 2];
                 let flat = if limits_on { self.flat.forward_rates(&v, &a, &jr, psi, dpsi) } else { None };
                 if let Some((thrust, _, om)) = flat {
                     let mut g_thr = 0.0;
@@ -505,10 +511,10 @@ impl SpatialTemporal {
                         }
                     }
                     let ws = w * step;
-                    if g_wz[j] != 0.0 || g_f[j] != 0.0 {
+                    if extra {
                         // Absolute gradients of the pair terms, as densities of this node's weight.
-                        g_om.z += g_wz[j] / ws;
-                        g_thr += g_f[j] / ws;
+                        g_om.z += yaw_g[j][0] / ws;
+                        g_thr += yaw_g[j][1] / ws;
                     }
                     if g_thr != 0.0 || g_om != Vector3::zeros() {
                         let fg = self.flat.backward(g_thr, &nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0), &g_om);
@@ -518,7 +524,6 @@ impl SpatialTemporal {
                         g_dpsi = fg.yaw_rate;
                     }
                 }
-                let extra = g_wz[j] != 0.0 || g_f[j] != 0.0;
                 if pen > 0.0 || extra {
                     let ws = w * step;
                     cost += ws * pen;
@@ -530,6 +535,7 @@ impl SpatialTemporal {
             }
             self.gt[i] += g_t;
         }
+        self.yaw_grad = yaw_g;
 
         // Attitude alignment at the inner waypoints (the ends are fixed by the boundary).
         let cos_funnel = st.attitude_funnel_deg.to_radians().cos();
