@@ -260,8 +260,9 @@ pub fn place_all(venues: &[&World], sources: &[Source], per: usize, seed: u64) -
     (placed, skipped)
 }
 
-fn worst_rate_ratio(quad: &Quadrotor, r: &crate::optim::report::Report) -> f64 {
-    (r.max_omega_xy / quad.omega_xy_max).max(r.max_omega_z / quad.omega_z_max)
+/// The larger of `|ω_xy|/limit` and `|ω_z|/limit` for maxima `[|ω_xy|, |ω_z|]`.
+fn worst_rate_ratio(quad: &Quadrotor, max_omega: [f64; 2]) -> f64 {
+    (max_omega[0] / quad.omega_xy_max).max(max_omega[1] / quad.omega_z_max)
 }
 
 fn tracking(r: &crate::sim::SimResult) -> Tracking {
@@ -304,7 +305,7 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
                 passed: r.passed,
                 failed: r.failures.iter().map(|f| f.constraint.clone()).collect(),
                 details: r.failures.iter().map(|f| format!("{} {:.3} vs {:.3} at t = {:.2} of {:.2} s", f.constraint, f.value, f.limit, f.t, r.whole.t[1])).collect(),
-                worst_rate_ratio: worst_rate_ratio(quad, &r.optimizer),
+                worst_rate_ratio: worst_rate_ratio(quad, [r.optimizer.max_omega_xy, r.optimizer.max_omega_z]),
                 seconds: t.elapsed().as_secs_f64(),
             };
             out.attempts = r.attempts.len();
@@ -316,23 +317,31 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
             out.corridor_seconds = r.corridor_seconds;
             out.tracking = fly_trajectory(quad, &res.trajectory, &ex.sim).map(|s| tracking(&s));
             if ex.compare {
-                for hierarchical in [true, false] {
-                    let mut s = *settings;
-                    s.fallbacks = false;
-                    s.optim.hierarchical = hierarchical;
-                    let t = Instant::now();
-                    let o = PostProcessor::new(corridors, *quad, s).run(&frames).ok().map(|r| Outcome {
-                        passed: r.report.passed,
-                        failed: r.report.failures.iter().map(|f| f.constraint.clone()).collect(),
-                        details: Vec::new(),
-                        worst_rate_ratio: worst_rate_ratio(quad, &r.report.optimizer),
-                        seconds: t.elapsed().as_secs_f64(),
-                    });
-                    if hierarchical {
-                        out.hierarchical = o;
-                    } else {
-                        out.single_stage = o;
-                    }
+                // The run above began with exactly the first attempt of its own mode: take that
+                // one from its report and solve only the other mode.
+                let first = &r.attempts[0];
+                let own = Outcome {
+                    passed: first.passed,
+                    failed: first.failed.clone(),
+                    details: Vec::new(),
+                    worst_rate_ratio: worst_rate_ratio(quad, first.max_omega),
+                    seconds: r.corridor_seconds + first.seconds,
+                };
+                let mut s = *settings;
+                s.fallbacks = false;
+                s.optim.hierarchical = !settings.optim.hierarchical;
+                let t = Instant::now();
+                let other = PostProcessor::new(corridors, *quad, s).run(&frames).ok().map(|r| Outcome {
+                    passed: r.report.passed,
+                    failed: r.report.failures.iter().map(|f| f.constraint.clone()).collect(),
+                    details: Vec::new(),
+                    worst_rate_ratio: worst_rate_ratio(quad, [r.report.optimizer.max_omega_xy, r.report.optimizer.max_omega_z]),
+                    seconds: t.elapsed().as_secs_f64(),
+                });
+                if settings.optim.hierarchical {
+                    (out.hierarchical, out.single_stage) = (Some(own), other);
+                } else {
+                    (out.hierarchical, out.single_stage) = (other, Some(own));
                 }
                 out.raw_tracking = fly_frames(quad, &ex.sim, ex.dt, &frames.pos, &frames.rot).map(|s| tracking(&s));
                 out.clean_tracking = fly_frames(quad, &ex.sim, ex.dt, &pos, &rot).map(|s| tracking(&s));

@@ -302,7 +302,9 @@ pub struct Attempt {
     pub polytopes: usize,
     /// Pieces.
     pub pieces: usize,
-    /// Wall time (s).
+    /// Highest |ω_xy| and |ω_z| of this attempt's trajectory (rad/s).
+    pub max_omega: [f64; 2],
+    /// Wall time (s), the corridor (shared by all attempts) excluded.
     pub seconds: f64,
 }
 
@@ -487,7 +489,16 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             let passed = failures.is_empty();
             let mut failed: Vec<String> = failures.iter().map(|f| f.constraint.clone()).collect();
             failed.dedup();
-            attempts.push(Attempt { what, passed, failed, keyframes: keys.len(), polytopes: corridor.polytopes.len(), pieces: problem.pieces(), seconds });
+            attempts.push(Attempt {
+                what,
+                passed,
+                failed,
+                keyframes: keys.len(),
+                polytopes: corridor.polytopes.len(),
+                pieces: problem.pieces(),
+                max_omega: [report.max_omega_xy, report.max_omega_z],
+                seconds,
+            });
             let score = failures.len();
             let result = PostResult {
                 trajectory,
