@@ -10,7 +10,7 @@ use aerodm::flight::{FlatnessMap, Quadrotor};
 use aerodm::plan::{Frames, PostError, PostProcessor, PostSettings};
 use aerodm::sim::{SimSettings, fly_frames, fly_trajectory};
 use aerodm::world::{FramesFile, World};
-use nalgebra::{Rotation3, Vector3};
+use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -55,18 +55,7 @@ fn example_source(name: &str) -> Source {
 }
 
 fn noisy(pos: &[Vector3<f64>], rot: &[nalgebra::Matrix3<f64>], rng: &mut ChaCha8Rng) -> Frames {
-    let g = |rng: &mut ChaCha8Rng, s: f64| {
-        let (u, v): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random());
-        s * (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    };
-    Frames {
-        dt: 0.1,
-        pos: pos.iter().map(|p| p + Vector3::from_fn(|_, _| g(rng, 0.05))).collect(),
-        rot: rot.iter().map(|r| r * Rotation3::new(Vector3::from_fn(|_, _| g(rng, 3f64.to_radians()))).into_inner()).collect(),
-        primitive: vec![0; pos.len()],
-        start: None,
-        end: None,
-    }
+    aerodm::eval::postprocess::noisy_frames(pos, rot, &aerodm::eval::postprocess::ExperimentSettings::default(), rng)
 }
 
 #[test]

@@ -173,9 +173,14 @@ pub struct CaseResult {
     pub error: Option<String>,
 }
 
-fn small_rotation(rng: &mut impl Rng, sigma_rad: f64) -> Matrix3<f64> {
-    let n = Normal::new(0.0, sigma_rad).expect("finite σ");
-    Rotation3::new(Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng))).into_inner()
+/// Frames with the noise of a model's output: each position plus N(0, σ_p²) per axis, each
+/// attitude turned by a vector with N(0, σ_a²) per axis (positions drawn first).
+pub fn noisy_frames(pos: &[Vector3<f64>], rot: &[Matrix3<f64>], ex: &ExperimentSettings, rng: &mut impl Rng) -> Frames {
+    let np = Normal::new(0.0, ex.sigma_pos).expect("finite σ");
+    let na = Normal::new(0.0, ex.sigma_att_deg.to_radians()).expect("finite σ");
+    let pos_n: Vec<Vector3<f64>> = pos.iter().map(|p| p + Vector3::from_fn(|_, _| np.sample(rng))).collect();
+    let rot_n = rot.iter().map(|r| r * Rotation3::new(Vector3::from_fn(|_, _| na.sample(rng))).into_inner()).collect();
+    Frames { dt: ex.dt, pos: pos_n, rot: rot_n, primitive: vec![0; pos.len()], start: None, end: None }
 }
 
 /// Puts a source in the venue: a turn about z and an offset of its first frame anywhere in
@@ -292,10 +297,7 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
         error: None,
     };
     let (pos, rot) = (placed.pos.clone(), placed.rot.clone());
-    let np = Normal::new(0.0, ex.sigma_pos).expect("finite σ");
-    let noisy_pos: Vec<Vector3<f64>> = pos.iter().map(|p| p + Vector3::from_fn(|_, _| np.sample(&mut rng))).collect();
-    let noisy_rot: Vec<Matrix3<f64>> = rot.iter().map(|r| r * small_rotation(&mut rng, ex.sigma_att_deg.to_radians())).collect();
-    let frames = Frames { dt: ex.dt, pos: noisy_pos, rot: noisy_rot, primitive: vec![0; pos.len()], start: None, end: None };
+    let frames = noisy_frames(&pos, &rot, ex, &mut rng);
     let pp = PostProcessor::new(corridors, *quad, *settings);
     let t = Instant::now();
     match pp.run(&frames) {
