@@ -235,10 +235,9 @@ pub enum EvalCommand {
 
 #[derive(Args)]
 pub struct EvalPostArgs {
-    /// Dataset whose validation primitives are the sources (else the maneuver library's own
-    /// optimized examples).
+    /// Dataset whose validation primitives are the sources.
     #[arg(long)]
-    data: Option<PathBuf>,
+    data: PathBuf,
     /// Primitives per maneuver and venue.
     #[arg(long, default_value_t = 14)]
     per: usize,
@@ -276,12 +275,9 @@ pub fn eval(c: &EvalCommand) -> Result<ExitCode> {
     }
 }
 
-fn sources(data: &Option<PathBuf>, pool: usize) -> Result<Vec<aerodm::eval::postprocess::Source>> {
+fn sources(dir: &Path, pool: usize) -> Result<Vec<aerodm::eval::postprocess::Source>> {
     use aerodm::dataset::{frame_pos, frame_rot};
     use aerodm::eval::postprocess::Source;
-    let Some(dir) = data else {
-        bail!("--data: the dataset directory is needed (the sources are its validation primitives)");
-    };
     let ds = aerodm::dataset::stats::Dataset::open(dir).with_context(|| format!("{}: cannot open the dataset", dir.display()))?;
     let names = ds.manifest.actions.clone();
     let prims = aerodm::diffusion::eval::held_out(&ds.records, names.len(), pool);
