@@ -70,7 +70,7 @@ impl Default for DesignRules {
         DesignRules {
             history_heading_deg: 45.0,
             pre_length: [2.5, 5.0],
-            pre_slope: 0.2,
+            pre_slope: 0.1,
             lead: [1.0, 2.5],
             maneuver_turn_deg: 30.0,
             exit_gap: 1.0,

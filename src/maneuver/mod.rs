@@ -377,7 +377,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let good = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/maneuvers/power_loop.json")).unwrap();
         let cases = [
-            (good.replace("\"r\": [1.2", "\"r\": [-1.2"), "params.r"),
+            (good.replace("\"r\": [1.0", "\"r\": [-1.0"), "params.r"),
             (good.replace("\"aerodm.maneuver\"", "\"aerodm.scene\""), "format"),
             (good.replace("\"keys\"", "\"kees\""), "kees"),
             (good.replace("{ \"r\": 0.7 }", "{ \"q\": 0.7 }"), "radius"),
