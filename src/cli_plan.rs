@@ -111,7 +111,7 @@ pub fn postprocess(a: &PostprocessArgs) -> Result<ExitCode> {
         );
     }
     if r.passed || a.keep_failed {
-        let mut tf = TrajectoryFile::new(quad, res.trajectory.clone(), r.optimizer.clone()).with_problem(res.problem.clone());
+        let mut tf = TrajectoryFile::new(res.problem.vehicle, res.trajectory.clone(), r.optimizer.clone()).with_problem(res.problem.clone());
         tf.seed = file.seed;
         write_json(&a.output, &tf, a.overwrite)?;
     }

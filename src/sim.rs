@@ -16,7 +16,7 @@
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::flight::{FlatnessMap, Quadrotor};
+use crate::flight::Quadrotor;
 use crate::minco::Trajectory;
 
 /// Controller and simulation settings.
@@ -53,11 +53,16 @@ pub struct SimSettings {
     /// this fraction of the gain, so a heading the rotors cannot follow (weak yaw authority at
     /// low thrust) does not tilt the thrust away from where the position loop needs it.
     pub yaw_weight: Option<f64>,
+    /// Feed the reference's angular acceleration forward into the torque, as Lee et al.'s
+    /// controller does (`J (Rᵀ R_d Ω̇_d − Ω × Rᵀ R_d Ω_d)`; Ω̇_d by differencing the reference
+    /// rates over one step). Without it the rate loop lags every change of rate, which at
+    /// 8 rad/s roll rates costs several degrees of tilt.
+    pub angular_acc_feedforward: bool,
 }
 
 impl Default for SimSettings {
     fn default() -> Self {
-        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, thrust_headroom: 1.25, record_every: 20, yaw_weight: Some(0.4) }
+        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, thrust_headroom: 1.25, record_every: 20, yaw_weight: Some(0.4), angular_acc_feedforward: true }
     }
 }
 
@@ -153,6 +158,7 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
     let mut samples = Vec::with_capacity(steps / s.record_every.max(1) + 2);
     let (mut max_p, mut max_a, mut max_t, mut sum_p2, mut n) = (0f64, 0f64, 0f64, 0f64, 0usize);
     let lag = (s.dt / s.motor_tau.max(s.dt)).min(1.0);
+    let mut prev_ref_omega: Option<Vector3<f64>> = None;
     for k in 0..=steps {
         let t = (k as f64 * s.dt).min(duration);
         let r = reference(t)?;
@@ -179,8 +185,13 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
             w_cmd.y *= k;
         }
         w_cmd.z = w_cmd.z.clamp(-wz_max, wz_max);
-        // Inner loop and rotor limits.
-        let mut tau_cmd = j * (s.k_omega * (w_cmd - w)) + w.cross(&(j * w));
+        // Inner loop (with the reference's angular acceleration fed forward) and rotor limits.
+        let alpha_ff = match prev_ref_omega {
+            Some(prev) if s.angular_acc_feedforward && k > 0 => rot.transpose() * r.rot * ((r.omega - prev) / s.dt) - w.cross(&ff),
+            _ => Vector3::zeros(),
+        };
+        prev_ref_omega = Some(r.omega);
+        let mut tau_cmd = j * (s.k_omega * (w_cmd - w) + alpha_ff) + w.cross(&(j * w));
         let margin = thrust_cmd.min(f_hi - thrust_cmd).max(0.0) * quad.mass;
         let lim_xy = quad.arm_length * margin * std::f64::consts::SQRT_2;
         let xy = tau_cmd.xy().norm();
@@ -229,10 +240,10 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
 /// Flies a trajectory: its flat outputs are the references. `None` if the flatness map is
 /// singular somewhere along it or the flight diverges.
 pub fn fly_trajectory(quad: &Quadrotor, traj: &Trajectory, s: &SimSettings) -> Option<SimResult> {
-    let mut map = FlatnessMap::new(quad);
+    let mut track = crate::minco::AttitudeTrack::new(traj, quad);
     fly(quad, s, traj.duration(), |t| {
         let st = traj.state(t);
-        let fo = traj.flat_output_with(&mut map, t)?;
+        let fo = track.flat_output(t)?;
         Some(Reference { pos: st.pos, vel: st.vel, acc: st.acc, rot: fo.rotation, omega: fo.omega })
     })
 }

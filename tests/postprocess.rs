@@ -6,7 +6,8 @@ use std::path::Path;
 
 use aerodm::corridor::{CorridorBuilder, CorridorSettings};
 use aerodm::eval::postprocess::{Source, place};
-use aerodm::flight::{FlatnessMap, Quadrotor};
+use aerodm::flight::{FlatnessMap, Heading, Quadrotor};
+use aerodm::minco::AttitudeTrack;
 use aerodm::plan::{Frames, PostError, PostProcessor, PostSettings};
 use aerodm::sim::{SimSettings, fly_frames, fly_trajectory};
 use aerodm::world::{FramesFile, World};
@@ -85,14 +86,22 @@ fn noisy_maneuvers_post_process_into_flyable_collision_free_trajectories() {
         // key attitudes against the noisy frames' body z.
         let check = world.check_trajectory(traj, 0.005, world.scene.drone_radius);
         assert!(check.collision.is_none(), "{name}: {:?}", check.collision);
+        // Thrust and |ω_xy| do not depend on the heading: the velocity heading's map checks them.
         let mut map = FlatnessMap::new(&quad);
+        let vehicle = res.problem.vehicle;
+        let Heading::Transported { follow_rate: follow } = vehicle.heading else { panic!("{name}: flown heading {:?}", vehicle.heading) };
+        let mut flown = AttitudeTrack::new(traj, &vehicle);
         let tol = 1.0 + settings.optim.limit_tolerance;
         for k in 0..=(traj.duration() / 0.005) as usize {
             let t = (k as f64 * 0.005).min(traj.duration());
             let fo = traj.flat_output_with(&mut map, t).unwrap();
             assert!(traj.state(t).vel.norm() <= quad.v_max * tol);
             assert!(fo.thrust <= quad.thrust_max * tol && fo.thrust >= quad.thrust_min * (2.0 - tol), "{name}: thrust {} at {t}", fo.thrust);
-            assert!(fo.omega.xy().norm() <= quad.omega_xy_max * tol * 1.01 && fo.omega.z.abs() <= quad.omega_z_max * tol * 1.01, "{name}: rates {} at {t}", fo.omega);
+            assert!(fo.omega.xy().norm() <= quad.omega_xy_max * tol * 1.01, "{name}: rates {} at {t}", fo.omega);
+            // The flown (transported) heading turns at no more than its follow rate.
+            let flown = flown.flat_output(t).unwrap();
+            assert!((flown.body_z() - fo.body_z()).norm() < 1e-9);
+            assert!(flown.omega.z.abs() <= follow + 1e-3, "{name}: flown yaw rate {} at {t}", flown.omega.z);
         }
         let starts = traj.piece_starts();
         let keys = aerodm::plan::keyframes(&frames, settings.alpha_deg);
@@ -105,8 +114,9 @@ fn noisy_maneuvers_post_process_into_flyable_collision_free_trajectories() {
             assert!(ang <= 20.0 + 1e-9, "{name}: key frame {f} is {ang:.1}° off");
         }
         // Simulated tracking of the result.
-        let sim = fly_trajectory(&quad, traj, &SimSettings::default()).unwrap();
-        assert!(sim.max_tilt_error_deg < 10.0 && sim.max_pos_error < 0.10, "{name}: tracking {:.1}° {:.3} m", sim.max_tilt_error_deg, sim.max_pos_error);
+        let sim = fly_trajectory(&vehicle, traj, &SimSettings::default()).unwrap();
+        eprintln!("{name}: tracking attitude {:.1}° (tilt {:.1}°), position {:.3} m", sim.max_att_error_deg, sim.max_tilt_error_deg, sim.max_pos_error);
+        assert!(sim.max_att_error_deg < 10.0 && sim.max_pos_error < 0.10, "{name}: tracking {:.1}° {:.3} m", sim.max_att_error_deg, sim.max_pos_error);
     }
     assert!(passed >= 4, "{passed} of {} noisy maneuvers post-processed", names.len());
 }

@@ -20,7 +20,7 @@ use sha2::{Digest, Sha256};
 
 use super::store::{ChunkInfo, Records, StoreError, TrajectoryRecord, read_chunk, read_chunk_info, write_chunk};
 use super::{DT, HISTORY, HORIZON, NO_ACTION, Primitive, Sampled};
-use crate::flight::{FlatnessMap, Quadrotor};
+use crate::flight::Quadrotor;
 use crate::io::{FileError, read_json, write_json};
 use crate::maneuver::design::{Design, DesignRules, Placement3, design, design_transit};
 use crate::maneuver::{Library, Maneuver};
@@ -329,9 +329,8 @@ pub fn demonstrate(d: &Design, action: u32, name: &str, id: u32, target_index: u
     if !r.passed {
         return Demonstration { primitives: Vec::new(), record, trajectory: None };
     }
-    let mut map = FlatnessMap::new(&problem.vehicle);
     let placed = d.place.place(&sol.trajectory);
-    let Some(sampled) = Sampled::from_trajectory(&placed, &mut map) else {
+    let Some(sampled) = Sampled::from_trajectory(&placed, &problem.vehicle) else {
         record.passed = false;
         record.failed.push("singular attitude at a frame".into());
         return Demonstration { primitives: Vec::new(), record, trajectory: None };

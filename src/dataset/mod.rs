@@ -24,7 +24,7 @@ pub mod store;
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
-use crate::flight::FlatnessMap;
+use crate::flight::Quadrotor;
 use crate::flight::rotation::{matrix_to_r6, r6_to_matrix};
 use crate::minco::Trajectory;
 
@@ -50,16 +50,17 @@ pub struct Sampled {
 }
 
 impl Sampled {
-    /// Samples `traj` at `0, DT, 2 DT, …` up to its duration through the flatness map, or
-    /// `None` if the attitude is singular at a sample.
-    pub fn from_trajectory(traj: &Trajectory, map: &mut FlatnessMap) -> Option<Sampled> {
+    /// Samples `traj` flown by `quad` at `0, DT, 2 DT, …` up to its duration, or `None` if
+    /// the attitude is singular at a sample.
+    pub fn from_trajectory(traj: &Trajectory, quad: &Quadrotor) -> Option<Sampled> {
+        let mut track = crate::minco::AttitudeTrack::new(traj, quad);
         let n = (traj.duration() / DT + 1e-9).floor() as usize + 1;
         let mut pos = Vec::with_capacity(n);
         let mut rot = Vec::with_capacity(n);
         for k in 0..n {
             let t = k as f64 * DT;
             pos.push(traj.eval(t, 0));
-            rot.push(traj.flat_output_with(map, t)?.rotation);
+            rot.push(track.flat_output(t)?.rotation);
         }
         Some(Sampled { pos, rot })
     }

@@ -317,7 +317,7 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
             out.polytopes = res.corridor.polytopes.len();
             out.fidelity = Some(fidelity(&res.trajectory, &res.waypoint_frames, &pos, &rot, quad.gravity));
             out.corridor_seconds = r.corridor_seconds;
-            out.tracking = fly_trajectory(quad, &res.trajectory, &ex.sim).map(|s| tracking(&s));
+            out.tracking = fly_trajectory(&res.problem.vehicle, &res.trajectory, &ex.sim).map(|s| tracking(&s));
             if ex.compare {
                 // The run above began with exactly the first attempt of its own mode: take that
                 // one from its report and solve only the other mode.
@@ -538,8 +538,7 @@ pub fn example_sources(dir: &std::path::Path, names: &[&str]) -> (Vec<Source>, V
         };
         match crate::optim::solve(&problem) {
             Ok(sol) if sol.report.passed => {
-                let mut map = crate::flight::FlatnessMap::new(&problem.vehicle);
-                match crate::dataset::Sampled::from_trajectory(&sol.trajectory, &mut map) {
+                match crate::dataset::Sampled::from_trajectory(&sol.trajectory, &problem.vehicle) {
                     Some(s) => out.push(Source { maneuver: name.to_string(), pos: s.pos, rot: s.rot }),
                     None => errors.push(format!("{}: singular attitude when sampled", path.display())),
                 }

@@ -6,7 +6,8 @@ use std::fmt::Write;
 use nalgebra::{Matrix4, Vector3, Vector4};
 
 use super::Summary;
-use crate::flight::{FlatnessMap, Quadrotor};
+use crate::flight::Quadrotor;
+use crate::minco::AttitudeTrack;
 use crate::optim::TrajectoryFile;
 
 /// The header line (column names; read by name, not position).
@@ -31,7 +32,7 @@ pub fn rotor_thrusts(q: &Quadrotor, f: f64, tau: &Vector3<f64>) -> Vector4<f64> 
 pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Summary) {
     let traj = &file.trajectory;
     let q = &file.vehicle;
-    let mut map = FlatnessMap::new(q);
+    let mut track = AttitudeTrack::new(traj, q);
     let mut out = String::new();
     let _ = writeln!(
         out,
@@ -43,13 +44,13 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Summary) {
     let total = traj.duration();
     let j = Vector3::from(q.inertia);
     let mut rows = 0;
-    let omega_at = |map: &mut FlatnessMap, t: f64| traj.flat_output_with(map, t.clamp(0.0, total)).map(|o| o.omega);
+    let omega_at = |track: &mut AttitudeTrack, t: f64| track.flat_output(t.clamp(0.0, total)).map(|o| o.omega);
     let mut prev_q: Option<nalgebra::Quaternion<f64>> = None;
     for s in traj.sample(1.0 / rate_hz) {
         let t = s.t;
         let (piece, _) = traj.locate(t);
         let (yaw, yaw_rate) = traj.yaw_at(t);
-        let Some(o) = traj.flat_output_with(&mut map, t) else { continue };
+        let Some(o) = track.flat_output(t) else { continue };
         // Keep the quaternion on one hemisphere from row to row.
         let mut quat = o.quat;
         if let Some(p) = prev_q
@@ -61,7 +62,7 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Summary) {
         // Angular acceleration: central difference of the body rates over ±0.1 ms.
         let h = 1e-4;
         let (ta, tb) = ((t - h).max(0.0), (t + h).min(total));
-        let alpha = match (omega_at(&mut map, ta), omega_at(&mut map, tb)) {
+        let alpha = match (omega_at(&mut track, ta), omega_at(&mut track, tb)) {
             (Some(a), Some(b)) if tb > ta => (b - a) / (tb - ta),
             _ => Vector3::zeros(),
         };

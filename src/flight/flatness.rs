@@ -96,14 +96,43 @@ pub struct FlatnessMap {
     cache: Cache,
 }
 
+/// The body frame and rates from the thrust axis `z`, its rate `ż`, the lateral reference `m`
+/// and its rate `ṁ`: `(R, ω, m·z, |u|)`, or `None` where `m ∥ z`.
+fn frame(z: &Vector3<f64>, zd: &Vector3<f64>, m: &Vector3<f64>, md: &Vector3<f64>) -> Option<(Matrix3<f64>, Vector3<f64>, f64, f64)> {
+    let mz = m.dot(z);
+    let u = m - z * mz;
+    let n = u.norm();
+    if n.is_nan() || n <= SINGULAR_EPS {
+        return None;
+    }
+    let y = u / n;
+    let x = y.cross(z);
+    let wx = -zd.dot(&y);
+    let wy = zd.dot(&x);
+    let wz = -(x.dot(md) - mz * wy) / n;
+    let omega = Vector3::new(wx, wy, wz);
+    if !omega.iter().all(|c| c.is_finite()) {
+        return None;
+    }
+    Some((Matrix3::from_columns(&[x, y, *z]), omega, mz, n))
+}
+
 impl FlatnessMap {
     /// A map for the given vehicle.
     pub fn new(quad: &Quadrotor) -> Self {
         let (vel_weight, yaw_weight) = match quad.heading {
             Heading::Velocity { blend_speed } => (1.0, blend_speed),
             Heading::Yaw => (0.0, 1.0),
+            // The frame the transported heading turns towards (see `minco::AttitudeTrack`);
+            // everything but ω_z is the same for every heading.
+            Heading::Transported { .. } => (1.0, Heading::TRANSPORTED_BLEND_SPEED),
         };
         FlatnessMap { gravity: quad.gravity, vel_weight, yaw_weight, cache: Cache::default() }
+    }
+
+    /// The gravitational acceleration of the map's vehicle (m/s²).
+    pub fn gravity(&self) -> f64 {
+        self.gravity
     }
 
     /// Thrust, attitude and body rates, or `None` where the map is singular (zero thrust, or a
@@ -146,25 +175,41 @@ impl FlatnessMap {
         let ld = Vector3::new(-cp, -sp, 0.0) * dpsi;
         let m = z.cross(vel) * self.vel_weight + l * self.yaw_weight;
         let md = (zd.cross(vel) + z.cross(acc)) * self.vel_weight + ld * self.yaw_weight;
-        let mz = m.dot(&z);
-        let u = m - z * mz;
-        let n = u.norm();
-        if n.is_nan() || n <= SINGULAR_EPS {
-            return None;
-        }
-        let y = u / n;
-        let x = y.cross(&z);
-        let wx = -zd.dot(&y);
-        let wy = zd.dot(&x);
-        let wz = -(x.dot(&md) - mz * wy) / n;
-        let omega = Vector3::new(wx, wy, wz);
-        if !omega.iter().all(|c| c.is_finite()) {
-            return None;
-        }
-        let rot = Matrix3::from_columns(&[x, y, z]);
+        let (rot, omega, mz, n) = frame(&z, &zd, &m, &md)?;
+        let (x, y) = (rot.column(0).into_owned(), rot.column(1).into_owned());
         self.cache = Cache { f, z, zd, v: *vel, a: *acc, j: *jerk, m, md, mz, n, x, y, omega, rot, psi, dpsi };
         Some((f, rot, omega))
     }
+
+    /// As [`forward`](Self::forward) with the lateral reference `m` and its rate `ṁ` given
+    /// instead of built from the velocity and yaw: how a heading that is not a function of the
+    /// instant (the [`Heading::Transported`] frame, integrated along the trajectory) reuses the
+    /// one map. [`backward`](Self::backward) does not apply after it (the optimizer never
+    /// differentiates through such a heading: its yaw rate is bounded by construction).
+    pub fn forward_lateral(
+        &mut self,
+        vel: &Vector3<f64>,
+        acc: &Vector3<f64>,
+        jerk: &Vector3<f64>,
+        m: &Vector3<f64>,
+        md: &Vector3<f64>,
+    ) -> Option<FlatOutput> {
+        let _ = vel;
+        let tau = acc + Vector3::new(0.0, 0.0, self.gravity);
+        let f = tau.norm();
+        if f.is_nan() || f <= SINGULAR_EPS {
+            return None;
+        }
+        let z = tau / f;
+        let zd = (jerk - z * z.dot(jerk)) / f;
+        let (rotation, omega, _, _) = frame(&z, &zd, m, md)?;
+        let quat = matrix_to_quat(&rotation);
+        if !quat.coords.iter().all(|c| c.is_finite()) {
+            return None;
+        }
+        Some(FlatOutput { thrust: f, rotation, quat, omega })
+    }
+
 
     /// Reverse mode at the last successful forward point: given ∂L/∂f, ∂L/∂q and ∂L/∂ω, returns
     /// ∂L/∂(v, a, j, ψ, ψ̇).

@@ -26,6 +26,33 @@ pub enum Heading {
     /// ψ; singular where the thrust axis is horizontal and along `ℓ` (a 90° bank sideways), so
     /// not for rolls or wall rides.
     Yaw,
+    /// The nose is carried along with the thrust axis without turning about it (body x
+    /// parallel-transported, `ω_z = 0`), and turns towards the [`Heading::Velocity`] frame at
+    /// no more than `follow_rate` rad/s (a smooth saturation, `ω_z = follow_rate · tanh(e / 0.5
+    /// rad)` of the heading error `e`). The heading is then a property of the whole path, not
+    /// of the instant: [`crate::minco::AttitudeTrack`] integrates it from the start. Yaw is a
+    /// quadrotor's weakest axis (its torque is rotor drag, κ · thrust, least while inverted), so
+    /// a heading that needs almost no yaw rate is what lets an airframe track the attitude
+    /// through aerobatics; `|ω_xy| = |ż|` whatever the heading. Regular wherever the thrust
+    /// is not zero.
+    Transported {
+        /// Largest yaw rate (rad/s) spent turning the nose towards the direction of travel; 0
+        /// keeps `ω_z ≡ 0`.
+        follow_rate: f64,
+    },
+}
+
+impl Heading {
+    /// Blend speed of the velocity frame a [`Heading::Transported`] nose turns towards.
+    pub const TRANSPORTED_BLEND_SPEED: f64 = 1.0;
+
+    /// The default for flown trajectories: transported, turning to the travel at ≤ 0.5 rad/s.
+    pub const FLOWN: Heading = Heading::Transported { follow_rate: 0.5 };
+
+    /// Whether the heading is integrated along the path (yaw rate bounded by construction).
+    pub fn is_transported(&self) -> bool {
+        matches!(self, Heading::Transported { .. })
+    }
 }
 
 impl Default for Heading {
@@ -40,11 +67,13 @@ impl Default for Heading {
 /// do not depend on the mass; the force in newtons is `mass · thrust`.
 ///
 /// Defaults describe a ~1 kg aerobatic quadrotor (5-inch to 7-inch class with a thrust-to-weight
-/// ratio of about 2): a top speed of 8 m/s (what the paper's maneuvers reach in a 12 × 6 × 4 m
+/// ratio of about 3): a top speed of 8 m/s (what the paper's maneuvers reach in a 12 × 6 × 4 m
 /// room, and inside what a motion-capture arena or a cluttered venue allows), thrust from
 /// 2 m/s² (motors kept spinning above idle so the attitude controller keeps authority while
-/// inverted) to 20 m/s² (≈ 2 g, what such a vehicle sustains without saturating), roll/pitch
-/// rates up to 6 rad/s (well inside a racing quad's 15+ rad/s, leaving the controller margin to
+/// inverted) to 30 m/s² (≈ 3 g; freestyle quads have 5–8, and a loop of about 1 m radius —
+/// what fits under a 4 m ceiling, as the paper's flights do — needs about 3 g at its bottom;
+/// with 2 g only half of the compact Immelmann turns and barrel rolls were feasible), roll/pitch
+/// rates up to 8 rad/s (well inside a racing quad's 15+ rad/s, leaving the controller margin to
 /// track), and a yaw rate up to 3 rad/s (yaw torque comes from rotor drag and is the weakest
 /// axis; Aerobatic-Planner limits it to π rad/s). The rotor geometry and inertia (a 250 mm X
 /// frame, J = diag(4.5, 4.5, 8)·10⁻³ kg m², κ = 0.016 m) only serve to report single-rotor
@@ -84,8 +113,8 @@ impl Default for Quadrotor {
             heading: Heading::default(),
             v_max: 8.0,
             thrust_min: 2.0,
-            thrust_max: 20.0,
-            omega_xy_max: 6.0,
+            thrust_max: 30.0,
+            omega_xy_max: 8.0,
             omega_z_max: 3.0,
             arm_length: 0.12,
             inertia: [0.0045, 0.0045, 0.008],
@@ -155,8 +184,12 @@ impl Quadrotor {
         for (k, j) in self.inertia.iter().enumerate() {
             positive(["inertia[0]", "inertia[1]", "inertia[2]"][k], *j)?;
         }
-        if let Heading::Velocity { blend_speed } = self.heading {
-            positive("heading.blend_speed", blend_speed)?;
+        match self.heading {
+            Heading::Velocity { blend_speed } => positive("heading.blend_speed", blend_speed)?,
+            Heading::Transported { follow_rate } if !(follow_rate.is_finite() && follow_rate >= 0.0 && follow_rate <= self.omega_z_max) => {
+                return Err(InvalidParameter { field: "heading.follow_rate", expected: "a number in [0, omega_z_max] (rad/s)", value: follow_rate });
+            }
+            _ => {}
         }
         Ok(())
     }

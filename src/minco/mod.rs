@@ -8,9 +8,11 @@
 //! durations into gradients with respect to the waypoints and durations by one adjoint solve.
 //! Both cost O(N) in the number of pieces.
 
+pub mod attitude;
 pub mod band;
 pub mod solver;
 pub mod trajectory;
 
+pub use attitude::AttitudeTrack;
 pub use solver::{Minco, MincoError};
 pub use trajectory::{Piece, State, Trajectory, falling_factorial, smoothstep};

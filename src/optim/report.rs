@@ -6,8 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::problem::Problem;
 use super::spatial_temporal::StageReport;
-use crate::flight::FlatnessMap;
-use crate::minco::Trajectory;
+use crate::minco::{AttitudeTrack, Trajectory};
 
 /// The worst violation of one constraint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -93,7 +92,7 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
     let q = &problem.vehicle;
     let st = &problem.settings;
     let tol = 1.0 + st.limit_tolerance;
-    let mut map = FlatnessMap::new(q);
+    let mut track = AttitudeTrack::new(traj, q);
     let bounds = problem.bounds.map(|b| b.polytope());
     let duration = traj.duration();
     let mut r = Report {
@@ -127,7 +126,7 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         let t = (k as f64 * st.check_dt).min(duration);
         let (piece, tl) = traj.locate(t);
         let p = &traj.pieces[piece];
-        let (pos, vel, acc, jerk) = (p.eval(tl, 0), p.eval(tl, 1), p.eval(tl, 2), p.eval(tl, 3));
+        let (pos, vel) = (p.eval(tl, 0), p.eval(tl, 1));
         let speed = vel.norm();
         r.max_speed = r.max_speed.max(speed);
         if speed > q.v_max * tol {
@@ -153,8 +152,7 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
                 keep_worst(&mut vs, Violation { constraint: "bounds".into(), value: viol, limit: st.corridor_tolerance, t, piece });
             }
         }
-        let (psi, dpsi) = traj.yaw_in_piece(piece, tl);
-        let Some(out) = map.forward(&vel, &acc, &jerk, psi, dpsi) else {
+        let Some(out) = track.flat_output(t) else {
             r.singular_samples += 1;
             keep_worst(&mut vs, Violation { constraint: "singular attitude".into(), value: 1.0, limit: 0.0, t, piece });
             continue;

@@ -406,7 +406,10 @@ impl SpatialTemporal {
         let f_rad = 0.5 * (self.quad.thrust_max - self.quad.thrust_min);
         let coeffs = self.minco.coeffs();
         let limits_on = self.stage != StageKind::Seed;
-        let omega_z_on = self.stage == StageKind::Full || (self.stage == StageKind::Relaxed && st.relaxed_omega_z_factor.is_finite());
+        // A transported heading needs no yaw rate beyond its follow rate (by construction; the
+        // post-check measures it on the integrated attitude), so ω_z is not penalized.
+        let omega_z_on = !self.quad.heading.is_transported()
+            && (self.stage == StageKind::Full || (self.stage == StageKind::Relaxed && st.relaxed_omega_z_factor.is_finite()));
         let wz_max = if self.stage == StageKind::Relaxed { wz_max * st.relaxed_omega_z_factor } else { wz_max };
         // Yaw acceleration: ∫ χ L1(|Δω_z/h| − share·κ·f̄·m/J_z) over node pairs, in the stages
         // that limit the yaw rate. Needs both nodes of a pair, so a first pass collects ω_z and

@@ -23,7 +23,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::corridor::{Corridor, CorridorBuilder, CorridorError};
-use crate::flight::Quadrotor;
+use crate::flight::{Heading, Quadrotor};
 use crate::flight::rotation::r6_to_matrix;
 use crate::minco::Trajectory;
 use crate::optim::problem::{BoundaryState, Problem, Settings, SoftEnd, Waypoint};
@@ -50,6 +50,11 @@ pub struct PostSettings {
     pub corridor: crate::corridor::CorridorSettings,
     /// The optimizer (its `attitude_tolerance_deg` is the key-attitude check).
     pub optim: Settings,
+    /// Heading of the result (replaces the vehicle's): the frames' own headings are not used,
+    /// only their thrust axes. Default [`Heading::FLOWN`], a transported nose that needs almost
+    /// no yaw torque, which is what the airframe can track through aerobatics (see
+    /// `reports/postprocess.md`).
+    pub heading: Heading,
 }
 
 impl Default for PostSettings {
@@ -62,6 +67,7 @@ impl Default for PostSettings {
             fallbacks: true,
             corridor: Default::default(),
             optim: Settings { attitude_tolerance_deg: 20.0, ..Settings::default() },
+            heading: Heading::FLOWN,
         }
     }
 }
@@ -377,7 +383,7 @@ pub struct PostProcessor<'a, 'w> {
 impl<'a, 'w> PostProcessor<'a, 'w> {
     /// Sets up post-processing with a venue's corridor builder.
     pub fn new(corridors: &'a CorridorBuilder<'w>, quad: Quadrotor, settings: PostSettings) -> PostProcessor<'a, 'w> {
-        PostProcessor { corridors, quad, settings }
+        PostProcessor { corridors, quad: Quadrotor { heading: settings.heading, ..quad }, settings }
     }
 
     fn world(&self) -> &World {
@@ -573,7 +579,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             failures.push(Failure { constraint: format!("collision with {} ({})", c.obstacle, c.kind), value: check.min_clearance, limit: radius, t: c.t, primitive: primitive_at(c.t), point: c.point });
         }
         // Per-primitive figures over the pieces that start in each primitive.
-        let mut map = crate::flight::FlatnessMap::new(&self.quad);
+        let mut track = crate::minco::AttitudeTrack::new(traj, &self.quad);
         let n_prim = frames.primitive.last().map_or(1, |&p| p as usize + 1);
         let mut sums: Vec<Option<Summary>> = vec![None; n_prim];
         let dt = problem.settings.check_dt;
@@ -597,7 +603,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             let s = traj.state(t);
             let clearance = world.signed_distance(&s.pos);
             let corr = problem.polytopes[piece].violation(&s.pos);
-            let fo = traj.flat_output_with(&mut map, t);
+            let fo = track.flat_output(t);
             for sum in [sums[prim as usize].get_or_insert_with(|| blank(Some(prim), t)), &mut whole] {
                 sum.t[1] = t;
                 sum.max_speed = sum.max_speed.max(s.vel.norm());
