@@ -493,13 +493,13 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
         let _ = writeln!(s);
     }
     let _ = writeln!(s, "## Simulated tracking (SE(3) controller, rate loop, motor lag)\n");
-    let _ = writeln!(s, "| reference | flights | tilt < 10° and position < 0.10 m | tilt error median / p90 / max | attitude error median / max | position error median / p90 / max |");
+    let _ = writeln!(s, "| reference | flights | attitude < 10° and position < 0.10 m | attitude error median / p90 / max | tilt error median / max | position error median / p90 / max |");
     let _ = writeln!(s, "| --- | ---: | ---: | ---: | ---: | ---: |");
     for (name, which) in [("post-processed trajectory (passed cases)", 0), ("noisy frames flown directly (same cases)", 1), ("clean frames flown directly (same cases)", 2)] {
         let tr: Vec<Option<&Tracking>> =
             ran.iter().filter(|c| c.post.passed).map(|c| [c.tracking.as_ref(), c.raw_tracking.as_ref(), c.clean_tracking.as_ref()][which]).collect();
         let flown: Vec<&Tracking> = tr.iter().flatten().copied().collect();
-        let ok = flown.iter().filter(|t| t.tilt_deg < 10.0 && t.pos < 0.10).count();
+        let ok = flown.iter().filter(|t| t.att_deg < 10.0 && t.pos < 0.10).count();
         let tilt: Vec<f64> = flown.iter().map(|t| t.tilt_deg).collect();
         let att: Vec<f64> = flown.iter().map(|t| t.att_deg).collect();
         let pos: Vec<f64> = flown.iter().map(|t| t.pos).collect();
@@ -509,11 +509,11 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
             tr.len(),
             pct(ok, tr.len()),
             tr.len() - flown.len(),
-            stats(tilt.clone()).median,
-            stats(tilt.clone()).p90,
-            tilt.iter().copied().fold(0.0, f64::max),
             stats(att.clone()).median,
+            stats(att.clone()).p90,
             att.iter().copied().fold(0.0, f64::max),
+            stats(tilt.clone()).median,
+            tilt.iter().copied().fold(0.0, f64::max),
             stats(pos.clone()).median,
             stats(pos.clone()).p90,
             pos.iter().copied().fold(0.0, f64::max)

@@ -188,13 +188,11 @@ impl FlatnessMap {
     /// differentiates through such a heading: its yaw rate is bounded by construction).
     pub fn forward_lateral(
         &mut self,
-        vel: &Vector3<f64>,
         acc: &Vector3<f64>,
         jerk: &Vector3<f64>,
         m: &Vector3<f64>,
         md: &Vector3<f64>,
     ) -> Option<FlatOutput> {
-        let _ = vel;
         let tau = acc + Vector3::new(0.0, 0.0, self.gravity);
         let f = tau.norm();
         if f.is_nan() || f <= SINGULAR_EPS {

@@ -77,16 +77,16 @@ impl<'a> AttitudeTrack<'a> {
         let m = y0 * (2.0 * s3 - 3.0 * s2 + 1.0) + d0 * (STEP * (s3 - 2.0 * s2 + s)) + y1 * (-2.0 * s3 + 3.0 * s2) + d1 * (STEP * (s3 - s2));
         let md = (y0 * (6.0 * s2 - 6.0 * s) + d0 * (STEP * (3.0 * s2 - 4.0 * s + 1.0)) + y1 * (-6.0 * s2 + 6.0 * s) + d1 * (STEP * (3.0 * s2 - 2.0 * s))) / STEP;
         let st = self.traj.state(t);
-        self.map.forward_lateral(&st.vel, &st.acc, &st.jerk, &m, &md)
+        self.map.forward_lateral(&st.acc, &st.jerk, &m, &md)
     }
 
     /// Thrust axis and `ẏ` at `t` for body y-axis `y`, or `None` at zero thrust.
     fn rate(&mut self, follow: f64, t: f64, y: &Vector3<f64>) -> Option<(Vector3<f64>, Vector3<f64>)> {
         let target = self.traj.flat_output_with(&mut self.map, t);
         let s = self.traj.state(t);
-        let tau = s.acc + Vector3::new(0.0, 0.0, self.map_gravity());
+        let tau = s.acc + Vector3::new(0.0, 0.0, self.map.gravity());
         let f = tau.norm();
-        if !(f > 1e-9) {
+        if f.is_nan() || f <= 1e-9 {
             return None;
         }
         let z = tau / f;
@@ -105,23 +105,19 @@ impl<'a> AttitudeTrack<'a> {
         Some((z, -x * wz + z * wx))
     }
 
-    fn map_gravity(&self) -> f64 {
-        self.map.gravity()
-    }
-
     /// One classical Runge–Kutta step of length `h` from `y` at `t` (fourth order, so the
     /// Hermite interpolant's derivative matches the ODE's rate to ~h⁴).
     fn step(&mut self, follow: f64, t: f64, y: &Vector3<f64>, h: f64) -> Vector3<f64> {
         let mut k = [Vector3::zeros(); 4];
-        for (i, (dt, w)) in [(0.0, 0.0), (0.5, 0.5), (0.5, 0.5), (1.0, 1.0)].into_iter().enumerate() {
-            let yi = if i == 0 { *y } else { y + k[i - 1] * (w * h) };
-            match self.rate(follow, t + dt * h, &yi) {
+        for (i, c) in [0.0, 0.5, 0.5, 1.0].into_iter().enumerate() {
+            let yi = if i == 0 { *y } else { y + k[i - 1] * (c * h) };
+            match self.rate(follow, t + c * h, &yi) {
                 Some((_, d)) => k[i] = d,
                 None => return *y,
             }
         }
         let next = y + (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * (h / 6.0);
-        let tau = self.traj.eval(t + h, 2) + Vector3::new(0.0, 0.0, self.map_gravity());
+        let tau = self.traj.eval(t + h, 2) + Vector3::new(0.0, 0.0, self.map.gravity());
         if tau.norm() > 1e-9 { reorthogonalize(&next, &(tau / tau.norm())) } else { next / next.norm() }
     }
 
@@ -134,7 +130,7 @@ impl<'a> AttitudeTrack<'a> {
         let mut y = (0..n)
             .find_map(|k| self.traj.flat_output_with(&mut self.map, k as f64 * STEP).map(|o| o.rotation.column(1).into_owned()))
             .unwrap_or_else(Vector3::y);
-        let tau0 = self.traj.eval(0.0, 2) + Vector3::new(0.0, 0.0, self.map_gravity());
+        let tau0 = self.traj.eval(0.0, 2) + Vector3::new(0.0, 0.0, self.map.gravity());
         if tau0.norm() > 1e-9 {
             y = reorthogonalize(&y, &(tau0 / tau0.norm()));
         }
