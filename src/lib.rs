@@ -20,4 +20,5 @@ pub mod progress;
 pub mod plot;
 pub mod sim;
 pub mod plan;
+pub mod routine;
 pub mod eval;

@@ -1,0 +1,572 @@
+//! The document a show designer edits: a routine is a start state and a list of primitives,
+//! each a target waypoint and a maneuver. Plain data (serde, file format `aerodm.routine` v1);
+//! every change is an [`Edit`] applied through a [`History`], which undoes and redoes it and
+//! merges the many small moves of one drag into one step. Validation says at once what is wrong
+//! with a target and why, without touching the document.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::io::{FileError, read_json};
+use crate::maneuver::Library;
+use crate::world::World;
+
+/// `format` of a routine file.
+pub const ROUTINE_FORMAT: &str = "aerodm.routine";
+
+/// The maneuver name that lets the generator choose (no action condition).
+pub const ANY: &str = "any";
+
+/// Where the drone starts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Start {
+    /// Position (m, world, z up).
+    pub pos: [f64; 3],
+    /// Heading (rad, from +x towards +y).
+    #[serde(default)]
+    pub yaw: f64,
+}
+
+/// One primitive of a routine: fly a maneuver and arrive at a target.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Primitive {
+    /// Target waypoint (m, world).
+    pub target: [f64; 3],
+    /// Maneuver name from the library, or [`ANY`].
+    #[serde(default = "any")]
+    pub maneuver: String,
+}
+
+fn any() -> String {
+    ANY.into()
+}
+
+/// A routine file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Routine {
+    /// Must be [`ROUTINE_FORMAT`].
+    pub format: String,
+    /// Format version (1).
+    pub version: u32,
+    /// A name for the routine.
+    #[serde(default)]
+    pub name: String,
+    /// The venue: a scene name in `scenes/` (e.g. `factory`) or a path to a scene file.
+    pub scene: String,
+    /// Start state.
+    pub start: Start,
+    /// The primitives, in flight order.
+    #[serde(default)]
+    pub primitives: Vec<Primitive>,
+    /// Seed of everything random made from this routine.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// A routine file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum RoutineError {
+    /// The file could not be read or parsed.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// A field has an invalid value.
+    #[error("{path}: `{field}`: expected {expected}, got {got}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The field path.
+        field: String,
+        /// What was expected.
+        expected: String,
+        /// What was found.
+        got: String,
+    },
+}
+
+impl Routine {
+    /// An empty routine in a venue, starting at its start pose.
+    pub fn new(scene: &str, world: &World) -> Self {
+        let s = &world.scene.start;
+        Routine {
+            format: ROUTINE_FORMAT.into(),
+            version: 1,
+            name: String::new(),
+            scene: scene.into(),
+            start: Start { pos: s.pos, yaw: s.yaw },
+            primitives: Vec::new(),
+            seed: 0,
+        }
+    }
+
+    /// Reads and validates a routine file (fields and maneuver names; targets are judged by
+    /// [`Routine::issues`], which needs the venue, and never make a file unreadable).
+    pub fn load(path: &Path, library: &Library) -> Result<Self, RoutineError> {
+        let r: Routine = read_json(path)?;
+        r.validate(path, library)?;
+        Ok(r)
+    }
+
+    /// Checks the fields a file can get wrong.
+    pub fn validate(&self, path: &Path, library: &Library) -> Result<(), RoutineError> {
+        let bad = |field: String, expected: &str, got: String| RoutineError::Invalid { path: path.to_path_buf(), field, expected: expected.into(), got };
+        if self.format != ROUTINE_FORMAT {
+            return Err(bad("format".into(), &format!("\"{ROUTINE_FORMAT}\""), format!("{:?}", self.format)));
+        }
+        if self.version != 1 {
+            return Err(bad("version".into(), "1", self.version.to_string()));
+        }
+        if self.scene.trim().is_empty() {
+            return Err(bad("scene".into(), "a scene name or path", "\"\"".into()));
+        }
+        if !self.start.pos.iter().all(|c| c.is_finite()) {
+            return Err(bad("start.pos".into(), "three finite numbers (m)", format!("{:?}", self.start.pos)));
+        }
+        if !self.start.yaw.is_finite() {
+            return Err(bad("start.yaw".into(), "a finite angle (rad)", self.start.yaw.to_string()));
+        }
+        let names = library.names();
+        for (i, p) in self.primitives.iter().enumerate() {
+            if !p.target.iter().all(|c| c.is_finite()) {
+                return Err(bad(format!("primitives[{i}].target"), "three finite numbers (m)", format!("{:?}", p.target)));
+            }
+            if p.maneuver != ANY && !names.contains(&p.maneuver) {
+                return Err(bad(format!("primitives[{i}].maneuver"), &format!("one of {}, {ANY}", names.join(", ")), format!("{:?}", p.maneuver)));
+            }
+        }
+        Ok(())
+    }
+
+    /// Where primitive `i` starts: the previous target, or the start.
+    pub fn start_of(&self, i: usize) -> Vector3<f64> {
+        if i == 0 { Vector3::from(self.start.pos) } else { Vector3::from(self.primitives[i - 1].target) }
+    }
+
+    /// What is wrong with each primitive's target in `world` (empty when nothing is).
+    pub fn issues(&self, world: &World, reach: &Reach) -> Vec<Issue> {
+        let mut out = Vec::new();
+        let clearance = world.scene.drone_radius + world.scene.safety_margin;
+        let start = Vector3::from(self.start.pos);
+        let sd = world.signed_distance(&start);
+        if sd < clearance {
+            out.push(Issue { primitive: None, kind: IssueKind::InObstacle { clearance: sd, needed: clearance } });
+        }
+        for (i, p) in self.primitives.iter().enumerate() {
+            let t = Vector3::from(p.target);
+            let b = &world.scene.bounds;
+            if (0..3).any(|k| t[k] < b.min[k] + clearance || t[k] > b.max[k] - clearance) {
+                out.push(Issue { primitive: Some(i), kind: IssueKind::OutOfBounds });
+                continue;
+            }
+            let sd = world.signed_distance(&t);
+            if sd < clearance {
+                out.push(Issue { primitive: Some(i), kind: IssueKind::InObstacle { clearance: sd, needed: clearance } });
+            }
+            let d = t - self.start_of(i);
+            let h = d.xy().norm();
+            if h > reach.max_horizontal || d.z.abs() > reach.max_vertical || d.norm() < reach.min_distance {
+                out.push(Issue { primitive: Some(i), kind: IssueKind::OutOfReach { horizontal: h, vertical: d.z, reach: *reach } });
+            }
+        }
+        out
+    }
+}
+
+/// How far one primitive can carry the drone: the range of the expert primitives' own targets
+/// (a 60-frame primitive starts 0–2.5 m before its maneuver, whose exit is followed by a target
+/// grid of [0, 8] × [−6, 6] × [−1, 1] m; loops, Immelmann turns and split-S add their ±2.6 m of
+/// height). Targets beyond it are outside what the model has seen and what the maneuver
+/// layouts reach.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Reach {
+    /// Largest horizontal distance (m) from the primitive's start.
+    pub max_horizontal: f64,
+    /// Largest height change (m).
+    pub max_vertical: f64,
+    /// Smallest distance (m): a maneuver needs room.
+    pub min_distance: f64,
+}
+
+impl Default for Reach {
+    fn default() -> Self {
+        Reach { max_horizontal: 14.0, max_vertical: 3.6, min_distance: 2.0 }
+    }
+}
+
+/// Something wrong with a routine's target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Issue {
+    /// The primitive whose target it is (`None`: the start).
+    pub primitive: Option<usize>,
+    /// What is wrong.
+    pub kind: IssueKind,
+}
+
+/// What is wrong with a target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum IssueKind {
+    /// Closer to an obstacle than the drone radius plus the safety margin (or inside one).
+    InObstacle {
+        /// Signed distance to the nearest obstacle (m; negative inside).
+        clearance: f64,
+        /// What it must be at least (m).
+        needed: f64,
+    },
+    /// Outside the venue's flyable box.
+    OutOfBounds,
+    /// Farther from (or nearer to) the primitive's start than a primitive reaches.
+    OutOfReach {
+        /// Horizontal distance (m).
+        horizontal: f64,
+        /// Height change (m).
+        vertical: f64,
+        /// The reach.
+        reach: Reach,
+    },
+}
+
+impl std::fmt::Display for Issue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.primitive {
+            Some(i) => write!(f, "primitive {}: ", i + 1)?,
+            None => write!(f, "start: ")?,
+        }
+        match self.kind {
+            IssueKind::InObstacle { clearance, needed } if clearance < 0.0 => write!(f, "inside an obstacle ({:.2} m deep; needs {needed:.2} m of clearance)", -clearance),
+            IssueKind::InObstacle { clearance, needed } => write!(f, "{clearance:.2} m from an obstacle (needs {needed:.2} m)"),
+            IssueKind::OutOfBounds => write!(f, "outside the venue's flyable box"),
+            IssueKind::OutOfReach { horizontal, vertical, reach } => write!(
+                f,
+                "out of reach: {horizontal:.1} m away and {vertical:+.1} m up from the primitive's start (a primitive covers {:.1}–{:.0} m across and ±{:.1} m up)",
+                reach.min_distance, reach.max_horizontal, reach.max_vertical
+            ),
+        }
+    }
+}
+
+/// One change of a routine, with what it replaced, so it can be undone.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Edit {
+    /// Insert a primitive at an index.
+    Insert {
+        /// Where.
+        index: usize,
+        /// What.
+        primitive: Primitive,
+    },
+    /// Remove the primitive at an index (the removed one is kept for undo).
+    Remove {
+        /// Where.
+        index: usize,
+        /// What was there.
+        primitive: Primitive,
+    },
+    /// Move a primitive from one index to another.
+    Move {
+        /// From.
+        from: usize,
+        /// To (index after removal).
+        to: usize,
+    },
+    /// Change a target.
+    SetTarget {
+        /// Which primitive.
+        index: usize,
+        /// Before.
+        from: [f64; 3],
+        /// After.
+        to: [f64; 3],
+    },
+    /// Change a maneuver.
+    SetManeuver {
+        /// Which primitive.
+        index: usize,
+        /// Before.
+        from: String,
+        /// After.
+        to: String,
+    },
+    /// Change the start.
+    SetStart {
+        /// Before.
+        from: Start,
+        /// After.
+        to: Start,
+    },
+    /// Rename.
+    Rename {
+        /// Before.
+        from: String,
+        /// After.
+        to: String,
+    },
+}
+
+/// An edit that does not fit the routine (an index past its end).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("edit {edit} does not apply: {reason}")]
+pub struct EditError {
+    /// The edit, described.
+    pub edit: String,
+    /// Why.
+    pub reason: String,
+}
+
+impl Edit {
+    /// The edit that undoes this one.
+    pub fn inverse(&self) -> Edit {
+        match self.clone() {
+            Edit::Insert { index, primitive } => Edit::Remove { index, primitive },
+            Edit::Remove { index, primitive } => Edit::Insert { index, primitive },
+            Edit::Move { from, to } => Edit::Move { from: to, to: from },
+            Edit::SetTarget { index, from, to } => Edit::SetTarget { index, from: to, to: from },
+            Edit::SetManeuver { index, from, to } => Edit::SetManeuver { index, from: to, to: from },
+            Edit::SetStart { from, to } => Edit::SetStart { from: to, to: from },
+            Edit::Rename { from, to } => Edit::Rename { from: to, to: from },
+        }
+    }
+
+    /// The first primitive whose flight this edit changes (everything after it is re-planned).
+    pub fn first_affected(&self) -> usize {
+        match self {
+            Edit::Insert { index, .. } | Edit::Remove { index, .. } | Edit::SetTarget { index, .. } | Edit::SetManeuver { index, .. } => *index,
+            Edit::Move { from, to } => *from.min(to),
+            Edit::SetStart { .. } => 0,
+            Edit::Rename { .. } => usize::MAX,
+        }
+    }
+
+    /// Applies the edit, or says why it does not fit (the routine is then unchanged).
+    pub fn apply(&self, r: &mut Routine) -> Result<(), EditError> {
+        let n = r.primitives.len();
+        let fail = |reason: String| Err(EditError { edit: format!("{self:?}"), reason });
+        match self {
+            Edit::Insert { index, primitive } => {
+                if *index > n {
+                    return fail(format!("index {index} > {n} primitives"));
+                }
+                r.primitives.insert(*index, primitive.clone());
+            }
+            Edit::Remove { index, .. } => {
+                if *index >= n {
+                    return fail(format!("index {index} ≥ {n} primitives"));
+                }
+                r.primitives.remove(*index);
+            }
+            Edit::Move { from, to } => {
+                if *from >= n || *to >= n {
+                    return fail(format!("move {from} → {to} with {n} primitives"));
+                }
+                let p = r.primitives.remove(*from);
+                r.primitives.insert(*to, p);
+            }
+            Edit::SetTarget { index, to, .. } => match r.primitives.get_mut(*index) {
+                Some(p) => p.target = *to,
+                None => return fail(format!("index {index} ≥ {n} primitives")),
+            },
+            Edit::SetManeuver { index, to, .. } => match r.primitives.get_mut(*index) {
+                Some(p) => p.maneuver = to.clone(),
+                None => return fail(format!("index {index} ≥ {n} primitives")),
+            },
+            Edit::SetStart { to, .. } => r.start = *to,
+            Edit::Rename { to, .. } => r.name = to.clone(),
+        }
+        Ok(())
+    }
+}
+
+/// The undo/redo stack of one document. Edits pushed with the same `merge` key one after
+/// another (the moves of one drag) become one undo step.
+#[derive(Debug, Clone, Default)]
+pub struct History {
+    undo: Vec<(Edit, Option<u64>)>,
+    redo: Vec<Edit>,
+    /// Edits applied since the document was last saved (negative after undoing past it).
+    revision: i64,
+    saved: i64,
+}
+
+impl History {
+    /// Applies `edit` to `r` and records it. A `merge` key equal to the last edit's merges the
+    /// two into one step (only for a target moved again, or the start moved again).
+    pub fn apply(&mut self, r: &mut Routine, edit: Edit, merge: Option<u64>) -> Result<(), EditError> {
+        edit.apply(r)?;
+        self.redo.clear();
+        if let (Some(key), Some((last, Some(k)))) = (merge, self.undo.last_mut())
+            && *k == key
+        {
+            match (last, &edit) {
+                (Edit::SetTarget { index: a, to, .. }, Edit::SetTarget { index: b, to: new, .. }) if a == b => {
+                    *to = *new;
+                    return Ok(());
+                }
+                (Edit::SetStart { to, .. }, Edit::SetStart { to: new, .. }) => {
+                    *to = *new;
+                    return Ok(());
+                }
+                _ => {}
+            }
+        }
+        self.undo.push((edit, merge));
+        self.revision += 1;
+        Ok(())
+    }
+
+    /// Undoes the last step; returns it (as applied before the undo) or `None` if there is none.
+    pub fn undo(&mut self, r: &mut Routine) -> Option<Edit> {
+        let (edit, _) = self.undo.pop()?;
+        if edit.inverse().apply(r).is_err() {
+            return None;
+        }
+        self.revision -= 1;
+        self.redo.push(edit.clone());
+        Some(edit)
+    }
+
+    /// Redoes the last undone step.
+    pub fn redo(&mut self, r: &mut Routine) -> Option<Edit> {
+        let edit = self.redo.pop()?;
+        if edit.apply(r).is_err() {
+            return None;
+        }
+        self.revision += 1;
+        self.undo.push((edit.clone(), None));
+        Some(edit)
+    }
+
+    /// Whether there is something to undo / redo.
+    pub fn can_undo(&self) -> bool {
+        !self.undo.is_empty()
+    }
+
+    /// Whether there is something to redo.
+    pub fn can_redo(&self) -> bool {
+        !self.redo.is_empty()
+    }
+
+    /// Ends a merge run: the next edit starts a new undo step even with the same key.
+    pub fn seal(&mut self) {
+        if let Some((_, k)) = self.undo.last_mut() {
+            *k = None;
+        }
+    }
+
+    /// Whether the document differs from what was last saved.
+    pub fn dirty(&self) -> bool {
+        self.revision != self.saved
+    }
+
+    /// Marks the current state as saved.
+    pub fn mark_saved(&mut self) {
+        self.saved = self.revision;
+    }
+
+    /// Forgets everything (a new or opened document).
+    pub fn clear(&mut self) {
+        *self = History::default();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn routine() -> Routine {
+        Routine {
+            format: ROUTINE_FORMAT.into(),
+            version: 1,
+            name: "t".into(),
+            scene: "factory".into(),
+            start: Start { pos: [1.0, 0.0, 1.5], yaw: 0.0 },
+            primitives: (0..3).map(|i| Primitive { target: [3.0 * (i + 1) as f64, 0.0, 2.0], maneuver: ANY.into() }).collect(),
+            seed: 0,
+        }
+    }
+
+    #[test]
+    fn every_edit_undoes_and_redoes_exactly() {
+        let base = routine();
+        let edits = vec![
+            Edit::Insert { index: 1, primitive: Primitive { target: [0.0, 1.0, 2.0], maneuver: "power_loop".into() } },
+            Edit::Remove { index: 2, primitive: base.primitives[2].clone() },
+            Edit::Move { from: 0, to: 2 },
+            Edit::SetTarget { index: 1, from: base.primitives[1].target, to: [9.0, 9.0, 9.0] },
+            Edit::SetManeuver { index: 0, from: ANY.into(), to: "split_s".into() },
+            Edit::SetStart { from: base.start, to: Start { pos: [2.0, 2.0, 2.0], yaw: 1.0 } },
+            Edit::Rename { from: "t".into(), to: "u".into() },
+        ];
+        let (mut r, mut h) = (base.clone(), History::default());
+        let mut states = vec![r.clone()];
+        for e in edits {
+            // Each edit is built against the base; re-target to the current state where needed.
+            let e = match e {
+                Edit::Remove { index, .. } => Edit::Remove { index, primitive: r.primitives[index].clone() },
+                Edit::SetTarget { index, to, .. } => Edit::SetTarget { index, from: r.primitives[index].target, to },
+                Edit::SetManeuver { index, to, .. } => Edit::SetManeuver { index, from: r.primitives[index].maneuver.clone(), to },
+                e => e,
+            };
+            h.apply(&mut r, e, None).unwrap();
+            states.push(r.clone());
+        }
+        assert!(h.dirty());
+        for s in states.iter().rev().skip(1) {
+            h.undo(&mut r).unwrap();
+            assert_eq!(&r, s);
+        }
+        assert!(h.undo(&mut r).is_none() && !h.dirty());
+        for s in states.iter().skip(1) {
+            h.redo(&mut r).unwrap();
+            assert_eq!(&r, s);
+        }
+        assert!(h.redo(&mut r).is_none());
+    }
+
+    #[test]
+    fn a_drag_is_one_undo_step_and_a_bad_edit_changes_nothing() {
+        let (mut r, mut h) = (routine(), History::default());
+        let before = r.clone();
+        let mut from = r.primitives[0].target;
+        for _ in 0..20 {
+            let to = [from[0] + 0.1, from[1], from[2]];
+            h.apply(&mut r, Edit::SetTarget { index: 0, from, to }, Some(7)).unwrap();
+            from = to;
+        }
+        h.seal();
+        h.apply(&mut r, Edit::SetTarget { index: 0, from, to: [0.0, 0.0, 3.0] }, Some(7)).unwrap();
+        h.undo(&mut r).unwrap();
+        assert!((r.primitives[0].target[0] - (before.primitives[0].target[0] + 2.0)).abs() < 1e-9);
+        h.undo(&mut r).unwrap();
+        assert_eq!(r, before);
+        let err = h.apply(&mut r, Edit::Remove { index: 9, primitive: before.primitives[0].clone() }, None).unwrap_err();
+        assert!(err.reason.contains("index 9"), "{err}");
+        assert_eq!(r, before);
+    }
+
+    #[test]
+    fn files_with_bad_fields_name_the_field() {
+        let lib = Library::builtin().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let good = serde_json::to_string_pretty(&routine()).unwrap();
+        let cases = [
+            (good.replace("\"aerodm.routine\"", "\"aerodm.scene\""), "format"),
+            (good.replacen("\"any\"", "\"loopy\"", 1), "primitives[0].maneuver"),
+            (good.replace("\"scene\": \"factory\"", "\"scene\": \" \""), "scene"),
+            (good.replace("\"primitives\"", "\"primitivs\""), "primitivs"),
+        ];
+        for (i, (text, field)) in cases.iter().enumerate() {
+            assert_ne!(text, &good, "case {i}");
+            let p = dir.path().join(format!("r{i}.json"));
+            std::fs::write(&p, text).unwrap();
+            let e = Routine::load(&p, &lib).unwrap_err().to_string();
+            assert!(e.contains(&format!("r{i}.json")) && e.contains(field), "case {i}: {e}");
+        }
+        let p = dir.path().join("ok.json");
+        std::fs::write(&p, &good).unwrap();
+        assert_eq!(Routine::load(&p, &lib).unwrap(), routine());
+    }
+}
