@@ -73,13 +73,19 @@ pub fn postprocess(a: &PostprocessArgs) -> Result<ExitCode> {
     let settings = settings_from(&a.settings, a.alpha, a.single_stage)?;
     let corridors = CorridorBuilder::new(&world, settings.corridor);
     let res = PostProcessor::new(&corridors, quad, settings).run(&frames).map_err(|e| anyhow::anyhow!("{}: {e}", a.frames.display()))?;
-    let r = &res.report;
     if let Some(p) = &a.report {
-        write_json(p, r, a.overwrite)?;
+        write_json(p, &res.report, a.overwrite)?;
     }
+    print_post(&res, frames.pos.len());
+    write_post(&res, &a.output, file.seed, a.keep_failed, a.overwrite)
+}
+
+/// What a post-processing run did, on stderr.
+fn print_post(res: &aerodm::plan::PostResult, n_frames: usize) {
+    let r = &res.report;
     eprintln!(
         "{} frames, {} key frames, {} polytopes, {} pieces; {:.2} s flight; corridor {:.2} s, optimization {:.2} s",
-        frames.pos.len(),
+        n_frames,
         r.attempts.last().map_or(0, |x| x.keyframes),
         res.corridor.polytopes.len(),
         res.problem.pieces(),
@@ -110,20 +116,90 @@ pub fn postprocess(a: &PostprocessArgs) -> Result<ExitCode> {
             f.constraint, f.value, f.limit, f.t, f.primitive, f.point[0], f.point[1], f.point[2]
         );
     }
-    if r.passed || a.keep_failed {
+}
+
+/// Writes the trajectory if it passed (or `keep_failed`); exit code 2 if it did not pass.
+fn write_post(res: &aerodm::plan::PostResult, output: &Path, seed: Option<u64>, keep_failed: bool, overwrite: bool) -> Result<ExitCode> {
+    let r = &res.report;
+    if r.passed || keep_failed {
         let mut tf = TrajectoryFile::new(res.problem.vehicle, res.trajectory.clone(), r.optimizer.clone()).with_problem(res.problem.clone());
-        tf.seed = file.seed;
-        write_json(&a.output, &tf, a.overwrite)?;
+        tf.seed = seed;
+        write_json(output, &tf, overwrite)?;
     }
     if r.passed {
-        eprintln!("passed every check; wrote {}", a.output.display());
+        eprintln!("passed every check; wrote {}", output.display());
         Ok(ExitCode::SUCCESS)
     } else {
-        if !a.keep_failed {
-            eprintln!("{} not written (pass --keep-failed to write it anyway)", a.output.display());
+        if !keep_failed {
+            eprintln!("{} not written (pass --keep-failed to write it anyway)", output.display());
         }
         Ok(ExitCode::from(2))
     }
+}
+
+#[derive(Args)]
+pub struct PlanArgs {
+    /// Routine file (`aerodm.routine`): start, targets, maneuvers.
+    routine: PathBuf,
+    /// Output trajectory file (written only if every check passes, unless --keep-failed).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Feasibility report of the post-processing (JSON).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Also write the chained frames (`aerodm.frames`, what post-processing read).
+    #[arg(long)]
+    frames: Option<PathBuf>,
+    /// Write the trajectory even if a check failed.
+    #[arg(long)]
+    keep_failed: bool,
+    /// Replace existing output files.
+    #[arg(long)]
+    overwrite: bool,
+    #[command(flatten)]
+    vehicle: VehicleArgs,
+}
+
+/// `aerodm plan`: a routine previewed without the model (each primitive laid out from its
+/// target and maneuver and optimized, the chain post-processed).
+pub fn plan(a: &PlanArgs) -> Result<ExitCode> {
+    use aerodm::plan::preview;
+    let library = aerodm::maneuver::Library::builtin()?;
+    let routine = aerodm::routine::Routine::load(&a.routine, &library)?;
+    let dir = a.routine.parent().unwrap_or(Path::new("."));
+    let scene = routine.scene_path(dir);
+    let world = World::load(&scene).with_context(|| format!("{}: `scene`", a.routine.display()))?;
+    let quad = a.vehicle.apply(Quadrotor::default())?;
+    for issue in routine.issues(&world, &Default::default()) {
+        eprintln!("warning: {issue}");
+    }
+    let settings = preview::PreviewSettings::default();
+    let cancel = std::sync::atomic::AtomicBool::new(false);
+    let plans = preview::plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &cancel, &mut |i, p| {
+        eprintln!(
+            "primitive {} ({}): {:.2} s, {}",
+            i + 1,
+            routine.primitives[i].maneuver,
+            p.trajectory.duration(),
+            if p.report.passed { "optimized".to_string() } else { format!("optimizer check failed: {:?}", p.report.violations.iter().map(|v| v.constraint.as_str()).collect::<Vec<_>>()) }
+        )
+    })
+    .map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
+    if plans.is_empty() {
+        bail!("{}: `primitives`: expected at least one primitive, got none", a.routine.display());
+    }
+    let file = preview::frames(&plans, &quad, &routine.scene).context("singular attitude in the chained flight")?;
+    if let Some(p) = &a.frames {
+        write_json(p, &file, a.overwrite)?;
+    }
+    let frames = Frames::from_file(&file, &routine.scene).map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
+    let corridors = CorridorBuilder::new(&world, settings.post.corridor);
+    let res = PostProcessor::new(&corridors, quad, settings.post).run(&frames).map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
+    if let Some(p) = &a.report {
+        write_json(p, &res.report, a.overwrite)?;
+    }
+    print_post(&res, frames.pos.len());
+    write_post(&res, &a.output, Some(routine.seed), a.keep_failed, a.overwrite)
 }
 
 #[derive(Args)]

@@ -21,4 +21,6 @@ pub mod plot;
 pub mod sim;
 pub mod plan;
 pub mod routine;
+#[cfg(feature = "editor")]
+pub mod editor;
 pub mod eval;

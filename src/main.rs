@@ -11,6 +11,8 @@ use aerodm::io::{read_json, write_json};
 use aerodm::optim::{Problem, TrajectoryFile, solve};
 
 mod cli_dataset;
+#[cfg(feature = "editor")]
+mod cli_editor;
 mod cli_plan;
 mod cli_train;
 
@@ -18,7 +20,7 @@ mod cli_train;
 #[command(name = "aerodm", version, about = "Aerobatic quadrotor routines: diffusion-proposed maneuvers made flyable by trajectory optimization")]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
@@ -52,6 +54,16 @@ enum Command {
     /// Fly a trajectory in simulation (rigid body, SE(3) controller): tracking errors, thrust
     /// and body rates over time.
     Simulate(cli_plan::SimulateArgs),
+    /// Open the editor (the default with no command): a routine file, or a new routine in a venue.
+    #[cfg(feature = "editor")]
+    Edit(cli_editor::EditArgs),
+    /// Render the editor for a routine offscreen into a PNG (viewport and panels), with no
+    /// window: for snapshot tests and documentation.
+    #[cfg(feature = "editor")]
+    Render(cli_editor::RenderArgs),
+    /// Plan a routine without the model: each primitive laid out from its target and maneuver
+    /// and optimized, the chained frames post-processed into one checked trajectory.
+    Plan(cli_plan::PlanArgs),
     /// The experiments: reports in Markdown.
     Eval {
         #[command(subcommand)]
@@ -447,7 +459,17 @@ fn optimize(args: &OptimizeArgs) -> Result<ExitCode> {
 
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
-    match cli.command {
+    let Some(command) = cli.command else {
+        #[cfg(feature = "editor")]
+        return cli_editor::edit(&cli_editor::EditArgs::default());
+        #[cfg(not(feature = "editor"))]
+        bail!("this build has no editor (built without the `editor` feature); see `aerodm --help` for the commands");
+    };
+    match command {
+        #[cfg(feature = "editor")]
+        Command::Edit(args) => cli_editor::edit(&args),
+        #[cfg(feature = "editor")]
+        Command::Render(args) => cli_editor::render(&args),
         Command::Optimize(args) => optimize(&args),
         Command::Scene { what } => scene_command(what),
         Command::Export(args) => export(&args),
@@ -458,6 +480,7 @@ fn run() -> Result<ExitCode> {
         Command::EvalModel(args) => cli_train::eval_model(&args).map(|_| ExitCode::SUCCESS),
         Command::Postprocess(args) => cli_plan::postprocess(&args),
         Command::Simulate(args) => cli_plan::simulate(&args),
+        Command::Plan(args) => cli_plan::plan(&args),
         Command::Eval { what } => cli_plan::eval(&what),
         Command::Bench { what } => {
             let json = match what {

@@ -141,6 +141,13 @@ impl Routine {
         Ok(())
     }
 
+    /// The scene file: a name is looked up as `scenes/NAME.json` in the working directory,
+    /// then in the source tree; a path (with `/` or ending `.json`) is taken relative to the
+    /// directory of the routine file.
+    pub fn scene_path(&self, routine_dir: &Path) -> PathBuf {
+        resolve_scene(&self.scene, routine_dir)
+    }
+
     /// Where primitive `i` starts: the previous target, or the start.
     pub fn start_of(&self, i: usize) -> Vector3<f64> {
         if i == 0 { Vector3::from(self.start.pos) } else { Vector3::from(self.primitives[i - 1].target) }
@@ -174,6 +181,18 @@ impl Routine {
         }
         out
     }
+}
+
+/// A scene reference (name or path) as a file; see [`Routine::scene_path`].
+pub fn resolve_scene(scene: &str, base_dir: &Path) -> PathBuf {
+    if scene.contains('/') || scene.ends_with(".json") {
+        return base_dir.join(scene);
+    }
+    let local = Path::new("scenes").join(format!("{scene}.json"));
+    if local.is_file() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes").join(format!("{scene}.json"))
 }
 
 /// How far one primitive can carry the drone: the range of the expert primitives' own targets

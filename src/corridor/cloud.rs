@@ -14,7 +14,8 @@ use nalgebra::Vector3;
 
 use crate::world::World;
 use crate::world::scene::Shape;
-use crate::world::tessellate::{SEGMENTS, SPHERE_STEPS, tessellate};
+use crate::world::mesh::TriangleMesh;
+use crate::world::tessellate::{SEGMENTS, SPHERE_STEPS};
 
 /// Obstacle surface samples with a spatial hash.
 pub struct ObstacleCloud {
@@ -83,14 +84,8 @@ impl ObstacleCloud {
         let h = spacing.max(1e-3);
         let mut points = Vec::new();
         let mut bulge: f64 = 0.0;
-        for (o, body) in world.scene.obstacles.iter().zip(&world.bodies) {
-            let (verts, tris): (Vec<Vector3<f64>>, Vec<[u32; 3]>) = match tessellate(&o.shape) {
-                Some(m) => (m.vertices, m.triangles),
-                None => match body.shape.as_trimesh() {
-                    Some(t) => (t.vertices().iter().map(|p| body.iso * p).map(|p| p.coords).collect(), t.indices().to_vec()),
-                    None => continue,
-                },
-            };
+        for (i, o) in world.scene.obstacles.iter().enumerate() {
+            let Some(TriangleMesh { vertices: verts, triangles: tris }) = world.surface(i) else { continue };
             bulge = bulge.max(sagitta(&o.shape));
             for t in &tris {
                 sample_triangle(verts[t[0] as usize], verts[t[1] as usize], verts[t[2] as usize], h, &mut points);

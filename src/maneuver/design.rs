@@ -254,6 +254,83 @@ pub fn design(m: &Maneuver, g: Vector3<f64>, rules: &DesignRules, place: &Placem
     }
 }
 
+/// How [`between`] lays out a designer's primitive.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Between {
+    /// Distance (m) from the primitive's start to the maneuver's entry.
+    pub lead: f64,
+    /// Speed (m/s) on arriving at the target, along the way from the exit.
+    pub end_speed: f64,
+    /// Tolerance radius (m) of the target.
+    pub target_radius: f64,
+    /// Where in each parameter's range the geometry is taken (0 = smallest, 1 = largest).
+    pub size: f64,
+}
+
+impl Default for Between {
+    fn default() -> Self {
+        Between { lead: 1.5, end_speed: 3.0, target_radius: 0.2, size: 0.5 }
+    }
+}
+
+/// A designer's primitive as a problem for the optimizer, in world coordinates: from `start`
+/// (flying at `start_vel`) through the keys of `maneuver` to `target`; `None` is a plain
+/// transit. The maneuver is turned about the vertical so its exit points at the target (a
+/// loop's entry faces the target, an Immelmann's faces away), entered `lead` metres along its
+/// entry heading at the start's height, with the geometry at `size` of its ranges (smaller
+/// where its keys would leave `bounds`) and no jitter. `bounds` keeps the flight inside the
+/// venue.
+pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vector3<f64>, target: Vector3<f64>, layout: &Between, bounds: Option<crate::optim::Bounds>) -> Problem {
+    let to = target - start;
+    let bearing = to.y.atan2(to.x);
+    let mut waypoints = vec![Waypoint { pos: start.into(), body_z: None, time: None, radius: None, yaw: None }];
+    let (description, arrive) = match maneuver {
+        Some(m) => {
+            let e = Vector3::from(m.exit_direction);
+            let psi = bearing - e.y.atan2(e.x);
+            let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), psi);
+            // The largest geometry up to `size` whose keys lie inside the bounds (a loop in a
+            // 4 m room is smaller than one in a hall).
+            let at = |size: f64| -> (ParamValues, Vector3<f64>, Vec<Vector3<f64>>) {
+                let params: ParamValues = m.params.iter().map(|(k, r)| (k.clone(), r[0] + (r[1] - r[0]) * size)).collect();
+                let entry = start + rot * Vector3::new(layout.lead, 0.0, 0.0) + Vector3::new(0.0, 0.0, m.entry_height(&params));
+                let keys = m.key_positions(&params).iter().map(|p| entry + rot * p).collect();
+                (params, entry, keys)
+            };
+            let fits = |keys: &[Vector3<f64>]| bounds.is_none_or(|b| keys.iter().all(|k| (0..3).all(|i| k[i] >= b.min[i] && k[i] <= b.max[i])));
+            let top = layout.size.clamp(0.0, 1.0);
+            let size = (0..=8).map(|s| top * (1.0 - s as f64 / 8.0)).find(|&s| fits(&at(s).2)).unwrap_or(0.0);
+            let (params, entry, _) = at(size);
+            let local = m.key_positions(&params);
+            for ((key, p), radius) in m.keys.iter().zip(&local).zip(m.key_radii(&params)) {
+                let body_z = key.body_z.map(|z| (rot * Vector3::from(z).normalize()).into());
+                waypoints.push(Waypoint { pos: (entry + rot * p).into(), body_z, time: None, radius, yaw: None });
+            }
+            let exit = Vector3::from(waypoints.last().map_or(start.into(), |w| w.pos));
+            (format!("{} from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})", m.title, start.x, start.y, start.z, target.x, target.y, target.z), target - exit)
+        }
+        None => (format!("transit from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})", start.x, start.y, start.z, target.x, target.y, target.z), to),
+    };
+    waypoints.push(anchor(target, layout.target_radius));
+    let end_vel = arrive.try_normalize(1e-9).unwrap_or_else(Vector3::x) * layout.end_speed;
+    Problem {
+        soft_start: None,
+        // The arrival velocity is a wish, not a constraint: the next primitive starts from
+        // whatever this one ends with.
+        soft_end: Some(crate::optim::problem::SoftEnd { vel: 1.0, acc: 0.1, jerk: 0.01 }),
+        description: Some(description),
+        vehicle: Default::default(),
+        start: BoundaryState { vel: start_vel.into(), ..Default::default() },
+        end: BoundaryState { vel: end_vel.into(), ..Default::default() },
+        waypoints,
+        polytopes: Vec::new(),
+        bounds,
+        yaw: None,
+        settings: Default::default(),
+    }
+}
+
 /// A plain transit (no maneuver) from the design origin to grid point `g` moved 2 m ahead,
 /// through one or two random intermediate waypoints: the classifier's negatives.
 pub fn design_transit(g: Vector3<f64>, rules: &DesignRules, place: &Placement3, rng: &mut ChaCha8Rng) -> Design {

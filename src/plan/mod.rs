@@ -2,5 +2,6 @@
 //! optimization → a checked trajectory.
 
 pub mod postprocess;
+pub mod preview;
 
 pub use postprocess::{FeasibilityReport, Frames, PostError, PostProcessor, PostResult, PostSettings, keyframes};

@@ -177,6 +177,27 @@ impl World {
         best
     }
 
+    /// The first obstacle surface along a ray from `origin` in direction `dir` (any length), up
+    /// to `max` metres: the distance and the obstacle's index.
+    pub fn ray_cast(&self, origin: &Vector3<f64>, dir: &Vector3<f64>, max: f64) -> Option<(f64, usize)> {
+        let d = dir.try_normalize(1e-12)?;
+        let ray = parry3d_f64::query::Ray::new(pt(origin), d);
+        self.bodies
+            .iter()
+            .enumerate()
+            .filter_map(|(i, b)| b.shape.cast_ray(&b.iso, &ray, max, b.solid).map(|t| (t, i)))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+    }
+
+    /// The surface of obstacle `i` as world-space triangles: primitive shapes tessellated,
+    /// meshes as loaded (what renders and what the corridor samples).
+    pub fn surface(&self, i: usize) -> Option<TriangleMesh> {
+        let (o, body) = (self.scene.obstacles.get(i)?, self.bodies.get(i)?);
+        super::tessellate::tessellate(&o.shape).or_else(|| {
+            body.shape.as_trimesh().map(|t| TriangleMesh { vertices: t.vertices().iter().map(|p| (body.iso * p).coords).collect(), triangles: t.indices().to_vec() })
+        })
+    }
+
     /// The scene's exact signed distance at `p` (positive in free space).
     pub fn signed_distance(&self, p: &Vector3<f64>) -> f64 {
         self.nearest(p).0

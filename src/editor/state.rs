@@ -1,0 +1,356 @@
+//! The editor's state as resources: the document with its history, the plans made from it in
+//! the background, the selection, playback and view options. Systems read these; only
+//! [`Doc::edit`], [`Doc::undo`] and [`Doc::redo`] change the routine.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use bevy::prelude::*;
+
+use crate::flight::Quadrotor;
+use crate::maneuver::Library;
+use crate::plan::PostResult;
+use crate::plan::preview::{self, PreviewSettings, PrimitivePlan};
+use crate::routine::{Edit, History, Issue, Reach, Routine};
+use crate::world::World;
+
+/// The open document.
+#[derive(Resource)]
+pub struct Doc {
+    /// The routine.
+    pub routine: Routine,
+    /// Its undo/redo stack.
+    pub history: History,
+    /// Where it is saved (`None`: never saved).
+    pub path: Option<PathBuf>,
+    /// The venue.
+    pub world: Arc<World>,
+    /// The maneuvers.
+    pub library: Arc<Library>,
+    /// The vehicle.
+    pub quad: Quadrotor,
+    /// What is wrong with the targets, recomputed on every change.
+    pub issues: Vec<Issue>,
+    /// Bumped by every change (plans are tagged with the revision they were made for).
+    pub revision: u64,
+    /// The first primitive whose plan the changes since the last plan request invalidate.
+    pub dirty_from: Option<usize>,
+    /// The last error to show the user (a file that would not open, an edit that did not fit).
+    pub message: Option<String>,
+}
+
+impl Doc {
+    /// A document over `routine` in `world`.
+    pub fn new(routine: Routine, path: Option<PathBuf>, world: Arc<World>, library: Arc<Library>, quad: Quadrotor) -> Self {
+        let mut d = Doc { routine, history: History::default(), path, world, library, quad, issues: Vec::new(), revision: 0, dirty_from: Some(0), message: None };
+        d.refresh();
+        d
+    }
+
+    fn refresh(&mut self) {
+        self.issues = self.routine.issues(&self.world, &Reach::default());
+        self.revision += 1;
+    }
+
+    fn invalidate(&mut self, from: usize) {
+        if from == usize::MAX {
+            return;
+        }
+        self.dirty_from = Some(self.dirty_from.map_or(from, |d| d.min(from)));
+    }
+
+    /// Applies an edit through the history (`merge`: the drag it belongs to).
+    pub fn edit(&mut self, edit: Edit, merge: Option<u64>) {
+        let from = edit.first_affected();
+        match self.history.apply(&mut self.routine, edit, merge) {
+            Ok(()) => {
+                self.invalidate(from);
+                self.refresh();
+            }
+            Err(e) => self.message = Some(e.to_string()),
+        }
+    }
+
+    /// Undoes the last step.
+    pub fn undo(&mut self) {
+        if let Some(e) = self.history.undo(&mut self.routine) {
+            self.invalidate(e.first_affected());
+            self.refresh();
+        }
+    }
+
+    /// Redoes the last undone step.
+    pub fn redo(&mut self) {
+        if let Some(e) = self.history.redo(&mut self.routine) {
+            self.invalidate(e.first_affected());
+            self.refresh();
+        }
+    }
+
+    /// Replaces the whole document (new / open).
+    pub fn replace(&mut self, routine: Routine, path: Option<PathBuf>, world: Arc<World>) {
+        self.routine = routine;
+        self.path = path;
+        self.world = world;
+        self.history.clear();
+        self.invalidate(0);
+        self.refresh();
+    }
+
+    /// The title for the window and the status bar.
+    pub fn title(&self) -> String {
+        let name = self.path.as_ref().and_then(|p| p.file_name()).map_or("untitled".to_string(), |n| n.to_string_lossy().into_owned());
+        format!("{}{} — aerodm", name, if self.history.dirty() { " •" } else { "" })
+    }
+}
+
+/// One instant of the flown trajectory, sampled once when it arrives (playback and plots read
+/// these instead of integrating the heading every frame).
+#[derive(Debug, Clone, Copy)]
+pub struct FlownSample {
+    /// Time (s).
+    pub t: f64,
+    /// Position (m).
+    pub pos: nalgebra::Vector3<f64>,
+    /// Speed (m/s).
+    pub speed: f64,
+    /// Attitude (body to world).
+    pub rot: nalgebra::Matrix3<f64>,
+    /// Mass-normalized collective thrust (m/s²).
+    pub thrust: f64,
+    /// Body rates (rad/s).
+    pub omega: nalgebra::Vector3<f64>,
+}
+
+/// Period (s) of [`FlownSample`]s.
+pub const FLOWN_DT: f64 = 0.01;
+
+/// Samples the flown attitude of a post-processed routine every [`FLOWN_DT`].
+pub fn sample_flown(post: &PostResult) -> Vec<FlownSample> {
+    let traj = &post.trajectory;
+    let mut track = crate::minco::AttitudeTrack::new(traj, &post.problem.vehicle);
+    let n = (traj.duration() / FLOWN_DT).ceil() as usize;
+    (0..=n)
+        .filter_map(|k| {
+            let t = (k as f64 * FLOWN_DT).min(traj.duration());
+            let o = track.flat_output(t)?;
+            Some(FlownSample { t, pos: traj.eval(t, 0), speed: traj.eval(t, 1).norm(), rot: o.rotation, thrust: o.thrust, omega: o.omega })
+        })
+        .collect()
+}
+
+/// What the background planner has made for the document.
+#[derive(Resource, Default)]
+pub struct Plans {
+    /// Per primitive, its optimized flight (in order; shorter than the routine while planning).
+    pub primitives: Vec<PrimitivePlan>,
+    /// The post-processed routine, when planning has finished.
+    pub post: Option<PostResult>,
+    /// Its flown attitude, thrust and rates every [`FLOWN_DT`].
+    pub flown: Vec<FlownSample>,
+    /// The revision the plans belong to.
+    pub revision: u64,
+    /// Planning status for the status bar.
+    pub status: PlanStatus,
+}
+
+/// Where planning is.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum PlanStatus {
+    /// Nothing to plan.
+    #[default]
+    Idle,
+    /// Optimizing a primitive (0-based), or post-processing (`None`).
+    Running {
+        /// The primitive being optimized.
+        primitive: Option<usize>,
+        /// Since when.
+        since: f64,
+    },
+    /// Finished.
+    Done {
+        /// Seconds it took.
+        seconds: f64,
+    },
+    /// Failed, with the reason.
+    Failed(String),
+}
+
+/// A message from the planning thread.
+enum PlanMsg {
+    Primitive(u64, usize, Box<PrimitivePlan>),
+    Post(u64, Box<PostResult>, Vec<FlownSample>),
+    Failed(u64, String),
+    Started(u64, Option<usize>),
+}
+
+/// The background planner: one thread per request, superseded (cancelled) by the next.
+#[derive(Resource)]
+pub struct Planner {
+    tx: Sender<PlanMsg>,
+    rx: Mutex<Receiver<PlanMsg>>,
+    cancel: Option<Arc<AtomicBool>>,
+    started: Option<Instant>,
+    /// Run planning on the calling thread (headless rendering: deterministic, no frame skew).
+    pub blocking: bool,
+    /// Preview settings.
+    pub settings: PreviewSettings,
+}
+
+impl Default for Planner {
+    fn default() -> Self {
+        let (tx, rx) = channel();
+        Planner { tx, rx: Mutex::new(rx), cancel: None, started: None, blocking: false, settings: PreviewSettings::default() }
+    }
+}
+
+fn run_plan(tx: &Sender<PlanMsg>, revision: u64, routine: &Routine, keep: Vec<PrimitivePlan>, world: &World, library: &Library, quad: &Quadrotor, settings: &PreviewSettings, cancel: &AtomicBool) {
+    if routine.primitives.is_empty() {
+        return;
+    }
+    let _ = tx.send(PlanMsg::Started(revision, Some(keep.len())));
+    let plans = preview::plan_primitives(routine, keep, library, world, quad, settings, cancel, &mut |i, p| {
+        let _ = tx.send(PlanMsg::Primitive(revision, i, Box::new(p.clone())));
+        let _ = tx.send(PlanMsg::Started(revision, (i + 1 < routine.primitives.len()).then_some(i + 1)));
+    });
+    let plans = match plans {
+        Ok(p) => p,
+        Err(preview::PreviewError::Cancelled) => return,
+        Err(e) => {
+            let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
+            return;
+        }
+    };
+    if cancel.load(Ordering::Relaxed) {
+        return;
+    }
+    let _ = tx.send(PlanMsg::Started(revision, None));
+    match preview::post_process(&plans, world, quad, settings, &routine.scene) {
+        Ok(post) => {
+            let flown = sample_flown(&post);
+            let _ = tx.send(PlanMsg::Post(revision, Box::new(post), flown));
+        }
+        Err(e) => {
+            let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
+        }
+    }
+}
+
+/// Starts planning when the document changed: primitives before the first changed one keep
+/// their plans, the rest are re-planned on a background thread that a newer change cancels.
+pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner: ResMut<Planner>, time: Res<Time>) {
+    let Some(from) = doc.dirty_from.take() else { return };
+    if let Some(c) = planner.cancel.take() {
+        c.store(true, Ordering::Relaxed);
+    }
+    let keep: Vec<PrimitivePlan> = plans.primitives.iter().take(from.min(doc.routine.primitives.len())).cloned().collect();
+    plans.primitives.truncate(keep.len());
+    plans.post = None;
+    plans.flown.clear();
+    plans.revision = doc.revision;
+    if doc.routine.primitives.is_empty() {
+        plans.status = PlanStatus::Idle;
+        return;
+    }
+    plans.status = PlanStatus::Running { primitive: Some(keep.len()), since: time.elapsed_secs_f64() };
+    let cancel = Arc::new(AtomicBool::new(false));
+    planner.cancel = Some(cancel.clone());
+    planner.started = Some(Instant::now());
+    let (tx, routine, world, library, quad, settings, revision) = (planner.tx.clone(), doc.routine.clone(), doc.world.clone(), doc.library.clone(), doc.quad, planner.settings, doc.revision);
+    if planner.blocking {
+        run_plan(&tx, revision, &routine, keep, &world, &library, &quad, &settings, &cancel);
+    } else {
+        std::thread::Builder::new()
+            .name("aerodm-plan".into())
+            .spawn(move || run_plan(&tx, revision, &routine, keep, &world, &library, &quad, &settings, &cancel))
+            .expect("spawn the planning thread");
+    }
+}
+
+/// Takes what the planner has sent (never blocks); drops results of superseded revisions.
+pub fn receive_plans(mut plans: ResMut<Plans>, planner: Res<Planner>, time: Res<Time>) {
+    let Ok(rx) = planner.rx.lock() else { return };
+    while let Ok(msg) = rx.try_recv() {
+        match msg {
+            PlanMsg::Started(r, primitive) if r == plans.revision => plans.status = PlanStatus::Running { primitive, since: time.elapsed_secs_f64() },
+            PlanMsg::Primitive(r, i, p) if r == plans.revision => {
+                plans.primitives.truncate(i);
+                plans.primitives.push(*p);
+            }
+            PlanMsg::Post(r, p, flown) if r == plans.revision => {
+                plans.post = Some(*p);
+                plans.flown = flown;
+                plans.status = PlanStatus::Done { seconds: planner.started.map_or(0.0, |s| s.elapsed().as_secs_f64()) };
+            }
+            PlanMsg::Failed(r, e) if r == plans.revision => plans.status = PlanStatus::Failed(e),
+            _ => {}
+        }
+    }
+}
+
+/// The selected primitive.
+#[derive(Resource, Default)]
+pub struct Selection {
+    /// Index into the routine's primitives.
+    pub primitive: Option<usize>,
+}
+
+impl Plans {
+    /// The flown sample nearest to `t`.
+    pub fn flown_at(&self, t: f64) -> Option<&FlownSample> {
+        if self.flown.is_empty() {
+            return None;
+        }
+        let k = ((t / FLOWN_DT).round().max(0.0) as usize).min(self.flown.len() - 1);
+        self.flown.get(k)
+    }
+
+    /// Duration (s) of the flight shown (post-processed, else the primitives planned so far).
+    pub fn duration(&self) -> f64 {
+        match &self.post {
+            Some(p) => p.trajectory.duration(),
+            None => self.primitives.iter().map(|p| p.trajectory.duration()).sum(),
+        }
+    }
+}
+
+/// Playback of the planned flight.
+#[derive(Resource)]
+pub struct Playback {
+    /// Time (s) along the flight.
+    pub t: f64,
+    /// Whether it advances.
+    pub playing: bool,
+    /// Speed multiplier.
+    pub speed: f64,
+}
+
+impl Default for Playback {
+    fn default() -> Self {
+        Playback { t: 0.0, playing: false, speed: 1.0 }
+    }
+}
+
+/// How the path is coloured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ColorBy {
+    /// Speed against the limit.
+    #[default]
+    Speed,
+    /// Clearance to the nearest obstacle.
+    Clearance,
+}
+
+/// View options.
+#[derive(Resource, Default)]
+pub struct ViewOptions {
+    /// Path colouring.
+    pub color_by: ColorBy,
+    /// Show the keyboard help overlay.
+    pub help: bool,
+    /// Height (m) of the working plane clicks land on when they miss the venue.
+    pub plane_height: f64,
+}

@@ -1,0 +1,508 @@
+//! The panels, drawn with egui each frame from the resources: a menu bar, the routine list and
+//! the selected primitive's properties (left), the timeline, playback controls and plots of
+//! speed, thrust and body rates with their limit bands and one shared time cursor (bottom), a
+//! status bar, and the keyboard help. Every change to the routine goes through [`Doc::edit`].
+//! The 3-D viewport is what the panels leave free.
+
+use bevy::camera::Viewport;
+use bevy::prelude::*;
+use bevy::window::PrimaryWindow;
+use bevy_egui::{EguiContexts, egui};
+use egui_plot::{HLine, Line, Plot, PlotPoints, VLine};
+use nalgebra::Vector3;
+
+use super::camera::{Preset, ViewRequest};
+use super::files::FileRequest;
+use super::routine_view::maneuver_color;
+use super::state::{ColorBy, Doc, PlanStatus, Playback, Plans, Selection, ViewOptions};
+use crate::routine::{ANY, Edit, Primitive};
+
+/// Whether egui wants the pointer / keyboard this frame (the viewport ignores them then).
+#[derive(Resource, Default)]
+pub struct UiCapture {
+    /// Pointer over a panel or dragging a widget.
+    pub pointer: bool,
+    /// A text field has focus.
+    pub keyboard: bool,
+}
+
+/// Marks the 3-D camera (its viewport is set to the free rect).
+#[derive(Component)]
+pub struct ViewportCamera;
+
+/// Frame-rate estimate for the status bar (smoothed).
+#[derive(Resource, Default)]
+pub struct FrameRate(pub f64);
+
+fn to_egui(c: Color) -> egui::Color32 {
+    let s = c.to_srgba();
+    egui::Color32::from_rgba_unmultiplied((s.red * 255.0) as u8, (s.green * 255.0) as u8, (s.blue * 255.0) as u8, (s.alpha * 255.0) as u8)
+}
+
+fn title(doc: &Doc, name: &str) -> String {
+    if name == ANY { "Any (model's choice)".into() } else { doc.library.get(name).map_or(name.to_string(), |m| m.title.clone()) }
+}
+
+/// Draws every panel and sets the viewport.
+#[allow(clippy::too_many_arguments)]
+pub fn panels(
+    mut contexts: EguiContexts,
+    mut doc: ResMut<Doc>,
+    plans: Res<Plans>,
+    mut sel: ResMut<Selection>,
+    mut playback: ResMut<Playback>,
+    mut view: ResMut<ViewOptions>,
+    mut view_req: ResMut<ViewRequest>,
+    mut files: ResMut<FileRequest>,
+    mut capture: ResMut<UiCapture>,
+    fps: Res<FrameRate>,
+    planner: Res<super::state::Planner>,
+    mut cams: Query<&mut Camera, With<ViewportCamera>>,
+    windows: Query<&Window, With<PrimaryWindow>>,
+    mut drag_id: Local<u64>,
+    mut last_free: Local<Option<egui::Rect>>,
+) -> Result {
+    let ctx = contexts.ctx_mut()?.clone();
+    let mut root = egui::Ui::new(ctx.clone(), "root".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+    // Everything outside last frame's 3-D view is panel: fill it first, so no pixel the
+    // panels leave unpainted shows a stale frame.
+    let full = ctx.viewport_rect();
+    let fill = root.visuals().panel_fill;
+    let v = last_free.unwrap_or(egui::Rect::NOTHING);
+    if v.is_positive() {
+        for r in [
+            egui::Rect::from_min_max(full.min, egui::pos2(full.max.x, v.min.y)),
+            egui::Rect::from_min_max(egui::pos2(full.min.x, v.max.y), full.max),
+            egui::Rect::from_min_max(egui::pos2(full.min.x, v.min.y), egui::pos2(v.min.x, v.max.y)),
+            egui::Rect::from_min_max(egui::pos2(v.max.x, v.min.y), egui::pos2(full.max.x, v.max.y)),
+        ] {
+            root.painter().rect_filled(r, 0.0, fill);
+        }
+    } else {
+        root.painter().rect_filled(full, 0.0, fill);
+    }
+    egui::Panel::top("menu").show(&mut root, |ui| menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files));
+    egui::Panel::bottom("status").exact_size(22.0).show(&mut root, |ui| status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }));
+    egui::Panel::bottom("timeline").exact_size(240.0).show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback));
+    egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| side_panel(ui, &mut doc, &plans, &mut sel, &mut drag_id));
+    if view.help {
+        egui::Window::new("Keyboard and mouse").collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(&ctx, |ui| help(ui, &mut view.help));
+    }
+    if let Some(msg) = doc.message.clone() {
+        let mut open = true;
+        egui::Window::new("Problem").collapsible(false).open(&mut open).anchor(egui::Align2::CENTER_TOP, egui::vec2(0.0, 60.0)).show(&ctx, |ui| {
+            ui.label(&msg);
+        });
+        if !open {
+            doc.message = None;
+        }
+    }
+    files.show_dialogs(&ctx, &mut doc);
+    capture.pointer = ctx.egui_wants_pointer_input() || ctx.is_pointer_over_egui();
+    capture.keyboard = ctx.egui_wants_keyboard_input();
+    // The 3-D view gets exactly what the panels leave.
+    let free = root.available_rect_before_wrap();
+    *last_free = Some(free);
+    let scale = windows.single().map_or(ctx.pixels_per_point(), |w| w.scale_factor());
+    if let Ok(mut cam) = cams.single_mut() {
+        let target = cam.physical_target_size().unwrap_or(UVec2::new((ctx.viewport_rect().width() * scale) as u32, (ctx.viewport_rect().height() * scale) as u32));
+        let pos = UVec2::new((free.left() * scale).round() as u32, (free.top() * scale).round() as u32);
+        let size = UVec2::new((free.width() * scale).round() as u32, (free.height() * scale).round() as u32);
+        if size.x >= 8 && size.y >= 8 && pos.x + size.x <= target.x && pos.y + size.y <= target.y {
+            if std::env::var_os("AERODM_DEBUG_VIEWPORT").is_some() {
+                eprintln!("viewport free {free:?} target {target:?} scale {scale} pos {pos:?} size {size:?}");
+            }
+            cam.viewport = Some(Viewport { physical_position: pos, physical_size: size, ..default() });
+        }
+    }
+    Ok(())
+}
+
+fn menu_bar(ui: &mut egui::Ui, doc: &mut Doc, sel: &mut Selection, view: &mut ViewOptions, view_req: &mut ViewRequest, files: &mut FileRequest) {
+    egui::MenuBar::new().ui(ui, |ui| {
+        ui.menu_button("File", |ui| {
+            if ui.button("New").clicked() {
+                files.request(super::files::FileAction::New);
+            }
+            if ui.button("Open…  (Ctrl+O)").clicked() {
+                files.request(super::files::FileAction::Open);
+            }
+            if ui.button("Save  (Ctrl+S)").clicked() {
+                files.request(super::files::FileAction::Save);
+            }
+            if ui.button("Save as…  (Ctrl+Shift+S)").clicked() {
+                files.request(super::files::FileAction::SaveAs);
+            }
+            ui.menu_button("Open recent", |ui| {
+                let recent = files.recent.clone();
+                if recent.is_empty() {
+                    ui.label("(none)");
+                }
+                for p in recent {
+                    if ui.button(p.display().to_string()).clicked() {
+                        files.request(super::files::FileAction::OpenPath(p));
+                    }
+                }
+            });
+            ui.separator();
+            if ui.button("Quit  (Ctrl+Q)").clicked() {
+                files.request(super::files::FileAction::Quit);
+            }
+        });
+        ui.menu_button("Edit", |ui| {
+            if ui.add_enabled(doc.history.can_undo(), egui::Button::new("Undo  (Ctrl+Z)")).clicked() {
+                doc.undo();
+            }
+            if ui.add_enabled(doc.history.can_redo(), egui::Button::new("Redo  (Ctrl+Shift+Z)")).clicked() {
+                doc.redo();
+            }
+            ui.separator();
+            if ui.button("Add primitive at the end").clicked() {
+                add_primitive(doc, sel, None);
+            }
+            if ui.add_enabled(sel.primitive.is_some(), egui::Button::new("Delete selected  (Del)")).clicked() {
+                delete_selected(doc, sel);
+            }
+        });
+        ui.menu_button("View", |ui| {
+            for (name, p) in [("Top  (1)", Preset::Top), ("Side  (2)", Preset::Side), ("Perspective  (3)", Preset::Perspective), ("Follow the drone  (4)", Preset::Follow)] {
+                if ui.button(name).clicked() {
+                    view_req.0 = Some(p);
+                }
+            }
+            if ui.button("Frame the routine  (F)").clicked() {
+                view_req.0 = Some(Preset::Perspective);
+            }
+            ui.separator();
+            ui.radio_value(&mut view.color_by, ColorBy::Speed, "Colour path by speed");
+            ui.radio_value(&mut view.color_by, ColorBy::Clearance, "Colour path by clearance");
+        });
+        ui.menu_button("Help", |ui| {
+            if ui.button("Keyboard and mouse  (F1)").clicked() {
+                view.help = true;
+            }
+        });
+        ui.separator();
+        ui.label(egui::RichText::new(doc.title()).strong());
+        ui.label(format!("— {}", doc.world.scene.name));
+    });
+}
+
+/// Adds a primitive after `after` (or at the end): its target 4 m on from the last one.
+pub fn add_primitive(doc: &mut Doc, sel: &mut Selection, after: Option<usize>) {
+    let index = after.map_or(doc.routine.primitives.len(), |i| i + 1);
+    let from = doc.routine.start_of(index);
+    let target = from + Vector3::new(4.0, 0.0, 0.0);
+    doc.edit(Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into() } }, None);
+    sel.primitive = Some(index);
+}
+
+/// Deletes the selected primitive.
+pub fn delete_selected(doc: &mut Doc, sel: &mut Selection) {
+    let Some(i) = sel.primitive else { return };
+    let Some(p) = doc.routine.primitives.get(i).cloned() else { return };
+    doc.edit(Edit::Remove { index: i, primitive: p }, None);
+    sel.primitive = if doc.routine.primitives.is_empty() { None } else { Some(i.min(doc.routine.primitives.len() - 1)) };
+}
+
+fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, sel: &mut Selection, drag_id: &mut u64) {
+    ui.heading("Routine");
+    let mut name = doc.routine.name.clone();
+    ui.horizontal(|ui| {
+        ui.label("Name");
+        if ui.text_edit_singleline(&mut name).lost_focus() && name != doc.routine.name {
+            let from = doc.routine.name.clone();
+            doc.edit(Edit::Rename { from, to: name.clone() }, None);
+        }
+    });
+    ui.separator();
+    ui.label(egui::RichText::new("Start").strong());
+    let mut start = doc.routine.start;
+    if xyz(ui, "start", &mut start.pos, drag_id) {
+        let from = doc.routine.start;
+        doc.edit(Edit::SetStart { from, to: start }, Some(*drag_id));
+    }
+    ui.separator();
+    ui.horizontal(|ui| {
+        ui.label(egui::RichText::new(format!("Primitives ({})", doc.routine.primitives.len())).strong());
+        if ui.small_button("+ add").on_hover_text("Add a primitive at the end (or click the venue)").clicked() {
+            add_primitive(doc, sel, None);
+        }
+    });
+    let durations: Vec<Option<f64>> = (0..doc.routine.primitives.len()).map(|i| plans.primitives.get(i).map(|p| p.trajectory.duration())).collect();
+    egui::ScrollArea::vertical().max_height(ui.available_height() * 0.5).id_salt("list").show(ui, |ui| {
+        for i in 0..doc.routine.primitives.len() {
+            let p = doc.routine.primitives[i].clone();
+            let flagged = doc.issues.iter().any(|x| x.primitive == Some(i));
+            ui.horizontal(|ui| {
+                let (rect, _) = ui.allocate_exact_size(egui::vec2(10.0, 10.0), egui::Sense::hover());
+                ui.painter().rect_filled(rect, 2.0, to_egui(maneuver_color(&p.maneuver)));
+                let dur = durations[i].map_or("…".into(), |d| format!("{d:.1} s"));
+                let text = format!("{}. {}  ({:.1}, {:.1}, {:.1})  {dur}{}", i + 1, title(doc, &p.maneuver), p.target[0], p.target[1], p.target[2], if flagged { "  (!)" } else { "" });
+                let text = if flagged { egui::RichText::new(text).color(egui::Color32::from_rgb(255, 110, 100)) } else { egui::RichText::new(text) };
+                if ui.selectable_label(sel.primitive == Some(i), text).clicked() {
+                    sel.primitive = Some(i);
+                }
+            });
+        }
+    });
+    ui.separator();
+    let Some(i) = sel.primitive.filter(|&i| i < doc.routine.primitives.len()) else {
+        ui.label("Click the venue to add a target; select a primitive to edit it.");
+        return;
+    };
+    ui.label(egui::RichText::new(format!("Primitive {}", i + 1)).strong());
+    let p = doc.routine.primitives[i].clone();
+    let mut maneuver = p.maneuver.clone();
+    egui::ComboBox::from_label("Maneuver").selected_text(title(doc, &maneuver)).show_ui(ui, |ui| {
+        let mut names = doc.library.names();
+        names.push(ANY.into());
+        for n in names {
+            let t = title(doc, &n);
+            ui.selectable_value(&mut maneuver, n, t);
+        }
+    });
+    if maneuver != p.maneuver {
+        doc.edit(Edit::SetManeuver { index: i, from: p.maneuver.clone(), to: maneuver }, None);
+    }
+    let mut target = p.target;
+    if xyz(ui, "target", &mut target, drag_id) {
+        doc.edit(Edit::SetTarget { index: i, from: p.target, to: target }, Some(*drag_id));
+    }
+    ui.horizontal(|ui| {
+        if ui.button("Insert after").clicked() {
+            add_primitive(doc, sel, Some(i));
+        }
+        if ui.add_enabled(i > 0, egui::Button::new("Up")).on_hover_text("Move earlier").clicked() {
+            doc.edit(Edit::Move { from: i, to: i - 1 }, None);
+            sel.primitive = Some(i - 1);
+        }
+        if ui.add_enabled(i + 1 < doc.routine.primitives.len(), egui::Button::new("Down")).on_hover_text("Move later").clicked() {
+            doc.edit(Edit::Move { from: i, to: i + 1 }, None);
+            sel.primitive = Some(i + 1);
+        }
+        if ui.button("Delete").clicked() {
+            delete_selected(doc, sel);
+        }
+    });
+    for issue in doc.issues.iter().filter(|x| x.primitive == Some(i)) {
+        ui.colored_label(egui::Color32::from_rgb(255, 110, 100), format!("! {issue}"));
+    }
+    if let Some(plan) = plans.primitives.get(i) {
+        let r = &plan.report;
+        ui.label(format!("optimized: {:.2} s, max speed {:.1} m/s, thrust {:.1}–{:.1} m/s², |ω_xy| ≤ {:.1} rad/s", plan.trajectory.duration(), r.max_speed, r.thrust_min, r.thrust_max, r.max_omega_xy));
+        if !r.passed {
+            for v in &r.violations {
+                ui.colored_label(egui::Color32::from_rgb(255, 170, 80), format!("{}: {:.2} beyond {:.2} at {:.2} s", v.constraint, v.value, v.limit, v.t));
+            }
+        }
+    }
+}
+
+/// x/y/z drag values; returns whether one changed. A drag of one widget is one merge key.
+fn xyz(ui: &mut egui::Ui, id: &str, v: &mut [f64; 3], drag_id: &mut u64) -> bool {
+    let mut changed = false;
+    ui.horizontal(|ui| {
+        for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+            ui.label(*axis);
+            let r = ui.add(egui::DragValue::new(&mut v[k]).speed(0.05).fixed_decimals(2).suffix(" m").range(-500.0..=500.0)).on_hover_text(format!("{id} {axis} (m)"));
+            if r.drag_started() || r.gained_focus() {
+                *drag_id += 1;
+            }
+            changed |= r.changed();
+        }
+    });
+    changed
+}
+
+fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection, playback: &mut Playback) {
+    let total = plans.duration();
+    // Playback controls.
+    ui.horizontal(|ui| {
+        if ui.button(if playback.playing { "Pause" } else { "Play" }).clicked() {
+            playback.playing = !playback.playing;
+            if playback.t >= total {
+                playback.t = 0.0;
+            }
+        }
+        if ui.button("|<").on_hover_text("To the start (Home)").clicked() {
+            playback.t = 0.0;
+        }
+        ui.add(egui::Slider::new(&mut playback.t, 0.0..=total.max(0.01)).text("s").fixed_decimals(2));
+        egui::ComboBox::from_id_salt("speed").selected_text(format!("×{}", playback.speed)).width(60.0).show_ui(ui, |ui| {
+            for s in [0.25, 0.5, 1.0, 2.0] {
+                ui.selectable_value(&mut playback.speed, s, format!("×{s}"));
+            }
+        });
+    });
+    // Timeline: one box per primitive, coloured by maneuver, width by duration.
+    let (rect, resp) = ui.allocate_exact_size(egui::vec2(ui.available_width(), 26.0), egui::Sense::click_and_drag());
+    let painter = ui.painter_at(rect);
+    painter.rect_filled(rect, 3.0, egui::Color32::from_gray(35));
+    let starts: Vec<f64> = plans.primitives.iter().scan(0.0, |t, p| {
+        let s = *t;
+        *t += p.trajectory.duration();
+        Some(s)
+    }).collect();
+    let span = if plans.post.is_some() { total } else { plans.primitives.iter().map(|p| p.trajectory.duration()).sum::<f64>() }.max(1e-6);
+    let x_of = |t: f64| rect.left() + (t / span) as f32 * rect.width();
+    for (i, (p, s)) in plans.primitives.iter().zip(&starts).enumerate() {
+        let name = doc.routine.primitives.get(i).map_or(ANY, |p| p.maneuver.as_str());
+        // Post-processing may retime the flight: scale the planned boxes onto its duration.
+        let scale = if plans.post.is_some() { total / plans.primitives.iter().map(|q| q.trajectory.duration()).sum::<f64>().max(1e-6) } else { 1.0 };
+        let r = egui::Rect::from_min_max(egui::pos2(x_of(s * scale), rect.top() + 2.0), egui::pos2(x_of((s + p.trajectory.duration()) * scale) - 1.0, rect.bottom() - 2.0));
+        let mut c = to_egui(maneuver_color(name));
+        if sel.primitive != Some(i) {
+            c = c.gamma_multiply(0.7);
+        }
+        painter.rect_filled(r, 2.0, c);
+        painter.text(r.left_center() + egui::vec2(4.0, 0.0), egui::Align2::LEFT_CENTER, format!("{} {:.1} s", i + 1, p.trajectory.duration() * scale), egui::FontId::proportional(11.0), egui::Color32::BLACK);
+    }
+    if let Some(pos) = resp.interact_pointer_pos() {
+        playback.t = (((pos.x - rect.left()) / rect.width()) as f64 * span).clamp(0.0, total);
+        if resp.clicked() {
+            let scale = if plans.post.is_some() { total / plans.primitives.iter().map(|q| q.trajectory.duration()).sum::<f64>().max(1e-6) } else { 1.0 };
+            sel.primitive = starts.iter().rposition(|&s| s * scale <= playback.t);
+        }
+    }
+    let cursor = x_of(playback.t);
+    painter.line_segment([egui::pos2(cursor, rect.top()), egui::pos2(cursor, rect.bottom())], egui::Stroke::new(2.0, egui::Color32::WHITE));
+    // Plots.
+    if plans.flown.is_empty() {
+        ui.label(match &plans.status {
+            PlanStatus::Running { .. } => "planning…",
+            PlanStatus::Failed(_) => "no flight: planning failed (see the status bar)",
+            _ => "add targets to plan a flight",
+        });
+        return;
+    }
+    let q = &doc.quad;
+    let ts: Vec<f64> = plans.flown.iter().map(|s| s.t).collect();
+    let series = |f: &dyn Fn(&super::state::FlownSample) -> f64| -> PlotPoints<'static> { ts.iter().zip(&plans.flown).map(|(t, s)| [*t, f(s)]).collect::<Vec<_>>().into() };
+    let band = egui::Color32::from_rgba_unmultiplied(255, 90, 80, 150);
+    let h = (ui.available_height() - 8.0).max(60.0);
+    let w = (ui.available_width() / 3.0 - 8.0).max(100.0);
+    let mut set_t: Option<f64> = None;
+    ui.horizontal(|ui| {
+        let plot = |id: &str, label: &str| Plot::new(id.to_string()).height(h).width(w).link_cursor("time", [true, false]).allow_zoom(false).allow_drag(false).allow_scroll(false).y_axis_label(label.to_string()).x_axis_label("t (s)");
+        let r = plot("speed", "speed (m/s)").include_y(0.0).include_y(q.v_max * 1.1).show(ui, |p| {
+            p.line(Line::new("speed", series(&|s| s.speed)).color(egui::Color32::from_rgb(120, 200, 255)));
+            p.hline(HLine::new("", q.v_max).color(band));
+            p.vline(VLine::new("", playback.t).color(egui::Color32::WHITE));
+            p.pointer_coordinate()
+        });
+        if r.response.clicked() || r.response.dragged() {
+            set_t = r.inner.map(|c| c.x);
+        }
+        let r = plot("thrust", "thrust (m/s²)").include_y(0.0).include_y(q.thrust_max * 1.1).show(ui, |p| {
+            p.line(Line::new("thrust", series(&|s| s.thrust)).color(egui::Color32::from_rgb(255, 200, 90)));
+            p.hline(HLine::new("", q.thrust_max).color(band));
+            p.hline(HLine::new("", q.thrust_min).color(band));
+            p.vline(VLine::new("", playback.t).color(egui::Color32::WHITE));
+            p.pointer_coordinate()
+        });
+        if r.response.clicked() || r.response.dragged() {
+            set_t = r.inner.map(|c| c.x);
+        }
+        let r = plot("rates", "body rates (rad/s)").include_y(-q.omega_xy_max * 1.1).include_y(q.omega_xy_max * 1.1).legend(egui_plot::Legend::default().position(egui_plot::Corner::LeftTop)).show(ui, |p| {
+            p.line(Line::new("ω_x", series(&|s| s.omega.x)).color(egui::Color32::from_rgb(240, 90, 90)));
+            p.line(Line::new("ω_y", series(&|s| s.omega.y)).color(egui::Color32::from_rgb(110, 220, 110)));
+            p.line(Line::new("ω_z", series(&|s| s.omega.z)).color(egui::Color32::from_rgb(110, 150, 255)));
+            p.hline(HLine::new("", q.omega_xy_max).color(band));
+            p.hline(HLine::new("", -q.omega_xy_max).color(band));
+            p.hline(HLine::new("", q.omega_z_max).color(egui::Color32::from_rgba_unmultiplied(120, 150, 255, 120)));
+            p.hline(HLine::new("", -q.omega_z_max).color(egui::Color32::from_rgba_unmultiplied(120, 150, 255, 120)));
+            p.vline(VLine::new("", playback.t).color(egui::Color32::WHITE));
+            p.pointer_coordinate()
+        });
+        if r.response.clicked() || r.response.dragged() {
+            set_t = r.inner.map(|c| c.x);
+        }
+    });
+    if let Some(t) = set_t {
+        playback.t = t.clamp(0.0, total);
+    }
+}
+
+/// `fps`: `None` in headless renders, which show nothing that depends on the clock.
+fn status_bar(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, fps: Option<f64>) {
+    ui.horizontal(|ui| {
+        let n = doc.issues.len();
+        if n == 0 {
+            ui.colored_label(egui::Color32::from_rgb(120, 220, 120), "targets valid");
+        } else {
+            ui.colored_label(egui::Color32::from_rgb(255, 110, 100), format!("{n} issue{}: {}", if n == 1 { "" } else { "s" }, doc.issues[0])).on_hover_text(doc.issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("\n"));
+        }
+        ui.separator();
+        match &plans.status {
+            PlanStatus::Idle => {
+                ui.label("no primitives");
+            }
+            PlanStatus::Running { primitive: Some(i), .. } => {
+                ui.spinner();
+                ui.label(format!("optimizing primitive {} of {}", i + 1, doc.routine.primitives.len()));
+            }
+            PlanStatus::Running { primitive: None, .. } => {
+                ui.spinner();
+                ui.label("post-processing (corridor, hierarchical MINCO)");
+            }
+            PlanStatus::Done { seconds } => {
+                if let Some(post) = &plans.post {
+                    let r = &post.report;
+                    if r.passed {
+                        ui.colored_label(egui::Color32::from_rgb(120, 220, 120), format!("flyable: {:.1} s, every limit met, clearance ≥ {:.2} m", post.trajectory.duration(), r.whole.min_clearance));
+                    } else {
+                        let what: Vec<String> = r.failures.iter().take(3).map(|f| format!("{} (primitive {})", f.constraint, f.primitive + 1)).collect();
+                        ui.colored_label(egui::Color32::from_rgb(255, 170, 80), format!("NOT flyable: {}", what.join(", ")));
+                    }
+                }
+                if fps.is_some() {
+                    ui.label(format!("planned in {seconds:.1} s"));
+                }
+            }
+            PlanStatus::Failed(e) => {
+                ui.colored_label(egui::Color32::from_rgb(255, 110, 100), format!("planning failed: {e}"));
+            }
+        }
+        ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+            if let Some(fps) = fps.filter(|f| *f > 0.0) {
+                ui.label(format!("{fps:.0} fps"));
+            }
+        });
+    });
+}
+
+fn help(ui: &mut egui::Ui, open: &mut bool) {
+    egui::Grid::new("keys").striped(true).show(ui, |ui| {
+        for (k, what) in [
+            ("Left click on the venue", "add a target (on the surface hit, or the working plane)"),
+            ("Left drag a target", "move it (one undo step); Shift: move in height"),
+            ("Right drag", "orbit"),
+            ("Middle drag / Shift + right drag", "pan"),
+            ("Wheel", "zoom"),
+            ("1 / 2 / 3 / 4", "top / side / perspective / follow the drone"),
+            ("F", "frame the routine"),
+            ("Space", "play / pause"),
+            ("Home", "to the start"),
+            ("Del", "delete the selected primitive"),
+            ("Ctrl+Z / Ctrl+Shift+Z", "undo / redo"),
+            ("Ctrl+S / Ctrl+Shift+S / Ctrl+O", "save / save as / open"),
+            ("F1", "this help"),
+        ] {
+            ui.label(egui::RichText::new(k).strong());
+            ui.label(what);
+            ui.end_row();
+        }
+    });
+    if ui.button("Close").clicked() {
+        *open = false;
+    }
+}
+
+/// Smooths the frame rate for the status bar.
+pub fn measure_fps(time: Res<Time>, mut fps: ResMut<FrameRate>) {
+    let dt = time.delta_secs_f64();
+    if dt > 0.0 {
+        fps.0 = if fps.0 == 0.0 { 1.0 / dt } else { fps.0 * 0.95 + 0.05 / dt };
+    }
+}

@@ -1,0 +1,92 @@
+//! The routine document against real venues: target issues found by the exact geometry, and a
+//! routine planned end to end without the model (each primitive laid out and optimized, the
+//! chain post-processed), checked independently.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use aerodm::flight::Quadrotor;
+use aerodm::maneuver::Library;
+use aerodm::plan::preview::{PreviewSettings, frames, plan_primitives, post_process};
+use aerodm::routine::{IssueKind, Primitive, Reach, Routine};
+use aerodm::world::World;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn factory() -> World {
+    World::load(&root().join("scenes/factory.json")).unwrap()
+}
+
+#[test]
+fn targets_in_obstacles_out_of_bounds_or_out_of_reach_are_flagged_with_the_reason() {
+    let world = factory();
+    let mut r = Routine::new("factory", &world);
+    let good = [6.0, -1.5, 2.0];
+    let in_tank = [6.0, 10.79, 2.0]; // tank 0: a 1.6 m cylinder at (6.0, 10.79)
+    let outside = [6.0, -1.5, 40.0];
+    let far = [30.0, -1.5, 2.0];
+    for t in [good, in_tank, outside, far] {
+        r.primitives.push(Primitive { target: t, maneuver: "any".into() });
+    }
+    let issues = r.issues(&world, &Reach::default());
+    assert!(!issues.iter().any(|i| i.primitive == Some(0)), "{issues:?}");
+    assert!(issues.iter().any(|i| i.primitive == Some(1) && matches!(i.kind, IssueKind::InObstacle { clearance, .. } if clearance < 0.0)), "{issues:?}");
+    assert!(issues.iter().any(|i| i.primitive == Some(2) && i.kind == IssueKind::OutOfBounds), "{issues:?}");
+    // The last is 24 m from the one before it (the out-of-bounds target) — far beyond a primitive.
+    assert!(issues.iter().any(|i| i.primitive == Some(3) && matches!(i.kind, IssueKind::OutOfReach { .. })), "{issues:?}");
+    // Independently of the routine's own check: the flagged target really is inside the tank.
+    assert!(world.signed_distance(&in_tank.into()) < 0.0);
+    let text = issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("\n");
+    assert!(text.contains("primitive 2: inside an obstacle") && text.contains("out of reach"), "{text}");
+}
+
+#[test]
+fn a_routine_plans_into_a_flyable_collision_free_trajectory() {
+    let world = factory();
+    let library = Library::builtin().unwrap();
+    let routine = Routine::load(&root().join("tests/data/routines/factory5.json"), &library).unwrap();
+    assert!(routine.issues(&world, &Reach::default()).is_empty());
+    let quad = Quadrotor::default();
+    let settings = PreviewSettings::default();
+    let mut seen = Vec::new();
+    let plans = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &AtomicBool::new(false), &mut |i, _| seen.push(i)).unwrap();
+    assert_eq!(seen, (0..routine.primitives.len()).collect::<Vec<_>>());
+    // Each primitive ends at its target (within the target radius) and starts where the
+    // previous ended.
+    for (i, p) in plans.iter().enumerate() {
+        let end = p.trajectory.eval(p.trajectory.duration(), 0);
+        assert!((end - nalgebra::Vector3::from(routine.primitives[i].target)).norm() <= settings.layout.target_radius + 0.06, "primitive {i} ends at {end:?}");
+        if i > 0 {
+            assert!((p.trajectory.eval(0.0, 0) - plans[i - 1].end_pos).norm() < 1e-9);
+        }
+    }
+    let f = frames(&plans, &quad, "factory").unwrap();
+    let tags = f.primitive.as_ref().unwrap();
+    assert_eq!(*tags.last().unwrap() as usize, routine.primitives.len() - 1);
+    assert!(tags.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
+    let post = post_process(&plans, &world, &quad, &settings, "factory").unwrap();
+    assert!(post.report.passed, "{:?}", post.report.failures);
+    let check = world.check_trajectory(&post.trajectory, 0.005, world.scene.drone_radius);
+    assert!(check.collision.is_none(), "{:?}", check.collision);
+}
+
+#[test]
+fn replanning_from_an_edited_primitive_keeps_the_ones_before_it() {
+    let world = factory();
+    let library = Library::builtin().unwrap();
+    let mut routine = Routine::load(&root().join("tests/data/routines/factory5.json"), &library).unwrap();
+    routine.primitives.truncate(3);
+    let (quad, settings, stop) = (Quadrotor::default(), PreviewSettings::default(), AtomicBool::new(false));
+    let all = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
+    routine.primitives[2].target[2] += 0.5;
+    let mut redone = Vec::new();
+    let again = plan_primitives(&routine, all[..2].to_vec(), &library, &world, &quad, &settings, &stop, &mut |i, _| redone.push(i)).unwrap();
+    assert_eq!(redone, vec![2]);
+    assert_eq!(again[1].trajectory, all[1].trajectory);
+    assert!((again[2].end_pos - all[2].end_pos).norm() > 0.2);
+    // Cancellation stops before the next primitive.
+    let cancelled = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &AtomicBool::new(true), &mut |_, _| {});
+    assert!(matches!(cancelled, Err(aerodm::plan::preview::PreviewError::Cancelled)));
+}
