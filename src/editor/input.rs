@@ -126,6 +126,9 @@ fn add_at_cursor(doc: &mut Doc, sel: &mut Selection, view: &ViewOptions, camera:
             None => return,
         },
     };
+    // A click past the venue's edge lands on its flyable box, not outside it.
+    let b = crate::plan::preview::flyable_bounds(&doc.world);
+    let target = Vector3::new(target.x.clamp(b.min[0], b.max[0]), target.y.clamp(b.min[1], b.max[1]), target.z.clamp(b.min[2], b.max[2]));
     let index = sel.primitive.map_or(doc.routine.primitives.len(), |i| i + 1).min(doc.routine.primitives.len());
     doc.edit(Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into() } }, None);
     sel.primitive = Some(index);
@@ -170,6 +173,26 @@ pub fn shortcuts(
     }
     if keys.just_pressed(KeyCode::Delete) || keys.just_pressed(KeyCode::Backspace) {
         delete_selected(&mut doc, &mut sel);
+    }
+    if keys.just_pressed(KeyCode::KeyM)
+        && let Some(i) = sel.primitive
+        && let Some(p) = doc.routine.primitives.get(i)
+    {
+        // Cycle the selected primitive's maneuver (Shift: backwards) through the library and "any".
+        let mut names = doc.library.names();
+        names.push(ANY.into());
+        let k = names.iter().position(|n| *n == p.maneuver).unwrap_or(names.len() - 1);
+        let next = if shift { (k + names.len() - 1) % names.len() } else { (k + 1) % names.len() };
+        let from = p.maneuver.clone();
+        doc.edit(Edit::SetManeuver { index: i, from, to: names[next].clone() }, None);
+    }
+    // `]` / `[` select the next / previous primitive (Tab belongs to egui's focus).
+    let step = if keys.just_pressed(KeyCode::BracketRight) { Some(1) } else if keys.just_pressed(KeyCode::BracketLeft) { Some(-1) } else { None };
+    if let Some(s) = step
+        && !doc.routine.primitives.is_empty()
+    {
+        let n = doc.routine.primitives.len() as i64;
+        sel.primitive = Some(sel.primitive.map_or(0, |i| (i as i64 + s).rem_euclid(n) as usize));
     }
     if keys.just_pressed(KeyCode::Space) {
         playback.playing = !playback.playing;

@@ -485,6 +485,8 @@ fn help(ui: &mut egui::Ui, open: &mut bool) {
             ("Space", "play / pause"),
             ("Home", "to the start"),
             ("Del", "delete the selected primitive"),
+            ("] / [", "select the next / previous primitive"),
+            ("M / Shift+M", "next / previous maneuver for the selected primitive"),
             ("Ctrl+Z / Ctrl+Shift+Z", "undo / redo"),
             ("Ctrl+S / Ctrl+Shift+S / Ctrl+O", "save / save as / open"),
             ("F1", "this help"),
