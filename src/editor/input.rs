@@ -153,8 +153,11 @@ pub fn shortcuts(
     if ui.keyboard {
         return;
     }
-    let ctrl = keys.pressed(KeyCode::ControlLeft) || keys.pressed(KeyCode::ControlRight);
-    let shift = keys.pressed(KeyCode::ShiftLeft) || keys.pressed(KeyCode::ShiftRight);
+    // A modifier released within the same frame as the key still counts (at a few frames per
+    // second a quick Ctrl+Z is pressed and released between two frames).
+    let held = |a: KeyCode, b: KeyCode| keys.pressed(a) || keys.pressed(b) || keys.just_released(a) || keys.just_released(b);
+    let ctrl = held(KeyCode::ControlLeft, KeyCode::ControlRight);
+    let shift = held(KeyCode::ShiftLeft, KeyCode::ShiftRight);
     if ctrl && keys.just_pressed(KeyCode::KeyZ) {
         if shift { doc.redo() } else { doc.undo() }
     } else if ctrl && keys.just_pressed(KeyCode::KeyY) {
