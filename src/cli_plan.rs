@@ -192,13 +192,11 @@ pub fn plan(a: &PlanArgs) -> Result<ExitCode> {
     if let Some(p) = &a.frames {
         write_json(p, &file, a.overwrite)?;
     }
-    let frames = Frames::from_file(&file, &routine.scene).map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
-    let corridors = CorridorBuilder::new(&world, settings.post.corridor);
-    let res = PostProcessor::new(&corridors, quad, settings.post).run(&frames).map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
+    let res = preview::post_process_frames(&file, &world, &quad, &settings, &routine.scene).map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
     if let Some(p) = &a.report {
         write_json(p, &res.report, a.overwrite)?;
     }
-    print_post(&res, frames.pos.len());
+    print_post(&res, file.positions.len());
     write_post(&res, &a.output, Some(routine.seed), a.keep_failed, a.overwrite)
 }
 

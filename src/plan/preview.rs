@@ -64,9 +64,6 @@ pub enum PreviewError {
     /// Cancelled by a newer edit.
     #[error("cancelled")]
     Cancelled,
-    /// The routine has no primitives.
-    #[error("the routine has no primitives")]
-    Empty,
     /// Post-processing failed outright.
     #[error(transparent)]
     Post(#[from] PostError),
@@ -224,20 +221,16 @@ pub fn frames(plans: &[PrimitivePlan], quad: &Quadrotor, scene: &str) -> Option<
     Some(f)
 }
 
-/// The preview end to end: every primitive planned, chained, framed and post-processed.
-pub fn preview(routine: &Routine, library: &Library, world: &World, quad: &Quadrotor, settings: &PreviewSettings, cancel: &AtomicBool) -> Result<(Vec<PrimitivePlan>, PostResult), PreviewError> {
-    if routine.primitives.is_empty() {
-        return Err(PreviewError::Empty);
-    }
-    let plans = plan_primitives(routine, Vec::new(), library, world, quad, settings, cancel, &mut |_, _| {})?;
-    let post = post_process(&plans, world, quad, settings, &routine.scene)?;
-    Ok((plans, post))
-}
-
 /// Post-processes the chained frames of `plans` in `world`.
 pub fn post_process(plans: &[PrimitivePlan], world: &World, quad: &Quadrotor, settings: &PreviewSettings, scene: &str) -> Result<PostResult, PreviewError> {
     let file = frames(plans, quad, scene).ok_or(PreviewError::Problem { primitive: plans.len(), message: "singular attitude in the chained flight".into() })?;
-    let frames = Frames::from_file(&file, scene)?;
+    post_process_frames(&file, world, quad, settings, scene)
+}
+
+/// Post-processes a frames file of the chained flight (what [`post_process`] does after
+/// [`frames`]; the command line writes the file in between).
+pub fn post_process_frames(file: &FramesFile, world: &World, quad: &Quadrotor, settings: &PreviewSettings, scene: &str) -> Result<PostResult, PreviewError> {
+    let frames = Frames::from_file(file, scene)?;
     let corridors = CorridorBuilder::new(world, settings.post.corridor);
     Ok(PostProcessor::new(&corridors, *quad, settings.post).run(&frames)?)
 }
