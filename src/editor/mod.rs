@@ -16,7 +16,7 @@ pub mod ui;
 pub mod venue;
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -181,10 +181,10 @@ fn capture_when_ready(
     mut frames: Local<u32>,
     mut asked: Local<bool>,
     mut exit: MessageWriter<AppExit>,
-    total: Res<FrameBudget>,
+    mut total: Local<u32>,
 ) {
-    let n = total.0.fetch_add(1, Ordering::Relaxed);
-    if n > 600 {
+    *total += 1;
+    if *total > 600 {
         // Never hang a test: give up after 600 frames.
         exit.write(AppExit::error());
         return;
@@ -209,9 +209,6 @@ fn capture_when_ready(
         });
     }
 }
-
-#[derive(Resource, Default)]
-struct FrameBudget(AtomicU32);
 
 /// Renders the editor (viewport and panels) for a routine offscreen, with no window and no
 /// input, deterministically: planning runs to completion first, and the capture waits until
@@ -252,7 +249,6 @@ pub fn render(opts: &RenderOptions) -> Result<image::RgbaImage> {
         .insert_resource(ViewRequest(Some(opts.camera)))
         .insert_resource(ready.clone())
         .insert_resource(captured.clone())
-        .init_resource::<FrameBudget>()
         .add_plugins((venue::VenuePlugin, routine_view::RoutineViewPlugin, EditorPlugin { interactive: false }))
         .add_systems(Update, capture_when_ready);
     app.sub_app_mut(RenderApp).insert_resource(ready).add_systems(Render, check_pipelines);

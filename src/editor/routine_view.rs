@@ -85,18 +85,17 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
         gizmos.circle(Isometry3d::new(to_bevy(&Vector3::new(t.x, t.y, floor + 0.01)), Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2)), 0.25, color.with_alpha(0.45));
     }
     // The flight: post-processed (coloured) once ready, else the primitives as planned (grey).
-    if let Some(post) = &plans.post {
-        let traj = &post.trajectory;
+    if plans.post.is_some() {
         let clearance = doc.world.scene.drone_radius + doc.world.scene.safety_margin;
-        let samples = traj.sample(0.04);
-        let pts: Vec<(Vec3, Color)> = samples
+        let pts: Vec<(Vec3, Color)> = plans
+            .flown
             .iter()
+            .step_by(4)
             .map(|s| {
                 let c = match view.color_by {
-                    ColorBy::Speed => ramp(s.vel.norm() / doc.quad.v_max),
+                    ColorBy::Speed => ramp(s.speed / doc.quad.v_max),
                     ColorBy::Clearance => {
-                        let d = doc.world.signed_distance(&s.pos);
-                        if d < clearance { Color::srgb(1.0, 0.1, 0.1) } else { ramp(1.0 - ((d - clearance) / 2.0).min(1.0) * 0.5) }
+                        if s.clearance < clearance { Color::srgb(1.0, 0.1, 0.1) } else { ramp(1.0 - ((s.clearance - clearance) / 2.0).min(1.0) * 0.5) }
                     }
                 };
                 (to_bevy(&s.pos), c)

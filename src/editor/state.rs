@@ -123,13 +123,16 @@ pub struct FlownSample {
     pub thrust: f64,
     /// Body rates (rad/s).
     pub omega: nalgebra::Vector3<f64>,
+    /// Signed distance (m) to the nearest obstacle.
+    pub clearance: f64,
 }
 
 /// Period (s) of [`FlownSample`]s.
 pub const FLOWN_DT: f64 = 0.01;
 
-/// Samples the flown attitude of a post-processed routine every [`FLOWN_DT`].
-pub fn sample_flown(post: &PostResult) -> Vec<FlownSample> {
+/// Samples the flown attitude and the clearance of a post-processed routine every
+/// [`FLOWN_DT`] (on the planning thread, so drawing never queries the venue).
+pub fn sample_flown(post: &PostResult, world: &World) -> Vec<FlownSample> {
     let traj = &post.trajectory;
     let mut track = crate::minco::AttitudeTrack::new(traj, &post.problem.vehicle);
     let n = (traj.duration() / FLOWN_DT).ceil() as usize;
@@ -137,7 +140,8 @@ pub fn sample_flown(post: &PostResult) -> Vec<FlownSample> {
         .filter_map(|k| {
             let t = (k as f64 * FLOWN_DT).min(traj.duration());
             let o = track.flat_output(t)?;
-            Some(FlownSample { t, pos: traj.eval(t, 0), speed: traj.eval(t, 1).norm(), rot: o.rotation, thrust: o.thrust, omega: o.omega })
+            let pos = traj.eval(t, 0);
+            Some(FlownSample { t, pos, speed: traj.eval(t, 1).norm(), rot: o.rotation, thrust: o.thrust, omega: o.omega, clearance: world.signed_distance(&pos) })
         })
         .collect()
 }
@@ -230,7 +234,7 @@ fn run_plan(tx: &Sender<PlanMsg>, revision: u64, routine: &Routine, keep: Vec<Pr
     let _ = tx.send(PlanMsg::Started(revision, None));
     match preview::post_process(&plans, world, quad, settings, &routine.scene) {
         Ok(post) => {
-            let flown = sample_flown(&post);
+            let flown = sample_flown(&post, world);
             let _ = tx.send(PlanMsg::Post(revision, Box::new(post), flown));
         }
         Err(e) => {

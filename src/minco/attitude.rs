@@ -82,8 +82,9 @@ impl<'a> AttitudeTrack<'a> {
 
     /// Thrust axis and `ẏ` at `t` for body y-axis `y`, or `None` at zero thrust.
     fn rate(&mut self, follow: f64, t: f64, y: &Vector3<f64>) -> Option<(Vector3<f64>, Vector3<f64>)> {
-        let target = self.traj.flat_output_with(&mut self.map, t);
         let s = self.traj.state(t);
+        let (psi, dpsi) = self.traj.yaw_at(t);
+        let target = self.map.forward(&s.vel, &s.acc, &s.jerk, psi, dpsi);
         let tau = s.acc + Vector3::new(0.0, 0.0, self.map.gravity());
         let f = tau.norm();
         if f.is_nan() || f <= 1e-9 {
