@@ -62,6 +62,9 @@ fn settings_from(path: &Option<PathBuf>, alpha: Option<f64>, single_stage: bool)
     if single_stage {
         s.optim.hierarchical = false;
     }
+    if let Some(p) = path {
+        s.validate().map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+    }
     Ok(s)
 }
 
@@ -122,7 +125,7 @@ fn print_post(res: &aerodm::plan::PostResult, n_frames: usize) {
 fn write_post(res: &aerodm::plan::PostResult, output: &Path, seed: Option<u64>, keep_failed: bool, overwrite: bool) -> Result<ExitCode> {
     let r = &res.report;
     if r.passed || keep_failed {
-        let mut tf = TrajectoryFile::new(res.problem.vehicle, res.trajectory.clone(), r.optimizer.clone()).with_problem(res.problem.clone());
+        let mut tf = TrajectoryFile::new(res.vehicle, res.trajectory.clone(), r.optimizer.clone()).with_problem(res.problem.clone());
         tf.seed = seed;
         write_json(output, &tf, overwrite)?;
     }

@@ -58,11 +58,16 @@ pub struct SimSettings {
     /// rates over one step). Without it the rate loop lags every change of rate, which at
     /// 8 rad/s roll rates costs several degrees of tilt.
     pub angular_acc_feedforward: bool,
+    /// Take that feed-forward from the reference `motor_tau` ahead, so the rotors' first-order
+    /// lag delivers the torque when the reference needs it (lead compensation of a known
+    /// actuator lag; the feedback terms are not advanced). Without it every flip's onset
+    /// costs about `motor_tau · Δω` of attitude (8 rad/s × 20 ms ≈ 9°).
+    pub feedforward_lead: bool,
 }
 
 impl Default for SimSettings {
     fn default() -> Self {
-        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, thrust_headroom: 1.25, record_every: 20, yaw_weight: Some(0.4), angular_acc_feedforward: true }
+        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, thrust_headroom: 1.25, record_every: 20, yaw_weight: Some(0.4), angular_acc_feedforward: true, feedforward_lead: true }
     }
 }
 
@@ -186,11 +191,13 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
         }
         w_cmd.z = w_cmd.z.clamp(-wz_max, wz_max);
         // Inner loop (with the reference's angular acceleration fed forward) and rotor limits.
+        let lead = if s.angular_acc_feedforward && s.feedforward_lead && s.motor_tau > 0.0 { Some(reference((t + s.motor_tau).min(duration))?) } else { None };
+        let (ff_rot, ff_omega) = lead.as_ref().map_or((r.rot, r.omega), |l| (l.rot, l.omega));
         let alpha_ff = match prev_ref_omega {
-            Some(prev) if s.angular_acc_feedforward && k > 0 => rot.transpose() * r.rot * ((r.omega - prev) / s.dt) - w.cross(&ff),
+            Some(prev) if s.angular_acc_feedforward && k > 0 => rot.transpose() * ff_rot * ((ff_omega - prev) / s.dt) - w.cross(&(rot.transpose() * ff_rot * ff_omega)),
             _ => Vector3::zeros(),
         };
-        prev_ref_omega = Some(r.omega);
+        prev_ref_omega = Some(ff_omega);
         let mut tau_cmd = j * (s.k_omega * (w_cmd - w) + alpha_ff) + w.cross(&(j * w));
         let margin = thrust_cmd.min(f_hi - thrust_cmd).max(0.0) * quad.mass;
         let lim_xy = quad.arm_length * margin * std::f64::consts::SQRT_2;
@@ -323,6 +330,19 @@ mod tests {
         }
         let res = fly_frames(&quad, &SimSettings::default(), 0.1, &pos, &rot).unwrap();
         assert!(res.max_pos_error < 0.05 && res.max_att_error_deg < 5.0, "{} m, {}°", res.max_pos_error, res.max_att_error_deg);
+    }
+
+    #[test]
+    fn the_feedforward_lead_removes_the_motor_lag_at_a_loops_onset() {
+        // The optimized power loop of the examples, flown with the lead and without: the lead
+        // must cut the attitude error (measured: 8.1° → 7.4°; on the post-processing
+        // experiment's 76 cases the median 4.0° → 3.6°), and both must stay on the path.
+        let problem: crate::optim::Problem = crate::io::read_json(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems/power_loop.json")).unwrap();
+        let traj = crate::optim::solve(&problem).unwrap().trajectory;
+        let with = fly_trajectory(&problem.vehicle, &traj, &SimSettings::default()).unwrap();
+        let without = fly_trajectory(&problem.vehicle, &traj, &SimSettings { feedforward_lead: false, ..SimSettings::default() }).unwrap();
+        assert!(with.max_att_error_deg < 0.95 * without.max_att_error_deg, "with {}°, without {}°", with.max_att_error_deg, without.max_att_error_deg);
+        assert!(with.max_pos_error < 0.1 && without.max_pos_error < 0.1, "{} {}", with.max_pos_error, without.max_pos_error);
     }
 
     #[test]

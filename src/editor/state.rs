@@ -134,7 +134,7 @@ pub const FLOWN_DT: f64 = 0.01;
 /// [`FLOWN_DT`] (on the planning thread, so drawing never queries the venue).
 pub fn sample_flown(post: &PostResult, world: &World) -> Vec<FlownSample> {
     let traj = &post.trajectory;
-    let mut track = crate::minco::AttitudeTrack::new(traj, &post.problem.vehicle);
+    let mut track = crate::minco::AttitudeTrack::new(traj, &post.vehicle);
     let n = (traj.duration() / FLOWN_DT).ceil() as usize;
     (0..=n)
         .filter_map(|k| {

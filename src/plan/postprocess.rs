@@ -55,6 +55,13 @@ pub struct PostSettings {
     /// no yaw torque, which is what the airframe can track through aerobatics (see
     /// `reports/postprocess.md`).
     pub heading: Heading,
+    /// Least collective thrust (m/s²) the result plans with, where it is above the vehicle's
+    /// `thrust_min`: near zero thrust every correction of the position loop tilts the drone
+    /// far (0.3 m/s² of correction is 8° at 2 m/s²) and the rotors have little differential
+    /// thrust to turn with, so the tops of loops and split-S planned at the vehicle's minimum
+    /// were the worst-tracked instants (`reports/postprocess.md`). The report still checks the
+    /// vehicle's own limits.
+    pub thrust_floor: f64,
 }
 
 impl Default for PostSettings {
@@ -68,7 +75,31 @@ impl Default for PostSettings {
             corridor: Default::default(),
             optim: Settings { attitude_tolerance_deg: 20.0, ..Settings::default() },
             heading: Heading::FLOWN,
+            thrust_floor: 4.0,
         }
+    }
+}
+
+impl PostSettings {
+    /// Checks the numbers a settings file can get wrong; the error names the field.
+    pub fn validate(&self) -> Result<(), PostError> {
+        let bad = |field: &str, expected: &str, got: f64| Err(PostError::Input { field: format!("settings.{field}"), message: format!("expected {expected}, got {got}") });
+        if !(self.alpha_deg.is_finite() && self.alpha_deg > 0.0 && self.alpha_deg < 180.0) {
+            return bad("alpha_deg", "an angle in (0, 180) degrees", self.alpha_deg);
+        }
+        if !(self.key_radius.is_finite() && self.key_radius >= 0.0) {
+            return bad("key_radius", "a distance >= 0 m", self.key_radius);
+        }
+        if !(self.clearance_dt.is_finite() && self.clearance_dt > 0.0) {
+            return bad("clearance_dt", "a period > 0 s", self.clearance_dt);
+        }
+        if !(self.time_factor.is_finite() && self.time_factor >= 1.0) {
+            return bad("time_factor", "a factor >= 1", self.time_factor);
+        }
+        if !(self.thrust_floor.is_finite() && self.thrust_floor >= 0.0) {
+            return bad("thrust_floor", "a thrust >= 0 m/s²", self.thrust_floor);
+        }
+        Ok(())
     }
 }
 
@@ -367,6 +398,9 @@ pub struct PostResult {
     pub waypoint_frames: Vec<usize>,
     /// Its report.
     pub report: FeasibilityReport,
+    /// The vehicle the report checks and the trajectory is flown by (the problem's may plan
+    /// with a raised thrust floor, [`PostSettings::thrust_floor`]).
+    pub vehicle: Quadrotor,
 }
 
 /// Post-processing in one venue. The corridor builder holds the venue's obstacle samples
@@ -388,6 +422,14 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
 
     fn world(&self) -> &World {
         self.corridors.world
+    }
+
+    /// The vehicle the trajectory is planned for: [`Self::quad`] with its thrust floor raised
+    /// to `settings.thrust_floor` (never above the middle of its thrust range).
+    pub fn planning_vehicle(&self) -> Quadrotor {
+        let q = self.quad;
+        let floor = self.settings.thrust_floor.min(0.5 * (q.thrust_min + q.thrust_max));
+        Quadrotor { thrust_min: q.thrust_min.max(floor), ..q }
     }
 
     /// Checks that every frame is inside the flyable box and clear of obstacles by the drone
@@ -444,15 +486,16 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
                 corridor.polytopes[j].clone()
             })
             .collect();
-        let start = frames.start.unwrap_or_else(|| estimate_end(frames, &self.quad, false));
-        let end = frames.end.unwrap_or_else(|| estimate_end(frames, &self.quad, true));
+        let vehicle = self.planning_vehicle();
+        let start = frames.start.unwrap_or_else(|| estimate_end(frames, &vehicle, false));
+        let end = frames.end.unwrap_or_else(|| estimate_end(frames, &vehicle, true));
         // An estimated end is soft: each derivative may move at a cost of 100 per standard
         // deviation² of its estimate from 5 cm frame noise (about 0.3 m/s, 2 m/s², 20 m/s³), as
         // much as 0.2 s of flight time costs.
         let soft = SoftEnd { vel: 100.0 / 0.09, acc: 100.0 / 4.0, jerk: 100.0 / 400.0 };
         let problem = Problem {
             description: Some("post-processed frames".into()),
-            vehicle: self.quad,
+            vehicle,
             start,
             end,
             soft_start: frames.start.is_none().then_some(soft),
@@ -511,6 +554,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
                 corridor: corridor.clone(),
                 problem,
                 waypoint_frames: cuts,
+                vehicle: self.quad,
                 report: FeasibilityReport {
                     passed,
                     limits: self.limits(),
