@@ -74,6 +74,8 @@ fn the_editor_renders_like_its_snapshots() {
         ("factory_perspective", RenderOptions { routine: routine("factory5.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 6.0, select: Some(1) }),
         ("factory_top", RenderOptions { routine: routine("factory5.json"), scene: None, size: (640, 400), camera: Preset::Top, time: 0.0, select: None }),
         ("workshop_side", RenderOptions { routine: routine("workshop3.json"), scene: None, size: (640, 400), camera: Preset::Side, time: 3.0, select: Some(0) }),
+        ("forest_perspective", RenderOptions { routine: routine("forest3.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 4.0, select: Some(0) }),
+        ("room_perspective", RenderOptions { routine: routine("room3.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 5.0, select: Some(1) }),
     ];
     let errors: Vec<String> = cases.into_iter().filter_map(|(n, o)| check(n, o).err()).collect();
     assert!(errors.is_empty(), "{}", errors.join("\n"));

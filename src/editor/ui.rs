@@ -508,3 +508,143 @@ pub fn measure_fps(time: Res<Time>, mut fps: ResMut<FrameRate>) {
         fps.0 = if fps.0 == 0.0 { 1.0 / dt } else { fps.0 * 0.95 + 0.05 / dt };
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The panels driven as a user would, through egui's accessibility tree (egui_kittest):
+    //! widgets found by their labels, clicked and typed into; the document checked after.
+    use super::*;
+    use crate::flight::Quadrotor;
+    use crate::maneuver::Library;
+    use crate::routine::Routine;
+    use crate::world::World;
+    use egui_kittest::Harness;
+    use egui_kittest::kittest::Queryable;
+    use std::sync::Arc;
+
+    struct State {
+        doc: Doc,
+        plans: Plans,
+        sel: Selection,
+        drag_id: u64,
+        view: ViewOptions,
+        view_req: ViewRequest,
+        files: FileRequest,
+    }
+
+    fn state(targets: &[[f64; 3]]) -> State {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let world = World::load(&root.join("scenes/factory.json")).unwrap();
+        let library = Library::load(&root.join("assets/maneuvers")).unwrap();
+        let mut routine = Routine::new("factory", &world);
+        for t in targets {
+            routine.primitives.push(Primitive { target: *t, maneuver: ANY.into() });
+        }
+        State {
+            doc: Doc::new(routine, None, Arc::new(world), Arc::new(library), Quadrotor::default()),
+            plans: Plans::default(),
+            sel: Selection::default(),
+            drag_id: 0,
+            view: ViewOptions::default(),
+            view_req: ViewRequest::default(),
+            files: FileRequest::default(),
+        }
+    }
+
+    fn harness(st: State) -> Harness<'static, State> {
+        Harness::builder().with_size(egui::vec2(900.0, 900.0)).build_ui_state(
+            |ui, st: &mut State| {
+                egui::Panel::top("menu").show(ui, |ui| menu_bar(ui, &mut st.doc, &mut st.sel, &mut st.view, &mut st.view_req, &mut st.files));
+                side_panel(ui, &mut st.doc, &st.plans, &mut st.sel, &mut st.drag_id);
+            },
+            st,
+        )
+    }
+
+    fn targets(h: &Harness<'_, State>) -> Vec<[f64; 3]> {
+        h.state().doc.routine.primitives.iter().map(|p| p.target).collect()
+    }
+
+    #[test]
+    fn add_reorder_and_delete_primitives_from_the_side_panel() {
+        let mut h = harness(state(&[[2.0, 0.0, 2.0], [6.0, 0.0, 2.0]]));
+        h.run();
+        h.get_by_label("+ add").click();
+        h.run();
+        assert_eq!(targets(&h).len(), 3);
+        // The new one is 4 m on from the last, and selected.
+        assert_eq!(targets(&h)[2], [10.0, 0.0, 2.0]);
+        assert_eq!(h.state().sel.primitive, Some(2));
+        // Up: it becomes the second.
+        h.get_by_label("Up").click();
+        h.run();
+        assert_eq!(targets(&h), vec![[2.0, 0.0, 2.0], [10.0, 0.0, 2.0], [6.0, 0.0, 2.0]]);
+        assert_eq!(h.state().sel.primitive, Some(1));
+        h.get_by_label("Down").click();
+        h.run();
+        assert_eq!(targets(&h), vec![[2.0, 0.0, 2.0], [6.0, 0.0, 2.0], [10.0, 0.0, 2.0]]);
+        // Select the first by its row and delete it.
+        h.get_by_label_contains("1. Any").click();
+        h.run();
+        assert_eq!(h.state().sel.primitive, Some(0));
+        h.get_by_label("Delete").click();
+        h.run();
+        assert_eq!(targets(&h), vec![[6.0, 0.0, 2.0], [10.0, 0.0, 2.0]]);
+        // Insert after the (now first) selected one.
+        h.get_by_label("Insert after").click();
+        h.run();
+        assert_eq!(targets(&h).len(), 3);
+        assert_eq!(targets(&h)[1], [10.0, 0.0, 2.0], "4 m on from the one it follows");
+        assert_eq!(h.state().sel.primitive, Some(1));
+    }
+
+    #[test]
+    fn numeric_entry_sets_a_target_and_undo_redo_restore_it() {
+        let mut st = state(&[[2.0, 0.0, 2.0], [6.0, 0.0, 2.0]]);
+        st.sel.primitive = Some(1);
+        let mut h = harness(st);
+        h.run();
+        // The target's x field, found by its value (the start's x differs). A click on a
+        // drag value opens its text entry; type a number and Enter.
+        let xs: Vec<_> = h.get_all_by_value("6.00 m").collect();
+        assert_eq!(xs.len(), 1, "one field shows the target's x");
+        xs[0].click();
+        h.run();
+        assert!(h.get_all_by_value("6.00").any(|n| n.is_focused()), "the clicked field is a focused text entry");
+        h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+        h.run();
+        h.get_all_by_value("6.00").find(|n| n.is_focused()).expect("still focused").type_text("7.25");
+        h.run();
+        h.key_press(egui::Key::Enter);
+        h.run();
+        assert_eq!(targets(&h)[1], [7.25, 0.0, 2.0]);
+        assert!(h.state().doc.history.can_undo());
+        // Undo and redo from the Edit menu.
+        h.get_by_label("Edit").click();
+        h.run();
+        h.get_by_label("Undo  (Ctrl+Z)").click();
+        h.run();
+        assert_eq!(targets(&h)[1], [6.0, 0.0, 2.0]);
+        h.get_by_label("Edit").click();
+        h.run();
+        h.get_by_label("Redo  (Ctrl+Shift+Z)").click();
+        h.run();
+        assert_eq!(targets(&h)[1], [7.25, 0.0, 2.0]);
+    }
+
+    #[test]
+    fn the_maneuver_menu_sets_the_selected_primitives_maneuver_in_one_undo_step() {
+        let mut st = state(&[[4.0, 0.0, 2.0]]);
+        st.sel.primitive = Some(0);
+        let mut h = harness(st);
+        h.run();
+        h.get_by_label("Maneuver").click();
+        h.run();
+        h.get_by_label("Barrel Roll").click();
+        h.run();
+        assert_eq!(h.state().doc.routine.primitives[0].maneuver, "barrel_roll");
+        h.state_mut().doc.undo();
+        assert_eq!(h.state().doc.routine.primitives[0].maneuver, ANY);
+        assert!(!h.state().doc.history.can_undo());
+    }
+}

@@ -15,4 +15,4 @@ pub use file::{TRAJECTORY_FORMAT, TrajectoryFile};
 pub use lbfgs::{LbfgsParams, LbfgsResult, LbfgsStatus};
 pub use problem::{BoundaryState, Bounds, Polytope, Problem, ProblemError, Settings, Waypoint};
 pub use report::{Report, Violation};
-pub use spatial_temporal::{Solution, SpatialTemporal, StageKind, StageReport, solve};
+pub use spatial_temporal::{Clearance, Solution, SpatialTemporal, StageKind, StageReport, solve, solve_with};

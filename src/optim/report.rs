@@ -12,7 +12,8 @@ use crate::minco::{AttitudeTrack, Trajectory};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Violation {
     /// Which constraint: `speed`, `thrust`, `omega_xy`, `omega_z`, `corridor`, `bounds`,
-    /// `waypoint radius`, `keyframe attitude`, `singular attitude` or `attitude jump`.
+    /// `waypoint radius`, `keyframe attitude`, `singular attitude`, `attitude jump` or (with a
+    /// venue field) `clearance`.
     pub constraint: String,
     /// The worst value found.
     pub value: f64,

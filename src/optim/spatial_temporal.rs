@@ -10,7 +10,10 @@
 //!   keyframe, not only leans toward it);
 //! * integrated smoothed-L1 penalties (trapezoid rule per piece) on speed, thrust range,
 //!   roll/pitch rate, yaw rate (only in the last stage of the hierarchical solve) and corridor
-//!   faces; a penalty on waypoints leaving their radius.
+//!   faces; a penalty on waypoints leaving their radius;
+//! * optionally (`solve_with` a [`Clearance`]) an integrated smoothed-L1 penalty where a venue's
+//!   signed distance field says the position is closer than a distance to an obstacle, for
+//!   flights planned without a corridor (the editor's preview of a designer's primitive).
 //!
 //! Every gradient flows through the flatness map's reverse mode and MINCO's adjoint.
 
@@ -65,6 +68,37 @@ pub struct Solution {
     pub report: Report,
 }
 
+/// Keep-away from a venue's obstacles through its signed distance field: positions closer
+/// than `distance` to an obstacle (or to the venue's bounds, which the field treats as walls)
+/// are penalized with weight `weight`, and the post-check fails them as `clearance`.
+#[derive(Debug, Clone)]
+pub struct Clearance {
+    /// The venue's field.
+    pub field: std::sync::Arc<crate::world::sdf::SdfGrid>,
+    /// Least distance (m) from the flight to an obstacle surface.
+    pub distance: f64,
+    /// Penalty weight (raised tenfold on each retry that still fails it).
+    pub weight: f64,
+}
+
+impl Clearance {
+    /// A venue's field with a distance and the corridor's default weight.
+    pub fn new(field: std::sync::Arc<crate::world::sdf::SdfGrid>, distance: f64) -> Self {
+        Clearance { field, distance, weight: Settings::default().chi_corridor }
+    }
+
+    /// The first instant (s) along `traj`, sampled every `dt`, where the field is closer than
+    /// the distance, with the distance there.
+    pub fn first_violation(&self, traj: &Trajectory, dt: f64, tolerance: f64) -> Option<(f64, f64, [f64; 3])> {
+        let n = (traj.duration() / dt).ceil().max(1.0) as usize;
+        (0..=n).map(|k| (k as f64 * dt).min(traj.duration())).find_map(|t| {
+            let p = traj.eval(t, 0);
+            let d = self.field.value(&p);
+            (d < self.distance - tolerance).then_some((t, d, p.into()))
+        })
+    }
+}
+
 /// The optimizer for one problem, with its buffers; [`solve`] drives it.
 pub struct SpatialTemporal {
     quad: Quadrotor,
@@ -96,6 +130,8 @@ pub struct SpatialTemporal {
     ff: [[f64; 8]; 5],
     /// Per-node yaw-acceleration gradients `[∂/∂ω_z, ∂/∂f]` of the current piece (reused).
     yaw_grad: Vec<[f64; 2]>,
+    /// Keep-away from obstacles, if any.
+    clearance: Option<Clearance>,
 }
 
 /// Time derivatives 0..=4 of a piece with coefficients `c` at local time `t`.
@@ -246,6 +282,7 @@ impl SpatialTemporal {
             t: vec![1.0; n],
             ff,
             yaw_grad: Vec::new(),
+            clearance: None,
         })
     }
 
@@ -470,6 +507,15 @@ impl SpatialTemporal {
                         }
                     }
                 }
+                if let Some(c) = &self.clearance {
+                    let (d, grad_d) = c.field.value_grad(&p);
+                    let viol = c.distance - d;
+                    if viol > 0.0 {
+                        let (f, df) = smoothed_l1(viol, mu);
+                        pen += c.weight * f;
+                        gp -= grad_d * (c.weight * df);
+                    }
+                }
                 // Limits are penalized on the excess itself (m/s, m/s², rad/s), not on a
                 // difference of squares: the gradient stays bounded far from feasibility (a
                 // near-singular heading can reach hundreds of rad/s in stage 1, which a squared
@@ -656,8 +702,29 @@ fn status_name(s: LbfgsStatus) -> &'static str {
 /// and retries with raised weights for whatever failed. The returned report says whether the
 /// trajectory passed; a failed one is returned for inspection, never as if it passed.
 pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
+    solve_with(problem, None)
+}
+
+/// Period (s) of the clearance post-check along the trajectory.
+const CLEARANCE_CHECK_DT: f64 = 0.02;
+
+/// [`solve`] with a keep-away from obstacles: penalized in every stage, post-checked every
+/// 20 ms on the field (within 1 cm), and raised on a retry like any failed limit.
+pub fn solve_with(problem: &Problem, clearance: Option<&Clearance>) -> Result<Solution, ProblemError> {
     let start = Instant::now();
     let mut opt = SpatialTemporal::new(problem)?;
+    opt.clearance = clearance.cloned();
+    let check = |opt: &SpatialTemporal, traj: &Trajectory| {
+        let mut r = post_check(problem, traj);
+        if let Some(c) = &opt.clearance
+            && let Some((t, d, _)) = c.first_violation(traj, CLEARANCE_CHECK_DT, 0.01)
+        {
+            r.passed = false;
+            let piece = traj.locate(t).0;
+            r.violations.push(super::report::Violation { constraint: "clearance".into(), value: d, limit: c.distance, t, piece });
+        }
+        r
+    };
     let mut x = opt.initial(problem);
     let mut stages = Vec::new();
     if problem.settings.seed_iterations > 0 && opt.keyframes.iter().any(Option::is_some) {
@@ -677,7 +744,7 @@ pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
         got: "a singular system".into(),
     };
     let mut traj = opt.trajectory(&x).ok_or_else(invalid)?;
-    let mut report = post_check(problem, &traj);
+    let mut report = check(&opt, &traj);
     let mut retries = 0;
     while !report.passed && retries < problem.settings.max_retries {
         retries += 1;
@@ -696,12 +763,17 @@ pub fn solve(problem: &Problem) -> Result<Solution, ProblemError> {
                 _ => {}
             }
         }
+        if report.violations.iter().any(|v| v.constraint == "clearance")
+            && let Some(c) = opt.clearance.as_mut()
+        {
+            c.weight *= 10.0;
+        }
         if report.violations.iter().any(|v| v.constraint == "attitude jump" || v.constraint == "singular attitude") {
             opt.refresh_yaw(&x);
         }
         stages.push(opt.run_stage(StageKind::Full, &format!("retry {retries}: raised weights of what failed"), &mut x));
         traj = opt.trajectory(&x).ok_or_else(invalid)?;
-        report = post_check(problem, &traj);
+        report = check(&opt, &traj);
     }
     report.stages = stages;
     report.retries = retries;
@@ -872,5 +944,64 @@ mod tests {
                 assert!(rel < 1e-5, "{name} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
             }
         }
+    }
+
+    /// A field sampled every 0.1 m over the busy problem's box.
+    fn field(f: impl Fn(Vector3<f64>) -> f64) -> crate::world::sdf::SdfGrid {
+        let origin = Vector3::new(-1.5, -2.5, 0.0);
+        let dims = [80, 60, 35];
+        let mut values = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    let p = origin + Vector3::new(x as f64, y as f64, z as f64) * 0.1;
+                    values.push(f(p) as f32);
+                }
+            }
+        }
+        crate::world::sdf::SdfGrid { origin, resolution: 0.1, dims, values }
+    }
+
+    #[test]
+    fn clearance_term_alone_matches_finite_differences_and_pushes_the_flight_away() {
+        let mut problem = busy_problem(4);
+        let s = &mut problem.settings;
+        let tiny = 1e-30;
+        (s.weight_energy, s.weight_time, s.weight_attitude, s.chi_attitude, s.chi_corridor) = (tiny, tiny, 0.0, tiny, tiny);
+        (s.chi_speed, s.chi_thrust, s.chi_omega_xy, s.chi_omega_z, s.chi_waypoint) = (tiny, tiny, tiny, tiny, tiny);
+        // A bilinear field (which the grid's trilinear interpolation reproduces exactly, so
+        // no cell face puts a kink under the finite differences), below the keep-away
+        // distance over part of the flight.
+        let bilinear = std::sync::Arc::new(field(|p| 0.2 + 0.5 * (p.z - 1.6) + 0.3 * (p.x - 2.0) * (p.y - 0.5)));
+        let mut opt = SpatialTemporal::new(&problem).unwrap();
+        opt.clearance = Some(Clearance { field: bilinear, distance: 0.3, weight: 1.0 });
+        let mut x = opt.initial(&problem);
+        x[problem.pieces()] += 0.05;
+        opt.update_quadrature(&x);
+        let mut g = vec![0.0; x.len()];
+        let f0 = opt.cost(&x, &mut g);
+        assert!(f0 > 1e-6, "the term must be active (cost {f0})");
+        for i in 0..x.len() {
+            let fd = fd_partial(&mut opt, &x, i);
+            let rel = (fd - g[i]).abs() / (1e-3 * f0.abs() + fd.abs().max(g[i].abs()));
+            assert!(rel < 1e-5, "clearance var {i}: fd {fd} vs {}, rel {rel}", g[i]);
+        }
+        // Solved with it, a straight flight through a ball keeps its distance from it (checked
+        // on the exact sphere, not the grid); solved without, it flies through it.
+        let center = Vector3::new(3.0, 0.0, 1.5);
+        let free = Problem {
+            waypoints: vec![wp([0.0, 0.0, 1.5], None), Waypoint { radius: Some(2.0), ..wp([3.0, 0.0, 1.5], None) }, wp([6.0, 0.0, 1.5], None)],
+            bounds: None,
+            polytopes: Vec::new(),
+            ..busy_problem(4)
+        };
+        let free = Problem { vehicle: Quadrotor::default(), settings: Settings::default(), ..free };
+        let ball = |traj: &Trajectory| (0..=400).map(|k| (traj.eval(traj.duration() * k as f64 / 400.0, 0) - center).norm() - 0.4).fold(f64::INFINITY, f64::min);
+        let without = solve(&free).unwrap();
+        assert!(ball(&without.trajectory) < 0.0, "the plain solve passes through the ball ({})", ball(&without.trajectory));
+        let ball_field = std::sync::Arc::new(field(|p| (p - center).norm() - 0.4));
+        let with = solve_with(&free, Some(&Clearance::new(ball_field, 0.3))).unwrap();
+        assert!(ball(&with.trajectory) > 0.28, "kept {} m from the ball", ball(&with.trajectory));
+        assert!(!with.report.violations.iter().any(|v| v.constraint == "clearance"), "{:?}", with.report.violations);
     }
 }

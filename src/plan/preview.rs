@@ -94,6 +94,9 @@ pub fn plan_primitive(
     // else the one with the fewest failed checks.
     let layouts = [settings.layout, Between { size: settings.layout.size * 0.5, lead: settings.layout.lead + 1.0, ..settings.layout }, Between { size: 0.0, lead: settings.layout.lead + 2.0, ..settings.layout }];
     let mut best: Option<PrimitivePlan> = None;
+    // The flight keeps the drone radius and the safety margin from the venue's obstacles (the
+    // frames' own check asks for the radius; post-processing then has room to move).
+    let clearance = world.field().map(|f| crate::optim::Clearance::new(f, world.scene.drone_radius + world.scene.safety_margin));
     for layout in &layouts {
         let mut problem = between(maneuver, start_pos, Vector3::from(start.vel), Vector3::from(p.target), layout, Some(flyable_bounds(world)));
         problem.bounds = Some(layout_box(&problem, maneuver.and_then(|m| m.vertical_room).unwrap_or(1.0), flyable_bounds(world)));
@@ -101,7 +104,7 @@ pub fn plan_primitive(
         // Only the thrust axes of these flights reach post-processing, so they are solved with
         // the flown (transported) heading, which has no yaw-rate limit to fail.
         problem.vehicle = Quadrotor { heading: crate::flight::Heading::FLOWN, ..*quad };
-        let sol = crate::optim::solve(&problem).map_err(|e| PreviewError::Problem { primitive: i + 1, message: e.to_string() })?;
+        let sol = crate::optim::solve_with(&problem, clearance.as_ref()).map_err(|e| PreviewError::Problem { primitive: i + 1, message: e.to_string() })?;
         let t = sol.trajectory.duration();
         let end_pos = sol.trajectory.eval(t, 0);
         let end = BoundaryState { vel: sol.trajectory.eval(t, 1).into(), acc: sol.trajectory.eval(t, 2).into(), jerk: sol.trajectory.eval(t, 3).into() };

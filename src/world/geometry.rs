@@ -33,7 +33,14 @@ pub struct World {
     pub bodies: Vec<Body>,
     /// Warnings collected while loading (e.g. an open mesh treated as a thin surface).
     pub warnings: Vec<String>,
+    /// Its signed distance field, built on first use ([`World::field`]).
+    field: std::sync::OnceLock<Option<std::sync::Arc<super::sdf::SdfGrid>>>,
 }
+
+/// Resolution (m) of [`World::field`].
+pub const FIELD_RESOLUTION: f64 = 0.1;
+/// Padding (m) of [`World::field`] beyond the bounds.
+pub const FIELD_PADDING: f64 = 0.5;
 
 /// Where a path first collides.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -117,7 +124,13 @@ impl World {
             let aabb = shape.compute_aabb(&iso);
             bodies.push(Body { name, shape, iso, aabb: (aabb.mins.coords, aabb.maxs.coords), solid });
         }
-        Ok(World { scene, bodies, warnings })
+        Ok(World { scene, bodies, warnings, field: std::sync::OnceLock::new() })
+    }
+
+    /// The venue's signed distance field at [`FIELD_RESOLUTION`], built on the first call
+    /// (0.2 s for the forest) and kept; `None` if the grid would not fit in memory.
+    pub fn field(&self) -> Option<std::sync::Arc<super::sdf::SdfGrid>> {
+        self.field.get_or_init(|| super::sdf::SdfGrid::build(self, FIELD_RESOLUTION, FIELD_PADDING).ok().map(std::sync::Arc::new)).clone()
     }
 
     /// Loads a scene file and its meshes.
