@@ -53,10 +53,11 @@ pub fn obstacle_mesh(world: &World, i: usize) -> Option<Mesh> {
 /// steel), so a venue reads at a glance.
 fn obstacle_color(name: &str) -> Color {
     let n = name.to_ascii_lowercase();
-    if n.contains("trunk") || n.contains("tree") {
-        Color::srgb(0.45, 0.36, 0.26)
-    } else if n.contains("canopy") || n.contains("crown") || n.contains("leaf") {
+    // Canopies first: the forest names them "tree N canopy".
+    if n.contains("canopy") || n.contains("crown") || n.contains("leaf") {
         Color::srgb(0.25, 0.45, 0.25)
+    } else if n.contains("trunk") || n.contains("tree") {
+        Color::srgb(0.45, 0.36, 0.26)
     } else if n.contains("wall") || n.contains("partition") || n.contains("ceiling") {
         Color::srgb(0.62, 0.62, 0.60)
     } else if n.contains("pipe") || n.contains("duct") {
