@@ -1,5 +1,6 @@
-//! New / open / save / save as through native dialogs that never block the frame (rfd's async
-//! dialogs on the IO task pool, polled each frame), recent files, an unsaved-changes guard on
+//! New / open / save / save as through an in-app path window (a path field and the folder's
+//! routine files) with the native dialog behind its "Browse…" (rfd's async dialogs on the IO
+//! task pool, polled each frame: nothing blocks the frame), recent files, an unsaved-changes guard on
 //! new, open and quit, and an autosave to a recovery file that is offered back after a crash.
 
 use std::path::{Path, PathBuf};
@@ -50,6 +51,8 @@ pub struct FileRequest {
     since_autosave: f64,
     /// Revision last autosaved.
     autosaved: u64,
+    /// The open / save-as window: the action and the path typed so far.
+    prompt: Option<(FileAction, String)>,
 }
 
 /// Where aerodm keeps its own files (`$XDG_CONFIG_HOME/aerodm`, else `~/.config/aerodm`).
@@ -89,8 +92,83 @@ impl FileRequest {
         }
     }
 
+    /// The open / save-as window: a path field (Enter confirms), the routine files of its
+    /// folder to pick from, and the system's own file dialog behind "Browse…" (which needs a
+    /// desktop portal, so it is not the only way).
+    fn show_prompt(&mut self, ctx: &egui::Context, doc: &mut Doc) {
+        let Some((action, mut text)) = self.prompt.clone() else { return };
+        let opening = action == FileAction::Open;
+        let (mut confirm, mut cancel, mut browse) = (false, false, false);
+        egui::Window::new(if opening { "Open routine" } else { "Save routine as" }).collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(ctx, |ui| {
+            let r = ui.add(egui::TextEdit::singleline(&mut text).desired_width(420.0).hint_text("path/to/routine.json"));
+            if r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter)) {
+                confirm = true;
+            }
+            let typed_buf = PathBuf::from(text.trim());
+            let typed = typed_buf.as_path();
+            let dir = if typed.is_dir() { typed.to_path_buf() } else { typed.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), Path::to_path_buf) };
+            let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "json")).collect()).unwrap_or_default();
+            files.sort();
+            if !files.is_empty() {
+                ui.label(format!("Routine files in {}:", dir.display()));
+                egui::ScrollArea::vertical().max_height(160.0).show(ui, |ui| {
+                    for f in files.iter().take(200) {
+                        let name = f.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+                        if ui.selectable_label(Path::new(text.trim()) == f.as_path(), name).clicked() {
+                            text = f.display().to_string();
+                        }
+                    }
+                });
+            }
+            if !opening && typed.is_file() {
+                ui.colored_label(egui::Color32::from_rgb(255, 190, 90), "exists: saving replaces it");
+            }
+            ui.horizontal(|ui| {
+                confirm |= ui.button(if opening { "Open" } else { "Save" }).clicked();
+                browse = ui.button("Browse…").clicked();
+                cancel = ui.button("Cancel").clicked();
+            });
+        });
+        self.prompt = Some((action.clone(), text.clone()));
+        let path = PathBuf::from(text.trim());
+        if cancel {
+            self.prompt = None;
+        } else if browse {
+            self.prompt = None;
+            self.dialog = Some((action.clone(), spawn_dialog(!opening, doc.path.clone().or_else(|| Some(path.clone())))));
+        } else if confirm && !path.as_os_str().is_empty() && !path.is_dir() {
+            self.prompt = None;
+            self.answer(action, path, doc);
+        }
+    }
+
+    /// Acts on a path chosen for an open or save-as.
+    fn answer(&mut self, action: FileAction, path: PathBuf, doc: &mut Doc) {
+        match action {
+            FileAction::Open => self.run(FileAction::OpenPath(path), doc, true),
+            _ => {
+                let before = doc.path.replace(path);
+                if !save(doc, self) {
+                    doc.path = before;
+                }
+            }
+        }
+    }
+
+    fn ask_path(&mut self, action: FileAction, doc: &Doc) {
+        let cwd = std::env::current_dir().unwrap_or_default();
+        let text = match (&action, &doc.path) {
+            (FileAction::Open, Some(p)) => p.parent().map_or(String::new(), |d| format!("{}/", d.display())),
+            (FileAction::Open, None) => format!("{}/", cwd.display()),
+            (_, Some(p)) => p.display().to_string(),
+            (_, None) => cwd.join("routine.json").display().to_string(),
+        };
+        self.prompt = Some((action, text));
+    }
+
     /// The modal windows: the unsaved-changes guard and the recovery offer.
     pub fn show_dialogs(&mut self, ctx: &egui::Context, doc: &mut Doc) {
+        self.show_prompt(ctx, doc);
         if let Some(action) = self.guard.clone() {
             egui::Window::new("Unsaved changes").collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(ctx, |ui| {
                 ui.label(format!("{} has changes that are not saved.", doc.title()));
@@ -147,8 +225,7 @@ impl FileRequest {
                 let world = doc.world.clone();
                 doc.replace(r, None, world);
             }
-            FileAction::Open => self.dialog = Some((FileAction::Open, spawn_dialog(false, None))),
-            FileAction::SaveAs => self.dialog = Some((FileAction::SaveAs, spawn_dialog(true, doc.path.clone()))),
+            FileAction::Open | FileAction::SaveAs => self.ask_path(action, doc),
             FileAction::OpenPath(p) => match open(&p, doc) {
                 Ok(()) => self.remember(&p),
                 Err(e) => doc.message = Some(e),
@@ -181,23 +258,46 @@ fn spawn_dialog(save: bool, current: Option<PathBuf>) -> Task<Option<PathBuf>> {
     })
 }
 
-/// Opens a routine and its venue; on any error the document is left as it was.
+/// The venue of a routine read from `path`, and what the designer must be told about it. A
+/// venue that cannot be loaded never keeps the routine from opening: an obstacle whose mesh is
+/// missing is left out, and a missing or broken scene file is replaced by an empty venue
+/// around the routine (its `scene` field is kept, so saving loses nothing).
+pub fn load_venue(routine: &Routine, path: &Path) -> (Arc<World>, Option<String>) {
+    let scene = routine.scene_path(path.parent().unwrap_or(Path::new(".")));
+    match World::load_lenient(&scene) {
+        Ok(w) if w.warnings.is_empty() => (Arc::new(w), None),
+        Ok(w) => {
+            let msg = format!("{}: venue `{}`:\n{}", path.display(), routine.scene, w.warnings.join("\n"));
+            (Arc::new(w), Some(msg))
+        }
+        Err(e) => {
+            let mut points = vec![routine.start.pos];
+            points.extend(routine.primitives.iter().map(|p| p.target));
+            let msg = format!("{}: `scene`: {e}\nThe routine is shown in an empty venue; its targets are not checked against obstacles until the venue loads.", path.display());
+            (Arc::new(World::empty_around(&routine.scene, &points)), Some(msg))
+        }
+    }
+}
+
+/// Opens a routine and its venue. A routine file that cannot be read leaves the document as it
+/// was (the error says why); a venue that cannot be loaded is reported ([`load_venue`]).
 pub fn open(path: &Path, doc: &mut Doc) -> Result<(), String> {
     let r = Routine::load(path, &doc.library).map_err(|e| e.to_string())?;
     let scene = r.scene_path(path.parent().unwrap_or(Path::new(".")));
-    let world = if scene == r.scene_path(Path::new(".")) && doc.world.scene.name == r.scene {
-        doc.world.clone()
+    let (world, message) = if scene == r.scene_path(Path::new(".")) && doc.world.scene.name == r.scene && !doc.world.scene.obstacles.is_empty() {
+        (doc.world.clone(), None)
     } else {
-        Arc::new(World::load(&scene).map_err(|e| format!("{}: `scene`: {e}", path.display()))?)
+        load_venue(&r, path)
     };
     doc.replace(r, Some(path.to_path_buf()), world);
+    doc.message = message;
     Ok(())
 }
 
 /// Saves to the document's path (asks for one first if it has none); true if saved.
 fn save(doc: &mut Doc, files: &mut FileRequest) -> bool {
     let Some(path) = doc.path.clone() else {
-        files.dialog = Some((FileAction::SaveAs, spawn_dialog(true, None)));
+        files.ask_path(FileAction::SaveAs, doc);
         return false;
     };
     match write_json(&path, &doc.routine, true) {
@@ -227,13 +327,7 @@ pub fn file_system(mut files: ResMut<FileRequest>, mut doc: ResMut<Doc>, time: R
         let action = action.clone();
         files.dialog = None;
         if let Some(path) = answer {
-            match action {
-                FileAction::Open => files.run(FileAction::OpenPath(path), &mut doc, true),
-                _ => {
-                    doc.path = Some(path);
-                    save(&mut doc, &mut files);
-                }
-            }
+            files.answer(action, path, &mut doc);
         }
     }
     files.since_autosave += time.delta_secs_f64();
@@ -247,5 +341,76 @@ pub fn file_system(mut files: ResMut<FileRequest>, mut doc: ResMut<Doc>, time: R
     }
     if files.quit {
         exit.write(AppExit::Success);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flight::Quadrotor;
+    use crate::maneuver::Library;
+
+    fn doc() -> Doc {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let world = World::load(&root.join("scenes/room.json")).unwrap();
+        let library = Library::load(&root.join("assets/maneuvers")).unwrap();
+        let mut r = Routine::new("room", &world);
+        r.name = "mine".into();
+        r.primitives.push(crate::routine::Primitive { target: [5.0, 0.0, 1.5], maneuver: "barrel_roll".into() });
+        Doc::new(r, None, Arc::new(world), Arc::new(library), Quadrotor::default())
+    }
+
+    #[test]
+    fn a_corrupt_or_wrong_version_routine_is_refused_and_the_document_is_untouched() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut d = doc();
+        let before = d.routine.clone();
+        let broken = dir.path().join("broken.json");
+        std::fs::write(&broken, "{ \"format\": \"aerodm.routine\", \"version\": 1, \"primitives\": [").unwrap();
+        let e = open(&broken, &mut d).unwrap_err();
+        assert!(e.contains("broken.json"), "{e}");
+        let future = dir.path().join("future.json");
+        let mut text = serde_json::to_value(&before).unwrap();
+        text["version"] = 99.into();
+        std::fs::write(&future, text.to_string()).unwrap();
+        let e = open(&future, &mut d).unwrap_err();
+        assert!(e.contains("future.json") && e.contains("version"), "{e}");
+        assert_eq!(d.routine, before);
+        assert_eq!(d.world.scene.name, "room");
+    }
+
+    #[test]
+    fn a_routine_whose_venue_is_missing_or_broken_still_opens_and_says_why() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut d = doc();
+        // A scene that does not exist: an empty stand-in around the routine, `scene` kept.
+        let mut r = d.routine.clone();
+        r.scene = "no_such_venue".into();
+        let p = dir.path().join("lost.json");
+        write_json(&p, &r, true).unwrap();
+        open(&p, &mut d).unwrap();
+        assert_eq!(d.routine.primitives, r.primitives);
+        assert_eq!(d.routine.scene, "no_such_venue");
+        assert!(d.world.scene.obstacles.is_empty() && d.world.scene.bounds.contains(&nalgebra::Vector3::new(5.0, 0.0, 1.5)));
+        assert!(d.message.as_deref().is_some_and(|m| m.contains("`scene`") && m.contains("empty venue")), "{:?}", d.message);
+        // A scene whose mesh obstacle is missing: the other obstacles load, the mesh is named.
+        let scene = dir.path().join("half.json");
+        let mut s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/room.json")).unwrap()).unwrap();
+        s["render_mesh"] = serde_json::Value::Null;
+        s["obstacles"].as_array_mut().unwrap().push(serde_json::json!({ "name": "statue", "shape": { "type": "mesh", "path": "statue.glb" } }));
+        std::fs::write(&scene, s.to_string()).unwrap();
+        r.scene = "half.json".into();
+        write_json(&p, &r, true).unwrap();
+        open(&p, &mut d).unwrap();
+        assert_eq!(d.world.scene.obstacles.len(), 10, "the room's own obstacles");
+        assert!(d.message.as_deref().is_some_and(|m| m.contains("statue.glb") && m.contains("left out")), "{:?}", d.message);
+        // Saving keeps what the designer wrote.
+        let out = dir.path().join("saved.json");
+        d.path = Some(out.clone());
+        let mut files = FileRequest::default();
+        assert!(save(&mut d, &mut files));
+        let back: Routine = crate::io::read_json(&out).unwrap();
+        assert_eq!(back.scene, "half.json");
+        assert_eq!(back.primitives, r.primitives);
     }
 }

@@ -110,8 +110,13 @@ fn initial_doc(routine: Option<&Path>, scene: &str, quad: Quadrotor) -> Result<D
     match routine {
         Some(p) => {
             let r = Routine::load(p, &library)?;
-            let world = World::load(&r.scene_path(p.parent().unwrap_or(Path::new(".")))).with_context(|| format!("{}: `scene`", p.display()))?;
-            Ok(Doc::new(r, Some(p.to_path_buf()), Arc::new(world), library, quad))
+            let (world, message) = files::load_venue(&r, p);
+            if let Some(m) = &message {
+                eprintln!("warning: {m}");
+            }
+            let mut doc = Doc::new(r, Some(p.to_path_buf()), world, library, quad);
+            doc.message = message;
+            Ok(doc)
         }
         None => {
             let path = crate::routine::resolve_scene(scene, Path::new("."));

@@ -75,9 +75,55 @@ impl World {
     /// Builds the exact geometry of a validated scene; mesh paths are relative to `base_dir`;
     /// `origin` names the scene file in errors.
     pub fn new(scene: Scene, base_dir: &Path, origin: &str) -> Result<World, SceneError> {
+        Self::build(scene, base_dir, origin, false)
+    }
+
+    /// Like [`World::load`], but an obstacle whose mesh cannot be loaded is left out with a
+    /// warning instead of failing the venue (the editor opens a routine whatever its venue's
+    /// meshes; planning and checks then do not see that obstacle, which the warning says).
+    pub fn load_lenient(path: &Path) -> Result<World, SceneError> {
+        let scene: Scene = crate::io::read_json(path)?;
+        Self::build(scene, &Scene::base_dir(path), &path.display().to_string(), true)
+    }
+
+    /// An empty venue of a name around some points (3 m beyond them, from the floor up): where
+    /// the editor shows a routine whose venue cannot be loaded.
+    pub fn empty_around(name: &str, points: &[[f64; 3]]) -> World {
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for p in points.iter().filter(|p| p.iter().all(|v| v.is_finite())) {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        if lo[0] > hi[0] {
+            (lo, hi) = ([0.0, 0.0, 1.0], [0.0, 0.0, 1.0]);
+        }
+        let min = [lo[0] - 3.0, lo[1] - 3.0, lo[2].min(0.0)];
+        let max = [hi[0] + 3.0, hi[1] + 3.0, hi[2] + 3.0];
+        let start = points.first().copied().filter(|p| p.iter().all(|v| v.is_finite())).unwrap_or([0.0, 0.0, 1.0]);
+        let scene = Scene {
+            format: super::scene::SCENE_FORMAT.into(),
+            version: super::scene::SCENE_VERSION,
+            name: name.into(),
+            description: Some("empty stand-in for a venue that could not be loaded".into()),
+            bounds: super::scene::Aabb { min, max },
+            drone_radius: 0.25,
+            safety_margin: 0.15,
+            start: super::scene::StartPose { pos: start, yaw: 0.0 },
+            target_region: super::scene::Aabb { min, max },
+            obstacles: Vec::new(),
+            render_mesh: None,
+            generator: None,
+        };
+        World { scene, bodies: Vec::new(), warnings: Vec::new(), field: std::sync::OnceLock::new() }
+    }
+
+    fn build(mut scene: Scene, base_dir: &Path, origin: &str, lenient: bool) -> Result<World, SceneError> {
         scene.validate(origin)?;
         let mut bodies = Vec::with_capacity(scene.obstacles.len());
         let mut warnings = Vec::new();
+        let mut skipped = Vec::new();
         for (i, o) in scene.obstacles.iter().enumerate() {
             let name = o.name.clone().unwrap_or_else(|| format!("obstacle {i}"));
             let (shape, iso, solid) = match &o.shape {
@@ -110,8 +156,16 @@ impl World {
                         mesh: file.display().to_string(),
                         message,
                     };
-                    let mesh = load_mesh(&file, *z_up).map_err(|e| mesh_err(e.to_string()))?;
-                    let (shape, solid) = mesh_shape(&mesh, *scale, Vector3::from(*offset)).map_err(mesh_err)?;
+                    let built = load_mesh(&file, *z_up).map_err(|e| mesh_err(e.to_string())).and_then(|m| mesh_shape(&m, *scale, Vector3::from(*offset)).map_err(&mesh_err));
+                    let (shape, solid) = match built {
+                        Ok(b) => b,
+                        Err(e) if lenient => {
+                            warnings.push(format!("{e}; obstacle {name:?} is left out of this venue"));
+                            skipped.push(i);
+                            continue;
+                        }
+                        Err(e) => return Err(e),
+                    };
                     if !solid {
                         warnings.push(format!(
                             "{}: mesh is open or not a consistently oriented manifold; treated as a thin surface (unsigned distance, no inside)",
@@ -123,6 +177,10 @@ impl World {
             };
             let aabb = shape.compute_aabb(&iso);
             bodies.push(Body { name, shape, iso, aabb: (aabb.mins.coords, aabb.maxs.coords), solid });
+        }
+        // Bodies and obstacles stay index-aligned.
+        for i in skipped.into_iter().rev() {
+            scene.obstacles.remove(i);
         }
         Ok(World { scene, bodies, warnings, field: std::sync::OnceLock::new() })
     }
