@@ -104,25 +104,36 @@ pub fn orbit_input(
     motion: Res<AccumulatedMouseMotion>,
     scroll: Res<AccumulatedMouseScroll>,
     ui: Res<super::ui::UiCapture>,
+    windows: Query<&Window, With<bevy::window::PrimaryWindow>>,
+    mut grabbed: Local<bool>,
 ) {
-    if ui.pointer {
+    // A drag or a scroll acts on the view when it starts over it (then it may leave it).
+    let over = windows.single().ok().and_then(|w| w.cursor_position()).is_some_and(|c| ui.over_view(c));
+    let any = buttons.pressed(MouseButton::Middle) || buttons.pressed(MouseButton::Right);
+    if buttons.just_pressed(MouseButton::Middle) || buttons.just_pressed(MouseButton::Right) {
+        *grabbed = over;
+    } else if !any {
+        *grabbed = false;
+    }
+    if !(over || *grabbed) {
         return;
     }
     let Ok(mut o) = cams.single_mut() else { return };
     let d = motion.delta;
     let shift = keys.pressed(KeyCode::ShiftLeft) || keys.pressed(KeyCode::ShiftRight);
-    if buttons.pressed(MouseButton::Middle) || (buttons.pressed(MouseButton::Right) && shift) {
+    let buttons_on = *grabbed;
+    if buttons_on && (buttons.pressed(MouseButton::Middle) || (buttons.pressed(MouseButton::Right) && shift)) {
         let right = Vector3::new(o.yaw.sin(), -o.yaw.cos(), 0.0);
         let up = Vector3::z();
         let k = o.distance * 0.0015;
         let f = o.focus - right * (d.x as f64 * k) + up * (d.y as f64 * k);
         o.focus = f;
         o.follow = false;
-    } else if buttons.pressed(MouseButton::Right) {
+    } else if buttons_on && buttons.pressed(MouseButton::Right) {
         o.yaw -= d.x as f64 * 0.005;
         o.pitch = (o.pitch + d.y as f64 * 0.005).clamp(-1.4, 1.55);
     }
-    if scroll.delta.y != 0.0 {
+    if over && scroll.delta.y != 0.0 {
         o.distance = (o.distance * (1.0 - 0.1 * scroll.delta.y as f64).clamp(0.5, 1.5)).clamp(1.0, 400.0);
     }
 }

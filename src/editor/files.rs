@@ -95,11 +95,11 @@ impl FileRequest {
     /// The open / save-as window: a path field (Enter confirms), the routine files of its
     /// folder to pick from, and the system's own file dialog behind "Browse…" (which needs a
     /// desktop portal, so it is not the only way).
-    fn show_prompt(&mut self, ctx: &egui::Context, doc: &mut Doc) {
+    fn show_prompt(&mut self, root: &mut egui::Ui, doc: &mut Doc) {
         let Some((action, mut text)) = self.prompt.clone() else { return };
         let opening = action == FileAction::Open;
         let (mut confirm, mut cancel, mut browse) = (false, false, false);
-        egui::Window::new(if opening { "Open routine" } else { "Save routine as" }).collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(ctx, |ui| {
+        banner(root, if opening { "Open routine" } else { "Save routine as" }, |ui| {
             let r = ui.add(egui::TextEdit::singleline(&mut text).desired_width(420.0).hint_text("path/to/routine.json"));
             if r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter)) {
                 confirm = true;
@@ -147,9 +147,11 @@ impl FileRequest {
         match action {
             FileAction::Open => self.run(FileAction::OpenPath(path), doc, true),
             _ => {
-                let before = doc.path.replace(path);
+                let before = doc.path.replace(path.clone());
                 if !save(doc, self) {
+                    // Keep the question open with the path, to correct it.
                     doc.path = before;
+                    self.prompt = Some((action, path.display().to_string()));
                 }
             }
         }
@@ -166,11 +168,13 @@ impl FileRequest {
         self.prompt = Some((action, text));
     }
 
-    /// The modal windows: the unsaved-changes guard and the recovery offer.
-    pub fn show_dialogs(&mut self, ctx: &egui::Context, doc: &mut Doc) {
-        self.show_prompt(ctx, doc);
+    /// The questions to the designer, each a bar under the menu (the open / save-as path, the
+    /// unsaved-changes guard, the recovery offer): bars, not floating windows, so they take
+    /// the pointer whatever the frame rate.
+    pub fn show_dialogs(&mut self, root: &mut egui::Ui, doc: &mut Doc) {
+        self.show_prompt(root, doc);
         if let Some(action) = self.guard.clone() {
-            egui::Window::new("Unsaved changes").collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(ctx, |ui| {
+            banner(root, "Unsaved changes", |ui| {
                 ui.label(format!("{} has changes that are not saved.", doc.title()));
                 ui.horizontal(|ui| {
                     if ui.button("Save").clicked() {
@@ -190,7 +194,7 @@ impl FileRequest {
             });
         }
         if let Some(rec) = self.recovery.clone() {
-            egui::Window::new("Recover unsaved work?").collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(ctx, |ui| {
+            banner(root, "Recover unsaved work?", |ui| {
                 ui.label("aerodm did not close normally last time; a recovery copy of the open routine was kept.");
                 ui.horizontal(|ui| {
                     if ui.button("Recover").clicked() {
@@ -241,6 +245,16 @@ impl FileRequest {
             }
         }
     }
+}
+
+/// A bar under the menu with a title and its content.
+pub fn banner(root: &mut egui::Ui, title: &str, add: impl FnOnce(&mut egui::Ui)) {
+    egui::Panel::top(egui::Id::new(("banner", title))).show(root, |ui| {
+        ui.add_space(4.0);
+        ui.label(egui::RichText::new(title).strong());
+        add(ui);
+        ui.add_space(4.0);
+    });
 }
 
 fn spawn_dialog(save: bool, current: Option<PathBuf>) -> Task<Option<PathBuf>> {

@@ -55,7 +55,7 @@ pub fn mouse(
     let (Ok(window), Ok((camera, gt))) = (windows.single(), cams.single()) else { return };
     let Some(cursor) = window.cursor_position() else { return };
     let shift = keys.pressed(KeyCode::ShiftLeft) || keys.pressed(KeyCode::ShiftRight);
-    if buttons.just_pressed(MouseButton::Left) && !ui.pointer {
+    if buttons.just_pressed(MouseButton::Left) && ui.over_view(cursor) {
         drag.press = Some(cursor);
         // Grab the nearest target marker within 14 px.
         let nearest = doc
@@ -98,7 +98,7 @@ pub fn mouse(
         let was_click = drag.press.is_some_and(|p| p.distance(cursor) <= 3.0);
         if drag.active.take().is_some() {
             doc.history.seal();
-        } else if was_click && !ui.pointer {
+        } else if was_click && ui.over_view(cursor) {
             add_at_cursor(&mut doc, &mut sel, &view, camera, gt, window);
         }
         drag.press = None;

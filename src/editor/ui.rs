@@ -24,6 +24,18 @@ pub struct UiCapture {
     pub pointer: bool,
     /// A text field has focus.
     pub keyboard: bool,
+    /// The 3-D view's rect in logical window pixels (what the panels leave).
+    pub view: Option<egui::Rect>,
+}
+
+impl UiCapture {
+    /// Whether a pointer at `cursor` (logical window pixels) acts on the 3-D view: inside the
+    /// view's rect and not on a panel or window. The rect matters on its own: egui's own
+    /// answer is last frame's, and at a few frames per second a click can land on a panel
+    /// before egui has seen the pointer there.
+    pub fn over_view(&self, cursor: Vec2) -> bool {
+        !self.pointer && self.view.is_some_and(|r| r.contains(egui::pos2(cursor.x, cursor.y)))
+    }
 }
 
 /// Marks the 3-D camera (its viewport is set to the free rect).
@@ -82,27 +94,29 @@ pub fn panels(
         root.painter().rect_filled(full, 0.0, fill);
     }
     egui::Panel::top("menu").show(&mut root, |ui| menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files));
+    if let Some(msg) = doc.message.clone() {
+        let mut dismiss = false;
+        super::files::banner(&mut root, "Problem", |ui| {
+            ui.colored_label(egui::Color32::from_rgb(255, 150, 120), &msg);
+            dismiss = ui.button("Dismiss").clicked();
+        });
+        if dismiss {
+            doc.message = None;
+        }
+    }
+    files.show_dialogs(&mut root, &mut doc);
     egui::Panel::bottom("status").exact_size(22.0).show(&mut root, |ui| status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }));
     egui::Panel::bottom("timeline").exact_size(240.0).show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback));
     egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| side_panel(ui, &mut doc, &plans, &mut sel, &mut drag_id));
     if view.help {
         egui::Window::new("Keyboard and mouse").collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(&ctx, |ui| help(ui, &mut view.help));
     }
-    if let Some(msg) = doc.message.clone() {
-        let mut open = true;
-        egui::Window::new("Problem").collapsible(false).open(&mut open).anchor(egui::Align2::CENTER_TOP, egui::vec2(0.0, 60.0)).show(&ctx, |ui| {
-            ui.label(&msg);
-        });
-        if !open {
-            doc.message = None;
-        }
-    }
-    files.show_dialogs(&ctx, &mut doc);
     capture.pointer = ctx.egui_wants_pointer_input() || ctx.is_pointer_over_egui();
     capture.keyboard = ctx.egui_wants_keyboard_input();
     // The 3-D view gets exactly what the panels leave.
     let free = root.available_rect_before_wrap();
     *last_free = Some(free);
+    capture.view = Some(free);
     let scale = windows.single().map_or(ctx.pixels_per_point(), |w| w.scale_factor());
     if let Ok(mut cam) = cams.single_mut() {
         let target = cam.physical_target_size().unwrap_or(UVec2::new((ctx.viewport_rect().width() * scale) as u32, (ctx.viewport_rect().height() * scale) as u32));
@@ -646,5 +660,28 @@ mod tests {
         h.state_mut().doc.undo();
         assert_eq!(h.state().doc.routine.primitives[0].maneuver, ANY);
         assert!(!h.state().doc.history.can_undo());
+    }
+
+    #[test]
+    fn a_window_over_the_panels_takes_its_clicks() {
+        // The structure of `panels`: a root Ui on the background layer holding the panels,
+        // then a window on top. Its button must take the click.
+        let mut h = Harness::builder().with_size(egui::vec2(600.0, 400.0)).build_ui_state(
+            |ui, pressed: &mut bool| {
+                let ctx = ui.ctx().clone();
+                let mut root = egui::Ui::new(ctx.clone(), "root".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+                egui::Panel::left("side").show(&mut root, |ui| ui.label("side"));
+                egui::Window::new("Ask").anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(&ctx, |ui| {
+                    if ui.button("Press").clicked() {
+                        *pressed = true;
+                    }
+                });
+            },
+            false,
+        );
+        h.run();
+        h.get_by_label("Press").click();
+        h.run();
+        assert!(*h.state());
     }
 }
