@@ -44,6 +44,22 @@ pub enum FileError {
     },
 }
 
+/// Where a shipped file (`assets/…`, `scenes/…`, `weights/…`) is: under the working directory
+/// if it is there, else beside the executable or up to four folders above it (an installed
+/// tree: `bin/aerodm` next to `assets/`), else in the source tree the binary was built from.
+pub fn shipped(rel: &str) -> PathBuf {
+    let local = Path::new(rel);
+    if local.exists() {
+        return local.to_path_buf();
+    }
+    if let Ok(exe) = std::env::current_exe()
+        && let Some(p) = exe.ancestors().skip(1).take(5).map(|d| d.join(rel)).find(|p| p.exists())
+    {
+        return p;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
 /// Reads a JSON file into `T`, with parse errors that give line, column and what was expected.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FileError> {
     let text = fs::read_to_string(path).map_err(|source| FileError::Read { path: path.to_path_buf(), source })?;

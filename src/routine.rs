@@ -188,11 +188,7 @@ pub fn resolve_scene(scene: &str, base_dir: &Path) -> PathBuf {
     if scene.contains('/') || scene.ends_with(".json") {
         return base_dir.join(scene);
     }
-    let local = Path::new("scenes").join(format!("{scene}.json"));
-    if local.is_file() {
-        return local;
-    }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes").join(format!("{scene}.json"))
+    crate::io::shipped(&format!("scenes/{scene}.json"))
 }
 
 /// How far one primitive can carry the drone: the range of the expert primitives' own targets

@@ -337,14 +337,10 @@ impl Library {
         Ok(Library { maneuvers: maneuvers.into_iter().map(|(m, _)| m).collect() })
     }
 
-    /// The library shipped with the program: `assets/maneuvers` under the working directory,
-    /// else under the source tree the binary was built from.
+    /// The library shipped with the program: `assets/maneuvers`, found by
+    /// [`crate::io::shipped`].
     pub fn builtin() -> Result<Self, ManeuverError> {
-        let local = Path::new(LIBRARY_DIR);
-        if local.is_dir() {
-            return Self::load(local);
-        }
-        Self::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join(LIBRARY_DIR))
+        Self::load(&crate::io::shipped(LIBRARY_DIR))
     }
 
     /// The maneuver of a name.
