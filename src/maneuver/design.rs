@@ -187,6 +187,11 @@ fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<
             w
         })
         .collect();
+    problem(waypoints, start_vel, end_vel, description, bounds)
+}
+
+/// A problem through `waypoints` with start and end velocities, default vehicle and settings.
+fn problem(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<f64>, description: String, bounds: Option<crate::optim::Bounds>) -> Problem {
     Problem {
         soft_start: None,
         soft_end: None,
@@ -315,19 +320,10 @@ pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vect
     waypoints.push(anchor(target, layout.target_radius));
     let end_vel = arrive.try_normalize(1e-9).unwrap_or_else(Vector3::x) * layout.end_speed;
     Problem {
-        soft_start: None,
         // The arrival velocity is a wish, not a constraint: the next primitive starts from
         // whatever this one ends with.
         soft_end: Some(crate::optim::problem::SoftEnd { vel: 1.0, acc: 0.1, jerk: 0.01 }),
-        description: Some(description),
-        vehicle: Default::default(),
-        start: BoundaryState { vel: start_vel.into(), ..Default::default() },
-        end: BoundaryState { vel: end_vel.into(), ..Default::default() },
-        waypoints,
-        polytopes: Vec::new(),
-        bounds,
-        yaw: None,
-        settings: Default::default(),
+        ..problem(waypoints, start_vel, end_vel, description, bounds)
     }
 }
 
