@@ -894,24 +894,6 @@ mod tests {
     fn each_penalty_term_alone_matches_finite_differences() {
         // Switch all but one term off (weights to ~0), so a cancellation between terms cannot
         // hide a wrong gradient.
-        let base = busy_problem(4);
-        let tiny = 1e-30;
-        let only = |f: &dyn Fn(&mut Settings)| {
-            let mut p = base.clone();
-            let s = &mut p.settings;
-            s.weight_energy = tiny;
-            s.weight_time = tiny;
-            s.weight_attitude = 0.0;
-            s.chi_attitude = tiny;
-            s.chi_corridor = tiny;
-            s.chi_speed = tiny;
-            s.chi_thrust = tiny;
-            s.chi_omega_xy = tiny;
-            s.chi_omega_z = tiny;
-            s.chi_waypoint = tiny;
-            f(s);
-            p
-        };
         let cases: Vec<(&str, Problem)> = vec![
             ("energy", only(&|s| s.weight_energy = 1.0)),
             ("time", only(&|s| s.weight_time = 1.0)),
@@ -931,18 +913,43 @@ mod tests {
         ];
         for (name, problem) in cases {
             let mut opt = SpatialTemporal::new(&problem).unwrap();
-            let mut x = opt.initial(&problem);
             // Move the inner waypoints off their anchors so the waypoint term is active too.
-            x[problem.pieces()] += 0.5;
-            opt.update_quadrature(&x);
-            let mut g = vec![0.0; x.len()];
-            let f0 = opt.cost(&x, &mut g);
-            assert!(f0 > 1e-6, "{name}: the term must be active (cost {f0})");
-            for i in 0..x.len() {
-                let fd = fd_partial(&mut opt, &x, i);
-                let rel = (fd - g[i]).abs() / (1e-3 * f0.abs() + fd.abs().max(g[i].abs()));
-                assert!(rel < 1e-5, "{name} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
-            }
+            assert_gradient(name, &mut opt, &problem, 0.5);
+        }
+    }
+
+    /// The busy problem with every term weighted ~0, then `f` applied (to switch one on).
+    fn only(f: &dyn Fn(&mut Settings)) -> Problem {
+        let mut p = busy_problem(4);
+        let tiny = 1e-30;
+        let s = &mut p.settings;
+        s.weight_energy = tiny;
+        s.weight_time = tiny;
+        s.weight_attitude = 0.0;
+        s.chi_attitude = tiny;
+        s.chi_corridor = tiny;
+        s.chi_speed = tiny;
+        s.chi_thrust = tiny;
+        s.chi_omega_xy = tiny;
+        s.chi_omega_z = tiny;
+        s.chi_waypoint = tiny;
+        f(s);
+        p
+    }
+
+    /// The cost at the problem's initial point (its first inner-waypoint coordinate moved by
+    /// `shift`) is active and its gradient matches finite differences in every variable.
+    fn assert_gradient(name: &str, opt: &mut SpatialTemporal, problem: &Problem, shift: f64) {
+        let mut x = opt.initial(problem);
+        x[problem.pieces()] += shift;
+        opt.update_quadrature(&x);
+        let mut g = vec![0.0; x.len()];
+        let f0 = opt.cost(&x, &mut g);
+        assert!(f0 > 1e-6, "{name}: the term must be active (cost {f0})");
+        for i in 0..x.len() {
+            let fd = fd_partial(opt, &x, i);
+            let rel = (fd - g[i]).abs() / (1e-3 * f0.abs() + fd.abs().max(g[i].abs()));
+            assert!(rel < 1e-5, "{name} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
         }
     }
 
@@ -964,28 +971,15 @@ mod tests {
 
     #[test]
     fn clearance_term_alone_matches_finite_differences_and_pushes_the_flight_away() {
-        let mut problem = busy_problem(4);
-        let s = &mut problem.settings;
-        let tiny = 1e-30;
-        (s.weight_energy, s.weight_time, s.weight_attitude, s.chi_attitude, s.chi_corridor) = (tiny, tiny, 0.0, tiny, tiny);
-        (s.chi_speed, s.chi_thrust, s.chi_omega_xy, s.chi_omega_z, s.chi_waypoint) = (tiny, tiny, tiny, tiny, tiny);
+        // Every other term off.
+        let problem = only(&|_| {});
         // A bilinear field (which the grid's trilinear interpolation reproduces exactly, so
         // no cell face puts a kink under the finite differences), below the keep-away
         // distance over part of the flight.
         let bilinear = std::sync::Arc::new(field(|p| 0.2 + 0.5 * (p.z - 1.6) + 0.3 * (p.x - 2.0) * (p.y - 0.5)));
         let mut opt = SpatialTemporal::new(&problem).unwrap();
         opt.clearance = Some(Clearance { field: bilinear, distance: 0.3, weight: 1.0 });
-        let mut x = opt.initial(&problem);
-        x[problem.pieces()] += 0.05;
-        opt.update_quadrature(&x);
-        let mut g = vec![0.0; x.len()];
-        let f0 = opt.cost(&x, &mut g);
-        assert!(f0 > 1e-6, "the term must be active (cost {f0})");
-        for i in 0..x.len() {
-            let fd = fd_partial(&mut opt, &x, i);
-            let rel = (fd - g[i]).abs() / (1e-3 * f0.abs() + fd.abs().max(g[i].abs()));
-            assert!(rel < 1e-5, "clearance var {i}: fd {fd} vs {}, rel {rel}", g[i]);
-        }
+        assert_gradient("clearance", &mut opt, &problem, 0.05);
         // Solved with it, a straight flight through a ball keeps its distance from it (checked
         // on the exact sphere, not the grid); solved without, it flies through it.
         let center = Vector3::new(3.0, 0.0, 1.5);
