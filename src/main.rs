@@ -260,9 +260,6 @@ enum SceneCommand {
     },
 }
 
-/// Padding of the SDF grid beyond the venue bounds (m).
-const SDF_PADDING: f64 = 0.5;
-
 fn scene_command(what: SceneCommand) -> Result<ExitCode> {
     use aerodm::world::{SdfGrid, World, generate, mesh, sdf};
     match what {
@@ -296,7 +293,7 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
         SceneCommand::Info { scene, resolution } => {
             let world = World::load(&scene)?;
             let start = std::time::Instant::now();
-            let (grid, cached) = sdf::load_or_build(&scene, &world, resolution, SDF_PADDING)?;
+            let (grid, cached) = sdf::load_or_build(&scene, &world, resolution, aerodm::world::geometry::FIELD_PADDING)?;
             let seconds = start.elapsed().as_secs_f64();
             let info = aerodm::world::info::scene_info(&world, &grid, seconds, cached);
             println!("{}", serde_json::to_string_pretty(&info)?);
@@ -338,7 +335,7 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
             if pixels > 40e6 {
                 bail!("--scale: {scale} px/m makes a {:.0} Mpixel image of this venue; use a smaller scale", pixels / 1e6);
             }
-            let (grid, _): (SdfGrid, bool) = sdf::load_or_build(&scene, &world, resolution, SDF_PADDING)?;
+            let (grid, _): (SdfGrid, bool) = sdf::load_or_build(&scene, &world, resolution, aerodm::world::geometry::FIELD_PADDING)?;
             let img = aerodm::world::plot::plot(&world.scene, &grid, scale);
             let mut png = std::io::Cursor::new(Vec::new());
             img.write_to(&mut png, image::ImageFormat::Png).context("encoding the PNG")?;

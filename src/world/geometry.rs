@@ -82,8 +82,13 @@ impl World {
     /// warning instead of failing the venue (the editor opens a routine whatever its venue's
     /// meshes; planning and checks then do not see that obstacle, which the warning says).
     pub fn load_lenient(path: &Path) -> Result<World, SceneError> {
+        Self::read(path, true)
+    }
+
+    fn read(path: &Path, lenient: bool) -> Result<World, SceneError> {
+        // `build` validates, so read without `Scene::load`'s own validation pass.
         let scene: Scene = crate::io::read_json(path)?;
-        Self::build(scene, &Scene::base_dir(path), &path.display().to_string(), true)
+        Self::build(scene, &Scene::base_dir(path), &path.display().to_string(), lenient)
     }
 
     /// An empty venue of a name around some points (3 m beyond them, from the floor up): where
@@ -193,9 +198,7 @@ impl World {
 
     /// Loads a scene file and its meshes.
     pub fn load(path: &Path) -> Result<World, SceneError> {
-        // `new` validates, so read without `Scene::load`'s own validation pass.
-        let scene: Scene = crate::io::read_json(path)?;
-        World::new(scene, &Scene::base_dir(path), &path.display().to_string())
+        Self::read(path, false)
     }
 
     /// Signed distance from `p` to the bounds' faces: positive inside the flyable box.
