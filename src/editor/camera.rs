@@ -121,15 +121,14 @@ pub fn orbit_input(
     let Ok(mut o) = cams.single_mut() else { return };
     let d = motion.delta;
     let shift = keys.pressed(KeyCode::ShiftLeft) || keys.pressed(KeyCode::ShiftRight);
-    let buttons_on = *grabbed;
-    if buttons_on && (buttons.pressed(MouseButton::Middle) || (buttons.pressed(MouseButton::Right) && shift)) {
+    if *grabbed && (buttons.pressed(MouseButton::Middle) || (buttons.pressed(MouseButton::Right) && shift)) {
         let right = Vector3::new(o.yaw.sin(), -o.yaw.cos(), 0.0);
         let up = Vector3::z();
         let k = o.distance * 0.0015;
         let f = o.focus - right * (d.x as f64 * k) + up * (d.y as f64 * k);
         o.focus = f;
         o.follow = false;
-    } else if buttons_on && buttons.pressed(MouseButton::Right) {
+    } else if *grabbed && buttons.pressed(MouseButton::Right) {
         o.yaw -= d.x as f64 * 0.005;
         o.pitch = (o.pitch + d.y as f64 * 0.005).clamp(-1.4, 1.55);
     }

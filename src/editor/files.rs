@@ -53,6 +53,8 @@ pub struct FileRequest {
     autosaved: u64,
     /// The open / save-as window: the action and the path typed so far.
     prompt: Option<(FileAction, String)>,
+    /// The routine files of the folder the prompt last showed, and that folder.
+    listing: Option<(PathBuf, Vec<PathBuf>)>,
 }
 
 /// Where aerodm keeps its own files (`$XDG_CONFIG_HOME/aerodm`, else `~/.config/aerodm`).
@@ -99,6 +101,7 @@ impl FileRequest {
         let Some((action, mut text)) = self.prompt.clone() else { return };
         let opening = action == FileAction::Open;
         let (mut confirm, mut cancel, mut browse) = (false, false, false);
+        let listing = &mut self.listing;
         banner(root, if opening { "Open routine" } else { "Save routine as" }, |ui| {
             let r = ui.add(egui::TextEdit::singleline(&mut text).desired_width(420.0).hint_text("path/to/routine.json"));
             if r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter)) {
@@ -107,8 +110,13 @@ impl FileRequest {
             let typed_buf = PathBuf::from(text.trim());
             let typed = typed_buf.as_path();
             let dir = if typed.is_dir() { typed.to_path_buf() } else { typed.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), Path::to_path_buf) };
-            let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "json")).collect()).unwrap_or_default();
-            files.sort();
+            // The folder is read when it changes, not every frame.
+            if listing.as_ref().is_none_or(|(d, _)| *d != dir) {
+                let mut found: Vec<PathBuf> = std::fs::read_dir(&dir).map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "json")).collect()).unwrap_or_default();
+                found.sort();
+                *listing = Some((dir.clone(), found));
+            }
+            let files = listing.as_ref().map_or(&[][..], |(_, f)| f.as_slice());
             if !files.is_empty() {
                 ui.label(format!("Routine files in {}:", dir.display()));
                 egui::ScrollArea::vertical().max_height(160.0).show(ui, |ui| {
@@ -166,6 +174,8 @@ impl FileRequest {
             (_, None) => cwd.join("routine.json").display().to_string(),
         };
         self.prompt = Some((action, text));
+        // Read the folder afresh each time the bar opens.
+        self.listing = None;
     }
 
     /// The questions to the designer, each a bar under the menu (the open / save-as path, the

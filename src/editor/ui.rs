@@ -72,7 +72,6 @@ pub fn panels(
     mut cams: Query<&mut Camera, With<ViewportCamera>>,
     windows: Query<&Window, With<PrimaryWindow>>,
     mut drag_id: Local<u64>,
-    mut last_free: Local<Option<egui::Rect>>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?.clone();
     let mut root = egui::Ui::new(ctx.clone(), "root".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
@@ -80,7 +79,7 @@ pub fn panels(
     // panels leave unpainted shows a stale frame.
     let full = ctx.viewport_rect();
     let fill = root.visuals().panel_fill;
-    let v = last_free.unwrap_or(egui::Rect::NOTHING);
+    let v = capture.view.unwrap_or(egui::Rect::NOTHING);
     if v.is_positive() {
         for r in [
             egui::Rect::from_min_max(full.min, egui::pos2(full.max.x, v.min.y)),
@@ -115,7 +114,6 @@ pub fn panels(
     capture.keyboard = ctx.egui_wants_keyboard_input();
     // The 3-D view gets exactly what the panels leave.
     let free = root.available_rect_before_wrap();
-    *last_free = Some(free);
     capture.view = Some(free);
     let scale = windows.single().map_or(ctx.pixels_per_point(), |w| w.scale_factor());
     if let Ok(mut cam) = cams.single_mut() {
