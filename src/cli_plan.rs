@@ -308,6 +308,11 @@ fn plot_sim(r: &SimResult, q: &Quadrotor, path: &Path) -> Result<()> {
 pub enum EvalCommand {
     /// Noisy expert primitives through post-processing and simulated flight, in venues.
     Postprocess(EvalPostArgs),
+    /// The paper's Table I: success rate of guided, checked generation and its ablations in
+    /// cluttered venues as the number of primitives grows.
+    Collision(crate::cli_generate::EvalCollisionArgs),
+    /// The sweep behind the guidance defaults (each knob alone, no coarse check).
+    Guidance(crate::cli_generate::EvalGuidanceArgs),
 }
 
 #[derive(Args)]
@@ -349,6 +354,8 @@ pub struct EvalPostArgs {
 pub fn eval(c: &EvalCommand) -> Result<ExitCode> {
     match c {
         EvalCommand::Postprocess(a) => eval_post(a),
+        EvalCommand::Collision(a) => crate::cli_generate::eval_collision(a),
+        EvalCommand::Guidance(a) => crate::cli_generate::eval_guidance(a),
     }
 }
 

@@ -11,6 +11,7 @@ use aerodm::io::{read_json, write_json};
 use aerodm::optim::{Problem, TrajectoryFile, solve};
 
 mod cli_dataset;
+mod cli_generate;
 #[cfg(feature = "editor")]
 mod cli_editor;
 mod cli_plan;
@@ -48,6 +49,9 @@ enum Command {
     Sample(cli_train::SampleArgs),
     /// Measure a trained model's quality bars on the held-out data.
     EvalModel(cli_train::EvalModelArgs),
+    /// Generate a routine's primitives with the model: batched, guided, collision-checked
+    /// sampling, chained by their histories, into frames for `aerodm postprocess`.
+    Generate(cli_generate::GenerateArgs),
     /// Post-process frames (key frames, FIRI corridor, hierarchical MINCO) into a checked,
     /// flyable trajectory and a feasibility report.
     Postprocess(cli_plan::PostprocessArgs),
@@ -348,6 +352,19 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// One guided primitive at B = 1, 64, 500 (and per denoising step), and a 10-primitive
+    /// routine.
+    Generate {
+        /// Model directory (default: the shipped `weights/`).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Venue.
+        #[arg(long, default_value = "factory")]
+        scene: String,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "1,64,500")]
+        batches: Vec<usize>,
+    },
     /// FIRI per polytope (random points as GCOPTER measures it, and in each venue) and the
     /// corridor of each example maneuver placed in each venue.
     Corridor {
@@ -475,12 +492,14 @@ fn run() -> Result<ExitCode> {
         Command::ExportModel(args) => cli_train::export_model(&args).map(|_| ExitCode::SUCCESS),
         Command::Sample(args) => cli_train::sample(&args).map(|_| ExitCode::SUCCESS),
         Command::EvalModel(args) => cli_train::eval_model(&args).map(|_| ExitCode::SUCCESS),
+        Command::Generate(args) => cli_generate::generate(&args),
         Command::Postprocess(args) => cli_plan::postprocess(&args),
         Command::Simulate(args) => cli_plan::simulate(&args),
         Command::Plan(args) => cli_plan::plan(&args),
         Command::Eval { what } => cli_plan::eval(&what),
         Command::Bench { what } => {
             let json = match what {
+                BenchCommand::Generate { model, scene, batches } => cli_generate::bench(&model, &scene, &batches)?,
                 BenchCommand::Optimize { quick } => {
                     let (sizes, secs, runs): (&[usize], f64, usize) =
                         if quick { (&[10, 100], 0.01, 1) } else { (&[10, 100, 1000, 10_000], 0.5, 5) };

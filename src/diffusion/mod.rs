@@ -5,6 +5,7 @@
 //! `bench/torch_reference.py`; parameter names are the same in both.
 
 pub mod fast;
+pub mod guidance;
 pub mod kernels;
 pub mod eval;
 pub mod model;

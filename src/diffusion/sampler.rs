@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::model::{Config, Denoiser, seeded_normal};
 use super::schedule::Schedule;
+use super::guidance::{Guide, Placement};
 use super::train::{CheckpointInfo, Normalizer};
 use super::{Error, file_err, read_f32};
 use crate::dataset::{FRAME_DIM, Frame, HISTORY, HORIZON};
@@ -198,7 +199,19 @@ impl Model {
 
     /// Samples one primitive per entry of `conds` (each with its own conditions) in one
     /// batch.
-    pub fn sample_each(&self, conds: &[Conditions], seed: u64, mut on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
+    pub fn sample_each(&self, conds: &[Conditions], seed: u64, on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
+        self.sample_guided(conds, seed, None, on_step)
+    }
+
+    /// [`Model::sample_each`] with cost guidance: `guide` steers each sample, placed in the
+    /// world by its [`Placement`] (see [`super::guidance`]).
+    pub fn sample_guided(
+        &self,
+        conds: &[Conditions],
+        seed: u64,
+        guide: Option<(&Guide, &Placement)>,
+        on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>,
+    ) -> Result<Vec<Vec<Frame>>, SampleError> {
         let b = conds.len();
         if b == 0 {
             return Err(SampleError::Request("batch: expected at least 1".into()));
@@ -218,6 +231,11 @@ impl Model {
                 return Err(SampleError::Request(format!("action (sample {i}): expected an id below {}, got {a}", self.file.actions.len())));
             }
         }
+        if let Some((_, at)) = guide
+            && (at.origins.len() != b || at.histories.len() != b)
+        {
+            return Err(SampleError::Request(format!("guidance: {} origins and {} histories for {b} samples", at.origins.len(), at.histories.len())));
+        }
         let dev = Device::Cpu;
         let norm = &self.file.normalizer;
         let mut h: Vec<f32> = conds.iter().flat_map(|c| c.history.iter().flatten().copied()).collect();
@@ -233,30 +251,72 @@ impl Model {
         let none = self.file.model.actions as u32;
         let action = Tensor::from_vec(conds.iter().map(|c| c.action.unwrap_or(none)).collect::<Vec<_>>(), b, &dev)?;
         let weights = self.net.block_weights(false)?;
-        let lo = Tensor::from_vec(norm.frame_box.iter().map(|b| b[0]).collect::<Vec<_>>(), (1, 1, FRAME_DIM), &dev)?;
-        let hi = Tensor::from_vec(norm.frame_box.iter().map(|b| b[1]).collect::<Vec<_>>(), (1, 1, FRAME_DIM), &dev)?;
-        let n = b * HORIZON * FRAME_DIM;
-        let mut x = Tensor::from_vec(seeded_normal(n, seed), (b, HORIZON, FRAME_DIM), &dev)?;
-        let steps = self.schedule.steps();
-        let mut x0 = x.clone();
-        for k in (0..steps).rev() {
+        let predict = |x: &Tensor, k: usize| -> candle_core::Result<Tensor> {
             let kt = Tensor::from_vec(vec![k as u32; b], b, &dev)?;
             let cond = self.net.conditions(&kt, &target, &mask, &action)?;
-            x0 = self.net.forward_weights(&hist, &x, &cond, Some(&weights))?.broadcast_maximum(&lo)?.broadcast_minimum(&hi)?;
-            if on_step(k, &x0).is_break() {
-                return Err(SampleError::Cancelled);
-            }
-            if k == 0 {
-                break;
-            }
-            let (c1, c2, var) = self.schedule.posterior(k);
-            let z = Tensor::from_vec(seeded_normal(n, seed.wrapping_mul(31).wrapping_add(k as u64 + 1)), (b, HORIZON, FRAME_DIM), &dev)?;
-            x = (((&x0 * c1)? + (&x * c2)?)? + (z * var.sqrt())?)?;
-        }
-        let mut v = x0.flatten_all()?.to_vec1::<f32>()?;
+            self.net.forward_weights(&hist, x, &cond, Some(&weights))
+        };
+        let mut v = denoise(&self.schedule, norm, b, seed, predict, guide, on_step)?;
         norm.frames_from_unit(&mut v);
         Ok(v.chunks(HORIZON * FRAME_DIM).map(|s| s.chunks(FRAME_DIM).map(|f| std::array::from_fn(|j| f[j])).collect()).collect())
     }
+}
+
+/// The DDPM chain for x⁰-prediction, generic over the network (`predict(x_k, k) → x̂⁰`, all
+/// in normalized space, `[b, HORIZON, FRAME_DIM]`): from `x_{T−1} ~ N(0, I)`, each step clamps
+/// `x̂⁰` to the data's box, takes the posterior mean `μ`, guides it if the step is guided, and
+/// adds the posterior noise (none at `k = 0`, where `μ = x̂⁰`); then the guide's extra
+/// noise-free steps at `k = 0`. Returns the normalized frames, flattened.
+pub fn denoise(
+    schedule: &Schedule,
+    norm: &Normalizer,
+    b: usize,
+    seed: u64,
+    mut predict: impl FnMut(&Tensor, usize) -> candle_core::Result<Tensor>,
+    guide: Option<(&Guide, &Placement)>,
+    mut on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>,
+) -> Result<Vec<f32>, SampleError> {
+    let dev = Device::Cpu;
+    let shape = (b, HORIZON, FRAME_DIM);
+    let lo = Tensor::from_vec(norm.frame_box.iter().map(|b| b[0]).collect::<Vec<_>>(), (1, 1, FRAME_DIM), &dev)?;
+    let hi = Tensor::from_vec(norm.frame_box.iter().map(|b| b[1]).collect::<Vec<_>>(), (1, 1, FRAME_DIM), &dev)?;
+    let n = b * HORIZON * FRAME_DIM;
+    let mut x = Tensor::from_vec(seeded_normal(n, seed), shape, &dev)?;
+    let steps = schedule.steps();
+    let extra = guide.map_or(0, |(g, _)| g.config.extra_steps);
+    let guided = |mu: Tensor, k: usize| -> Result<Tensor, SampleError> {
+        match guide {
+            Some((g, at)) if g.config.guides(k, steps) => {
+                let mut v = mu.flatten_all()?.to_vec1::<f32>()?;
+                g.apply(&mut v, norm, at);
+                Ok(Tensor::from_vec(v, shape, &dev)?)
+            }
+            _ => Ok(mu),
+        }
+    };
+    for k in (0..steps).rev() {
+        let x0 = predict(&x, k)?.broadcast_maximum(&lo)?.broadcast_minimum(&hi)?;
+        if on_step(k, &x0).is_break() {
+            return Err(SampleError::Cancelled);
+        }
+        let (c1, c2, var) = schedule.posterior(k);
+        let mu = if k == 0 { x0 } else { ((&x0 * c1)? + (&x * c2)?)? };
+        let mu = guided(mu, k)?;
+        x = if k == 0 {
+            mu
+        } else {
+            let z = Tensor::from_vec(seeded_normal(n, seed.wrapping_mul(31).wrapping_add(k as u64 + 1)), shape, &dev)?;
+            (mu + (z * var.sqrt())?)?
+        };
+    }
+    for _ in 0..extra {
+        let x0 = predict(&x, 0)?.broadcast_maximum(&lo)?.broadcast_minimum(&hi)?;
+        if on_step(0, &x0).is_break() {
+            return Err(SampleError::Cancelled);
+        }
+        x = guided(x0, 0)?;
+    }
+    Ok(x.flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// The real frames of a sampled primitive: up to the first frame whose flag says padding

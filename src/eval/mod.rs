@@ -2,6 +2,7 @@
 //! and reports render. [`postprocess`]: noisy expert primitives through post-processing and
 //! simulated flight. [`stats`]: the one distribution summary the reports and benchmarks use.
 
+pub mod collision;
 pub mod postprocess;
 
 use serde::Serialize;

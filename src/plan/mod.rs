@@ -2,6 +2,7 @@
 //! optimization → a checked trajectory.
 
 pub mod postprocess;
+pub mod generate;
 pub mod preview;
 
 pub use postprocess::{FeasibilityReport, Frames, PostError, PostProcessor, PostResult, PostSettings, keyframes};

@@ -1,0 +1,293 @@
+//! Cost guidance of the sampler (paper Sec. III-E, following Motion Planning Diffusion; see
+//! `algorithms.md` §4.2): after each late denoising step the posterior mean `μ` is moved down
+//! the gradient of a cost on the frames' world positions, `μ ← μ − η·clip(Σ_c w_c ∇c)`, a few
+//! times, before the step's noise is added.
+//!
+//! **Where the gradient lives.** The costs are functions of the frames' *world* positions
+//! (metres): `p_world = origin + p`, with `p = x·σ + m` the de-normalized position channels of
+//! the model's frame `x` (the dataset's convention: relative to the sample's last history
+//! frame, world axes). A guide step is a displacement in metres, `Δp = −η·clip(g)` per frame;
+//! in the model's normalized space that is `Δx = Δp / σ` channel by channel (the Jacobian of
+//! the de-normalization). MPD adds its unnormalized gradient to the normalized sample as is,
+//! which makes the step size depend on the data's scale; here `η` and the clip are in metres,
+//! whatever the normalizer.
+//!
+//! **Costs.** [`Cost`] is one term: its value and gradient w.r.t. the frames. [`Collision`] is
+//! the paper's `g_c = d − c(p)` where the clearance `c(p) = sdf(p) − r` is below the margin
+//! `d` (0 elsewhere), summed over the frames; `r` is the drone radius, the SDF the venue's
+//! grid (which includes the venue's bounds, so leaving the flyable box costs the same way).
+//! [`SmoothPush`] is optional: `½ Σ ‖δ_{i+1} − 2δ_i + δ_{i−1}‖²` of the displacement `δ`
+//! from where the frames were before this step's guidance, so a push on a few frames spreads
+//! to their neighbours instead of kinking the path (it does not penalize the maneuver's own
+//! curvature, as a plain second-difference prior would).
+//!
+//! **Schedule** ([`GuidanceConfig`]): guidance runs in the last `⌈start_fraction·T⌉` denoising
+//! steps (the early steps are nearly pure noise and a push there is forgotten), `steps`
+//! times per denoising step, then `extra_steps` more noise-free predictions at `k = 0`, each
+//! guided. The defaults are the result of the sweep in `reports/guidance_sweep.md`.
+
+use std::sync::Arc;
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::train::Normalizer;
+use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
+use crate::world::SdfGrid;
+
+/// When and how strongly the sampler is guided.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GuidanceConfig {
+    /// Guidance runs in the last `⌈start_fraction · T⌉` denoising steps (MPD: 0.25).
+    pub start_fraction: f64,
+    /// Guide steps per denoising step (MPD: 5).
+    pub steps: usize,
+    /// Noise-free predictions at `k = 0` after the chain, each followed by guide steps (MPD: 5).
+    pub extra_steps: usize,
+    /// Step size `η` (m per unit of clipped gradient): the most a frame moves in one guide step.
+    pub step_size: f64,
+    /// Per-frame clip of the weighted gradient's norm (MPD: 1).
+    pub clip: f64,
+    /// The margin `d` (m): frames whose clearance (SDF − drone radius) is below it are pushed.
+    pub margin: f64,
+    /// Weight of the collision term.
+    pub collision_weight: f64,
+    /// Weight of [`SmoothPush`] (0: off).
+    pub smooth_weight: f64,
+}
+
+impl Default for GuidanceConfig {
+    fn default() -> Self {
+        GuidanceConfig { start_fraction: 0.25, steps: 5, extra_steps: 2, step_size: 0.05, clip: 1.0, margin: 0.3, collision_weight: 1.0, smooth_weight: 0.5 }
+    }
+}
+
+impl GuidanceConfig {
+    /// Checks every field, naming the first bad one.
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |f: &str, want: &str, got: String| Err(format!("guidance.{f}: expected {want}, got {got}"));
+        if !(self.start_fraction.is_finite() && (0.0..=1.0).contains(&self.start_fraction)) {
+            return bad("start_fraction", "a number in [0, 1]", self.start_fraction.to_string());
+        }
+        for (f, v) in [("step_size", self.step_size), ("clip", self.clip), ("margin", self.margin), ("collision_weight", self.collision_weight), ("smooth_weight", self.smooth_weight)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(f, "a finite number >= 0", v.to_string());
+            }
+        }
+        if self.steps > 100 || self.extra_steps > 100 {
+            return bad("steps", "at most 100 guide steps and 100 extra steps", format!("{} and {}", self.steps, self.extra_steps));
+        }
+        Ok(())
+    }
+
+    /// Whether denoising step `k` (of `steps`, counting down to 0) is guided.
+    pub fn guides(&self, k: usize, steps: usize) -> bool {
+        k < (self.start_fraction * steps as f64).ceil() as usize
+    }
+}
+
+/// The frames one cost sees: world positions.
+#[derive(Debug, Clone, Copy)]
+pub struct GuideFrames<'a> {
+    /// The history (fixed), oldest first.
+    pub history: &'a [Vector3<f64>],
+    /// The frames before this denoising step's guide steps.
+    pub reference: &'a [Vector3<f64>],
+    /// The frames now.
+    pub frames: &'a [Vector3<f64>],
+}
+
+/// One cost term on a sample's frames.
+pub trait Cost: Send + Sync {
+    /// Its name (reports).
+    fn name(&self) -> &'static str;
+    /// Adds `∂cost/∂frames[i]` to `grad[i]` and returns the cost.
+    fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64;
+}
+
+/// The paper's collision cost: `Σ_i max(0, d − (sdf(p_i) − r))`.
+#[derive(Debug, Clone)]
+pub struct Collision {
+    /// The venue's field.
+    pub field: Arc<SdfGrid>,
+    /// Drone radius `r` (m).
+    pub radius: f64,
+    /// Margin `d` (m).
+    pub margin: f64,
+}
+
+impl Cost for Collision {
+    fn name(&self) -> &'static str {
+        "collision"
+    }
+    fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
+        let mut cost = 0.0;
+        for (p, g) in f.frames.iter().zip(grad.iter_mut()) {
+            let (v, dv) = self.field.value_grad(p);
+            let gap = self.margin - (v - self.radius);
+            if gap > 0.0 {
+                cost += gap;
+                *g -= dv;
+            }
+        }
+        cost
+    }
+}
+
+/// `½ Σ ‖δ_{i+1} − 2δ_i + δ_{i−1}‖²` of the displacement `δ = frames − reference` (the
+/// history's displacement is 0).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SmoothPush;
+
+impl Cost for SmoothPush {
+    fn name(&self) -> &'static str {
+        "smooth_push"
+    }
+    fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
+        let n = f.frames.len();
+        // δ over [last history frame (0), frames…]; index j ↔ frame j − 1.
+        let d = |j: usize| if j == 0 { Vector3::zeros() } else { f.frames[j - 1] - f.reference[j - 1] };
+        let mut cost = 0.0;
+        for j in 1..n {
+            let s = d(j + 1) - 2.0 * d(j) + d(j - 1);
+            cost += 0.5 * s.norm_squared();
+            for (jj, c) in [(j + 1, 1.0), (j, -2.0), (j - 1, 1.0)] {
+                if jj >= 1 {
+                    grad[jj - 1] += c * s;
+                }
+            }
+        }
+        cost
+    }
+}
+
+/// The guide: weighted costs under a schedule.
+pub struct Guide {
+    /// Schedule and step sizes.
+    pub config: GuidanceConfig,
+    /// Weighted terms.
+    pub costs: Vec<(f64, Box<dyn Cost>)>,
+}
+
+impl std::fmt::Debug for Guide {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Guide").field("config", &self.config).field("costs", &self.costs.iter().map(|(w, c)| (w, c.name())).collect::<Vec<_>>()).finish()
+    }
+}
+
+/// Where each sample of a batch is: what the guide needs besides the frames.
+#[derive(Debug, Clone)]
+pub struct Placement {
+    /// World position of each sample's last history frame (its origin).
+    pub origins: Vec<Vector3<f64>>,
+    /// World positions of each sample's history frames.
+    pub histories: Vec<[Vector3<f64>; HISTORY]>,
+}
+
+impl Guide {
+    /// The paper's guide in a venue: the collision term (and the smoothing term if its weight
+    /// is above 0).
+    pub fn collision(config: GuidanceConfig, field: Arc<SdfGrid>, radius: f64) -> Guide {
+        let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, Box::new(Collision { field, radius, margin: config.margin }))];
+        if config.smooth_weight > 0.0 {
+            costs.push((config.smooth_weight, Box::new(SmoothPush)));
+        }
+        Guide { config, costs }
+    }
+
+    /// Runs `config.steps` guide steps on the normalized frames `x` (`[b][HORIZON][FRAME_DIM]`
+    /// flattened) in place, all samples in parallel. Returns the total cost before the steps.
+    pub fn apply(&self, x: &mut [f32], norm: &Normalizer, at: &Placement) -> f64 {
+        let per = HORIZON * FRAME_DIM;
+        let (mean, std) = (norm.frame_mean, norm.frame_std);
+        x.par_chunks_mut(per)
+            .enumerate()
+            .map(|(b, s)| {
+                let world = |s: &[f32]| -> Vec<Vector3<f64>> {
+                    s.chunks(FRAME_DIM).map(|f| at.origins[b] + Vector3::from_fn(|k, _| f[1 + k] as f64 * std[1 + k] as f64 + mean[1 + k] as f64)).collect()
+                };
+                let reference = world(s);
+                let mut frames = reference.clone();
+                let mut grad = vec![Vector3::zeros(); HORIZON];
+                let mut first = 0.0;
+                for step in 0..self.config.steps {
+                    grad.iter_mut().for_each(|g| *g = Vector3::zeros());
+                    let gf = GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames };
+                    let mut cost = 0.0;
+                    for (w, c) in &self.costs {
+                        let mut g = vec![Vector3::zeros(); HORIZON];
+                        cost += w * c.add_gradient(&gf, &mut g);
+                        grad.iter_mut().zip(&g).for_each(|(a, b)| *a += *w * b);
+                    }
+                    if step == 0 {
+                        first = cost;
+                    }
+                    if grad.iter().all(|g| g.norm_squared() == 0.0) {
+                        break;
+                    }
+                    for (p, g) in frames.iter_mut().zip(&grad) {
+                        let n = g.norm();
+                        let g = if n > self.config.clip && n > 0.0 { g * (self.config.clip / n) } else { *g };
+                        *p -= self.config.step_size * g;
+                    }
+                }
+                for (f, (p, r)) in s.chunks_mut(FRAME_DIM).zip(frames.iter().zip(&reference)) {
+                    for k in 0..3 {
+                        f[1 + k] += ((p[k] - r[k]) / std[1 + k] as f64) as f32;
+                    }
+                }
+                first
+            })
+            .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frames(n: usize) -> Vec<Vector3<f64>> {
+        (0..n).map(|i| Vector3::new(i as f64 * 0.3, (i as f64 * 0.7).sin(), 0.1 * i as f64)).collect()
+    }
+
+    /// Finite differences of a cost against its gradient.
+    fn check(cost: &dyn Cost, f: &[Vector3<f64>], reference: &[Vector3<f64>]) {
+        let hist = [Vector3::zeros(); HISTORY];
+        let mut g = vec![Vector3::zeros(); f.len()];
+        cost.add_gradient(&GuideFrames { history: &hist, reference, frames: f }, &mut g);
+        let h = 1e-6;
+        for i in 0..f.len() {
+            for k in 0..3 {
+                let mut a = f.to_vec();
+                a[i][k] += h;
+                let mut b = f.to_vec();
+                b[i][k] -= h;
+                let mut sink = vec![Vector3::zeros(); f.len()];
+                let ca = cost.add_gradient(&GuideFrames { history: &hist, reference, frames: &a }, &mut sink);
+                let cb = cost.add_gradient(&GuideFrames { history: &hist, reference, frames: &b }, &mut sink);
+                let fd = (ca - cb) / (2.0 * h);
+                assert!((fd - g[i][k]).abs() < 1e-5 * (1.0 + fd.abs()), "{} frame {i} axis {k}: fd {fd} vs {}", cost.name(), g[i][k]);
+            }
+        }
+    }
+
+    #[test]
+    fn smooth_push_gradient_matches_finite_differences() {
+        let f = frames(12);
+        let r: Vec<_> = f.iter().enumerate().map(|(i, p)| p + Vector3::new(0.1 * (i as f64).cos(), 0.05 * i as f64, -0.02)).collect();
+        check(&SmoothPush, &f, &r);
+    }
+
+    #[test]
+    fn config_is_validated() {
+        assert!(GuidanceConfig::default().validate().is_ok());
+        let e = GuidanceConfig { start_fraction: 1.5, ..Default::default() }.validate().unwrap_err();
+        assert!(e.contains("guidance.start_fraction"), "{e}");
+        let e = GuidanceConfig { step_size: f64::NAN, ..Default::default() }.validate().unwrap_err();
+        assert!(e.contains("guidance.step_size"), "{e}");
+        let c = GuidanceConfig { start_fraction: 0.25, ..Default::default() };
+        assert!(c.guides(7, 30) && !c.guides(8, 30) && c.guides(0, 30));
+    }
+}

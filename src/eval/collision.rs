@@ -1,0 +1,372 @@
+//! The paper's Table I (Sec. V-C, "Collision Avoidance"): the success rate of long-horizon
+//! generation in cluttered venues, for the full method and two ablations, as the number of
+//! primitives `N_aero` grows.
+//!
+//! **Protocol** (as the paper's numbers imply; issue "Guided long-horizon generation"): per
+//! venue and seed, a sequence of targets is drawn collision-free and covering the venue
+//! ([`targets`]); `B` tracks start hovering at the venue's start and grow side by side, one
+//! primitive per target, each sample conditioned on its own track's history and the target
+//! (target only: the model chooses the maneuver). With the coarse check on, every track whose
+//! new sample collides  is replaced by a
+//! copy of a random collision-free track of the same batch; the coarse check is the paper's
+//! `sdf(τ) < 0` at the frames (a centre inside an obstacle). After each primitive the
+//! **precise check** runs on every track: the exact geometry (parry3d) at every frame and the
+//! swept sphere of the drone radius between consecutive frames (the interpolated path). The
+//! success rate after `n` primitives is the share of the `B` tracks that pass it on all `n`.
+//!
+//! Variants: **Ours** (guidance + check), **UnGuided** (check, no guidance), **UnCheck**
+//! (guidance, no check). Table cells: the median over seeds ± the largest deviation of a
+//! seed from it.
+
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::diffusion::guidance::GuidanceConfig;
+use crate::diffusion::sampler::{Model, SampleError};
+use crate::flight::rotation::r6_to_matrix;
+use crate::plan::generate::{Ask, Track, Venue, step};
+use crate::world::World;
+
+/// One of the compared configurations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "lowercase")]
+pub enum Variant {
+    /// Guidance and the coarse check.
+    Ours,
+    /// The check without guidance.
+    UnGuided,
+    /// Guidance without the check.
+    UnCheck,
+}
+
+impl Variant {
+    /// All three, in the paper's order.
+    pub const ALL: [Variant; 3] = [Variant::Ours, Variant::UnGuided, Variant::UnCheck];
+    /// The paper's name.
+    pub fn label(self) -> &'static str {
+        match self {
+            Variant::Ours => "Ours",
+            Variant::UnGuided => "UnGuided",
+            Variant::UnCheck => "UnCheck",
+        }
+    }
+    /// Parses `ours`, `unguided`, `uncheck`.
+    pub fn parse(s: &str) -> Option<Variant> {
+        Variant::ALL.into_iter().find(|v| v.label().eq_ignore_ascii_case(s))
+    }
+    fn guided(self) -> bool {
+        self != Variant::UnGuided
+    }
+    fn checked(self) -> bool {
+        self != Variant::UnCheck
+    }
+}
+
+/// How targets are drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TargetRule {
+    /// Horizontal distance from the previous target (m): the dataset's reach.
+    pub horizontal: [f64; 2],
+    /// Height change from the previous target (m).
+    pub vertical: f64,
+    /// Least exact clearance of a target (m).
+    pub clearance: f64,
+    /// Largest turn from the previous leg's direction (deg).
+    pub max_turn_deg: f64,
+    /// Height band of the targets above the floor (m), clipped to the venue's room.
+    pub height: [f64; 2],
+    /// Candidates per target; the one farthest from the earlier targets wins (coverage).
+    pub candidates: usize,
+}
+
+impl Default for TargetRule {
+    fn default() -> Self {
+        TargetRule { horizontal: [4.0, 8.0], vertical: 1.0, clearance: 1.0, max_turn_deg: 100.0, height: [1.2, 6.0], candidates: 24 }
+    }
+}
+
+/// `n` collision-free targets from the start: each within a primitive's reach of the previous
+/// one, clear of obstacles, inside the venue, the most distant of several candidates from the
+/// targets so far (so the sequence covers the venue). Seeded.
+pub fn targets(world: &World, start: Vector3<f64>, start_yaw: f64, n: usize, rule: &TargetRule, seed: u64) -> Vec<Vector3<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x007a_29e7);
+    let b = &world.scene.bounds;
+    let (zlo, zhi) = (b.min[2] + rule.height[0], (b.min[2] + rule.height[1]).min(b.max[2] - rule.height[0]));
+    let margin = rule.clearance.max(world.scene.drone_radius + world.scene.safety_margin);
+    let mut out: Vec<Vector3<f64>> = Vec::with_capacity(n);
+    let mut prev = start;
+    let mut heading = start_yaw;
+    for _ in 0..n {
+        let mut best: Option<(f64, Vector3<f64>)> = None;
+        let mut found = 0;
+        for attempt in 0..4000 {
+            // Widen the turn allowed when the venue leaves no room ahead.
+            let turn = (rule.max_turn_deg + 40.0 * (attempt / 500) as f64).min(180.0).to_radians();
+            let a = heading + rng.random_range(-turn..=turn);
+            let r = rng.random_range(rule.horizontal[0]..=rule.horizontal[1]);
+            let z = (prev.z + rng.random_range(-rule.vertical..=rule.vertical)).clamp(zlo, zhi.max(zlo));
+            let p = Vector3::new(prev.x + r * a.cos(), prev.y + r * a.sin(), z);
+            if (0..3).any(|k| p[k] < b.min[k] + margin || p[k] > b.max[k] - margin) || world.signed_distance(&p) < margin {
+                continue;
+            }
+            let spread = out.iter().chain(std::iter::once(&start)).map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min);
+            if best.is_none_or(|(s, _)| spread > s) {
+                best = Some((spread, p));
+            }
+            found += 1;
+            if found >= rule.candidates {
+                break;
+            }
+        }
+        let Some((_, p)) = best else { break };
+        let d = p - prev;
+        heading = d.y.atan2(d.x);
+        out.push(p);
+        prev = p;
+    }
+    out
+}
+
+/// Seams of grown tracks: the jump at each junction against the largest adjacent-frame
+/// change inside the primitives of the same track.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Seams {
+    /// Junctions measured.
+    pub junctions: usize,
+    /// Of those, position jumps no larger than the track's largest step inside a primitive.
+    pub position_within: usize,
+    /// Attitude jumps no larger than the largest inside.
+    pub attitude_within: usize,
+    /// Largest ratio (junction / largest inside), position.
+    pub max_position_ratio: f64,
+    /// Largest ratio, attitude.
+    pub max_attitude_ratio: f64,
+    /// Median position jump at junctions (m).
+    pub median_position_jump: f64,
+    /// Median attitude jump at junctions (rad).
+    pub median_attitude_jump: f64,
+}
+
+fn angle(a: &[f64; 6], b: &[f64; 6]) -> f64 {
+    let (ra, rb) = (r6_to_matrix(a), r6_to_matrix(b));
+    (((ra.transpose() * rb).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
+}
+
+/// The [`Seams`] of tracks.
+pub fn seams(tracks: &[&Track]) -> Seams {
+    let mut s = Seams::default();
+    let (mut pj, mut aj) = (Vec::new(), Vec::new());
+    for t in tracks {
+        let junction = |i: usize| t.starts.contains(&i);
+        let (mut inside_p, mut inside_a) = (0f64, 0f64);
+        let mut js = Vec::new();
+        for i in crate::dataset::HISTORY..t.pos.len() {
+            let dp = (t.pos[i] - t.pos[i - 1]).norm();
+            let da = angle(&t.r6[i - 1], &t.r6[i]);
+            // The first primitive's junction is with the hover: not a seam between primitives.
+            if junction(i) && i != t.starts[0] {
+                js.push((dp, da));
+            } else if !junction(i) {
+                inside_p = inside_p.max(dp);
+                inside_a = inside_a.max(da);
+            }
+        }
+        for (dp, da) in js {
+            s.junctions += 1;
+            s.position_within += usize::from(dp <= inside_p);
+            s.attitude_within += usize::from(da <= inside_a);
+            s.max_position_ratio = s.max_position_ratio.max(dp / inside_p.max(1e-9));
+            s.max_attitude_ratio = s.max_attitude_ratio.max(da / inside_a.max(1e-9));
+            pj.push(dp);
+            aj.push(da);
+        }
+    }
+    s.median_position_jump = crate::eval::stats(pj).median;
+    s.median_attitude_jump = crate::eval::stats(aj).median;
+    s
+}
+
+/// One venue × variant × seed.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Run {
+    /// Venue name.
+    pub venue: String,
+    /// Variant.
+    pub variant: Variant,
+    /// Seed (targets and samples).
+    pub seed: u64,
+    /// Tracks.
+    pub batch: usize,
+    /// Share of tracks passing the precise check after 1, 2, … primitives.
+    pub success: Vec<f64>,
+    /// Tracks replaced by the coarse check at each primitive.
+    pub replaced: Vec<usize>,
+    /// Primitives at which no sample of the batch passed the coarse check.
+    pub no_free: Vec<usize>,
+    /// Median distance (m) of the samples' last frames from each primitive's target (before
+    /// replacement).
+    #[serde(default)]
+    pub target_error: Vec<f64>,
+    /// Seams of up to 100 distinct final tracks.
+    pub seams: Seams,
+    /// The targets.
+    pub targets: Vec<[f64; 3]>,
+    /// Wall time (s).
+    pub seconds: f64,
+}
+
+/// Grows `batch` tracks side by side through `targets` under `variant`.
+#[allow(clippy::too_many_arguments)]
+pub fn run(
+    model: &Model,
+    world: &World,
+    targets: &[Vector3<f64>],
+    variant: Variant,
+    guidance: &GuidanceConfig,
+    batch: usize,
+    seed: u64,
+    on_step: impl FnMut(usize, usize) -> ControlFlow<()>,
+) -> Result<Run, SampleError> {
+    let mut r = run_with(model, world, targets, variant.guided().then_some(guidance), variant.checked(), batch, seed, on_step)?;
+    r.variant = variant;
+    r.seed = seed;
+    Ok(r)
+}
+
+/// [`run`] with guidance and the check chosen separately (the run is labelled by what it
+/// did: no check → UnCheck, else no guidance → UnGuided, else Ours).
+#[allow(clippy::too_many_arguments)]
+pub fn run_with(
+    model: &Model,
+    world: &World,
+    targets: &[Vector3<f64>],
+    guidance: Option<&GuidanceConfig>,
+    checked: bool,
+    batch: usize,
+    seed: u64,
+    mut on_step: impl FnMut(usize, usize) -> ControlFlow<()>,
+) -> Result<Run, SampleError> {
+    let variant = if !checked { Variant::UnCheck } else if guidance.is_none() { Variant::UnGuided } else { Variant::Ours };
+    let t0 = std::time::Instant::now();
+    let venue = Venue::new(world).map_err(|e| SampleError::Request(e.to_string()))?;
+    let start = &world.scene.start;
+    let mut tracks = vec![Track::hover(Vector3::from(start.pos), start.yaw); batch];
+    let mut ok = vec![true; batch];
+    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    let (mut success, mut replaced, mut no_free, mut target_error) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (i, target) in targets.iter().enumerate() {
+        let refs: Vec<&Track> = tracks.iter().collect();
+        let out = step(model, &venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k| on_step(i, k))?;
+        target_error.push(crate::eval::stats(tracks.iter().zip(&out).map(|(t, f)| (t.origin() + crate::dataset::frame_pos(f.last().expect("a frame")) - target).norm()).collect()).median);
+        let collides: Vec<bool> = tracks.par_iter().zip(out.par_iter()).map(|(t, f)| venue.coarse_collides(&t.origin(), f)).collect();
+        let free: Vec<usize> = (0..batch).filter(|&j| !collides[j]).collect();
+        // Which sample each track continues with (its own, or a free one's whole track).
+        let source: Vec<usize> = if checked && !free.is_empty() {
+            (0..batch).map(|j| if collides[j] { free[rng.random_range(0..free.len())] } else { j }).collect()
+        } else {
+            (0..batch).collect()
+        };
+        replaced.push(if checked && !free.is_empty() { batch - free.len() } else { 0 });
+        if free.is_empty() {
+            no_free.push(i + 1);
+        }
+        // The precise check of each distinct source's new primitive (and the junction).
+        let grown: Vec<(Track, bool)> = (0..batch)
+            .into_par_iter()
+            .map(|j| {
+                let mut t = tracks[j].clone();
+                let from = t.pos.len() - 1;
+                t.push(&out[j]);
+                let pass = world.check_frames(&t.timed(from), venue.radius).collision.is_none();
+                (t, pass)
+            })
+            .collect();
+        let prev_ok = ok.clone();
+        for j in 0..batch {
+            let s = source[j];
+            tracks[j] = grown[s].0.clone();
+            ok[j] = prev_ok[s] && grown[s].1;
+        }
+        success.push(ok.iter().filter(|&&o| o).count() as f64 / batch as f64);
+    }
+    // Seams of up to 100 distinct tracks (copies share their frames).
+    let mut distinct: Vec<&Track> = Vec::new();
+    for t in &tracks {
+        if distinct.len() < 100 && !distinct.iter().any(|d| d.pos == t.pos) {
+            distinct.push(t);
+        }
+    }
+    Ok(Run {
+        venue: world.scene.name.clone(),
+        variant,
+        seed,
+        batch,
+        success,
+        replaced,
+        no_free,
+        target_error,
+        seams: seams(&distinct),
+        targets: targets.iter().map(|p| [p.x, p.y, p.z]).collect(),
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Median over seeds and the largest deviation from it.
+pub fn median_spread(v: &[f64]) -> (f64, f64) {
+    let m = crate::eval::stats(v.to_vec()).median;
+    let spread = v.iter().map(|x| (x - m).abs()).fold(0.0, f64::max);
+    // An even count: the nearest-rank median is one of the values; say so by the spread.
+    (m, spread)
+}
+
+/// The table: venues × variants × `n_aero`, in percent.
+pub fn render(runs: &[Run], n_aero: &[usize], venues: &[String]) -> String {
+    let mut s = String::new();
+    s.push_str(&format!("| venue | variant | {} |\n", n_aero.iter().map(|n| format!("N_aero = {n} (%)")).collect::<Vec<_>>().join(" | ")));
+    s.push_str(&format!("| --- | --- | {} |\n", n_aero.iter().map(|_| "---:").collect::<Vec<_>>().join(" | ")));
+    for v in venues {
+        for var in Variant::ALL {
+            let rs: Vec<&Run> = runs.iter().filter(|r| &r.venue == v && r.variant == var).collect();
+            if rs.is_empty() {
+                continue;
+            }
+            let cells: Vec<String> = n_aero
+                .iter()
+                .map(|&n| {
+                    let vals: Vec<f64> = rs.iter().filter_map(|r| r.success.get(n - 1)).map(|x| 100.0 * x).collect();
+                    if vals.is_empty() {
+                        return "–".into();
+                    }
+                    let (m, sp) = median_spread(&vals);
+                    if var == Variant::Ours { format!("**{m:.1} ± {sp:.1}**") } else { format!("{m:.1} ± {sp:.1}") }
+                })
+                .collect();
+            s.push_str(&format!("| {v} | {} ({} seeds) | {} |\n", var.label(), rs.len(), cells.join(" | ")));
+        }
+    }
+    s
+}
+
+/// Per venue and variant: seconds per run, tracks replaced per primitive, primitives without
+/// a free sample.
+pub fn details(runs: &[Run]) -> BTreeMap<(String, Variant), (f64, f64, usize)> {
+    let mut m: BTreeMap<(String, Variant), Vec<&Run>> = BTreeMap::new();
+    for r in runs {
+        m.entry((r.venue.clone(), r.variant)).or_default().push(r);
+    }
+    m.into_iter()
+        .map(|(k, rs)| {
+            let secs = rs.iter().map(|r| r.seconds).sum::<f64>() / rs.len() as f64;
+            let prims: usize = rs.iter().map(|r| r.replaced.len()).sum();
+            let repl = rs.iter().flat_map(|r| r.replaced.iter()).sum::<usize>() as f64 / prims.max(1) as f64;
+            (k, (secs, repl, rs.iter().map(|r| r.no_free.len()).sum()))
+        })
+        .collect()
+}

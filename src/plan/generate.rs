@@ -1,0 +1,476 @@
+//! Long-horizon generation (paper Sec. III-A and III-E): a routine's primitives are sampled one
+//! after the other, each conditioned on the last [`HISTORY`] frames flown so far, its target
+//! and (optionally) its maneuver, with a batch of samples per primitive, cost guidance in the
+//! venue's SDF, and a coarse collision check.
+//!
+//! **Tracks.** A [`Track`] is a flight grown primitive by primitive (world positions and
+//! attitudes). One generation step ([`step`]) samples one primitive for each of several tracks,
+//! each from its own history; a sample *collides* when the coarse check (the paper's
+//! `sdf(τ) < 0` on the SDF grid at its frames) finds a frame inside an obstacle.
+//!
+//! **A routine** ([`generate`]) grows one track: the batch is `B` samples from the same
+//! history, and the sample kept is chosen by this rule:
+//! 1. collision-free first — the coarse check, then the precise check (exact geometry,
+//!    every frame and the swept sphere between frames) on the candidates in score order;
+//! 2. among those, the lowest score `e_target + 1 m·[maneuver ≠ requested] + 2·j`, where
+//!    `e_target` is the distance (m) of the last real frame from the target, the maneuver is
+//!    the dataset's classifier on history + frames (only when one is requested), and `j` the
+//!    first frame's jump (m) beyond where the history's velocity puts it (a seam).
+//!
+//! When no sample is free, the primitive is sampled again with a new seed and twice the batch,
+//! up to `retries` times; then generation fails naming the primitive, its target, how many
+//! samples were tried and what they hit. With the check off (the UnCheck ablation) the best
+//! score wins whatever it hits.
+//!
+//! **The paper's experiment** ([`crate::eval::collision`]) grows `B` tracks side by side: the
+//! coarse check replaces each colliding track with a copy of a random collision-free one.
+
+use std::ops::ControlFlow;
+use std::sync::Arc;
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{DT, FRAME_DIM, Frame, HISTORY, frame_pos, make_frame};
+use crate::diffusion::guidance::{Guide, GuidanceConfig, Placement};
+use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
+use crate::flight::rotation::r6_to_matrix;
+use crate::maneuver::classify::Classifier;
+use crate::routine::{ANY, IssueKind, Reach, Routine};
+use crate::world::{FramesFile, SdfGrid, World};
+
+/// How a routine is generated.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GenerateSettings {
+    /// Samples per primitive (`B`).
+    pub batch: usize,
+    /// Cost guidance (`None`: the UnGuided ablation).
+    pub guidance: Option<GuidanceConfig>,
+    /// The coarse collision check (false: the UnCheck ablation).
+    pub check: bool,
+    /// Condition on the routine's maneuvers (false: target only, the model chooses).
+    pub action: bool,
+    /// New tries (each with a new seed and twice the batch) when no sample is free.
+    pub retries: usize,
+}
+
+impl Default for GenerateSettings {
+    fn default() -> Self {
+        GenerateSettings { batch: 64, guidance: Some(GuidanceConfig::default()), check: true, action: true, retries: 2 }
+    }
+}
+
+/// A flight grown primitive by primitive (world frame, 0.1 s apart). The first [`HISTORY`]
+/// frames are the start's hover; primitive `i` begins at frame `starts[i]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Track {
+    /// Positions (m).
+    pub pos: Vec<Vector3<f64>>,
+    /// Attitudes, as 6-D rotations.
+    pub r6: Vec<[f64; 6]>,
+    /// First frame of each primitive.
+    pub starts: Vec<usize>,
+}
+
+impl Track {
+    /// Hovering at `pos` with heading `yaw`, level.
+    pub fn hover(pos: Vector3<f64>, yaw: f64) -> Track {
+        let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner();
+        let r6 = crate::flight::rotation::matrix_to_r6(&r);
+        Track { pos: vec![pos; HISTORY], r6: vec![r6; HISTORY], starts: Vec::new() }
+    }
+
+    /// Where the next primitive starts.
+    pub fn origin(&self) -> Vector3<f64> {
+        *self.pos.last().expect("a track has its history")
+    }
+
+    /// The last [`HISTORY`] frames in the model's convention (relative to the last one).
+    pub fn history(&self) -> [Frame; HISTORY] {
+        let o = self.origin();
+        let n = self.pos.len();
+        std::array::from_fn(|i| make_frame(false, &(self.pos[n - HISTORY + i] - o), &r6_to_matrix(&self.r6[n - HISTORY + i])))
+    }
+
+    /// The world positions of the last [`HISTORY`] frames.
+    pub fn history_world(&self) -> [Vector3<f64>; HISTORY] {
+        let n = self.pos.len();
+        std::array::from_fn(|i| self.pos[n - HISTORY + i])
+    }
+
+    /// Appends a sampled primitive's real frames (relative to this track's origin).
+    pub fn push(&mut self, frames: &[Frame]) {
+        let o = self.origin();
+        self.starts.push(self.pos.len());
+        for f in frames {
+            self.pos.push(o + frame_pos(f));
+            self.r6.push(std::array::from_fn(|k| f[4 + k] as f64));
+        }
+    }
+
+    /// Primitives so far.
+    pub fn primitives(&self) -> usize {
+        self.starts.len()
+    }
+
+    /// Frames `from..` with their times (the start frame, `HISTORY − 1`, at t = 0).
+    pub fn timed(&self, from: usize) -> Vec<(f64, Vector3<f64>)> {
+        (from..self.pos.len()).map(|i| ((i as f64 - (HISTORY - 1) as f64) * DT, self.pos[i])).collect()
+    }
+
+    /// The flight as a frames file (from the start frame on).
+    pub fn frames_file(&self, scene: &str, maneuvers: Vec<String>, seed: u64) -> FramesFile {
+        let from = HISTORY - 1;
+        let mut f = FramesFile::new(DT, self.pos[from..].iter().map(|p| [p.x, p.y, p.z]).collect());
+        f.r6 = Some(self.r6[from..].to_vec());
+        f.primitive = Some((from..self.pos.len()).map(|i| self.starts.iter().rposition(|&s| s <= i).unwrap_or(0) as u32).collect());
+        f.maneuvers = Some(maneuvers);
+        f.scene = Some(scene.to_string());
+        f.seed = Some(seed);
+        f
+    }
+}
+
+/// The first sampled frame's jump (m) beyond where the history's last velocity puts it.
+pub fn seam_jump(history: &[Frame; HISTORY], frames: &[Frame]) -> f64 {
+    let (a, b) = (frame_pos(&history[HISTORY - 2]), frame_pos(&history[HISTORY - 1]));
+    frames.first().map_or(0.0, |f| (frame_pos(f) - (b + (b - a))).norm())
+}
+
+/// What one primitive of a step is asked for.
+#[derive(Debug, Clone, Copy)]
+pub struct Ask {
+    /// Target (world).
+    pub target: Vector3<f64>,
+    /// Action id, if conditioned.
+    pub action: Option<u32>,
+}
+
+/// What [`step`] needs from the venue.
+#[derive(Clone)]
+pub struct Venue<'a> {
+    /// The venue.
+    pub world: &'a World,
+    /// Its field (guidance and the coarse check).
+    pub field: Arc<SdfGrid>,
+    /// Drone radius (m): the precise check's sphere.
+    pub radius: f64,
+    /// The coarse check's threshold on the field (m): the paper's `sdf(τ) < 0`, so 0 — the
+    /// frame's centre inside an obstacle. The precise check then asks for the drone radius
+    /// along the whole path; guidance's margin is what keeps samples that far away.
+    pub coarse_threshold: f64,
+}
+
+impl<'a> Venue<'a> {
+    /// The venue of `world`, or an error if it has no field.
+    pub fn new(world: &'a World) -> Result<Venue<'a>, GenerateError> {
+        let field = world.field().ok_or_else(|| GenerateError::Invalid {
+            field: "scene".into(),
+            message: format!("scene {:?}: its signed distance field cannot be built (too large for this machine's memory at {} m)", world.scene.name, crate::world::geometry::FIELD_RESOLUTION),
+        })?;
+        Ok(Venue { world, field, radius: world.scene.drone_radius, coarse_threshold: 0.0 })
+    }
+
+    /// The coarse check of one sampled primitive placed at `origin`: whether a frame's field
+    /// value is below [`Venue::coarse_threshold`].
+    pub fn coarse_collides(&self, origin: &Vector3<f64>, frames: &[Frame]) -> bool {
+        let pts: Vec<Vector3<f64>> = frames.iter().map(|f| origin + frame_pos(f)).collect();
+        self.field.coarse_check(&pts, self.coarse_threshold).is_some()
+    }
+
+    /// The least clearance beyond the drone radius (m) of a sampled primitive's frames by the
+    /// field (negative: some frame is closer than the radius).
+    pub fn field_clearance(&self, origin: &Vector3<f64>, frames: &[Frame]) -> f64 {
+        frames.iter().map(|f| self.field.value(&(origin + frame_pos(f))) - self.radius).fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Samples one primitive for each track (each from its own history) in one batch; the
+/// result is each sample's real frames (truncated by the flag), relative to its track's
+/// origin. `on_step(k)` runs after every denoising step.
+pub fn step(
+    model: &Model,
+    venue: &Venue<'_>,
+    tracks: &[&Track],
+    ask: Ask,
+    guidance: Option<&GuidanceConfig>,
+    seed: u64,
+    mut on_step: impl FnMut(usize) -> ControlFlow<()>,
+) -> Result<Vec<Vec<Frame>>, SampleError> {
+    let conds: Vec<Conditions> = tracks
+        .iter()
+        .map(|t| {
+            let d = ask.target - t.origin();
+            Conditions { history: t.history(), target: Some([d.x as f32, d.y as f32, d.z as f32]), action: ask.action }
+        })
+        .collect();
+    let guide = guidance.map(|g| Guide::collision(*g, venue.field.clone(), venue.radius));
+    let at = Placement { origins: tracks.iter().map(|t| t.origin()).collect(), histories: tracks.iter().map(|t| t.history_world()).collect() };
+    let out = model.sample_guided(&conds, seed, guide.as_ref().map(|g| (g, &at)), |k, _| on_step(k))?;
+    Ok(out.iter().map(|s| truncate(s).to_vec()).collect())
+}
+
+/// What happened to one primitive of a routine.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PrimitiveOutcome {
+    /// The maneuver asked for ([`ANY`] if none).
+    pub requested: String,
+    /// What the classifier calls the kept sample.
+    pub classified: String,
+    /// Distance of its last frame from the target (m).
+    pub target_error: f64,
+    /// Its first frame's seam jump (m).
+    pub seam_jump: f64,
+    /// Frames.
+    pub frames: usize,
+    /// Samples drawn (all tries).
+    pub samples: usize,
+    /// Of those, how many passed the coarse check.
+    pub coarse_free: usize,
+    /// Tries (1 = the first batch sufficed).
+    pub tries: usize,
+    /// Least exact clearance of its frames (m).
+    pub min_clearance: f64,
+}
+
+/// A generated routine.
+#[derive(Debug, Clone)]
+pub struct Generated {
+    /// The flight.
+    pub track: Track,
+    /// Per primitive.
+    pub outcomes: Vec<PrimitiveOutcome>,
+    /// The frames file.
+    pub frames: FramesFile,
+}
+
+/// Progress of a generation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Event {
+    /// Denoising step `k` (counting down) of primitive `primitive` (0-based), try `attempt`.
+    Step {
+        /// Primitive.
+        primitive: usize,
+        /// Try (0-based).
+        attempt: usize,
+        /// Denoising step.
+        k: usize,
+    },
+    /// Primitive `primitive` is done.
+    Primitive {
+        /// Primitive.
+        primitive: usize,
+    },
+}
+
+/// Why a routine could not be generated.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    /// The routine or the settings are unusable (found before any sampling).
+    #[error("`{field}`: {message}")]
+    Invalid {
+        /// The field.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// No sample of any try was collision-free.
+    #[error("primitive {primitive} (target ({:.2}, {:.2}, {:.2}), {maneuver}): none of {samples} samples in {tries} tries was collision-free; the closest came {clearance:.2} m from {obstacle} (drone radius {radius} m)", .target[0], .target[1], .target[2])]
+    NoFreeSample {
+        /// 1-based primitive.
+        primitive: usize,
+        /// Its target.
+        target: [f64; 3],
+        /// Its maneuver.
+        maneuver: String,
+        /// Samples tried.
+        samples: usize,
+        /// Tries.
+        tries: usize,
+        /// The best sample's least clearance.
+        clearance: f64,
+        /// What it came closest to.
+        obstacle: String,
+        /// The drone radius.
+        radius: f64,
+    },
+    /// Cancelled by the caller.
+    #[error("cancelled")]
+    Cancelled,
+    /// The sampler failed.
+    #[error(transparent)]
+    Sample(SampleError),
+}
+
+impl From<SampleError> for GenerateError {
+    fn from(e: SampleError) -> Self {
+        match e {
+            SampleError::Cancelled => GenerateError::Cancelled,
+            e => GenerateError::Sample(e),
+        }
+    }
+}
+
+/// Checks a routine against the venue and the model before any sampling: at least one
+/// primitive, every target inside the venue and clear of obstacles by the drone radius and
+/// the safety margin, within a primitive's reach, every maneuver one the model knows.
+pub fn validate(routine: &Routine, world: &World, model: &Model, settings: &GenerateSettings) -> Result<(), GenerateError> {
+    let bad = |field: String, message: String| Err(GenerateError::Invalid { field, message });
+    if routine.primitives.is_empty() {
+        return bad("primitives".into(), "the routine has no primitives: add at least one target".into());
+    }
+    if settings.batch == 0 {
+        return bad("batch".into(), "expected at least 1 sample per primitive".into());
+    }
+    if let Some(g) = &settings.guidance
+        && let Err(e) = g.validate()
+    {
+        return bad("guidance".into(), e);
+    }
+    for (i, p) in routine.primitives.iter().enumerate() {
+        if p.maneuver != ANY && model.action_id(&p.maneuver).is_none() {
+            return bad(format!("primitives[{i}].maneuver"), format!("unknown maneuver {:?}; the model knows {}, {ANY}", p.maneuver, model.file.actions.join(", ")));
+        }
+    }
+    if let Some(issue) = routine.issues(world, &Reach::default()).into_iter().next() {
+        let field = issue.primitive.map_or("start.pos".to_string(), |i| format!("primitives[{i}].target"));
+        let message = match issue.kind {
+            IssueKind::InObstacle { clearance, needed } => format!("{clearance:.2} m from the nearest obstacle in {:?}, needs at least {needed:.2} m (drone radius + safety margin)", world.scene.name),
+            IssueKind::OutOfBounds => format!("outside the flyable box of {:?} (its bounds shrunk by the drone radius and safety margin)", world.scene.name),
+            kind => format!("{}", crate::routine::Issue { primitive: issue.primitive, kind }),
+        };
+        return bad(field, message);
+    }
+    Ok(())
+}
+
+/// Generates a routine: [`validate`], then per primitive a batch of samples, the kept one by
+/// the module's rule, its last frames the next one's history. `on_event` sees every denoising
+/// step and every finished primitive and may cancel (the run then returns within one step).
+pub fn generate(
+    model: &Model,
+    world: &World,
+    routine: &Routine,
+    settings: &GenerateSettings,
+    classifier: &Classifier,
+    mut on_event: impl FnMut(Event) -> ControlFlow<()>,
+) -> Result<Generated, GenerateError> {
+    validate(routine, world, model, settings)?;
+    let venue = Venue::new(world)?;
+    let mut track = Track::hover(Vector3::from(routine.start.pos), routine.start.yaw);
+    let mut outcomes = Vec::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(routine.seed);
+    for (i, p) in routine.primitives.iter().enumerate() {
+        let action = if settings.action && p.maneuver != ANY { model.action_id(&p.maneuver) } else { None };
+        let ask = Ask { target: Vector3::from(p.target), action };
+        let (mut samples, mut coarse_free) = (0, 0);
+        let mut closest: Option<(f64, String)> = None;
+        let mut kept = None;
+        let mut tries = 0;
+        for attempt in 0..=settings.retries {
+            tries = attempt + 1;
+            let b = settings.batch << attempt;
+            let seed = rng.random::<u64>();
+            let copies = vec![&track; b];
+            let out = step(model, &venue, &copies, ask, settings.guidance.as_ref(), seed, |k| on_event(Event::Step { primitive: i, attempt, k }))?;
+            samples += b;
+            let history = track.history();
+            let o = track.origin();
+            // (score, index, fails the coarse check, clear of the drone radius by the field)
+            let mut scored: Vec<(f64, usize, bool, bool)> = out
+                .par_iter()
+                .enumerate()
+                .map(|(j, f)| {
+                    let e = (o + frame_pos(f.last().expect("truncate keeps a frame")) - ask.target).norm();
+                    let mut score = e + 2.0 * seam_jump(&history, f);
+                    if let Some(a) = action {
+                        let mut flown = history.to_vec();
+                        flown.extend_from_slice(f);
+                        if classifier.classify(&flown) != model.file.actions[a as usize] {
+                            score += 1.0;
+                        }
+                    }
+                    (score, j, venue.coarse_collides(&o, f), venue.field_clearance(&o, f) >= 0.0)
+                })
+                .collect();
+            coarse_free += scored.iter().filter(|s| !s.2).count();
+            // The precise check (exact geometry, swept) is costly: candidates the field already
+            // finds clear of the drone radius go first, each group in score order.
+            scored.sort_by(|a, b| b.3.cmp(&a.3).then(a.0.total_cmp(&b.0)));
+            for &(_, j, coarse, _) in &scored {
+                if settings.check && coarse {
+                    continue;
+                }
+                let mut t = track.clone();
+                t.push(&out[j]);
+                let report = world.check_frames(&t.timed(track.pos.len() - 1), venue.radius);
+                if report.collision.is_none() || !settings.check {
+                    kept = Some((t, report.min_clearance));
+                    break;
+                }
+                let c = report.collision.as_ref().map_or(String::new(), |c| c.obstacle.clone());
+                if closest.as_ref().is_none_or(|(d, _)| report.min_clearance > *d) {
+                    closest = Some((report.min_clearance, c));
+                }
+            }
+            if kept.is_some() {
+                break;
+            }
+            if closest.is_none() {
+                // Every sample failed the coarse check: name what the best-scored one hit.
+                let mut t = track.clone();
+                t.push(&out[scored[0].1]);
+                let r = world.check_frames(&t.timed(track.pos.len() - 1), venue.radius);
+                closest = Some((r.min_clearance, r.collision.map_or("an obstacle (by the field)".into(), |c| c.obstacle)));
+            }
+            if attempt == settings.retries {
+                let (clearance, obstacle) = closest.clone().unwrap_or((f64::NAN, String::new()));
+                return Err(GenerateError::NoFreeSample { primitive: i + 1, target: p.target, maneuver: p.maneuver.clone(), samples, tries, clearance, obstacle, radius: venue.radius });
+            }
+        }
+        let (t, min_clearance) = kept.expect("a kept sample or an error above");
+        let history = track.history();
+        let f = &out_frames(&t, &track);
+        let mut flown = history.to_vec();
+        flown.extend_from_slice(f);
+        outcomes.push(PrimitiveOutcome {
+            requested: p.maneuver.clone(),
+            classified: classifier.classify(&flown).to_string(),
+            target_error: (t.origin() - ask.target).norm(),
+            seam_jump: seam_jump(&history, f),
+            frames: f.len(),
+            samples,
+            coarse_free,
+            tries,
+            min_clearance,
+        });
+        track = t;
+        if on_event(Event::Primitive { primitive: i }).is_break() {
+            return Err(GenerateError::Cancelled);
+        }
+    }
+    let names = outcomes.iter().map(|o| if o.requested == ANY { o.classified.clone() } else { o.requested.clone() }).collect();
+    let frames = track.frames_file(&world.scene.name, names, routine.seed);
+    Ok(Generated { track, outcomes, frames })
+}
+
+/// The frames `t` added after `before`, back in the model's convention (relative to
+/// `before`'s origin).
+fn out_frames(t: &Track, before: &Track) -> Vec<Frame> {
+    let o = before.origin();
+    (before.pos.len()..t.pos.len())
+        .map(|i| {
+            let r: Matrix3<f64> = r6_to_matrix(&t.r6[i]);
+            let mut f = make_frame(false, &(t.pos[i] - o), &r);
+            // Keep the sampled 6-D rotation as it was.
+            for k in 0..6 {
+                f[4 + k] = t.r6[i][k] as f32;
+            }
+            f
+        })
+        .collect::<Vec<[f32; FRAME_DIM]>>()
+}

@@ -1,0 +1,234 @@
+//! Guided long-horizon generation: the guide's step in the model's normalized space, samples of
+//! the shipped model bending around an obstacle with guidance and not without, determinism,
+//! cancellation within one denoising step, and the errors found before any sampling.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+
+use aerodm::dataset::{FRAME_DIM, HISTORY, HORIZON, frame_pos};
+use aerodm::diffusion::guidance::{Guide, GuidanceConfig, Placement};
+use aerodm::diffusion::sampler::{Conditions, Model, hover_history, truncate};
+use aerodm::diffusion::train::Normalizer;
+use aerodm::eval::collision::{Seams, seams};
+use aerodm::maneuver::Library;
+use aerodm::maneuver::classify::Classifier;
+use aerodm::plan::generate::{Event, GenerateError, GenerateSettings, Track, generate};
+use aerodm::routine::{Primitive, Routine};
+use aerodm::world::{Scene, World};
+use nalgebra::Vector3;
+
+mod common;
+
+fn world(json: serde_json::Value) -> World {
+    let scene: Scene = serde_json::from_value(json).unwrap();
+    World::new(scene, Path::new("."), "test").unwrap()
+}
+
+/// An open venue with one ball.
+fn ball_world(center: [f64; 3], radius: f64, lo: [f64; 3], hi: [f64; 3]) -> World {
+    world(serde_json::json!({
+        "format": "aerodm.scene", "version": 1, "name": "ball",
+        "bounds": { "min": lo, "max": hi },
+        "drone_radius": 0.25, "safety_margin": 0.15,
+        "start": { "pos": [0.0, 0.0, 2.0], "yaw": 0.0 },
+        "target_region": { "min": lo, "max": hi },
+        "obstacles": [{ "name": "ball", "shape": { "type": "sphere", "center": center, "radius": radius } }]
+    }))
+}
+
+#[test]
+fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_normalization() {
+    let c = Vector3::new(5.0, 0.0, 2.0);
+    let w = ball_world([c.x, c.y, c.z], 1.0, [-2.0, -6.0, 0.0], [14.0, 6.0, 6.0]);
+    let field = w.field().unwrap();
+    // A normalizer far from identity: the position channels scaled and shifted differently.
+    let norm = Normalizer {
+        frame_mean: [0.2, 1.0, -2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        frame_std: [0.4, 3.0, 0.5, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+        frame_box: [[-10.0, 10.0]; FRAME_DIM],
+        target_mean: [0.0; 3],
+        target_std: [1.0; 3],
+    };
+    let origin = Vector3::new(1.0, 0.3, 2.1);
+    // Frames along x through the ball, in physical units relative to the origin.
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [0.0, 0.12 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
+    norm.frames_to_unit(&mut x);
+    let before = x.clone();
+    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, step_size: 0.05, margin: 0.3, ..Default::default() };
+    let guide = Guide::collision(config, field.clone(), 0.25);
+    let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]] };
+    guide.apply(&mut x, &norm, &at);
+    let mut moved = 0;
+    for i in 0..HORIZON {
+        let (a, b) = (&before[i * FRAME_DIM..(i + 1) * FRAME_DIM], &x[i * FRAME_DIM..(i + 1) * FRAME_DIM]);
+        for ch in [0, 4, 5, 6, 7, 8, 9] {
+            assert_eq!(a[ch], b[ch], "frame {i}: channel {ch} is not a position and must not move");
+        }
+        let dp = Vector3::from_fn(|k, _| (b[1 + k] - a[1 + k]) as f64 * norm.frame_std[1 + k] as f64);
+        let p = origin + Vector3::from_fn(|k, _| phys[i][1 + k] as f64);
+        let clearance = (p - c).norm() - 1.0 - 0.25;
+        if clearance > 0.3 + 0.05 {
+            assert!(dp.norm() < 1e-9, "frame {i} is {clearance:.2} m clear and moved {:.4} m", dp.norm());
+        } else if clearance < 0.3 - 0.05 && (p - c).norm() > 0.2 {
+            moved += 1;
+            let normal = (p - c).normalize();
+            assert!((dp.norm() - 0.05).abs() < 0.004, "frame {i}: moved {:.4} m, expected the step size 0.05 m", dp.norm());
+            assert!(dp.normalize().dot(&normal) > 0.97, "frame {i}: moved along {dp:?}, not the outward normal {normal:?}");
+        }
+    }
+    assert!(moved >= 10, "only {moved} frames were inside the margin");
+}
+
+fn shipped_model() -> Model {
+    Model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("weights")).expect("the shipped weights load")
+}
+
+#[test]
+fn guided_samples_of_the_shipped_model_bend_around_a_ball_on_their_path() {
+    let m = shipped_model();
+    let target = [6.0f32, 0.0, 0.0];
+    let cond = Conditions { history: hover_history(), target: Some(target), action: None };
+    let b = 24;
+    let plain = m.sample_each(&vec![cond.clone(); b], 11, |_, _| ControlFlow::Continue(())).unwrap();
+    // The ball sits where the unguided samples pass halfway (their median frame there).
+    let mids: Vec<Vector3<f64>> = plain.iter().map(|s| frame_pos(&truncate(s)[truncate(s).len() / 2])).collect();
+    let mut xs: Vec<f64> = mids.iter().map(|p| p.x).collect();
+    let mut zs: Vec<f64> = mids.iter().map(|p| p.z).collect();
+    xs.sort_by(f64::total_cmp);
+    zs.sort_by(f64::total_cmp);
+    let origin = Vector3::new(4.0, 0.0, 4.0);
+    let center = origin + Vector3::new(xs[b / 2], 0.0, zs[b / 2]);
+    let w = ball_world([center.x, center.y, center.z], 0.6, [-4.0, -10.0, -2.0], [20.0, 10.0, 12.0]);
+    let hits = |samples: &[Vec<[f32; FRAME_DIM]>]| {
+        samples
+            .iter()
+            .filter(|s| {
+                let frames: Vec<(f64, Vector3<f64>)> = std::iter::once(origin).chain(truncate(s).iter().map(|f| origin + frame_pos(f))).enumerate().map(|(i, p)| (i as f64 * 0.1, p)).collect();
+                w.check_frames(&frames, 0.25).collision.is_some()
+            })
+            .count()
+    };
+    let guide = Guide::collision(GuidanceConfig::default(), w.field().unwrap(), 0.25);
+    let at = Placement { origins: vec![origin; b], histories: vec![[origin; HISTORY]; b] };
+    let guided = m.sample_guided(&vec![cond; b], 11, Some((&guide, &at)), |_, _| ControlFlow::Continue(())).unwrap();
+    let (hp, hg) = (hits(&plain), hits(&guided));
+    eprintln!("ball at {center:?}: {hp}/{b} unguided samples hit it, {hg}/{b} guided");
+    assert!(hp * 2 >= b, "the ball should be on the unguided path: only {hp}/{b} hit it");
+    assert!(hg * 10 <= b, "guided samples should bend around it: {hg}/{b} hit it");
+    // They still go where they were asked.
+    let err = |s: &[Vec<[f32; FRAME_DIM]>]| {
+        let mut e: Vec<f64> = s.iter().map(|s| (frame_pos(truncate(s).last().unwrap()) - Vector3::new(6.0, 0.0, 0.0)).norm()).collect();
+        e.sort_by(f64::total_cmp);
+        e[e.len() / 2]
+    };
+    assert!(err(&guided) < err(&plain) + 1.0, "guided median terminal error {:.2} m vs unguided {:.2} m", err(&guided), err(&plain));
+}
+
+/// A tiny, freshly trained model (garbage flights, but a real network) and an open venue.
+fn tiny_setup(dir: &Path) -> (Model, World, Routine) {
+    let (_, out) = common::trained_model(dir);
+    let m = Model::load(&out).unwrap();
+    let w = ball_world([30.0, 20.0, 5.0], 1.0, [-60.0, -60.0, -30.0], [60.0, 60.0, 30.0]);
+    let mut r = Routine::new("ball", &w);
+    r.primitives = vec![Primitive { target: [5.0, 1.0, 2.0], maneuver: "power_loop".into() }, Primitive { target: [10.0, -1.0, 2.5], maneuver: "any".into() }];
+    r.seed = 4;
+    (m, w, r)
+}
+
+#[test]
+fn generation_is_seeded_and_cancels_within_one_denoising_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let (m, w, r) = tiny_setup(dir.path());
+    let c = Classifier::new(&Library::builtin().unwrap());
+    let s = GenerateSettings { batch: 6, ..Default::default() };
+    let mut events = Vec::new();
+    let a = generate(&m, &w, &r, &s, &c, |e| {
+        events.push(e);
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let steps = m.schedule.steps() + s.guidance.unwrap().extra_steps;
+    assert_eq!(events.iter().filter(|e| matches!(e, Event::Step { .. })).count(), 2 * steps, "a step event per network pass and primitive");
+    assert_eq!(events.iter().filter(|e| matches!(e, Event::Primitive { .. })).count(), 2);
+    let b = generate(&m, &w, &r, &s, &c, |_| ControlFlow::Continue(())).unwrap();
+    assert_eq!(a.frames, b.frames, "the same seed gives the same routine");
+    assert_eq!(a.track.primitives(), 2);
+    let other = generate(&m, &w, &Routine { seed: 5, ..r.clone() }, &s, &c, |_| ControlFlow::Continue(())).unwrap();
+    assert_ne!(a.frames.positions, other.frames.positions, "another seed, another routine");
+    // Cancel at the 7th denoising step of the second primitive: nothing runs after it.
+    let mut after = 0;
+    let mut cancelled = false;
+    let e = generate(&m, &w, &r, &s, &c, |e| {
+        if cancelled {
+            after += 1;
+        }
+        match e {
+            Event::Step { primitive: 1, k, .. } if k == m.schedule.steps() - 7 => {
+                cancelled = true;
+                ControlFlow::Break(())
+            }
+            _ => ControlFlow::Continue(()),
+        }
+    })
+    .unwrap_err();
+    assert!(matches!(e, GenerateError::Cancelled), "{e}");
+    assert_eq!(after, 0, "no denoising step ran after the cancel");
+    // The frames file is what post-processing reads.
+    let f = &a.frames;
+    assert_eq!(f.positions.len(), a.track.pos.len() - (HISTORY - 1));
+    assert_eq!(f.positions[0], r.start.pos);
+    assert_eq!(f.primitive.as_ref().unwrap().last(), Some(&1));
+}
+
+#[test]
+fn bad_routines_are_refused_before_any_sampling() {
+    let dir = tempfile::tempdir().unwrap();
+    let (m, w, r) = tiny_setup(dir.path());
+    let c = Classifier::new(&Library::builtin().unwrap());
+    let s = GenerateSettings { batch: 4, ..Default::default() };
+    let run = |r: &Routine, w: &World| {
+        let mut sampled = 0;
+        let e = generate(&m, w, r, &s, &c, |_| {
+            sampled += 1;
+            ControlFlow::Continue(())
+        })
+        .unwrap_err()
+        .to_string();
+        assert_eq!(sampled, 0, "{e}: sampling ran");
+        e
+    };
+    let e = run(&Routine { primitives: vec![], ..r.clone() }, &w);
+    assert!(e.contains("`primitives`") && e.contains("no primitives"), "{e}");
+    let mut inside = r.clone();
+    inside.primitives[1].target = [30.0, 20.0, 5.5];
+    let e = run(&inside, &w);
+    assert!(e.contains("primitives[1].target") && e.contains("nearest obstacle"), "{e}");
+    let mut outside = r.clone();
+    outside.primitives[0].target = [5.0, 1.0, 40.0];
+    let e = run(&outside, &w);
+    assert!(e.contains("primitives[0].target") && e.contains("outside the flyable box"), "{e}");
+    let mut unknown = r.clone();
+    unknown.primitives[0].maneuver = "cobra".into();
+    let e = run(&unknown, &w);
+    assert!(e.contains("primitives[0].maneuver") && e.contains("cobra") && e.contains("power_loop"), "{e}");
+    // A venue whose field cannot be built (far too large for memory).
+    let huge = ball_world([30.0, 20.0, 5.0], 1.0, [-1.0e5, -1.0e5, -1.0e4], [1.0e5, 1.0e5, 1.0e4]);
+    let e = run(&r, &huge);
+    assert!(e.contains("`scene`") && e.contains("signed distance field"), "{e}");
+}
+
+#[test]
+fn seams_compare_junction_jumps_with_the_steps_inside_primitives() {
+    let mut t = Track::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
+    let prim = |x0: f32, n: usize| -> Vec<[f32; FRAME_DIM]> { (1..=n).map(|i| [0.0, x0 + 0.2 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect() };
+    t.push(&prim(0.0, 10));
+    t.push(&prim(0.0, 10));
+    let s: Seams = seams(&[&t]);
+    assert_eq!((s.junctions, s.position_within, s.attitude_within), (1, 1, 1));
+    // A second primitive that starts 1 m away: a seam.
+    t.push(&prim(1.0, 10));
+    let s = seams(&[&t]);
+    assert_eq!((s.junctions, s.position_within), (2, 1));
+    assert!((s.max_position_ratio - 1.2 / 0.2).abs() < 1e-5, "{}", s.max_position_ratio);
+}
