@@ -227,7 +227,7 @@ fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir:
         model.file.diffusion_steps,
         serde_json::to_string(g).unwrap_or_default()
     ));
-    s.push_str("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue; B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < 0` at the frames) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n");
+    s.push_str("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < 0` on the field at the frames and 3 points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n");
     s.push_str(&render(runs, n_aero, venues));
     s.push_str("\n| venue | variant | seconds per run | tracks replaced per primitive | primitives with no free sample |\n| --- | --- | ---: | ---: | ---: |\n");
     for ((v, var), (secs, repl, none)) in details(runs) {
@@ -303,7 +303,7 @@ pub fn bench(model: &Option<PathBuf>, scene: &str, batches: &[usize]) -> Result<
 #[derive(Args)]
 pub struct EvalGuidanceArgs {
     /// Venues.
-    #[arg(long, value_delimiter = ',', default_value = "factory,workshop")]
+    #[arg(long, value_delimiter = ',', default_value = "forest,factory,workshop")]
     scene: Vec<String>,
     /// Seeds 0..N.
     #[arg(long, default_value_t = 2)]
@@ -331,19 +331,20 @@ pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
     let d = GuidanceConfig::default();
     let mut configs: Vec<(String, Option<GuidanceConfig>)> = vec![("no guidance".into(), None), ("defaults".into(), Some(d))];
     let vary: Vec<(String, GuidanceConfig)> = vec![
-        ("start_fraction 0.1".into(), GuidanceConfig { start_fraction: 0.1, ..d }),
-        ("start_fraction 0.5".into(), GuidanceConfig { start_fraction: 0.5, ..d }),
+        ("start_fraction 0.25".into(), GuidanceConfig { start_fraction: 0.25, ..d }),
         ("start_fraction 1.0".into(), GuidanceConfig { start_fraction: 1.0, ..d }),
-        ("steps 1".into(), GuidanceConfig { steps: 1, ..d }),
-        ("steps 10".into(), GuidanceConfig { steps: 10, ..d }),
-        ("extra_steps 0".into(), GuidanceConfig { extra_steps: 0, ..d }),
-        ("extra_steps 5".into(), GuidanceConfig { extra_steps: 5, ..d }),
-        ("step_size 0.02".into(), GuidanceConfig { step_size: 0.02, ..d }),
-        ("step_size 0.1".into(), GuidanceConfig { step_size: 0.1, ..d }),
-        ("margin 0.1".into(), GuidanceConfig { margin: 0.1, ..d }),
-        ("margin 0.5".into(), GuidanceConfig { margin: 0.5, ..d }),
+        ("steps 5".into(), GuidanceConfig { steps: 5, ..d }),
+        ("steps 20".into(), GuidanceConfig { steps: 20, ..d }),
+        ("extra_steps 2".into(), GuidanceConfig { extra_steps: 2, ..d }),
+        ("extra_steps 10".into(), GuidanceConfig { extra_steps: 10, ..d }),
+        ("step_size 0.05".into(), GuidanceConfig { step_size: 0.05, ..d }),
+        ("step_size 0.2".into(), GuidanceConfig { step_size: 0.2, ..d }),
+        ("margin 0.3".into(), GuidanceConfig { margin: 0.3, ..d }),
+        ("margin 0.8".into(), GuidanceConfig { margin: 0.8, ..d }),
         ("smooth_weight 0".into(), GuidanceConfig { smooth_weight: 0.0, ..d }),
         ("smooth_weight 2".into(), GuidanceConfig { smooth_weight: 2.0, ..d }),
+        ("interpolate 0".into(), GuidanceConfig { interpolate: 0, ..d }),
+        ("interpolate 5".into(), GuidanceConfig { interpolate: 5, ..d }),
     ];
     configs.extend(vary.into_iter().map(|(n, c)| (n, Some(c))));
     let mut p = Progress::new("runs", (configs.len() * worlds.len()) as u64 * a.seeds, 0);

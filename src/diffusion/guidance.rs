@@ -56,11 +56,15 @@ pub struct GuidanceConfig {
     pub collision_weight: f64,
     /// Weight of [`SmoothPush`] (0: off).
     pub smooth_weight: f64,
+    /// Points between consecutive frames (and between the last history frame and the first
+    /// frame) where the collision cost is also evaluated, so a thin wall between two frames
+    /// is felt (MPD interpolates to 1.5 H points for the same reason).
+    pub interpolate: usize,
 }
 
 impl Default for GuidanceConfig {
     fn default() -> Self {
-        GuidanceConfig { start_fraction: 0.25, steps: 5, extra_steps: 2, step_size: 0.05, clip: 1.0, margin: 0.3, collision_weight: 1.0, smooth_weight: 0.5 }
+        GuidanceConfig { start_fraction: 0.5, steps: 10, extra_steps: 5, step_size: 0.1, clip: 1.0, margin: 0.5, collision_weight: 1.0, smooth_weight: 0.5, interpolate: 2 }
     }
 }
 
@@ -75,6 +79,9 @@ impl GuidanceConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(f, "a finite number >= 0", v.to_string());
             }
+        }
+        if self.interpolate > 20 {
+            return bad("interpolate", "at most 20 points between frames", self.interpolate.to_string());
         }
         if self.steps > 100 || self.extra_steps > 100 {
             return bad("steps", "at most 100 guide steps and 100 extra steps", format!("{} and {}", self.steps, self.extra_steps));
@@ -107,7 +114,9 @@ pub trait Cost: Send + Sync {
     fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64;
 }
 
-/// The paper's collision cost: `Σ_i max(0, d − (sdf(p_i) − r))`.
+/// The paper's collision cost: `Σ_q max(0, d − (sdf(q) − r))` over the frames and
+/// `interpolate` points on each segment between consecutive frames (from the last history
+/// frame on); a point `q = (1−s) p_i + s p_{i+1}` passes its gradient to both ends.
 #[derive(Debug, Clone)]
 pub struct Collision {
     /// The venue's field.
@@ -116,6 +125,17 @@ pub struct Collision {
     pub radius: f64,
     /// Margin `d` (m).
     pub margin: f64,
+    /// Points per segment between frames.
+    pub interpolate: usize,
+}
+
+impl Collision {
+    /// The hinge at one point: its cost and the gradient there.
+    fn at(&self, q: &Vector3<f64>) -> Option<(f64, Vector3<f64>)> {
+        let (v, dv) = self.field.value_grad(q);
+        let gap = self.margin - (v - self.radius);
+        (gap > 0.0).then_some((gap, -dv))
+    }
 }
 
 impl Cost for Collision {
@@ -124,12 +144,23 @@ impl Cost for Collision {
     }
     fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
         let mut cost = 0.0;
-        for (p, g) in f.frames.iter().zip(grad.iter_mut()) {
-            let (v, dv) = self.field.value_grad(p);
-            let gap = self.margin - (v - self.radius);
-            if gap > 0.0 {
-                cost += gap;
-                *g -= dv;
+        for (i, p) in f.frames.iter().enumerate() {
+            if let Some((c, g)) = self.at(p) {
+                cost += c;
+                grad[i] += g;
+            }
+            // The segment ending at this frame.
+            let prev = if i == 0 { f.history.last().copied() } else { Some(f.frames[i - 1]) };
+            let Some(a) = prev else { continue };
+            for m in 1..=self.interpolate {
+                let s = m as f64 / (self.interpolate + 1) as f64;
+                if let Some((c, g)) = self.at(&(a * (1.0 - s) + p * s)) {
+                    cost += c;
+                    grad[i] += s * g;
+                    if i > 0 {
+                        grad[i - 1] += (1.0 - s) * g;
+                    }
+                }
             }
         }
         cost
@@ -190,7 +221,7 @@ impl Guide {
     /// The paper's guide in a venue: the collision term (and the smoothing term if its weight
     /// is above 0).
     pub fn collision(config: GuidanceConfig, field: Arc<SdfGrid>, radius: f64) -> Guide {
-        let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, Box::new(Collision { field, radius, margin: config.margin }))];
+        let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, Box::new(Collision { field, radius, margin: config.margin, interpolate: config.interpolate }))];
         if config.smooth_weight > 0.0 {
             costs.push((config.smooth_weight, Box::new(SmoothPush)));
         }
@@ -289,5 +320,7 @@ mod tests {
         assert!(e.contains("guidance.step_size"), "{e}");
         let c = GuidanceConfig { start_fraction: 0.25, ..Default::default() };
         assert!(c.guides(7, 30) && !c.guides(8, 30) && c.guides(0, 30));
+        let d = GuidanceConfig::default();
+        assert!(d.guides(14, 30) && !d.guides(15, 30));
     }
 }

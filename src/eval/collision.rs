@@ -9,7 +9,8 @@
 //! (target only: the model chooses the maneuver). With the coarse check on, every track whose
 //! new sample collides  is replaced by a
 //! copy of a random collision-free track of the same batch; the coarse check is the paper's
-//! `sdf(τ) < 0` at the frames (a centre inside an obstacle). After each primitive the
+//! `sdf(τ) < 0` on the field at the frames and at 3 points between consecutive frames (a
+//! centre inside an obstacle, or a step through a thin wall). After each primitive the
 //! **precise check** runs on every track: the exact geometry (parry3d) at every frame and the
 //! swept sphere of the drone radius between consecutive frames (the interpolated path). The
 //! success rate after `n` primitives is the share of the `B` tracks that pass it on all `n`.
@@ -84,16 +85,21 @@ pub struct TargetRule {
     pub height: [f64; 2],
     /// Candidates per target; the one farthest from the earlier targets wins (coverage).
     pub candidates: usize,
+    /// Clearance (m) of the straight leg from the previous target: a sphere of this radius
+    /// swept along it touches nothing, so the venue can be traversed from target to target
+    /// (the model sees no walls beyond what guidance feels; a target behind a wall with no
+    /// way round it nearby is not "collision-free" in any useful sense).
+    pub leg_clearance: f64,
 }
 
 impl Default for TargetRule {
     fn default() -> Self {
-        TargetRule { horizontal: [4.0, 8.0], vertical: 1.0, clearance: 1.0, max_turn_deg: 100.0, height: [1.2, 6.0], candidates: 24 }
+        TargetRule { horizontal: [4.0, 8.0], vertical: 1.0, clearance: 1.0, max_turn_deg: 100.0, height: [1.2, 6.0], candidates: 24, leg_clearance: 0.6 }
     }
 }
 
 /// `n` collision-free targets from the start: each within a primitive's reach of the previous
-/// one, clear of obstacles, inside the venue, the most distant of several candidates from the
+/// one, clear of obstacles, inside the venue, the straight leg to it clear, the most distant of several candidates from the
 /// targets so far (so the sequence covers the venue). Seeded.
 pub fn targets(world: &World, start: Vector3<f64>, start_yaw: f64, n: usize, rule: &TargetRule, seed: u64) -> Vec<Vector3<f64>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x007a_29e7);
@@ -113,7 +119,7 @@ pub fn targets(world: &World, start: Vector3<f64>, start_yaw: f64, n: usize, rul
             let r = rng.random_range(rule.horizontal[0]..=rule.horizontal[1]);
             let z = (prev.z + rng.random_range(-rule.vertical..=rule.vertical)).clamp(zlo, zhi.max(zlo));
             let p = Vector3::new(prev.x + r * a.cos(), prev.y + r * a.sin(), z);
-            if (0..3).any(|k| p[k] < b.min[k] + margin || p[k] > b.max[k] - margin) || world.signed_distance(&p) < margin {
+            if (0..3).any(|k| p[k] < b.min[k] + margin || p[k] > b.max[k] - margin) || world.signed_distance(&p) < margin || world.sweep(&prev, &p, rule.leg_clearance).is_some() {
                 continue;
             }
             let spread = out.iter().chain(std::iter::once(&start)).map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min);
@@ -214,6 +220,10 @@ pub struct Run {
     /// replacement).
     #[serde(default)]
     pub target_error: Vec<f64>,
+    /// What the tracks hit first, by the precise check: obstacle name (or "bounds") and
+    /// whether at a frame or between frames → count.
+    #[serde(default)]
+    pub hits: BTreeMap<String, usize>,
     /// Seams of up to 100 distinct final tracks.
     pub seams: Seams,
     /// The targets.
@@ -261,6 +271,7 @@ pub fn run_with(
     let mut ok = vec![true; batch];
     let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let (mut success, mut replaced, mut no_free, mut target_error) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut hits = BTreeMap::new();
     for (i, target) in targets.iter().enumerate() {
         let refs: Vec<&Track> = tracks.iter().collect();
         let out = step(model, &venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k| on_step(i, k))?;
@@ -278,21 +289,26 @@ pub fn run_with(
             no_free.push(i + 1);
         }
         // The precise check of each distinct source's new primitive (and the junction).
-        let grown: Vec<(Track, bool)> = (0..batch)
+        let grown: Vec<(Track, Option<String>)> = (0..batch)
             .into_par_iter()
             .map(|j| {
                 let mut t = tracks[j].clone();
                 let from = t.pos.len() - 1;
                 t.push(&out[j]);
-                let pass = world.check_frames(&t.timed(from), venue.radius).collision.is_none();
-                (t, pass)
+                let hit = world.check_frames(&t.timed(from), venue.radius).collision.map(|c| format!("{} ({})", c.obstacle, c.kind));
+                (t, hit)
             })
             .collect();
         let prev_ok = ok.clone();
         for j in 0..batch {
             let s = source[j];
             tracks[j] = grown[s].0.clone();
-            ok[j] = prev_ok[s] && grown[s].1;
+            ok[j] = prev_ok[s] && grown[s].1.is_none();
+            if prev_ok[s]
+                && let Some(h) = &grown[s].1
+            {
+                *hits.entry(h.clone()).or_default() += 1;
+            }
         }
         success.push(ok.iter().filter(|&&o| o).count() as f64 / batch as f64);
     }
@@ -312,6 +328,7 @@ pub fn run_with(
         replaced,
         no_free,
         target_error,
+        hits,
         seams: seams(&distinct),
         targets: targets.iter().map(|p| [p.x, p.y, p.z]).collect(),
         seconds: t0.elapsed().as_secs_f64(),

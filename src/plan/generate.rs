@@ -6,7 +6,8 @@
 //! **Tracks.** A [`Track`] is a flight grown primitive by primitive (world positions and
 //! attitudes). One generation step ([`step`]) samples one primitive for each of several tracks,
 //! each from its own history; a sample *collides* when the coarse check (the paper's
-//! `sdf(τ) < 0` on the SDF grid at its frames) finds a frame inside an obstacle.
+//! `sdf(τ) < 0` on the SDF grid, at its frames and at points between them) finds a point
+//! inside an obstacle.
 //!
 //! **A routine** ([`generate`]) grows one track: the batch is `B` samples from the same
 //! history, and the sample kept is chosen by this rule:
@@ -163,6 +164,11 @@ pub struct Venue<'a> {
     /// frame's centre inside an obstacle. The precise check then asks for the drone radius
     /// along the whole path; guidance's margin is what keeps samples that far away.
     pub coarse_threshold: f64,
+    /// Points between consecutive frames (from the origin on) the coarse check also looks
+    /// at: frames 0.1 s apart are up to 0.8 m apart at full speed, enough to step through a
+    /// 0.2 m partition with both frames clear; the interpolated path is what the precise check
+    /// sweeps.
+    pub coarse_interpolate: usize,
 }
 
 impl<'a> Venue<'a> {
@@ -172,13 +178,21 @@ impl<'a> Venue<'a> {
             field: "scene".into(),
             message: format!("scene {:?}: its signed distance field cannot be built (too large for this machine's memory at {} m)", world.scene.name, crate::world::geometry::FIELD_RESOLUTION),
         })?;
-        Ok(Venue { world, field, radius: world.scene.drone_radius, coarse_threshold: 0.0 })
+        Ok(Venue { world, field, radius: world.scene.drone_radius, coarse_threshold: 0.0, coarse_interpolate: 3 })
     }
 
-    /// The coarse check of one sampled primitive placed at `origin`: whether a frame's field
-    /// value is below [`Venue::coarse_threshold`].
+    /// The coarse check of one sampled primitive placed at `origin`: whether the field is
+    /// below [`Venue::coarse_threshold`] at a frame or at one of the
+    /// [`Venue::coarse_interpolate`] points between consecutive frames.
     pub fn coarse_collides(&self, origin: &Vector3<f64>, frames: &[Frame]) -> bool {
-        let pts: Vec<Vector3<f64>> = frames.iter().map(|f| origin + frame_pos(f)).collect();
+        let mut prev = *origin;
+        let n = self.coarse_interpolate + 1;
+        let mut pts = Vec::with_capacity(frames.len() * n);
+        for f in frames {
+            let p = origin + frame_pos(f);
+            pts.extend((1..=n).map(|m| prev + (p - prev) * (m as f64 / n as f64)));
+            prev = p;
+        }
         self.field.coarse_check(&pts, self.coarse_threshold).is_some()
     }
 
