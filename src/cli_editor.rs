@@ -16,11 +16,14 @@ pub struct EditArgs {
     /// The venue of a new routine (a name in `scenes/`, or a scene file).
     #[arg(long, default_value = "factory")]
     scene: String,
+    /// Start with the flights proposed by the model in this directory.
+    #[arg(long)]
+    model: Option<PathBuf>,
 }
 
 pub fn edit(a: &EditArgs) -> Result<ExitCode> {
     let scene = if a.scene.is_empty() { "factory".to_string() } else { a.scene.clone() };
-    aerodm::editor::run(Launch { routine: a.routine.clone(), scene })?;
+    aerodm::editor::run(Launch { routine: a.routine.clone(), scene, model: a.model.clone() })?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -46,6 +49,9 @@ pub struct RenderArgs {
     /// Select this primitive (1-based) so its properties show.
     #[arg(long)]
     select: Option<usize>,
+    /// Propose the flights with the model in this directory (default: the optimizer's layouts).
+    #[arg(long)]
+    model: Option<PathBuf>,
 }
 
 pub fn render(a: &RenderArgs) -> Result<ExitCode> {
@@ -62,7 +68,7 @@ pub fn render(a: &RenderArgs) -> Result<ExitCode> {
         Some(0) => bail!("--select: primitives are numbered from 1"),
         s => s.map(|i| i - 1),
     };
-    let img = aerodm::editor::render(&RenderOptions { routine: a.routine.clone(), scene: a.scene.clone(), size, camera, time: a.time, select })?;
+    let img = aerodm::editor::render(&RenderOptions { routine: a.routine.clone(), scene: a.scene.clone(), size, camera, time: a.time, select, model: a.model.clone() })?;
     img.save(&a.output).map_err(|e| anyhow::anyhow!("{}: {e}", a.output.display()))?;
     eprintln!("wrote {} ({}x{})", a.output.display(), img.width(), img.height());
     Ok(ExitCode::SUCCESS)

@@ -71,11 +71,11 @@ fn routine(name: &str) -> PathBuf {
 fn the_editor_renders_like_its_snapshots() {
     // One after another: each is a whole app (and planning runs inside it).
     let cases = [
-        ("factory_perspective", RenderOptions { routine: routine("factory5.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 6.0, select: Some(1) }),
-        ("factory_top", RenderOptions { routine: routine("factory5.json"), scene: None, size: (640, 400), camera: Preset::Top, time: 0.0, select: None }),
-        ("workshop_side", RenderOptions { routine: routine("workshop3.json"), scene: None, size: (640, 400), camera: Preset::Side, time: 3.0, select: Some(0) }),
-        ("forest_perspective", RenderOptions { routine: routine("forest3.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 4.0, select: Some(0) }),
-        ("room_perspective", RenderOptions { routine: routine("room3.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 5.0, select: Some(1) }),
+        ("factory_perspective", RenderOptions { routine: routine("factory5.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 6.0, select: Some(1), model: None }),
+        ("factory_top", RenderOptions { routine: routine("factory5.json"), scene: None, size: (640, 400), camera: Preset::Top, time: 0.0, select: None, model: None }),
+        ("workshop_side", RenderOptions { routine: routine("workshop3.json"), scene: None, size: (640, 400), camera: Preset::Side, time: 3.0, select: Some(0), model: None }),
+        ("forest_perspective", RenderOptions { routine: routine("forest3.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 4.0, select: Some(0), model: None }),
+        ("room_perspective", RenderOptions { routine: routine("room3.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 5.0, select: Some(1), model: None }),
     ];
     let errors: Vec<String> = cases.into_iter().filter_map(|(n, o)| check(n, o).err()).collect();
     assert!(errors.is_empty(), "{}", errors.join("\n"));

@@ -102,6 +102,9 @@ pub struct Launch {
     pub routine: Option<PathBuf>,
     /// The venue of a new routine (a name in `scenes/` or a path).
     pub scene: String,
+    /// Start with the flights proposed by the model in this directory (else the optimizer,
+    /// with the shipped model one click away).
+    pub model: Option<PathBuf>,
 }
 
 /// Loads the document to start with.
@@ -130,6 +133,15 @@ fn initial_doc(routine: Option<&Path>, scene: &str, quad: Quadrotor) -> Result<D
 /// Opens the editor window (blocks until it is closed).
 pub fn run(launch: Launch) -> Result<()> {
     let doc = initial_doc(launch.routine.as_deref(), &launch.scene, Quadrotor::default())?;
+    let planner = match &launch.model {
+        Some(dir) => {
+            let mut p = Planner::default();
+            p.model = Ok(Arc::new(crate::diffusion::sampler::Model::load(dir).with_context(|| format!("{}: cannot load the model", dir.display()))?));
+            p.proposer = state::Proposer::Model;
+            p
+        }
+        None => Planner::with_shipped_model(),
+    };
     App::new()
         .add_plugins(DefaultPlugins.set(WindowPlugin {
             primary_window: Some(Window { title: doc.title(), resolution: (1400, 900).into(), present_mode: PresentMode::AutoNoVsync, ..default() }),
@@ -138,7 +150,7 @@ pub fn run(launch: Launch) -> Result<()> {
         }))
         .add_plugins(EguiPlugin::default())
         .insert_resource(doc)
-        .init_resource::<Planner>()
+        .insert_resource(planner)
         .add_plugins((venue::VenuePlugin, routine_view::RoutineViewPlugin, EditorPlugin { interactive: true }))
         .run();
     Ok(())
@@ -159,6 +171,8 @@ pub struct RenderOptions {
     pub time: f64,
     /// Which primitive is selected (highlighted, its properties shown).
     pub select: Option<usize>,
+    /// Propose the flights with the model in this directory (else the optimizer's layouts).
+    pub model: Option<PathBuf>,
 }
 
 #[derive(Resource)]
@@ -246,6 +260,10 @@ pub fn render(opts: &RenderOptions) -> Result<image::RgbaImage> {
     let handle = app.world_mut().resource_mut::<Assets<Image>>().add(image);
     let mut planner = Planner::default();
     planner.blocking = true;
+    if let Some(dir) = &opts.model {
+        planner.model = Ok(Arc::new(crate::diffusion::sampler::Model::load(dir).with_context(|| format!("{}: cannot load the model", dir.display()))?));
+        planner.proposer = state::Proposer::Model;
+    }
     app.insert_resource(OffscreenTarget(handle))
         .insert_resource(doc)
         .insert_resource(planner)

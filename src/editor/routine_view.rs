@@ -103,6 +103,9 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
             .collect();
         gizmos.linestrip_gradient(pts);
     } else {
+        for g in &plans.generated {
+            gizmos.linestrip(g.iter().map(to_bevy).collect::<Vec<Vec3>>(), Color::srgba(0.55, 0.8, 1.0, 0.7));
+        }
         for p in &plans.primitives {
             let pts: Vec<Vec3> = p.trajectory.sample(0.05).iter().map(|s| to_bevy(&s.pos)).collect();
             gizmos.linestrip(pts, if p.report.passed { Color::srgba(0.8, 0.8, 0.8, 0.6) } else { Color::srgba(1.0, 0.35, 0.3, 0.8) });

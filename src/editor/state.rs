@@ -10,8 +10,10 @@ use std::time::Instant;
 
 use bevy::prelude::*;
 
+use crate::diffusion::sampler::Model;
 use crate::flight::Quadrotor;
 use crate::maneuver::Library;
+use crate::plan::generate::{Event, GenerateSettings};
 use crate::plan::PostResult;
 use crate::plan::preview::{self, PreviewSettings, PrimitivePlan};
 use crate::routine::{Edit, History, Issue, Reach, Routine};
@@ -90,6 +92,12 @@ impl Doc {
         }
     }
 
+    /// Plans the whole routine again (the planner's settings changed, not the routine).
+    pub fn replan(&mut self) {
+        self.invalidate(0);
+        self.revision += 1;
+    }
+
     /// Replaces the whole document (new / open).
     pub fn replace(&mut self, routine: Routine, path: Option<PathBuf>, world: Arc<World>) {
         self.routine = routine;
@@ -155,6 +163,8 @@ pub struct Plans {
     pub post: Option<PostResult>,
     /// Its flown attitude, thrust and rates every [`FLOWN_DT`].
     pub flown: Vec<FlownSample>,
+    /// The model's frames so far (world positions), per generated primitive.
+    pub generated: Vec<Vec<nalgebra::Vector3<f64>>>,
     /// The revision the plans belong to.
     pub revision: u64,
     /// Planning status for the status bar.
@@ -173,6 +183,8 @@ pub enum PlanStatus {
         primitive: Option<usize>,
         /// Since when.
         since: f64,
+        /// The denoising step (counting down), when the model samples it.
+        step: Option<usize>,
     },
     /// Finished.
     Done {
@@ -189,6 +201,18 @@ enum PlanMsg {
     Post(u64, Box<PostResult>, Vec<FlownSample>),
     Failed(u64, String),
     Started(u64, Option<usize>),
+    Step(u64, usize, usize),
+    Generated(u64, Vec<Vec<nalgebra::Vector3<f64>>>),
+}
+
+/// What proposes each primitive's flight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Proposer {
+    /// The maneuver layouts, optimized one by one (no model; quick, deterministic).
+    #[default]
+    Optimizer,
+    /// The AeroDM model: batched, guided, collision-checked sampling chained by histories.
+    Model,
 }
 
 /// The background planner: one thread per request, superseded (cancelled) by the next.
@@ -202,12 +226,83 @@ pub struct Planner {
     pub blocking: bool,
     /// Preview settings.
     pub settings: PreviewSettings,
+    /// What proposes the flights.
+    pub proposer: Proposer,
+    /// The model, if one loaded (else why not).
+    pub model: Result<Arc<Model>, String>,
+    /// How the model generates.
+    pub generate: GenerateSettings,
 }
 
 impl Default for Planner {
     fn default() -> Self {
         let (tx, rx) = channel();
-        Planner { tx, rx: Mutex::new(rx), cancel: None, started: None, blocking: false, settings: PreviewSettings::default() }
+        Planner {
+            tx,
+            rx: Mutex::new(rx),
+            cancel: None,
+            started: None,
+            blocking: false,
+            settings: PreviewSettings::default(),
+            proposer: Proposer::Optimizer,
+            model: Err("no model loaded".into()),
+            generate: GenerateSettings::default(),
+        }
+    }
+}
+
+impl Planner {
+    /// A planner with the shipped model (`weights/`) loaded, or the reason it is not.
+    pub fn with_shipped_model() -> Planner {
+        let dir = crate::io::shipped("weights");
+        let mut p = Planner::default();
+        p.model = Model::load(&dir).map(Arc::new).map_err(|e| e.to_string());
+        p
+    }
+}
+
+/// Generates the routine with the model, then post-processes its frames.
+#[allow(clippy::too_many_arguments)]
+fn run_generate(tx: &Sender<PlanMsg>, revision: u64, routine: &Routine, world: &World, library: &Library, quad: &Quadrotor, model: &Model, settings: &PreviewSettings, generate: &GenerateSettings, cancel: &AtomicBool) {
+    if routine.primitives.is_empty() {
+        return;
+    }
+    let _ = tx.send(PlanMsg::Started(revision, Some(0)));
+    let classifier = crate::maneuver::classify::Classifier::new(library);
+    let result = crate::plan::generate::generate(model, world, routine, generate, &classifier, |e| {
+        if cancel.load(Ordering::Relaxed) {
+            return std::ops::ControlFlow::Break(());
+        }
+        match e {
+            Event::Step { primitive, k, .. } => {
+                let _ = tx.send(PlanMsg::Step(revision, primitive, k));
+            }
+            Event::Primitive { primitive, track } => {
+                let per: Vec<Vec<nalgebra::Vector3<f64>>> =
+                    (0..track.primitives()).map(|i| track.pos[track.starts[i] - 1..track.starts.get(i + 1).copied().unwrap_or(track.pos.len())].to_vec()).collect();
+                let _ = tx.send(PlanMsg::Generated(revision, per));
+                let _ = tx.send(PlanMsg::Started(revision, (primitive + 1 < routine.primitives.len()).then_some(primitive + 1)));
+            }
+        }
+        std::ops::ControlFlow::Continue(())
+    });
+    let g = match result {
+        Ok(g) => g,
+        Err(crate::plan::generate::GenerateError::Cancelled) => return,
+        Err(e) => {
+            let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
+            return;
+        }
+    };
+    let _ = tx.send(PlanMsg::Started(revision, None));
+    match preview::post_process_frames(&g.frames, world, quad, settings, &routine.scene) {
+        Ok(post) => {
+            let flown = sample_flown(&post, world);
+            let _ = tx.send(PlanMsg::Post(revision, Box::new(post), flown));
+        }
+        Err(e) => {
+            let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
+        }
     }
 }
 
@@ -250,20 +345,38 @@ pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner
     if let Some(c) = planner.cancel.take() {
         c.store(true, Ordering::Relaxed);
     }
-    let keep: Vec<PrimitivePlan> = plans.primitives.iter().take(from.min(doc.routine.primitives.len())).cloned().collect();
+    // The model regenerates the whole routine (seeded per primitive in order, so an unchanged
+    // prefix comes out the same).
+    let model = match (planner.proposer, &planner.model) {
+        (Proposer::Model, Ok(m)) => Some(m.clone()),
+        _ => None,
+    };
+    let keep_n = if model.is_some() { 0 } else { from.min(doc.routine.primitives.len()) };
+    let keep: Vec<PrimitivePlan> = plans.primitives.iter().take(keep_n).cloned().collect();
     plans.primitives.truncate(keep.len());
     plans.post = None;
     plans.flown.clear();
+    plans.generated.clear();
     plans.revision = doc.revision;
     if doc.routine.primitives.is_empty() {
         plans.status = PlanStatus::Idle;
         return;
     }
-    plans.status = PlanStatus::Running { primitive: Some(keep.len()), since: time.elapsed_secs_f64() };
+    plans.status = PlanStatus::Running { primitive: Some(keep.len()), since: time.elapsed_secs_f64(), step: None };
     let cancel = Arc::new(AtomicBool::new(false));
     planner.cancel = Some(cancel.clone());
     planner.started = Some(Instant::now());
     let (tx, routine, world, library, quad, settings, revision) = (planner.tx.clone(), doc.routine.clone(), doc.world.clone(), doc.library.clone(), doc.quad, planner.settings, doc.revision);
+    if let Some(m) = model {
+        let generate = planner.generate;
+        let run = move || run_generate(&tx, revision, &routine, &world, &library, &quad, &m, &settings, &generate, &cancel);
+        if planner.blocking {
+            run();
+        } else {
+            std::thread::Builder::new().name("aerodm-generate".into()).spawn(run).expect("spawn the generation thread");
+        }
+        return;
+    }
     if planner.blocking {
         run_plan(&tx, revision, &routine, keep, &world, &library, &quad, &settings, &cancel);
     } else {
@@ -279,7 +392,12 @@ pub fn receive_plans(mut plans: ResMut<Plans>, planner: Res<Planner>, time: Res<
     let Ok(rx) = planner.rx.lock() else { return };
     while let Ok(msg) = rx.try_recv() {
         match msg {
-            PlanMsg::Started(r, primitive) if r == plans.revision => plans.status = PlanStatus::Running { primitive, since: time.elapsed_secs_f64() },
+            PlanMsg::Started(r, primitive) if r == plans.revision => plans.status = PlanStatus::Running { primitive, since: time.elapsed_secs_f64(), step: None },
+            PlanMsg::Step(r, primitive, k) if r == plans.revision => {
+                let since = if let PlanStatus::Running { since, .. } = plans.status { since } else { time.elapsed_secs_f64() };
+                plans.status = PlanStatus::Running { primitive: Some(primitive), since, step: Some(k) };
+            }
+            PlanMsg::Generated(r, g) if r == plans.revision => plans.generated = g,
             PlanMsg::Primitive(r, i, p) if r == plans.revision => {
                 plans.primitives.truncate(i);
                 plans.primitives.push(*p);

@@ -68,7 +68,7 @@ pub fn panels(
     mut files: ResMut<FileRequest>,
     mut capture: ResMut<UiCapture>,
     fps: Res<FrameRate>,
-    planner: Res<super::state::Planner>,
+    mut planner: ResMut<super::state::Planner>,
     mut cams: Query<&mut Camera, With<ViewportCamera>>,
     windows: Query<&Window, With<PrimaryWindow>>,
     mut drag_id: Local<u64>,
@@ -106,7 +106,7 @@ pub fn panels(
     files.show_dialogs(&mut root, &mut doc);
     egui::Panel::bottom("status").exact_size(22.0).show(&mut root, |ui| status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }));
     egui::Panel::bottom("timeline").exact_size(240.0).show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback));
-    egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| side_panel(ui, &mut doc, &plans, &mut sel, &mut drag_id));
+    egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| side_panel(ui, &mut doc, &plans, &mut planner, &mut sel, &mut drag_id));
     if view.help {
         egui::Window::new("Keyboard and mouse").collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(&ctx, |ui| help(ui, &mut view.help));
     }
@@ -217,8 +217,9 @@ pub fn delete_selected(doc: &mut Doc, sel: &mut Selection) {
     sel.primitive = if doc.routine.primitives.is_empty() { None } else { Some(i.min(doc.routine.primitives.len() - 1)) };
 }
 
-fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, sel: &mut Selection, drag_id: &mut u64) {
+fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, planner: &mut super::state::Planner, sel: &mut Selection, drag_id: &mut u64) {
     ui.heading("Routine");
+    proposer(ui, doc, planner);
     let mut name = doc.routine.name.clone();
     ui.horizontal(|ui| {
         ui.label("Name");
@@ -312,6 +313,44 @@ fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, sel: &mut Selecti
 }
 
 /// x/y/z drag values; returns whether one changed. A drag of one widget is one merge key.
+/// Which proposer makes the flights: the optimizer's layouts or the model (disabled with the
+/// reason when no model loaded). Changing it re-plans the whole routine.
+fn proposer(ui: &mut egui::Ui, doc: &mut Doc, planner: &mut super::state::Planner) {
+    use super::state::Proposer;
+    let name = |p: Proposer| match p {
+        Proposer::Optimizer => "optimizer (layouts)",
+        Proposer::Model => "AeroDM model",
+    };
+    let before = planner.proposer;
+    ui.horizontal(|ui| {
+        ui.label("Flights from");
+        egui::ComboBox::from_id_salt("proposer").selected_text(name(planner.proposer)).show_ui(ui, |ui| {
+            ui.selectable_value(&mut planner.proposer, Proposer::Optimizer, name(Proposer::Optimizer));
+            match &planner.model {
+                Ok(_) => {
+                    ui.selectable_value(&mut planner.proposer, Proposer::Model, name(Proposer::Model));
+                }
+                Err(e) => {
+                    ui.add_enabled(false, egui::Button::new(name(Proposer::Model))).on_disabled_hover_text(format!("no model: {e}"));
+                }
+            }
+        });
+    });
+    if planner.proposer == Proposer::Model {
+        ui.horizontal(|ui| {
+            ui.label("Samples per primitive");
+            let mut b = planner.generate.batch;
+            if ui.add(egui::DragValue::new(&mut b).range(1..=1000)).changed() && b != planner.generate.batch {
+                planner.generate.batch = b;
+                doc.replan();
+            }
+        });
+    }
+    if planner.proposer != before {
+        doc.replan();
+    }
+}
+
 fn xyz(ui: &mut egui::Ui, id: &str, v: &mut [f64; 3], drag_id: &mut u64) -> bool {
     let mut changed = false;
     ui.horizontal(|ui| {
@@ -449,6 +488,10 @@ fn status_bar(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, fps: Option<f64>) {
         match &plans.status {
             PlanStatus::Idle => {
                 ui.label("no primitives");
+            }
+            PlanStatus::Running { primitive: Some(i), step: Some(k), .. } => {
+                ui.spinner();
+                ui.label(format!("sampling primitive {} of {} (denoising step {})", i + 1, doc.routine.primitives.len(), k));
             }
             PlanStatus::Running { primitive: Some(i), .. } => {
                 ui.spinner();

@@ -263,8 +263,8 @@ pub struct Generated {
 }
 
 /// Progress of a generation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Event {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event<'a> {
     /// Denoising step `k` (counting down) of primitive `primitive` (0-based), try `attempt`.
     Step {
         /// Primitive.
@@ -274,10 +274,12 @@ pub enum Event {
         /// Denoising step.
         k: usize,
     },
-    /// Primitive `primitive` is done.
+    /// Primitive `primitive` is done: the flight so far.
     Primitive {
         /// Primitive.
         primitive: usize,
+        /// The track with it.
+        track: &'a Track,
     },
 }
 
@@ -371,7 +373,7 @@ pub fn generate(
     routine: &Routine,
     settings: &GenerateSettings,
     classifier: &Classifier,
-    mut on_event: impl FnMut(Event) -> ControlFlow<()>,
+    mut on_event: impl FnMut(Event<'_>) -> ControlFlow<()>,
 ) -> Result<Generated, GenerateError> {
     validate(routine, world, model, settings)?;
     let venue = Venue::new(world)?;
@@ -463,7 +465,7 @@ pub fn generate(
             min_clearance,
         });
         track = t;
-        if on_event(Event::Primitive { primitive: i }).is_break() {
+        if on_event(Event::Primitive { primitive: i, track: &track }).is_break() {
             return Err(GenerateError::Cancelled);
         }
     }
