@@ -345,6 +345,8 @@ pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
         ("smooth_weight 2".into(), GuidanceConfig { smooth_weight: 2.0, ..d }),
         ("interpolate 0".into(), GuidanceConfig { interpolate: 0, ..d }),
         ("interpolate 5".into(), GuidanceConfig { interpolate: 5, ..d }),
+        ("target_weight 0".into(), GuidanceConfig { target_weight: 0.0, ..d }),
+        ("target_weight 2".into(), GuidanceConfig { target_weight: 2.0, ..d }),
     ];
     configs.extend(vary.into_iter().map(|(n, c)| (n, Some(c))));
     let mut p = Progress::new("runs", (configs.len() * worlds.len()) as u64 * a.seeds, 0);

@@ -57,7 +57,7 @@ fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_norma
     let before = x.clone();
     let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, step_size: 0.05, margin: 0.3, ..Default::default() };
     let guide = Guide::collision(config, field.clone(), 0.25);
-    let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]] };
+    let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![None] };
     guide.apply(&mut x, &norm, &at);
     let mut moved = 0;
     for i in 0..HORIZON {
@@ -78,6 +78,40 @@ fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_norma
         }
     }
     assert!(moved >= 10, "only {moved} frames were inside the margin");
+}
+
+#[test]
+fn the_target_pull_moves_the_end_onto_the_target_and_ramps_in_from_the_start() {
+    let w = ball_world([30.0, 20.0, 5.0], 0.5, [-10.0, -10.0, -10.0], [40.0, 30.0, 20.0]);
+    let norm = Normalizer {
+        frame_mean: [0.3, 1.0, -2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        frame_std: [0.5, 3.0, 0.5, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+        frame_box: [[-10.0, 10.0]; FRAME_DIM],
+        target_mean: [0.0; 3],
+        target_std: [1.0; 3],
+    };
+    // 30 real frames along x, then padding repeating the last one.
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 30 { 0.0 } else { 1.0 }, 0.2 * i.min(29) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
+    norm.frames_to_unit(&mut x);
+    let before = x.clone();
+    let origin = Vector3::new(0.0, 0.0, 2.0);
+    let target = origin + Vector3::new(5.8, 2.0, 0.0);
+    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, collision_weight: 0.0, target_weight: 1.0, step_size: 0.1, ..Default::default() };
+    let guide = Guide::collision(config, w.field().unwrap(), 0.25);
+    let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![Some(target)] };
+    guide.apply(&mut x, &norm, &at);
+    let dp = |i: usize| -> Vector3<f64> { Vector3::from_fn(|k, _| (x[i * FRAME_DIM + 1 + k] - before[i * FRAME_DIM + 1 + k]) as f64 * norm.frame_std[1 + k] as f64) };
+    // The end moves 0.1 m (the clipped step) straight at the target; frame 0 a thirtieth of it.
+    let toward = Vector3::new(0.0, 1.0, 0.0);
+    assert!((dp(29) - toward * 0.1).norm() < 1e-5, "end moved {:?}", dp(29));
+    assert!((dp(0) - toward * (0.1 / 30.0)).norm() < 1e-5, "first frame moved {:?}", dp(0));
+    assert!((dp(14) - toward * (0.1 * 15.0 / 30.0)).norm() < 1e-5, "middle moved {:?}", dp(14));
+    assert!((dp(45) - toward * 0.1).norm() < 1e-5, "padding moved {:?}", dp(45));
+    // Without a target nothing moves.
+    let mut y = before.clone();
+    guide.apply(&mut y, &norm, &Placement { targets: vec![None], ..at });
+    assert_eq!(y, before);
 }
 
 fn shipped_model() -> Model {
@@ -110,7 +144,7 @@ fn guided_samples_of_the_shipped_model_bend_around_a_ball_on_their_path() {
             .count()
     };
     let guide = Guide::collision(GuidanceConfig::default(), w.field().unwrap(), 0.25);
-    let at = Placement { origins: vec![origin; b], histories: vec![[origin; HISTORY]; b] };
+    let at = Placement { origins: vec![origin; b], histories: vec![[origin; HISTORY]; b], targets: vec![None; b] };
     let guided = m.sample_guided(&vec![cond; b], 11, Some((&guide, &at)), |_, _| ControlFlow::Continue(())).unwrap();
     let (hp, hg) = (hits(&plain), hits(&guided));
     eprintln!("ball at {center:?}: {hp}/{b} unguided samples hit it, {hg}/{b} guided");
@@ -142,15 +176,18 @@ fn generation_is_seeded_and_cancels_within_one_denoising_step() {
     let (m, w, r) = tiny_setup(dir.path());
     let c = Classifier::new(&Library::builtin().unwrap());
     let s = GenerateSettings { batch: 6, ..Default::default() };
-    let mut events = Vec::new();
+    let (mut steps_seen, mut done) = (0, Vec::new());
     let a = generate(&m, &w, &r, &s, &c, |e| {
-        events.push(e);
+        match e {
+            Event::Step { .. } => steps_seen += 1,
+            Event::Primitive { primitive, track } => done.push((primitive, track.primitives())),
+        }
         ControlFlow::Continue(())
     })
     .unwrap();
     let steps = m.schedule.steps() + s.guidance.unwrap().extra_steps;
-    assert_eq!(events.iter().filter(|e| matches!(e, Event::Step { .. })).count(), 2 * steps, "a step event per network pass and primitive");
-    assert_eq!(events.iter().filter(|e| matches!(e, Event::Primitive { .. })).count(), 2);
+    assert_eq!(steps_seen, 2 * steps, "a step event per network pass and primitive");
+    assert_eq!(done, vec![(0, 1), (1, 2)], "each finished primitive with the flight so far");
     let b = generate(&m, &w, &r, &s, &c, |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(a.frames, b.frames, "the same seed gives the same routine");
     assert_eq!(a.track.primitives(), 2);

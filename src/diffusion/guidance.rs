@@ -19,7 +19,10 @@
 //! [`SmoothPush`] is optional: `½ Σ ‖δ_{i+1} − 2δ_i + δ_{i−1}‖²` of the displacement `δ`
 //! from where the frames were before this step's guidance, so a push on a few frames spreads
 //! to their neighbours instead of kinking the path (it does not penalize the maneuver's own
-//! curvature, as a plain second-difference prior would).
+//! curvature, as a plain second-difference prior would). [`TargetPull`] (on by default) treats
+//! the primitive's target as a soft goal, as MPD re-imposes its goal waypoint while sampling:
+//! the model's own target conditioning leaves its end 0.6–1 m off (interim model), the pull
+//! brings it to ~0.1 m with the collision success unchanged (`reports/guidance_sweep.md`).
 //!
 //! **Schedule** ([`GuidanceConfig`]): guidance runs in the last `⌈start_fraction·T⌉` denoising
 //! steps (the early steps are nearly pure noise and a push there is forgotten), `steps`
@@ -60,11 +63,14 @@ pub struct GuidanceConfig {
     /// frame) where the collision cost is also evaluated, so a thin wall between two frames
     /// is felt (MPD interpolates to 1.5 H points for the same reason).
     pub interpolate: usize,
+    /// Weight of [`TargetPull`] (0: off): the target as a soft goal, as MPD imposes its goal
+    /// waypoint during sampling.
+    pub target_weight: f64,
 }
 
 impl Default for GuidanceConfig {
     fn default() -> Self {
-        GuidanceConfig { start_fraction: 0.5, steps: 10, extra_steps: 5, step_size: 0.1, clip: 1.0, margin: 0.5, collision_weight: 1.0, smooth_weight: 0.5, interpolate: 2 }
+        GuidanceConfig { start_fraction: 0.5, steps: 10, extra_steps: 5, step_size: 0.1, clip: 1.0, margin: 0.5, collision_weight: 1.0, smooth_weight: 0.5, interpolate: 2, target_weight: 1.0 }
     }
 }
 
@@ -75,7 +81,14 @@ impl GuidanceConfig {
         if !(self.start_fraction.is_finite() && (0.0..=1.0).contains(&self.start_fraction)) {
             return bad("start_fraction", "a number in [0, 1]", self.start_fraction.to_string());
         }
-        for (f, v) in [("step_size", self.step_size), ("clip", self.clip), ("margin", self.margin), ("collision_weight", self.collision_weight), ("smooth_weight", self.smooth_weight)] {
+        for (f, v) in [
+            ("step_size", self.step_size),
+            ("clip", self.clip),
+            ("margin", self.margin),
+            ("collision_weight", self.collision_weight),
+            ("smooth_weight", self.smooth_weight),
+            ("target_weight", self.target_weight),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(f, "a finite number >= 0", v.to_string());
             }
@@ -104,6 +117,10 @@ pub struct GuideFrames<'a> {
     pub reference: &'a [Vector3<f64>],
     /// The frames now.
     pub frames: &'a [Vector3<f64>],
+    /// The sample's target (world), if it has one.
+    pub target: Option<Vector3<f64>>,
+    /// Index of its last real frame (by the flag channel now).
+    pub end: usize,
 }
 
 /// One cost term on a sample's frames.
@@ -194,6 +211,34 @@ impl Cost for SmoothPush {
     }
 }
 
+/// The target as a soft goal: `½ ‖p_end − target‖²` of the last real frame, with a
+/// shape-keeping preconditioner: frame `i ≤ end` gets `(i+1)/(end+1)` of the end's gradient
+/// (the correction ramps in from the start, which stays where the history put it), padding
+/// frames after the end the end's own (they repeat it). Not the plain gradient (that would move
+/// the last frame alone and kink the path); the step is that gradient's image under the ramp
+/// reparametrization `p_i + (i+1)/(end+1)·δ`. The end's error is clipped to norm 1 here, for
+/// the whole ramp at once, so the guide's per-frame clip (1 by default) does not bend the ramp
+/// while the weight is ≤ the clip.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TargetPull;
+
+impl Cost for TargetPull {
+    fn name(&self) -> &'static str {
+        "target"
+    }
+    fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
+        let Some(t) = f.target else { return 0.0 };
+        let end = f.end.min(f.frames.len().saturating_sub(1));
+        let e = f.frames[end] - t;
+        let n = e.norm();
+        let ec = if n > 1.0 { e / n } else { e };
+        for (i, g) in grad.iter_mut().enumerate() {
+            *g += ec * ((i.min(end) + 1) as f64 / (end + 1) as f64);
+        }
+        0.5 * n * n
+    }
+}
+
 /// The guide: weighted costs under a schedule.
 pub struct Guide {
     /// Schedule and step sizes.
@@ -215,6 +260,8 @@ pub struct Placement {
     pub origins: Vec<Vector3<f64>>,
     /// World positions of each sample's history frames.
     pub histories: Vec<[Vector3<f64>; HISTORY]>,
+    /// Each sample's target (world), if it has one.
+    pub targets: Vec<Option<Vector3<f64>>>,
 }
 
 impl Guide {
@@ -224,6 +271,9 @@ impl Guide {
         let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, Box::new(Collision { field, radius, margin: config.margin, interpolate: config.interpolate }))];
         if config.smooth_weight > 0.0 {
             costs.push((config.smooth_weight, Box::new(SmoothPush)));
+        }
+        if config.target_weight > 0.0 {
+            costs.push((config.target_weight, Box::new(TargetPull)));
         }
         Guide { config, costs }
     }
@@ -240,12 +290,15 @@ impl Guide {
                     s.chunks(FRAME_DIM).map(|f| at.origins[b] + Vector3::from_fn(|k, _| f[1 + k] as f64 * std[1 + k] as f64 + mean[1 + k] as f64)).collect()
                 };
                 let reference = world(s);
+                // The last real frame: before the first padding flag (de-normalized s > 0.5).
+                let end = s.chunks(FRAME_DIM).position(|f| f[0] as f64 * std[0] as f64 + mean[0] as f64 > 0.5).unwrap_or(HORIZON).max(1) - 1;
+                let target = at.targets.get(b).copied().flatten();
                 let mut frames = reference.clone();
                 let mut grad = vec![Vector3::zeros(); HORIZON];
                 let mut first = 0.0;
                 for step in 0..self.config.steps {
                     grad.iter_mut().for_each(|g| *g = Vector3::zeros());
-                    let gf = GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames };
+                    let gf = GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames, target, end };
                     let mut cost = 0.0;
                     for (w, c) in &self.costs {
                         let mut g = vec![Vector3::zeros(); HORIZON];
@@ -287,7 +340,7 @@ mod tests {
     fn check(cost: &dyn Cost, f: &[Vector3<f64>], reference: &[Vector3<f64>]) {
         let hist = [Vector3::zeros(); HISTORY];
         let mut g = vec![Vector3::zeros(); f.len()];
-        cost.add_gradient(&GuideFrames { history: &hist, reference, frames: f }, &mut g);
+        cost.add_gradient(&GuideFrames { history: &hist, reference, frames: f, target: None, end: f.len() - 1 }, &mut g);
         let h = 1e-6;
         for i in 0..f.len() {
             for k in 0..3 {
@@ -296,8 +349,8 @@ mod tests {
                 let mut b = f.to_vec();
                 b[i][k] -= h;
                 let mut sink = vec![Vector3::zeros(); f.len()];
-                let ca = cost.add_gradient(&GuideFrames { history: &hist, reference, frames: &a }, &mut sink);
-                let cb = cost.add_gradient(&GuideFrames { history: &hist, reference, frames: &b }, &mut sink);
+                let ca = cost.add_gradient(&GuideFrames { history: &hist, reference, frames: &a, target: None, end: f.len() - 1 }, &mut sink);
+                let cb = cost.add_gradient(&GuideFrames { history: &hist, reference, frames: &b, target: None, end: f.len() - 1 }, &mut sink);
                 let fd = (ca - cb) / (2.0 * h);
                 assert!((fd - g[i][k]).abs() < 1e-5 * (1.0 + fd.abs()), "{} frame {i} axis {k}: fd {fd} vs {}", cost.name(), g[i][k]);
             }

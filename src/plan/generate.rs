@@ -29,13 +29,13 @@
 use std::ops::ControlFlow;
 use std::sync::Arc;
 
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use nalgebra::{Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{DT, FRAME_DIM, Frame, HISTORY, frame_pos, make_frame};
+use crate::dataset::{DT, Frame, HISTORY, frame_pos, make_frame};
 use crate::diffusion::guidance::{Guide, GuidanceConfig, Placement};
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
 use crate::flight::rotation::r6_to_matrix;
@@ -223,7 +223,7 @@ pub fn step(
         })
         .collect();
     let guide = guidance.map(|g| Guide::collision(*g, venue.field.clone(), venue.radius));
-    let at = Placement { origins: tracks.iter().map(|t| t.origin()).collect(), histories: tracks.iter().map(|t| t.history_world()).collect() };
+    let at = Placement { origins: tracks.iter().map(|t| t.origin()).collect(), histories: tracks.iter().map(|t| t.history_world()).collect(), targets: vec![Some(ask.target); tracks.len()] };
     let out = model.sample_guided(&conds, seed, guide.as_ref().map(|g| (g, &at)), |k, _| on_step(k))?;
     Ok(out.iter().map(|s| truncate(s).to_vec()).collect())
 }
@@ -425,7 +425,7 @@ pub fn generate(
                 t.push(&out[j]);
                 let report = world.check_frames(&t.timed(track.pos.len() - 1), venue.radius);
                 if report.collision.is_none() || !settings.check {
-                    kept = Some((t, report.min_clearance));
+                    kept = Some((t, report.min_clearance, out[j].clone()));
                     break;
                 }
                 let c = report.collision.as_ref().map_or(String::new(), |c| c.obstacle.clone());
@@ -448,9 +448,9 @@ pub fn generate(
                 return Err(GenerateError::NoFreeSample { primitive: i + 1, target: p.target, maneuver: p.maneuver.clone(), samples, tries, clearance, obstacle, radius: venue.radius });
             }
         }
-        let (t, min_clearance) = kept.expect("a kept sample or an error above");
+        let (t, min_clearance, f) = kept.expect("a kept sample or an error above");
         let history = track.history();
-        let f = &out_frames(&t, &track);
+        let f = &f;
         let mut flown = history.to_vec();
         flown.extend_from_slice(f);
         outcomes.push(PrimitiveOutcome {
@@ -472,21 +472,4 @@ pub fn generate(
     let names = outcomes.iter().map(|o| if o.requested == ANY { o.classified.clone() } else { o.requested.clone() }).collect();
     let frames = track.frames_file(&world.scene.name, names, routine.seed);
     Ok(Generated { track, outcomes, frames })
-}
-
-/// The frames `t` added after `before`, back in the model's convention (relative to
-/// `before`'s origin).
-fn out_frames(t: &Track, before: &Track) -> Vec<Frame> {
-    let o = before.origin();
-    (before.pos.len()..t.pos.len())
-        .map(|i| {
-            let r: Matrix3<f64> = r6_to_matrix(&t.r6[i]);
-            let mut f = make_frame(false, &(t.pos[i] - o), &r);
-            // Keep the sampled 6-D rotation as it was.
-            for k in 0..6 {
-                f[4 + k] = t.r6[i][k] as f32;
-            }
-            f
-        })
-        .collect::<Vec<[f32; FRAME_DIM]>>()
 }
