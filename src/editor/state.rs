@@ -255,9 +255,7 @@ impl Planner {
     /// A planner with the shipped model (`weights/`) loaded, or the reason it is not.
     pub fn with_shipped_model() -> Planner {
         let dir = crate::io::shipped("weights");
-        let mut p = Planner::default();
-        p.model = Model::load(&dir).map(Arc::new).map_err(|e| e.to_string());
-        p
+        Planner { model: Model::load(&dir).map(Arc::new).map_err(|e| e.to_string()), ..Planner::default() }
     }
 }
 

@@ -610,7 +610,7 @@ mod tests {
         Harness::builder().with_size(egui::vec2(900.0, 900.0)).build_ui_state(
             |ui, st: &mut State| {
                 egui::Panel::top("menu").show(ui, |ui| menu_bar(ui, &mut st.doc, &mut st.sel, &mut st.view, &mut st.view_req, &mut st.files));
-                side_panel(ui, &mut st.doc, &st.plans, &mut st.sel, &mut st.drag_id);
+                side_panel(ui, &mut st.doc, &st.plans, &mut super::super::state::Planner::default(), &mut st.sel, &mut st.drag_id);
             },
             st,
         )
