@@ -36,19 +36,23 @@ fn ball_world(center: [f64; 3], radius: f64, lo: [f64; 3], hi: [f64; 3]) -> Worl
     }))
 }
 
+/// A normalizer far from identity: the position channels scaled and shifted differently.
+fn skewed_normalizer() -> Normalizer {
+    Normalizer {
+        frame_mean: [0.3, 1.0, -2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        frame_std: [0.5, 3.0, 0.5, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+        frame_box: [[-10.0, 10.0]; FRAME_DIM],
+        target_mean: [0.0; 3],
+        target_std: [1.0; 3],
+    }
+}
+
 #[test]
 fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_normalization() {
     let c = Vector3::new(5.0, 0.0, 2.0);
     let w = ball_world([c.x, c.y, c.z], 1.0, [-2.0, -6.0, 0.0], [14.0, 6.0, 6.0]);
     let field = w.field().unwrap();
-    // A normalizer far from identity: the position channels scaled and shifted differently.
-    let norm = Normalizer {
-        frame_mean: [0.2, 1.0, -2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        frame_std: [0.4, 3.0, 0.5, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
-        frame_box: [[-10.0, 10.0]; FRAME_DIM],
-        target_mean: [0.0; 3],
-        target_std: [1.0; 3],
-    };
+    let norm = skewed_normalizer();
     let origin = Vector3::new(1.0, 0.3, 2.1);
     // Frames along x through the ball, in physical units relative to the origin.
     let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [0.0, 0.12 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
@@ -83,13 +87,7 @@ fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_norma
 #[test]
 fn the_target_pull_moves_the_end_onto_the_target_and_ramps_in_from_the_start() {
     let w = ball_world([30.0, 20.0, 5.0], 0.5, [-10.0, -10.0, -10.0], [40.0, 30.0, 20.0]);
-    let norm = Normalizer {
-        frame_mean: [0.3, 1.0, -2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        frame_std: [0.5, 3.0, 0.5, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
-        frame_box: [[-10.0, 10.0]; FRAME_DIM],
-        target_mean: [0.0; 3],
-        target_std: [1.0; 3],
-    };
+    let norm = skewed_normalizer();
     // 30 real frames along x, then padding repeating the last one.
     let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 30 { 0.0 } else { 1.0 }, 0.2 * i.min(29) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
     let mut x: Vec<f32> = phys.iter().flatten().copied().collect();

@@ -339,7 +339,6 @@ pub fn run_with(
 pub fn median_spread(v: &[f64]) -> (f64, f64) {
     let m = crate::eval::stats(v.to_vec()).median;
     let spread = v.iter().map(|x| (x - m).abs()).fold(0.0, f64::max);
-    // An even count: the nearest-rank median is one of the values; say so by the spread.
     (m, spread)
 }
 
