@@ -148,6 +148,9 @@ pub struct EvalModelArgs {
     /// Samples per batch.
     #[arg(long, default_value_t = 250)]
     batch: usize,
+    /// Classifier-free guidance scale (default: the model's `cfg_scale`).
+    #[arg(long)]
+    cfg_scale: Option<f32>,
     /// Also write the JSON report here.
     #[arg(short, long)]
     output: Option<PathBuf>,
@@ -155,7 +158,13 @@ pub struct EvalModelArgs {
 
 pub fn eval_model(a: &EvalModelArgs) -> Result<()> {
     use aerodm::diffusion::sampler::Model;
-    let m = Model::load(&a.model)?;
+    let mut m = Model::load(&a.model)?;
+    if let Some(w) = a.cfg_scale {
+        if !w.is_finite() || w < 0.0 {
+            bail!("--cfg-scale: expected a finite number ≥ 0, got {w}");
+        }
+        m.file.cfg_scale = w;
+    }
     let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
     if ds.manifest.actions != m.file.actions {
         bail!("{}: the dataset's maneuvers {:?} differ from the model's {:?}", a.data.display(), ds.manifest.actions, m.file.actions);

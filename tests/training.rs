@@ -104,6 +104,32 @@ fn sampling_is_seeded_cancellable_and_checks_its_request() {
     assert!(e.to_string().contains("action"), "{e}");
 }
 
+/// Classifier-free guidance: at scale 0 the sampler follows the "none" conditions exactly (the
+/// same samples as an unconditional request), at 1 it is the plain conditional sampler, and
+/// at 2 it differs from both.
+#[test]
+fn classifier_free_guidance_blends_the_conditional_and_none_predictions() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, out) = trained_model(dir.path());
+    let mut m = Model::load(&out).unwrap();
+    assert_eq!(m.file.cfg_scale, 1.0, "a model file without cfg_scale samples plainly");
+    let go = |m: &Model, req: &Request| m.sample(req, |_, _| ControlFlow::Continue(())).unwrap();
+    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 3, seed: 5 };
+    let none = Request { target: None, action: None, ..req.clone() };
+    let plain = go(&m, &req);
+    let unconditional = go(&m, &none);
+    m.file.cfg_scale = 0.0;
+    let zero = go(&m, &req);
+    let max_diff = |a: &[Vec<[f32; 10]>], b: &[Vec<[f32; 10]>]| {
+        a.iter().flatten().flatten().zip(b.iter().flatten().flatten()).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max)
+    };
+    assert!(max_diff(&zero, &unconditional) < 1e-4, "w = 0 is the none-conditioned chain: {}", max_diff(&zero, &unconditional));
+    assert!(max_diff(&plain, &unconditional) > 1e-2, "the conditions matter in this model");
+    m.file.cfg_scale = 2.0;
+    let two = go(&m, &req);
+    assert!(max_diff(&two, &plain) > 1e-3 && max_diff(&two, &unconditional) > 1e-2);
+}
+
 /// The quality metrics pass on the expert data itself (so a model that reproduces it would
 /// pass them): finite-difference thrust agrees with the body z, and the first frame continues
 /// the history.

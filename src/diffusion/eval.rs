@@ -49,6 +49,18 @@ pub struct Lengths {
     pub ratio: f64,
 }
 
+/// The classifier's features of the samples against the expert's, per maneuver (medians):
+/// where a maneuver is misnamed, which feature is off.
+#[derive(Debug, Clone, Serialize)]
+pub struct Shape {
+    /// Largest tilt from upright (deg): generated, expert.
+    pub max_tilt_deg: [f64; 2],
+    /// Longest hold near 90° bank (s): generated, expert.
+    pub bank_hold_s: [f64; 2],
+    /// Share of samples inverted somewhere: generated, expert.
+    pub inverted: [f64; 2],
+}
+
 /// Dynamics metrics.
 #[derive(Debug, Clone, Serialize)]
 pub struct Dynamics {
@@ -75,12 +87,23 @@ pub struct Report {
     pub per_maneuver: usize,
     /// Terminal error (m) with target and action.
     pub target_in_distribution: ErrorStats,
+    /// Diagnostic: distance of the closest real frame to the target (in distribution).
+    pub target_closest: ErrorStats,
+    /// Diagnostic: distance of the first padding frame (which repeats the last real state in
+    /// the data) to the target, over samples that have padding.
+    pub target_padding: ErrorStats,
+    /// Diagnostic: generated minus expert length (frames), in distribution.
+    pub length_error: ErrorStats,
     /// Terminal error with the targets pushed out.
     pub target_near_ood: ErrorStats,
     /// Terminal error with the target dropped (action kept).
     pub target_unconditional: ErrorStats,
     /// Share of samples the classifier names as the requested maneuver.
     pub action_accuracy: BTreeMap<String, f64>,
+    /// What the classifier named the samples of each requested maneuver (name → count).
+    pub action_confusion: BTreeMap<String, BTreeMap<String, usize>>,
+    /// The classifier's features, generated against expert.
+    pub shapes: BTreeMap<String, Shape>,
     /// Transitions.
     pub transition: Transition,
     /// Lengths.
@@ -161,6 +184,12 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
     let full: Vec<Conditions> = prims.iter().map(|p| cond(p, Some(p.target))).collect();
     let samples = run(m, &full, seed, batch)?;
     let target_in_distribution = stats(prims.iter().zip(&samples).map(|(p, s)| terminal_error(s, p.target)).collect());
+    let tv = |t: [f32; 3]| Vector3::new(t[0] as f64, t[1] as f64, t[2] as f64);
+    let target_closest = stats(prims.iter().zip(&samples).map(|(p, s)| truncate(s).iter().map(|f| (frame_pos(f) - tv(p.target)).norm()).fold(f64::INFINITY, f64::min)).collect());
+    let target_padding = stats(
+        prims.iter().zip(&samples).filter_map(|(p, s)| { let n = truncate(s).len(); s.get(n).map(|f| (frame_pos(f) - tv(p.target)).norm()) }).collect(),
+    );
+    let length_error = stats(prims.iter().zip(&samples).map(|(p, s)| truncate(s).len() as f64 - p.length as f64).collect());
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00d);
     let pushed: Vec<[f32; 3]> = prims
         .iter()
@@ -177,21 +206,45 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
     let target_unconditional = stats(prims.iter().zip(&unc_samples).map(|(p, s)| terminal_error(s, p.target)).collect());
 
     let mut action_accuracy = BTreeMap::new();
+    let mut action_confusion: BTreeMap<String, BTreeMap<String, usize>> = BTreeMap::new();
+    let mut shapes = BTreeMap::new();
     let mut lengths = BTreeMap::new();
     for (a, name) in m.file.actions.iter().enumerate() {
         let pairs: Vec<(&Primitive, &Vec<Frame>)> = prims.iter().zip(&samples).filter(|(p, _)| p.action == a as u32).collect();
         if pairs.is_empty() {
             continue;
         }
-        let right = pairs
+        let named: Vec<String> = pairs
             .iter()
-            .filter(|(p, s)| {
+            .map(|(p, s)| {
                 let mut flown: Vec<Frame> = p.history.to_vec();
                 flown.extend_from_slice(truncate(s));
-                classifier.classify(&flown) == name
+                classifier.classify(&flown).to_string()
             })
-            .count();
+            .collect();
+        let right = named.iter().filter(|n| *n == name).count();
         action_accuracy.insert(name.clone(), right as f64 / pairs.len() as f64);
+        let feats = |frames: Vec<Frame>| classifier.features(&frames);
+        let (gen_f, exp_f): (Vec<_>, Vec<_>) = pairs
+            .iter()
+            .map(|(p, s)| {
+                let mut flown: Vec<Frame> = p.history.to_vec();
+                flown.extend_from_slice(truncate(s));
+                (feats(flown), feats(p.flown_frames()))
+            })
+            .unzip();
+        let med = |v: &[crate::maneuver::classify::Features], f: &dyn Fn(&crate::maneuver::classify::Features) -> f64| stats(v.iter().map(f).collect()).median;
+        let tilt = |f: &crate::maneuver::classify::Features| f.min_up.clamp(-1.0, 1.0).acos().to_degrees();
+        let hold = |f: &crate::maneuver::classify::Features| f.bank_hold_s;
+        let share_inv = |v: &[crate::maneuver::classify::Features]| v.iter().filter(|f| f.apex.is_some()).count() as f64 / v.len().max(1) as f64;
+        shapes.insert(
+            name.clone(),
+            Shape { max_tilt_deg: [med(&gen_f, &tilt), med(&exp_f, &tilt)], bank_hold_s: [med(&gen_f, &hold), med(&exp_f, &hold)], inverted: [share_inv(&gen_f), share_inv(&exp_f)] },
+        );
+        let counts = action_confusion.entry(name.clone()).or_insert_with(BTreeMap::new);
+        for n in named {
+            *counts.entry(n).or_insert(0) += 1;
+        }
         let generated = stats(pairs.iter().map(|(_, s)| truncate(s).len() as f64).collect()).median;
         let exp = stats(pairs.iter().map(|(p, _)| p.length as f64).collect()).median;
         lengths.insert(name.clone(), Lengths { generated_median: generated, expert_median: exp, ratio: generated / exp });
@@ -224,7 +277,7 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         expert_share_thrust_within_25deg: share25(&expert_angles),
         thrust_angle_deg: stats(angles),
     };
-    Ok(Report { per_maneuver: per, target_in_distribution, target_near_ood, target_unconditional, action_accuracy, transition, lengths, dynamics })
+    Ok(Report { per_maneuver: per, target_in_distribution, target_closest, target_padding, length_error, target_near_ood, target_unconditional, action_accuracy, action_confusion, shapes, transition, lengths, dynamics })
 }
 
 #[cfg(test)]

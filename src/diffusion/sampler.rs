@@ -41,6 +41,16 @@ pub struct ModelFile {
     /// Free-form facts about the training (steps, data, time).
     #[serde(default)]
     pub trained: serde_json::Value,
+    /// Classifier-free guidance scale `w` of the sampler: `x̂⁰ = x̂⁰_∅ + w (x̂⁰_c − x̂⁰_∅)`,
+    /// with `∅` the learned "none" for target and action (the history kept). 1 = plain
+    /// conditional sampling (one network pass per step); above 1 sharpens the conditions at
+    /// twice the passes.
+    #[serde(default = "one")]
+    pub cfg_scale: f32,
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 impl ModelFile {
@@ -56,6 +66,7 @@ impl ModelFile {
             normalizer: info.normalizer.clone(),
             actions,
             trained: serde_json::json!({ "steps": info.step, "batch": info.config.batch, "train_seconds": info.train_seconds, "data": info.data }),
+            cfg_scale: 1.0,
         }
     }
 }
@@ -251,10 +262,30 @@ impl Model {
         let none = self.file.model.actions as u32;
         let action = Tensor::from_vec(conds.iter().map(|c| c.action.unwrap_or(none)).collect::<Vec<_>>(), b, &dev)?;
         let weights = self.net.block_weights(false)?;
+        let w = self.file.cfg_scale;
+        let conditioned = conds.iter().any(|c| c.target.is_some() || c.action.is_some());
+        // Classifier-free guidance: the conditional and the "none" halves in one batch.
+        let (hist2, target2, mask2, action2) = if w != 1.0 && conditioned {
+            let nones = Tensor::from_vec(vec![none; b], b, &dev)?;
+            (
+                Tensor::cat(&[&hist, &hist], 0)?,
+                Tensor::cat(&[&target, &target], 0)?,
+                Tensor::cat(&[&mask, &mask.zeros_like()?], 0)?,
+                Tensor::cat(&[&action, &nones], 0)?,
+            )
+        } else {
+            (hist.clone(), target.clone(), mask.clone(), action.clone())
+        };
+        let pairs = hist2.dim(0)? / b;
         let predict = |x: &Tensor, k: usize| -> candle_core::Result<Tensor> {
-            let kt = Tensor::from_vec(vec![k as u32; b], b, &dev)?;
-            let cond = self.net.conditions(&kt, &target, &mask, &action)?;
-            self.net.forward_weights(&hist, x, &cond, Some(&weights))
+            let kt = Tensor::from_vec(vec![k as u32; b * pairs], b * pairs, &dev)?;
+            let cond = self.net.conditions(&kt, &target2, &mask2, &action2)?;
+            if pairs == 1 {
+                return self.net.forward_weights(&hist, x, &cond, Some(&weights));
+            }
+            let out = self.net.forward_weights(&hist2, &Tensor::cat(&[x, x], 0)?, &cond, Some(&weights))?;
+            let (c, u) = (out.narrow(0, 0, b)?, out.narrow(0, b, b)?);
+            &u + ((c - &u)? * w as f64)?
         };
         let mut v = denoise(&self.schedule, norm, b, seed, predict, guide, on_step)?;
         norm.frames_from_unit(&mut v);
