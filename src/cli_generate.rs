@@ -185,7 +185,11 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let mut runs: Vec<Run> = if runs_path.exists() { read_json(&runs_path)? } else { Vec::new() };
     let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
     let total = worlds.len() as u64 * variants.len() as u64 * a.seeds * n_max as u64;
-    let done = |runs: &[Run], w: &World, v: Variant, s: u64| runs.iter().any(|r| r.venue == w.scene.name && r.variant == v && r.seed == s && r.batch == a.batch && r.success.len() >= n_max);
+    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(aerodm::plan::generate::Venue::new).collect::<Result<_, _>>()?;
+    let protocols: Vec<[String; 2]> = venues.iter().map(|v| [aerodm::eval::collision::protocol(None, v), aerodm::eval::collision::protocol(Some(&guidance), v)]).collect();
+    // A kept run counts only if it was made the same way (venue, batch, guidance, check).
+    let current = |r: &Run| worlds.iter().position(|w| w.scene.name == r.venue).is_some_and(|i| r.batch == a.batch && r.protocol == protocols[i][usize::from(r.variant != Variant::UnGuided)]);
+    let done = |runs: &[Run], w: &World, v: Variant, s: u64| runs.iter().any(|r| r.venue == w.scene.name && r.variant == v && r.seed == s && r.success.len() >= n_max && current(r));
     let resumed: u64 = worlds.iter().flat_map(|w| variants.iter().flat_map(move |&v| (0..a.seeds).map(move |s| (w, v, s)))).filter(|&(w, v, s)| done(&runs, w, v, s)).count() as u64 * n_max as u64;
     let mut p = Progress::new("primitives", total, resumed);
     let t = std::time::Instant::now();
@@ -210,7 +214,7 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
         }
     }
     let names: Vec<String> = worlds.iter().map(|w| w.scene.name.clone()).collect();
-    let mine: Vec<Run> = runs.iter().filter(|r| r.batch == a.batch && names.contains(&r.venue)).cloned().collect();
+    let mine: Vec<Run> = runs.iter().filter(|r| current(r)).cloned().collect();
     std::fs::write(&a.output, report(&mine, &a.n_aero, &names, &model, &dir, a.batch, &guidance)).with_context(|| format!("{}: cannot write", a.output.display()))?;
     eprintln!("{} runs in {:.0} s → {}", mine.len(), t.elapsed().as_secs_f64(), a.output.display());
     Ok(ExitCode::SUCCESS)
@@ -227,7 +231,7 @@ fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir:
         model.file.diffusion_steps,
         serde_json::to_string(g).unwrap_or_default()
     ));
-    s.push_str("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < 0` on the field at the frames and 3 points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n");
+    s.push_str(&format!("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < 0` on the field at the frames and {} points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n", aerodm::plan::generate::COARSE_INTERPOLATE));
     s.push_str(&render(runs, n_aero, venues));
     s.push_str("\n| venue | variant | seconds per run | tracks replaced per primitive | primitives with no free sample |\n| --- | --- | ---: | ---: | ---: |\n");
     for ((v, var), (secs, repl, none)) in details(runs) {
@@ -347,6 +351,10 @@ pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
         ("interpolate 5".into(), GuidanceConfig { interpolate: 5, ..d }),
         ("target_weight 0".into(), GuidanceConfig { target_weight: 0.0, ..d }),
         ("target_weight 2".into(), GuidanceConfig { target_weight: 2.0, ..d }),
+        ("continuity_weight 0".into(), GuidanceConfig { continuity_weight: 0.0, ..d }),
+        ("continuity_weight 2".into(), GuidanceConfig { continuity_weight: 2.0, ..d }),
+        ("continuity_frames 5".into(), GuidanceConfig { continuity_frames: 5, ..d }),
+        ("continuity_frames 20".into(), GuidanceConfig { continuity_frames: 20, ..d }),
     ];
     configs.extend(vary.into_iter().map(|(n, c)| (n, Some(c))));
     let mut p = Progress::new("runs", (configs.len() * worlds.len()) as u64 * a.seeds, 0);

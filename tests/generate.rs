@@ -59,7 +59,7 @@ fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_norma
     let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
     norm.frames_to_unit(&mut x);
     let before = x.clone();
-    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, step_size: 0.05, margin: 0.3, ..Default::default() };
+    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, target_weight: 0.0, continuity_weight: 0.0, step_size: 0.05, margin: 0.3, ..Default::default() };
     let guide = Guide::collision(config, field.clone(), 0.25);
     let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![None] };
     guide.apply(&mut x, &norm, &at);
@@ -95,7 +95,7 @@ fn the_target_pull_moves_the_end_onto_the_target_and_ramps_in_from_the_start() {
     let before = x.clone();
     let origin = Vector3::new(0.0, 0.0, 2.0);
     let target = origin + Vector3::new(5.8, 2.0, 0.0);
-    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, collision_weight: 0.0, target_weight: 1.0, step_size: 0.1, ..Default::default() };
+    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, collision_weight: 0.0, target_weight: 1.0, continuity_weight: 0.0, step_size: 0.1, ..Default::default() };
     let guide = Guide::collision(config, w.field().unwrap(), 0.25);
     let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![Some(target)] };
     guide.apply(&mut x, &norm, &at);
@@ -110,6 +110,39 @@ fn the_target_pull_moves_the_end_onto_the_target_and_ramps_in_from_the_start() {
     let mut y = before.clone();
     guide.apply(&mut y, &norm, &Placement { targets: vec![None], ..at });
     assert_eq!(y, before);
+}
+
+#[test]
+fn the_continuity_term_pulls_the_first_frame_onto_the_historys_velocity_and_fades_out() {
+    let w = ball_world([30.0, 20.0, 5.0], 0.5, [-10.0, -10.0, -10.0], [40.0, 30.0, 20.0]);
+    let norm = skewed_normalizer();
+    // The history flies +x at 0.2 m per frame; the sample starts 0.3 m to the side (+y) of
+    // where that velocity leads and goes on along x.
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 30 { 0.0 } else { 1.0 }, 0.2 * (i.min(29) + 1) as f32, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
+    norm.frames_to_unit(&mut x);
+    let before = x.clone();
+    let origin = Vector3::new(0.0, 0.0, 2.0);
+    let history: [Vector3<f64>; HISTORY] = std::array::from_fn(|i| origin - Vector3::new(0.2 * (4 - i) as f64, 0.0, 0.0));
+    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, collision_weight: 0.0, target_weight: 0.0, continuity_weight: 1.0, continuity_frames: 10, step_size: 0.1, ..Default::default() };
+    let guide = Guide::collision(config, w.field().unwrap(), 0.25);
+    let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![None] };
+    guide.apply(&mut x, &norm, &at);
+    let dp = |i: usize| -> Vector3<f64> { Vector3::from_fn(|k, _| (x[i * FRAME_DIM + 1 + k] - before[i * FRAME_DIM + 1 + k]) as f64 * norm.frame_std[1 + k] as f64) };
+    // The error is (0, 0.3, 0): the first frame moves 0.1 × 0.3 m towards −y, frame 5 half
+    // of that, frames from 10 on not at all.
+    let back = Vector3::new(0.0, -1.0, 0.0);
+    assert!((dp(0) - back * 0.03).norm() < 1e-5, "first frame moved {:?}", dp(0));
+    assert!((dp(5) - back * 0.015).norm() < 1e-5, "frame 5 moved {:?}", dp(5));
+    for i in 10..HORIZON {
+        assert!(dp(i).norm() < 1e-7, "frame {i} moved {:?}", dp(i));
+    }
+    // Repeated steps close the seam.
+    let mut y = before.clone();
+    let many = Guide::collision(GuidanceConfig { steps: 60, ..config }, w.field().unwrap(), 0.25);
+    many.apply(&mut y, &norm, &at);
+    let first = Vector3::from_fn(|k, _| y[1 + k] as f64 * norm.frame_std[1 + k] as f64 + norm.frame_mean[1 + k] as f64);
+    assert!((first - Vector3::new(0.2, 0.0, 0.0)).norm() < 0.01, "first frame at {first:?} after 60 steps");
 }
 
 fn shipped_model() -> Model {

@@ -241,7 +241,7 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
             name.clone(),
             Shape { max_tilt_deg: [med(&gen_f, &tilt), med(&exp_f, &tilt)], bank_hold_s: [med(&gen_f, &hold), med(&exp_f, &hold)], inverted: [share_inv(&gen_f), share_inv(&exp_f)] },
         );
-        let counts = action_confusion.entry(name.clone()).or_insert_with(BTreeMap::new);
+        let counts = action_confusion.entry(name.clone()).or_default();
         for n in named {
             *counts.entry(n).or_insert(0) += 1;
         }

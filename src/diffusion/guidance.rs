@@ -23,6 +23,9 @@
 //! the primitive's target as a soft goal, as MPD re-imposes its goal waypoint while sampling:
 //! the model's own target conditioning leaves its end 0.6–1 m off (interim model), the pull
 //! brings it to ~0.1 m with the collision success unchanged (`reports/guidance_sweep.md`).
+//! [`Continuity`] (on by default) does the same for the junction with the history: the model
+//! starts ~0.3 m off where the history's velocity leads, which shows as a seam between chained
+//! primitives; the term pulls the first frame there and fades out over the next frames.
 //!
 //! **Schedule** ([`GuidanceConfig`]): guidance runs in the last `⌈start_fraction·T⌉` denoising
 //! steps (the early steps are nearly pure noise and a push there is forgotten), `steps`
@@ -66,11 +69,29 @@ pub struct GuidanceConfig {
     /// Weight of [`TargetPull`] (0: off): the target as a soft goal, as MPD imposes its goal
     /// waypoint during sampling.
     pub target_weight: f64,
+    /// Weight of [`Continuity`] (0: off): the first frame where the history's velocity puts
+    /// it, so primitives chain without a seam.
+    pub continuity_weight: f64,
+    /// Frames over which [`Continuity`]'s correction fades out (≥ 1).
+    pub continuity_frames: usize,
 }
 
 impl Default for GuidanceConfig {
     fn default() -> Self {
-        GuidanceConfig { start_fraction: 0.5, steps: 10, extra_steps: 5, step_size: 0.1, clip: 1.0, margin: 0.5, collision_weight: 1.0, smooth_weight: 0.5, interpolate: 2, target_weight: 1.0 }
+        GuidanceConfig {
+            start_fraction: 0.5,
+            steps: 10,
+            extra_steps: 5,
+            step_size: 0.1,
+            clip: 1.0,
+            margin: 0.5,
+            collision_weight: 1.0,
+            smooth_weight: 0.5,
+            interpolate: 2,
+            target_weight: 1.0,
+            continuity_weight: 1.0,
+            continuity_frames: 10,
+        }
     }
 }
 
@@ -88,10 +109,14 @@ impl GuidanceConfig {
             ("collision_weight", self.collision_weight),
             ("smooth_weight", self.smooth_weight),
             ("target_weight", self.target_weight),
+            ("continuity_weight", self.continuity_weight),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(f, "a finite number >= 0", v.to_string());
             }
+        }
+        if !(1..=HORIZON).contains(&self.continuity_frames) {
+            return bad("continuity_frames", &format!("a number of frames in 1..={HORIZON}"), self.continuity_frames.to_string());
         }
         if self.interpolate > 20 {
             return bad("interpolate", "at most 20 points between frames", self.interpolate.to_string());
@@ -239,6 +264,36 @@ impl Cost for TargetPull {
     }
 }
 
+/// The seam at the junction with the history: `½ ‖p_0 − (2 h_4 − h_3)‖²`, the first frame
+/// against where the history's last velocity puts it (the transition measure of the model's
+/// evaluation). Preconditioned like [`TargetPull`], the other way round: frame `i` gets
+/// `max(0, 1 − i/L)` of the first frame's (clipped) error, `L` = `frames`, so the start bends
+/// into the history and the correction fades out over `L` frames, leaving the rest of the
+/// maneuver as it is.
+#[derive(Debug, Clone, Copy)]
+pub struct Continuity {
+    /// The fade-out length `L` (frames, ≥ 1).
+    pub frames: usize,
+}
+
+impl Cost for Continuity {
+    fn name(&self) -> &'static str {
+        "continuity"
+    }
+    fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
+        let (Some(h4), Some(h3)) = (f.history.last(), f.history.len().checked_sub(2).map(|i| f.history[i])) else { return 0.0 };
+        let Some(p0) = f.frames.first() else { return 0.0 };
+        let e = p0 - (2.0 * h4 - h3);
+        let n = e.norm();
+        let ec = if n > 1.0 { e / n } else { e };
+        let l = self.frames.max(1) as f64;
+        for (i, g) in grad.iter_mut().enumerate().take(self.frames.max(1)) {
+            *g += ec * (1.0 - i as f64 / l);
+        }
+        0.5 * n * n
+    }
+}
+
 /// The guide: weighted costs under a schedule.
 pub struct Guide {
     /// Schedule and step sizes.
@@ -274,6 +329,9 @@ impl Guide {
         }
         if config.target_weight > 0.0 {
             costs.push((config.target_weight, Box::new(TargetPull)));
+        }
+        if config.continuity_weight > 0.0 {
+            costs.push((config.continuity_weight, Box::new(Continuity { frames: config.continuity_frames })));
         }
         Guide { config, costs }
     }
@@ -369,6 +427,8 @@ mod tests {
         assert!(GuidanceConfig::default().validate().is_ok());
         let e = GuidanceConfig { start_fraction: 1.5, ..Default::default() }.validate().unwrap_err();
         assert!(e.contains("guidance.start_fraction"), "{e}");
+        let e = GuidanceConfig { continuity_frames: 0, ..Default::default() }.validate().unwrap_err();
+        assert!(e.contains("guidance.continuity_frames"), "{e}");
         let e = GuidanceConfig { step_size: f64::NAN, ..Default::default() }.validate().unwrap_err();
         assert!(e.contains("guidance.step_size"), "{e}");
         let c = GuidanceConfig { start_fraction: 0.25, ..Default::default() };

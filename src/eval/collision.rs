@@ -9,7 +9,7 @@
 //! (target only: the model chooses the maneuver). With the coarse check on, every track whose
 //! new sample collides  is replaced by a
 //! copy of a random collision-free track of the same batch; the coarse check is the paper's
-//! `sdf(τ) < 0` on the field at the frames and at 3 points between consecutive frames (a
+//! `sdf(τ) < 0` on the field at the frames and at 15 points between consecutive frames (a
 //! centre inside an obstacle, or a step through a thin wall). After each primitive the
 //! **precise check** runs on every track: the exact geometry (parry3d) at every frame and the
 //! swept sphere of the drone radius between consecutive frames (the interpolated path). The
@@ -154,7 +154,7 @@ pub struct Seams {
     pub max_position_ratio: f64,
     /// Largest ratio, attitude.
     pub max_attitude_ratio: f64,
-    /// Median position jump at junctions (m).
+    /// Median position jump at junctions (m; 0 without junctions).
     pub median_position_jump: f64,
     /// Median attitude jump at junctions (rad).
     pub median_attitude_jump: f64,
@@ -194,8 +194,11 @@ pub fn seams(tracks: &[&Track]) -> Seams {
             aj.push(da);
         }
     }
-    s.median_position_jump = crate::eval::stats(pj).median;
-    s.median_attitude_jump = crate::eval::stats(aj).median;
+    // (0 with no junctions: a one-primitive run, kept in a file that must read back.)
+    if s.junctions > 0 {
+        s.median_position_jump = crate::eval::stats(pj).median;
+        s.median_attitude_jump = crate::eval::stats(aj).median;
+    }
     s
 }
 
@@ -230,6 +233,20 @@ pub struct Run {
     pub targets: Vec<[f64; 3]>,
     /// Wall time (s).
     pub seconds: f64,
+    /// What the run did ([`protocol`]): a rerun reuses a kept run only if it is the same.
+    #[serde(default)]
+    pub protocol: String,
+}
+
+/// The settings a run's result depends on besides venue, variant, seed and batch: the guidance
+/// (if any) and the coarse check.
+pub fn protocol(guidance: Option<&GuidanceConfig>, venue: &Venue<'_>) -> String {
+    format!(
+        "guidance {}; coarse sdf < {} at {} points between frames",
+        guidance.map_or("off".to_string(), |g| serde_json::to_string(g).unwrap_or_default()),
+        venue.coarse_threshold,
+        venue.coarse_interpolate
+    )
 }
 
 /// Grows `batch` tracks side by side through `targets` under `variant`.
@@ -332,6 +349,7 @@ pub fn run_with(
         seams: seams(&distinct),
         targets: targets.iter().map(|p| [p.x, p.y, p.z]).collect(),
         seconds: t0.elapsed().as_secs_f64(),
+        protocol: protocol(guidance, &venue),
     })
 }
 

@@ -165,11 +165,17 @@ pub struct Venue<'a> {
     /// along the whole path; guidance's margin is what keeps samples that far away.
     pub coarse_threshold: f64,
     /// Points between consecutive frames (from the origin on) the coarse check also looks
-    /// at: frames 0.1 s apart are up to 0.8 m apart at full speed, enough to step through a
-    /// 0.2 m partition with both frames clear; the interpolated path is what the precise check
-    /// sweeps.
+    /// at ([`COARSE_INTERPOLATE`]).
     pub coarse_interpolate: usize,
 }
+
+/// The coarse check's points between consecutive frames: frames 0.1 s apart are up to 1 m
+/// apart at full speed (guidance stretches some segments to 1.5 m), enough to step through a
+/// 0.2 m partition or post with both frames clear; 15 points put ≤ 0.1 m between looks, so a
+/// centre crossing any obstacle of the venues is seen. (3 points missed crossings of the
+/// workshop's partitions: Ours 59–81 % after 10 primitives there at B = 100, against 87–92 %
+/// with 15.)
+pub const COARSE_INTERPOLATE: usize = 15;
 
 impl<'a> Venue<'a> {
     /// The venue of `world`, or an error if it has no field.
@@ -178,7 +184,7 @@ impl<'a> Venue<'a> {
             field: "scene".into(),
             message: format!("scene {:?}: its signed distance field cannot be built (too large for this machine's memory at {} m)", world.scene.name, crate::world::geometry::FIELD_RESOLUTION),
         })?;
-        Ok(Venue { world, field, radius: world.scene.drone_radius, coarse_threshold: 0.0, coarse_interpolate: 3 })
+        Ok(Venue { world, field, radius: world.scene.drone_radius, coarse_threshold: 0.0, coarse_interpolate: COARSE_INTERPOLATE })
     }
 
     /// The coarse check of one sampled primitive placed at `origin`: whether the field is
