@@ -189,7 +189,7 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let protocols: Vec<[String; 2]> = venues.iter().map(|v| [aerodm::eval::collision::protocol(None, v), aerodm::eval::collision::protocol(Some(&guidance), v)]).collect();
     // A kept run counts only if it was made the same way (venue, batch, guidance, check).
     let current = |r: &Run| worlds.iter().position(|w| w.scene.name == r.venue).is_some_and(|i| r.batch == a.batch && r.protocol == protocols[i][usize::from(r.variant != Variant::UnGuided)]);
-    let done = |runs: &[Run], w: &World, v: Variant, s: u64| runs.iter().any(|r| r.venue == w.scene.name && r.variant == v && r.seed == s && r.success.len() >= n_max && current(r));
+    let done = |runs: &[Run], w: &World, v: Variant, s: u64| runs.iter().any(|r| r.venue == w.scene.name && r.variant == v && r.seed == s && r.success.len() >= n_max && r.success_centre.len() >= n_max && current(r));
     let resumed: u64 = worlds.iter().flat_map(|w| variants.iter().flat_map(move |&v| (0..a.seeds).map(move |s| (w, v, s)))).filter(|&(w, v, s)| done(&runs, w, v, s)).count() as u64 * n_max as u64;
     let mut p = Progress::new("primitives", total, resumed);
     let t = std::time::Instant::now();
@@ -233,6 +233,8 @@ fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir:
     ));
     s.push_str(&format!("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < 0` on the field at the frames and {} points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n", aerodm::plan::generate::COARSE_INTERPOLATE));
     s.push_str(&render(runs, n_aero, venues));
+    s.push_str("\n**The same runs with the drone as a point** (the centre's interpolated path against the exact geometry, no radius): what is left when near-misses within the drone radius are not counted — the reading of the paper's precise check in which only the path itself must stay out of the obstacles.\n\n");
+    s.push_str(&aerodm::eval::collision::render_series(runs, n_aero, venues, |r| &r.success_centre));
     s.push_str("\n| venue | variant | seconds per run | tracks replaced per primitive | primitives with no free sample |\n| --- | --- | ---: | ---: | ---: |\n");
     for ((v, var), (secs, repl, none)) in details(runs) {
         s.push_str(&format!("| {v} | {} | {secs:.0} | {repl:.1} | {none} |\n", var.label()));

@@ -300,3 +300,27 @@ fn seams_compare_junction_jumps_with_the_steps_inside_primitives() {
     assert_eq!((s.junctions, s.position_within), (2, 1));
     assert!((s.max_position_ratio - 1.2 / 0.2).abs() < 1e-5, "{}", s.max_position_ratio);
 }
+
+/// Table I's runs: a point drone fails no more often than the drone sphere, the targets are
+/// clear by 1 m on the exact geometry, and a kept run says how it was made (so a rerun with
+/// other settings does not reuse it).
+#[test]
+fn table_one_runs_are_consistent_and_say_how_they_were_made() {
+    use aerodm::eval::collision::{TargetRule, Variant, run, targets};
+    let m = shipped_model();
+    let w = aerodm::world::World::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/workshop.json")).unwrap();
+    let st = &w.scene.start;
+    let tg = targets(&w, st.pos.into(), st.yaw, 2, &TargetRule::default(), 3);
+    assert_eq!(tg.len(), 2);
+    for v in [Variant::Ours, Variant::UnGuided] {
+        let r = run(&m, &w, &tg, v, &GuidanceConfig::default(), 12, 3, |_, _| ControlFlow::Continue(())).unwrap();
+        assert_eq!((r.success.len(), r.success_centre.len(), r.replaced.len()), (2, 2, 2));
+        for (s, c) in r.success.iter().zip(&r.success_centre) {
+            assert!((0.0..=1.0).contains(s) && c >= s, "{v:?}: sphere {s}, point {c}");
+        }
+        assert!(r.protocol.contains("coarse sdf < 0") && r.protocol.contains(if v == Variant::Ours { "start_fraction" } else { "guidance off" }), "{}", r.protocol);
+        for t in &r.targets {
+            assert!(w.signed_distance(&Vector3::from(*t)) >= 1.0, "target {t:?} is not clear by 1 m");
+        }
+    }
+}

@@ -215,6 +215,10 @@ pub struct Run {
     pub batch: usize,
     /// Share of tracks passing the precise check after 1, 2, … primitives.
     pub success: Vec<f64>,
+    /// The same with the drone as a point: the centre's interpolated path against the exact
+    /// geometry (what is left when near-misses within the drone radius are not counted).
+    #[serde(default)]
+    pub success_centre: Vec<f64>,
     /// Tracks replaced by the coarse check at each primitive.
     pub replaced: Vec<usize>,
     /// Primitives at which no sample of the batch passed the coarse check.
@@ -248,6 +252,10 @@ pub fn protocol(guidance: Option<&GuidanceConfig>, venue: &Venue<'_>) -> String 
         venue.coarse_interpolate
     )
 }
+
+/// The radius (m) of the point-drone check behind [`Run::success_centre`] (a swept sphere of
+/// 1 mm: the centre's path).
+pub const CENTRE_RADIUS: f64 = 1e-3;
 
 /// Grows `batch` tracks side by side through `targets` under `variant`.
 #[allow(clippy::too_many_arguments)]
@@ -286,6 +294,8 @@ pub fn run_with(
     let start = &world.scene.start;
     let mut tracks = vec![Track::hover(Vector3::from(start.pos), start.yaw); batch];
     let mut ok = vec![true; batch];
+    let mut ok_centre = vec![true; batch];
+    let mut success_centre = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let (mut success, mut replaced, mut no_free, mut target_error) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut hits = BTreeMap::new();
@@ -306,21 +316,25 @@ pub fn run_with(
             no_free.push(i + 1);
         }
         // The precise check of each distinct source's new primitive (and the junction).
-        let grown: Vec<(Track, Option<String>)> = (0..batch)
+        let grown: Vec<(Track, Option<String>, bool)> = (0..batch)
             .into_par_iter()
             .map(|j| {
                 let mut t = tracks[j].clone();
                 let from = t.pos.len() - 1;
                 t.push(&out[j]);
-                let hit = world.check_frames(&t.timed(from), venue.radius).collision.map(|c| format!("{} ({})", c.obstacle, c.kind));
-                (t, hit)
+                let frames = t.timed(from);
+                let hit = world.check_frames(&frames, venue.radius).collision.map(|c| format!("{} ({})", c.obstacle, c.kind));
+                let centre_hit = hit.is_some() && world.check_frames(&frames, CENTRE_RADIUS).collision.is_some();
+                (t, hit, centre_hit)
             })
             .collect();
         let prev_ok = ok.clone();
+        let prev_centre = ok_centre.clone();
         for j in 0..batch {
             let s = source[j];
             tracks[j] = grown[s].0.clone();
             ok[j] = prev_ok[s] && grown[s].1.is_none();
+            ok_centre[j] = prev_centre[s] && !grown[s].2;
             if prev_ok[s]
                 && let Some(h) = &grown[s].1
             {
@@ -328,6 +342,7 @@ pub fn run_with(
             }
         }
         success.push(ok.iter().filter(|&&o| o).count() as f64 / batch as f64);
+        success_centre.push(ok_centre.iter().filter(|&&o| o).count() as f64 / batch as f64);
     }
     // Seams of up to 100 distinct tracks (copies share their frames).
     let mut distinct: Vec<&Track> = Vec::new();
@@ -342,6 +357,7 @@ pub fn run_with(
         seed,
         batch,
         success,
+        success_centre,
         replaced,
         no_free,
         target_error,
@@ -362,6 +378,11 @@ pub fn median_spread(v: &[f64]) -> (f64, f64) {
 
 /// The table: venues × variants × `n_aero`, in percent.
 pub fn render(runs: &[Run], n_aero: &[usize], venues: &[String]) -> String {
+    render_series(runs, n_aero, venues, |r| &r.success)
+}
+
+/// [`render`] of another success series of the runs (e.g. [`Run::success_centre`]).
+pub fn render_series(runs: &[Run], n_aero: &[usize], venues: &[String], series: impl Fn(&Run) -> &Vec<f64>) -> String {
     let mut s = String::new();
     s.push_str(&format!("| venue | variant | {} |\n", n_aero.iter().map(|n| format!("N_aero = {n} (%)")).collect::<Vec<_>>().join(" | ")));
     s.push_str(&format!("| --- | --- | {} |\n", n_aero.iter().map(|_| "---:").collect::<Vec<_>>().join(" | ")));
@@ -374,7 +395,7 @@ pub fn render(runs: &[Run], n_aero: &[usize], venues: &[String]) -> String {
             let cells: Vec<String> = n_aero
                 .iter()
                 .map(|&n| {
-                    let vals: Vec<f64> = rs.iter().filter_map(|r| r.success.get(n - 1)).map(|x| 100.0 * x).collect();
+                    let vals: Vec<f64> = rs.iter().filter_map(|r| series(r).get(n - 1)).map(|x| 100.0 * x).collect();
                     if vals.is_empty() {
                         return "–".into();
                     }
@@ -382,7 +403,7 @@ pub fn render(runs: &[Run], n_aero: &[usize], venues: &[String]) -> String {
                     if var == Variant::Ours { format!("**{m:.1} ± {sp:.1}**") } else { format!("{m:.1} ± {sp:.1}") }
                 })
                 .collect();
-            s.push_str(&format!("| {v} | {} ({} seeds) | {} |\n", var.label(), rs.len(), cells.join(" | ")));
+            s.push_str(&format!("| {v} | {} ({} seed{}) | {} |\n", var.label(), rs.len(), if rs.len() == 1 { "" } else { "s" }, cells.join(" | ")));
         }
     }
     s
