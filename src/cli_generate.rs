@@ -187,8 +187,9 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let total = worlds.len() as u64 * variants.len() as u64 * a.seeds * n_max as u64;
     let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(aerodm::plan::generate::Venue::new).collect::<Result<_, _>>()?;
     let protocols: Vec<[String; 2]> = venues.iter().map(|v| [aerodm::eval::collision::protocol(None, v), aerodm::eval::collision::protocol(Some(&guidance), v)]).collect();
-    // A kept run counts only if it was made the same way (venue, batch, guidance, check).
-    let current = |r: &Run| worlds.iter().position(|w| w.scene.name == r.venue).is_some_and(|i| r.batch == a.batch && r.protocol == protocols[i][usize::from(r.variant != Variant::UnGuided)]);
+    // A kept run counts only if it was made the same way (venue, batch, guidance, check) with
+    // the same weights.
+    let current = |r: &Run| worlds.iter().position(|w| w.scene.name == r.venue).is_some_and(|i| r.batch == a.batch && r.weights == model.fingerprint && r.protocol == protocols[i][usize::from(r.variant != Variant::UnGuided)]);
     let done = |runs: &[Run], w: &World, v: Variant, s: u64| runs.iter().any(|r| r.venue == w.scene.name && r.variant == v && r.seed == s && r.success.len() >= n_max && r.success_centre.len() >= n_max && current(r));
     let resumed: u64 = worlds.iter().flat_map(|w| variants.iter().flat_map(move |&v| (0..a.seeds).map(move |s| (w, v, s)))).filter(|&(w, v, s)| done(&runs, w, v, s)).count() as u64 * n_max as u64;
     let mut p = Progress::new("primitives", total, resumed);
@@ -223,8 +224,9 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
 fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir: &Path, batch: usize, g: &GuidanceConfig) -> String {
     let mut s = String::from("# Table I: success rate of long-horizon generation in cluttered venues\n\n");
     s.push_str(&format!(
-        "`aerodm eval collision --batch {batch}` with the model in `{}` (d {}, {} layers, {} heads; {} denoising steps), guidance {}.\n\n",
+        "`aerodm eval collision --batch {batch}` with the model in `{}` (weights {}; d {}, {} layers, {} heads; {} denoising steps), guidance {}.\n\n",
         dir.display(),
+        model.fingerprint,
         model.file.model.d_model,
         model.file.model.layers,
         model.file.model.heads,

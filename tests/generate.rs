@@ -318,6 +318,7 @@ fn table_one_runs_are_consistent_and_say_how_they_were_made() {
         for (s, c) in r.success.iter().zip(&r.success_centre) {
             assert!((0.0..=1.0).contains(s) && c >= s, "{v:?}: sphere {s}, point {c}");
         }
+        assert_eq!(r.weights, m.fingerprint, "the run names the weights that made it");
         assert!(r.protocol.contains("coarse sdf < 0") && r.protocol.contains(if v == Variant::Ours { "start_fraction" } else { "guidance off" }), "{}", r.protocol);
         for t in &r.targets {
             assert!(w.signed_distance(&Vector3::from(*t)) >= 1.0, "target {t:?} is not clear by 1 m");

@@ -57,7 +57,19 @@ fn resuming_after_an_interruption_gives_the_same_weights() {
 fn model_directories_are_checked_on_load() {
     let dir = tempfile::tempdir().unwrap();
     let (file, out) = trained_model(dir.path());
-    Model::load(&out).unwrap();
+    let m = Model::load(&out).unwrap();
+    // The fingerprint names these weights and this description: the same on a reload, another
+    // when one weight's lowest mantissa bit or the description changes.
+    assert_eq!(m.fingerprint.len(), 16);
+    assert_eq!(Model::load(&out).unwrap().fingerprint, m.fingerprint);
+    let mut flipped = std::fs::read(out.join("aerodm.safetensors")).unwrap();
+    let n = flipped.len();
+    flipped[n - 4] ^= 1;
+    let other = dir.path().join("flipped.safetensors");
+    std::fs::write(&other, &flipped).unwrap();
+    assert_ne!(Model::from_parts(file.clone(), &other).unwrap().fingerprint, m.fingerprint);
+    let blended = ModelFile { cfg_scale: 2.0, ..file.clone() };
+    assert_ne!(Model::from_parts(blended, &out.join("aerodm.safetensors")).unwrap().fingerprint, m.fingerprint);
     // A configuration that does not match the weights.
     let wider = ModelFile { model: Config { d_model: 64, ..file.model }, ..file.clone() };
     let e = Model::from_parts(wider, &out.join("aerodm.safetensors")).unwrap_err().to_string();

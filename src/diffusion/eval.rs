@@ -20,7 +20,7 @@ use super::sampler::{Conditions, Model, SampleError, truncate};
 use crate::dataset::store::Records;
 use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos};
 use crate::flight::rotation::r6_to_matrix;
-use crate::maneuver::classify::Classifier;
+use crate::maneuver::classify::{Classifier, Features};
 
 pub use crate::eval::{ErrorStats, stats};
 
@@ -214,36 +214,30 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         if pairs.is_empty() {
             continue;
         }
-        let named: Vec<String> = pairs
+        // One feature pass per pair: the generated flight (history + truncated sample) and the
+        // expert's; the classifier's name comes from the same features.
+        let (gen_f, exp_f): (Vec<Features>, Vec<Features>) = pairs
             .iter()
             .map(|(p, s)| {
                 let mut flown: Vec<Frame> = p.history.to_vec();
                 flown.extend_from_slice(truncate(s));
-                classifier.classify(&flown).to_string()
-            })
-            .collect();
-        let right = named.iter().filter(|n| *n == name).count();
-        action_accuracy.insert(name.clone(), right as f64 / pairs.len() as f64);
-        let feats = |frames: Vec<Frame>| classifier.features(&frames);
-        let (gen_f, exp_f): (Vec<_>, Vec<_>) = pairs
-            .iter()
-            .map(|(p, s)| {
-                let mut flown: Vec<Frame> = p.history.to_vec();
-                flown.extend_from_slice(truncate(s));
-                (feats(flown), feats(p.flown_frames()))
+                (classifier.features(&flown), classifier.features(&p.flown_frames()))
             })
             .unzip();
-        let med = |v: &[crate::maneuver::classify::Features], f: &dyn Fn(&crate::maneuver::classify::Features) -> f64| stats(v.iter().map(f).collect()).median;
-        let tilt = |f: &crate::maneuver::classify::Features| f.min_up.clamp(-1.0, 1.0).acos().to_degrees();
-        let hold = |f: &crate::maneuver::classify::Features| f.bank_hold_s;
-        let share_inv = |v: &[crate::maneuver::classify::Features]| v.iter().filter(|f| f.apex.is_some()).count() as f64 / v.len().max(1) as f64;
+        let named: Vec<&str> = gen_f.iter().map(|f| classifier.name(f)).collect();
+        let right = named.iter().filter(|n| **n == name.as_str()).count();
+        action_accuracy.insert(name.clone(), right as f64 / pairs.len() as f64);
+        let med = |v: &[Features], f: &dyn Fn(&Features) -> f64| stats(v.iter().map(f).collect()).median;
+        let tilt = |f: &Features| f.min_up.clamp(-1.0, 1.0).acos().to_degrees();
+        let hold = |f: &Features| f.bank_hold_s;
+        let share_inv = |v: &[Features]| v.iter().filter(|f| f.apex.is_some()).count() as f64 / v.len().max(1) as f64;
         shapes.insert(
             name.clone(),
             Shape { max_tilt_deg: [med(&gen_f, &tilt), med(&exp_f, &tilt)], bank_hold_s: [med(&gen_f, &hold), med(&exp_f, &hold)], inverted: [share_inv(&gen_f), share_inv(&exp_f)] },
         );
         let counts = action_confusion.entry(name.clone()).or_default();
         for n in named {
-            *counts.entry(n).or_insert(0) += 1;
+            *counts.entry(n.to_string()).or_insert(0) += 1;
         }
         let generated = stats(pairs.iter().map(|(_, s)| truncate(s).len() as f64).collect()).median;
         let exp = stats(pairs.iter().map(|(p, _)| p.length as f64).collect()).median;

@@ -12,6 +12,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 
 use super::model::{Config, Denoiser, seeded_normal};
 use super::schedule::Schedule;
@@ -80,6 +81,9 @@ pub struct Model {
     pub net: Denoiser,
     /// The schedule.
     pub schedule: Schedule,
+    /// What identifies these weights: the first 16 hex digits of the SHA-256 of the weights
+    /// file and the description (results made with other weights are not mixed with these).
+    pub fingerprint: String,
 }
 
 /// The names and shapes a network of `cfg` has.
@@ -126,7 +130,11 @@ impl Model {
         }
         let net = Denoiser::new(VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu), file.model)?.detached();
         let schedule = Schedule::exponential(file.diffusion_steps);
-        Ok(Model { file, net, schedule })
+        let mut h = Sha256::new();
+        h.update(&bytes);
+        h.update(serde_json::to_vec(&file).unwrap_or_default());
+        let fingerprint = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
+        Ok(Model { file, net, schedule, fingerprint })
     }
 
     /// Writes `dir/config.json` and `dir/aerodm.safetensors` from `tensors` (the model's

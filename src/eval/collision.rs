@@ -240,6 +240,10 @@ pub struct Run {
     /// What the run did ([`protocol`]): a rerun reuses a kept run only if it is the same.
     #[serde(default)]
     pub protocol: String,
+    /// The weights that made it ([`Model::fingerprint`]): a rerun reuses a kept run only if
+    /// they are the same.
+    #[serde(default)]
+    pub weights: String,
 }
 
 /// The settings a run's result depends on besides venue, variant, seed and batch: the guidance
@@ -366,6 +370,7 @@ pub fn run_with(
         targets: targets.iter().map(|p| [p.x, p.y, p.z]).collect(),
         seconds: t0.elapsed().as_secs_f64(),
         protocol: protocol(guidance, &venue),
+        weights: model.fingerprint.clone(),
     })
 }
 

@@ -195,8 +195,12 @@ impl Classifier {
 
     /// Names the maneuver flown by `frames`, or [`NONE`].
     pub fn classify(&self, frames: &[Frame]) -> &str {
-        let f = self.features(frames);
-        self.signatures.iter().find(|(_, s)| self.matches(s, &f)).map_or(NONE, |(n, _)| n.as_str())
+        self.name(&self.features(frames))
+    }
+
+    /// Names the maneuver whose signature the measured features match first, or [`NONE`].
+    pub fn name(&self, f: &Features) -> &str {
+        self.signatures.iter().find(|(_, s)| self.matches(s, f)).map_or(NONE, |(n, _)| n.as_str())
     }
 
     /// Names the maneuver of a primitive: its history and real frames.
