@@ -22,13 +22,23 @@ pub struct TrainArgs {
     /// Stop after this many more steps (a resumable chunk); default: to the end.
     #[arg(long)]
     chunk: Option<usize>,
+    /// Start from this checkpoint (a warm restart: its weights, moments and EMA, this run's
+    /// schedule; `init` of `TrainConfig`). Resume such a run with the same command.
+    #[arg(long)]
+    init: Option<PathBuf>,
 }
 
 pub fn run(a: &TrainArgs) -> Result<()> {
-    let cfg: TrainConfig = match &a.config {
+    let mut cfg: TrainConfig = match &a.config {
         Some(p) => aerodm::io::read_json(p)?,
         None => TrainConfig::default(),
     };
+    if let Some(init) = &a.init {
+        if cfg.init.as_ref().is_some_and(|c| c != init) {
+            bail!("--init {}: the configuration names another init, {}", init.display(), cfg.init.as_ref().map(|c| c.display().to_string()).unwrap_or_default());
+        }
+        cfg.init = Some(init.clone());
+    }
     if let Err(e) = cfg.validate() {
         bail!("{}: {e}", a.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "default configuration".into()));
     }

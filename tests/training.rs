@@ -54,6 +54,36 @@ fn resuming_after_an_interruption_gives_the_same_weights() {
 }
 
 #[test]
+fn a_warm_restart_carries_on_the_earlier_run() {
+    // Constant learning rate: 15 steps, then 15 more in a new run started from that checkpoint,
+    // are 30 steps of one run (batches, AdamW moments and bias correction, EMA) — bit for bit.
+    let flat = TrainConfig { warmup: 0, lr_final_fraction: 1.0, ..tiny(30) };
+    let d = data(12);
+    let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    train(a.path(), &flat, &d, "test", None, true).unwrap();
+    train(b.path(), &TrainConfig { steps: 15, ..flat.clone() }, &d, "test", None, true).unwrap();
+    let from = RunFiles::new(b.path()).checkpoint;
+    let warm = TrainConfig { steps: 15, init: Some(from.clone()), ..flat.clone() };
+    train(c.path(), &warm, &d, "test", None, true).unwrap();
+    let (wa, _) = checkpoint_ema(&RunFiles::new(a.path()).checkpoint).unwrap();
+    let (wc, ic) = checkpoint_ema(&RunFiles::new(c.path()).checkpoint).unwrap();
+    assert_eq!((ic.step, ic.init_step), (15, 15));
+    for (k, t) in &wa {
+        let diff = (t - &wc[k]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        assert_eq!(diff, 0.0, "{k}");
+    }
+    // A checkpoint of another network or other data is refused, naming it.
+    let wider = TrainConfig { model: Config { d_model: 64, ..flat.model }, ..warm.clone() };
+    let e = train(&c.path().join("w"), &wider, &d, "test", None, true).unwrap_err().to_string();
+    assert!(e.contains("checkpoint.safetensors") && e.contains("init") && e.contains("another network"), "{e}");
+    let e = train(&c.path().join("d"), &warm, &d, "other-data", None, true).unwrap_err().to_string();
+    assert!(e.contains("init") && e.contains("other-data"), "{e}");
+    let missing = TrainConfig { init: Some(c.path().join("none.safetensors")), ..warm };
+    let e = train(&c.path().join("m"), &missing, &d, "test", None, true).unwrap_err().to_string();
+    assert!(e.contains("none.safetensors"), "{e}");
+}
+
+#[test]
 fn model_directories_are_checked_on_load() {
     let dir = tempfile::tempdir().unwrap();
     let (file, out) = trained_model(dir.path());

@@ -66,7 +66,8 @@ impl ModelFile {
             history: info.config.history,
             normalizer: info.normalizer.clone(),
             actions,
-            trained: serde_json::json!({ "steps": info.step, "batch": info.config.batch, "train_seconds": info.train_seconds, "data": info.data }),
+            // Steps in all: a warm restart's own and those of the run it started from.
+            trained: serde_json::json!({ "steps": info.init_step + info.step, "batch": info.config.batch, "train_seconds": info.train_seconds, "data": info.data }),
             cfg_scale: 1.0,
         }
     }

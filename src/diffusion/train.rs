@@ -142,7 +142,7 @@ pub struct TrainConfig {
     pub model: Config,
     /// Denoising steps `T`.
     pub diffusion_steps: usize,
-    /// Optimizer steps in all.
+    /// Optimizer steps of this run (the schedule's length; a warm restart counts its own from 0).
     pub steps: usize,
     /// Samples per step.
     pub batch: usize,
@@ -180,6 +180,12 @@ pub struct TrainConfig {
     pub validation_samples: usize,
     /// Write a checkpoint every this many steps.
     pub checkpoint_every: usize,
+    /// Start from this checkpoint (of another run with the same network, denoising steps and
+    /// data) instead of the seeded initialization: its weights, AdamW moments and EMA, with
+    /// this run's schedule from step 0 (a warm restart). The batches, AdamW's bias correction
+    /// and the EMA's warm-up count the earlier run's steps, so all of them carry on as they
+    /// were: with a constant learning rate, 10 + 10 steps this way are 20 steps of one run.
+    pub init: Option<std::path::PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -206,6 +212,7 @@ impl Default for TrainConfig {
             validate_every: 250,
             validation_samples: 1024,
             checkpoint_every: 100,
+            init: None,
         }
     }
 }
@@ -393,6 +400,9 @@ pub struct CheckpointInfo {
     /// the same rows as an uninterrupted one).
     #[serde(default)]
     pub pending_loss: (f64, usize),
+    /// Steps of the run this one started from (`TrainConfig::init`; 0 for a fresh run).
+    #[serde(default)]
+    pub init_step: usize,
 }
 
 fn save_checkpoint(path: &Path, vars: &[(String, Var)], st: &OptState, info: &CheckpointInfo) -> Result<(), Error> {
@@ -434,9 +444,11 @@ fn checkpoint_info(path: &Path, bytes: &[u8]) -> Result<CheckpointInfo, Error> {
         .and_then(|s| serde_json::from_str(s).map_err(|e| file_err(path, format!("description: {e}"))))
 }
 
-fn load_checkpoint(path: &Path, vars: &[(String, Var)]) -> Result<(OptState, CheckpointInfo), Error> {
+/// Loads a checkpoint into `vars` after `check` has accepted its description.
+fn load_checkpoint(path: &Path, vars: &[(String, Var)], check: impl Fn(&CheckpointInfo) -> Result<(), Error>) -> Result<(OptState, CheckpointInfo), Error> {
     let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
     let info = checkpoint_info(path, &bytes)?;
+    check(&info)?;
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(path, format!("corrupt: {e}")))?;
     let get = |name: &str, want: &[usize]| read_f32(&st, name, want, path);
     let mut s = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
@@ -578,18 +590,32 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         };
         v.set(&init)?;
     }
-    let (mut st, mut step, mut train_seconds, pending) = if files.checkpoint.exists() {
-        let (st, info) = load_checkpoint(&files.checkpoint, &vars)?;
-        if info.config != *cfg {
-            return Err(file_err(&files.checkpoint, "was written with another configuration (start a new run directory, or use the same --config)"));
-        }
-        if info.data != data_id {
-            return Err(file_err(&files.checkpoint, format!("was trained on data {}, not {data_id}", info.data)));
-        }
-        if info.normalizer != data.norm {
-            return Err(file_err(&files.checkpoint, "was trained with another normalization of the data (an older aerodm?); start a new run directory"));
-        }
-        (st, info.step, info.train_seconds, info.pending_loss)
+    let (mut st, mut step, mut train_seconds, pending, init_step) = if files.checkpoint.exists() {
+        let (st, info) = load_checkpoint(&files.checkpoint, &vars, |info| {
+            if info.config != *cfg {
+                return Err(file_err(&files.checkpoint, "was written with another configuration (start a new run directory, or use the same --config)"));
+            }
+            if info.data != data_id {
+                return Err(file_err(&files.checkpoint, format!("was trained on data {}, not {data_id}", info.data)));
+            }
+            if info.normalizer != data.norm {
+                return Err(file_err(&files.checkpoint, "was trained with another normalization of the data (an older aerodm?); start a new run directory"));
+            }
+            Ok(())
+        })?;
+        (st, info.step, info.train_seconds, info.pending_loss, info.init_step)
+    } else if let Some(init) = &cfg.init {
+        let (st, info) = load_checkpoint(init, &vars, |info| {
+            let c = &info.config;
+            if c.model != cfg.model || c.diffusion_steps != cfg.diffusion_steps {
+                return Err(file_err(init, format!("init: this checkpoint is of another network (model {:?}, {} denoising steps; the config asks for {:?}, {})", c.model, c.diffusion_steps, cfg.model, cfg.diffusion_steps)));
+            }
+            if info.data != data_id || info.normalizer != data.norm {
+                return Err(file_err(init, format!("init: this checkpoint was trained on data {}, not {data_id} (or with another normalization)", info.data)));
+            }
+            Ok(())
+        })?;
+        (st, 0, info.train_seconds, (0.0, 0), info.init_step + info.step)
     } else {
         let zeros = |v: &Var| Tensor::zeros(v.shape(), DType::F32, &dev);
         let mut st = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
@@ -598,7 +624,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             st.v.insert(n.clone(), zeros(v)?);
             st.ema.insert(n.clone(), v.as_tensor().copy()?);
         }
-        (st, 0, 0.0, (0.0, 0))
+        (st, 0, 0.0, (0.0, 0), 0)
     };
     std::fs::write(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default()).map_err(|e| file_err(&files.config, e))?;
     // The log keeps only rows up to the checkpoint (a killed run may have logged past it).
@@ -620,10 +646,13 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     let run_start = std::time::Instant::now();
     let (mut loss_acc, mut loss_n) = pending;
     let mut last_val = None;
-    let info = |step: usize, secs: f64, pending_loss: (f64, usize)| CheckpointInfo { step, config: cfg.clone(), normalizer: data.norm.clone(), train_seconds: secs, data: data_id.to_string(), pending_loss };
+    let info = |step: usize, secs: f64, pending_loss: (f64, usize)| CheckpointInfo { step, config: cfg.clone(), normalizer: data.norm.clone(), train_seconds: secs, data: data_id.to_string(), pending_loss, init_step };
     while step < end {
         let t0 = std::time::Instant::now();
-        let d = draws(cfg, step, &data.train);
+        // Every step these weights have seen, the earlier run's included: the batches, AdamW's
+        // bias correction and the EMA warm-up carry on from where that run stopped.
+        let seen = init_step + step;
+        let d = draws(cfg, seen, &data.train);
         let b = data.batch(&d.rows, &d.drops, cfg.history, &dev)?;
         let x = noised(&b.x0, &d.k, d.noise, &schedule)?;
         let kt = Tensor::from_vec(d.k.clone(), cfg.batch, &dev)?;
@@ -652,10 +681,10 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         drop(grads);
         let scale = if sq.sqrt() > cfg.grad_clip { (cfg.grad_clip / sq.sqrt()) as f32 } else { 1.0 };
         let lr = cfg.lr_at(step);
-        let t = (step + 1) as i32;
+        let t = (seen + 1) as i32;
         let (b1, b2) = (cfg.betas[0] as f32, cfg.betas[1] as f32);
         let (c1, c2) = ((1.0 - cfg.betas[0].powi(t)) as f32, (1.0 - cfg.betas[1].powi(t)) as f32);
-        let ema_d = cfg.ema_decay.min((1.0 + step as f64) / (10.0 + step as f64)) as f32;
+        let ema_d = cfg.ema_decay.min((1.0 + seen as f64) / (10.0 + seen as f64)) as f32;
         let (lr32, decay, eps) = (lr as f32, (1.0 - lr * cfg.weight_decay) as f32, cfg.eps as f32);
         for ((n, v), g) in vars.iter().zip(gs) {
             let Some(g) = g else { continue };
