@@ -163,6 +163,10 @@ pub struct EvalCollisionArgs {
     /// Guidance settings (JSON, fields of `GuidanceConfig`).
     #[arg(long)]
     guidance: Option<PathBuf>,
+    /// Points between consecutive frames the coarse check looks at besides the frames (0: the
+    /// frames alone).
+    #[arg(long, default_value_t = aerodm::plan::generate::COARSE_INTERPOLATE)]
+    coarse_interpolate: usize,
     /// The report (Markdown); the runs are kept beside it as `.runs.json` and a rerun
     /// continues from them.
     #[arg(short, long)]
@@ -185,7 +189,7 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let mut runs: Vec<Run> = if runs_path.exists() { read_json(&runs_path)? } else { Vec::new() };
     let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
     let total = worlds.len() as u64 * variants.len() as u64 * a.seeds * n_max as u64;
-    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(aerodm::plan::generate::Venue::new).collect::<Result<_, _>>()?;
+    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(|w| aerodm::plan::generate::Venue::new(w).map(|v| aerodm::plan::generate::Venue { coarse_interpolate: a.coarse_interpolate, ..v })).collect::<Result<_, _>>()?;
     let protocols: Vec<[String; 2]> = venues.iter().map(|v| [aerodm::eval::collision::protocol(None, v), aerodm::eval::collision::protocol(Some(&guidance), v)]).collect();
     // A kept run counts only if it was made the same way (venue, batch, guidance, check) with
     // the same weights.
@@ -194,7 +198,7 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let resumed: u64 = worlds.iter().flat_map(|w| variants.iter().flat_map(move |&v| (0..a.seeds).map(move |s| (w, v, s)))).filter(|&(w, v, s)| done(&runs, w, v, s)).count() as u64 * n_max as u64;
     let mut p = Progress::new("primitives", total, resumed);
     let t = std::time::Instant::now();
-    for w in &worlds {
+    for (w, venue) in worlds.iter().zip(&venues) {
         for seed in 0..a.seeds {
             let start = &w.scene.start;
             let tg = targets(w, start.pos.into(), start.yaw, n_max, &TargetRule::default(), seed);
@@ -206,7 +210,7 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
                     continue;
                 }
                 let note = format!("{} {} seed {seed}", w.scene.name, v.label());
-                let r = run(&model, w, &tg, v, &guidance, a.batch, seed, |_, _| ControlFlow::Continue(()))?;
+                let r = run(&model, venue, &tg, v, &guidance, a.batch, seed, |_, _| ControlFlow::Continue(()))?;
                 p.advance(n_max as u64, &format!("{note}: {:.1} % after {n_max}", 100.0 * r.success.last().copied().unwrap_or(0.0)));
                 runs.retain(|x| !(x.venue == r.venue && x.variant == r.variant && x.seed == r.seed));
                 runs.push(r);
@@ -216,12 +220,13 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     }
     let names: Vec<String> = worlds.iter().map(|w| w.scene.name.clone()).collect();
     let mine: Vec<Run> = runs.iter().filter(|r| current(r)).cloned().collect();
-    std::fs::write(&a.output, report(&mine, &a.n_aero, &names, &model, &dir, a.batch, &guidance)).with_context(|| format!("{}: cannot write", a.output.display()))?;
+    std::fs::write(&a.output, report(&mine, &a.n_aero, &names, &model, &dir, a.batch, &guidance, a.coarse_interpolate)).with_context(|| format!("{}: cannot write", a.output.display()))?;
     eprintln!("{} runs in {:.0} s → {}", mine.len(), t.elapsed().as_secs_f64(), a.output.display());
     Ok(ExitCode::SUCCESS)
 }
 
-fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir: &Path, batch: usize, g: &GuidanceConfig) -> String {
+#[allow(clippy::too_many_arguments)]
+fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir: &Path, batch: usize, g: &GuidanceConfig, coarse_interpolate: usize) -> String {
     let mut s = String::from("# Table I: success rate of long-horizon generation in cluttered venues\n\n");
     s.push_str(&format!(
         "`aerodm eval collision --batch {batch}` with the model in `{}` (weights {}; d {}, {} layers, {} heads; {} denoising steps), guidance {}.\n\n",
@@ -233,7 +238,7 @@ fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir:
         model.file.diffusion_steps,
         serde_json::to_string(g).unwrap_or_default()
     ));
-    s.push_str(&format!("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < 0` on the field at the frames and {} points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n", aerodm::plan::generate::COARSE_INTERPOLATE));
+    s.push_str(&format!("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < 0` on the field at the frames and {} points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n", coarse_interpolate));
     s.push_str(&render(runs, n_aero, venues));
     s.push_str("\n**The same runs with the drone as a point** (the centre's interpolated path against the exact geometry, no radius): what is left when near-misses within the drone radius are not counted — the reading of the paper's precise check in which only the path itself must stay out of the obstacles.\n\n");
     s.push_str(&aerodm::eval::collision::render_series(runs, n_aero, venues, |r| &r.success_centre));
@@ -336,6 +341,7 @@ pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
     let dir = model_dir(&a.model, false);
     let model = load_model(&dir, false)?;
     let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
+    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(aerodm::plan::generate::Venue::new).collect::<Result<_, _>>()?;
     let d = GuidanceConfig::default();
     let mut configs: Vec<(String, Option<GuidanceConfig>)> = vec![("no guidance".into(), None), ("defaults".into(), Some(d))];
     let vary: Vec<(String, GuidanceConfig)> = vec![
@@ -377,12 +383,12 @@ pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
     for (name, c) in &configs {
         let mut cells = Vec::new();
         let (mut errs, mut within, mut junctions, mut secs, mut n) = (Vec::new(), 0, 0, 0.0, 0);
-        for w in &worlds {
+        for (w, venue) in worlds.iter().zip(&venues) {
             let mut succ = Vec::new();
             for seed in 0..a.seeds {
                 let start = &w.scene.start;
                 let tg = targets(w, start.pos.into(), start.yaw, a.n_aero, &TargetRule::default(), seed);
-                let r = aerodm::eval::collision::run_with(&model, w, &tg, c.as_ref(), false, a.batch, seed, |_, _| ControlFlow::Continue(()))?;
+                let r = aerodm::eval::collision::run_with(&model, venue, &tg, c.as_ref(), false, a.batch, seed, |_, _| ControlFlow::Continue(()))?;
                 succ.push(100.0 * r.success.last().copied().unwrap_or(0.0));
                 errs.extend(r.target_error.iter().copied());
                 within += r.seams.position_within.min(r.seams.attitude_within);

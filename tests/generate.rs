@@ -312,8 +312,9 @@ fn table_one_runs_are_consistent_and_say_how_they_were_made() {
     let st = &w.scene.start;
     let tg = targets(&w, st.pos.into(), st.yaw, 2, &TargetRule::default(), 3);
     assert_eq!(tg.len(), 2);
+    let venue = aerodm::plan::generate::Venue::new(&w).unwrap();
     for v in [Variant::Ours, Variant::UnGuided] {
-        let r = run(&m, &w, &tg, v, &GuidanceConfig::default(), 12, 3, |_, _| ControlFlow::Continue(())).unwrap();
+        let r = run(&m, &venue, &tg, v, &GuidanceConfig::default(), 12, 3, |_, _| ControlFlow::Continue(())).unwrap();
         assert_eq!((r.success.len(), r.success_centre.len(), r.replaced.len()), (2, 2, 2));
         for (s, c) in r.success.iter().zip(&r.success_centre) {
             assert!((0.0..=1.0).contains(s) && c >= s, "{v:?}: sphere {s}, point {c}");

@@ -265,7 +265,7 @@ pub const CENTRE_RADIUS: f64 = 1e-3;
 #[allow(clippy::too_many_arguments)]
 pub fn run(
     model: &Model,
-    world: &World,
+    venue: &Venue<'_>,
     targets: &[Vector3<f64>],
     variant: Variant,
     guidance: &GuidanceConfig,
@@ -273,7 +273,7 @@ pub fn run(
     seed: u64,
     on_step: impl FnMut(usize, usize) -> ControlFlow<()>,
 ) -> Result<Run, SampleError> {
-    let mut r = run_with(model, world, targets, variant.guided().then_some(guidance), variant.checked(), batch, seed, on_step)?;
+    let mut r = run_with(model, venue, targets, variant.guided().then_some(guidance), variant.checked(), batch, seed, on_step)?;
     r.variant = variant;
     r.seed = seed;
     Ok(r)
@@ -284,7 +284,7 @@ pub fn run(
 #[allow(clippy::too_many_arguments)]
 pub fn run_with(
     model: &Model,
-    world: &World,
+    venue: &Venue<'_>,
     targets: &[Vector3<f64>],
     guidance: Option<&GuidanceConfig>,
     checked: bool,
@@ -294,7 +294,7 @@ pub fn run_with(
 ) -> Result<Run, SampleError> {
     let variant = if !checked { Variant::UnCheck } else if guidance.is_none() { Variant::UnGuided } else { Variant::Ours };
     let t0 = std::time::Instant::now();
-    let venue = Venue::new(world).map_err(|e| SampleError::Request(e.to_string()))?;
+    let world = venue.world;
     let start = &world.scene.start;
     let mut tracks = vec![Track::hover(Vector3::from(start.pos), start.yaw); batch];
     let mut ok = vec![true; batch];
@@ -305,7 +305,7 @@ pub fn run_with(
     let mut hits = BTreeMap::new();
     for (i, target) in targets.iter().enumerate() {
         let refs: Vec<&Track> = tracks.iter().collect();
-        let out = step(model, &venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k| on_step(i, k))?;
+        let out = step(model, venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k| on_step(i, k))?;
         target_error.push(crate::eval::stats(tracks.iter().zip(&out).map(|(t, f)| (t.origin() + crate::dataset::frame_pos(f.last().expect("a frame")) - target).norm()).collect()).median);
         let collides: Vec<bool> = tracks.par_iter().zip(out.par_iter()).map(|(t, f)| venue.coarse_collides(&t.origin(), f)).collect();
         let free: Vec<usize> = (0..batch).filter(|&j| !collides[j]).collect();
@@ -369,7 +369,7 @@ pub fn run_with(
         seams: seams(&distinct),
         targets: targets.iter().map(|p| [p.x, p.y, p.z]).collect(),
         seconds: t0.elapsed().as_secs_f64(),
-        protocol: protocol(guidance, &venue),
+        protocol: protocol(guidance, venue),
         weights: model.fingerprint.clone(),
     })
 }
