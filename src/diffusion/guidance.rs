@@ -353,13 +353,15 @@ impl Guide {
                 let target = at.targets.get(b).copied().flatten();
                 let mut frames = reference.clone();
                 let mut grad = vec![Vector3::zeros(); HORIZON];
+                // One cost's gradient before its weight (one buffer for all steps and costs).
+                let mut g = vec![Vector3::zeros(); HORIZON];
                 let mut first = 0.0;
                 for step in 0..self.config.steps {
                     grad.iter_mut().for_each(|g| *g = Vector3::zeros());
                     let gf = GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames, target, end };
                     let mut cost = 0.0;
                     for (w, c) in &self.costs {
-                        let mut g = vec![Vector3::zeros(); HORIZON];
+                        g.iter_mut().for_each(|g| *g = Vector3::zeros());
                         cost += w * c.add_gradient(&gf, &mut g);
                         grad.iter_mut().zip(&g).for_each(|(a, b)| *a += *w * b);
                     }
