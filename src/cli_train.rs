@@ -23,7 +23,8 @@ pub struct TrainArgs {
     #[arg(long)]
     chunk: Option<usize>,
     /// Start from this checkpoint (a warm restart: its weights, moments and EMA, this run's
-    /// schedule; `init` of `TrainConfig`). Resume such a run with the same command.
+    /// schedule; `init` of `TrainConfig`), or from a model directory such as `weights` (its
+    /// weights as weights and EMA, fresh moments). Resume such a run with the same command.
     #[arg(long)]
     init: Option<PathBuf>,
 }

@@ -84,6 +84,45 @@ fn a_warm_restart_carries_on_the_earlier_run() {
 }
 
 #[test]
+fn a_run_can_start_from_a_model_directory() {
+    // When a run's checkpoint is gone, its exported model starts a new run: the weights and
+    // the EMA from the model, AdamW's moments from zero. Fresh moments mean the first update
+    // is lr·g/|g| (bias correction from step 1), so every weight moves by lr: had the bias
+    // correction counted the model's 20 steps, they would move by about half of it.
+    let dir = tempfile::tempdir().unwrap();
+    let (file, out) = trained_model(dir.path());
+    let d = data(8);
+    let lr = 1e-3;
+    let cfg = TrainConfig { lr, warmup: 0, lr_final_fraction: 1.0, weight_decay: 0.0, init: Some(out.clone()), ..tiny(1) };
+    let run = dir.path().join("from_model");
+    train(&run, &cfg, &d, "test", None, true).unwrap();
+    let ckpt = RunFiles::new(&run).checkpoint;
+    let all = candle_core::safetensors::load(&ckpt, &candle_core::Device::Cpu).unwrap();
+    let start = candle_core::safetensors::load(out.join("aerodm.safetensors"), &candle_core::Device::Cpu).unwrap();
+    let (mut moved, mut total) = (0usize, 0usize);
+    for (n, w0) in &start {
+        let w0 = w0.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let w1 = all[&format!("w/{n}")].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (a, b) in w0.iter().zip(&w1) {
+            let dw = (b - a).abs() as f64;
+            assert!(dw <= lr * 1.001 + 1e-7, "{n}: moved {dw}, more than lr");
+            moved += usize::from(dw >= lr * 0.99);
+            total += 1;
+        }
+    }
+    assert!(moved as f64 >= 0.9 * total as f64, "{moved} of {total} weights moved by lr");
+    let (_, info) = checkpoint_ema(&ckpt).unwrap();
+    assert_eq!((info.step, info.init_step, info.init_moment_steps), (1, 20, Some(0)));
+    assert_eq!(ModelFile::from_checkpoint(&info, file.actions.clone()).trained["steps"], 21);
+    // Another network or other data is refused, naming the model's config.json.
+    let wider = TrainConfig { model: Config { d_model: 64, ..cfg.model }, ..cfg.clone() };
+    let e = train(&dir.path().join("w"), &wider, &d, "test", None, true).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("init") && e.contains("another network"), "{e}");
+    let e = train(&dir.path().join("o"), &cfg, &d, "other-data", None, true).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("other-data"), "{e}");
+}
+
+#[test]
 fn model_directories_are_checked_on_load() {
     let dir = tempfile::tempdir().unwrap();
     let (file, out) = trained_model(dir.path());

@@ -185,6 +185,11 @@ pub struct TrainConfig {
     /// this run's schedule from step 0 (a warm restart). The batches, AdamW's bias correction
     /// and the EMA's warm-up count the earlier run's steps, so all of them carry on as they
     /// were: with a constant learning rate, 10 + 10 steps this way are 20 steps of one run.
+    ///
+    /// A model directory (`config.json` + `aerodm.safetensors`, what `export-model` writes)
+    /// may be given instead, when its run's checkpoint is gone: its (EMA) weights start both
+    /// the weights and the EMA, AdamW's moments start at zero with their bias correction from
+    /// step 1, and the batches carry on after the steps the model says it was trained for.
     pub init: Option<std::path::PathBuf>,
 }
 
@@ -403,6 +408,17 @@ pub struct CheckpointInfo {
     /// Steps of the run this one started from (`TrainConfig::init`; 0 for a fresh run).
     #[serde(default)]
     pub init_step: usize,
+    /// Steps AdamW's moments had seen when this run started: `init_step` from a checkpoint
+    /// (none: the same), 0 from a model directory (fresh moments).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_moment_steps: Option<usize>,
+}
+
+impl CheckpointInfo {
+    /// Steps AdamW's moments had seen when this run started.
+    fn moment_steps(&self) -> usize {
+        self.init_moment_steps.unwrap_or(self.init_step)
+    }
 }
 
 fn save_checkpoint(path: &Path, vars: &[(String, Var)], st: &OptState, info: &CheckpointInfo) -> Result<(), Error> {
@@ -460,6 +476,36 @@ fn load_checkpoint(path: &Path, vars: &[(String, Var)], check: impl Fn(&Checkpoi
         s.ema.insert(n.clone(), get(&format!("ema/{n}"), &dims)?);
     }
     Ok((s, info))
+}
+
+/// The start of a run from a model directory (`TrainConfig::init`): its weights into `vars`
+/// and the EMA, zero moments; returns them with the steps and seconds it was trained for.
+fn init_from_model(dir: &Path, vars: &[(String, Var)], cfg: &TrainConfig, data: &TrainData, data_id: &str) -> Result<(OptState, usize, f64), Error> {
+    let m = super::sampler::Model::load(dir)?;
+    let cfg_path = dir.join("config.json");
+    let f = &m.file;
+    if f.model != cfg.model || f.diffusion_steps != cfg.diffusion_steps || f.history != cfg.history {
+        return Err(file_err(&cfg_path, format!("init: this model is another network (model {:?}, {} denoising steps, history {}; the config asks for {:?}, {}, {})", f.model, f.diffusion_steps, f.history, cfg.model, cfg.diffusion_steps, cfg.history)));
+    }
+    let trained_on = f.trained.get("data").and_then(|d| d.as_str()).unwrap_or("(not recorded)");
+    if trained_on != data_id || f.normalizer != data.norm {
+        return Err(file_err(&cfg_path, format!("init: this model was trained on data {trained_on}, not {data_id} (or with another normalization)")));
+    }
+    let steps = f.trained.get("steps").and_then(|s| s.as_u64()).ok_or_else(|| file_err(&cfg_path, "init: trained.steps: expected the steps the model was trained for"))? as usize;
+    let secs = f.trained.get("train_seconds").and_then(|s| s.as_f64()).unwrap_or(0.0);
+    let weights = dir.join("aerodm.safetensors");
+    let bytes = std::fs::read(&weights).map_err(|e| file_err(&weights, e))?;
+    let stt = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(&weights, format!("corrupt: {e}")))?;
+    let mut s = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
+    for (n, var) in vars {
+        let dims = var.dims().to_vec();
+        let w = read_f32(&stt, n, &dims, &weights)?;
+        var.set(&w)?;
+        s.m.insert(n.clone(), Tensor::zeros(var.shape(), DType::F32, &Device::Cpu)?);
+        s.v.insert(n.clone(), Tensor::zeros(var.shape(), DType::F32, &Device::Cpu)?);
+        s.ema.insert(n.clone(), w);
+    }
+    Ok((s, steps, secs))
 }
 
 /// What a run reports.
@@ -590,7 +636,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         };
         v.set(&init)?;
     }
-    let (mut st, mut step, mut train_seconds, pending, init_step) = if files.checkpoint.exists() {
+    let (mut st, mut step, mut train_seconds, pending, init_step, init_moment_steps) = if files.checkpoint.exists() {
         let (st, info) = load_checkpoint(&files.checkpoint, &vars, |info| {
             if info.config != *cfg {
                 return Err(file_err(&files.checkpoint, "was written with another configuration (start a new run directory, or use the same --config)"));
@@ -603,7 +649,10 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             }
             Ok(())
         })?;
-        (st, info.step, info.train_seconds, info.pending_loss, info.init_step)
+        (st, info.step, info.train_seconds, info.pending_loss, info.init_step, info.init_moment_steps)
+    } else if let Some(init) = cfg.init.as_ref().filter(|p| p.is_dir()) {
+        let (st, steps, secs) = init_from_model(init, &vars, cfg, data, data_id)?;
+        (st, 0, secs, (0.0, 0), steps, Some(0))
     } else if let Some(init) = &cfg.init {
         let (st, info) = load_checkpoint(init, &vars, |info| {
             let c = &info.config;
@@ -615,7 +664,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             }
             Ok(())
         })?;
-        (st, 0, info.train_seconds, (0.0, 0), info.init_step + info.step)
+        (st, 0, info.train_seconds, (0.0, 0), info.init_step + info.step, Some(info.moment_steps() + info.step))
     } else {
         let zeros = |v: &Var| Tensor::zeros(v.shape(), DType::F32, &dev);
         let mut st = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
@@ -624,8 +673,9 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             st.v.insert(n.clone(), zeros(v)?);
             st.ema.insert(n.clone(), v.as_tensor().copy()?);
         }
-        (st, 0, 0.0, (0.0, 0), 0)
+        (st, 0, 0.0, (0.0, 0), 0, None)
     };
+    let moment_steps = init_moment_steps.unwrap_or(init_step);
     std::fs::write(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default()).map_err(|e| file_err(&files.config, e))?;
     // The log keeps only rows up to the checkpoint (a killed run may have logged past it).
     let mut rows: Vec<String> = std::fs::read_to_string(&files.log)
@@ -646,11 +696,12 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     let run_start = std::time::Instant::now();
     let (mut loss_acc, mut loss_n) = pending;
     let mut last_val = None;
-    let info = |step: usize, secs: f64, pending_loss: (f64, usize)| CheckpointInfo { step, config: cfg.clone(), normalizer: data.norm.clone(), train_seconds: secs, data: data_id.to_string(), pending_loss, init_step };
+    let info = |step: usize, secs: f64, pending_loss: (f64, usize)| CheckpointInfo { step, config: cfg.clone(), normalizer: data.norm.clone(), train_seconds: secs, data: data_id.to_string(), pending_loss, init_step, init_moment_steps };
     while step < end {
         let t0 = std::time::Instant::now();
-        // Every step these weights have seen, the earlier run's included: the batches, AdamW's
-        // bias correction and the EMA warm-up carry on from where that run stopped.
+        // Every step these weights have seen, the earlier run's included: the batches and the
+        // EMA warm-up carry on from where that run stopped (and AdamW's bias correction, unless
+        // the moments started afresh from a model directory).
         let seen = init_step + step;
         let d = draws(cfg, seen, &data.train);
         let b = data.batch(&d.rows, &d.drops, cfg.history, &dev)?;
@@ -681,7 +732,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         drop(grads);
         let scale = if sq.sqrt() > cfg.grad_clip { (cfg.grad_clip / sq.sqrt()) as f32 } else { 1.0 };
         let lr = cfg.lr_at(step);
-        let t = (seen + 1) as i32;
+        let t = (moment_steps + step + 1) as i32;
         let (b1, b2) = (cfg.betas[0] as f32, cfg.betas[1] as f32);
         let (c1, c2) = ((1.0 - cfg.betas[0].powi(t)) as f32, (1.0 - cfg.betas[1].powi(t)) as f32);
         let ema_d = cfg.ema_decay.min((1.0 + seen as f64) / (10.0 + seen as f64)) as f32;
