@@ -326,3 +326,29 @@ fn table_one_runs_are_consistent_and_say_how_they_were_made() {
         }
     }
 }
+
+#[test]
+fn the_shipped_no_history_model_starts_worse_than_its_twin() {
+    // The transition ablation's pair (weights/no_history, weights/no_history_twin): the same
+    // network and training but for the history, and without it the first frame's attitude
+    // is far from the history's. Histories from the committed expert sample (another seed's
+    // data than the training set's), 8 per maneuver.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let blind = Model::load(&root.join("weights/no_history")).expect("the no-history model loads");
+    let twin = Model::load(&root.join("weights/no_history_twin")).expect("its twin loads");
+    assert!(!blind.file.history && twin.file.history);
+    assert_eq!(blind.file.model, twin.file.model);
+    assert_eq!((&blind.file.trained["steps"], &blind.file.trained["data"]), (&twin.file.trained["steps"], &twin.file.trained["data"]));
+    let ds = aerodm::dataset::stats::Dataset::open(&root.join("tests/data/dataset_sample")).unwrap();
+    let r = &ds.records;
+    let prims: Vec<_> = (0..5u32).flat_map(|a| (0..r.len()).filter(move |&i| r.action[i] == a).take(8)).map(|i| r.get(i)).collect();
+    assert_eq!(prims.len(), 40);
+    let conds: Vec<Conditions> = prims.iter().map(|p| Conditions { history: p.history, target: Some(p.target), action: Some(p.action) }).collect();
+    let jumps = |m: &Model| {
+        let s = m.sample_each(&conds, 3, |_, _| ControlFlow::Continue(())).unwrap();
+        aerodm::diffusion::eval::transitions(&prims, &s).attitude_jump.median
+    };
+    let (b, t) = (jumps(&blind), jumps(&twin));
+    eprintln!("attitude jump, median: no history {b:.3} rad, twin {t:.3} rad");
+    assert!(b > 2.0 * t && b > 0.5, "attitude jump at the first frame: no history {b:.3} rad, twin {t:.3} rad");
+}
