@@ -73,6 +73,42 @@ impl ModelFile {
     }
 }
 
+impl ModelFile {
+    /// Reads and checks `dir/config.json` (format, version, action names).
+    pub fn load(dir: &Path) -> Result<ModelFile, Error> {
+        let cfg_path = dir.join("config.json");
+        let file: ModelFile = crate::io::read_json(&cfg_path).map_err(|e| Error::File { path: cfg_path.clone(), msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1) })?;
+        if file.format != "aerodm.model" || file.version != 1 {
+            return Err(file_err(&cfg_path, format!("format: expected \"aerodm.model\" version 1, found {:?} version {}", file.format, file.version)));
+        }
+        if file.actions.len() != file.model.actions {
+            return Err(file_err(&cfg_path, format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions)));
+        }
+        Ok(file)
+    }
+
+    /// The tensors of the weights file `weights`, each checked against this description (name,
+    /// shape, dtype, finite values; no extra tensors), with the file's bytes.
+    pub fn read_weights(&self, weights: &Path) -> Result<(HashMap<String, Tensor>, Vec<u8>), Error> {
+        let bytes = std::fs::read(weights).map_err(|e| file_err(weights, e))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(weights, format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
+        let want = expected_tensors(&self.model)?;
+        let mut tensors = HashMap::new();
+        for (name, shape) in &want {
+            let t = read_f32(&st, name, shape, weights)?;
+            if t.flatten_all()?.to_vec1::<f32>()?.iter().any(|x| !x.is_finite()) {
+                return Err(file_err(weights, format!("tensor {name}: holds a NaN or infinity")));
+            }
+            tensors.insert(name.clone(), t);
+        }
+        let extra: Vec<String> = st.names().into_iter().filter(|n| !tensors.contains_key(*n)).map(String::from).collect();
+        if !extra.is_empty() {
+            return Err(file_err(weights, format!("tensors the configuration does not have: {}", extra.join(", "))));
+        }
+        Ok((tensors, bytes))
+    }
+}
+
 /// A loaded model.
 #[derive(Debug, Clone)]
 pub struct Model {
@@ -101,34 +137,12 @@ impl Model {
     /// Loads `dir/config.json` and `dir/aerodm.safetensors` (or the weights file `weights` if
     /// given), checking every tensor's name, shape and dtype against the configuration.
     pub fn load(dir: &Path) -> Result<Model, Error> {
-        let cfg_path = dir.join("config.json");
-        let file: ModelFile = crate::io::read_json(&cfg_path).map_err(|e| Error::File { path: cfg_path.clone(), msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1) })?;
-        if file.format != "aerodm.model" || file.version != 1 {
-            return Err(file_err(&cfg_path, format!("format: expected \"aerodm.model\" version 1, found {:?} version {}", file.format, file.version)));
-        }
-        if file.actions.len() != file.model.actions {
-            return Err(file_err(&cfg_path, format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions)));
-        }
-        Self::from_parts(file, &dir.join("aerodm.safetensors"))
+        Self::from_parts(ModelFile::load(dir)?, &dir.join("aerodm.safetensors"))
     }
 
     /// A model from its description and a weights file.
     pub fn from_parts(file: ModelFile, weights: &Path) -> Result<Model, Error> {
-        let bytes = std::fs::read(weights).map_err(|e| file_err(weights, e))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(weights, format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
-        let want = expected_tensors(&file.model)?;
-        let mut tensors = HashMap::new();
-        for (name, shape) in &want {
-            let t = read_f32(&st, name, shape, weights)?;
-            if t.flatten_all()?.to_vec1::<f32>()?.iter().any(|x| !x.is_finite()) {
-                return Err(file_err(weights, format!("tensor {name}: holds a NaN or infinity")));
-            }
-            tensors.insert(name.clone(), t);
-        }
-        let extra: Vec<String> = st.names().into_iter().filter(|n| !tensors.contains_key(*n)).map(String::from).collect();
-        if !extra.is_empty() {
-            return Err(file_err(weights, format!("tensors the configuration does not have: {}", extra.join(", "))));
-        }
+        let (tensors, bytes) = file.read_weights(weights)?;
         let net = Denoiser::new(VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu), file.model)?.detached();
         let schedule = Schedule::exponential(file.diffusion_steps);
         let mut h = Sha256::new();

@@ -479,11 +479,11 @@ fn load_checkpoint(path: &Path, vars: &[(String, Var)], check: impl Fn(&Checkpoi
 }
 
 /// The start of a run from a model directory (`TrainConfig::init`): its weights into `vars`
-/// and the EMA, zero moments; returns them with the steps and seconds it was trained for.
-fn init_from_model(dir: &Path, vars: &[(String, Var)], cfg: &TrainConfig, data: &TrainData, data_id: &str) -> Result<(OptState, usize, f64), Error> {
-    let m = super::sampler::Model::load(dir)?;
+/// (checked as `Model::load` checks them, and against this run's network and data); returns
+/// the steps and seconds it was trained for.
+fn init_from_model(dir: &Path, vars: &[(String, Var)], cfg: &TrainConfig, data: &TrainData, data_id: &str) -> Result<(usize, f64), Error> {
+    let f = super::sampler::ModelFile::load(dir)?;
     let cfg_path = dir.join("config.json");
-    let f = &m.file;
     if f.model != cfg.model || f.diffusion_steps != cfg.diffusion_steps || f.history != cfg.history {
         return Err(file_err(&cfg_path, format!("init: this model is another network (model {:?}, {} denoising steps, history {}; the config asks for {:?}, {}, {})", f.model, f.diffusion_steps, f.history, cfg.model, cfg.diffusion_steps, cfg.history)));
     }
@@ -493,19 +493,23 @@ fn init_from_model(dir: &Path, vars: &[(String, Var)], cfg: &TrainConfig, data: 
     }
     let steps = f.trained.get("steps").and_then(|s| s.as_u64()).ok_or_else(|| file_err(&cfg_path, "init: trained.steps: expected the steps the model was trained for"))? as usize;
     let secs = f.trained.get("train_seconds").and_then(|s| s.as_f64()).unwrap_or(0.0);
-    let weights = dir.join("aerodm.safetensors");
-    let bytes = std::fs::read(&weights).map_err(|e| file_err(&weights, e))?;
-    let stt = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(&weights, format!("corrupt: {e}")))?;
-    let mut s = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
+    let (tensors, _) = f.read_weights(&dir.join("aerodm.safetensors"))?;
     for (n, var) in vars {
-        let dims = var.dims().to_vec();
-        let w = read_f32(&stt, n, &dims, &weights)?;
-        var.set(&w)?;
-        s.m.insert(n.clone(), Tensor::zeros(var.shape(), DType::F32, &Device::Cpu)?);
-        s.v.insert(n.clone(), Tensor::zeros(var.shape(), DType::F32, &Device::Cpu)?);
-        s.ema.insert(n.clone(), w);
+        var.set(&tensors[n])?;
     }
-    Ok((s, steps, secs))
+    Ok((steps, secs))
+}
+
+/// Zero AdamW moments and an EMA equal to the current weights.
+fn fresh_state(vars: &[(String, Var)]) -> candle_core::Result<OptState> {
+    let zeros = |v: &Var| Tensor::zeros(v.shape(), DType::F32, &Device::Cpu);
+    let mut st = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
+    for (n, v) in vars {
+        st.m.insert(n.clone(), zeros(v)?);
+        st.v.insert(n.clone(), zeros(v)?);
+        st.ema.insert(n.clone(), v.as_tensor().copy()?);
+    }
+    Ok(st)
 }
 
 /// What a run reports.
@@ -651,8 +655,8 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         })?;
         (st, info.step, info.train_seconds, info.pending_loss, info.init_step, info.init_moment_steps)
     } else if let Some(init) = cfg.init.as_ref().filter(|p| p.is_dir()) {
-        let (st, steps, secs) = init_from_model(init, &vars, cfg, data, data_id)?;
-        (st, 0, secs, (0.0, 0), steps, Some(0))
+        let (steps, secs) = init_from_model(init, &vars, cfg, data, data_id)?;
+        (fresh_state(&vars)?, 0, secs, (0.0, 0), steps, Some(0))
     } else if let Some(init) = &cfg.init {
         let (st, info) = load_checkpoint(init, &vars, |info| {
             let c = &info.config;
@@ -666,14 +670,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         })?;
         (st, 0, info.train_seconds, (0.0, 0), info.init_step + info.step, Some(info.moment_steps() + info.step))
     } else {
-        let zeros = |v: &Var| Tensor::zeros(v.shape(), DType::F32, &dev);
-        let mut st = OptState { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
-        for (n, v) in &vars {
-            st.m.insert(n.clone(), zeros(v)?);
-            st.v.insert(n.clone(), zeros(v)?);
-            st.ema.insert(n.clone(), v.as_tensor().copy()?);
-        }
-        (st, 0, 0.0, (0.0, 0), 0, None)
+        (fresh_state(&vars)?, 0, 0.0, (0.0, 0), 0, None)
     };
     let moment_steps = init_moment_steps.unwrap_or(init_step);
     std::fs::write(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default()).map_err(|e| file_err(&files.config, e))?;
