@@ -167,6 +167,10 @@ pub struct EvalCollisionArgs {
     /// frames alone).
     #[arg(long, default_value_t = aerodm::plan::generate::COARSE_INTERPOLATE)]
     coarse_interpolate: usize,
+    /// The coarse check's threshold on the field (m): 0 is the paper's `sdf < 0` (the centre
+    /// inside an obstacle); the drone radius makes it a check of the drone's body.
+    #[arg(long, default_value_t = 0.0)]
+    coarse_threshold: f64,
     /// The report (Markdown); the runs are kept beside it as `.runs.json` and a rerun
     /// continues from them.
     #[arg(short, long)]
@@ -181,6 +185,9 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     if a.batch == 0 {
         bail!("--batch: expected at least 1");
     }
+    if !(a.coarse_threshold.is_finite() && a.coarse_threshold >= 0.0) {
+        bail!("--coarse-threshold: expected a distance >= 0 m, got {}", a.coarse_threshold);
+    }
     let n_max = *a.n_aero.iter().max().expect("checked non-empty");
     let guidance = guidance_from(&a.guidance, false)?.expect("guidance is on");
     let dir = model_dir(&a.model, false);
@@ -189,7 +196,7 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let mut runs: Vec<Run> = if runs_path.exists() { read_json(&runs_path)? } else { Vec::new() };
     let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
     let total = worlds.len() as u64 * variants.len() as u64 * a.seeds * n_max as u64;
-    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(|w| aerodm::plan::generate::Venue::new(w).map(|v| aerodm::plan::generate::Venue { coarse_interpolate: a.coarse_interpolate, ..v })).collect::<Result<_, _>>()?;
+    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(|w| aerodm::plan::generate::Venue::new(w).map(|v| aerodm::plan::generate::Venue { coarse_interpolate: a.coarse_interpolate, coarse_threshold: a.coarse_threshold, ..v })).collect::<Result<_, _>>()?;
     let protocols: Vec<[String; 2]> = venues.iter().map(|v| [aerodm::eval::collision::protocol(None, v), aerodm::eval::collision::protocol(Some(&guidance), v)]).collect();
     // A kept run counts only if it was made the same way (venue, batch, guidance, check) with
     // the same weights.
@@ -220,13 +227,13 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     }
     let names: Vec<String> = worlds.iter().map(|w| w.scene.name.clone()).collect();
     let mine: Vec<Run> = runs.iter().filter(|r| current(r)).cloned().collect();
-    std::fs::write(&a.output, report(&mine, &a.n_aero, &names, &model, &dir, a.batch, &guidance, a.coarse_interpolate)).with_context(|| format!("{}: cannot write", a.output.display()))?;
+    std::fs::write(&a.output, report(&mine, &a.n_aero, &names, &model, &dir, a.batch, &guidance, venues.first().context("--scene: expected at least one venue")?)).with_context(|| format!("{}: cannot write", a.output.display()))?;
     eprintln!("{} runs in {:.0} s → {}", mine.len(), t.elapsed().as_secs_f64(), a.output.display());
     Ok(ExitCode::SUCCESS)
 }
 
 #[allow(clippy::too_many_arguments)]
-fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir: &Path, batch: usize, g: &GuidanceConfig, coarse_interpolate: usize) -> String {
+fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir: &Path, batch: usize, g: &GuidanceConfig, coarse: &aerodm::plan::generate::Venue<'_>) -> String {
     let mut s = String::from("# Table I: success rate of long-horizon generation in cluttered venues\n\n");
     s.push_str(&format!(
         "`aerodm eval collision --batch {batch}` with the model in `{}` (weights {}; d {}, {} layers, {} heads; {} denoising steps), guidance {}.\n\n",
@@ -238,7 +245,7 @@ fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir:
         model.file.diffusion_steps,
         serde_json::to_string(g).unwrap_or_default()
     ));
-    s.push_str(&format!("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < 0` on the field at the frames and {} points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n", coarse_interpolate));
+    s.push_str(&format!("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < {} m` on the field at the frames and {} points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n", coarse.coarse_threshold, coarse.coarse_interpolate));
     s.push_str(&render(runs, n_aero, venues));
     s.push_str("\n**The same runs with the drone as a point** (the centre's interpolated path against the exact geometry, no radius): what is left when near-misses within the drone radius are not counted — the reading of the paper's precise check in which only the path itself must stay out of the obstacles.\n\n");
     s.push_str(&aerodm::eval::collision::render_series(runs, n_aero, venues, |r| &r.success_centre));

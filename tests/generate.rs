@@ -286,6 +286,31 @@ fn bad_routines_are_refused_before_any_sampling() {
     assert!(e.contains("`scene`") && e.contains("signed distance field"), "{e}");
 }
 
+/// The coarse check looks at the field at the frames and between them, against its threshold:
+/// the paper's `sdf < 0` (the centre inside) by default, the drone's body with the radius.
+#[test]
+fn the_coarse_check_sees_centres_inside_and_with_the_radius_near_misses() {
+    let w = ball_world([5.0, 0.0, 2.0], 1.0, [-2.0, -6.0, 0.0], [14.0, 6.0, 6.0]);
+    let venue = aerodm::plan::generate::Venue::new(&w).unwrap();
+    assert_eq!(venue.coarse_threshold, 0.0);
+    // Straight lines along x from the origin (0, y, 2), frames 0.8 m apart, at distance |y| from
+    // the ball's centre line.
+    let line = |y: f32| -> Vec<[f32; FRAME_DIM]> { (1..=12).map(|i| [0.0, 0.8 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).map(|mut f| { f[2] = y; f }).collect() };
+    let o = Vector3::new(0.0, 0.0, 2.0);
+    let body = aerodm::plan::generate::Venue { coarse_threshold: venue.radius, ..venue.clone() };
+    // Through the ball: both see it.
+    assert!(venue.coarse_collides(&o, &line(0.5)) && body.coarse_collides(&o, &line(0.5)));
+    // 0.1 m past its surface: the centre is out, the drone's body is not.
+    assert!(!venue.coarse_collides(&o, &line(1.1)) && body.coarse_collides(&o, &line(1.1)));
+    // 0.5 m past: clear for both.
+    assert!(!venue.coarse_collides(&o, &line(1.5)) && !body.coarse_collides(&o, &line(1.5)));
+    // A thin crossing between two frames is seen through the points between them: frames
+    // 1.6 m apart straddling the ball's cap at y = 0.9 (no frame inside).
+    let straddle = vec![[0.0, 4.2, 0.9, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0], [0.0, 5.8, 0.9, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]];
+    let no_between = aerodm::plan::generate::Venue { coarse_interpolate: 0, ..venue.clone() };
+    assert!(!no_between.coarse_collides(&o, &straddle) && venue.coarse_collides(&o, &straddle));
+}
+
 #[test]
 fn seams_compare_junction_jumps_with_the_steps_inside_primitives() {
     let mut t = Track::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
@@ -325,6 +350,10 @@ fn table_one_runs_are_consistent_and_say_how_they_were_made() {
             assert!(w.signed_distance(&Vector3::from(*t)) >= 1.0, "target {t:?} is not clear by 1 m");
         }
     }
+    // The run names its coarse check, so runs with another threshold are not reused.
+    let body_venue = aerodm::plan::generate::Venue { coarse_threshold: venue.radius, ..venue.clone() };
+    assert!(aerodm::eval::collision::protocol(None, &body_venue).contains(&format!("coarse sdf < {}", venue.radius)));
+    assert_ne!(aerodm::eval::collision::protocol(None, &body_venue), aerodm::eval::collision::protocol(None, &venue));
 }
 
 #[test]
