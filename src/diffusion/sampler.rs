@@ -71,9 +71,7 @@ impl ModelFile {
             cfg_scale: 1.0,
         }
     }
-}
 
-impl ModelFile {
     /// Reads and checks `dir/config.json` (format, version, action names).
     pub fn load(dir: &Path) -> Result<ModelFile, Error> {
         let cfg_path = dir.join("config.json");
@@ -134,8 +132,8 @@ pub fn expected_tensors(cfg: &Config) -> candle_core::Result<Vec<(String, Vec<us
 }
 
 impl Model {
-    /// Loads `dir/config.json` and `dir/aerodm.safetensors` (or the weights file `weights` if
-    /// given), checking every tensor's name, shape and dtype against the configuration.
+    /// Loads `dir/config.json` and `dir/aerodm.safetensors`, checking every tensor's name,
+    /// shape and dtype against the configuration ([`ModelFile::load`], [`ModelFile::read_weights`]).
     pub fn load(dir: &Path) -> Result<Model, Error> {
         Self::from_parts(ModelFile::load(dir)?, &dir.join("aerodm.safetensors"))
     }
