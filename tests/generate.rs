@@ -293,9 +293,10 @@ fn the_coarse_check_sees_centres_inside_and_with_the_radius_near_misses() {
     let w = ball_world([5.0, 0.0, 2.0], 1.0, [-2.0, -6.0, 0.0], [14.0, 6.0, 6.0]);
     let venue = aerodm::plan::generate::Venue::new(&w).unwrap();
     assert_eq!(venue.coarse_threshold, 0.0);
-    // Straight lines along x from the origin (0, y, 2), frames 0.8 m apart, at distance |y| from
-    // the ball's centre line.
-    let line = |y: f32| -> Vec<[f32; FRAME_DIM]> { (1..=12).map(|i| [0.0, 0.8 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).map(|mut f| { f[2] = y; f }).collect() };
+    // A level frame at (x, y) from the origin; straight lines along x, frames 0.8 m apart, at
+    // distance |y| from the ball's centre line.
+    let at = |x: f32, y: f32| -> [f32; FRAME_DIM] { [0.0, x, y, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] };
+    let line = |y: f32| -> Vec<[f32; FRAME_DIM]> { (1..=12).map(|i| at(0.8 * i as f32, y)).collect() };
     let o = Vector3::new(0.0, 0.0, 2.0);
     let body = aerodm::plan::generate::Venue { coarse_threshold: venue.radius, ..venue.clone() };
     // Through the ball: both see it.
@@ -306,7 +307,7 @@ fn the_coarse_check_sees_centres_inside_and_with_the_radius_near_misses() {
     assert!(!venue.coarse_collides(&o, &line(1.5)) && !body.coarse_collides(&o, &line(1.5)));
     // A thin crossing between two frames is seen through the points between them: frames
     // 1.6 m apart straddling the ball's cap at y = 0.9 (no frame inside).
-    let straddle = vec![[0.0, 4.2, 0.9, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0], [0.0, 5.8, 0.9, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]];
+    let straddle = vec![at(4.2, 0.9), at(5.8, 0.9)];
     let no_between = aerodm::plan::generate::Venue { coarse_interpolate: 0, ..venue.clone() };
     assert!(!no_between.coarse_collides(&o, &straddle) && venue.coarse_collides(&o, &straddle));
 }
