@@ -21,8 +21,9 @@
 //! to their neighbours instead of kinking the path (it does not penalize the maneuver's own
 //! curvature, as a plain second-difference prior would). [`TargetPull`] (on by default) treats
 //! the primitive's target as a soft goal, as MPD re-imposes its goal waypoint while sampling:
-//! the model's own target conditioning leaves its end 0.6–1 m off (interim model), the pull
-//! brings it to ~0.1 m with the collision success unchanged (`reports/guidance_sweep.md`).
+//! the model's own target conditioning leaves its end ~0.4 m off in the venues (shipped
+//! weights), the pull brings it to ~0.06 m with the collision success unchanged
+//! (`reports/guidance_sweep.md`: 0.41 m without the pull, 0.06 m with it).
 //! [`Continuity`] (on by default) does the same for the junction with the history: the model
 //! starts ~0.3 m off where the history's velocity leads, which shows as a seam between chained
 //! primitives; the term pulls the first frame there and fades out over the next frames.
