@@ -145,6 +145,52 @@ fn the_continuity_term_pulls_the_first_frame_onto_the_historys_velocity_and_fade
     assert!((first - Vector3::new(0.2, 0.0, 0.0)).norm() < 0.01, "first frame at {first:?} after 60 steps");
 }
 
+/// World positions of normalized frames placed at `origin`.
+fn world_frames(x: &[f32], norm: &Normalizer, origin: Vector3<f64>) -> Vec<(f64, Vector3<f64>)> {
+    let mut y = x.to_vec();
+    norm.frames_from_unit(&mut y);
+    std::iter::once(origin).chain(y.chunks(FRAME_DIM).map(|f| origin + Vector3::from_fn(|k, _| f[1 + k] as f64))).enumerate().map(|(i, p)| (i as f64 * 0.1, p)).collect()
+}
+
+#[test]
+fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_and_spares_clear_ones() {
+    // A straight flight at 1.2 m per frame passing 0.2 m beside the centre of a 1 m ball: the
+    // drone sphere is ~1 m deep inside it, more than `steps` (10) guide steps of 0.1 m can undo.
+    let c = Vector3::new(12.0, 0.2, 2.0);
+    let w = ball_world([c.x, c.y, c.z], 1.0, [-4.0, -10.0, -2.0], [40.0, 10.0, 8.0]);
+    let field = w.field().unwrap();
+    let norm = skewed_normalizer();
+    let origin = Vector3::new(0.0, 0.0, 2.0);
+    let history: [Vector3<f64>; HISTORY] = std::array::from_fn(|i| origin - Vector3::new(1.2 * (4 - i) as f64, 0.0, 0.0));
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 20 { 0.0 } else { 1.0 }, 1.2 * (i.min(19) + 1) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
+    norm.frames_to_unit(&mut x);
+    let start = x.clone();
+    let guide = Guide::collision(GuidanceConfig::default(), field.clone(), 0.25);
+    let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![Some(origin + Vector3::new(24.0, 0.0, 0.0))] };
+    assert!(w.check_frames(&world_frames(&x, &norm, origin), 0.25).collision.is_some(), "the straight path must hit the ball");
+    // The per-step guide (what each guided denoising step runs) leaves it colliding…
+    guide.apply(&mut x, &norm, &at);
+    let after_step = world_frames(&x, &norm, origin);
+    assert!(w.check_frames(&after_step, 0.25).collision.is_some(), "10 guide steps should not be enough here");
+    // …the final pass clears it, checked on the exact sphere along the whole path, and it
+    // keeps its end near where it was.
+    let mut y = start.clone();
+    guide.finish(&mut y, &norm, &at);
+    let fin = world_frames(&y, &norm, origin);
+    let report = w.check_frames(&fin, 0.25);
+    assert!(report.collision.is_none(), "the final pass left a collision: {:?}", report.collision);
+    let exact = fin.windows(2).flat_map(|s| (0..=20).map(move |q| s[0].1 + (s[1].1 - s[0].1) * (q as f64 / 20.0))).map(|p| (p - c).norm() - 1.0 - 0.25).fold(f64::INFINITY, f64::min);
+    assert!(exact > 0.0, "closest approach to the ball {exact:.3} m beyond the drone radius");
+    assert!((fin.last().unwrap().1 - (origin + Vector3::new(24.0, 0.0, 0.0))).norm() < 0.5, "the end wandered to {:?}", fin.last().unwrap().1);
+    // A sample already clear of the margin is left exactly as it is (the target pull alone
+    // would move it: its end is 1 m off the target).
+    let far = Placement { origins: vec![origin + Vector3::new(0.0, 6.0, 0.0)], histories: vec![history.map(|h| h + Vector3::new(0.0, 6.0, 0.0))], targets: vec![Some(origin + Vector3::new(25.0, 6.0, 0.0))] };
+    let mut z = start.clone();
+    guide.finish(&mut z, &norm, &far);
+    assert_eq!(z, start, "a clear sample must not move in the final pass");
+}
+
 fn shipped_model() -> Model {
     Model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("weights")).expect("the shipped weights load")
 }

@@ -31,7 +31,9 @@
 //! **Schedule** ([`GuidanceConfig`]): guidance runs in the last `⌈start_fraction·T⌉` denoising
 //! steps (the early steps are nearly pure noise and a push there is forgotten), `steps`
 //! times per denoising step, then `extra_steps` more noise-free predictions at `k = 0`, each
-//! guided. The defaults are the result of the sweep in `reports/guidance_sweep.md`.
+//! guided, then a final pass of up to `final_steps` guide steps on the output that ends for a
+//! sample once its collision cost is 0 (no network pass follows it to pull the frames back).
+//! The defaults are the result of the sweep in `reports/guidance_sweep.md`.
 
 use std::sync::Arc;
 
@@ -53,6 +55,12 @@ pub struct GuidanceConfig {
     pub steps: usize,
     /// Noise-free predictions at `k = 0` after the chain, each followed by guide steps (MPD: 5).
     pub extra_steps: usize,
+    /// Guide steps of the final pass on the output, after the last network prediction (0:
+    /// none): up to this many, ending early for a sample once its collision cost is 0. The
+    /// last prediction pulls frames back towards the model's open-space habits, and `steps`
+    /// guide steps of at most `step_size` each do not always push a long frame step past a
+    /// corner again; this pass does, with no network pass after it to undo it.
+    pub final_steps: usize,
     /// Step size `η` (m per unit of clipped gradient): the most a frame moves in one guide step.
     pub step_size: f64,
     /// Per-frame clip of the weighted gradient's norm (MPD: 1).
@@ -83,6 +91,7 @@ impl Default for GuidanceConfig {
             start_fraction: 0.5,
             steps: 10,
             extra_steps: 5,
+            final_steps: 50,
             step_size: 0.1,
             clip: 1.0,
             margin: 0.5,
@@ -125,6 +134,9 @@ impl GuidanceConfig {
         if self.steps > 100 || self.extra_steps > 100 {
             return bad("steps", "at most 100 guide steps and 100 extra steps", format!("{} and {}", self.steps, self.extra_steps));
         }
+        if self.final_steps > 1000 {
+            return bad("final_steps", "at most 1000 guide steps", self.final_steps.to_string());
+        }
         Ok(())
     }
 
@@ -155,6 +167,11 @@ pub trait Cost: Send + Sync {
     fn name(&self) -> &'static str;
     /// Adds `∂cost/∂frames[i]` to `grad[i]` and returns the cost.
     fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64;
+    /// Whether the term is a constraint (the final pass runs until every constraint's cost
+    /// is 0) rather than a preference.
+    fn constraint(&self) -> bool {
+        false
+    }
 }
 
 /// The paper's collision cost: `Σ_q max(0, d − (sdf(q) − r))` over the frames and
@@ -184,6 +201,9 @@ impl Collision {
 impl Cost for Collision {
     fn name(&self) -> &'static str {
         "collision"
+    }
+    fn constraint(&self) -> bool {
+        true
     }
     fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
         let mut cost = 0.0;
@@ -340,6 +360,19 @@ impl Guide {
     /// Runs `config.steps` guide steps on the normalized frames `x` (`[b][HORIZON][FRAME_DIM]`
     /// flattened) in place, all samples in parallel. Returns the total cost before the steps.
     pub fn apply(&self, x: &mut [f32], norm: &Normalizer, at: &Placement) -> f64 {
+        self.run(x, norm, at, self.config.steps, false)
+    }
+
+    /// The final pass ([`GuidanceConfig::final_steps`]): up to `final_steps` guide steps, each
+    /// sample's ending once its constraint costs (the collision term) are 0. Returns the total
+    /// cost before the steps.
+    pub fn finish(&self, x: &mut [f32], norm: &Normalizer, at: &Placement) -> f64 {
+        self.run(x, norm, at, self.config.final_steps, true)
+    }
+
+    /// `steps` guide steps; with `until_clear`, a sample stops as soon as its constraint costs
+    /// are 0.
+    fn run(&self, x: &mut [f32], norm: &Normalizer, at: &Placement, steps: usize, until_clear: bool) -> f64 {
         let per = HORIZON * FRAME_DIM;
         let (mean, std) = (norm.frame_mean, norm.frame_std);
         x.par_chunks_mut(per)
@@ -357,19 +390,23 @@ impl Guide {
                 // One cost's gradient before its weight (one buffer for all steps and costs).
                 let mut g = vec![Vector3::zeros(); HORIZON];
                 let mut first = 0.0;
-                for step in 0..self.config.steps {
+                for step in 0..steps {
                     grad.iter_mut().for_each(|g| *g = Vector3::zeros());
                     let gf = GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames, target, end };
-                    let mut cost = 0.0;
+                    let (mut cost, mut violation) = (0.0, 0.0);
                     for (w, c) in &self.costs {
                         g.iter_mut().for_each(|g| *g = Vector3::zeros());
-                        cost += w * c.add_gradient(&gf, &mut g);
+                        let v = c.add_gradient(&gf, &mut g);
+                        cost += w * v;
+                        if c.constraint() {
+                            violation += v;
+                        }
                         grad.iter_mut().zip(&g).for_each(|(a, b)| *a += *w * b);
                     }
                     if step == 0 {
                         first = cost;
                     }
-                    if grad.iter().all(|g| g.norm_squared() == 0.0) {
+                    if grad.iter().all(|g| g.norm_squared() == 0.0) || (until_clear && violation == 0.0) {
                         break;
                     }
                     for (p, g) in frames.iter_mut().zip(&grad) {

@@ -318,7 +318,8 @@ impl Model {
 /// in normalized space, `[b, HORIZON, FRAME_DIM]`): from `x_{T−1} ~ N(0, I)`, each step clamps
 /// `x̂⁰` to the data's box, takes the posterior mean `μ`, guides it if the step is guided, and
 /// adds the posterior noise (none at `k = 0`, where `μ = x̂⁰`); then the guide's extra
-/// noise-free steps at `k = 0`. Returns the normalized frames, flattened.
+/// noise-free steps at `k = 0` and its final pass ([`Guide::finish`]). Returns the
+/// normalized frames, flattened.
 pub fn denoise(
     schedule: &Schedule,
     norm: &Normalizer,
@@ -368,7 +369,14 @@ pub fn denoise(
         }
         x = guided(x0, 0)?;
     }
-    Ok(x.flatten_all()?.to_vec1::<f32>()?)
+    let mut out = x.flatten_all()?.to_vec1::<f32>()?;
+    if let Some((g, at)) = guide
+        && g.config.final_steps > 0
+        && g.config.guides(0, steps)
+    {
+        g.finish(&mut out, norm, at);
+    }
+    Ok(out)
 }
 
 /// The real frames of a sampled primitive: up to the first frame whose flag says padding
