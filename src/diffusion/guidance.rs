@@ -471,6 +471,11 @@ mod tests {
         assert!(e.contains("guidance.continuity_frames"), "{e}");
         let e = GuidanceConfig { step_size: f64::NAN, ..Default::default() }.validate().unwrap_err();
         assert!(e.contains("guidance.step_size"), "{e}");
+        let e = GuidanceConfig { final_steps: 5000, ..Default::default() }.validate().unwrap_err();
+        assert!(e.contains("guidance.final_steps"), "{e}");
+        // A schedule written before the final pass existed reads with its default.
+        let old: GuidanceConfig = serde_json::from_str(r#"{"steps": 8}"#).unwrap();
+        assert_eq!((old.steps, old.final_steps), (8, GuidanceConfig::default().final_steps));
         let c = GuidanceConfig { start_fraction: 0.25, ..Default::default() };
         assert!(c.guides(7, 30) && !c.guides(8, 30) && c.guides(0, 30));
         let d = GuidanceConfig::default();
