@@ -183,6 +183,11 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
     let exact = fin.windows(2).flat_map(|s| (0..=20).map(move |q| s[0].1 + (s[1].1 - s[0].1) * (q as f64 / 20.0))).map(|p| (p - c).norm() - 1.0 - 0.25).fold(f64::INFINITY, f64::min);
     assert!(exact > 0.0, "closest approach to the ball {exact:.3} m beyond the drone radius");
     assert!((fin.last().unwrap().1 - (origin + Vector3::new(24.0, 0.0, 0.0))).norm() < 0.5, "the end wandered to {:?}", fin.last().unwrap().1);
+    // It moves the frames across the path (x), not along it: their timing stays.
+    // (A quarter of the frame spacing: as the path bends the local tangent turns off x.)
+    for (i, (_, p)) in fin.iter().enumerate().take(21) {
+        assert!((p.x - (origin.x + 1.2 * i as f64)).abs() < 0.3, "frame {i} moved along the path to x = {:.2}", p.x);
+    }
     // A sample already clear of the margin is left exactly as it is (the target pull alone
     // would move it: its end is 1 m off the target).
     let far = Placement { origins: vec![origin + Vector3::new(0.0, 6.0, 0.0)], histories: vec![history.map(|h| h + Vector3::new(0.0, 6.0, 0.0))], targets: vec![Some(origin + Vector3::new(25.0, 6.0, 0.0))] };

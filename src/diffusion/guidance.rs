@@ -31,7 +31,8 @@
 //! **Schedule** ([`GuidanceConfig`]): guidance runs in the last `⌈start_fraction·T⌉` denoising
 //! steps (the early steps are nearly pure noise and a push there is forgotten), `steps`
 //! times per denoising step, then `extra_steps` more noise-free predictions at `k = 0`, each
-//! guided, then a final pass of up to `final_steps` guide steps on the output that ends for a
+//! guided, then a final pass of up to `final_steps` guide steps on the output, of the collision
+//! and smooth-push terms only and moving each frame only across the path, that ends for a
 //! sample once its collision cost is 0 (no network pass follows it to pull the frames back).
 //! The defaults are the result of the sweep in `reports/guidance_sweep.md`.
 
@@ -56,7 +57,8 @@ pub struct GuidanceConfig {
     /// Noise-free predictions at `k = 0` after the chain, each followed by guide steps (MPD: 5).
     pub extra_steps: usize,
     /// Guide steps of the final pass on the output, after the last network prediction (0:
-    /// none): up to this many, ending early for a sample once its collision cost is 0. The
+    /// none): up to this many, of the collision and smooth-push terms only, each frame moved
+    /// only across the path ([`Guide::finish`] says why), ending early for a sample once its collision cost is 0. The
     /// last prediction pulls frames back towards the model's open-space habits, and `steps`
     /// guide steps of at most `step_size` each do not always push a long frame step past a
     /// corner again; this pass does, with no network pass after it to undo it.
@@ -239,6 +241,7 @@ impl Cost for SmoothPush {
     fn name(&self) -> &'static str {
         "smooth_push"
     }
+
     fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
         let n = f.frames.len();
         // δ over [last history frame (0), frames…]; index j ↔ frame j − 1.
@@ -321,11 +324,13 @@ pub struct Guide {
     pub config: GuidanceConfig,
     /// Weighted terms.
     pub costs: Vec<(f64, Box<dyn Cost>)>,
+    /// The terms of the final pass ([`Guide::finish`]).
+    pub final_costs: Vec<(f64, Box<dyn Cost>)>,
 }
 
 impl std::fmt::Debug for Guide {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Guide").field("config", &self.config).field("costs", &self.costs.iter().map(|(w, c)| (w, c.name())).collect::<Vec<_>>()).finish()
+        f.debug_struct("Guide").field("config", &self.config).field("costs", &self.costs.iter().map(|(w, c)| (w, c.name())).collect::<Vec<_>>()).field("final_costs", &self.final_costs.iter().map(|(w, c)| (w, c.name())).collect::<Vec<_>>()).finish()
     }
 }
 
@@ -341,12 +346,16 @@ pub struct Placement {
 }
 
 impl Guide {
-    /// The paper's guide in a venue: the collision term (and the smoothing term if its weight
-    /// is above 0).
+    /// The paper's guide in a venue: the collision term, and the smoothing, target and
+    /// continuity terms whose weights are above 0. Its final pass has the collision and the
+    /// smoothing terms.
     pub fn collision(config: GuidanceConfig, field: Arc<SdfGrid>, radius: f64) -> Guide {
-        let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, Box::new(Collision { field, radius, margin: config.margin, interpolate: config.interpolate }))];
+        let hinge = || Box::new(Collision { field: field.clone(), radius, margin: config.margin, interpolate: config.interpolate });
+        let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, hinge())];
+        let mut final_costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, hinge())];
         if config.smooth_weight > 0.0 {
             costs.push((config.smooth_weight, Box::new(SmoothPush)));
+            final_costs.push((config.smooth_weight, Box::new(SmoothPush)));
         }
         if config.target_weight > 0.0 {
             costs.push((config.target_weight, Box::new(TargetPull)));
@@ -354,25 +363,34 @@ impl Guide {
         if config.continuity_weight > 0.0 {
             costs.push((config.continuity_weight, Box::new(Continuity { frames: config.continuity_frames })));
         }
-        Guide { config, costs }
+        Guide { config, costs, final_costs }
     }
 
     /// Runs `config.steps` guide steps on the normalized frames `x` (`[b][HORIZON][FRAME_DIM]`
     /// flattened) in place, all samples in parallel. Returns the total cost before the steps.
     pub fn apply(&self, x: &mut [f32], norm: &Normalizer, at: &Placement) -> f64 {
-        self.run(x, norm, at, self.config.steps, false)
+        self.run(&self.costs, x, norm, at, self.config.steps, false)
     }
 
-    /// The final pass ([`GuidanceConfig::final_steps`]): up to `final_steps` guide steps, each
-    /// sample's ending once its constraint costs (the collision term) are 0. Returns the total
-    /// cost before the steps.
+    /// The final pass ([`GuidanceConfig::final_steps`]): up to `final_steps` guide steps of
+    /// `final_costs`, each sample's ending once its constraint costs (the collision term) are 0.
+    /// Returns their total cost before the steps. Each frame moves only across the path (the
+    /// step's component along the tangent from the frame before to the frame after is
+    /// dropped), so the pass shifts a near-miss sideways and keeps the frames' spacing (the
+    /// timing): the plain gradient pushes the two ends of a segment that passes a thin trunk or
+    /// partition apart, stretching it (to 1.5–3.5 m where frames are 0.8 m apart), until the
+    /// drone sphere clips the obstacle between the points or the centre steps through a wall
+    /// unseen by the coarse check (a pass with 0.1 m between points, meant to see the whole
+    /// sweep, stretched them the most). The target and continuity pulls are left
+    /// out: over so many steps with no network prediction between them they drag the path back
+    /// against the obstacle until the two balance at its surface.
     pub fn finish(&self, x: &mut [f32], norm: &Normalizer, at: &Placement) -> f64 {
-        self.run(x, norm, at, self.config.final_steps, true)
+        self.run(&self.final_costs, x, norm, at, self.config.final_steps, true)
     }
 
-    /// `steps` guide steps; with `until_clear`, a sample stops as soon as its constraint costs
-    /// are 0.
-    fn run(&self, x: &mut [f32], norm: &Normalizer, at: &Placement, steps: usize, until_clear: bool) -> f64 {
+    /// `steps` guide steps of `costs`; with `until_clear` (the final pass), each frame moves
+    /// only across the path and a sample stops as soon as its constraint costs are 0.
+    fn run(&self, costs: &[(f64, Box<dyn Cost>)], x: &mut [f32], norm: &Normalizer, at: &Placement, steps: usize, until_clear: bool) -> f64 {
         let per = HORIZON * FRAME_DIM;
         let (mean, std) = (norm.frame_mean, norm.frame_std);
         x.par_chunks_mut(per)
@@ -394,7 +412,7 @@ impl Guide {
                     grad.iter_mut().for_each(|g| *g = Vector3::zeros());
                     let gf = GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames, target, end };
                     let (mut cost, mut violation) = (0.0, 0.0);
-                    for (w, c) in &self.costs {
+                    for (w, c) in costs {
                         g.iter_mut().for_each(|g| *g = Vector3::zeros());
                         let v = c.add_gradient(&gf, &mut g);
                         cost += w * v;
@@ -408,6 +426,20 @@ impl Guide {
                     }
                     if grad.iter().all(|g| g.norm_squared() == 0.0) || (until_clear && violation == 0.0) {
                         break;
+                    }
+                    if until_clear {
+                        // Across the path only: the component along the local tangent (from
+                        // the frame before to the frame after) is dropped.
+                        let last = frames.len() - 1;
+                        for (i, g) in grad.iter_mut().enumerate() {
+                            let prev = if i == 0 { at.histories[b][HISTORY - 1] } else { frames[i - 1] };
+                            let t = frames[(i + 1).min(last)] - prev;
+                            let n = t.norm();
+                            if n > 1e-9 {
+                                let t = t / n;
+                                *g -= t * g.dot(&t);
+                            }
+                        }
                     }
                     for (p, g) in frames.iter_mut().zip(&grad) {
                         let n = g.norm();
