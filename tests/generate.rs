@@ -5,7 +5,7 @@
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use aerodm::dataset::{FRAME_DIM, HISTORY, HORIZON, frame_pos};
+use aerodm::dataset::{DT, FRAME_DIM, HISTORY, HORIZON, frame_pos};
 use aerodm::diffusion::guidance::{Guide, GuidanceConfig, Placement};
 use aerodm::diffusion::sampler::{Conditions, Model, hover_history, truncate};
 use aerodm::diffusion::train::Normalizer;
@@ -145,11 +145,17 @@ fn the_continuity_term_pulls_the_first_frame_onto_the_historys_velocity_and_fade
     assert!((first - Vector3::new(0.2, 0.0, 0.0)).norm() < 0.01, "first frame at {first:?} after 60 steps");
 }
 
-/// World positions of normalized frames placed at `origin`.
+/// The timed world flight of frames (physical units, relative to `origin`) flown from `origin`.
+fn flight<'a>(origin: Vector3<f64>, frames: impl IntoIterator<Item = &'a [f32; FRAME_DIM]>) -> Vec<(f64, Vector3<f64>)> {
+    std::iter::once(origin).chain(frames.into_iter().map(|f| origin + frame_pos(f))).enumerate().map(|(i, p)| (i as f64 * DT, p)).collect()
+}
+
+/// The timed world flight of normalized frames flown from `origin`.
 fn world_frames(x: &[f32], norm: &Normalizer, origin: Vector3<f64>) -> Vec<(f64, Vector3<f64>)> {
     let mut y = x.to_vec();
     norm.frames_from_unit(&mut y);
-    std::iter::once(origin).chain(y.chunks(FRAME_DIM).map(|f| origin + Vector3::from_fn(|k, _| f[1 + k] as f64))).enumerate().map(|(i, p)| (i as f64 * 0.1, p)).collect()
+    let frames: Vec<[f32; FRAME_DIM]> = y.chunks(FRAME_DIM).map(|f| std::array::from_fn(|j| f[j])).collect();
+    flight(origin, &frames)
 }
 
 #[test]
@@ -220,8 +226,7 @@ fn guided_samples_of_the_shipped_model_bend_around_a_ball_on_their_path() {
         samples
             .iter()
             .filter(|s| {
-                let frames: Vec<(f64, Vector3<f64>)> = std::iter::once(origin).chain(truncate(s).iter().map(|f| origin + frame_pos(f))).enumerate().map(|(i, p)| (i as f64 * 0.1, p)).collect();
-                w.check_frames(&frames, 0.25).collision.is_some()
+                w.check_frames(&flight(origin, truncate(s)), 0.25).collision.is_some()
             })
             .count()
     };

@@ -58,10 +58,11 @@ pub struct GuidanceConfig {
     pub extra_steps: usize,
     /// Guide steps of the final pass on the output, after the last network prediction (0:
     /// none): up to this many, of the collision and smooth-push terms only, each frame moved
-    /// only across the path ([`Guide::finish`] says why), ending early for a sample once its collision cost is 0. The
-    /// last prediction pulls frames back towards the model's open-space habits, and `steps`
-    /// guide steps of at most `step_size` each do not always push a long frame step past a
-    /// corner again; this pass does, with no network pass after it to undo it.
+    /// only across the path ([`Guide::finish`] says why), ending early for a sample once its
+    /// collision cost is 0. The last prediction pulls frames back towards the model's
+    /// open-space habits, and `steps` guide steps of at most `step_size` each do not always
+    /// push a long frame step past a corner again; this pass does, with no network pass after
+    /// it to undo it.
     pub final_steps: usize,
     /// Step size `η` (m per unit of clipped gradient): the most a frame moves in one guide step.
     pub step_size: f64,
@@ -241,7 +242,6 @@ impl Cost for SmoothPush {
     fn name(&self) -> &'static str {
         "smooth_push"
     }
-
     fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
         let n = f.frames.len();
         // δ over [last history frame (0), frames…]; index j ↔ frame j − 1.
