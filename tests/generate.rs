@@ -202,6 +202,48 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
     assert_eq!(z, start, "a clear sample must not move in the final pass");
 }
 
+#[test]
+fn the_final_pass_lifts_a_fast_segment_off_a_partition_top_under_a_low_ceiling() {
+    // The workshop's trap: a 0.2 m partition up to 3.15 m, the ceiling at 4 m (0.85 m between,
+    // less than the drone's body plus twice the guidance margin). A straight flight at 3.35 m,
+    // 1.5 m per frame, has its frames 0.4 m clear of the drone radius on both sides of the
+    // partition and the segment between them 0.05 m into it: the centre never enters the
+    // partition, the drone's body does.
+    let w = world(serde_json::json!({
+        "format": "aerodm.scene", "version": 1, "name": "partition",
+        "bounds": { "min": [-4.0, -6.0, 0.0], "max": [40.0, 6.0, 4.0] },
+        "drone_radius": 0.25, "safety_margin": 0.15,
+        "start": { "pos": [0.0, 0.0, 2.0], "yaw": 0.0 },
+        "target_region": { "min": [-4.0, -6.0, 0.0], "max": [40.0, 6.0, 4.0] },
+        "obstacles": [{ "name": "partition", "shape": { "type": "box", "center": [12.0, 0.0, 1.575], "half_extents": [0.1, 6.0, 1.575], "yaw": 0.0 } }]
+    }));
+    let field = w.field().unwrap();
+    let norm = skewed_normalizer();
+    let origin = Vector3::new(0.75, 0.0, 3.35);
+    let history: [Vector3<f64>; HISTORY] = std::array::from_fn(|i| origin - Vector3::new(1.5 * (4 - i) as f64, 0.0, 0.0));
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 20 { 0.0 } else { 1.0 }, 1.5 * (i.min(19) + 1) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
+    norm.frames_to_unit(&mut x);
+    let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![Some(origin + Vector3::new(30.0, 0.0, 0.0))] };
+    let hit = w.check_frames(&world_frames(&x, &norm, origin), 0.25).collision;
+    assert!(hit.as_ref().is_some_and(|c| c.obstacle == "partition" && c.kind == "segment"), "the straight path must clip the partition between two frames: {hit:?}");
+    // With the guidance margin the final pass holds the segment on the partition: the frames'
+    // pushes off the ceiling (0.4 m < 0.5 m) outweigh the segment's push off the partition.
+    let mut y = x.clone();
+    Guide::collision(GuidanceConfig { final_margin: 0.5, ..Default::default() }, field.clone(), 0.25).finish(&mut y, &norm, &at);
+    assert!(w.check_frames(&world_frames(&y, &norm, origin), 0.25).collision.is_some(), "with the full margin the pass was expected to stay stuck");
+    // The shipped final margin clears the body under the ceiling, on the exact geometry…
+    let mut z = x.clone();
+    Guide::collision(GuidanceConfig::default(), field.clone(), 0.25).finish(&mut z, &norm, &at);
+    let fin = world_frames(&z, &norm, origin);
+    let report = w.check_frames(&fin, 0.25);
+    assert!(report.collision.is_none(), "the final pass left a collision: {:?}", report.collision);
+    // …by lifting the segment across the path, not by sliding frames along it.
+    for (i, (_, p)) in fin.iter().enumerate().take(21) {
+        assert!((p.x - (origin.x + 1.5 * i as f64)).abs() < 0.2, "frame {i} moved along the path to x = {:.2}", p.x);
+    }
+}
+
 fn shipped_model() -> Model {
     Model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("weights")).expect("the shipped weights load")
 }

@@ -32,7 +32,8 @@
 //! steps (the early steps are nearly pure noise and a push there is forgotten), `steps`
 //! times per denoising step, then `extra_steps` more noise-free predictions at `k = 0`, each
 //! guided, then a final pass of up to `final_steps` guide steps on the output, of the collision
-//! and smooth-push terms only and moving each frame only across the path, that ends for a
+//! term (at the frames and each segment's closest approach, with the smaller `final_margin`)
+//! and the smooth-push term only, moving each frame only across the path, that ends for a
 //! sample once its collision cost is 0 (no network pass follows it to pull the frames back).
 //! The defaults are the result of the sweep in `reports/guidance_sweep.md`.
 
@@ -64,6 +65,12 @@ pub struct GuidanceConfig {
     /// push a long frame step past a corner again; this pass does, with no network pass after
     /// it to undo it.
     pub final_steps: usize,
+    /// The final pass's margin (m): it pushes a frame, or a segment's closest approach, whose
+    /// clearance (SDF − drone radius) is below this, and ends once none is. Smaller than
+    /// `margin`: the pass clears the drone's body, and the full margin cannot be had in the
+    /// 0.85 m between the workshop's partitions and its ceiling, where the frames' pushes off
+    /// the ceiling held a segment's middle on the partition's top.
+    pub final_margin: f64,
     /// Step size `η` (m per unit of clipped gradient): the most a frame moves in one guide step.
     pub step_size: f64,
     /// Per-frame clip of the weighted gradient's norm (MPD: 1).
@@ -95,6 +102,7 @@ impl Default for GuidanceConfig {
             steps: 10,
             extra_steps: 5,
             final_steps: 50,
+            final_margin: 0.1,
             step_size: 0.1,
             clip: 1.0,
             margin: 0.5,
@@ -119,6 +127,7 @@ impl GuidanceConfig {
             ("step_size", self.step_size),
             ("clip", self.clip),
             ("margin", self.margin),
+            ("final_margin", self.final_margin),
             ("collision_weight", self.collision_weight),
             ("smooth_weight", self.smooth_weight),
             ("target_weight", self.target_weight),
@@ -177,9 +186,18 @@ pub trait Cost: Send + Sync {
     }
 }
 
-/// The paper's collision cost: `Σ_q max(0, d − (sdf(q) − r))` over the frames and
-/// `interpolate` points on each segment between consecutive frames (from the last history
-/// frame on); a point `q = (1−s) p_i + s p_{i+1}` passes its gradient to both ends.
+/// The paper's collision cost: `Σ_q max(0, d − (sdf(q) − r))` over the frames and points on
+/// each segment between consecutive frames (from the last history frame on); a point
+/// `q = (1−s) p_i + s p_{i+1}` passes its gradient to both ends.
+///
+/// The segment's points are either `interpolate` fixed ones (`closest` off: the sampler's
+/// guide) or, with `closest`, the one point of the segment nearest an obstacle: the least
+/// field value among `interpolate` probes, refined by a golden-section search between the
+/// probes beside it. At that point the field's slope along the segment is 0, so its gradient
+/// is across the segment (the envelope theorem makes it the gradient of the segment's least
+/// clearance) and pushes the whole segment sideways, off a door jamb or a trunk it passes
+/// between two frames. Fixed points beside the closest approach mostly feel the obstacle's
+/// face ahead, a push along the path that moves the segment's ends apart instead.
 #[derive(Debug, Clone)]
 pub struct Collision {
     /// The venue's field.
@@ -188,9 +206,15 @@ pub struct Collision {
     pub radius: f64,
     /// Margin `d` (m).
     pub margin: f64,
-    /// Points per segment between frames.
+    /// Points per segment between frames (fixed points, or the probes of the closest one).
     pub interpolate: usize,
+    /// Whether a segment's point is its closest approach rather than fixed points.
+    pub closest: bool,
 }
+
+/// Golden-section iterations refining the closest point of a segment (each shrinks the
+/// bracket by 0.618; 10 take two probe spacings to under 1 % of one).
+const CLOSEST_REFINE: usize = 10;
 
 impl Collision {
     /// The hinge at one point: its cost and the gradient there.
@@ -198,6 +222,35 @@ impl Collision {
         let (v, dv) = self.field.value_grad(q);
         let gap = self.margin - (v - self.radius);
         (gap > 0.0).then_some((gap, -dv))
+    }
+
+    /// The position `s ∈ (0, 1)` of the closest approach on the segment `a → b`: the least
+    /// field value among the `interpolate` probes, refined between the probes beside it; `None`
+    /// when the least is at an end (the frames' own hinge covers it) or there are no probes.
+    fn closest_on(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> Option<f64> {
+        let n = self.interpolate;
+        let at = |s: f64| self.field.value(&(a * (1.0 - s) + b * s));
+        let (m, _) = (0..=n + 1).map(|m| (m, at(m as f64 / (n + 1) as f64))).min_by(|x, y| x.1.total_cmp(&y.1))?;
+        if m == 0 || m == n + 1 {
+            return None;
+        }
+        let h = 1.0 / (n + 1) as f64;
+        let (mut lo, mut hi) = ((m as f64 - 1.0) * h, (m as f64 + 1.0) * h);
+        let phi = 0.5 * (5f64.sqrt() - 1.0);
+        let (mut x1, mut x2) = (hi - phi * (hi - lo), lo + phi * (hi - lo));
+        let (mut f1, mut f2) = (at(x1), at(x2));
+        for _ in 0..CLOSEST_REFINE {
+            if f1 <= f2 {
+                (hi, x2, f2) = (x2, x1, f1);
+                x1 = hi - phi * (hi - lo);
+                f1 = at(x1);
+            } else {
+                (lo, x1, f1) = (x1, x2, f2);
+                x2 = lo + phi * (hi - lo);
+                f2 = at(x2);
+            }
+        }
+        Some(if f1 <= f2 { x1 } else { x2 })
     }
 }
 
@@ -218,8 +271,9 @@ impl Cost for Collision {
             // The segment ending at this frame.
             let prev = if i == 0 { f.history.last().copied() } else { Some(f.frames[i - 1]) };
             let Some(a) = prev else { continue };
-            for m in 1..=self.interpolate {
-                let s = m as f64 / (self.interpolate + 1) as f64;
+            let fixed = (!self.closest).then_some(1..=self.interpolate).into_iter().flatten().map(|m| m as f64 / (self.interpolate + 1) as f64);
+            let nearest = if self.closest { self.closest_on(&a, p) } else { None };
+            for s in fixed.chain(nearest) {
                 if let Some((c, g)) = self.at(&(a * (1.0 - s) + p * s)) {
                     cost += c;
                     grad[i] += s * g;
@@ -318,6 +372,10 @@ impl Cost for Continuity {
     }
 }
 
+/// Probes per segment of the final pass's closest-point search: ≤ 0.1 m apart on the longest
+/// frame steps guidance leaves (1.6 m), finer than the 0.2 m partitions and posts.
+pub const FINAL_PROBES: usize = 15;
+
 /// The guide: weighted costs under a schedule.
 pub struct Guide {
     /// Schedule and step sizes.
@@ -350,9 +408,9 @@ impl Guide {
     /// continuity terms whose weights are above 0. Its final pass has the collision and the
     /// smoothing terms.
     pub fn collision(config: GuidanceConfig, field: Arc<SdfGrid>, radius: f64) -> Guide {
-        let hinge = || Box::new(Collision { field: field.clone(), radius, margin: config.margin, interpolate: config.interpolate });
-        let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, hinge())];
-        let mut final_costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, hinge())];
+        let hinge = |margin, interpolate, closest| Box::new(Collision { field: field.clone(), radius, margin, interpolate, closest });
+        let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, hinge(config.margin, config.interpolate, false))];
+        let mut final_costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, hinge(config.final_margin, FINAL_PROBES, true))];
         if config.smooth_weight > 0.0 {
             costs.push((config.smooth_weight, Box::new(SmoothPush)));
             final_costs.push((config.smooth_weight, Box::new(SmoothPush)));
@@ -383,7 +441,11 @@ impl Guide {
     /// unseen by the coarse check (a pass with 0.1 m between points, meant to see the whole
     /// sweep, stretched them the most). The target and continuity pulls are left
     /// out: over so many steps with no network prediction between them they drag the path back
-    /// against the obstacle until the two balance at its surface.
+    /// against the obstacle until the two balance at its surface. The pass's collision term
+    /// looks at each segment's closest approach ([`Collision::closest`]), so "clear" means the
+    /// whole segment by the field, and uses `final_margin`, not `margin`: with the full margin
+    /// a segment over a partition under a low ceiling stays on the partition's top, its frames
+    /// pushed down off the ceiling harder than its middle is pushed up.
     pub fn finish(&self, x: &mut [f32], norm: &Normalizer, at: &Placement) -> f64 {
         self.run(&self.final_costs, x, norm, at, self.config.final_steps, true)
     }
