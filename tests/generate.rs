@@ -6,7 +6,7 @@ use std::ops::ControlFlow;
 use std::path::Path;
 
 use aerodm::dataset::{DT, FRAME_DIM, HISTORY, HORIZON, frame_pos};
-use aerodm::diffusion::guidance::{Guide, GuidanceConfig, Placement};
+use aerodm::diffusion::guidance::{Collision, Cost, Guide, GuideFrames, GuidanceConfig, Placement};
 use aerodm::diffusion::sampler::{Conditions, Model, hover_history, truncate};
 use aerodm::diffusion::train::Normalizer;
 use aerodm::eval::collision::{Seams, seams};
@@ -200,6 +200,34 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
     let mut z = start.clone();
     guide.finish(&mut z, &norm, &far);
     assert_eq!(z, start, "a clear sample must not move in the final pass");
+}
+
+#[test]
+fn the_closest_approach_of_a_segment_is_found_and_pushed_across_it() {
+    // A 2 m segment along x passing a 0.5 m ball 0.7 m off its axis at 65 % of its length:
+    // the drone sphere dips 0.05 m into it there; the ends (and the history) are clear.
+    let c = Vector3::new(5.3, 0.7, 2.0);
+    let w = ball_world([c.x, c.y, c.z], 0.5, [-2.0, -6.0, 0.0], [14.0, 6.0, 6.0]);
+    let frames = [Vector3::new(4.0, 0.0, 2.0), Vector3::new(6.0, 0.0, 2.0)];
+    let history = [Vector3::new(2.0, 0.0, 2.0); HISTORY];
+    let at = GuideFrames { history: &history, reference: &frames, frames: &frames, target: None, end: 1 };
+    let cost = Collision { field: w.field().unwrap(), radius: 0.25, margin: 0.1, interpolate: 15, closest: true };
+    let mut g = vec![Vector3::zeros(); 2];
+    let v = cost.add_gradient(&at, &mut g);
+    // The hinge at the closest point: 0.1 − (0.7 − 0.5 − 0.25) = 0.15.
+    assert!((v - 0.15).abs() < 0.02, "cost {v:.4}, expected the hinge at the closest approach, 0.15");
+    // Its gradient is the outward normal there, across the segment (+y: the step moves −y,
+    // away from the ball), split between the ends as the point divides the segment. (The
+    // field is trilinear on a 0.1 m grid: its gradient is the exact normal within ~0.1.)
+    let total = g[0] + g[1];
+    assert!(total.x.abs() < 0.1 && total.z.abs() < 0.1 && (total.y - 1.0).abs() < 0.05, "gradient {total:?}, expected (0, 1, 0)");
+    let s = g[1].y / total.y;
+    assert!((s - 0.65).abs() < 0.02, "the closest approach found at {s:.3} of the segment, expected 0.65");
+    // Clear of the margin everywhere: no cost, no push.
+    let far = [frames[0] - Vector3::new(0.0, 1.0, 0.0), frames[1] - Vector3::new(0.0, 1.0, 0.0)];
+    let mut g = vec![Vector3::zeros(); 2];
+    assert_eq!(cost.add_gradient(&GuideFrames { frames: &far, reference: &far, ..at }, &mut g), 0.0);
+    assert!(g.iter().all(|g| g.norm() == 0.0));
 }
 
 #[test]

@@ -196,8 +196,9 @@ pub trait Cost: Send + Sync {
 /// probes beside it. At that point the field's slope along the segment is 0, so its gradient
 /// is across the segment (the envelope theorem makes it the gradient of the segment's least
 /// clearance) and pushes the whole segment sideways, off a door jamb or a trunk it passes
-/// between two frames. Fixed points beside the closest approach mostly feel the obstacle's
-/// face ahead, a push along the path that moves the segment's ends apart instead.
+/// between two frames; and a cost of 0 means the whole segment is clear of the margin, where
+/// fixed points can all be clear with the segment between them not (the final pass ends on
+/// that cost).
 #[derive(Debug, Clone)]
 pub struct Collision {
     /// The venue's field.
