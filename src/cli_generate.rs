@@ -360,6 +360,8 @@ pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
         ("extra_steps 10".into(), GuidanceConfig { extra_steps: 10, ..d }),
         ("final_steps 0".into(), GuidanceConfig { final_steps: 0, ..d }),
         ("final_steps 200".into(), GuidanceConfig { final_steps: 200, ..d }),
+        ("final_margin 0.02".into(), GuidanceConfig { final_margin: 0.02, ..d }),
+        ("final_margin 0.5".into(), GuidanceConfig { final_margin: 0.5, ..d }),
         ("step_size 0.05".into(), GuidanceConfig { step_size: 0.05, ..d }),
         ("step_size 0.2".into(), GuidanceConfig { step_size: 0.2, ..d }),
         ("margin 0.3".into(), GuidanceConfig { margin: 0.3, ..d }),
