@@ -158,6 +158,16 @@ fn world_frames(x: &[f32], norm: &Normalizer, origin: Vector3<f64>) -> Vec<(f64,
     flight(origin, &frames)
 }
 
+/// A level flight along +x at `step` m per frame from `origin`: the history arriving at that
+/// speed, and 20 real frames (then padding) as the model's normalized sample.
+fn straight_flight(origin: Vector3<f64>, step: f64, norm: &Normalizer) -> ([Vector3<f64>; HISTORY], Vec<f32>) {
+    let history = std::array::from_fn(|i| origin - Vector3::new(step * (HISTORY - 1 - i) as f64, 0.0, 0.0));
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 20 { 0.0 } else { 1.0 }, (step * (i.min(19) + 1) as f64) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
+    norm.frames_to_unit(&mut x);
+    (history, x)
+}
+
 #[test]
 fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_and_spares_clear_ones() {
     // A straight flight at 1.2 m per frame passing 0.2 m beside the centre of a 1 m ball: the
@@ -167,10 +177,7 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
     let field = w.field().unwrap();
     let norm = skewed_normalizer();
     let origin = Vector3::new(0.0, 0.0, 2.0);
-    let history: [Vector3<f64>; HISTORY] = std::array::from_fn(|i| origin - Vector3::new(1.2 * (4 - i) as f64, 0.0, 0.0));
-    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 20 { 0.0 } else { 1.0 }, 1.2 * (i.min(19) + 1) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
-    let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
-    norm.frames_to_unit(&mut x);
+    let (history, mut x) = straight_flight(origin, 1.2, &norm);
     let start = x.clone();
     let guide = Guide::collision(GuidanceConfig::default(), field.clone(), 0.25);
     let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![Some(origin + Vector3::new(24.0, 0.0, 0.0))] };
@@ -248,10 +255,7 @@ fn the_final_pass_lifts_a_fast_segment_off_a_partition_top_under_a_low_ceiling()
     let field = w.field().unwrap();
     let norm = skewed_normalizer();
     let origin = Vector3::new(0.75, 0.0, 3.35);
-    let history: [Vector3<f64>; HISTORY] = std::array::from_fn(|i| origin - Vector3::new(1.5 * (4 - i) as f64, 0.0, 0.0));
-    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 20 { 0.0 } else { 1.0 }, 1.5 * (i.min(19) + 1) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
-    let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
-    norm.frames_to_unit(&mut x);
+    let (history, x) = straight_flight(origin, 1.5, &norm);
     let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![Some(origin + Vector3::new(30.0, 0.0, 0.0))] };
     let hit = w.check_frames(&world_frames(&x, &norm, origin), 0.25).collision;
     assert!(hit.as_ref().is_some_and(|c| c.obstacle == "partition" && c.kind == "segment"), "the straight path must clip the partition between two frames: {hit:?}");
