@@ -247,6 +247,8 @@ fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir:
     ));
     s.push_str(&format!("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < {} m` on the field at the frames and {} points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n", coarse.coarse_threshold, coarse.coarse_interpolate));
     s.push_str(&render(runs, n_aero, venues));
+    s.push_str("\n**The paper's order** (medians):\n\n");
+    s.push_str(&aerodm::eval::collision::ordering(runs, n_aero, venues));
     s.push_str("\n**The same runs with the drone as a point** (the centre's interpolated path against the exact geometry, no radius): what is left when near-misses within the drone radius are not counted — the reading of the paper's precise check in which only the path itself must stay out of the obstacles.\n\n");
     s.push_str(&aerodm::eval::collision::render_series(runs, n_aero, venues, |r| &r.success_centre));
     s.push_str("\n| venue | variant | seconds per run | tracks replaced per primitive | primitives with no free sample |\n| --- | --- | ---: | ---: | ---: |\n");

@@ -419,6 +419,51 @@ pub fn render_series(runs: &[Run], n_aero: &[usize], venues: &[String], series: 
     s
 }
 
+/// The paper's order of the variants, checked per venue on the medians over seeds: at which
+/// `n_aero` Ours > UnCheck > UnGuided holds strictly, where two tie, and where it is broken
+/// (a variant above one the paper finds better). A tie of Ours and UnCheck where the coarse
+/// check replaced no track is named as such: the two are then the same runs (same seeds, the
+/// check a no-op), so no order between them can show.
+pub fn ordering(runs: &[Run], n_aero: &[usize], venues: &[String]) -> String {
+    let median_at = |v: &str, var: Variant, n: usize| -> Option<f64> {
+        let vals: Vec<f64> = runs.iter().filter(|r| r.venue == v && r.variant == var).filter_map(|r| r.success.get(n - 1)).map(|x| 100.0 * x).collect();
+        (!vals.is_empty()).then(|| median_spread(&vals).0)
+    };
+    let list = |ns: &[usize]| ns.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ");
+    let mut s = String::new();
+    for v in venues {
+        let (mut strict, mut tie, mut broken) = (Vec::new(), Vec::new(), Vec::new());
+        for &n in n_aero {
+            let (Some(o), Some(c), Some(g)) = (median_at(v, Variant::Ours, n), median_at(v, Variant::UnCheck, n), median_at(v, Variant::UnGuided, n)) else { continue };
+            // Medians of shares of B tracks: equal to well under one track is a tie.
+            let cmp = |a: f64, b: f64| if (a - b).abs() < 1e-9 { std::cmp::Ordering::Equal } else { a.total_cmp(&b) };
+            match (cmp(o, c), cmp(c, g)) {
+                (std::cmp::Ordering::Greater, std::cmp::Ordering::Greater) => strict.push(n),
+                (std::cmp::Ordering::Less, _) | (_, std::cmp::Ordering::Less) => broken.push(n),
+                _ => tie.push(n),
+            }
+        }
+        if strict.is_empty() && tie.is_empty() && broken.is_empty() {
+            continue;
+        }
+        let ours: Vec<&Run> = runs.iter().filter(|r| &r.venue == v && r.variant == Variant::Ours).collect();
+        let idle = !ours.is_empty() && ours.iter().all(|r| r.replaced.iter().all(|&k| k == 0));
+        let mut line = format!("- {v}: Ours > UnCheck > UnGuided at N_aero = {}", if strict.is_empty() { "none".into() } else { list(&strict) });
+        if !tie.is_empty() {
+            line.push_str(&format!("; ties (≥ holds) at {}", list(&tie)));
+            if idle {
+                line.push_str(" — the coarse check replaced no track of Ours in any seed here, so Ours and UnCheck are the same runs");
+            }
+        }
+        if !broken.is_empty() {
+            line.push_str(&format!("; **order broken** at {}", list(&broken)));
+        }
+        s.push_str(&line);
+        s.push_str(".\n");
+    }
+    s
+}
+
 /// Per venue and variant: seconds per run, tracks replaced per primitive, primitives without
 /// a free sample.
 pub fn details(runs: &[Run]) -> BTreeMap<(String, Variant), (f64, f64, usize)> {
@@ -434,4 +479,53 @@ pub fn details(runs: &[Run]) -> BTreeMap<(String, Variant), (f64, f64, usize)> {
             (k, (secs, repl, rs.iter().map(|r| r.no_free.len()).sum()))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(venue: &str, variant: Variant, seed: u64, success: &[f64], replaced: usize) -> Run {
+        Run {
+            venue: venue.into(),
+            variant,
+            seed,
+            batch: 500,
+            success: success.to_vec(),
+            success_centre: success.to_vec(),
+            replaced: vec![replaced; success.len()],
+            no_free: Vec::new(),
+            target_error: Vec::new(),
+            hits: BTreeMap::new(),
+            seams: Seams::default(),
+            targets: Vec::new(),
+            seconds: 1.0,
+            protocol: String::new(),
+            weights: String::new(),
+        }
+    }
+
+    #[test]
+    fn the_order_of_the_variants_is_read_from_the_medians() {
+        let mut runs = Vec::new();
+        for seed in 0..3 {
+            // "a": strict at 1, Ours = UnCheck at 2 with the check idle, UnCheck above Ours at 3.
+            runs.push(run("a", Variant::Ours, seed, &[1.0, 1.0, 0.9], 0));
+            runs.push(run("a", Variant::UnCheck, seed, &[0.9, 1.0, 0.95], 0));
+            runs.push(run("a", Variant::UnGuided, seed, &[0.5, 0.1, 0.0], 40));
+            // "b": the check fires, so a tie is not the same runs; UnGuided above UnCheck at 2.
+            runs.push(run("b", Variant::Ours, seed, &[1.0, 0.99], 3));
+            runs.push(run("b", Variant::UnCheck, seed, &[1.0, 0.2], 0));
+            runs.push(run("b", Variant::UnGuided, seed, &[0.6, 0.3], 40));
+        }
+        // One seed of "a" off the others: the median, not the mean, decides.
+        runs.push(run("a", Variant::UnCheck, 3, &[1.0, 0.0, 0.0], 0));
+        runs.push(run("a", Variant::UnCheck, 4, &[1.0, 0.0, 0.0], 0));
+        let s = ordering(&runs, &[1, 2, 3], &["a".into(), "b".into(), "c".into()]);
+        let lines: Vec<&str> = s.lines().collect();
+        assert_eq!(lines.len(), 2, "{s}");
+        assert!(lines[0].starts_with("- a: Ours > UnCheck > UnGuided at N_aero = 1; ties (≥ holds) at 2 — the coarse check replaced no track"), "{s}");
+        assert!(lines[0].ends_with("**order broken** at 3."), "{s}");
+        assert_eq!(lines[1], "- b: Ours > UnCheck > UnGuided at N_aero = none; ties (≥ holds) at 1; **order broken** at 2.", "{s}");
+    }
 }
