@@ -404,13 +404,10 @@ pub fn render_series(runs: &[Run], n_aero: &[usize], venues: &[String], series: 
             }
             let cells: Vec<String> = n_aero
                 .iter()
-                .map(|&n| {
-                    let vals: Vec<f64> = rs.iter().filter_map(|r| series(r).get(n - 1)).map(|x| 100.0 * x).collect();
-                    if vals.is_empty() {
-                        return "–".into();
-                    }
-                    let (m, sp) = median_spread(&vals);
-                    if var == Variant::Ours { format!("**{m:.1} ± {sp:.1}**") } else { format!("{m:.1} ± {sp:.1}") }
+                .map(|&n| match cell(&rs, n, &series) {
+                    None => "–".into(),
+                    Some((m, sp)) if var == Variant::Ours => format!("**{m:.1} ± {sp:.1}**"),
+                    Some((m, sp)) => format!("{m:.1} ± {sp:.1}"),
                 })
                 .collect();
             s.push_str(&format!("| {v} | {} ({} seed{}) | {} |\n", var.label(), rs.len(), if rs.len() == 1 { "" } else { "s" }, cells.join(" | ")));
@@ -419,34 +416,40 @@ pub fn render_series(runs: &[Run], n_aero: &[usize], venues: &[String], series: 
     s
 }
 
+/// A table cell: the median over `runs` of a success series after `n` primitives, in
+/// percent, and the largest deviation from it; `None` where no run has `n` primitives.
+fn cell(runs: &[&Run], n: usize, series: impl Fn(&Run) -> &Vec<f64>) -> Option<(f64, f64)> {
+    let vals: Vec<f64> = runs.iter().filter_map(|r| series(r).get(n - 1)).map(|x| 100.0 * x).collect();
+    (!vals.is_empty()).then(|| median_spread(&vals))
+}
+
 /// The paper's order of the variants, checked per venue on the medians over seeds: at which
 /// `n_aero` Ours > UnCheck > UnGuided holds strictly, where two tie, and where it is broken
 /// (a variant above one the paper finds better). A tie of Ours and UnCheck where the coarse
 /// check replaced no track is named as such: the two are then the same runs (same seeds, the
 /// check a no-op), so no order between them can show.
 pub fn ordering(runs: &[Run], n_aero: &[usize], venues: &[String]) -> String {
-    let median_at = |v: &str, var: Variant, n: usize| -> Option<f64> {
-        let vals: Vec<f64> = runs.iter().filter(|r| r.venue == v && r.variant == var).filter_map(|r| r.success.get(n - 1)).map(|x| 100.0 * x).collect();
-        (!vals.is_empty()).then(|| median_spread(&vals).0)
-    };
+    use std::cmp::Ordering::{Equal, Greater, Less};
+    // Medians of shares of B tracks: equal to well under one track is a tie.
+    let cmp = |a: f64, b: f64| if (a - b).abs() < 1e-9 { Equal } else { a.total_cmp(&b) };
     let list = |ns: &[usize]| ns.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ");
     let mut s = String::new();
     for v in venues {
+        let of = |var: Variant| -> Vec<&Run> { runs.iter().filter(|r| &r.venue == v && r.variant == var).collect() };
+        let (ours, uncheck, unguided) = (of(Variant::Ours), of(Variant::UnCheck), of(Variant::UnGuided));
         let (mut strict, mut tie, mut broken) = (Vec::new(), Vec::new(), Vec::new());
         for &n in n_aero {
-            let (Some(o), Some(c), Some(g)) = (median_at(v, Variant::Ours, n), median_at(v, Variant::UnCheck, n), median_at(v, Variant::UnGuided, n)) else { continue };
-            // Medians of shares of B tracks: equal to well under one track is a tie.
-            let cmp = |a: f64, b: f64| if (a - b).abs() < 1e-9 { std::cmp::Ordering::Equal } else { a.total_cmp(&b) };
+            let median = |rs: &[&Run]| cell(rs, n, |r| &r.success).map(|(m, _)| m);
+            let (Some(o), Some(c), Some(g)) = (median(&ours), median(&uncheck), median(&unguided)) else { continue };
             match (cmp(o, c), cmp(c, g)) {
-                (std::cmp::Ordering::Greater, std::cmp::Ordering::Greater) => strict.push(n),
-                (std::cmp::Ordering::Less, _) | (_, std::cmp::Ordering::Less) => broken.push(n),
+                (Greater, Greater) => strict.push(n),
+                (Less, _) | (_, Less) => broken.push(n),
                 _ => tie.push(n),
             }
         }
         if strict.is_empty() && tie.is_empty() && broken.is_empty() {
             continue;
         }
-        let ours: Vec<&Run> = runs.iter().filter(|r| &r.venue == v && r.variant == Variant::Ours).collect();
         let idle = !ours.is_empty() && ours.iter().all(|r| r.replaced.iter().all(|&k| k == 0));
         let mut line = format!("- {v}: Ours > UnCheck > UnGuided at N_aero = {}", if strict.is_empty() { "none".into() } else { list(&strict) });
         if !tie.is_empty() {
