@@ -1,5 +1,6 @@
 //! Training (paper Sec. III-D, V-A): x⁰-prediction on the expert primitives with the
-//! reconstruction loss plus MDM's velocity loss, AdamW with warm-up and cosine decay,
+//! reconstruction loss plus MDM's velocity loss (and, where the config asks, an acceleration
+//! loss in physical units: [`acceleration_loss`]), AdamW with warm-up and cosine decay,
 //! gradient clipping by global norm, EMA weights, condition dropout (target and action
 //! independently, so one model serves "target + action", "target only" and "unconditional"),
 //! validation on a fixed held-out subset, a CSV log, a loss-curve PNG and checkpoints that
@@ -164,6 +165,13 @@ pub struct TrainConfig {
     pub ema_decay: f64,
     /// Weight of the velocity loss.
     pub velocity_weight: f64,
+    /// Weight of the acceleration loss ([`acceleration_loss`]; 0, the default, is the paper's
+    /// loss: reconstruction + velocity).
+    pub acceleration_weight: f64,
+    /// The acceleration loss weighs a sample at denoising step `k` by `min(1, SNR_k / γ)`
+    /// (`SNR_k = ᾱ_k / (1 − ᾱ_k)`; the "min-SNR" weighting of Hang et al. 2023 scaled to 1):
+    /// this is `γ`.
+    pub acceleration_snr: f64,
     /// Probability that a sample's target is dropped (the learned "none").
     pub drop_target: f64,
     /// Probability that a sample's action is dropped ("none").
@@ -209,6 +217,8 @@ impl Default for TrainConfig {
             grad_clip: 1.0,
             ema_decay: 0.999,
             velocity_weight: 1.0,
+            acceleration_weight: 0.0,
+            acceleration_snr: 5.0,
             drop_target: 0.15,
             drop_action: 0.15,
             history: true,
@@ -245,6 +255,15 @@ impl TrainConfig {
         }
         if !(0.0..=1.0).contains(&self.drop_target) || !(0.0..=1.0).contains(&self.drop_action) {
             return bad("drop_target/drop_action", "probabilities in [0, 1]");
+        }
+        if !(self.velocity_weight.is_finite() && self.velocity_weight >= 0.0) {
+            return bad("velocity_weight", "a finite number ≥ 0");
+        }
+        if !(self.acceleration_weight.is_finite() && self.acceleration_weight >= 0.0) {
+            return bad("acceleration_weight", "a finite number ≥ 0");
+        }
+        if !(self.acceleration_snr.is_finite() && self.acceleration_snr > 0.0) {
+            return bad("acceleration_snr", "a finite number > 0");
         }
         if !(0.0..1.0).contains(&self.ema_decay) {
             return bad("ema_decay", "a number in [0, 1)");
@@ -344,6 +363,47 @@ pub fn loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, w: f64) -> candle_cor
     let se = (dp - dx)?.sqr()?.broadcast_mul(vel_mask)?.sum_all()?;
     let count = (vel_mask.sum_all()? * (FRAME_DIM - 1) as f64)?.maximum(1.0)?;
     rec + ((se / count)? * w)?
+}
+
+/// The acceleration loss: the squared error of the positions' second differences (the
+/// acceleration the frames imply, `Δ²p / Δt²`) in physical units of `g`, over the frames whose
+/// neighbours are both real, each sample weighted by `signal` (`[B, 1, 1]`; training gives
+/// [`snr_weight`]), averaged over the real entries.
+///
+/// Why: the thrust direction of a frame is `a + g` (differential flatness), so the attitude the
+/// model generates only agrees with its positions if their curvature is right to a few
+/// centimetres; in normalized units a 6 m/s² error at 0.1 s is 0.011 (positions' std 5.4 m), a
+/// share of the reconstruction loss too small to learn from. `scale` is
+/// `std_c / (Δt² g)` for the three position channels (`[1, 1, 3]`).
+pub fn acceleration_loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, scale: &Tensor, signal: &Tensor) -> candle_core::Result<Tensor> {
+    let n = pred.dim(1)?;
+    let d2 = |t: &Tensor| -> candle_core::Result<Tensor> {
+        let p = t.narrow(2, 1, 3)?;
+        let a = ((p.narrow(1, 2, n - 2)? - p.narrow(1, 1, n - 2)?.affine(2.0, 0.0)?)? + p.narrow(1, 0, n - 2)?)?;
+        a.broadcast_mul(scale)
+    };
+    // Frame i+2 real ⇔ the velocity mask at i+1 (real frames are a prefix).
+    let mask = vel_mask.narrow(1, 1, n - 2)?;
+    let se = (d2(pred)? - d2(x0)?)?.sqr()?.broadcast_mul(&mask)?.broadcast_mul(signal)?.sum_all()?;
+    let count = (mask.sum_all()? * 3.0)?.maximum(1.0)?;
+    se / count
+}
+
+/// `std_c / (Δt² g)` for the position channels: [`acceleration_loss`]'s scale.
+pub fn acceleration_scale(norm: &Normalizer, dev: &Device) -> candle_core::Result<Tensor> {
+    let g = crate::flight::Quadrotor::default().gravity;
+    let dt2 = crate::dataset::DT * crate::dataset::DT;
+    let s: Vec<f32> = (1..4).map(|c| (norm.frame_std[c] as f64 / (dt2 * g)) as f32).collect();
+    Tensor::from_vec(s, (1, 1, 3), dev)
+}
+
+/// `min(1, SNR_k / γ)` per sample, `[B, 1, 1]`: the acceleration loss's weight at step `k`.
+pub fn snr_weight(k: &[u32], s: &Schedule, gamma: f64, dev: &Device) -> candle_core::Result<Tensor> {
+    let w = |k: u32| {
+        let a = s.alpha_bar[k as usize];
+        ((a / (1.0 - a).max(1e-12)) / gamma).min(1.0) as f32
+    };
+    Tensor::from_vec(k.iter().map(|&k| w(k)).collect::<Vec<_>>(), (k.len(), 1, 1), dev)
 }
 
 /// The step's random draws.
@@ -531,6 +591,8 @@ fn ema_model(st: &OptState, cfg: &Config) -> candle_core::Result<Denoiser> {
     Ok(Denoiser::new(vb, *cfg)?.detached())
 }
 
+/// The validation loss: the paper's loss (reconstruction + velocity) whatever
+/// `acceleration_weight` is, so runs with and without the acceleration term compare.
 fn validation_loss(m: &Denoiser, data: &TrainData, cfg: &TrainConfig, s: &Schedule) -> candle_core::Result<f64> {
     let dev = Device::Cpu;
     let n = cfg.validation_samples.min(data.validation.len());
@@ -687,6 +749,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     let mut log = std::fs::OpenOptions::new().append(true).open(&files.log).map_err(|e| file_err(&files.log, e))?;
 
     let schedule = Schedule::exponential(cfg.diffusion_steps);
+    let acc_scale = acceleration_scale(&data.norm, &dev)?;
     let end = stop_after.map_or(cfg.steps, |n| (step + n).min(cfg.steps));
     let start_step = step;
     let mut progress = crate::progress::Progress::new("training steps", cfg.steps as u64, step as u64);
@@ -705,7 +768,11 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         let x = noised(&b.x0, &d.k, d.noise, &schedule)?;
         let kt = Tensor::from_vec(d.k.clone(), cfg.batch, &dev)?;
         let pred = model.forward(&b.history, &x, &kt, &b.target, &b.target_mask, &b.action)?;
-        let l = loss(&pred, &b.x0, &b.vel_mask, cfg.velocity_weight)?;
+        let mut l = loss(&pred, &b.x0, &b.vel_mask, cfg.velocity_weight)?;
+        if cfg.acceleration_weight > 0.0 {
+            let signal = snr_weight(&d.k, &schedule, cfg.acceleration_snr, &dev)?;
+            l = (l + (acceleration_loss(&pred, &b.x0, &b.vel_mask, &acc_scale, &signal)? * cfg.acceleration_weight)?)?;
+        }
         let lv = l.to_scalar::<f32>()? as f64;
         if !lv.is_finite() {
             return Err(file_err(&files.checkpoint, format!("the loss became {lv} at step {step}; the last checkpoint is kept")));
@@ -814,6 +881,35 @@ mod tests {
         // A masked (padded) next frame removes the velocity term.
         let l0 = loss(&pred, &x0, &Tensor::zeros((1, 1, 1), DType::F32, &dev)?, 1.0)?.to_scalar::<f32>()?;
         assert!((l0 - 5.0 / 20.0).abs() < 1e-6, "{l0}");
+        Ok(())
+    }
+
+    #[test]
+    fn acceleration_loss_matches_a_hand_computation() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        // Three frames, one sample: x0 all zeros, the prediction's middle frame moved by δ in
+        // x (channel 1): Δ²x = −2δ, in units of g: −2δ·s_x; one of three channels, weight ½.
+        let d = 0.01f32;
+        let mut p = vec![0f32; 3 * FRAME_DIM];
+        p[FRAME_DIM + 1] = d;
+        // The flag and the rotation channels do not enter.
+        p[FRAME_DIM] = 3.0;
+        p[FRAME_DIM + 5] = -2.0;
+        let pred = Tensor::from_vec(p, (1, 3, FRAME_DIM), &dev)?;
+        let x0 = Tensor::zeros((1, 3, FRAME_DIM), DType::F32, &dev)?;
+        let mut norm = Normalizer { frame_mean: [0.0; FRAME_DIM], frame_std: [1.0; FRAME_DIM], frame_box: [[-1.0, 1.0]; FRAME_DIM], target_mean: [0.0; 3], target_std: [1.0; 3] };
+        norm.frame_std[1] = 5.0;
+        let scale = acceleration_scale(&norm, &dev)?;
+        let sx = 5.0 / (crate::dataset::DT * crate::dataset::DT * crate::flight::Quadrotor::default().gravity);
+        let signal = Tensor::from_vec(vec![0.5f32], (1, 1, 1), &dev)?;
+        let real = Tensor::ones((1, 2, 1), DType::F32, &dev)?;
+        let l = acceleration_loss(&pred, &x0, &real, &scale, &signal)?.to_scalar::<f32>()? as f64;
+        let want = 0.5 * (2.0 * d as f64 * sx).powi(2) / 3.0;
+        assert!((l - want).abs() < 1e-6 * want.max(1.0), "{l} vs {want}");
+        // The same offset on x0 too: no error. The third frame padded: no term.
+        assert!(acceleration_loss(&pred, &pred, &real, &scale, &signal)?.to_scalar::<f32>()?.abs() < 1e-9);
+        let padded = Tensor::from_vec(vec![1f32, 0.0], (1, 2, 1), &dev)?;
+        assert_eq!(acceleration_loss(&pred, &x0, &padded, &scale, &signal)?.to_scalar::<f32>()?, 0.0);
         Ok(())
     }
 
