@@ -170,8 +170,10 @@ pub struct TrainConfig {
     pub acceleration_weight: f64,
     /// The acceleration loss weighs a sample at denoising step `k` by `min(1, SNR_k / γ)`
     /// (`SNR_k = ᾱ_k / (1 − ᾱ_k)`; the "min-SNR" weighting of Hang et al. 2023 scaled to 1):
-    /// this is `γ`.
+    /// this is `γ`. The terminal loss is weighted the same way.
     pub acceleration_snr: f64,
+    /// Weight of the terminal loss ([`terminal_loss`]; 0, the default, is the paper's loss).
+    pub terminal_weight: f64,
     /// Probability that a sample's target is dropped (the learned "none").
     pub drop_target: f64,
     /// Probability that a sample's action is dropped ("none").
@@ -219,6 +221,7 @@ impl Default for TrainConfig {
             velocity_weight: 1.0,
             acceleration_weight: 0.0,
             acceleration_snr: 5.0,
+            terminal_weight: 0.0,
             drop_target: 0.15,
             drop_action: 0.15,
             history: true,
@@ -265,6 +268,9 @@ impl TrainConfig {
         if !(self.acceleration_snr.is_finite() && self.acceleration_snr > 0.0) {
             return bad("acceleration_snr", "a finite number > 0");
         }
+        if !(self.terminal_weight.is_finite() && self.terminal_weight >= 0.0) {
+            return bad("terminal_weight", "a finite number ≥ 0");
+        }
         if !(0.0..1.0).contains(&self.ema_decay) {
             return bad("ema_decay", "a number in [0, 1)");
         }
@@ -284,6 +290,8 @@ struct TrainBatch {
     x0: Tensor,
     /// 1 where frame `i+1` is real (the velocity loss's mask), `[B, 59, 1]`.
     vel_mask: Tensor,
+    /// 1 at the last real frame of each sample whose target is given, `[B, 60, 1]`.
+    end_mask: Tensor,
     target: Tensor,
     target_mask: Tensor,
     action: Tensor,
@@ -325,6 +333,7 @@ impl TrainData {
         let mut h = Vec::with_capacity(b * HISTORY * FRAME_DIM);
         let mut x = Vec::with_capacity(b * HORIZON * FRAME_DIM);
         let mut vm = Vec::with_capacity(b * (HORIZON - 1));
+        let mut em = Vec::with_capacity(b * HORIZON);
         let mut tg = Vec::with_capacity(b * 3);
         let mut tm = Vec::with_capacity(b);
         let mut ac = Vec::with_capacity(b);
@@ -337,6 +346,7 @@ impl TrainData {
             x.extend_from_slice(&r.frames[i * HORIZON * FRAME_DIM..(i + 1) * HORIZON * FRAME_DIM]);
             let len = r.length[i] as usize;
             vm.extend((1..HORIZON).map(|k| if k < len { 1f32 } else { 0.0 }));
+            em.extend((0..HORIZON).map(|k| if !drop_t && k + 1 == len.clamp(1, HORIZON) { 1f32 } else { 0.0 }));
             tg.extend_from_slice(&r.target[i * 3..i * 3 + 3]);
             tm.push(if drop_t { 0f32 } else { 1.0 });
             let a = r.action[i];
@@ -346,6 +356,7 @@ impl TrainData {
             history: Tensor::from_vec(h, (b, HISTORY, FRAME_DIM), dev)?,
             x0: Tensor::from_vec(x, (b, HORIZON, FRAME_DIM), dev)?,
             vel_mask: Tensor::from_vec(vm, (b, HORIZON - 1, 1), dev)?,
+            end_mask: Tensor::from_vec(em, (b, HORIZON, 1), dev)?,
             target: Tensor::from_vec(tg, (b, 3), dev)?,
             target_mask: Tensor::from_vec(tm, b, dev)?,
             action: Tensor::from_vec(ac, b, dev)?,
@@ -387,6 +398,26 @@ pub fn acceleration_loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, scale: &
     let se = (d2(pred)? - d2(x0)?)?.sqr()?.broadcast_mul(&mask)?.broadcast_mul(signal)?.sum_all()?;
     let count = (mask.sum_all()? * 3.0)?.maximum(1.0)?;
     se / count
+}
+
+/// The terminal loss: the squared distance in metres between the predicted and the true
+/// position at each sample's last real frame, over the samples whose target is given
+/// (`end_mask`, `[B, 60, 1]`), each weighted by `signal` (`[B, 1, 1]`), averaged over them.
+///
+/// Why: the target is the last real frame's position, so the terminal error the paper's
+/// target conditioning is judged by is one frame's three position entries among 600 of the
+/// reconstruction loss; a 0.3 m miss there is 0.003 of a loss near 0.03, diluted 600 times.
+/// `scale` is `std_c` (metres per normalized unit) for the three position channels
+/// ([`position_scale`]).
+pub fn terminal_loss(pred: &Tensor, x0: &Tensor, end_mask: &Tensor, scale: &Tensor, signal: &Tensor) -> candle_core::Result<Tensor> {
+    let d = (pred.narrow(2, 1, 3)? - x0.narrow(2, 1, 3)?)?.broadcast_mul(scale)?;
+    let se = d.sqr()?.broadcast_mul(end_mask)?.broadcast_mul(signal)?.sum_all()?;
+    se / end_mask.sum_all()?.maximum(1.0)?
+}
+
+/// `std_c` (metres per normalized unit) for the position channels: [`terminal_loss`]'s scale.
+pub fn position_scale(norm: &Normalizer, dev: &Device) -> candle_core::Result<Tensor> {
+    Tensor::from_vec((1..4).map(|c| norm.frame_std[c]).collect::<Vec<f32>>(), (1, 1, 3), dev)
 }
 
 /// `std_c / (Δt² g)` for the position channels: [`acceleration_loss`]'s scale.
@@ -750,6 +781,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
 
     let schedule = Schedule::exponential(cfg.diffusion_steps);
     let acc_scale = acceleration_scale(&data.norm, &dev)?;
+    let pos_scale = position_scale(&data.norm, &dev)?;
     let end = stop_after.map_or(cfg.steps, |n| (step + n).min(cfg.steps));
     let start_step = step;
     let mut progress = crate::progress::Progress::new("training steps", cfg.steps as u64, step as u64);
@@ -769,9 +801,14 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         let kt = Tensor::from_vec(d.k.clone(), cfg.batch, &dev)?;
         let pred = model.forward(&b.history, &x, &kt, &b.target, &b.target_mask, &b.action)?;
         let mut l = loss(&pred, &b.x0, &b.vel_mask, cfg.velocity_weight)?;
-        if cfg.acceleration_weight > 0.0 {
+        if cfg.acceleration_weight > 0.0 || cfg.terminal_weight > 0.0 {
             let signal = snr_weight(&d.k, &schedule, cfg.acceleration_snr, &dev)?;
-            l = (l + (acceleration_loss(&pred, &b.x0, &b.vel_mask, &acc_scale, &signal)? * cfg.acceleration_weight)?)?;
+            if cfg.acceleration_weight > 0.0 {
+                l = (l + (acceleration_loss(&pred, &b.x0, &b.vel_mask, &acc_scale, &signal)? * cfg.acceleration_weight)?)?;
+            }
+            if cfg.terminal_weight > 0.0 {
+                l = (l + (terminal_loss(&pred, &b.x0, &b.end_mask, &pos_scale, &signal)? * cfg.terminal_weight)?)?;
+            }
         }
         let lv = l.to_scalar::<f32>()? as f64;
         if !lv.is_finite() {
@@ -910,6 +947,52 @@ mod tests {
         assert!(acceleration_loss(&pred, &pred, &real, &scale, &signal)?.to_scalar::<f32>()?.abs() < 1e-9);
         let padded = Tensor::from_vec(vec![1f32, 0.0], (1, 2, 1), &dev)?;
         assert_eq!(acceleration_loss(&pred, &x0, &padded, &scale, &signal)?.to_scalar::<f32>()?, 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn terminal_loss_matches_a_hand_computation() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        // Two samples of three frames. Sample 0 ends at frame 1 (target given), sample 1 has
+        // its target dropped. The prediction is off by δ in y (channel 2) at every frame of
+        // both, and by 7 in the flag and a rotation channel, which do not enter.
+        let d = 0.02f32;
+        let mut p = vec![0f32; 2 * 3 * FRAME_DIM];
+        for f in 0..6 {
+            p[f * FRAME_DIM + 2] = d;
+            p[f * FRAME_DIM] = 7.0;
+            p[f * FRAME_DIM + 6] = 7.0;
+        }
+        let pred = Tensor::from_vec(p, (2, 3, FRAME_DIM), &dev)?;
+        let x0 = Tensor::zeros((2, 3, FRAME_DIM), DType::F32, &dev)?;
+        let mut norm = Normalizer { frame_mean: [0.0; FRAME_DIM], frame_std: [1.0; FRAME_DIM], frame_box: [[-1.0, 1.0]; FRAME_DIM], target_mean: [0.0; 3], target_std: [1.0; 3] };
+        norm.frame_std[2] = 4.0;
+        let scale = position_scale(&norm, &dev)?;
+        let end = Tensor::from_vec(vec![0f32, 1.0, 0.0, 0.0, 0.0, 0.0], (2, 3, 1), &dev)?;
+        let signal = Tensor::from_vec(vec![0.5f32, 1.0], (2, 1, 1), &dev)?;
+        let l = terminal_loss(&pred, &x0, &end, &scale, &signal)?.to_scalar::<f32>()? as f64;
+        // One masked frame: ½ (4 δ)² metres².
+        let want = 0.5 * (4.0 * d as f64).powi(2);
+        assert!((l - want).abs() < 1e-6 * want, "{l} vs {want}");
+        assert_eq!(terminal_loss(&pred, &x0, &Tensor::zeros((2, 3, 1), DType::F32, &dev)?, &scale, &signal)?.to_scalar::<f32>()?, 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn the_end_mask_marks_the_last_real_frame_of_targeted_samples() -> candle_core::Result<()> {
+        let mut r = Records::default();
+        for (length, action) in [(3u32, 0u32), (HORIZON as u32, 1)] {
+            let p = crate::dataset::Primitive { history: [[0.0; FRAME_DIM]; HISTORY], frames: [[0.0; FRAME_DIM]; HORIZON], target: [1.0, 2.0, 3.0], action, length };
+            r.push(&p, 0, 0);
+        }
+        let norm = Normalizer::fit(&r);
+        let data = TrainData::new(r, norm, 5);
+        let b = data.batch(&[0, 1, 0], &[(false, false), (false, true), (true, false)], true, &Device::Cpu)?;
+        let m = b.end_mask.squeeze(2)?.to_vec2::<f32>()?;
+        let ones = |row: &[f32]| row.iter().enumerate().filter(|(_, v)| **v == 1.0).map(|(i, _)| i).collect::<Vec<_>>();
+        assert_eq!(ones(&m[0]), vec![2]);
+        assert_eq!(ones(&m[1]), vec![HORIZON - 1]);
+        assert!(ones(&m[2]).is_empty(), "a dropped target has no terminal term");
         Ok(())
     }
 
