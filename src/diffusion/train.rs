@@ -172,8 +172,12 @@ pub struct TrainConfig {
     /// (`SNR_k = ᾱ_k / (1 − ᾱ_k)`; the "min-SNR" weighting of Hang et al. 2023 scaled to 1):
     /// this is `γ`. The terminal loss is weighted the same way.
     pub acceleration_snr: f64,
-    /// Weight of the terminal loss ([`terminal_loss`]; 0, the default, is the paper's loss).
+    /// Weight of the terminal loss ([`anchor_loss`] at the last real frame of samples whose
+    /// target is given; 0, the default, is the paper's loss).
     pub terminal_weight: f64,
+    /// Weight of the start loss ([`anchor_loss`] at the first frame of samples that see their
+    /// history; 0, the default, is the paper's loss).
+    pub start_weight: f64,
     /// Probability that a sample's target is dropped (the learned "none").
     pub drop_target: f64,
     /// Probability that a sample's action is dropped ("none").
@@ -222,6 +226,7 @@ impl Default for TrainConfig {
             acceleration_weight: 0.0,
             acceleration_snr: 5.0,
             terminal_weight: 0.0,
+            start_weight: 0.0,
             drop_target: 0.15,
             drop_action: 0.15,
             history: true,
@@ -271,6 +276,9 @@ impl TrainConfig {
         if !(self.terminal_weight.is_finite() && self.terminal_weight >= 0.0) {
             return bad("terminal_weight", "a finite number ≥ 0");
         }
+        if !(self.start_weight.is_finite() && self.start_weight >= 0.0) {
+            return bad("start_weight", "a finite number ≥ 0");
+        }
         if !(0.0..1.0).contains(&self.ema_decay) {
             return bad("ema_decay", "a number in [0, 1)");
         }
@@ -292,6 +300,8 @@ struct TrainBatch {
     vel_mask: Tensor,
     /// 1 at the last real frame of each sample whose target is given, `[B, 60, 1]`.
     end_mask: Tensor,
+    /// 1 at the first frame of each sample that sees its history, `[B, 60, 1]`.
+    start_mask: Tensor,
     target: Tensor,
     target_mask: Tensor,
     action: Tensor,
@@ -334,6 +344,7 @@ impl TrainData {
         let mut x = Vec::with_capacity(b * HORIZON * FRAME_DIM);
         let mut vm = Vec::with_capacity(b * (HORIZON - 1));
         let mut em = Vec::with_capacity(b * HORIZON);
+        let mut sm = Vec::with_capacity(b * HORIZON);
         let mut tg = Vec::with_capacity(b * 3);
         let mut tm = Vec::with_capacity(b);
         let mut ac = Vec::with_capacity(b);
@@ -347,6 +358,7 @@ impl TrainData {
             let len = r.length[i] as usize;
             vm.extend((1..HORIZON).map(|k| if k < len { 1f32 } else { 0.0 }));
             em.extend((0..HORIZON).map(|k| if !drop_t && k + 1 == len.clamp(1, HORIZON) { 1f32 } else { 0.0 }));
+            sm.extend((0..HORIZON).map(|k| if with_history && k == 0 { 1f32 } else { 0.0 }));
             tg.extend_from_slice(&r.target[i * 3..i * 3 + 3]);
             tm.push(if drop_t { 0f32 } else { 1.0 });
             let a = r.action[i];
@@ -357,6 +369,7 @@ impl TrainData {
             x0: Tensor::from_vec(x, (b, HORIZON, FRAME_DIM), dev)?,
             vel_mask: Tensor::from_vec(vm, (b, HORIZON - 1, 1), dev)?,
             end_mask: Tensor::from_vec(em, (b, HORIZON, 1), dev)?,
+            start_mask: Tensor::from_vec(sm, (b, HORIZON, 1), dev)?,
             target: Tensor::from_vec(tg, (b, 3), dev)?,
             target_mask: Tensor::from_vec(tm, b, dev)?,
             action: Tensor::from_vec(ac, b, dev)?,
@@ -400,22 +413,25 @@ pub fn acceleration_loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, scale: &
     se / count
 }
 
-/// The terminal loss: the squared distance in metres between the predicted and the true
-/// position at each sample's last real frame, over the samples whose target is given
-/// (`end_mask`, `[B, 60, 1]`), each weighted by `signal` (`[B, 1, 1]`), averaged over them.
+/// The anchor loss: the squared distance in metres between the predicted and the true
+/// position at the frames `mask` marks (`[B, 60, 1]`, at most one per sample), each sample
+/// weighted by `signal` (`[B, 1, 1]`), averaged over the marked frames. Training uses it at the
+/// last real frame of samples whose target is given (the terminal loss) and at the first
+/// frame of samples that see their history (the start loss).
 ///
-/// Why: the target is the last real frame's position, so the terminal error the paper's
-/// target conditioning is judged by is one frame's three position entries among 600 of the
-/// reconstruction loss; a 0.3 m miss there is 0.003 of a loss near 0.03, diluted 600 times.
+/// Why: the target is the last real frame's position and the history fixes where the first
+/// frame must be, so the terminal error and the transition jump the model is judged by are
+/// one frame's three position entries among 600 of the reconstruction loss, in units of the
+/// positions' 5.4 m std: a 0.3 m miss is 0.003 of a loss near 0.03, diluted 600 times.
 /// `scale` is `std_c` (metres per normalized unit) for the three position channels
 /// ([`position_scale`]).
-pub fn terminal_loss(pred: &Tensor, x0: &Tensor, end_mask: &Tensor, scale: &Tensor, signal: &Tensor) -> candle_core::Result<Tensor> {
+pub fn anchor_loss(pred: &Tensor, x0: &Tensor, end_mask: &Tensor, scale: &Tensor, signal: &Tensor) -> candle_core::Result<Tensor> {
     let d = (pred.narrow(2, 1, 3)? - x0.narrow(2, 1, 3)?)?.broadcast_mul(scale)?;
     let se = d.sqr()?.broadcast_mul(end_mask)?.broadcast_mul(signal)?.sum_all()?;
     se / end_mask.sum_all()?.maximum(1.0)?
 }
 
-/// `std_c` (metres per normalized unit) for the position channels: [`terminal_loss`]'s scale.
+/// `std_c` (metres per normalized unit) for the position channels: [`anchor_loss`]'s scale.
 pub fn position_scale(norm: &Normalizer, dev: &Device) -> candle_core::Result<Tensor> {
     Tensor::from_vec((1..4).map(|c| norm.frame_std[c]).collect::<Vec<f32>>(), (1, 1, 3), dev)
 }
@@ -801,13 +817,16 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         let kt = Tensor::from_vec(d.k.clone(), cfg.batch, &dev)?;
         let pred = model.forward(&b.history, &x, &kt, &b.target, &b.target_mask, &b.action)?;
         let mut l = loss(&pred, &b.x0, &b.vel_mask, cfg.velocity_weight)?;
-        if cfg.acceleration_weight > 0.0 || cfg.terminal_weight > 0.0 {
+        if cfg.acceleration_weight > 0.0 || cfg.terminal_weight > 0.0 || cfg.start_weight > 0.0 {
             let signal = snr_weight(&d.k, &schedule, cfg.acceleration_snr, &dev)?;
             if cfg.acceleration_weight > 0.0 {
                 l = (l + (acceleration_loss(&pred, &b.x0, &b.vel_mask, &acc_scale, &signal)? * cfg.acceleration_weight)?)?;
             }
             if cfg.terminal_weight > 0.0 {
-                l = (l + (terminal_loss(&pred, &b.x0, &b.end_mask, &pos_scale, &signal)? * cfg.terminal_weight)?)?;
+                l = (l + (anchor_loss(&pred, &b.x0, &b.end_mask, &pos_scale, &signal)? * cfg.terminal_weight)?)?;
+            }
+            if cfg.start_weight > 0.0 {
+                l = (l + (anchor_loss(&pred, &b.x0, &b.start_mask, &pos_scale, &signal)? * cfg.start_weight)?)?;
             }
         }
         let lv = l.to_scalar::<f32>()? as f64;
@@ -951,7 +970,7 @@ mod tests {
     }
 
     #[test]
-    fn terminal_loss_matches_a_hand_computation() -> candle_core::Result<()> {
+    fn anchor_loss_matches_a_hand_computation() -> candle_core::Result<()> {
         let dev = Device::Cpu;
         // Two samples of three frames. Sample 0 ends at frame 1 (target given), sample 1 has
         // its target dropped. The prediction is off by δ in y (channel 2) at every frame of
@@ -970,16 +989,16 @@ mod tests {
         let scale = position_scale(&norm, &dev)?;
         let end = Tensor::from_vec(vec![0f32, 1.0, 0.0, 0.0, 0.0, 0.0], (2, 3, 1), &dev)?;
         let signal = Tensor::from_vec(vec![0.5f32, 1.0], (2, 1, 1), &dev)?;
-        let l = terminal_loss(&pred, &x0, &end, &scale, &signal)?.to_scalar::<f32>()? as f64;
+        let l = anchor_loss(&pred, &x0, &end, &scale, &signal)?.to_scalar::<f32>()? as f64;
         // One masked frame: ½ (4 δ)² metres².
         let want = 0.5 * (4.0 * d as f64).powi(2);
         assert!((l - want).abs() < 1e-6 * want, "{l} vs {want}");
-        assert_eq!(terminal_loss(&pred, &x0, &Tensor::zeros((2, 3, 1), DType::F32, &dev)?, &scale, &signal)?.to_scalar::<f32>()?, 0.0);
+        assert_eq!(anchor_loss(&pred, &x0, &Tensor::zeros((2, 3, 1), DType::F32, &dev)?, &scale, &signal)?.to_scalar::<f32>()?, 0.0);
         Ok(())
     }
 
     #[test]
-    fn the_end_mask_marks_the_last_real_frame_of_targeted_samples() -> candle_core::Result<()> {
+    fn the_anchor_masks_mark_the_last_real_frame_of_targeted_samples_and_the_first_with_history() -> candle_core::Result<()> {
         let mut r = Records::default();
         for (length, action) in [(3u32, 0u32), (HORIZON as u32, 1)] {
             let p = crate::dataset::Primitive { history: [[0.0; FRAME_DIM]; HISTORY], frames: [[0.0; FRAME_DIM]; HORIZON], target: [1.0, 2.0, 3.0], action, length };
@@ -993,6 +1012,10 @@ mod tests {
         assert_eq!(ones(&m[0]), vec![2]);
         assert_eq!(ones(&m[1]), vec![HORIZON - 1]);
         assert!(ones(&m[2]).is_empty(), "a dropped target has no terminal term");
+        let s = b.start_mask.squeeze(2)?.to_vec2::<f32>()?;
+        assert!(s.iter().all(|row| ones(row) == vec![0]));
+        let b = data.batch(&[0], &[(false, false)], false, &Device::Cpu)?;
+        assert_eq!(b.start_mask.sum_all()?.to_scalar::<f32>()?, 0.0, "no history, no start term");
         Ok(())
     }
 
