@@ -110,7 +110,9 @@ pub fn generate(a: &GenerateArgs) -> Result<ExitCode> {
     aerodm::plan::generate::validate(&routine, &world, &model, &settings).with_context(|| format!("{}", a.routine.display()))?;
     let classifier = Classifier::new(&lib);
     let n = routine.primitives.len();
-    let mut p = Progress::new("denoising steps", (n * model.schedule.steps()) as u64, 0);
+    // Guided sampling adds its noise-free steps at k = 0 to the chain's.
+    let per = model.schedule.steps() + settings.guidance.as_ref().map_or(0, |g| g.extra_steps);
+    let mut p = Progress::new("denoising steps", (n * per) as u64, 0);
     let t = std::time::Instant::now();
     let g = generate_routine(&model, &world, &routine, &settings, &classifier, |e| {
         if let Event::Step { primitive, attempt: 0, .. } = e {
