@@ -1,6 +1,6 @@
 //! Training (paper Sec. III-D, V-A): x⁰-prediction on the expert primitives with the
-//! reconstruction loss plus MDM's velocity loss (and, where the config asks, an acceleration
-//! loss in physical units: [`acceleration_loss`]), AdamW with warm-up and cosine decay,
+//! reconstruction loss plus MDM's velocity loss (and, where the config asks, loss terms in
+//! physical units: [`acceleration_loss`], [`anchor_loss`]), AdamW with warm-up and cosine decay,
 //! gradient clipping by global norm, EMA weights, condition dropout (target and action
 //! independently, so one model serves "target + action", "target only" and "unconditional"),
 //! validation on a fixed held-out subset, a CSV log, a loss-curve PNG and checkpoints that
@@ -170,7 +170,7 @@ pub struct TrainConfig {
     pub acceleration_weight: f64,
     /// The acceleration loss weighs a sample at denoising step `k` by `min(1, SNR_k / γ)`
     /// (`SNR_k = ᾱ_k / (1 − ᾱ_k)`; the "min-SNR" weighting of Hang et al. 2023 scaled to 1):
-    /// this is `γ`. The terminal loss is weighted the same way.
+    /// this is `γ`. The terminal and start losses are weighted the same way.
     pub acceleration_snr: f64,
     /// Weight of the terminal loss ([`anchor_loss`] at the last real frame of samples whose
     /// target is given; 0, the default, is the paper's loss).
@@ -264,20 +264,17 @@ impl TrainConfig {
         if !(0.0..=1.0).contains(&self.drop_target) || !(0.0..=1.0).contains(&self.drop_action) {
             return bad("drop_target/drop_action", "probabilities in [0, 1]");
         }
-        if !(self.velocity_weight.is_finite() && self.velocity_weight >= 0.0) {
-            return bad("velocity_weight", "a finite number ≥ 0");
-        }
-        if !(self.acceleration_weight.is_finite() && self.acceleration_weight >= 0.0) {
-            return bad("acceleration_weight", "a finite number ≥ 0");
+        let weights = [
+            ("velocity_weight", self.velocity_weight),
+            ("acceleration_weight", self.acceleration_weight),
+            ("terminal_weight", self.terminal_weight),
+            ("start_weight", self.start_weight),
+        ];
+        if let Some((f, _)) = weights.iter().find(|(_, w)| !(w.is_finite() && *w >= 0.0)) {
+            return bad(f, "a finite number ≥ 0");
         }
         if !(self.acceleration_snr.is_finite() && self.acceleration_snr > 0.0) {
             return bad("acceleration_snr", "a finite number > 0");
-        }
-        if !(self.terminal_weight.is_finite() && self.terminal_weight >= 0.0) {
-            return bad("terminal_weight", "a finite number ≥ 0");
-        }
-        if !(self.start_weight.is_finite() && self.start_weight >= 0.0) {
-            return bad("start_weight", "a finite number ≥ 0");
         }
         if !(0.0..1.0).contains(&self.ema_decay) {
             return bad("ema_decay", "a number in [0, 1)");
@@ -425,10 +422,10 @@ pub fn acceleration_loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, scale: &
 /// positions' 5.4 m std: a 0.3 m miss is 0.003 of a loss near 0.03, diluted 600 times.
 /// `scale` is `std_c` (metres per normalized unit) for the three position channels
 /// ([`position_scale`]).
-pub fn anchor_loss(pred: &Tensor, x0: &Tensor, end_mask: &Tensor, scale: &Tensor, signal: &Tensor) -> candle_core::Result<Tensor> {
+pub fn anchor_loss(pred: &Tensor, x0: &Tensor, mask: &Tensor, scale: &Tensor, signal: &Tensor) -> candle_core::Result<Tensor> {
     let d = (pred.narrow(2, 1, 3)? - x0.narrow(2, 1, 3)?)?.broadcast_mul(scale)?;
-    let se = d.sqr()?.broadcast_mul(end_mask)?.broadcast_mul(signal)?.sum_all()?;
-    se / end_mask.sum_all()?.maximum(1.0)?
+    let se = d.sqr()?.broadcast_mul(mask)?.broadcast_mul(signal)?.sum_all()?;
+    se / mask.sum_all()?.maximum(1.0)?
 }
 
 /// `std_c` (metres per normalized unit) for the position channels: [`anchor_loss`]'s scale.
@@ -439,12 +436,11 @@ pub fn position_scale(norm: &Normalizer, dev: &Device) -> candle_core::Result<Te
 /// `std_c / (Δt² g)` for the position channels: [`acceleration_loss`]'s scale.
 pub fn acceleration_scale(norm: &Normalizer, dev: &Device) -> candle_core::Result<Tensor> {
     let g = crate::flight::Quadrotor::default().gravity;
-    let dt2 = crate::dataset::DT * crate::dataset::DT;
-    let s: Vec<f32> = (1..4).map(|c| (norm.frame_std[c] as f64 / (dt2 * g)) as f32).collect();
-    Tensor::from_vec(s, (1, 1, 3), dev)
+    position_scale(norm, dev)?.affine(1.0 / (crate::dataset::DT * crate::dataset::DT * g), 0.0)
 }
 
-/// `min(1, SNR_k / γ)` per sample, `[B, 1, 1]`: the acceleration loss's weight at step `k`.
+/// `min(1, SNR_k / γ)` per sample, `[B, 1, 1]`: the weight at step `k` of the loss terms in
+/// physical units ([`acceleration_loss`], [`anchor_loss`]).
 pub fn snr_weight(k: &[u32], s: &Schedule, gamma: f64, dev: &Device) -> candle_core::Result<Tensor> {
     let w = |k: u32| {
         let a = s.alpha_bar[k as usize];
@@ -638,8 +634,8 @@ fn ema_model(st: &OptState, cfg: &Config) -> candle_core::Result<Denoiser> {
     Ok(Denoiser::new(vb, *cfg)?.detached())
 }
 
-/// The validation loss: the paper's loss (reconstruction + velocity) whatever
-/// `acceleration_weight` is, so runs with and without the acceleration term compare.
+/// The validation loss: the paper's loss (reconstruction + velocity) whatever the weights of
+/// the terms in physical units are, so runs with and without them compare.
 fn validation_loss(m: &Denoiser, data: &TrainData, cfg: &TrainConfig, s: &Schedule) -> candle_core::Result<f64> {
     let dev = Device::Cpu;
     let n = cfg.validation_samples.min(data.validation.len());
