@@ -110,9 +110,7 @@ pub fn generate(a: &GenerateArgs) -> Result<ExitCode> {
     aerodm::plan::generate::validate(&routine, &world, &model, &settings).with_context(|| format!("{}", a.routine.display()))?;
     let classifier = Classifier::new(&lib);
     let n = routine.primitives.len();
-    // Guided sampling adds its noise-free steps at k = 0 to the chain's.
-    let per = model.schedule.steps() + settings.guidance.as_ref().map_or(0, |g| g.extra_steps);
-    let mut p = Progress::new("denoising steps", (n * per) as u64, 0);
+    let mut p = Progress::new("denoising steps", (n * model.network_passes(settings.guidance.as_ref())) as u64, 0);
     let t = std::time::Instant::now();
     let g = generate_routine(&model, &world, &routine, &settings, &classifier, |e| {
         if let Event::Step { primitive, attempt: 0, .. } = e {
@@ -297,7 +295,7 @@ pub fn bench(model: &Option<PathBuf>, scene: &str, batches: &[usize]) -> Result<
         };
         let guided = time(true)?;
         let plain = time(false)?;
-        let n_guided = steps + g.extra_steps;
+        let n_guided = m.network_passes(Some(&g));
         eprintln!("B = {b}: guided primitive {guided:.3} s ({:.1} ms per network pass), unguided {plain:.3} s ({:.1} ms per step)", 1e3 * guided / n_guided as f64, 1e3 * plain / steps as f64);
         rows.push(serde_json::json!({ "batch": b, "guided_s": guided, "guided_ms_per_pass": 1e3 * guided / n_guided as f64, "network_passes": n_guided, "unguided_s": plain, "unguided_ms_per_step": 1e3 * plain / steps as f64 }));
     }

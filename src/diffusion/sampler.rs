@@ -220,6 +220,12 @@ pub struct Conditions {
 }
 
 impl Model {
+    /// Network passes per primitive: the chain's steps, plus the guide's noise-free steps at
+    /// `k = 0` when sampling is guided (each reported to `on_step`).
+    pub fn network_passes(&self, guidance: Option<&super::guidance::GuidanceConfig>) -> usize {
+        self.schedule.steps() + guidance.map_or(0, |g| g.extra_steps)
+    }
+
     /// Samples `req.batch` primitives under one set of conditions: `[batch][HORIZON]` frames
     /// in physical units (the flag included; see [`truncate`]). `on_step(k, x̂⁰)` runs after
     /// each denoising step with the step index (from `T−1` down to 0) and the clamped
