@@ -162,6 +162,10 @@ pub struct EvalModelArgs {
     /// Classifier-free guidance scale (default: the model's `cfg_scale`).
     #[arg(long)]
     cfg_scale: Option<f32>,
+    /// Classifier-free guidance on the action alone: the "none" half keeps the target
+    /// (default: the model's `cfg_keeps_target`).
+    #[arg(long)]
+    cfg_keeps_target: bool,
     /// Also write the JSON report here.
     #[arg(short, long)]
     output: Option<PathBuf>,
@@ -176,6 +180,7 @@ pub fn eval_model(a: &EvalModelArgs) -> Result<()> {
         }
         m.file.cfg_scale = w;
     }
+    m.file.cfg_keeps_target |= a.cfg_keeps_target;
     let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
     if ds.manifest.actions != m.file.actions {
         bail!("{}: the dataset's maneuvers {:?} differ from the model's {:?}", a.data.display(), ds.manifest.actions, m.file.actions);

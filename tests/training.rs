@@ -209,6 +209,20 @@ fn classifier_free_guidance_blends_the_conditional_and_none_predictions() {
     m.file.cfg_scale = 2.0;
     let two = go(&m, &req);
     assert!(max_diff(&two, &plain) > 1e-3 && max_diff(&two, &unconditional) > 1e-2);
+    // Guiding the action alone: "none" keeps the target, so w = 0 is the target-only chain,
+    // and a request without an action is sampled plainly at any w.
+    m.file.cfg_keeps_target = true;
+    m.file.cfg_scale = 0.0;
+    let target_only = Request { action: None, ..req.clone() };
+    let zero_action = go(&m, &req);
+    m.file.cfg_scale = 1.0;
+    let plain_target_only = go(&m, &target_only);
+    assert!(max_diff(&zero_action, &plain_target_only) < 1e-4, "w = 0 keeps the target: {}", max_diff(&zero_action, &plain_target_only));
+    assert!(max_diff(&zero_action, &unconditional) > 1e-2, "and differs from the fully unconditional chain");
+    m.file.cfg_scale = 2.0;
+    assert_eq!(go(&m, &target_only), plain_target_only, "no action, nothing to guide");
+    let two_action = go(&m, &req);
+    assert!(max_diff(&two_action, &plain) > 1e-3 && max_diff(&two_action, &two) > 1e-3);
 }
 
 /// The quality metrics pass on the expert data itself (so a model that reproduces it would

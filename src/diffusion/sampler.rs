@@ -48,6 +48,11 @@ pub struct ModelFile {
     /// twice the passes.
     #[serde(default = "one")]
     pub cfg_scale: f32,
+    /// Whether `∅` keeps the target, so that the guidance sharpens the action alone: `x̂⁰_∅`
+    /// is then the "target only" prediction and a request without an action is sampled
+    /// plainly. False (the default): `∅` drops both.
+    #[serde(default)]
+    pub cfg_keeps_target: bool,
 }
 
 fn one() -> f32 {
@@ -69,6 +74,7 @@ impl ModelFile {
             // Steps in all: a warm restart's own and those of the run it started from.
             trained: serde_json::json!({ "steps": info.init_step + info.step, "batch": info.config.batch, "train_seconds": info.train_seconds, "data": info.data }),
             cfg_scale: 1.0,
+            cfg_keeps_target: false,
         }
     }
 
@@ -290,14 +296,16 @@ impl Model {
         let action = Tensor::from_vec(conds.iter().map(|c| c.action.unwrap_or(none)).collect::<Vec<_>>(), b, &dev)?;
         let weights = self.net.block_weights(false)?;
         let w = self.file.cfg_scale;
-        let conditioned = conds.iter().any(|c| c.target.is_some() || c.action.is_some());
+        let keep_target = self.file.cfg_keeps_target;
+        let conditioned = conds.iter().any(|c| c.action.is_some() || (c.target.is_some() && !keep_target));
         // Classifier-free guidance: the conditional and the "none" halves in one batch.
         let (hist2, target2, mask2, action2) = if w != 1.0 && conditioned {
             let nones = Tensor::from_vec(vec![none; b], b, &dev)?;
+            let none_mask = if keep_target { mask.clone() } else { mask.zeros_like()? };
             (
                 Tensor::cat(&[&hist, &hist], 0)?,
                 Tensor::cat(&[&target, &target], 0)?,
-                Tensor::cat(&[&mask, &mask.zeros_like()?], 0)?,
+                Tensor::cat(&[&mask, &none_mask], 0)?,
                 Tensor::cat(&[&action, &nones], 0)?,
             )
         } else {

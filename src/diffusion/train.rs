@@ -178,6 +178,12 @@ pub struct TrainConfig {
     /// Weight of the start loss ([`anchor_loss`] at the first frame of samples that see their
     /// history; 0, the default, is the paper's loss).
     pub start_weight: f64,
+    /// How often each maneuver's primitives are drawn, by action id (the dataset's maneuver
+    /// order): a primitive of action `a` is drawn with probability proportional to
+    /// `action_weights[a]`, primitives without an action with weight 1. Empty, the default:
+    /// every training primitive equally often (the paper's uniform sampling).
+    #[serde(default)]
+    pub action_weights: Vec<f64>,
     /// Probability that a sample's target is dropped (the learned "none").
     pub drop_target: f64,
     /// Probability that a sample's action is dropped ("none").
@@ -227,6 +233,7 @@ impl Default for TrainConfig {
             acceleration_snr: 5.0,
             terminal_weight: 0.0,
             start_weight: 0.0,
+            action_weights: Vec::new(),
             drop_target: 0.15,
             drop_action: 0.15,
             history: true,
@@ -272,6 +279,14 @@ impl TrainConfig {
         ];
         if let Some((f, _)) = weights.iter().find(|(_, w)| !(w.is_finite() && *w >= 0.0)) {
             return bad(f, "a finite number ≥ 0");
+        }
+        if !self.action_weights.is_empty() {
+            if self.action_weights.len() != self.model.actions {
+                return Err(format!("action_weights: expected {} weights (one per maneuver, by id) or none, found {}", self.model.actions, self.action_weights.len()));
+            }
+            if let Some(i) = self.action_weights.iter().position(|w| !(w.is_finite() && *w >= 0.0)) {
+                return Err(format!("action_weights[{i}]: expected a finite number ≥ 0, found {}", self.action_weights[i]));
+            }
         }
         if !(self.acceleration_snr.is_finite() && self.acceleration_snr > 0.0) {
             return bad("acceleration_snr", "a finite number > 0");
@@ -322,6 +337,28 @@ impl TrainData {
         let train = (0..records.len()).filter(|&i| records.split[i] == 0).collect();
         let validation = (0..records.len()).filter(|&i| records.split[i] != 0).collect();
         TrainData { records, norm, train, validation, actions }
+    }
+
+    /// The cumulative sampling weights of the training rows under `weights` (by action id;
+    /// rows without an action weigh 1), or `None` for uniform sampling (no weights). An error
+    /// names the field when no training row has any weight.
+    fn cumulative_weights(&self, weights: &[f64]) -> Result<Option<Vec<f64>>, String> {
+        if weights.is_empty() {
+            return Ok(None);
+        }
+        let mut acc = 0.0;
+        let cum: Vec<f64> = self
+            .train
+            .iter()
+            .map(|&i| {
+                acc += weights.get(self.records.action[i] as usize).copied().unwrap_or(1.0);
+                acc
+            })
+            .collect();
+        if acc <= 0.0 {
+            return Err("action_weights: every training primitive has weight 0".into());
+        }
+        Ok(Some(cum))
     }
 
     /// Training and validation rows.
@@ -457,9 +494,19 @@ struct Draws {
     noise: Vec<f32>,
 }
 
-fn draws(cfg: &TrainConfig, step: usize, pool: &[usize]) -> Draws {
+/// The step's draws: rows of `pool`, uniformly or, with `cum` (the pool's cumulative weights,
+/// [`TrainData::cumulative_weights`]), in proportion to their weights.
+fn draws(cfg: &TrainConfig, step: usize, pool: &[usize], cum: Option<&[f64]>) -> Draws {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step as u64);
-    let rows = (0..cfg.batch).map(|_| pool[rng.random_range(0..pool.len())]).collect();
+    let rows = (0..cfg.batch)
+        .map(|_| match cum {
+            None => pool[rng.random_range(0..pool.len())],
+            Some(c) => {
+                let u = rng.random_range(0.0..c[c.len() - 1]);
+                pool[c.partition_point(|&x| x <= u).min(pool.len() - 1)]
+            }
+        })
+        .collect();
     let k = (0..cfg.batch).map(|_| rng.random_range(0..cfg.diffusion_steps as u32)).collect();
     let drops = (0..cfg.batch).map(|_| (rng.random_bool(cfg.drop_target), rng.random_bool(cfg.drop_action))).collect();
     let noise = seeded_normal(cfg.batch * HORIZON * FRAME_DIM, rng.random());
@@ -791,6 +838,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     std::fs::write(&files.log, rows.join("\n") + "\n").map_err(|e| file_err(&files.log, e))?;
     let mut log = std::fs::OpenOptions::new().append(true).open(&files.log).map_err(|e| file_err(&files.log, e))?;
 
+    let cum = data.cumulative_weights(&cfg.action_weights).map_err(|e| file_err(&dir.join("config.json"), e))?;
     let schedule = Schedule::exponential(cfg.diffusion_steps);
     let acc_scale = acceleration_scale(&data.norm, &dev)?;
     let pos_scale = position_scale(&data.norm, &dev)?;
@@ -807,7 +855,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         // EMA warm-up carry on from where that run stopped (and AdamW's bias correction, unless
         // the moments started afresh from a model directory).
         let seen = init_step + step;
-        let d = draws(cfg, seen, &data.train);
+        let d = draws(cfg, seen, &data.train, cum.as_deref());
         let b = data.batch(&d.rows, &d.drops, cfg.history, &dev)?;
         let x = noised(&b.x0, &d.k, d.noise, &schedule)?;
         let kt = Tensor::from_vec(d.k.clone(), cfg.batch, &dev)?;
@@ -1013,6 +1061,37 @@ mod tests {
         let b = data.batch(&[0], &[(false, false)], false, &Device::Cpu)?;
         assert_eq!(b.start_mask.sum_all()?.to_scalar::<f32>()?, 0.0, "no history, no start term");
         Ok(())
+    }
+
+    #[test]
+    fn action_weights_draw_each_maneuver_in_proportion() {
+        let mut r = Records::default();
+        // 400 primitives of each of 5 maneuvers, and 400 without an action.
+        for i in 0..2400u32 {
+            let action = if i % 6 == 5 { NO_ACTION } else { i % 6 };
+            let p = crate::dataset::Primitive { history: [[0.0; FRAME_DIM]; HISTORY], frames: [[0.0; FRAME_DIM]; HORIZON], target: [1.0, 2.0, 3.0], action, length: 10 };
+            r.push(&p, 0, 0);
+        }
+        let norm = Normalizer::fit(&r);
+        let data = TrainData::new(r, norm, 5);
+        let cfg = TrainConfig { batch: 4000, action_weights: vec![1.0, 2.0, 0.0, 1.0, 4.0], ..Default::default() };
+        assert!(cfg.validate().is_ok());
+        let cum = data.cumulative_weights(&cfg.action_weights).unwrap();
+        let d = draws(&cfg, 3, &data.train, cum.as_deref());
+        let share = |a: u32| d.rows.iter().filter(|&&i| data.records.action[i] == a).count() as f64 / d.rows.len() as f64;
+        // Weights 1, 2, 0, 1, 4 and 1 (no action): shares 1/9, 2/9, 0, 1/9, 4/9, 1/9.
+        for (a, want) in [(0, 1.0 / 9.0), (1, 2.0 / 9.0), (2, 0.0), (3, 1.0 / 9.0), (4, 4.0 / 9.0), (NO_ACTION, 1.0 / 9.0)] {
+            assert!((share(a) - want).abs() < 0.025, "action {a}: share {} vs {want}", share(a));
+        }
+        // Reproducible, and no weights is uniform sampling as before.
+        assert_eq!(draws(&cfg, 3, &data.train, cum.as_deref()).rows, d.rows);
+        assert!(data.cumulative_weights(&[]).unwrap().is_none());
+        // Bad weights name the field.
+        let e = TrainConfig { action_weights: vec![1.0; 3], ..Default::default() }.validate().unwrap_err();
+        assert!(e.starts_with("action_weights:"), "{e}");
+        let e = TrainConfig { action_weights: vec![1.0, f64::NAN, 1.0, 1.0, 1.0], ..Default::default() }.validate().unwrap_err();
+        assert!(e.starts_with("action_weights[1]"), "{e}");
+        assert!(data.cumulative_weights(&[0.0; 5]).is_ok(), "the primitives without an action still weigh 1");
     }
 
     #[test]
