@@ -25,8 +25,19 @@ fn model_dir(model: &Option<PathBuf>, no_history: bool) -> PathBuf {
     model.clone().unwrap_or_else(|| shipped(if no_history { "weights/no_history" } else { "weights" }))
 }
 
-fn load_model(dir: &Path, no_history: bool) -> Result<Model> {
-    let m = Model::load(dir).with_context(|| format!("{}: cannot load the model", dir.display()))?;
+/// Loads the model in `dir`; `cfg_scale` replaces its classifier-free guidance scale (the
+/// model's fingerprint then names the scale used).
+fn load_model(dir: &Path, no_history: bool, cfg_scale: Option<f32>) -> Result<Model> {
+    let m = match cfg_scale {
+        None => Model::load(dir),
+        Some(w) => {
+            if !(w.is_finite() && w >= 0.0) {
+                bail!("--cfg-scale: expected a finite number ≥ 0, got {w}");
+            }
+            aerodm::diffusion::sampler::ModelFile::load(dir).and_then(|f| Model::from_parts(aerodm::diffusion::sampler::ModelFile { cfg_scale: w, ..f }, &dir.join("aerodm.safetensors")))
+        }
+    }
+    .with_context(|| format!("{}: cannot load the model", dir.display()))?;
     if no_history && m.file.history {
         bail!("--no-history: the model in {} was trained with history; give the no-history model (weights/no_history) with --model", dir.display());
     }
@@ -85,6 +96,10 @@ pub struct GenerateArgs {
     /// Retries (new seed, twice the batch) when no sample is collision-free.
     #[arg(long, default_value_t = 2)]
     retries: usize,
+    /// Classifier-free guidance scale (default: the model's `cfg_scale`, 2 for the shipped
+    /// weights): 1 samples plainly at half the network passes, above 1 sharpens the maneuvers.
+    #[arg(long)]
+    cfg_scale: Option<f32>,
     /// Replace an existing output.
     #[arg(long)]
     overwrite: bool,
@@ -106,7 +121,7 @@ pub fn generate(a: &GenerateArgs) -> Result<ExitCode> {
     };
     let world = World::load(&scene_path)?;
     let settings = GenerateSettings { batch: a.batch, guidance: guidance_from(&a.guidance, a.no_guidance)?, check: !a.no_check, action: !a.no_action, retries: a.retries };
-    let model = load_model(&model_dir(&a.model, a.no_history), a.no_history)?;
+    let model = load_model(&model_dir(&a.model, a.no_history), a.no_history, a.cfg_scale)?;
     aerodm::plan::generate::validate(&routine, &world, &model, &settings).with_context(|| format!("{}", a.routine.display()))?;
     let classifier = Classifier::new(&lib);
     let n = routine.primitives.len();
@@ -191,7 +206,7 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let n_max = *a.n_aero.iter().max().expect("checked non-empty");
     let guidance = guidance_from(&a.guidance, false)?.expect("guidance is on");
     let dir = model_dir(&a.model, false);
-    let model = load_model(&dir, false)?;
+    let model = load_model(&dir, false, None)?;
     let runs_path = a.output.with_extension("runs.json");
     let mut runs: Vec<Run> = if runs_path.exists() { read_json(&runs_path)? } else { Vec::new() };
     let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
@@ -276,7 +291,7 @@ fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir:
 pub fn bench(model: &Option<PathBuf>, scene: &str, batches: &[usize]) -> Result<serde_json::Value> {
     use aerodm::plan::generate::{Ask, Track, Venue, step};
     let dir = model_dir(model, false);
-    let m = load_model(&dir, false)?;
+    let m = load_model(&dir, false, None)?;
     let world = World::load(&aerodm::routine::resolve_scene(scene, Path::new(".")))?;
     let venue = Venue::new(&world)?;
     let start = &world.scene.start;
@@ -348,7 +363,7 @@ pub struct EvalGuidanceArgs {
 /// defaults, measured without the coarse check (so the success is guidance's own).
 pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
     let dir = model_dir(&a.model, false);
-    let model = load_model(&dir, false)?;
+    let model = load_model(&dir, false, None)?;
     let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
     let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(aerodm::plan::generate::Venue::new).collect::<Result<_, _>>()?;
     let d = GuidanceConfig::default();
