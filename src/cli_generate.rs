@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use aerodm::diffusion::guidance::GuidanceConfig;
-use aerodm::diffusion::sampler::Model;
+use aerodm::diffusion::sampler::{Model, ModelFile};
 use aerodm::eval::collision::{Run, TargetRule, Variant, details, render, run, targets};
 use aerodm::io::{read_json, shipped, write_json};
 use aerodm::maneuver::Library;
@@ -25,19 +25,28 @@ fn model_dir(model: &Option<PathBuf>, no_history: bool) -> PathBuf {
     model.clone().unwrap_or_else(|| shipped(if no_history { "weights/no_history" } else { "weights" }))
 }
 
-/// Loads the model in `dir`; `cfg_scale` replaces its classifier-free guidance scale (the
-/// model's fingerprint then names the scale used).
-fn load_model(dir: &Path, no_history: bool, cfg_scale: Option<f32>) -> Result<Model> {
-    let m = match cfg_scale {
-        None => Model::load(dir),
-        Some(w) => {
-            if !(w.is_finite() && w >= 0.0) {
-                bail!("--cfg-scale: expected a finite number ≥ 0, got {w}");
-            }
-            aerodm::diffusion::sampler::ModelFile::load(dir).and_then(|f| Model::from_parts(aerodm::diffusion::sampler::ModelFile { cfg_scale: w, ..f }, &dir.join("aerodm.safetensors")))
-        }
+/// Loads the model in `dir` with its sampler settings overridden from the command line:
+/// `cfg_scale` replaces its classifier-free guidance scale, `keeps_target` turns on its
+/// `cfg_keeps_target`. The model is built from the changed description, so its fingerprint
+/// names the sampler used.
+pub fn load_sampler(dir: &Path, cfg_scale: Option<f32>, keeps_target: bool) -> Result<Model> {
+    if let Some(w) = cfg_scale
+        && !(w.is_finite() && w >= 0.0)
+    {
+        bail!("--cfg-scale: expected a finite number ≥ 0, got {w}");
     }
-    .with_context(|| format!("{}: cannot load the model", dir.display()))?;
+    ModelFile::load(dir)
+        .and_then(|f| {
+            let file = ModelFile { cfg_scale: cfg_scale.unwrap_or(f.cfg_scale), cfg_keeps_target: f.cfg_keeps_target || keeps_target, ..f };
+            Model::from_parts(file, &dir.join("aerodm.safetensors"))
+        })
+        .with_context(|| format!("{}: cannot load the model", dir.display()))
+}
+
+/// Loads the model in `dir` ([`load_sampler`]); with `no_history`, checks that it was trained
+/// without the history.
+fn load_model(dir: &Path, no_history: bool, cfg_scale: Option<f32>) -> Result<Model> {
+    let m = load_sampler(dir, cfg_scale, false)?;
     if no_history && m.file.history {
         bail!("--no-history: the model in {} was trained with history; give the no-history model (weights/no_history) with --model", dir.display());
     }

@@ -172,15 +172,7 @@ pub struct EvalModelArgs {
 }
 
 pub fn eval_model(a: &EvalModelArgs) -> Result<()> {
-    use aerodm::diffusion::sampler::Model;
-    let mut m = Model::load(&a.model)?;
-    if let Some(w) = a.cfg_scale {
-        if !w.is_finite() || w < 0.0 {
-            bail!("--cfg-scale: expected a finite number ≥ 0, got {w}");
-        }
-        m.file.cfg_scale = w;
-    }
-    m.file.cfg_keeps_target |= a.cfg_keeps_target;
+    let m = crate::cli_generate::load_sampler(&a.model, a.cfg_scale, a.cfg_keeps_target)?;
     let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
     if ds.manifest.actions != m.file.actions {
         bail!("{}: the dataset's maneuvers {:?} differ from the model's {:?}", a.data.display(), ds.manifest.actions, m.file.actions);
