@@ -153,9 +153,13 @@ fn model_directories_are_checked_on_load() {
     let bad = dir.path().join("bad");
     std::fs::create_dir_all(&bad).unwrap();
     std::fs::copy(out.join("aerodm.safetensors"), bad.join("aerodm.safetensors")).unwrap();
-    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { format: "other".into(), ..file }).unwrap()).unwrap();
+    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { format: "other".into(), ..file.clone() }).unwrap()).unwrap();
     let e = Model::load(&bad).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("aerodm.model"), "{e}");
+    // A guidance scale below 0 (the check also turns away a NaN or infinite one).
+    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { cfg_scale: -1.0, ..file }).unwrap()).unwrap();
+    let e = Model::load(&bad).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("cfg_scale"), "{e}");
 }
 
 #[test]

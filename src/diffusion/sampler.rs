@@ -78,7 +78,7 @@ impl ModelFile {
         }
     }
 
-    /// Reads and checks `dir/config.json` (format, version, action names).
+    /// Reads and checks `dir/config.json` (format, version, action names, guidance scale).
     pub fn load(dir: &Path) -> Result<ModelFile, Error> {
         let cfg_path = dir.join("config.json");
         let file: ModelFile = crate::io::read_json(&cfg_path).map_err(|e| Error::File { path: cfg_path.clone(), msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1) })?;
@@ -87,6 +87,9 @@ impl ModelFile {
         }
         if file.actions.len() != file.model.actions {
             return Err(file_err(&cfg_path, format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions)));
+        }
+        if !(file.cfg_scale.is_finite() && file.cfg_scale >= 0.0) {
+            return Err(file_err(&cfg_path, format!("cfg_scale: expected a finite number ≥ 0, found {}", file.cfg_scale)));
         }
         Ok(file)
     }
