@@ -88,6 +88,44 @@ pub fn export_model(a: &ExportModelArgs) -> Result<()> {
 }
 
 #[derive(Args)]
+pub struct GrowModelArgs {
+    /// Model directory to grow.
+    #[arg(long, default_value = "weights")]
+    model: PathBuf,
+    /// Transformer blocks of the grown model (more than the model's).
+    #[arg(long)]
+    layers: usize,
+    /// Seed of the new blocks' inner weights.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Model directory to write (for `aerodm train --init DIR` with `model.layers` = `--layers`).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Writes a deeper copy of a model: the same function, new blocks that start as identities
+/// ([`aerodm::diffusion::model::grow_layers`]).
+pub fn grow_model(a: &GrowModelArgs) -> Result<()> {
+    use aerodm::diffusion::sampler::{Model, ModelFile};
+    let file = ModelFile::load(&a.model)?;
+    if a.layers <= file.model.layers {
+        bail!("--layers: expected more than the {} blocks of the model in {}, got {}", file.model.layers, a.model.display(), a.layers);
+    }
+    let (tensors, _) = file.read_weights(&a.model.join("aerodm.safetensors"))?;
+    let (grown, model) = aerodm::diffusion::model::grow_layers(&tensors, &file.model, a.layers, a.seed).with_context(|| format!("{}: cannot grow the model", a.model.display()))?;
+    let from_layers = file.model.layers;
+    let mut trained = file.trained.clone();
+    if let Some(t) = trained.as_object_mut() {
+        t.insert("grown".into(), serde_json::json!({ "from_layers": from_layers, "to_layers": a.layers, "seed": a.seed }));
+    }
+    let out = ModelFile { model, trained, ..file };
+    Model::save(&a.out, &out, &grown)?;
+    Model::load(&a.out)?;
+    println!("{}: {} blocks (from {from_layers}); the new ones start as identities", a.out.display(), a.layers);
+    Ok(())
+}
+
+#[derive(Args)]
 pub struct SampleArgs {
     /// Model directory.
     #[arg(long, default_value = "weights")]

@@ -45,6 +45,9 @@ enum Command {
     Train(cli_train::TrainArgs),
     /// Write a model directory (EMA weights + config.json) from a training run.
     ExportModel(cli_train::ExportModelArgs),
+    /// Write a deeper copy of a model (the same function: new blocks start as identities) to
+    /// warm-start a larger network with `aerodm train --init`.
+    GrowModel(cli_train::GrowModelArgs),
     /// Sample primitives from a trained model.
     Sample(cli_train::SampleArgs),
     /// Measure a trained model's quality bars on the held-out data.
@@ -490,6 +493,7 @@ fn run() -> Result<ExitCode> {
         Command::Dataset { what } => cli_dataset::run(what),
         Command::Train(args) => cli_train::run(&args).map(|_| ExitCode::SUCCESS),
         Command::ExportModel(args) => cli_train::export_model(&args).map(|_| ExitCode::SUCCESS),
+        Command::GrowModel(args) => cli_train::grow_model(&args).map(|_| ExitCode::SUCCESS),
         Command::Sample(args) => cli_train::sample(&args).map(|_| ExitCode::SUCCESS),
         Command::EvalModel(args) => cli_train::eval_model(&args).map(|_| ExitCode::SUCCESS),
         Command::Generate(args) => cli_generate::generate(&args),

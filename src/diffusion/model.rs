@@ -4,6 +4,8 @@
 //! and the *fast* one ([`super::fast`]) that runs each block as one custom op with a
 //! hand-written backward. [`Path`] selects; `AERODM_DENOISER=plain` forces the plain one.
 
+use std::collections::HashMap;
+
 use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::{Embedding, Linear, VarBuilder, embedding, linear};
 use serde::{Deserialize, Serialize};
@@ -411,6 +413,44 @@ pub fn seeded_normal(n: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
+/// The weights of a deeper network made from `tensors` (a network of `from`): blocks
+/// `0..from.layers` are copied and `layers − from.layers` new blocks are appended before the
+/// final norm, each an identity at first — its three residual branches' output projections
+/// (`out`, `cout`, `fc2`) zero, the rest of it seeded as a fresh run's (`N(0, 1/fan_in)`
+/// weights, unit norms, zero biases) so that training can grow it. The network's function is
+/// unchanged; only its capacity is. Returns the grown weights and their [`Config`].
+pub fn grow_layers(tensors: &HashMap<String, Tensor>, from: &Config, layers: usize, seed: u64) -> Result<(HashMap<String, Tensor>, Config)> {
+    if layers <= from.layers {
+        candle_core::bail!("layers: expected more than the model's {} blocks, got {layers}", from.layers);
+    }
+    let to = Config { layers, ..*from };
+    let dev = candle_core::Device::Cpu;
+    let mut out = HashMap::new();
+    for (i, (name, shape)) in super::sampler::expected_tensors(&to)?.into_iter().enumerate() {
+        let block = name.strip_prefix("layers.").and_then(|r| r.split('.').next()).and_then(|b| b.parse::<usize>().ok());
+        let t = match block {
+            Some(b) if b >= from.layers => {
+                let zero_branch = [".out.", ".cout.", ".fc2."].iter().any(|p| name.contains(p));
+                match shape.as_slice() {
+                    _ if zero_branch => Tensor::zeros(shape.as_slice(), DType::F32, &dev)?,
+                    [_, cols] => (Tensor::from_vec(seeded_normal(shape.iter().product(), seed.wrapping_mul(7919).wrapping_add(i as u64)), shape.as_slice(), &dev)? / (*cols as f64).sqrt())?,
+                    _ if name.ends_with("weight") => Tensor::ones(shape.as_slice(), DType::F32, &dev)?,
+                    _ => Tensor::zeros(shape.as_slice(), DType::F32, &dev)?,
+                }
+            }
+            _ => {
+                let t = tensors.get(&name).ok_or_else(|| candle_core::Error::Msg(format!("tensor {name}: missing from the model to grow")))?;
+                if t.dims() != shape.as_slice() {
+                    candle_core::bail!("tensor {name}: shape {:?}, the model's config says {shape:?}", t.dims());
+                }
+                t.clone()
+            }
+        };
+        out.insert(name, t);
+    }
+    Ok((out, to))
+}
+
 impl Batch {
     /// Random frames and targets with every step, action (none included) and a dropped
     /// target every third sample: what benchmarks and equality checks feed the network.
@@ -594,6 +634,52 @@ mod tests {
             }
             assert_eq!(off, flat.dim(0)?);
         }
+        Ok(())
+    }
+
+    #[test]
+    fn grown_model_computes_the_same_function_and_its_new_blocks_can_learn() -> Result<()> {
+        let dev = Device::Cpu;
+        let (m, vm) = small_model_seeded(Path::Plain, 3)?;
+        let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
+        let tensors: HashMap<String, Tensor> = vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();
+        let (grown, to) = grow_layers(&tensors, &cfg, 4, 7)?;
+        assert_eq!(to, Config { layers: 4, ..cfg });
+        let want = super::super::sampler::expected_tensors(&to)?;
+        assert_eq!(grown.len(), want.len());
+        for (name, shape) in &want {
+            assert_eq!(grown[name].dims(), shape.as_slice(), "{name}");
+        }
+        // The new blocks: zero residual outputs, seeded (non-zero) inner weights, unit norms.
+        let abs_max = |n: &str| grown[n].abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        for n in ["layers.2.out.weight", "layers.3.cout.weight", "layers.3.fc2.bias"] {
+            assert_eq!(abs_max(n), 0.0, "{n}");
+        }
+        assert!(abs_max("layers.2.qkv.weight") > 0.1 && abs_max("layers.3.fc1.weight") > 0.1);
+        assert_eq!(max_diff(&grown["layers.3.ln2.weight"], &Tensor::ones(32, DType::F32, &dev)?)?, 0.0);
+        // The old ones are copied.
+        assert_eq!(max_diff(&grown["layers.1.out.weight"], &tensors["layers.1.out.weight"])?, 0.0);
+        // The same outputs, on the plain path and the fast ones.
+        let b = Batch::random(3, &dev)?;
+        let y = m.forward_batch(&b, &b.noisy)?;
+        let gvm = VarMap::new();
+        let g = Denoiser::new(VarBuilder::from_varmap(&gvm, DType::F32, &dev), to)?;
+        for (name, var) in gvm.data().lock().unwrap().iter() {
+            var.set(&grown[name])?;
+        }
+        for path in std::iter::once(Path::Plain).chain(paths()) {
+            let yg = g.clone().with_path(path).forward_batch(&b, &b.noisy)?;
+            assert!(max_diff(&y, &yg)? < 1e-5, "{}: outputs differ by {}", path.name(), max_diff(&y, &yg)?);
+        }
+        // Training reaches the new blocks: their output projections get a gradient.
+        let r = Tensor::from_vec(seeded_normal(3 * HORIZON * FRAME_DIM, 5), (3, HORIZON, FRAME_DIM), &dev)?;
+        let grads = (g.forward_batch(&b, &b.noisy)? * &r)?.sum_all()?.backward()?;
+        let gvars = gvm.data().lock().unwrap();
+        let gw = grads.get(gvars["layers.3.fc2.weight"].as_tensor()).expect("a gradient for the new block");
+        assert!(gw.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()? > 0.0);
+        // Not deeper: an error naming the field.
+        let e = grow_layers(&tensors, &cfg, 2, 0).unwrap_err().to_string();
+        assert!(e.contains("layers") && e.contains("more than"), "{e}");
         Ok(())
     }
 }
