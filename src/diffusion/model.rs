@@ -413,11 +413,38 @@ pub fn seeded_normal(n: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
+/// A fresh run's starting value of the variable `name` of shape `dims`, from `seed`: matrices
+/// `N(0, 1/fan_in)` (candle's own initializers are not seeded), layer-norm gains 1, biases
+/// and other vectors 0, and the learned position embedding the sinusoidal table (MDM's fixed
+/// encoding, amplitude 1: with the usual N(0, 0.02) start it is 50× weaker than the frame
+/// embeddings, and a first run's samples were one position repeated over all 60 frames after
+/// 500 steps).
+pub fn initial_value(name: &str, dims: &[usize], seed: u64) -> Result<Tensor> {
+    let dev = candle_core::Device::Cpu;
+    Ok(match dims {
+        [rows, cols] if name == "pos" => {
+            let table: Vec<f32> = (0..*rows)
+                .flat_map(|p| {
+                    (0..*cols).map(move |i| {
+                        let f = (-(10000f64.ln()) * (2 * (i / 2)) as f64 / *cols as f64).exp();
+                        let a = p as f64 * f;
+                        (if i % 2 == 0 { a.sin() } else { a.cos() }) as f32
+                    })
+                })
+                .collect();
+            Tensor::from_vec(table, (*rows, *cols), &dev)?
+        }
+        [_, cols] => (Tensor::from_vec(seeded_normal(dims.iter().product(), seed), dims, &dev)? / (*cols as f64).sqrt())?,
+        _ if name.ends_with("weight") && name.contains("ln") => Tensor::ones(dims, DType::F32, &dev)?,
+        _ => Tensor::zeros(dims, DType::F32, &dev)?,
+    })
+}
+
 /// The weights of a deeper network made from `tensors` (a network of `from`): blocks
 /// `0..from.layers` are copied and `layers − from.layers` new blocks are appended before the
 /// final norm, each an identity at first — its three residual branches' output projections
-/// (`out`, `cout`, `fc2`) zero, the rest of it seeded as a fresh run's (`N(0, 1/fan_in)`
-/// weights, unit norms, zero biases) so that training can grow it. The network's function is
+/// (`out`, `cout`, `fc2`) zero, the rest of it seeded as a fresh run's ([`initial_value`]) so
+/// that training can grow it. The network's function is
 /// unchanged; only its capacity is. Returns the grown weights and their [`Config`].
 pub fn grow_layers(tensors: &HashMap<String, Tensor>, from: &Config, layers: usize, seed: u64) -> Result<(HashMap<String, Tensor>, Config)> {
     if layers <= from.layers {
@@ -430,12 +457,10 @@ pub fn grow_layers(tensors: &HashMap<String, Tensor>, from: &Config, layers: usi
         let block = name.strip_prefix("layers.").and_then(|r| r.split('.').next()).and_then(|b| b.parse::<usize>().ok());
         let t = match block {
             Some(b) if b >= from.layers => {
-                let zero_branch = [".out.", ".cout.", ".fc2."].iter().any(|p| name.contains(p));
-                match shape.as_slice() {
-                    _ if zero_branch => Tensor::zeros(shape.as_slice(), DType::F32, &dev)?,
-                    [_, cols] => (Tensor::from_vec(seeded_normal(shape.iter().product(), seed.wrapping_mul(7919).wrapping_add(i as u64)), shape.as_slice(), &dev)? / (*cols as f64).sqrt())?,
-                    _ if name.ends_with("weight") => Tensor::ones(shape.as_slice(), DType::F32, &dev)?,
-                    _ => Tensor::zeros(shape.as_slice(), DType::F32, &dev)?,
+                if [".out.", ".cout.", ".fc2."].iter().any(|p| name.contains(p)) {
+                    Tensor::zeros(shape.as_slice(), DType::F32, &dev)?
+                } else {
+                    initial_value(&name, &shape, seed.wrapping_mul(7919).wrapping_add(i as u64))?
                 }
             }
             _ => {

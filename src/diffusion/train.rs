@@ -769,27 +769,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     // Initial weights from the seed (candle's own initializers are not seeded).
     let vars = sorted_vars(&vm);
     for (i, (name, v)) in vars.iter().enumerate() {
-        let z = Tensor::from_vec(seeded_normal(v.elem_count(), cfg.seed.wrapping_mul(7919).wrapping_add(i as u64)), v.shape(), &dev)?;
-        let init = match v.dims() {
-            // The learned position embedding starts as the sinusoidal table (MDM's fixed
-            // encoding, amplitude 1): with the usual N(0, 0.02) start it is 50× weaker than
-            // the frame embeddings and a first run's samples were one position repeated over
-            // all 60 frames after 500 steps.
-            [rows, cols] if name == "pos" => {
-                let _ = z;
-                let table: Vec<f32> = (0..*rows)
-                    .flat_map(|p| (0..*cols).map(move |i| {
-                        let f = (-(10000f64.ln()) * (2 * (i / 2)) as f64 / *cols as f64).exp();
-                        let a = p as f64 * f;
-                        (if i % 2 == 0 { a.sin() } else { a.cos() }) as f32
-                    }))
-                    .collect();
-                Tensor::from_vec(table, (*rows, *cols), &dev)?
-            }
-            [_, cols] => (z / (*cols as f64).sqrt())?,
-            _ if name.ends_with("weight") && name.contains("ln") => Tensor::ones(v.shape(), DType::F32, &dev)?,
-            _ => Tensor::zeros(v.shape(), DType::F32, &dev)?,
-        };
+        let init = super::model::initial_value(name, v.dims(), cfg.seed.wrapping_mul(7919).wrapping_add(i as u64))?;
         v.set(&init)?;
     }
     let (mut st, mut step, mut train_seconds, pending, init_step, init_moment_steps) = if files.checkpoint.exists() {
