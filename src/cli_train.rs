@@ -108,9 +108,6 @@ pub struct GrowModelArgs {
 pub fn grow_model(a: &GrowModelArgs) -> Result<()> {
     use aerodm::diffusion::sampler::{Model, ModelFile};
     let file = ModelFile::load(&a.model)?;
-    if a.layers <= file.model.layers {
-        bail!("--layers: expected more than the {} blocks of the model in {}, got {}", file.model.layers, a.model.display(), a.layers);
-    }
     let (tensors, _) = file.read_weights(&a.model.join("aerodm.safetensors"))?;
     let (grown, model) = aerodm::diffusion::model::grow_layers(&tensors, &file.model, a.layers, a.seed).with_context(|| format!("{}: cannot grow the model", a.model.display()))?;
     let from_layers = file.model.layers;
