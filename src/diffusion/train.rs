@@ -1,6 +1,6 @@
 //! Training (paper Sec. III-D, V-A): x⁰-prediction on the expert primitives with the
 //! reconstruction loss plus MDM's velocity loss (and, where the config asks, loss terms in
-//! physical units: [`acceleration_loss`], [`anchor_loss`]), AdamW with warm-up and cosine decay,
+//! physical units: [`acceleration_loss`], [`anchor_loss`], [`thrust_loss`]), AdamW with warm-up and cosine decay,
 //! gradient clipping by global norm, EMA weights, condition dropout (target and action
 //! independently, so one model serves "target + action", "target only" and "unconditional"),
 //! validation on a fixed held-out subset, a CSV log, a loss-curve PNG and checkpoints that
@@ -175,6 +175,10 @@ pub struct TrainConfig {
     /// Weight of the terminal loss ([`anchor_loss`] at the last real frame of samples whose
     /// target is given; 0, the default, is the paper's loss).
     pub terminal_weight: f64,
+    /// Weight of the thrust-consistency loss ([`thrust_loss`]: the generated positions'
+    /// acceleration plus gravity against the generated body z; 0, the default, is the paper's
+    /// loss). Weighted by denoising step like the acceleration loss.
+    pub thrust_weight: f64,
     /// Weight of the start loss ([`anchor_loss`] at the first frame of samples that see their
     /// history; 0, the default, is the paper's loss).
     pub start_weight: f64,
@@ -232,6 +236,7 @@ impl Default for TrainConfig {
             acceleration_weight: 0.0,
             acceleration_snr: 5.0,
             terminal_weight: 0.0,
+            thrust_weight: 0.0,
             start_weight: 0.0,
             action_weights: Vec::new(),
             drop_target: 0.15,
@@ -276,6 +281,7 @@ impl TrainConfig {
             ("acceleration_weight", self.acceleration_weight),
             ("terminal_weight", self.terminal_weight),
             ("start_weight", self.start_weight),
+            ("thrust_weight", self.thrust_weight),
         ];
         if let Some((f, _)) = weights.iter().find(|(_, w)| !(w.is_finite() && *w >= 0.0)) {
             return bad(f, "a finite number ≥ 0");
@@ -463,6 +469,56 @@ pub fn anchor_loss(pred: &Tensor, x0: &Tensor, mask: &Tensor, scale: &Tensor, si
     let d = (pred.narrow(2, 1, 3)? - x0.narrow(2, 1, 3)?)?.broadcast_mul(scale)?;
     let se = d.sqr()?.broadcast_mul(mask)?.broadcast_mul(signal)?.sum_all()?;
     se / mask.sum_all()?.maximum(1.0)?
+}
+
+/// The thrust-consistency loss: how far the thrust direction the predicted positions imply
+/// (their acceleration `Δ²p / Δt²` plus gravity, in units of `g`: `t = a/g + e₃`) is from the
+/// predicted body z `ẑ` of the same frame, as `|t| − t·ẑ` (= `|t| (1 − cos θ)`: zero when they
+/// agree, smooth, and small where `|t|` is, near free fall, where the direction says little),
+/// over the frames whose neighbours are both real, each sample weighted by `signal`
+/// (`[B, 1, 1]`), averaged over those frames. The body z is taken as it is (no gradient), so
+/// the term moves the positions towards the attitude the model generates, never the attitude
+/// towards the positions.
+///
+/// Why: differential flatness ties the two (the thrust is along `a + g`), and the sampler's
+/// attitude is only flyable if its positions carry it. [`acceleration_loss`] ties the
+/// positions' curvature to the expert's instead, which at the small width cost the wall rides
+/// their bank (`assets/train/probes/README.md`); this term asks for the same agreement the
+/// evaluation measures (`eval::thrust_angles`) from the generated frames alone, whatever
+/// maneuver they make. `acc_scale` is [`acceleration_scale`]; `rot` is [`rotation_affine`].
+pub fn thrust_loss(pred: &Tensor, vel_mask: &Tensor, acc_scale: &Tensor, rot: &(Tensor, Tensor), signal: &Tensor) -> candle_core::Result<Tensor> {
+    let n = pred.dim(1)?;
+    let dev = pred.device();
+    let p = pred.narrow(2, 1, 3)?;
+    let acc = ((p.narrow(1, 2, n - 2)? - p.narrow(1, 1, n - 2)?.affine(2.0, 0.0)?)? + p.narrow(1, 0, n - 2)?)?.broadcast_mul(acc_scale)?;
+    let up = Tensor::from_vec(vec![0f32, 0.0, 1.0], (1, 1, 3), dev)?;
+    let t = acc.broadcast_add(&up)?;
+    // Body z of the middle frames: the unit cross product of the two 6-D columns (the third
+    // column of their Gram–Schmidt rotation), in physical units.
+    let r6 = pred.narrow(1, 1, n - 2)?.narrow(2, 4, 6)?.detach().broadcast_mul(&rot.0)?.broadcast_add(&rot.1)?;
+    let c = |t: &Tensor, i: usize| t.narrow(2, i, 1);
+    let (a, b) = (r6.narrow(2, 0, 3)?, r6.narrow(2, 3, 3)?);
+    let z = Tensor::cat(
+        &[
+            (c(&a, 1)?.mul(&c(&b, 2)?)? - c(&a, 2)?.mul(&c(&b, 1)?)?)?,
+            (c(&a, 2)?.mul(&c(&b, 0)?)? - c(&a, 0)?.mul(&c(&b, 2)?)?)?,
+            (c(&a, 0)?.mul(&c(&b, 1)?)? - c(&a, 1)?.mul(&c(&b, 0)?)?)?,
+        ],
+        2,
+    )?;
+    let z = z.broadcast_div(&(z.sqr()?.sum_keepdim(2)? + 1e-12)?.sqrt()?)?;
+    // √(|t|² + ε): the norm's gradient stays finite at t = 0.
+    let norm = (t.sqr()?.sum_keepdim(2)? + 1e-6)?.sqrt()?;
+    let miss = (norm - t.mul(&z)?.sum_keepdim(2)?)?;
+    let mask = vel_mask.narrow(1, 1, n - 2)?;
+    let se = miss.broadcast_mul(&mask)?.broadcast_mul(signal)?.sum_all()?;
+    se / mask.sum_all()?.maximum(1.0)?
+}
+
+/// `(std_c, mean_c)` of the six rotation channels, each `[1, 1, 6]`: normalized 6-D rotations
+/// back to physical units ([`thrust_loss`]).
+pub fn rotation_affine(norm: &Normalizer, dev: &Device) -> candle_core::Result<(Tensor, Tensor)> {
+    Ok((Tensor::from_vec(norm.frame_std[4..10].to_vec(), (1, 1, 6), dev)?, Tensor::from_vec(norm.frame_mean[4..10].to_vec(), (1, 1, 6), dev)?))
 }
 
 /// `std_c` (metres per normalized unit) for the position channels: [`anchor_loss`]'s scale.
@@ -822,6 +878,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     let schedule = Schedule::exponential(cfg.diffusion_steps);
     let acc_scale = acceleration_scale(&data.norm, &dev)?;
     let pos_scale = position_scale(&data.norm, &dev)?;
+    let rot_affine = rotation_affine(&data.norm, &dev)?;
     let end = stop_after.map_or(cfg.steps, |n| (step + n).min(cfg.steps));
     let start_step = step;
     let mut progress = crate::progress::Progress::new("training steps", cfg.steps as u64, step as u64);
@@ -841,7 +898,7 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         let kt = Tensor::from_vec(d.k.clone(), cfg.batch, &dev)?;
         let pred = model.forward(&b.history, &x, &kt, &b.target, &b.target_mask, &b.action)?;
         let mut l = loss(&pred, &b.x0, &b.vel_mask, cfg.velocity_weight)?;
-        if cfg.acceleration_weight > 0.0 || cfg.terminal_weight > 0.0 || cfg.start_weight > 0.0 {
+        if cfg.acceleration_weight > 0.0 || cfg.terminal_weight > 0.0 || cfg.start_weight > 0.0 || cfg.thrust_weight > 0.0 {
             let signal = snr_weight(&d.k, &schedule, cfg.acceleration_snr, &dev)?;
             if cfg.acceleration_weight > 0.0 {
                 l = (l + (acceleration_loss(&pred, &b.x0, &b.vel_mask, &acc_scale, &signal)? * cfg.acceleration_weight)?)?;
@@ -851,6 +908,9 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             }
             if cfg.start_weight > 0.0 {
                 l = (l + (anchor_loss(&pred, &b.x0, &b.start_mask, &pos_scale, &signal)? * cfg.start_weight)?)?;
+            }
+            if cfg.thrust_weight > 0.0 {
+                l = (l + (thrust_loss(&pred, &b.vel_mask, &acc_scale, &rot_affine, &signal)? * cfg.thrust_weight)?)?;
             }
         }
         let lv = l.to_scalar::<f32>()? as f64;
@@ -1018,6 +1078,71 @@ mod tests {
         let want = 0.5 * (4.0 * d as f64).powi(2);
         assert!((l - want).abs() < 1e-6 * want, "{l} vs {want}");
         assert_eq!(anchor_loss(&pred, &x0, &Tensor::zeros((2, 3, 1), DType::F32, &dev)?, &scale, &signal)?.to_scalar::<f32>()?, 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn thrust_loss_matches_a_hand_computation_and_moves_only_the_positions() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        let g = crate::flight::Quadrotor::default().gravity;
+        let dt = crate::dataset::DT;
+        // Rotation channel 4 (the first column's x) is stored as (v − 0.5) / 2: the loss must
+        // read rotations in physical units.
+        let mut norm = Normalizer { frame_mean: [0.0; FRAME_DIM], frame_std: [1.0; FRAME_DIM], frame_box: [[-1.0, 1.0]; FRAME_DIM], target_mean: [0.0; 3], target_std: [1.0; 3] };
+        norm.frame_mean[4] = 0.5;
+        norm.frame_std[4] = 2.0;
+        norm.frame_std[1] = 3.0;
+        let acc = acceleration_scale(&norm, &dev)?;
+        let rot = rotation_affine(&norm, &dev)?;
+        // Three frames; the third frame's x (3 m per unit) is chosen so that a/g = (1, 0, 0)
+        // at the middle frame: t = (1, 0, 1), |t| = √2. A level attitude (columns x, y) at
+        // the middle frame: ẑ = e₃, t·ẑ = 1, so the loss is √2 − 1 (× signal ½).
+        let frames = |x2: f32, col1: [f32; 3]| {
+            let mut p = vec![0f32; 3 * FRAME_DIM];
+            for f in 0..3 {
+                p[f * FRAME_DIM + 4] = (col1[0] - 0.5) / 2.0;
+                p[f * FRAME_DIM + 5] = col1[1];
+                p[f * FRAME_DIM + 6] = col1[2];
+                p[f * FRAME_DIM + 8] = 1.0;
+            }
+            p[2 * FRAME_DIM + 1] = x2;
+            p
+        };
+        let x2 = (dt * dt * g / 3.0) as f32;
+        let signal = Tensor::from_vec(vec![0.5f32], (1, 1, 1), &dev)?;
+        let real = Tensor::ones((1, 2, 1), DType::F32, &dev)?;
+        let level = Tensor::from_vec(frames(x2, [1.0, 0.0, 0.0]), (1, 3, FRAME_DIM), &dev)?;
+        let l = thrust_loss(&level, &real, &acc, &rot, &signal)?.to_scalar::<f32>()? as f64;
+        let want = 0.5 * (2f64.sqrt() - 1.0);
+        assert!((l - want).abs() < 1e-5, "{l} vs {want}");
+        // Tilted along t (first column (1, 0, −1)/√2 × second (0, 1, 0) = (1, 0, 1)/√2): no loss.
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        let along = Tensor::from_vec(frames(x2, [h, 0.0, -h]), (1, 3, FRAME_DIM), &dev)?;
+        assert!(thrust_loss(&along, &real, &acc, &rot, &signal)?.to_scalar::<f32>()?.abs() < 1e-5);
+        // The third frame padded: no term.
+        let padded = Tensor::from_vec(vec![1f32, 0.0], (1, 2, 1), &dev)?;
+        assert_eq!(thrust_loss(&level, &padded, &acc, &rot, &signal)?.to_scalar::<f32>()?, 0.0);
+        // The gradient: on the positions it is the finite difference's, on the rotations zero.
+        let var = Var::from_tensor(&level)?;
+        let grads = thrust_loss(var.as_tensor(), &real, &acc, &rot, &signal)?.backward()?;
+        let grad = grads.get(var.as_tensor()).expect("a gradient").flatten_all()?.to_vec1::<f32>()?;
+        let base = frames(x2, [1.0, 0.0, 0.0]);
+        for (i, &gi) in grad.iter().enumerate() {
+            let ch = i % FRAME_DIM;
+            if ch >= 4 {
+                assert_eq!(gi, 0.0, "rotation entry {i} got a gradient");
+                continue;
+            }
+            let e = 1e-3f32;
+            let at = |d: f32| -> candle_core::Result<f64> {
+                let mut p = base.clone();
+                p[i] += d;
+                Ok(thrust_loss(&Tensor::from_vec(p, (1, 3, FRAME_DIM), &dev)?, &real, &acc, &rot, &signal)?.to_scalar::<f32>()? as f64)
+            };
+            let fd = (at(e)? - at(-e)?) / (2.0 * e as f64);
+            assert!((gi as f64 - fd).abs() < 2e-2 * fd.abs().max(1.0), "entry {i}: gradient {gi} vs finite difference {fd}");
+        }
+        assert!(grad[FRAME_DIM + 1].abs() > 1.0, "the middle frame's x pulls the loss");
         Ok(())
     }
 
