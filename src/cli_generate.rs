@@ -25,28 +25,51 @@ fn model_dir(model: &Option<PathBuf>, no_history: bool) -> PathBuf {
     model.clone().unwrap_or_else(|| shipped(if no_history { "weights/no_history" } else { "weights" }))
 }
 
-/// Loads the model in `dir` with its sampler settings overridden from the command line:
-/// `cfg_scale` replaces its classifier-free guidance scale, `keeps_target` turns on its
-/// `cfg_keeps_target`. The model is built from the changed description, so its fingerprint
-/// names the sampler used.
-pub fn load_sampler(dir: &Path, cfg_scale: Option<f32>, keeps_target: bool) -> Result<Model> {
-    if let Some(w) = cfg_scale
-        && !(w.is_finite() && w >= 0.0)
-    {
-        bail!("--cfg-scale: expected a finite number ≥ 0, got {w}");
+/// The sampler's settings a command line may put in place of a model's `config.json`.
+#[derive(Args, Debug, Clone, Default)]
+pub struct SamplerFlags {
+    /// Classifier-free guidance scale (default: the model's `cfg_scale`, 2 for the shipped
+    /// weights): 1 samples plainly at half the network passes, above 1 sharpens the maneuvers.
+    #[arg(long)]
+    pub cfg_scale: Option<f32>,
+    /// Classifier-free guidance on the action alone: the "none" half keeps the target
+    /// (default: the model's `cfg_keeps_target`).
+    #[arg(long)]
+    pub cfg_keeps_target: bool,
+    /// The guidance interval `LO,HI`: the denoising steps (29, pure noise, down to 0) at which
+    /// the guidance acts (default: the model's `cfg_steps`, else every step).
+    #[arg(long, value_name = "LO,HI", value_parser = parse_steps)]
+    pub cfg_steps: Option<[usize; 2]>,
+}
+
+fn parse_steps(s: &str) -> Result<[usize; 2], String> {
+    let v: Vec<&str> = s.split(',').map(str::trim).collect();
+    match v.as_slice() {
+        [lo, hi] => match (lo.parse(), hi.parse()) {
+            (Ok(lo), Ok(hi)) => Ok([lo, hi]),
+            _ => Err(format!("expected two step numbers LO,HI, got {s:?}")),
+        },
+        _ => Err(format!("expected two step numbers LO,HI, got {s:?}")),
     }
-    ModelFile::load(dir)
-        .and_then(|f| {
-            let file = ModelFile { cfg_scale: cfg_scale.unwrap_or(f.cfg_scale), cfg_keeps_target: f.cfg_keeps_target || keeps_target, ..f };
-            Model::from_parts(file, &dir.join("aerodm.safetensors"))
-        })
-        .with_context(|| format!("{}: cannot load the model", dir.display()))
+}
+
+/// Loads the model in `dir` with its sampler settings overridden from the command line
+/// ([`SamplerFlags`]). The model is built from the changed description, so its fingerprint
+/// names the sampler used.
+pub fn load_sampler(dir: &Path, flags: &SamplerFlags) -> Result<Model> {
+    let f = ModelFile::load(dir).with_context(|| format!("{}: cannot load the model", dir.display()))?;
+    let file = ModelFile { cfg_scale: flags.cfg_scale.unwrap_or(f.cfg_scale), cfg_keeps_target: f.cfg_keeps_target || flags.cfg_keeps_target, cfg_steps: flags.cfg_steps.or(f.cfg_steps), ..f };
+    // The file's own values passed `load`: a problem now is a flag's.
+    if let Some((field, msg)) = file.sampler_problem() {
+        bail!("--{}: {msg}", field.replace('_', "-"));
+    }
+    Model::from_parts(file, &dir.join("aerodm.safetensors")).with_context(|| format!("{}: cannot load the model", dir.display()))
 }
 
 /// Loads the model in `dir` ([`load_sampler`]); with `no_history`, checks that it was trained
 /// without the history.
-fn load_model(dir: &Path, no_history: bool, cfg_scale: Option<f32>) -> Result<Model> {
-    let m = load_sampler(dir, cfg_scale, false)?;
+fn load_model(dir: &Path, no_history: bool, flags: &SamplerFlags) -> Result<Model> {
+    let m = load_sampler(dir, flags)?;
     if no_history && m.file.history {
         bail!("--no-history: the model in {} was trained with history; give the no-history model (weights/no_history) with --model", dir.display());
     }
@@ -105,10 +128,8 @@ pub struct GenerateArgs {
     /// Retries (new seed, twice the batch) when no sample is collision-free.
     #[arg(long, default_value_t = 2)]
     retries: usize,
-    /// Classifier-free guidance scale (default: the model's `cfg_scale`, 2 for the shipped
-    /// weights): 1 samples plainly at half the network passes, above 1 sharpens the maneuvers.
-    #[arg(long)]
-    cfg_scale: Option<f32>,
+    #[command(flatten)]
+    sampler: SamplerFlags,
     /// Replace an existing output.
     #[arg(long)]
     overwrite: bool,
@@ -130,7 +151,7 @@ pub fn generate(a: &GenerateArgs) -> Result<ExitCode> {
     };
     let world = World::load(&scene_path)?;
     let settings = GenerateSettings { batch: a.batch, guidance: guidance_from(&a.guidance, a.no_guidance)?, check: !a.no_check, action: !a.no_action, retries: a.retries };
-    let model = load_model(&model_dir(&a.model, a.no_history), a.no_history, a.cfg_scale)?;
+    let model = load_model(&model_dir(&a.model, a.no_history), a.no_history, &a.sampler)?;
     aerodm::plan::generate::validate(&routine, &world, &model, &settings).with_context(|| format!("{}", a.routine.display()))?;
     let classifier = Classifier::new(&lib);
     let n = routine.primitives.len();
@@ -215,7 +236,7 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let n_max = *a.n_aero.iter().max().expect("checked non-empty");
     let guidance = guidance_from(&a.guidance, false)?.expect("guidance is on");
     let dir = model_dir(&a.model, false);
-    let model = load_model(&dir, false, None)?;
+    let model = load_model(&dir, false, &SamplerFlags::default())?;
     let runs_path = a.output.with_extension("runs.json");
     let mut runs: Vec<Run> = if runs_path.exists() { read_json(&runs_path)? } else { Vec::new() };
     let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
@@ -300,7 +321,7 @@ fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir:
 pub fn bench(model: &Option<PathBuf>, scene: &str, batches: &[usize]) -> Result<serde_json::Value> {
     use aerodm::plan::generate::{Ask, Track, Venue, step};
     let dir = model_dir(model, false);
-    let m = load_model(&dir, false, None)?;
+    let m = load_model(&dir, false, &SamplerFlags::default())?;
     let world = World::load(&aerodm::routine::resolve_scene(scene, Path::new(".")))?;
     let venue = Venue::new(&world)?;
     let start = &world.scene.start;
@@ -372,7 +393,7 @@ pub struct EvalGuidanceArgs {
 /// defaults, measured without the coarse check (so the success is guidance's own).
 pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
     let dir = model_dir(&a.model, false);
-    let model = load_model(&dir, false, None)?;
+    let model = load_model(&dir, false, &SamplerFlags::default())?;
     let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
     let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(aerodm::plan::generate::Venue::new).collect::<Result<_, _>>()?;
     let d = GuidanceConfig::default();

@@ -194,20 +194,15 @@ pub struct EvalModelArgs {
     /// Samples per batch.
     #[arg(long, default_value_t = 250)]
     batch: usize,
-    /// Classifier-free guidance scale (default: the model's `cfg_scale`).
-    #[arg(long)]
-    cfg_scale: Option<f32>,
-    /// Classifier-free guidance on the action alone: the "none" half keeps the target
-    /// (default: the model's `cfg_keeps_target`).
-    #[arg(long)]
-    cfg_keeps_target: bool,
+    #[command(flatten)]
+    sampler: crate::cli_generate::SamplerFlags,
     /// Also write the JSON report here.
     #[arg(short, long)]
     output: Option<PathBuf>,
 }
 
 pub fn eval_model(a: &EvalModelArgs) -> Result<()> {
-    let m = crate::cli_generate::load_sampler(&a.model, a.cfg_scale, a.cfg_keeps_target)?;
+    let m = crate::cli_generate::load_sampler(&a.model, &a.sampler)?;
     let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
     if ds.manifest.actions != m.file.actions {
         bail!("{}: the dataset's maneuvers {:?} differ from the model's {:?}", a.data.display(), ds.manifest.actions, m.file.actions);

@@ -128,6 +128,17 @@ fn bad_scenes_name_the_file_and_field() {
     let (code, _, err) = aerodm(&["scene", "generate", "moon"]);
     assert_ne!(code, 0);
     assert!(err.contains("unknown venue `moon`"), "{err}");
+    // The sampler's flags are checked against the model before anything runs.
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights");
+    let (code, _, err) = aerodm(&["eval-model", "--model", s(&weights), "--data", "/nonexistent", "--cfg-steps", "5,40"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("--cfg-steps: expected [lo, hi] with lo ≤ hi < diffusion_steps = 30, found [5, 40]"), "{err}");
+    let (code, _, err) = aerodm(&["eval-model", "--model", s(&weights), "--data", "/nonexistent", "--cfg-steps", "5"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("expected two step numbers LO,HI"), "{err}");
+    let (code, _, err) = aerodm(&["eval-model", "--model", s(&weights), "--data", "/nonexistent", "--cfg-scale=-1"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("--cfg-scale: expected a finite number ≥ 0, found -1"), "{err}");
     let (code, _, err) = aerodm(&["scene", "import", "/nonexistent/x.glb", "-o", s(&dir.path().join("x.json"))]);
     assert_ne!(code, 0);
     assert!(err.contains("/nonexistent/x.glb"), "{err}");

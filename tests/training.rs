@@ -229,6 +229,49 @@ fn classifier_free_guidance_blends_the_conditional_and_none_predictions() {
     assert!(max_diff(&two_action, &plain) > 1e-3 && max_diff(&two_action, &two) > 1e-3);
 }
 
+/// The guidance interval (`cfg_steps`): guided steps are the guided chain's, the others the
+/// plain chain's, step for step; the whole range is no interval at all; one out of range is
+/// turned away on load.
+#[test]
+fn the_guidance_interval_guides_only_its_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let (file, out) = trained_model(dir.path());
+    let mut m = Model::load(&out).unwrap();
+    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 2, seed: 5 };
+    // The x⁰ prediction of every step, noisiest first.
+    let chain = |m: &Model| {
+        let mut x0s = Vec::new();
+        m.sample(&req, |_, x0| {
+            x0s.push(x0.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        x0s
+    };
+    let plain = chain(&m);
+    m.file.cfg_scale = 2.0;
+    let guided = chain(&m);
+    m.file.cfg_steps = Some([0, 29]);
+    assert_eq!(chain(&m), guided, "the whole range is every step");
+    // Guided from step 19 down: steps 29..20 are the plain chain's, step 19 is not.
+    m.file.cfg_steps = Some([0, 19]);
+    let late = chain(&m);
+    assert_eq!(late[..10], plain[..10]);
+    assert_ne!(late[10], plain[10]);
+    // Guided at 29..20 only: those steps are the guided chain's, then the plain network takes over.
+    m.file.cfg_steps = Some([20, 29]);
+    let early = chain(&m);
+    assert_eq!(early[..10], guided[..10]);
+    assert_ne!(early[10], guided[10]);
+    // Out of range in a config.json: the file and the field are named.
+    let bad = dir.path().join("bad_interval");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::copy(out.join("aerodm.safetensors"), bad.join("aerodm.safetensors")).unwrap();
+    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { cfg_steps: Some([5, 30]), ..file }).unwrap()).unwrap();
+    let e = Model::load(&bad).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("cfg_steps") && e.contains("diffusion_steps = 30"), "{e}");
+}
+
 /// The quality metrics pass on the expert data itself (so a model that reproduces it would
 /// pass them): finite-difference thrust agrees with the body z, and the first frame continues
 /// the history.

@@ -102,6 +102,10 @@ pub struct Report {
     pub action_accuracy: BTreeMap<String, f64>,
     /// What the classifier named the samples of each requested maneuver (name → count).
     pub action_confusion: BTreeMap<String, BTreeMap<String, usize>>,
+    /// Why the misnamed samples of each requested maneuver were not named it: how many failed
+    /// each check of its signature (a sample may fail several; `named_earlier`: it passed
+    /// them all but an earlier maneuver's signature held first).
+    pub action_misses: BTreeMap<String, BTreeMap<String, usize>>,
     /// The classifier's features, generated against expert.
     pub shapes: BTreeMap<String, Shape>,
     /// Transitions.
@@ -207,6 +211,7 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
 
     let mut action_accuracy = BTreeMap::new();
     let mut action_confusion: BTreeMap<String, BTreeMap<String, usize>> = BTreeMap::new();
+    let mut action_misses: BTreeMap<String, BTreeMap<String, usize>> = BTreeMap::new();
     let mut shapes = BTreeMap::new();
     let mut lengths = BTreeMap::new();
     for (a, name) in m.file.actions.iter().enumerate() {
@@ -235,6 +240,17 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
             name.clone(),
             Shape { max_tilt_deg: [med(&gen_f, &tilt), med(&exp_f, &tilt)], bank_hold_s: [med(&gen_f, &hold), med(&exp_f, &hold)], inverted: [share_inv(&gen_f), share_inv(&exp_f)] },
         );
+        let misses = action_misses.entry(name.clone()).or_default();
+        for (f, _) in gen_f.iter().zip(&named).filter(|(_, n)| **n != name.as_str()) {
+            let failed = match classifier.misses(name, f) {
+                None => vec!["no_signature"],
+                Some(v) if v.is_empty() => vec!["named_earlier"],
+                Some(v) => v,
+            };
+            for check in failed {
+                *misses.entry(check.to_string()).or_insert(0) += 1;
+            }
+        }
         let counts = action_confusion.entry(name.clone()).or_default();
         for n in named {
             *counts.entry(n.to_string()).or_insert(0) += 1;
@@ -271,7 +287,7 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         expert_share_thrust_within_25deg: share25(&expert_angles),
         thrust_angle_deg: stats(angles),
     };
-    Ok(Report { per_maneuver: per, target_in_distribution, target_closest, target_padding, length_error, target_near_ood, target_unconditional, action_accuracy, action_confusion, shapes, transition, lengths, dynamics })
+    Ok(Report { per_maneuver: per, target_in_distribution, target_closest, target_padding, length_error, target_near_ood, target_unconditional, action_accuracy, action_confusion, action_misses, shapes, transition, lengths, dynamics })
 }
 
 #[cfg(test)]

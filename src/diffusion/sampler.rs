@@ -53,6 +53,12 @@ pub struct ModelFile {
     /// plainly. False (the default): `∅` drops both.
     #[serde(default)]
     pub cfg_keeps_target: bool,
+    /// The guidance interval: the denoising steps `[lo, hi]` (`k` counts down from
+    /// `diffusion_steps − 1`, pure noise, to 0) at which the guidance acts; the other steps
+    /// take the conditional prediction alone, in one pass. Absent: every step (Kynkäänniemi et
+    /// al. 2024 find guidance at the noisiest and at the last steps costs more than it gives).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cfg_steps: Option<[usize; 2]>,
 }
 
 fn one() -> f32 {
@@ -75,6 +81,7 @@ impl ModelFile {
             trained: serde_json::json!({ "steps": info.init_step + info.step, "batch": info.config.batch, "train_seconds": info.train_seconds, "data": info.data }),
             cfg_scale: 1.0,
             cfg_keeps_target: false,
+            cfg_steps: None,
         }
     }
 
@@ -88,10 +95,24 @@ impl ModelFile {
         if file.actions.len() != file.model.actions {
             return Err(file_err(&cfg_path, format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions)));
         }
-        if !(file.cfg_scale.is_finite() && file.cfg_scale >= 0.0) {
-            return Err(file_err(&cfg_path, format!("cfg_scale: expected a finite number ≥ 0, found {}", file.cfg_scale)));
+        if let Some((field, msg)) = file.sampler_problem() {
+            return Err(file_err(&cfg_path, format!("{field}: {msg}")));
         }
         Ok(file)
+    }
+
+    /// The first sampler setting out of range, as its field and what was expected: the one
+    /// rule for the file's values and for those a command line puts in their place.
+    pub fn sampler_problem(&self) -> Option<(&'static str, String)> {
+        if !(self.cfg_scale.is_finite() && self.cfg_scale >= 0.0) {
+            return Some(("cfg_scale", format!("expected a finite number ≥ 0, found {}", self.cfg_scale)));
+        }
+        if let Some([lo, hi]) = self.cfg_steps
+            && !(lo <= hi && hi < self.diffusion_steps)
+        {
+            return Some(("cfg_steps", format!("expected [lo, hi] with lo ≤ hi < diffusion_steps = {}, found [{lo}, {hi}]", self.diffusion_steps)));
+        }
+        None
     }
 
     /// The tensors of the weights file `weights`, each checked against this description (name,
@@ -315,12 +336,15 @@ impl Model {
             (hist.clone(), target.clone(), mask.clone(), action.clone())
         };
         let pairs = hist2.dim(0)? / b;
+        let in_interval = |k: usize| self.file.cfg_steps.is_none_or(|[lo, hi]| lo <= k && k <= hi);
         let predict = |x: &Tensor, k: usize| -> candle_core::Result<Tensor> {
-            let kt = Tensor::from_vec(vec![k as u32; b * pairs], b * pairs, &dev)?;
-            let cond = self.net.conditions(&kt, &target2, &mask2, &action2)?;
-            if pairs == 1 {
+            if pairs == 1 || !in_interval(k) {
+                let kt = Tensor::from_vec(vec![k as u32; b], b, &dev)?;
+                let cond = self.net.conditions(&kt, &target, &mask, &action)?;
                 return self.net.forward_weights(&hist, x, &cond, Some(&weights));
             }
+            let kt = Tensor::from_vec(vec![k as u32; b * pairs], b * pairs, &dev)?;
+            let cond = self.net.conditions(&kt, &target2, &mask2, &action2)?;
             let out = self.net.forward_weights(&hist2, &Tensor::cat(&[x, x], 0)?, &cond, Some(&weights))?;
             let (c, u) = (out.narrow(0, 0, b)?, out.narrow(0, b, b)?);
             &u + ((c - &u)? * w as f64)?

@@ -174,14 +174,11 @@ impl Classifier {
         f
     }
 
-    fn matches(&self, s: &Signature, f: &Features) -> bool {
-        if f.core.is_none() || s.inverted != f.apex.is_some() {
-            return false;
-        }
-        if let Some(h) = s.bank_hold_s
-            && f.bank_hold_s + 1e-9 < h
-        {
-            return false;
+    /// The checks of signature `s` that features `f` fail, by the signature's field names
+    /// (`core` alone when no frame is tilted enough to have one); empty when `s` holds.
+    fn failed(s: &Signature, f: &Features) -> Vec<&'static str> {
+        if f.core.is_none() {
+            return vec!["core"];
         }
         // An unmeasurable feature (no horizontal travel to take a heading from, as in a loop
         // entered straight up) does not rule a maneuver out; the others decide.
@@ -190,7 +187,22 @@ impl Classifier {
             _ => true,
         };
         let tilt = f.min_up.clamp(-1.0, 1.0).acos().to_degrees();
-        within(s.max_tilt_deg, Some(tilt)) && within(s.heading_change_deg, f.heading_change_deg) && within(s.altitude_change_m, Some(f.altitude_change)) && within(s.roll_share, Some(f.roll_share))
+        let checks = [
+            ("inverted", s.inverted == f.apex.is_some()),
+            ("bank_hold_s", s.bank_hold_s.is_none_or(|h| f.bank_hold_s + 1e-9 >= h)),
+            ("max_tilt_deg", within(s.max_tilt_deg, Some(tilt))),
+            ("heading_change_deg", within(s.heading_change_deg, f.heading_change_deg)),
+            ("altitude_change_m", within(s.altitude_change_m, Some(f.altitude_change))),
+            ("roll_share", within(s.roll_share, Some(f.roll_share))),
+        ];
+        checks.iter().filter(|(_, ok)| !ok).map(|(name, _)| *name).collect()
+    }
+
+    /// The checks of maneuver `name`'s signature that `f` fails (see [`Classifier::name`]
+    /// for how a name is chosen), or `None` when the library has no signature of that name:
+    /// why a flight was not named what it was asked to be.
+    pub fn misses(&self, name: &str, f: &Features) -> Option<Vec<&'static str>> {
+        self.signatures.iter().find(|(n, _)| n == name).map(|(_, s)| Self::failed(s, f))
     }
 
     /// Names the maneuver flown by `frames`, or [`NONE`].
@@ -200,7 +212,7 @@ impl Classifier {
 
     /// Names the maneuver whose signature the measured features match first, or [`NONE`].
     pub fn name(&self, f: &Features) -> &str {
-        self.signatures.iter().find(|(_, s)| self.matches(s, f)).map_or(NONE, |(n, _)| n.as_str())
+        self.signatures.iter().find(|(_, s)| Self::failed(s, f).is_empty()).map_or(NONE, |(n, _)| n.as_str())
     }
 
     /// Names the maneuver of a primitive: its history and real frames.
@@ -251,6 +263,13 @@ mod tests {
             if t < a || t >= b { Vector3::z() } else { Vector3::new(0.0, 0.0, 2.0) - p }
         };
         assert_eq!(c.classify(&frames(110, lp, centre)), "power_loop");
+        // Why it is no other maneuver: a wall ride is never inverted; an unknown name has no
+        // signature; hover has no core.
+        let f = c.features(&frames(110, lp, centre));
+        assert_eq!(c.misses("power_loop", &f), Some(vec![]));
+        assert!(c.misses("wall_ride", &f).unwrap().contains(&"inverted"));
+        assert_eq!(c.misses("no_such_maneuver", &f), None);
+        assert_eq!(c.misses("power_loop", &c.features(&frames(60, |_| Vector3::zeros(), |_| Vector3::z()))), Some(vec!["core"]));
         // Hover, straight flight, and a 45° banked level turn are no maneuver.
         assert_eq!(c.classify(&frames(60, |_| Vector3::zeros(), |_| Vector3::z())), NONE);
         assert_eq!(c.classify(&frames(60, |t| Vector3::new(5.0 * t, 0.0, 0.0), |_| Vector3::new(0.3, 0.0, 1.0))), NONE);
