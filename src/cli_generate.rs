@@ -28,7 +28,7 @@ fn model_dir(model: &Option<PathBuf>, no_history: bool) -> PathBuf {
 /// The sampler's settings a command line may put in place of a model's `config.json`.
 #[derive(Args, Debug, Clone, Default)]
 pub struct SamplerFlags {
-    /// Classifier-free guidance scale (default: the model's `cfg_scale`, 2 for the shipped
+    /// Classifier-free guidance scale (default: the model's `cfg_scale`, 2.5 for the shipped
     /// weights): 1 samples plainly at half the network passes, above 1 sharpens the maneuvers.
     #[arg(long)]
     pub cfg_scale: Option<f32>,
