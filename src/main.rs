@@ -45,8 +45,8 @@ enum Command {
     Train(cli_train::TrainArgs),
     /// Write a model directory (EMA weights + config.json) from a training run.
     ExportModel(cli_train::ExportModelArgs),
-    /// Write a deeper copy of a model (the same function: new blocks start as identities) to
-    /// warm-start a larger network with `aerodm train --init`.
+    /// Write a deeper or twice as wide copy of a model (the same function: new blocks start as
+    /// identities, widened units as twins) to warm-start a larger network with `aerodm train --init`.
     GrowModel(cli_train::GrowModelArgs),
     /// Sample primitives from a trained model.
     Sample(cli_train::SampleArgs),

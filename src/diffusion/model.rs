@@ -476,6 +476,134 @@ pub fn grow_layers(tensors: &HashMap<String, Tensor>, from: &Config, layers: usi
     Ok((out, to))
 }
 
+/// How one axis of a weight is widened by [`widen`].
+#[derive(Debug, Clone, Copy)]
+enum Axis {
+    /// Not widened (a frame channel, a target coordinate, a position or action row).
+    Keep,
+    /// The latent width `d` → `2d`, as many times over as the tensor holds (`qkv`: 3, `ckv`:
+    /// 2), each head's channels twice in a row, so head `h` of the wide model is head `h` of
+    /// the narrow one seen twice.
+    Latent,
+    /// The feed-forward width `f` → `2f`: the units twice over.
+    Ff,
+    /// The time MLP's input, the sinusoidal features of [`sinusoid`] at `d` → `2d`: the
+    /// narrow model's frequencies are every second one of the wide model's.
+    Sinusoid,
+}
+
+/// The narrow index a wide index `j` of `axis` copies (`None`: a new sinusoid feature), and
+/// whether it is the second copy of it.
+fn narrow_index(axis: Axis, j: usize, c: &Config) -> (Option<usize>, bool) {
+    let (d, dh) = (c.d_model, c.d_model / c.heads);
+    match axis {
+        Axis::Keep => (Some(j), false),
+        Axis::Latent => {
+            let (part, r) = (j / (2 * d), j % (2 * d));
+            let (head, k) = (r / (2 * dh), r % (2 * dh));
+            (Some(part * d + head * dh + k % dh), k >= dh)
+        }
+        Axis::Ff => (Some(j % c.ff), j >= c.ff),
+        Axis::Sinusoid => {
+            let (cos, k) = if j < d { (true, j) } else { (false, j - d) };
+            if k % 2 == 1 { (None, false) } else { (Some(if cos { k / 2 } else { d / 2 + k / 2 }), false) }
+        }
+    }
+}
+
+/// How [`widen`] treats each tensor: its row (or only) axis and its column axis, and whether
+/// the columns are a linear layer's input (then each of a twin pair carries half of the
+/// narrow weight, so the sum over the twins is the narrow one) or a vector's entries (copied).
+fn widen_rule(name: &str) -> (Axis, Axis, bool) {
+    let layer = name.rsplit('.').nth(1).unwrap_or("");
+    let lat = Axis::Latent;
+    let out = match layer {
+        "output" => Axis::Keep,
+        "fc1" if name.starts_with("layers.") => Axis::Ff,
+        _ => lat,
+    };
+    let input = match layer {
+        "input" => Axis::Keep,
+        _ if name.starts_with("target.fc1") => Axis::Keep,
+        _ if name.starts_with("time.fc1") => Axis::Sinusoid,
+        "fc2" if name.starts_with("layers.") => Axis::Ff,
+        _ => lat,
+    };
+    match name {
+        "pos" | "action_embed.weight" => (Axis::Keep, lat, false),
+        _ => (out, input, true),
+    }
+}
+
+/// A copy of a model twice as wide (`d_model` and `ff` doubled, the heads kept, so each head
+/// twice as wide), computing the same function (Net2Net's widening, Chen et al. 2016): each
+/// latent channel and feed-forward unit is there twice, a layer reading them gives each twin
+/// half of the narrow weight, the queries are scaled by `1/√2` so the attention logits keep
+/// their scale (`1/√(d/h)` doubles its `d/h`), and the time MLP reads the narrow model's
+/// frequencies among the wide sinusoid's (the others start at zero weight). Layer norms see
+/// the same mean and variance over twins. So that the twins can learn apart, each pair's two
+/// input weights get the same small seeded noise with opposite signs (N(0, (0.1 · rms/2)²) of
+/// the matrix): it cancels while the twins' inputs are equal, as they are in the copy.
+/// Returns the wide weights and their [`Config`].
+pub fn widen(tensors: &HashMap<String, Tensor>, from: &Config, seed: u64) -> Result<(HashMap<String, Tensor>, Config)> {
+    let to = Config { d_model: 2 * from.d_model, ff: 2 * from.ff, ..*from };
+    let dev = candle_core::Device::Cpu;
+    let q_scale = std::f32::consts::FRAC_1_SQRT_2;
+    let mut out = HashMap::new();
+    for (i, (name, shape)) in super::sampler::expected_tensors(&to)?.into_iter().enumerate() {
+        let t = tensors.get(&name).ok_or_else(|| candle_core::Error::Msg(format!("tensor {name}: missing from the model to widen")))?;
+        let (rows_axis, cols_axis, linear_input) = widen_rule(&name);
+        let is_query = |r: usize| (name.ends_with("qkv.weight") || name.ends_with("qkv.bias")) && r < to.d_model || name.contains(".cq.");
+        let narrow_len = |axis: Axis, n: usize| if matches!(axis, Axis::Keep) { n } else { n / 2 };
+        let narrow: Vec<usize> = match shape.as_slice() {
+            [n] => vec![narrow_len(rows_axis, *n)],
+            [r, c] => vec![narrow_len(rows_axis, *r), narrow_len(cols_axis, *c)],
+            other => candle_core::bail!("tensor {name}: unexpected shape {other:?}"),
+        };
+        if t.dims() != narrow.as_slice() {
+            candle_core::bail!("tensor {name}: shape {:?}, the model's config says {narrow:?}", t.dims());
+        }
+        let v = t.flatten_all()?.to_vec1::<f32>()?;
+        let wide: Vec<f32> = match shape.as_slice() {
+            [n] => (0..*n)
+                .map(|r| {
+                    let x = narrow_index(rows_axis, r, from).0.map_or(0.0, |s| v[s]);
+                    if is_query(r) { x * q_scale } else { x }
+                })
+                .collect(),
+            [rows, cols] => {
+                let narrow_cols = narrow[1];
+                let twins = linear_input && matches!(cols_axis, Axis::Latent | Axis::Ff);
+                let rms = (v.iter().map(|x| x * x).sum::<f32>() / v.len().max(1) as f32).sqrt();
+                let noise = if twins { seeded_normal(rows * narrow_cols, seed.wrapping_mul(7919).wrapping_add(i as u64)) } else { Vec::new() };
+                let sigma = 0.1 * rms / 2.0;
+                let mut w = Vec::with_capacity(rows * cols);
+                for r in 0..*rows {
+                    let (sr, _) = narrow_index(rows_axis, r, from);
+                    let sr = sr.unwrap_or(0);
+                    let scale = if is_query(r) { q_scale } else { 1.0 };
+                    for c in 0..*cols {
+                        let (sc, second) = narrow_index(cols_axis, c, from);
+                        let x = match sc {
+                            None => 0.0,
+                            Some(sc) if twins => {
+                                let e = sigma * noise[r * narrow_cols + sc];
+                                0.5 * v[sr * narrow_cols + sc] + if second { -e } else { e }
+                            }
+                            Some(sc) => v[sr * narrow_cols + sc],
+                        };
+                        w.push(x * scale);
+                    }
+                }
+                w
+            }
+            other => candle_core::bail!("tensor {name}: unexpected shape {other:?}"),
+        };
+        out.insert(name, Tensor::from_vec(wide, shape.as_slice(), &dev)?);
+    }
+    Ok((out, to))
+}
+
 impl Batch {
     /// Random frames and targets with every step, action (none included) and a dropped
     /// target every third sample: what benchmarks and equality checks feed the network.
@@ -705,6 +833,53 @@ mod tests {
         // Not deeper: an error naming the field.
         let e = grow_layers(&tensors, &cfg, 2, 0).unwrap_err().to_string();
         assert!(e.contains("layers") && e.contains("more than"), "{e}");
+        Ok(())
+    }
+
+    #[test]
+    fn widened_model_computes_the_same_function_and_its_twins_can_learn_apart() -> Result<()> {
+        let dev = Device::Cpu;
+        let (m, vm) = small_model_seeded(Path::Plain, 4)?;
+        let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
+        let tensors: HashMap<String, Tensor> = vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();
+        let (wide, to) = widen(&tensors, &cfg, 3)?;
+        assert_eq!(to, Config { d_model: 64, ff: 96, ..cfg });
+        let want = super::super::sampler::expected_tensors(&to)?;
+        assert_eq!(wide.len(), want.len());
+        for (name, shape) in &want {
+            assert_eq!(wide[name].dims(), shape.as_slice(), "{name}");
+        }
+        // The same outputs on the plain path and the fast ones (batch steps 0..29: every
+        // frequency of the time features is exercised).
+        let b = Batch::random(4, &dev)?;
+        let y = m.forward_batch(&b, &b.noisy)?;
+        let wvm = VarMap::new();
+        let w = Denoiser::new(VarBuilder::from_varmap(&wvm, DType::F32, &dev), to)?;
+        for (name, var) in wvm.data().lock().unwrap().iter() {
+            var.set(&wide[name])?;
+        }
+        for path in std::iter::once(Path::Plain).chain(paths()) {
+            let yw = w.clone().with_path(path).forward_batch(&b, &b.noisy)?;
+            assert!(max_diff(&y, &yw)? < 1e-4, "{}: outputs differ by {}", path.name(), max_diff(&y, &yw)?);
+        }
+        // Twins start apart in their input weights (the cancelling noise), so their gradients
+        // differ: the feed-forward units 0 and 48 of block 0, the latent channels 0 and 8 (head
+        // 0's first channel and its twin).
+        let col = |t: &Tensor, c: usize| t.narrow(1, c, 1).unwrap();
+        let fc2 = &wide["layers.0.fc2.weight"];
+        assert!(max_diff(&col(fc2, 0), &col(fc2, 48))? > 0.0);
+        let r = Tensor::from_vec(seeded_normal(4 * HORIZON * FRAME_DIM, 9), (4, HORIZON, FRAME_DIM), &dev)?;
+        let grads = (w.forward_batch(&b, &b.noisy)? * &r)?.sum_all()?.backward()?;
+        let vars = wvm.data().lock().unwrap();
+        let g = grads.get(vars["layers.0.fc1.weight"].as_tensor()).expect("a gradient");
+        assert!(max_diff(&g.narrow(0, 0, 1)?, &g.narrow(0, 48, 1)?)? > 1e-6, "twin units get different gradients");
+        let g = grads.get(vars["layers.1.out.weight"].as_tensor()).expect("a gradient");
+        assert!(max_diff(&g.narrow(0, 0, 1)?, &g.narrow(0, 8, 1)?)? > 1e-6, "twin channels get different gradients");
+        // A model of another shape than its config says: an error naming the tensor.
+        let mut bad = tensors.clone();
+        bad.insert("output.weight".into(), Tensor::zeros((10, 16), DType::F32, &dev)?);
+        let e = widen(&bad, &cfg, 0).unwrap_err().to_string();
+        assert!(e.contains("output.weight") && e.contains("shape"), "{e}");
         Ok(())
     }
 }
