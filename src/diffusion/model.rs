@@ -790,6 +790,22 @@ mod tests {
         Ok(())
     }
 
+    /// The network of `cfg` with `weights`, checked to give `m`'s outputs on `b` within `tol`
+    /// on the plain path and every fast one.
+    fn same_function(m: &Denoiser, weights: &HashMap<String, Tensor>, cfg: Config, b: &Batch, tol: f32) -> Result<(Denoiser, VarMap)> {
+        let vm = VarMap::new();
+        let g = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu), cfg)?;
+        for (name, var) in vm.data().lock().unwrap().iter() {
+            var.set(&weights[name])?;
+        }
+        let y = m.forward_batch(b, &b.noisy)?;
+        for path in std::iter::once(Path::Plain).chain(paths()) {
+            let yg = g.clone().with_path(path).forward_batch(b, &b.noisy)?;
+            assert!(max_diff(&y, &yg)? < tol, "{}: outputs differ by {}", path.name(), max_diff(&y, &yg)?);
+        }
+        Ok((g, vm))
+    }
+
     #[test]
     fn grown_model_computes_the_same_function_and_its_new_blocks_can_learn() -> Result<()> {
         let dev = Device::Cpu;
@@ -814,16 +830,7 @@ mod tests {
         assert_eq!(max_diff(&grown["layers.1.out.weight"], &tensors["layers.1.out.weight"])?, 0.0);
         // The same outputs, on the plain path and the fast ones.
         let b = Batch::random(3, &dev)?;
-        let y = m.forward_batch(&b, &b.noisy)?;
-        let gvm = VarMap::new();
-        let g = Denoiser::new(VarBuilder::from_varmap(&gvm, DType::F32, &dev), to)?;
-        for (name, var) in gvm.data().lock().unwrap().iter() {
-            var.set(&grown[name])?;
-        }
-        for path in std::iter::once(Path::Plain).chain(paths()) {
-            let yg = g.clone().with_path(path).forward_batch(&b, &b.noisy)?;
-            assert!(max_diff(&y, &yg)? < 1e-5, "{}: outputs differ by {}", path.name(), max_diff(&y, &yg)?);
-        }
+        let (g, gvm) = same_function(&m, &grown, to, &b, 1e-5)?;
         // Training reaches the new blocks: their output projections get a gradient.
         let r = Tensor::from_vec(seeded_normal(3 * HORIZON * FRAME_DIM, 5), (3, HORIZON, FRAME_DIM), &dev)?;
         let grads = (g.forward_batch(&b, &b.noisy)? * &r)?.sum_all()?.backward()?;
@@ -852,16 +859,7 @@ mod tests {
         // The same outputs on the plain path and the fast ones (batch steps 0..29: every
         // frequency of the time features is exercised).
         let b = Batch::random(4, &dev)?;
-        let y = m.forward_batch(&b, &b.noisy)?;
-        let wvm = VarMap::new();
-        let w = Denoiser::new(VarBuilder::from_varmap(&wvm, DType::F32, &dev), to)?;
-        for (name, var) in wvm.data().lock().unwrap().iter() {
-            var.set(&wide[name])?;
-        }
-        for path in std::iter::once(Path::Plain).chain(paths()) {
-            let yw = w.clone().with_path(path).forward_batch(&b, &b.noisy)?;
-            assert!(max_diff(&y, &yw)? < 1e-4, "{}: outputs differ by {}", path.name(), max_diff(&y, &yw)?);
-        }
+        let (w, wvm) = same_function(&m, &wide, to, &b, 1e-4)?;
         // Twins start apart in their input weights (the cancelling noise), so their gradients
         // differ: the feed-forward units 0 and 48 of block 0, the latent channels 0 and 8 (head
         // 0's first channel and its twin).
