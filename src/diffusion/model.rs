@@ -516,21 +516,20 @@ fn narrow_index(axis: Axis, j: usize, c: &Config) -> (Option<usize>, bool) {
 /// narrow weight, so the sum over the twins is the narrow one) or a vector's entries (copied).
 fn widen_rule(name: &str) -> (Axis, Axis, bool) {
     let layer = name.rsplit('.').nth(1).unwrap_or("");
-    let lat = Axis::Latent;
     let out = match layer {
         "output" => Axis::Keep,
         "fc1" if name.starts_with("layers.") => Axis::Ff,
-        _ => lat,
+        _ => Axis::Latent,
     };
     let input = match layer {
         "input" => Axis::Keep,
         _ if name.starts_with("target.fc1") => Axis::Keep,
         _ if name.starts_with("time.fc1") => Axis::Sinusoid,
         "fc2" if name.starts_with("layers.") => Axis::Ff,
-        _ => lat,
+        _ => Axis::Latent,
     };
     match name {
-        "pos" | "action_embed.weight" => (Axis::Keep, lat, false),
+        "pos" | "action_embed.weight" => (Axis::Keep, Axis::Latent, false),
         _ => (out, input, true),
     }
 }
@@ -555,50 +554,39 @@ pub fn widen(tensors: &HashMap<String, Tensor>, from: &Config, seed: u64) -> Res
         let (rows_axis, cols_axis, linear_input) = widen_rule(&name);
         let is_query = |r: usize| (name.ends_with("qkv.weight") || name.ends_with("qkv.bias")) && r < to.d_model || name.contains(".cq.");
         let narrow_len = |axis: Axis, n: usize| if matches!(axis, Axis::Keep) { n } else { n / 2 };
-        let narrow: Vec<usize> = match shape.as_slice() {
-            [n] => vec![narrow_len(rows_axis, *n)],
-            [r, c] => vec![narrow_len(rows_axis, *r), narrow_len(cols_axis, *c)],
+        // A vector is a matrix of one column that is not widened.
+        let (rows, cols, cols_axis) = match shape.as_slice() {
+            [n] => (*n, 1, Axis::Keep),
+            [r, c] => (*r, *c, cols_axis),
             other => candle_core::bail!("tensor {name}: unexpected shape {other:?}"),
         };
+        let narrow_cols = narrow_len(cols_axis, cols);
+        let narrow: Vec<usize> = [narrow_len(rows_axis, rows), narrow_cols].into_iter().take(shape.len()).collect();
         if t.dims() != narrow.as_slice() {
             candle_core::bail!("tensor {name}: shape {:?}, the model's config says {narrow:?}", t.dims());
         }
         let v = t.flatten_all()?.to_vec1::<f32>()?;
-        let wide: Vec<f32> = match shape.as_slice() {
-            [n] => (0..*n)
-                .map(|r| {
-                    let x = narrow_index(rows_axis, r, from).0.map_or(0.0, |s| v[s]);
-                    if is_query(r) { x * q_scale } else { x }
-                })
-                .collect(),
-            [rows, cols] => {
-                let narrow_cols = narrow[1];
-                let twins = linear_input && matches!(cols_axis, Axis::Latent | Axis::Ff);
-                let rms = (v.iter().map(|x| x * x).sum::<f32>() / v.len().max(1) as f32).sqrt();
-                let noise = if twins { seeded_normal(rows * narrow_cols, seed.wrapping_mul(7919).wrapping_add(i as u64)) } else { Vec::new() };
-                let sigma = 0.1 * rms / 2.0;
-                let mut w = Vec::with_capacity(rows * cols);
-                for r in 0..*rows {
-                    let (sr, _) = narrow_index(rows_axis, r, from);
-                    let sr = sr.unwrap_or(0);
-                    let scale = if is_query(r) { q_scale } else { 1.0 };
-                    for c in 0..*cols {
-                        let (sc, second) = narrow_index(cols_axis, c, from);
-                        let x = match sc {
-                            None => 0.0,
-                            Some(sc) if twins => {
-                                let e = sigma * noise[r * narrow_cols + sc];
-                                0.5 * v[sr * narrow_cols + sc] + if second { -e } else { e }
-                            }
-                            Some(sc) => v[sr * narrow_cols + sc],
-                        };
-                        w.push(x * scale);
+        let twins = linear_input && matches!(cols_axis, Axis::Latent | Axis::Ff);
+        let rms = (v.iter().map(|x| x * x).sum::<f32>() / v.len().max(1) as f32).sqrt();
+        let noise = if twins { seeded_normal(rows * narrow_cols, seed.wrapping_mul(7919).wrapping_add(i as u64)) } else { Vec::new() };
+        let sigma = 0.1 * rms / 2.0;
+        let mut wide = Vec::with_capacity(rows * cols);
+        for r in 0..rows {
+            let sr = narrow_index(rows_axis, r, from).0.unwrap_or(0);
+            let scale = if is_query(r) { q_scale } else { 1.0 };
+            for c in 0..cols {
+                let (sc, second) = narrow_index(cols_axis, c, from);
+                let x = match sc {
+                    None => 0.0,
+                    Some(sc) if twins => {
+                        let e = sigma * noise[r * narrow_cols + sc];
+                        0.5 * v[sr * narrow_cols + sc] + if second { -e } else { e }
                     }
-                }
-                w
+                    Some(sc) => v[sr * narrow_cols + sc],
+                };
+                wide.push(x * scale);
             }
-            other => candle_core::bail!("tensor {name}: unexpected shape {other:?}"),
-        };
+        }
         out.insert(name, Tensor::from_vec(wide, shape.as_slice(), &dev)?);
     }
     Ok((out, to))
