@@ -222,6 +222,11 @@ pub struct EvalModelArgs {
     /// Also write the JSON report here.
     #[arg(short, long)]
     output: Option<PathBuf>,
+    /// Also write every action-conditioned pair here, one JSON object per line: the held-out
+    /// primitive's and the sample's classifier features, lengths, terminal error and the name
+    /// the classifier gave the sample.
+    #[arg(long)]
+    pairs: Option<PathBuf>,
 }
 
 pub fn eval_model(a: &EvalModelArgs) -> Result<()> {
@@ -237,6 +242,14 @@ pub fn eval_model(a: &EvalModelArgs) -> Result<()> {
     let json = serde_json::to_value(&r)?;
     if let Some(o) = &a.output {
         aerodm::io::write_json(o, &json, true)?;
+    }
+    if let Some(p) = &a.pairs {
+        let mut lines = String::new();
+        for pair in &r.pairs {
+            lines += &serde_json::to_string(pair)?;
+            lines.push('\n');
+        }
+        aerodm::io::write_atomic(p, lines.as_bytes(), true)?;
     }
     println!("{}", serde_json::to_string_pretty(&json)?);
     eprintln!("evaluated in {:.0} s", t.elapsed().as_secs_f64());

@@ -311,3 +311,58 @@ fn a_model_overfit_on_one_primitive_samples_it_back() {
         assert!(err < 0.5, "max position error {err} m");
     }
 }
+
+/// `evaluate` on a small held-out split: each action-conditioned pair it reports is the
+/// held-out primitive and a sample the classifier, run again on the written frames, names as
+/// reported; the accuracies, misses and lengths are what the pairs add up to.
+#[test]
+fn the_model_evaluation_adds_up_to_its_pairs() {
+    use aerodm::dataset::store::Records;
+    use aerodm::diffusion::eval::{evaluate, held_out};
+    use aerodm::diffusion::sampler::truncate;
+    use aerodm::maneuver::{Library, classify::Classifier};
+    let dir = tempfile::tempdir().unwrap();
+    let (_, out) = trained_model(dir.path());
+    let m = Model::load(&out).unwrap();
+    let ds = Dataset::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample")).unwrap();
+    // Every third primitive held out.
+    let mut r = Records::default();
+    for i in 0..ds.records.len() {
+        r.push(&ds.records.get(i), u8::from(i % 3 == 0), i as u32);
+    }
+    let c = Classifier::new(&Library::builtin().unwrap());
+    let rep = evaluate(&m, &r, &c, 2, 5, 4).unwrap();
+    let prims = held_out(&r, ACTIONS.len(), 2);
+    assert_eq!(rep.pairs.len(), prims.len(), "one pair per held-out maneuver primitive");
+    assert!(ACTIONS.iter().all(|a| rep.pairs.iter().filter(|p| p.maneuver == *a).count() == 2), "two of each maneuver");
+    for p in &rep.pairs {
+        let prim = &prims[p.index];
+        assert_eq!(ACTIONS[prim.action as usize], p.maneuver);
+        assert_eq!(p.history, prim.history.to_vec());
+        assert_eq!(p.expert_frames, prim.real_frames().to_vec());
+        assert_eq!(p.length, [p.generated_frames.len(), prim.length as usize]);
+        let mut flown = p.history.clone();
+        flown.extend_from_slice(&p.generated_frames);
+        assert_eq!(c.classify(&flown), p.named, "the classifier on the written frames");
+        assert_eq!(c.features(&flown), p.generated);
+        assert_eq!(c.features(&prim.flown_frames()), p.expert);
+        assert_eq!(truncate(&p.generated_frames).len(), p.generated_frames.len(), "only real frames are written");
+        let last = aerodm::dataset::frame_pos(p.generated_frames.last().unwrap());
+        let t = nalgebra::Vector3::new(p.target[0] as f64, p.target[1] as f64, p.target[2] as f64);
+        assert!(((last - t).norm() - p.terminal_error).abs() < 1e-9);
+    }
+    for a in ACTIONS {
+        let of: Vec<_> = rep.pairs.iter().filter(|p| p.maneuver == a).collect();
+        let right = of.iter().filter(|p| p.named == a).count();
+        assert_eq!(rep.action_accuracy[a], right as f64 / of.len() as f64, "{a}");
+        assert_eq!(rep.action_confusion[a].values().sum::<usize>(), of.len(), "{a}");
+        let misses = &rep.action_misses[a];
+        for p in of.iter().filter(|p| p.named != a) {
+            let failed = c.misses(a, &p.generated).unwrap();
+            assert!(failed.is_empty() || failed.iter().all(|f| misses.get(*f).is_some_and(|n| *n >= 1)), "{a}: {failed:?} in {misses:?}");
+        }
+        let mut g: Vec<f64> = of.iter().map(|p| p.length[0] as f64).collect();
+        g.sort_by(f64::total_cmp);
+        assert_eq!(rep.lengths[a].generated_median, g[1], "{a}: the nearest-rank median of two is the upper");
+    }
+}

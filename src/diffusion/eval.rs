@@ -61,6 +61,35 @@ pub struct Shape {
     pub inverted: [f64; 2],
 }
 
+/// One held-out primitive of a maneuver against the sample conditioned on its history,
+/// target and action: what the classifier measured on each, what it named the sample, and
+/// both flights' frames.
+#[derive(Debug, Clone, Serialize)]
+pub struct Pair {
+    /// The requested maneuver (the expert's).
+    pub maneuver: String,
+    /// Index among the held-out primitives.
+    pub index: usize,
+    /// The target (m, relative to the start).
+    pub target: [f32; 3],
+    /// Real frames: generated (by the flag), expert.
+    pub length: [usize; 2],
+    /// Terminal error (m).
+    pub terminal_error: f64,
+    /// The classifier's name for the sample.
+    pub named: String,
+    /// Features of the generated flight (history + real frames).
+    pub generated: Features,
+    /// Features of the expert flight.
+    pub expert: Features,
+    /// The history frames (`[s, x, y, z, r6]`, relative to the start).
+    pub history: Vec<Frame>,
+    /// The sample's real frames.
+    pub generated_frames: Vec<Frame>,
+    /// The expert's real frames.
+    pub expert_frames: Vec<Frame>,
+}
+
 /// Dynamics metrics.
 #[derive(Debug, Clone, Serialize)]
 pub struct Dynamics {
@@ -114,6 +143,10 @@ pub struct Report {
     pub lengths: BTreeMap<String, Lengths>,
     /// Dynamics.
     pub dynamics: Dynamics,
+    /// Every action-conditioned pair, for a closer look (`eval-model --pairs`); not part of
+    /// the report's JSON.
+    #[serde(skip)]
+    pub pairs: Vec<Pair>,
 }
 
 /// The held-out maneuver primitives: up to `per` of each maneuver, spread evenly.
@@ -214,8 +247,10 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
     let mut action_misses: BTreeMap<String, BTreeMap<String, usize>> = BTreeMap::new();
     let mut shapes = BTreeMap::new();
     let mut lengths = BTreeMap::new();
+    let mut detail = Vec::new();
     for (a, name) in m.file.actions.iter().enumerate() {
-        let pairs: Vec<(&Primitive, &Vec<Frame>)> = prims.iter().zip(&samples).filter(|(p, _)| p.action == a as u32).collect();
+        let pairs: Vec<(usize, &Primitive, &Vec<Frame>)> =
+            prims.iter().zip(&samples).enumerate().filter(|(_, (p, _))| p.action == a as u32).map(|(i, (p, s))| (i, p, s)).collect();
         if pairs.is_empty() {
             continue;
         }
@@ -223,13 +258,28 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         // expert's; the classifier's name comes from the same features.
         let (gen_f, exp_f): (Vec<Features>, Vec<Features>) = pairs
             .iter()
-            .map(|(p, s)| {
+            .map(|(_, p, s)| {
                 let mut flown: Vec<Frame> = p.history.to_vec();
                 flown.extend_from_slice(truncate(s));
                 (classifier.features(&flown), classifier.features(&p.flown_frames()))
             })
             .unzip();
         let named: Vec<&str> = gen_f.iter().map(|f| classifier.name(f)).collect();
+        for (((i, p, s), (g, e)), n) in pairs.iter().zip(gen_f.iter().zip(&exp_f)).zip(&named) {
+            detail.push(Pair {
+                maneuver: name.clone(),
+                index: *i,
+                target: p.target,
+                length: [truncate(s).len(), p.length as usize],
+                terminal_error: terminal_error(s, p.target),
+                named: n.to_string(),
+                generated: g.clone(),
+                expert: e.clone(),
+                history: p.history.to_vec(),
+                generated_frames: truncate(s).to_vec(),
+                expert_frames: p.real_frames().to_vec(),
+            });
+        }
         let right = named.iter().filter(|n| **n == name.as_str()).count();
         action_accuracy.insert(name.clone(), right as f64 / pairs.len() as f64);
         let med = |v: &[Features], f: &dyn Fn(&Features) -> f64| stats(v.iter().map(f).collect()).median;
@@ -255,8 +305,8 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         for n in named {
             *counts.entry(n.to_string()).or_insert(0) += 1;
         }
-        let generated = stats(pairs.iter().map(|(_, s)| truncate(s).len() as f64).collect()).median;
-        let exp = stats(pairs.iter().map(|(p, _)| p.length as f64).collect()).median;
+        let generated = stats(pairs.iter().map(|(_, _, s)| truncate(s).len() as f64).collect()).median;
+        let exp = stats(pairs.iter().map(|(_, p, _)| p.length as f64).collect()).median;
         lengths.insert(name.clone(), Lengths { generated_median: generated, expert_median: exp, ratio: generated / exp });
     }
     let transition = transitions(&prims, &samples);
@@ -287,7 +337,7 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         expert_share_thrust_within_25deg: share25(&expert_angles),
         thrust_angle_deg: stats(angles),
     };
-    Ok(Report { per_maneuver: per, target_in_distribution, target_closest, target_padding, length_error, target_near_ood, target_unconditional, action_accuracy, action_confusion, action_misses, shapes, transition, lengths, dynamics })
+    Ok(Report { per_maneuver: per, target_in_distribution, target_closest, target_padding, length_error, target_near_ood, target_unconditional, action_accuracy, action_confusion, action_misses, shapes, transition, lengths, dynamics, pairs: detail })
 }
 
 #[cfg(test)]
