@@ -29,7 +29,8 @@ fn model_dir(model: &Option<PathBuf>, no_history: bool) -> PathBuf {
 #[derive(Args, Debug, Clone, Default)]
 pub struct SamplerFlags {
     /// Classifier-free guidance scale (default: the model's `cfg_scale`, 2.5 for the shipped
-    /// weights): 1 samples plainly at half the network passes, above 1 sharpens the maneuvers.
+    /// weights): 1 samples plainly, one network pass per step (the guided steps take two),
+    /// above 1 sharpens the maneuvers.
     #[arg(long)]
     pub cfg_scale: Option<f32>,
     /// Classifier-free guidance on the action alone: the "none" half keeps the target
@@ -45,10 +46,7 @@ pub struct SamplerFlags {
 fn parse_steps(s: &str) -> Result<[usize; 2], String> {
     let v: Vec<&str> = s.split(',').map(str::trim).collect();
     match v.as_slice() {
-        [lo, hi] => match (lo.parse(), hi.parse()) {
-            (Ok(lo), Ok(hi)) => Ok([lo, hi]),
-            _ => Err(format!("expected two step numbers LO,HI, got {s:?}")),
-        },
+        [lo, hi] if let (Ok(lo), Ok(hi)) = (lo.parse(), hi.parse()) => Ok([lo, hi]),
         _ => Err(format!("expected two step numbers LO,HI, got {s:?}")),
     }
 }
