@@ -48,7 +48,11 @@ pub fn run(a: &TrainArgs) -> Result<()> {
         bail!("{}: the dataset has {} maneuvers, model.actions is {}", a.data.display(), ds.manifest.actions.len(), cfg.model.actions);
     }
     let data_id = format!("seed {} config {}", ds.manifest.seed, ds.manifest.config_hash);
-    let norm = Normalizer::fit(&ds.records);
+    // A fine-tuning run keeps its model's normalization (`TrainConfig::fine_tune`).
+    let norm = match cfg.init.as_ref().filter(|i| cfg.fine_tune && i.is_dir()) {
+        Some(init) => aerodm::diffusion::sampler::ModelFile::load(init)?.normalizer,
+        None => Normalizer::fit(&ds.records),
+    };
     let data = TrainData::new(ds.records, norm, cfg.model.actions);
     let (ntrain, nval) = data.sizes();
     eprintln!("{}: {ntrain} training and {nval} validation primitives", a.data.display());

@@ -366,3 +366,48 @@ fn the_model_evaluation_adds_up_to_its_pairs() {
         assert_eq!(rep.lengths[a].generated_median, g[1], "{a}: the nearest-rank median of two is the upper");
     }
 }
+
+/// `fine_tune`: a model trained on other data (here fewer primitives: another normalization,
+/// another data id) starts a run on this data, keeping its normalization; without the flag it
+/// is refused, and `aerodm train` normalizes the data as the model does.
+#[test]
+fn fine_tuning_starts_from_a_model_of_other_data_and_keeps_its_normalization() {
+    let dir = tempfile::tempdir().unwrap();
+    let (file, out) = trained_model(dir.path());
+    let other = sample_records(16);
+    let fitted = Normalizer::fit(&other);
+    assert!(fitted != file.normalizer, "the other data normalizes otherwise");
+    let cfg = TrainConfig { lr: 1e-9, warmup: 0, lr_final_fraction: 1.0, weight_decay: 0.0, init: Some(out.clone()), ..tiny(2) };
+    let e = train(&dir.path().join("a"), &cfg, &TrainData::new(other.clone(), fitted.clone(), 5), "other", None, true).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("other") && e.contains("fine_tune"), "{e}");
+    let ft = TrainConfig { fine_tune: true, ..cfg.clone() };
+    let e = train(&dir.path().join("b"), &ft, &TrainData::new(other.clone(), fitted, 5), "other", None, true).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("fine_tune") && e.contains("normalized"), "{e}");
+    let run = dir.path().join("c");
+    train(&run, &ft, &TrainData::new(other, file.normalizer.clone(), 5), "other", None, true).unwrap();
+    let (ema, info) = checkpoint_ema(&RunFiles::new(&run).checkpoint).unwrap();
+    assert_eq!(info.data, "other");
+    assert!(info.normalizer == file.normalizer);
+    // It started from the model: at lr 1e-9 its weights are still the model's.
+    let start = candle_core::safetensors::load(out.join("aerodm.safetensors"), &candle_core::Device::Cpu).unwrap();
+    for (n, w0) in &start {
+        let d = (w0 - &ema[n]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        assert!(d < 1e-6, "{n}: {d} from the model's weights");
+    }
+    // A checkpoint file carries its own run's data: only a model directory is fine-tuned.
+    let ckpt = RunFiles::new(dir.path()).checkpoint;
+    let e = train(&dir.path().join("d"), &TrainConfig { init: Some(ckpt.clone()), ..ft.clone() }, &data(8), "other", None, true).unwrap_err().to_string();
+    assert!(e.contains("fine_tune") && e.contains("model directory") && e.contains(&ckpt.display().to_string()), "{e}");
+    assert!(TrainConfig { init: None, ..ft.clone() }.validate().unwrap_err().contains("fine_tune"));
+    // The command line: the committed sample (336 primitives) against the model fit on 8.
+    let config = dir.path().join("ft.json");
+    std::fs::write(&config, serde_json::to_string(&TrainConfig { steps: 1, ..ft }).unwrap()).unwrap();
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_aerodm"))
+        .args(["train", "--data", sample.to_str().unwrap(), "--config", config.to_str().unwrap(), "--out", dir.path().join("e").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, info) = checkpoint_ema(&RunFiles::new(&dir.path().join("e")).checkpoint).unwrap();
+    assert!(info.normalizer == file.normalizer, "aerodm train keeps the model's normalization");
+}

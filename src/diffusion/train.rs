@@ -215,6 +215,12 @@ pub struct TrainConfig {
     /// the weights and the EMA, AdamW's moments start at zero with their bias correction from
     /// step 1, and the batches carry on after the steps the model says it was trained for.
     pub init: Option<std::path::PathBuf>,
+    /// Fine-tune: `init` (a model directory) may have been trained on another dataset, such as
+    /// an earlier version of this one with a maneuver redesigned. The run keeps that model's
+    /// normalization (the data must be normalized with it, as `aerodm train` does), so the
+    /// network's inputs and outputs mean what they meant, and trains on this run's data.
+    /// False, the default: `init` must come from this very data.
+    pub fine_tune: bool,
 }
 
 impl Default for TrainConfig {
@@ -248,6 +254,7 @@ impl Default for TrainConfig {
             validation_samples: 1024,
             checkpoint_every: 100,
             init: None,
+            fine_tune: false,
         }
     }
 }
@@ -305,6 +312,9 @@ impl TrainConfig {
         }
         if self.model.heads == 0 || !self.model.d_model.is_multiple_of(self.model.heads) {
             return bad("model.heads", "a divisor of model.d_model");
+        }
+        if self.fine_tune && self.init.is_none() {
+            return bad("fine_tune", "an `init` model directory to fine-tune");
         }
         Ok(())
     }
@@ -694,8 +704,12 @@ fn init_from_model(dir: &Path, vars: &[(String, Var)], cfg: &TrainConfig, data: 
         return Err(file_err(&cfg_path, format!("init: this model is another network (model {:?}, {} denoising steps, history {}; the config asks for {:?}, {}, {})", f.model, f.diffusion_steps, f.history, cfg.model, cfg.diffusion_steps, cfg.history)));
     }
     let trained_on = f.trained.get("data").and_then(|d| d.as_str()).unwrap_or("(not recorded)");
-    if trained_on != data_id || f.normalizer != data.norm {
-        return Err(file_err(&cfg_path, format!("init: this model was trained on data {trained_on}, not {data_id} (or with another normalization)")));
+    if cfg.fine_tune {
+        if f.normalizer != data.norm {
+            return Err(file_err(&cfg_path, "fine_tune: the data must be normalized as this model normalizes it (its config.json's normalizer)"));
+        }
+    } else if trained_on != data_id || f.normalizer != data.norm {
+        return Err(file_err(&cfg_path, format!("init: this model was trained on data {trained_on}, not {data_id} (or with another normalization; `fine_tune` starts from a model of other data)")));
     }
     let steps = f.trained.get("steps").and_then(|s| s.as_u64()).ok_or_else(|| file_err(&cfg_path, "init: trained.steps: expected the steps the model was trained for"))? as usize;
     let secs = f.trained.get("train_seconds").and_then(|s| s.as_f64()).unwrap_or(0.0);
@@ -845,6 +859,8 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     } else if let Some(init) = cfg.init.as_ref().filter(|p| p.is_dir()) {
         let (steps, secs) = init_from_model(init, &vars, cfg, data, data_id)?;
         (fresh_state(&vars)?, 0, secs, (0.0, 0), steps, Some(0))
+    } else if let Some(init) = cfg.init.as_ref().filter(|_| cfg.fine_tune) {
+        return Err(file_err(init, "fine_tune: expected a model directory (config.json + aerodm.safetensors, `aerodm export-model`) to start from"));
     } else if let Some(init) = &cfg.init {
         let (st, info) = load_checkpoint(init, &vars, |info| {
             let c = &info.config;
