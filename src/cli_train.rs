@@ -226,9 +226,9 @@ pub struct EvalModelArgs {
     /// Also write the JSON report here.
     #[arg(short, long)]
     output: Option<PathBuf>,
-    /// Also write every action-conditioned pair here, one JSON object per line: the held-out
-    /// primitive's and the sample's classifier features, lengths, terminal error and the name
-    /// the classifier gave the sample.
+    /// Also write every action-conditioned pair here, one JSON object per line: the history,
+    /// the held-out primitive's and the sample's frames and classifier features, lengths,
+    /// terminal error and the name the classifier gave the sample.
     #[arg(long)]
     pairs: Option<PathBuf>,
 }
