@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use aerodm::dataset::stats::Dataset;
-use aerodm::diffusion::train::{Normalizer, TrainConfig, TrainData, train};
+use aerodm::diffusion::train::{Normalizer, RunFiles, TrainConfig, TrainData, checkpoint_ema, train};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -48,10 +48,14 @@ pub fn run(a: &TrainArgs) -> Result<()> {
         bail!("{}: the dataset has {} maneuvers, model.actions is {}", a.data.display(), ds.manifest.actions.len(), cfg.model.actions);
     }
     let data_id = format!("seed {} config {}", ds.manifest.seed, ds.manifest.config_hash);
-    // A fine-tuning run keeps its model's normalization (`TrainConfig::fine_tune`).
-    let norm = match cfg.init.as_ref().filter(|i| cfg.fine_tune && i.is_dir()) {
-        Some(init) => aerodm::diffusion::sampler::ModelFile::load(init)?.normalizer,
-        None => Normalizer::fit(&ds.records),
+    // A fine-tuning run keeps its model's normalization (`TrainConfig::fine_tune`): the one
+    // its checkpoint was trained with when it resumes (the model directory may be gone by
+    // then), else the init model's; `train` names what is wrong with a bad init.
+    let checkpoint = RunFiles::new(&a.out).checkpoint;
+    let norm = match cfg.init.as_ref().filter(|_| cfg.fine_tune) {
+        Some(_) if checkpoint.exists() => checkpoint_ema(&checkpoint)?.1.normalizer,
+        Some(init) if init.is_dir() => aerodm::diffusion::sampler::ModelFile::load(init)?.normalizer,
+        _ => Normalizer::fit(&ds.records),
     };
     let data = TrainData::new(ds.records, norm, cfg.model.actions);
     let (ntrain, nval) = data.sizes();
@@ -76,14 +80,14 @@ pub struct ExportModelArgs {
 
 pub fn export_model(a: &ExportModelArgs) -> Result<()> {
     use aerodm::diffusion::sampler::{Model, ModelFile};
-    let ckpt = aerodm::diffusion::train::RunFiles::new(&a.run).checkpoint;
-    let (ema, info) = aerodm::diffusion::train::checkpoint_ema(&ckpt)?;
+    let ckpt = RunFiles::new(&a.run).checkpoint;
+    let (ema, info) = checkpoint_ema(&ckpt)?;
     let ds: aerodm::dataset::stats::Manifest = aerodm::io::read_json(&a.data.join("manifest.json"))?;
     let file = ModelFile::from_checkpoint(&info, ds.actions.clone());
     Model::save(&a.out, &file, &ema)?;
     // Load it back: the check every user of the directory will run.
     Model::load(&a.out)?;
-    let log = aerodm::diffusion::train::RunFiles::new(&a.run).log;
+    let log = RunFiles::new(&a.run).log;
     if log.exists() {
         std::fs::copy(&log, a.out.join("training_log.csv")).with_context(|| format!("{}: cannot copy the log", log.display()))?;
     }
