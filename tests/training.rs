@@ -403,18 +403,17 @@ fn fine_tuning_starts_from_a_model_of_other_data_and_keeps_its_normalization() {
     let config = dir.path().join("ft.json");
     std::fs::write(&config, serde_json::to_string(&TrainConfig { steps: 1, ..ft }).unwrap()).unwrap();
     let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_aerodm"))
-        .args(["train", "--data", sample.to_str().unwrap(), "--config", config.to_str().unwrap(), "--out", dir.path().join("e").to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let train_cli = || {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_aerodm"))
+            .args(["train", "--data", sample.to_str().unwrap(), "--config", config.to_str().unwrap(), "--out", dir.path().join("e").to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    train_cli();
     let (_, info) = checkpoint_ema(&RunFiles::new(&dir.path().join("e")).checkpoint).unwrap();
     assert!(info.normalizer == file.normalizer, "aerodm train keeps the model's normalization");
     // Resumed after the model directory is gone, it keeps the checkpoint's.
     std::fs::remove_dir_all(&out).unwrap();
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_aerodm"))
-        .args(["train", "--data", sample.to_str().unwrap(), "--config", config.to_str().unwrap(), "--out", dir.path().join("e").to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    train_cli();
 }

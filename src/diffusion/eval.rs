@@ -220,7 +220,8 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
     let cond = |p: &Primitive, target: Option<[f32; 3]>| Conditions { history: p.history, target, action: Some(p.action) };
     let full: Vec<Conditions> = prims.iter().map(|p| cond(p, Some(p.target))).collect();
     let samples = run(m, &full, seed, batch)?;
-    let target_in_distribution = stats(prims.iter().zip(&samples).map(|(p, s)| terminal_error(s, p.target)).collect());
+    let terminal: Vec<f64> = prims.iter().zip(&samples).map(|(p, s)| terminal_error(s, p.target)).collect();
+    let target_in_distribution = stats(terminal.clone());
     let tv = |t: [f32; 3]| Vector3::new(t[0] as f64, t[1] as f64, t[2] as f64);
     let target_closest = stats(prims.iter().zip(&samples).map(|(p, s)| truncate(s).iter().map(|f| (frame_pos(f) - tv(p.target)).norm()).fold(f64::INFINITY, f64::min)).collect());
     let target_padding = stats(
@@ -271,7 +272,7 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
                 index: *i,
                 target: p.target,
                 length: [truncate(s).len(), p.length as usize],
-                terminal_error: terminal_error(s, p.target),
+                terminal_error: terminal[*i],
                 named: n.to_string(),
                 generated: g.clone(),
                 expert: e.clone(),
