@@ -41,19 +41,13 @@ pub fn run(a: &TrainArgs) -> Result<()> {
         cfg.init = Some(init.clone());
     }
     if let Err(e) = cfg.validate() {
-        bail!("{}: {e}", config_name(a));
+        bail!("{}: {e}", a.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "default configuration".into()));
     }
     let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
     if ds.manifest.actions.len() != cfg.model.actions {
         bail!("{}: the dataset has {} maneuvers, model.actions is {}", a.data.display(), ds.manifest.actions.len(), cfg.model.actions);
     }
     let data_id = format!("seed {} config {}", ds.manifest.seed, ds.manifest.config_hash);
-    let mut records = ds.records;
-    if !cfg.one_sided.is_empty() {
-        let ids = one_sided_ids(&cfg.one_sided, &ds.manifest.actions).map_err(|e| anyhow::anyhow!("{}: one_sided: {e}", config_name(a)))?;
-        let n = aerodm::dataset::side::canonicalize(&mut records, &ids);
-        eprintln!("{}: {n} primitives of {} mirrored to their canonical side", a.data.display(), cfg.one_sided.join(", "));
-    }
     // A fine-tuning run keeps its model's normalization (`TrainConfig::fine_tune`): the one
     // its checkpoint was trained with when it resumes (the model directory may be gone by
     // then), else the init model's; `train` names what is wrong with a bad init.
@@ -61,26 +55,14 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     let norm = match cfg.init.as_ref().filter(|_| cfg.fine_tune) {
         Some(_) if checkpoint.exists() => checkpoint_ema(&checkpoint)?.1.normalizer,
         Some(init) if init.is_dir() => aerodm::diffusion::sampler::ModelFile::load(init)?.normalizer,
-        _ => Normalizer::fit(&records),
+        _ => Normalizer::fit(&ds.records),
     };
-    let data = TrainData::new(records, norm, cfg.model.actions);
+    let data = TrainData::new(ds.records, norm, cfg.model.actions);
     let (ntrain, nval) = data.sizes();
     eprintln!("{}: {ntrain} training and {nval} validation primitives", a.data.display());
     let s = train(&a.out, &cfg, &data, &data_id, a.chunk, false)?;
     println!("{}", serde_json::to_string_pretty(&s)?);
     Ok(())
-}
-
-fn config_name(a: &TrainArgs) -> String {
-    a.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "default configuration".into())
-}
-
-/// The action ids of the one-sided maneuvers' names.
-fn one_sided_ids(names: &[String], actions: &[String]) -> Result<Vec<u32>, String> {
-    names
-        .iter()
-        .map(|n| actions.iter().position(|a| a == n).map(|i| i as u32).ok_or_else(|| format!("unknown maneuver {n:?}; expected one of {}", actions.join(", "))))
-        .collect()
 }
 
 #[derive(Args)]
@@ -191,11 +173,6 @@ pub struct SampleArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// The side of a maneuver the model learned on one side (`one_sided` in its
-    /// `config.json`): `left` (thrust to the left of the direction of travel, the wall on the
-    /// right) or `right`; default: each sample draws one.
-    #[arg(long)]
-    side: Option<aerodm::dataset::side::Side>,
     /// Output JSON: per sample its real frames (truncated by the flag).
     #[arg(short, long)]
     output: PathBuf,
@@ -225,7 +202,7 @@ pub fn sample(a: &SampleArgs) -> Result<()> {
             v.try_into().map_err(|v: Vec<[f32; 10]>| anyhow::anyhow!("{}: expected 5 history frames, found {}", p.display(), v.len()))?
         }
     };
-    let out = m.sample(&Request { history, target, action, batch: a.batch, seed: a.seed, side: a.side }, |_, _| std::ops::ControlFlow::Continue(()))?;
+    let out = m.sample(&Request { history, target, action, batch: a.batch, seed: a.seed }, |_, _| std::ops::ControlFlow::Continue(()))?;
     let frames: Vec<Vec<[f32; 10]>> = out.iter().map(|s| truncate(s).to_vec()).collect();
     aerodm::io::write_json(&a.output, &serde_json::json!({ "frame": "[s, x, y, z, r6 (first two columns of R_wb)], positions relative to the start, 0.1 s apart", "samples": frames }), true)?;
     Ok(())

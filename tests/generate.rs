@@ -284,7 +284,7 @@ fn shipped_model() -> Model {
 fn guided_samples_of_the_shipped_model_bend_around_a_ball_on_their_path() {
     let m = shipped_model();
     let target = [6.0f32, 0.0, 0.0];
-    let cond = Conditions { history: hover_history(), target: Some(target), action: None, side: None };
+    let cond = Conditions { history: hover_history(), target: Some(target), action: None };
     let b = 24;
     let plain = m.sample_each(&vec![cond.clone(); b], 11, |_, _| ControlFlow::Continue(())).unwrap();
     // The ball sits where the unguided samples pass halfway (their median frame there).
@@ -503,7 +503,7 @@ fn the_shipped_no_history_model_starts_worse_than_its_twin() {
     let r = &ds.records;
     let prims: Vec<_> = (0..5u32).flat_map(|a| (0..r.len()).filter(move |&i| r.action[i] == a).take(8)).map(|i| r.get(i)).collect();
     assert_eq!(prims.len(), 40);
-    let conds: Vec<Conditions> = prims.iter().map(|p| Conditions { history: p.history, target: Some(p.target), action: Some(p.action), side: None }).collect();
+    let conds: Vec<Conditions> = prims.iter().map(|p| Conditions { history: p.history, target: Some(p.target), action: Some(p.action) }).collect();
     let jumps = |m: &Model| {
         let s = m.sample_each(&conds, 3, |_, _| ControlFlow::Continue(())).unwrap();
         aerodm::diffusion::eval::transitions(&prims, &s).attitude_jump.median

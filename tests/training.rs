@@ -167,7 +167,7 @@ fn sampling_is_seeded_cancellable_and_checks_its_request() {
     let dir = tempfile::tempdir().unwrap();
     let (_, out) = trained_model(dir.path());
     let m = Model::load(&out).unwrap();
-    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 3, seed: 5, side: None };
+    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 3, seed: 5 };
     let mut steps = Vec::new();
     let a = m
         .sample(&req, |k, _| {
@@ -199,7 +199,7 @@ fn classifier_free_guidance_blends_the_conditional_and_none_predictions() {
     let mut m = Model::load(&out).unwrap();
     assert_eq!(m.file.cfg_scale, 1.0, "a model file without cfg_scale samples plainly");
     let go = |m: &Model, req: &Request| m.sample(req, |_, _| ControlFlow::Continue(())).unwrap();
-    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 3, seed: 5, side: None };
+    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 3, seed: 5 };
     let none = Request { target: None, action: None, ..req.clone() };
     let plain = go(&m, &req);
     let unconditional = go(&m, &none);
@@ -237,7 +237,7 @@ fn the_guidance_interval_guides_only_its_steps() {
     let dir = tempfile::tempdir().unwrap();
     let (file, out) = trained_model(dir.path());
     let mut m = Model::load(&out).unwrap();
-    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 2, seed: 5, side: None };
+    let req = Request { history: hover_history(), target: Some([3.0, 1.0, 0.0]), action: Some(0), batch: 2, seed: 5 };
     // The x⁰ prediction of every step, noisiest first.
     let chain = |m: &Model| {
         let mut x0s = Vec::new();
@@ -304,7 +304,7 @@ fn a_model_overfit_on_one_primitive_samples_it_back() {
     Model::save(&dir.path().join("m"), &file, &ema).unwrap();
     let m = Model::load(&dir.path().join("m")).unwrap();
     let action = (prim.action != aerodm::dataset::NO_ACTION).then_some(prim.action);
-    let out = m.sample(&Request { history: prim.history, target: Some(prim.target), action, batch: 4, seed: 3, side: None }, |_, _| ControlFlow::Continue(())).unwrap();
+    let out = m.sample(&Request { history: prim.history, target: Some(prim.target), action, batch: 4, seed: 3 }, |_, _| ControlFlow::Continue(())).unwrap();
     for s in &out {
         let err: f64 = s.iter().zip(&prim.frames).map(|(a, b)| (aerodm::dataset::frame_pos(a) - aerodm::dataset::frame_pos(b)).norm()).fold(0.0, f64::max);
         eprintln!("max position error {err:.3} m over {} frames", s.len());
@@ -416,69 +416,4 @@ fn fine_tuning_starts_from_a_model_of_other_data_and_keeps_its_normalization() {
     // Resumed after the model directory is gone, it keeps the checkpoint's.
     std::fs::remove_dir_all(&out).unwrap();
     train_cli();
-}
-
-/// A one-sided maneuver (`one_sided`): the far side is the canonical network's sample for the
-/// mirrored conditions, mirrored back (the callback sees it in the world too); without a side
-/// each sample draws one; a side is refused where it means nothing.
-#[test]
-fn a_one_sided_maneuver_is_flown_on_the_side_asked() {
-    use aerodm::dataset::side::{Side, plane_normal};
-    use aerodm::dataset::{Frame, mirror_frame};
-    use aerodm::diffusion::sampler::Conditions;
-    let dir = tempfile::tempdir().unwrap();
-    let (_, out) = trained_model(dir.path());
-    let mut m = Model::load(&out).unwrap();
-    m.file.one_sided = vec!["wall_ride".into()];
-    m.file.cfg_scale = 2.0; // both network halves see the mirrored conditions
-    let prim = sample_records(40).get(3);
-    let target = [6.0, 2.0, 0.5];
-    let n = plane_normal(Some(target), &prim.history).unwrap();
-    let cond = |side, history| Conditions { history, target: Some(target), action: Some(4), side };
-    let run = |c: &[Conditions], last: &mut Vec<f32>| {
-        m.sample_each(c, 7, |k, x0| {
-            if k == 0 {
-                *last = x0.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            }
-            ControlFlow::Continue(())
-        })
-        .unwrap()
-    };
-    let (mut seen_right, mut seen) = (Vec::new(), Vec::new());
-    let right = run(&[cond(Some(Side::Right), prim.history)], &mut seen_right);
-    let mirrored_history = prim.history.map(|f| mirror_frame(&f, &n));
-    let left_of_mirror = run(&[cond(Some(Side::Left), mirrored_history)], &mut seen);
-    let close = |a: &Frame, b: &Frame| (0..10).all(|j| (a[j] - b[j]).abs() < 1e-4);
-    assert!(right[0].iter().zip(&left_of_mirror[0]).all(|(a, b)| close(a, &mirror_frame(b, &n))), "the far side is the mirror image");
-    let mut world = seen_right.clone();
-    m.file.normalizer.frames_from_unit(&mut world);
-    assert!(world.chunks(10).zip(&right[0]).all(|(a, b)| close(&std::array::from_fn(|j| a[j]), b)), "the callback sees the world");
-    // Left is the network's own sample.
-    let left = run(&[cond(Some(Side::Left), prim.history)], &mut seen);
-    let mut both_sides = m.clone();
-    both_sides.file.one_sided.clear();
-    assert_eq!(left, both_sides.sample_each(&[cond(None, prim.history)], 7, |_, _| ControlFlow::Continue(())).unwrap());
-    // No side asked: each sample of a batch is one of the two, both occur, and the seed
-    // decides.
-    let batch: Vec<Conditions> = (0..12).map(|_| cond(None, prim.history)).collect();
-    let drawn = run(&batch, &mut seen);
-    assert_eq!(drawn, run(&batch, &mut seen));
-    let lefts = run(&vec![cond(Some(Side::Left), prim.history); 12], &mut seen);
-    let rights = run(&vec![cond(Some(Side::Right), prim.history); 12], &mut seen);
-    let n_left = (0..12).filter(|&i| drawn[i] == lefts[i]).count();
-    let n_right = (0..12).filter(|&i| drawn[i] == rights[i]).count();
-    assert_eq!(n_left + n_right, 12);
-    assert!(n_left > 0 && n_right > 0, "{n_left} left, {n_right} right");
-    // Refused: a side for a maneuver learned on both sides, and a far side with no direction.
-    let e = m.sample_each(&[Conditions { action: Some(1), ..cond(Some(Side::Right), prim.history) }], 7, |_, _| ControlFlow::Continue(())).unwrap_err().to_string();
-    assert!(e.contains("side") && e.contains("barrel_roll"), "{e}");
-    let e = m.sample_each(&[Conditions { target: Some([0.0, 0.0, 2.0]), ..cond(Some(Side::Right), hover_history()) }], 7, |_, _| ControlFlow::Continue(())).unwrap_err().to_string();
-    assert!(e.contains("side") && e.contains("direction"), "{e}");
-    // A model file naming a maneuver it does not have.
-    let bad = dir.path().join("bad_sided");
-    std::fs::create_dir_all(&bad).unwrap();
-    std::fs::copy(out.join("aerodm.safetensors"), bad.join("aerodm.safetensors")).unwrap();
-    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { one_sided: vec!["wall_walk".into()], ..m.file.clone() }).unwrap()).unwrap();
-    let e = Model::load(&bad).unwrap_err().to_string();
-    assert!(e.contains("config.json") && e.contains("one_sided") && e.contains("wall_walk"), "{e}");
 }

@@ -19,7 +19,6 @@
 
 pub mod generate;
 pub mod plot;
-pub mod side;
 pub mod stats;
 pub mod store;
 
@@ -94,26 +93,6 @@ pub fn make_frame(pad: bool, p: &Vector3<f64>, r: &Matrix3<f64>) -> Frame {
         f[4 + k] = r6[k] as f32;
     }
     f
-}
-
-/// `v ↦ M v` with `M = I − 2 n nᵀ`: the mirror image in the plane through the origin of
-/// unit normal `n`.
-pub fn mirror_point(v: [f32; 3], n: &Vector3<f64>) -> [f32; 3] {
-    let v = Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64);
-    let w = v - 2.0 * n.dot(&v) * n;
-    [w.x as f32, w.y as f32, w.z as f32]
-}
-
-/// The mirror image of a frame in the vertical plane through the origin of horizontal unit
-/// normal `n`: the position `p ↦ M p` and the attitude `R ↦ M R S` with `S = diag(1, −1, 1)`:
-/// the heading and the thrust axis mirrored, the body y axis flipped so that the frame
-/// stays a rotation (a quadrotor is symmetric in its body y). The flag is kept.
-pub fn mirror_frame(f: &Frame, n: &Vector3<f64>) -> Frame {
-    let mut g = *f;
-    g[1..4].copy_from_slice(&mirror_point([f[1], f[2], f[3]], n));
-    g[4..7].copy_from_slice(&mirror_point([f[4], f[5], f[6]], n));
-    g[7..10].copy_from_slice(&mirror_point([-f[7], -f[8], -f[9]], n));
-    g
 }
 
 /// Position of a frame.
@@ -194,19 +173,6 @@ impl Primitive {
             history: std::array::from_fn(|k| frame(&self.history[k])),
             frames: std::array::from_fn(|k| frame(&self.frames[k])),
             target: [tx, ty, self.target[2]],
-            action: self.action,
-            length: self.length,
-        }
-    }
-
-    /// The mirror image of the primitive in the vertical plane through the start whose
-    /// horizontal unit normal is `n` ([`mirror_frame`], the target mirrored too). A flight and
-    /// its mirror image are equally flyable; mirroring twice gives the primitive back.
-    pub fn mirrored(&self, n: &Vector3<f64>) -> Primitive {
-        Primitive {
-            history: std::array::from_fn(|k| mirror_frame(&self.history[k], n)),
-            frames: std::array::from_fn(|k| mirror_frame(&self.frames[k], n)),
-            target: mirror_point(self.target, n),
             action: self.action,
             length: self.length,
         }

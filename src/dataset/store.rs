@@ -147,15 +147,6 @@ impl Records {
         }
     }
 
-    /// Replaces primitive `i`'s history, frames, target, action and length with `p`'s.
-    pub fn set(&mut self, i: usize, p: &Primitive) {
-        self.history[i * HISTORY * FRAME_DIM..(i + 1) * HISTORY * FRAME_DIM].copy_from_slice(p.history.as_flattened());
-        self.frames[i * HORIZON * FRAME_DIM..(i + 1) * HORIZON * FRAME_DIM].copy_from_slice(p.frames.as_flattened());
-        self.target[3 * i..3 * i + 3].copy_from_slice(&p.target);
-        self.action[i] = p.action;
-        self.length[i] = p.length;
-    }
-
     /// Serializes to safetensors bytes with `meta` under [`CHUNK_META_KEY`].
     pub fn to_safetensors(&self, meta: &str) -> Vec<u8> {
         let n = self.len();

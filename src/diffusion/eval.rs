@@ -217,7 +217,7 @@ fn orthonormality_error(f: &Frame) -> f64 {
 pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, seed: u64, batch: usize) -> Result<Report, SampleError> {
     let actions = m.file.actions.len();
     let prims = held_out(r, actions, per);
-    let cond = |p: &Primitive, target: Option<[f32; 3]>| Conditions { history: p.history, target, action: Some(p.action), side: None };
+    let cond = |p: &Primitive, target: Option<[f32; 3]>| Conditions { history: p.history, target, action: Some(p.action) };
     let full: Vec<Conditions> = prims.iter().map(|p| cond(p, Some(p.target))).collect();
     let samples = run(m, &full, seed, batch)?;
     let terminal: Vec<f64> = prims.iter().zip(&samples).map(|(p, s)| terminal_error(s, p.target)).collect();

@@ -19,11 +19,7 @@ use super::schedule::Schedule;
 use super::guidance::{Guide, Placement};
 use super::train::{CheckpointInfo, Normalizer};
 use super::{Error, file_err, read_f32};
-use crate::dataset::side::{Side, plane_normal};
-use crate::dataset::{FRAME_DIM, Frame, HISTORY, HORIZON, mirror_frame, mirror_point};
-use nalgebra::Vector3;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use crate::dataset::{FRAME_DIM, Frame, HISTORY, HORIZON};
 
 /// `config.json` of a model directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -63,12 +59,6 @@ pub struct ModelFile {
     /// al. 2024 find guidance at the noisiest and at the last steps costs more than it gives).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cfg_steps: Option<[usize; 2]>,
-    /// The mirrored maneuvers the network learned on their canonical side only
-    /// ([`crate::dataset::side`], `one_sided` of the training run): a sample of one of them
-    /// is drawn on either side, or on the side asked ([`Conditions::side`]), by mirroring its
-    /// conditions in and its frames out.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub one_sided: Vec<String>,
 }
 
 fn one() -> f32 {
@@ -92,7 +82,6 @@ impl ModelFile {
             cfg_scale: 1.0,
             cfg_keeps_target: false,
             cfg_steps: None,
-            one_sided: info.config.one_sided.clone(),
         }
     }
 
@@ -108,9 +97,6 @@ impl ModelFile {
         }
         if let Some((field, msg)) = file.sampler_problem() {
             return Err(file_err(&cfg_path, format!("{field}: {msg}")));
-        }
-        if let Some(n) = file.one_sided.iter().find(|n| !file.actions.contains(n)) {
-            return Err(file_err(&cfg_path, format!("one_sided: {n:?} is not one of the actions ({})", file.actions.join(", "))));
         }
         Ok(file)
     }
@@ -224,8 +210,6 @@ pub struct Request {
     pub batch: usize,
     /// Seed of the initial noise and of every step's noise.
     pub seed: u64,
-    /// The side of a one-sided maneuver ([`Conditions::side`]).
-    pub side: Option<Side>,
 }
 
 /// A hovering history: five frames at the origin, level, flag 0.
@@ -263,49 +247,9 @@ pub struct Conditions {
     pub target: Option<[f32; 3]>,
     /// The action id, or none.
     pub action: Option<u32>,
-    /// The side to fly a one-sided maneuver on ([`ModelFile::one_sided`]); none: either, drawn
-    /// with the seed. Only for the model's one-sided maneuvers.
-    pub side: Option<Side>,
 }
 
-/// Stream of the side draws (mixed into the seed).
-const SIDE_STREAM: u64 = 0x5_1DE5;
-
 impl Model {
-    /// Per sample, the normal of the plane its network input and output are mirrored in
-    /// (none: as asked): those of a one-sided maneuver to be flown on the non-canonical side,
-    /// asked or drawn ([`crate::dataset::side`]).
-    fn mirror_planes(&self, conds: &[Conditions], seed: u64) -> Result<Vec<Option<Vector3<f64>>>, SampleError> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ SIDE_STREAM);
-        conds
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                let drawn = if rng.random_bool(0.5) { Side::Right } else { Side::Left };
-                let one_sided = c.action.is_some_and(|a| self.file.one_sided.iter().any(|n| self.file.actions.get(a as usize) == Some(n)));
-                match (c.side, one_sided) {
-                    (None, false) => Ok(None),
-                    (Some(_), false) => Err(SampleError::Request(format!(
-                        "side (sample {i}): only a maneuver the model learned on one side can be asked for a side ({}); this one is {}",
-                        if self.file.one_sided.is_empty() { "none".to_string() } else { self.file.one_sided.join(", ") },
-                        c.action.and_then(|a| self.file.actions.get(a as usize)).map_or("none", |n| n.as_str())
-                    ))),
-                    (side, true) => {
-                        let plane = plane_normal(c.target, &c.history);
-                        match (side.unwrap_or(drawn), plane) {
-                            (Side::Left, _) => Ok(None),
-                            (Side::Right, Some(n)) => Ok(Some(n)),
-                            (Side::Right, None) if side.is_none() => Ok(None),
-                            (Side::Right, None) => Err(SampleError::Request(format!(
-                                "side (sample {i}): no direction of travel to take a side of (the target is not away from the start horizontally and the history does not move)"
-                            ))),
-                        }
-                    }
-                }
-            })
-            .collect()
-    }
-
     /// Network passes per primitive: the chain's steps, plus the guide's noise-free steps at
     /// `k = 0` when sampling is guided (each reported to `on_step`).
     pub fn network_passes(&self, guidance: Option<&super::guidance::GuidanceConfig>) -> usize {
@@ -317,7 +261,7 @@ impl Model {
     /// each denoising step with the step index (from `T−1` down to 0) and the clamped
     /// prediction in normalized space; returning `Break` cancels.
     pub fn sample(&self, req: &Request, on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
-        let c = Conditions { history: req.history, target: req.target, action: req.action, side: req.side };
+        let c = Conditions { history: req.history, target: req.target, action: req.action };
         self.sample_each(&vec![c; req.batch], req.seed, on_step)
     }
 
@@ -360,15 +304,6 @@ impl Model {
         {
             return Err(SampleError::Request(format!("guidance: {} origins and {} histories for {b} samples", at.origins.len(), at.histories.len())));
         }
-        let planes = self.mirror_planes(conds, seed)?;
-        let conds: Vec<Conditions> = conds
-            .iter()
-            .zip(&planes)
-            .map(|(c, n)| match n {
-                None => c.clone(),
-                Some(n) => Conditions { history: c.history.map(|f| mirror_frame(&f, n)), target: c.target.map(|t| mirror_point(t, n)), ..c.clone() },
-            })
-            .collect();
         let dev = Device::Cpu;
         let norm = &self.file.normalizer;
         let mut h: Vec<f32> = conds.iter().flat_map(|c| c.history.iter().flatten().copied()).collect();
@@ -414,7 +349,7 @@ impl Model {
             let (c, u) = (out.narrow(0, 0, b)?, out.narrow(0, b, b)?);
             &u + ((c - &u)? * w as f64)?
         };
-        let mut v = denoise(&self.schedule, norm, b, seed, predict, guide, &planes, on_step)?;
+        let mut v = denoise(&self.schedule, norm, b, seed, predict, guide, on_step)?;
         norm.frames_from_unit(&mut v);
         Ok(v.chunks(HORIZON * FRAME_DIM).map(|s| s.chunks(FRAME_DIM).map(|f| std::array::from_fn(|j| f[j])).collect()).collect())
     }
@@ -426,11 +361,6 @@ impl Model {
 /// adds the posterior noise (none at `k = 0`, where `μ = x̂⁰`); then the guide's extra
 /// noise-free steps at `k = 0` and its final pass ([`Guide::finish`]). Returns the
 /// normalized frames, flattened.
-///
-/// `planes` (empty, or one per sample): the chain of a sample with a plane runs mirrored in
-/// it (its network's conditions were mirrored); the guide, `on_step` and the result see
-/// every sample as it flies in the world.
-#[allow(clippy::too_many_arguments)]
 pub fn denoise(
     schedule: &Schedule,
     norm: &Normalizer,
@@ -438,22 +368,8 @@ pub fn denoise(
     seed: u64,
     mut predict: impl FnMut(&Tensor, usize) -> candle_core::Result<Tensor>,
     guide: Option<(&Guide, &Placement)>,
-    planes: &[Option<Vector3<f64>>],
     mut on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>,
 ) -> Result<Vec<f32>, SampleError> {
-    let mirrored = planes.iter().any(Option::is_some);
-    // Mirrors the samples with a plane, in normalized units (an involution: model ↔ world).
-    let flip = |v: &mut [f32]| {
-        for (s, n) in v.chunks_mut(HORIZON * FRAME_DIM).zip(planes) {
-            let Some(n) = n else { continue };
-            norm.frames_from_unit(s);
-            for f in s.chunks_mut(FRAME_DIM) {
-                let g = mirror_frame(&std::array::from_fn(|j| f[j]), n);
-                f.copy_from_slice(&g);
-            }
-            norm.frames_to_unit(s);
-        }
-    };
     let dev = Device::Cpu;
     let shape = (b, HORIZON, FRAME_DIM);
     let lo = Tensor::from_vec(norm.frame_box.iter().map(|b| b[0]).collect::<Vec<_>>(), (1, 1, FRAME_DIM), &dev)?;
@@ -466,25 +382,15 @@ pub fn denoise(
         match guide {
             Some((g, at)) if g.config.guides(k, steps) => {
                 let mut v = mu.flatten_all()?.to_vec1::<f32>()?;
-                flip(&mut v);
                 g.apply(&mut v, norm, at);
-                flip(&mut v);
                 Ok(Tensor::from_vec(v, shape, &dev)?)
             }
             _ => Ok(mu),
         }
     };
-    let mut report = |k: usize, x0: &Tensor| -> Result<ControlFlow<()>, SampleError> {
-        if !mirrored {
-            return Ok(on_step(k, x0));
-        }
-        let mut v = x0.flatten_all()?.to_vec1::<f32>()?;
-        flip(&mut v);
-        Ok(on_step(k, &Tensor::from_vec(v, shape, &dev)?))
-    };
     for k in (0..steps).rev() {
         let x0 = predict(&x, k)?.broadcast_maximum(&lo)?.broadcast_minimum(&hi)?;
-        if report(k, &x0)?.is_break() {
+        if on_step(k, &x0).is_break() {
             return Err(SampleError::Cancelled);
         }
         let (c1, c2, var) = schedule.posterior(k);
@@ -499,13 +405,12 @@ pub fn denoise(
     }
     for _ in 0..extra {
         let x0 = predict(&x, 0)?.broadcast_maximum(&lo)?.broadcast_minimum(&hi)?;
-        if report(0, &x0)?.is_break() {
+        if on_step(0, &x0).is_break() {
             return Err(SampleError::Cancelled);
         }
         x = guided(x0, 0)?;
     }
     let mut out = x.flatten_all()?.to_vec1::<f32>()?;
-    flip(&mut out);
     if let Some((g, at)) = guide
         && g.config.final_steps > 0
         && g.config.guides(0, steps)

@@ -221,11 +221,6 @@ pub struct TrainConfig {
     /// network's inputs and outputs mean what they meant, and trains on this run's data.
     /// False, the default: `init` must come from this very data.
     pub fine_tune: bool,
-    /// Mirrored maneuvers (by name) learned on their canonical side only
-    /// ([`crate::dataset::side`]): `aerodm train` replaces each of their primitives flown on
-    /// the other side by its mirror image, and the sampler mirrors a request for the other
-    /// side. Empty, the default: every primitive as the data has it (the paper's).
-    pub one_sided: Vec<String>,
 }
 
 impl Default for TrainConfig {
@@ -260,7 +255,6 @@ impl Default for TrainConfig {
             checkpoint_every: 100,
             init: None,
             fine_tune: false,
-            one_sided: Vec::new(),
         }
     }
 }

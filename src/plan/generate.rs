@@ -225,7 +225,7 @@ pub fn step(
         .iter()
         .map(|t| {
             let d = ask.target - t.origin();
-            Conditions { history: t.history(), target: Some([d.x as f32, d.y as f32, d.z as f32]), action: ask.action, side: None }
+            Conditions { history: t.history(), target: Some([d.x as f32, d.y as f32, d.z as f32]), action: ask.action }
         })
         .collect();
     let guide = guidance.map(|g| Guide::collision(*g, venue.field.clone(), venue.radius));
