@@ -704,6 +704,25 @@ mod tests {
     }
 
     #[test]
+    fn a_failed_plan_says_so_in_the_timeline_and_the_status_bar() {
+        // What a user sees when planning fails (a routine whose frames cross an obstacle): no
+        // plots, a pointer to the status bar, and the planner's reason there.
+        let mut st = state(&[[4.0, 0.0, 2.0]]);
+        st.plans.status = PlanStatus::Failed("frame 48 (primitive 0) is 0.030 m from obstacle \"partition 1 left\"".into());
+        let mut playback = Playback::default();
+        let mut h = Harness::builder().with_size(egui::vec2(900.0, 400.0)).build_ui_state(
+            move |ui, st: &mut State| {
+                egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, &st.doc, &st.plans, None));
+                bottom_panel(ui, &st.doc, &st.plans, &mut st.sel, &mut playback);
+            },
+            st,
+        );
+        h.run();
+        h.get_by_label("no flight: planning failed (see the status bar)");
+        h.get_by_label_contains("planning failed: frame 48 (primitive 0) is 0.030 m from obstacle \"partition 1 left\"");
+    }
+
+    #[test]
     fn a_window_over_the_panels_takes_its_clicks() {
         // The structure of `panels`: a root Ui on the background layer holding the panels,
         // then a window on top. Its button must take the click.
