@@ -155,7 +155,7 @@ pub fn generate(a: &GenerateArgs) -> Result<ExitCode> {
     let n = routine.primitives.len();
     let mut p = Progress::new("denoising steps", (n * model.network_passes(settings.guidance.as_ref())) as u64, 0);
     let t = std::time::Instant::now();
-    let g = generate_routine(&model, &world, &routine, &settings, &classifier, |e| {
+    let g = generate_routine(&model, &world, &routine, &settings, &lib, &classifier, |e| {
         if let Event::Step { primitive, attempt: 0, .. } = e {
             p.advance(1, &format!("primitive {}/{n}", primitive + 1));
         }
@@ -345,10 +345,10 @@ pub fn bench(model: &Option<PathBuf>, scene: &str, batches: &[usize]) -> Result<
     let lib = Library::builtin()?;
     let classifier = Classifier::new(&lib);
     let mut routine = Routine::new(scene, &world);
-    routine.primitives = tg.iter().map(|p| aerodm::routine::Primitive { target: [p.x, p.y, p.z], maneuver: aerodm::routine::ANY.into() }).collect();
+    routine.primitives = tg.iter().map(|p| aerodm::routine::Primitive { target: [p.x, p.y, p.z], maneuver: aerodm::routine::ANY.into(), mirrored: None }).collect();
     let settings = GenerateSettings::default();
     let t = std::time::Instant::now();
-    let r = generate_routine(&m, &world, &routine, &settings, &classifier, |_| ControlFlow::Continue(()));
+    let r = generate_routine(&m, &world, &routine, &settings, &lib, &classifier, |_| ControlFlow::Continue(()));
     let secs = t.elapsed().as_secs_f64();
     let outcome = match &r {
         Ok(g) => format!("{} frames", g.frames.positions.len()),

@@ -39,6 +39,13 @@ pub struct Primitive {
     /// Maneuver name from the library, or [`ANY`].
     #[serde(default = "any")]
     pub maneuver: String,
+    /// Whether to fly the maneuver's mirror image (its local y → −y: the wall ride's wall on
+    /// the left instead of the right, the barrel roll, split-S and Immelmann rolling the other
+    /// way). Absent: the optimizer's layouts fly it as designed and the model chooses. Kept but
+    /// not used for a maneuver without a mirror image (`mirror` in its file) or [`ANY`], so
+    /// that switching the maneuver back keeps the choice.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mirrored: Option<bool>,
 }
 
 fn any() -> String {
@@ -306,6 +313,15 @@ pub enum Edit {
         /// After.
         to: String,
     },
+    /// Choose the side of a mirrored maneuver ([`Primitive::mirrored`]).
+    SetMirrored {
+        /// Which primitive.
+        index: usize,
+        /// Before.
+        from: Option<bool>,
+        /// After.
+        to: Option<bool>,
+    },
     /// Change the start.
     SetStart {
         /// Before.
@@ -341,6 +357,7 @@ impl Edit {
             Edit::Move { from, to } => Edit::Move { from: to, to: from },
             Edit::SetTarget { index, from, to } => Edit::SetTarget { index, from: to, to: from },
             Edit::SetManeuver { index, from, to } => Edit::SetManeuver { index, from: to, to: from },
+            Edit::SetMirrored { index, from, to } => Edit::SetMirrored { index, from: to, to: from },
             Edit::SetStart { from, to } => Edit::SetStart { from: to, to: from },
             Edit::Rename { from, to } => Edit::Rename { from: to, to: from },
         }
@@ -349,7 +366,7 @@ impl Edit {
     /// The first primitive whose flight this edit changes (everything after it is re-planned).
     pub fn first_affected(&self) -> usize {
         match self {
-            Edit::Insert { index, .. } | Edit::Remove { index, .. } | Edit::SetTarget { index, .. } | Edit::SetManeuver { index, .. } => *index,
+            Edit::Insert { index, .. } | Edit::Remove { index, .. } | Edit::SetTarget { index, .. } | Edit::SetManeuver { index, .. } | Edit::SetMirrored { index, .. } => *index,
             Edit::Move { from, to } => *from.min(to),
             Edit::SetStart { .. } => 0,
             Edit::Rename { .. } => usize::MAX,
@@ -386,6 +403,10 @@ impl Edit {
             },
             Edit::SetManeuver { index, to, .. } => match r.primitives.get_mut(*index) {
                 Some(p) => p.maneuver = to.clone(),
+                None => return fail(format!("index {index} ≥ {n} primitives")),
+            },
+            Edit::SetMirrored { index, to, .. } => match r.primitives.get_mut(*index) {
+                Some(p) => p.mirrored = *to,
                 None => return fail(format!("index {index} ≥ {n} primitives")),
             },
             Edit::SetStart { to, .. } => r.start = *to,
@@ -498,7 +519,7 @@ mod tests {
             name: "t".into(),
             scene: "factory".into(),
             start: Start { pos: [1.0, 0.0, 1.5], yaw: 0.0 },
-            primitives: (0..3).map(|i| Primitive { target: [3.0 * (i + 1) as f64, 0.0, 2.0], maneuver: ANY.into() }).collect(),
+            primitives: (0..3).map(|i| Primitive { target: [3.0 * (i + 1) as f64, 0.0, 2.0], maneuver: ANY.into(), mirrored: None }).collect(),
             seed: 0,
         }
     }
@@ -507,11 +528,12 @@ mod tests {
     fn every_edit_undoes_and_redoes_exactly() {
         let base = routine();
         let edits = vec![
-            Edit::Insert { index: 1, primitive: Primitive { target: [0.0, 1.0, 2.0], maneuver: "power_loop".into() } },
+            Edit::Insert { index: 1, primitive: Primitive { target: [0.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None } },
             Edit::Remove { index: 2, primitive: base.primitives[2].clone() },
             Edit::Move { from: 0, to: 2 },
             Edit::SetTarget { index: 1, from: base.primitives[1].target, to: [9.0, 9.0, 9.0] },
             Edit::SetManeuver { index: 0, from: ANY.into(), to: "split_s".into() },
+            Edit::SetMirrored { index: 0, from: None, to: Some(true) },
             Edit::SetStart { from: base.start, to: Start { pos: [2.0, 2.0, 2.0], yaw: 1.0 } },
             Edit::Rename { from: "t".into(), to: "u".into() },
         ];
@@ -523,6 +545,7 @@ mod tests {
                 Edit::Remove { index, .. } => Edit::Remove { index, primitive: r.primitives[index].clone() },
                 Edit::SetTarget { index, to, .. } => Edit::SetTarget { index, from: r.primitives[index].target, to },
                 Edit::SetManeuver { index, to, .. } => Edit::SetManeuver { index, from: r.primitives[index].maneuver.clone(), to },
+                Edit::SetMirrored { index, to, .. } => Edit::SetMirrored { index, from: r.primitives[index].mirrored, to },
                 e => e,
             };
             h.apply(&mut r, e, None).unwrap();

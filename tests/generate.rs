@@ -326,7 +326,7 @@ fn tiny_setup(dir: &Path) -> (Model, World, Routine) {
     let m = Model::load(&out).unwrap();
     let w = ball_world([30.0, 20.0, 5.0], 1.0, [-60.0, -60.0, -30.0], [60.0, 60.0, 30.0]);
     let mut r = Routine::new("ball", &w);
-    r.primitives = vec![Primitive { target: [5.0, 1.0, 2.0], maneuver: "power_loop".into() }, Primitive { target: [10.0, -1.0, 2.5], maneuver: "any".into() }];
+    r.primitives = vec![Primitive { target: [5.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None }, Primitive { target: [10.0, -1.0, 2.5], maneuver: "any".into(), mirrored: None }];
     r.seed = 4;
     (m, w, r)
 }
@@ -335,10 +335,11 @@ fn tiny_setup(dir: &Path) -> (Model, World, Routine) {
 fn generation_is_seeded_and_cancels_within_one_denoising_step() {
     let dir = tempfile::tempdir().unwrap();
     let (m, w, r) = tiny_setup(dir.path());
-    let c = Classifier::new(&Library::builtin().unwrap());
+    let lib = Library::builtin().unwrap();
+    let c = Classifier::new(&lib);
     let s = GenerateSettings { batch: 6, ..Default::default() };
     let (mut steps_seen, mut done) = (0, Vec::new());
-    let a = generate(&m, &w, &r, &s, &c, |e| {
+    let a = generate(&m, &w, &r, &s, &lib, &c, |e| {
         match e {
             Event::Step { .. } => steps_seen += 1,
             Event::Primitive { primitive, track } => done.push((primitive, track.primitives())),
@@ -349,15 +350,15 @@ fn generation_is_seeded_and_cancels_within_one_denoising_step() {
     let steps = m.schedule.steps() + s.guidance.unwrap().extra_steps;
     assert_eq!(steps_seen, 2 * steps, "a step event per network pass and primitive");
     assert_eq!(done, vec![(0, 1), (1, 2)], "each finished primitive with the flight so far");
-    let b = generate(&m, &w, &r, &s, &c, |_| ControlFlow::Continue(())).unwrap();
+    let b = generate(&m, &w, &r, &s, &lib, &c, |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(a.frames, b.frames, "the same seed gives the same routine");
     assert_eq!(a.track.primitives(), 2);
-    let other = generate(&m, &w, &Routine { seed: 5, ..r.clone() }, &s, &c, |_| ControlFlow::Continue(())).unwrap();
+    let other = generate(&m, &w, &Routine { seed: 5, ..r.clone() }, &s, &lib, &c, |_| ControlFlow::Continue(())).unwrap();
     assert_ne!(a.frames.positions, other.frames.positions, "another seed, another routine");
     // Cancel at the 7th denoising step of the second primitive: nothing runs after it.
     let mut after = 0;
     let mut cancelled = false;
-    let e = generate(&m, &w, &r, &s, &c, |e| {
+    let e = generate(&m, &w, &r, &s, &lib, &c, |e| {
         if cancelled {
             after += 1;
         }
@@ -383,11 +384,12 @@ fn generation_is_seeded_and_cancels_within_one_denoising_step() {
 fn bad_routines_are_refused_before_any_sampling() {
     let dir = tempfile::tempdir().unwrap();
     let (m, w, r) = tiny_setup(dir.path());
-    let c = Classifier::new(&Library::builtin().unwrap());
+    let lib = Library::builtin().unwrap();
+    let c = Classifier::new(&lib);
     let s = GenerateSettings { batch: 4, ..Default::default() };
     let run = |r: &Routine, w: &World| {
         let mut sampled = 0;
-        let e = generate(&m, w, r, &s, &c, |_| {
+        let e = generate(&m, w, r, &s, &lib, &c, |_| {
             sampled += 1;
             ControlFlow::Continue(())
         })
@@ -511,4 +513,36 @@ fn the_shipped_no_history_model_starts_worse_than_its_twin() {
     let (b, t) = (jumps(&blind), jumps(&twin));
     eprintln!("attitude jump, median: no history {b:.3} rad, twin {t:.3} rad");
     assert!(b > 2.0 * t && b > 0.5, "attitude jump at the first frame: no history {b:.3} rad, twin {t:.3} rad");
+}
+
+/// A primitive that asks for a side of a mirrored maneuver gets a sample on that side: the
+/// wall ride with its wall on the right (as designed) or on the left (mirrored), judged by
+/// the kept frames' positions alone (their acceleration plus gravity against the direction of
+/// travel, where it first leans sideways), not by the attitudes the selection looked at.
+#[test]
+fn the_shipped_model_flies_the_wall_ride_on_the_side_asked() {
+    let m = shipped_model();
+    let lib = Library::builtin().unwrap();
+    let c = Classifier::new(&lib);
+    let w = ball_world([30.0, 20.0, 5.0], 1.0, [-60.0, -60.0, -30.0], [60.0, 60.0, 30.0]);
+    let s = GenerateSettings { batch: 16, ..Default::default() };
+    let lean = |pos: &[[f64; 3]]| -> Option<f64> {
+        let p: Vec<Vector3<f64>> = pos.iter().map(|q| Vector3::from(*q)).collect();
+        (1..p.len() - 1).find_map(|k| {
+            let v = (p[k + 1] - p[k - 1]) / (2.0 * DT);
+            let thrust = ((p[k + 1] - 2.0 * p[k] + p[k - 1]) / (DT * DT) + Vector3::new(0.0, 0.0, 9.81)).normalize();
+            let left = Vector3::new(-v.y, v.x, 0.0).try_normalize(1.0)?;
+            let d = thrust.dot(&left);
+            (d.abs() > 0.5).then_some(d)
+        })
+    };
+    for mirrored in [false, true] {
+        let mut r = Routine::new("ball", &w);
+        r.primitives = vec![Primitive { target: [14.0, 0.0, 2.0], maneuver: "wall_ride".into(), mirrored: Some(mirrored) }];
+        r.seed = 2;
+        let g = generate(&m, &w, &r, &s, &lib, &c, |_| ControlFlow::Continue(())).unwrap();
+        assert_eq!(g.outcomes[0].classified, "wall_ride");
+        let d = lean(&g.frames.positions).expect("the kept wall ride leans sideways");
+        assert_eq!(d < 0.0, mirrored, "mirrored {mirrored}: first sideways lean {d:.2} (left of travel > 0)");
+    }
 }

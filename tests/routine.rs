@@ -28,7 +28,7 @@ fn targets_in_obstacles_out_of_bounds_or_out_of_reach_are_flagged_with_the_reaso
     let outside = [6.0, -1.5, 40.0];
     let far = [30.0, -1.5, 2.0];
     for t in [good, in_tank, outside, far] {
-        r.primitives.push(Primitive { target: t, maneuver: "any".into() });
+        r.primitives.push(Primitive { target: t, maneuver: "any".into(), mirrored: None });
     }
     let issues = r.issues(&world, &Reach::default());
     assert!(!issues.iter().any(|i| i.primitive == Some(0)), "{issues:?}");
@@ -89,4 +89,72 @@ fn replanning_from_an_edited_primitive_keeps_the_ones_before_it() {
     // Cancellation stops before the next primitive.
     let cancelled = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &AtomicBool::new(true), &mut |_, _| {});
     assert!(matches!(cancelled, Err(aerodm::plan::preview::PreviewError::Cancelled)));
+}
+
+/// `mirrored`: the optimizer's layouts fly a maneuver's mirror image, judged from the planned
+/// flight's own thrust (its acceleration plus gravity against the direction of travel), and
+/// the side detector the model's generation uses agrees with it.
+#[test]
+fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
+    use aerodm::maneuver::design::{flies_mirrored, layout_heading};
+    use nalgebra::Vector3;
+    let world = factory();
+    let library = Library::builtin().unwrap();
+    let mut routine = Routine::load(&root().join("tests/data/routines/factory5.json"), &library).unwrap();
+    routine.primitives.truncate(2); // a power loop, then a barrel roll
+    routine.primitives.push(Primitive { target: [27.0, 6.5, 2.0], maneuver: "wall_ride".into(), mirrored: None });
+    let (quad, settings, stop) = (Quadrotor::default(), PreviewSettings::default(), AtomicBool::new(false));
+    // The lateral thrust (towards the left of travel) where the flight first leans sideways.
+    let lean = |t: &aerodm::minco::Trajectory| -> f64 {
+        let n = (t.duration() / 0.01) as usize;
+        (0..n)
+            .map(|k| k as f64 * 0.01)
+            .filter_map(|s| {
+                let thrust = (t.eval(s, 2) + Vector3::new(0.0, 0.0, 9.81)).normalize();
+                let v = t.eval(s, 1);
+                // Where the flight has a horizontal direction (not while it turns back).
+                let left = Vector3::new(-v.y, v.x, 0.0).try_normalize(1.0)?;
+                Some(thrust.dot(&left))
+            })
+            .find(|d| d.abs() > 0.5)
+            .expect("the maneuver leans sideways")
+    };
+    let mut sides = Vec::new();
+    for mirrored in [None, Some(false), Some(true)] {
+        for i in [1, 2] {
+            routine.primitives[i].mirrored = mirrored;
+        }
+        let plans = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
+        let f = frames(&plans, &quad, "factory").unwrap();
+        let tags = f.primitive.as_ref().unwrap();
+        let mut side = Vec::new();
+        for i in [1, 2] {
+            let l = lean(&plans[i].trajectory);
+            // The detector on the primitive's frames, in the layout's local frame.
+            let start = plans[i - 1].end_pos;
+            let psi = layout_heading(library.get(&routine.primitives[i].maneuver).unwrap(), start, Vector3::from(routine.primitives[i].target));
+            let r6 = f.r6.as_ref().unwrap();
+            let own: Vec<aerodm::dataset::Frame> = (0..f.positions.len())
+                .filter(|&k| tags[k] as usize == i)
+                .map(|k| {
+                    let (p, r) = (f.positions[k], r6[k]);
+                    [0.0, p[0] as f32, p[1] as f32, p[2] as f32, r[0] as f32, r[1] as f32, r[2] as f32, r[3] as f32, r[4] as f32, r[5] as f32]
+                })
+                .collect();
+            assert_eq!(flies_mirrored(&own, &Vector3::new(-psi.sin(), psi.cos(), 0.0)), Some(l < 0.0), "primitive {i}, mirrored {mirrored:?}: lean {l:.2}");
+            side.push(l > 0.0);
+        }
+        sides.push(side);
+    }
+    // As designed, both lean left first (the roll through +y, the wall on the right); absent
+    // is as designed; mirrored, both lean right.
+    assert_eq!(sides, vec![vec![true, true], vec![true, true], vec![false, false]]);
+    // The choice survives a save and a load, and is left out of files that make none.
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("r.json");
+    std::fs::write(&p, serde_json::to_string_pretty(&routine).unwrap()).unwrap();
+    assert_eq!(Routine::load(&p, &library).unwrap(), routine);
+    routine.primitives[1].mirrored = None;
+    routine.primitives[2].mirrored = None;
+    assert!(!serde_json::to_string(&routine).unwrap().contains("mirrored"));
 }

@@ -130,7 +130,7 @@ fn add_at_cursor(doc: &mut Doc, sel: &mut Selection, view: &ViewOptions, camera:
     let b = crate::plan::preview::flyable_bounds(&doc.world);
     let target = Vector3::new(target.x.clamp(b.min[0], b.max[0]), target.y.clamp(b.min[1], b.max[1]), target.z.clamp(b.min[2], b.max[2]));
     let index = sel.primitive.map_or(doc.routine.primitives.len(), |i| i + 1).min(doc.routine.primitives.len());
-    doc.edit(Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into() } }, None);
+    doc.edit(Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into(), mirrored: None } }, None);
     sel.primitive = Some(index);
 }
 

@@ -267,7 +267,7 @@ fn run_generate(tx: &Sender<PlanMsg>, revision: u64, routine: &Routine, world: &
     }
     let _ = tx.send(PlanMsg::Started(revision, Some(0)));
     let classifier = crate::maneuver::classify::Classifier::new(library);
-    let result = crate::plan::generate::generate(model, world, routine, generate, &classifier, |e| {
+    let result = crate::plan::generate::generate(model, world, routine, generate, library, &classifier, |e| {
         if cancel.load(Ordering::Relaxed) {
             return std::ops::ControlFlow::Break(());
         }

@@ -205,7 +205,7 @@ pub fn add_primitive(doc: &mut Doc, sel: &mut Selection, after: Option<usize>) {
     let index = after.map_or(doc.routine.primitives.len(), |i| i + 1);
     let from = doc.routine.start_of(index);
     let target = from + Vector3::new(4.0, 0.0, 0.0);
-    doc.edit(Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into() } }, None);
+    doc.edit(Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into(), mirrored: None } }, None);
     sel.primitive = Some(index);
 }
 
@@ -277,6 +277,28 @@ fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, planner: &mut sup
     });
     if maneuver != p.maneuver {
         doc.edit(Edit::SetManeuver { index: i, from: p.maneuver.clone(), to: maneuver }, None);
+    }
+    // The side of a maneuver with a mirror image (the wall on the right or the left, the roll
+    // one way or the other).
+    if doc.library.get(&p.maneuver).is_ok_and(|m| m.mirror) {
+        let side_text = |m: Option<bool>| match m {
+            None => "either (layouts: as designed)",
+            Some(false) => "as designed",
+            Some(true) => "mirrored",
+        };
+        let mut mirrored = p.mirrored;
+        egui::ComboBox::from_label("Side")
+            .selected_text(side_text(mirrored))
+            .show_ui(ui, |ui| {
+                for m in [None, Some(false), Some(true)] {
+                    ui.selectable_value(&mut mirrored, m, side_text(m));
+                }
+            })
+            .response
+            .on_hover_text("Mirrored: the maneuver's mirror image (the wall ride's wall on the left, the rolls the other way). Either: the model flies whichever side its sample takes.");
+        if mirrored != p.mirrored {
+            doc.edit(Edit::SetMirrored { index: i, from: p.mirrored, to: mirrored }, None);
+        }
     }
     let mut target = p.target;
     if xyz(ui, "target", &mut target, drag_id) {
@@ -593,7 +615,7 @@ mod tests {
         let library = Library::load(&root.join("assets/maneuvers")).unwrap();
         let mut routine = Routine::new("factory", &world);
         for t in targets {
-            routine.primitives.push(Primitive { target: *t, maneuver: ANY.into() });
+            routine.primitives.push(Primitive { target: *t, maneuver: ANY.into(), mirrored: None });
         }
         State {
             doc: Doc::new(routine, None, Arc::new(world), Arc::new(library), Quadrotor::default()),
@@ -701,6 +723,25 @@ mod tests {
         h.state_mut().doc.undo();
         assert_eq!(h.state().doc.routine.primitives[0].maneuver, ANY);
         assert!(!h.state().doc.history.can_undo());
+    }
+
+    #[test]
+    fn the_side_menu_mirrors_a_maneuver_that_has_a_mirror_image() {
+        let mut st = state(&[[8.0, 0.0, 2.0]]);
+        st.doc.routine.primitives[0].maneuver = "power_loop".into();
+        st.sel.primitive = Some(0);
+        let mut h = harness(st);
+        h.run();
+        assert!(h.query_by_label("Side").is_none(), "a loop has no mirror image");
+        h.state_mut().doc.routine.primitives[0].maneuver = "wall_ride".into();
+        h.run();
+        h.get_by_label("Side").click();
+        h.run();
+        h.get_by_label("mirrored").click();
+        h.run();
+        assert_eq!(h.state().doc.routine.primitives[0].mirrored, Some(true));
+        h.state_mut().doc.undo();
+        assert_eq!(h.state().doc.routine.primitives[0].mirrored, None);
     }
 
     #[test]

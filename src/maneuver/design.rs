@@ -285,22 +285,22 @@ impl Default for Between {
 /// loop's entry faces the target, an Immelmann's faces away), entered `lead` metres along its
 /// entry heading at the start's height, with the geometry at `size` of its ranges (smaller
 /// where its keys would leave `bounds`) and no jitter. `bounds` keeps the flight inside the
-/// venue.
-pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vector3<f64>, target: Vector3<f64>, layout: &Between, bounds: Option<crate::optim::Bounds>) -> Problem {
+/// venue. `mirrored`: the maneuver's mirror image (local y → −y), where its file allows one.
+#[allow(clippy::too_many_arguments)]
+pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vector3<f64>, target: Vector3<f64>, layout: &Between, bounds: Option<crate::optim::Bounds>, mirrored: bool) -> Problem {
     let to = target - start;
-    let bearing = to.y.atan2(to.x);
     let mut waypoints = vec![Waypoint { pos: start.into(), body_z: None, time: None, radius: None, yaw: None }];
     let (description, arrive) = match maneuver {
         Some(m) => {
-            let e = Vector3::from(m.exit_direction);
-            let psi = bearing - e.y.atan2(e.x);
-            let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), psi);
+            let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), layout_heading(m, start, target));
+            let mirrored = mirrored && m.mirror;
+            let flip = |v: Vector3<f64>| if mirrored { Vector3::new(v.x, -v.y, v.z) } else { v };
             // The largest geometry up to `size` whose keys lie inside the bounds (a loop in a
             // 4 m room is smaller than one in a hall).
             let at = |size: f64| -> (ParamValues, Vector3<f64>, Vec<Vector3<f64>>) {
                 let params: ParamValues = m.params.iter().map(|(k, r)| (k.clone(), r[0] + (r[1] - r[0]) * size)).collect();
                 let entry = start + rot * Vector3::new(layout.lead, 0.0, 0.0) + Vector3::new(0.0, 0.0, m.entry_height(&params));
-                let keys = m.key_positions(&params).iter().map(|p| entry + rot * p).collect();
+                let keys = m.key_positions(&params).iter().map(|p| entry + rot * flip(*p)).collect();
                 (params, entry, keys)
             };
             let fits = |keys: &[Vector3<f64>]| bounds.is_none_or(|b| keys.iter().all(|k| (0..3).all(|i| k[i] >= b.min[i] && k[i] <= b.max[i])));
@@ -309,11 +309,11 @@ pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vect
             let (params, entry, _) = at(size);
             let local = m.key_positions(&params);
             for ((key, p), radius) in m.keys.iter().zip(&local).zip(m.key_radii(&params)) {
-                let body_z = key.body_z.map(|z| (rot * Vector3::from(z).normalize()).into());
-                waypoints.push(Waypoint { pos: (entry + rot * p).into(), body_z, time: None, radius, yaw: None });
+                let body_z = key.body_z.map(|z| (rot * flip(Vector3::from(z)).normalize()).into());
+                waypoints.push(Waypoint { pos: (entry + rot * flip(*p)).into(), body_z, time: None, radius, yaw: None });
             }
             let exit = Vector3::from(waypoints.last().map_or(start.into(), |w| w.pos));
-            (format!("{} from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})", m.title, start.x, start.y, start.z, target.x, target.y, target.z), target - exit)
+            (format!("{}{} from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})", m.title, if mirrored { " (mirrored)" } else { "" }, start.x, start.y, start.z, target.x, target.y, target.z), target - exit)
         }
         None => (format!("transit from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})", start.x, start.y, start.z, target.x, target.y, target.z), to),
     };
@@ -325,6 +325,25 @@ pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vect
         soft_end: Some(crate::optim::problem::SoftEnd { vel: 1.0, acc: 0.1, jerk: 0.01 }),
         ..problem(waypoints, start_vel, end_vel, description, bounds)
     }
+}
+
+/// The heading (rad, about the vertical) [`between`] turns a maneuver's local frame to: its
+/// exit points from `start` at `target` (a loop's entry faces the target, an Immelmann's
+/// faces away).
+pub fn layout_heading(m: &Maneuver, start: Vector3<f64>, target: Vector3<f64>) -> f64 {
+    let to = target - start;
+    let e = Vector3::from(m.exit_direction);
+    to.y.atan2(to.x) - e.y.atan2(e.x)
+}
+
+/// Whether `frames` fly the mirror image of a maneuver whose local y axis is `local_y` in
+/// the world (horizontal, unit; [`layout_heading`] turns `e_y` to it): the side of the first
+/// frame whose thrust axis leans more than 30° towards ±`local_y` — every mirrored design
+/// first tilts its thrust towards its local +y (the barrel roll's and split-S's roll, the wall
+/// ride's bank, the Immelmann's half roll), so `false` is the design, `true` its mirror
+/// image. `None` if no frame leans that far sideways.
+pub fn flies_mirrored(frames: &[crate::dataset::Frame], local_y: &Vector3<f64>) -> Option<bool> {
+    frames.iter().filter(|f| f[0] < 0.5).map(|f| crate::dataset::frame_body_z(f).dot(local_y)).find(|d| d.abs() > 0.5).map(|d| d < 0.0)
 }
 
 /// A plain transit (no maneuver) from the design origin to grid point `g` moved 2 m ahead,

@@ -13,10 +13,12 @@
 //! history, and the sample kept is chosen by this rule:
 //! 1. collision-free first — the coarse check, then the precise check (exact geometry,
 //!    every frame and the swept sphere between frames) on the candidates in score order;
-//! 2. among those, the lowest score `e_target + 1 m·[maneuver ≠ requested] + 2·j`, where
-//!    `e_target` is the distance (m) of the last real frame from the target, the maneuver is
-//!    the dataset's classifier on history + frames (only when one is requested), and `j` the
-//!    first frame's jump (m) beyond where the history's velocity puts it (a seam).
+//! 2. among those, the lowest score `e_target + 1 m·[maneuver ≠ requested] + 1 m·[side ≠
+//!    requested] + 2·j`, where `e_target` is the distance (m) of the last real frame from the
+//!    target, the maneuver is the dataset's classifier on history + frames (only when one is
+//!    requested), the side whether the sample flies the maneuver's mirror image
+//!    ([`crate::maneuver::design::flies_mirrored`], only when the primitive asks for one), and
+//!    `j` the first frame's jump (m) beyond where the history's velocity puts it (a seam).
 //!
 //! When no sample is free, the primitive is sampled again with a new seed and twice the batch,
 //! up to `retries` times; then generation fails naming the primitive, its target, how many
@@ -39,6 +41,7 @@ use crate::dataset::{DT, Frame, HISTORY, frame_pos, make_frame};
 use crate::diffusion::guidance::{Guide, GuidanceConfig, Placement};
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
 use crate::flight::rotation::r6_to_matrix;
+use crate::maneuver::Library;
 use crate::maneuver::classify::Classifier;
 use crate::routine::{ANY, IssueKind, Reach, Routine};
 use crate::world::{FramesFile, SdfGrid, World};
@@ -378,6 +381,7 @@ pub fn generate(
     world: &World,
     routine: &Routine,
     settings: &GenerateSettings,
+    library: &Library,
     classifier: &Classifier,
     mut on_event: impl FnMut(Event<'_>) -> ControlFlow<()>,
 ) -> Result<Generated, GenerateError> {
@@ -389,6 +393,15 @@ pub fn generate(
     for (i, p) in routine.primitives.iter().enumerate() {
         let action = if settings.action && p.maneuver != ANY { model.action_id(&p.maneuver) } else { None };
         let ask = Ask { target: Vector3::from(p.target), action };
+        // The side asked of a mirrored maneuver, and the maneuver's local y axis in the world
+        // as the optimizer's layouts would turn it from here.
+        let side = match (action, p.mirrored, library.get(&p.maneuver)) {
+            (Some(_), Some(mirrored), Ok(m)) if m.mirror => {
+                let psi = crate::maneuver::design::layout_heading(m, track.origin(), ask.target);
+                Some((mirrored, Vector3::new(-psi.sin(), psi.cos(), 0.0)))
+            }
+            _ => None,
+        };
         let (mut samples, mut coarse_free) = (0, 0);
         let mut closest: Option<(f64, String)> = None;
         let mut kept = None;
@@ -415,6 +428,11 @@ pub fn generate(
                         if classifier.classify(&flown) != model.file.actions[a as usize] {
                             score += 1.0;
                         }
+                    }
+                    if let Some((mirrored, local_y)) = &side
+                        && crate::maneuver::design::flies_mirrored(f, local_y) != Some(*mirrored)
+                    {
+                        score += 1.0;
                     }
                     (score, j, venue.coarse_collides(&o, f), venue.field_clearance(&o, f) >= 0.0)
                 })

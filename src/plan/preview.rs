@@ -98,7 +98,7 @@ pub fn plan_primitive(
     // frames' own check asks for the radius; post-processing then has room to move).
     let clearance = world.field().map(|f| crate::optim::Clearance::new(f, world.scene.drone_radius + world.scene.safety_margin));
     for layout in &layouts {
-        let mut problem = between(maneuver, start_pos, Vector3::from(start.vel), Vector3::from(p.target), layout, Some(flyable_bounds(world)));
+        let mut problem = between(maneuver, start_pos, Vector3::from(start.vel), Vector3::from(p.target), layout, Some(flyable_bounds(world)), p.mirrored == Some(true));
         problem.bounds = Some(layout_box(&problem, maneuver.and_then(|m| m.vertical_room).unwrap_or(1.0), flyable_bounds(world)));
         problem.start = start;
         // Only the thrust axes of these flights reach post-processing, so they are solved with
