@@ -207,13 +207,18 @@ fn problem(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<f
     }
 }
 
+/// A vector of a maneuver's local frame in its mirror image (local y → −y) if `mirrored`.
+fn mirror_y(v: Vector3<f64>, mirrored: bool) -> Vector3<f64> {
+    if mirrored { Vector3::new(v.x, -v.y, v.z) } else { v }
+}
+
 /// Lays out one demonstration of `m` whose target is grid point `g` past the maneuver's
 /// exit (see the module docs), placed in the world by `place`.
 pub fn design(m: &Maneuver, g: Vector3<f64>, rules: &DesignRules, place: &Placement3, rng: &mut ChaCha8Rng) -> Design {
     let (pre, start_vel) = approach(rng, rules, m.approach_speed);
     let params: ParamValues = m.params.iter().map(|(k, r)| (k.clone(), uniform(rng, *r))).collect();
     let mirrored = m.mirror && rng.random_bool(0.5);
-    let flip = |v: Vector3<f64>| if mirrored { Vector3::new(v.x, -v.y, v.z) } else { v };
+    let flip = |v: Vector3<f64>| mirror_y(v, mirrored);
     let psi = sym(rng, rules.maneuver_turn_deg.to_radians()) + sym(rng, m.jitter.heading_deg.to_radians());
     let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), psi);
     let lead = uniform(rng, rules.lead);
@@ -294,7 +299,7 @@ pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vect
         Some(m) => {
             let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), layout_heading(m, start, target));
             let mirrored = mirrored && m.mirror;
-            let flip = |v: Vector3<f64>| if mirrored { Vector3::new(v.x, -v.y, v.z) } else { v };
+            let flip = |v: Vector3<f64>| mirror_y(v, mirrored);
             // The largest geometry up to `size` whose keys lie inside the bounds (a loop in a
             // 4 m room is smaller than one in a hall).
             let at = |size: f64| -> (ParamValues, Vector3<f64>, Vec<Vector3<f64>>) {
