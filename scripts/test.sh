@@ -6,6 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/aerodm-target}"
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
+cargo fmt --check
 cargo clippy --release --locked --all-targets --no-default-features -- -D warnings
 cargo clippy --release --locked --all-targets -- -D warnings
 cargo test --release --locked --no-default-features

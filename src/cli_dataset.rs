@@ -186,7 +186,10 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                     demo.primitives.iter().map(|p| classifier.classify_primitive(p).to_string()).collect::<Vec<_>>()
                 );
                 if let Some(p) = demo.primitives.first() {
-                    eprintln!("features of the first: {}", serde_json::to_string(&classifier.features(&p.flown_frames()))?);
+                    eprintln!(
+                        "features of the first: {}",
+                        serde_json::to_string(&classifier.features(&p.flown_frames()))?
+                    );
                 }
                 let n = demo.primitives.len().min(3);
                 let mut cv = aerodm::plot::Canvas::new(520 * n.max(1) as u32, 440);
@@ -225,17 +228,23 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                     continue;
                 }
                 let p = r.get(i);
-                let truth = if p.action == aerodm::dataset::NO_ACTION { "none".to_string() } else { lib.maneuvers[p.action as usize].name.clone() };
+                let truth = if p.action == aerodm::dataset::NO_ACTION {
+                    "none".to_string()
+                } else {
+                    lib.maneuvers[p.action as usize].name.clone()
+                };
                 let got = classifier.classify_primitive(&p).to_string();
                 if wrong && got == truth {
                     continue;
                 }
                 let f = classifier.features(&p.flown_frames());
-                println!("{}", serde_json::json!({ "record": i, "trajectory": r.trajectory[i], "truth": truth, "classified": got, "features": f }));
+                println!(
+                    "{}",
+                    serde_json::json!({ "record": i, "trajectory": r.trajectory[i], "truth": truth, "classified": got, "features": f })
+                );
                 shown += 1;
             }
             Ok(ExitCode::SUCCESS)
         }
     }
 }
-

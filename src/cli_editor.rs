@@ -55,7 +55,9 @@ pub struct RenderArgs {
 }
 
 pub fn render(a: &RenderArgs) -> Result<ExitCode> {
-    let Some(camera) = Preset::parse(&a.camera) else { bail!("--camera: expected top, side, perspective or follow, got {:?}", a.camera) };
+    let Some(camera) = Preset::parse(&a.camera) else {
+        bail!("--camera: expected top, side, perspective or follow, got {:?}", a.camera)
+    };
     let size = a
         .size
         .split_once('x')
@@ -68,7 +70,15 @@ pub fn render(a: &RenderArgs) -> Result<ExitCode> {
         Some(0) => bail!("--select: primitives are numbered from 1"),
         s => s.map(|i| i - 1),
     };
-    let img = aerodm::editor::render(&RenderOptions { routine: a.routine.clone(), scene: a.scene.clone(), size, camera, time: a.time, select, model: a.model.clone() })?;
+    let img = aerodm::editor::render(&RenderOptions {
+        routine: a.routine.clone(),
+        scene: a.scene.clone(),
+        size,
+        camera,
+        time: a.time,
+        select,
+        model: a.model.clone(),
+    })?;
     img.save(&a.output).map_err(|e| anyhow::anyhow!("{}: {e}", a.output.display()))?;
     eprintln!("wrote {} ({}x{})", a.output.display(), img.width(), img.height());
     Ok(ExitCode::SUCCESS)

@@ -56,12 +56,18 @@ fn parse_steps(s: &str) -> Result<[usize; 2], String> {
 /// names the sampler used.
 pub fn load_sampler(dir: &Path, flags: &SamplerFlags) -> Result<Model> {
     let f = ModelFile::load(dir).with_context(|| format!("{}: cannot load the model", dir.display()))?;
-    let file = ModelFile { cfg_scale: flags.cfg_scale.unwrap_or(f.cfg_scale), cfg_keeps_target: f.cfg_keeps_target || flags.cfg_keeps_target, cfg_steps: flags.cfg_steps.or(f.cfg_steps), ..f };
+    let file = ModelFile {
+        cfg_scale: flags.cfg_scale.unwrap_or(f.cfg_scale),
+        cfg_keeps_target: f.cfg_keeps_target || flags.cfg_keeps_target,
+        cfg_steps: flags.cfg_steps.or(f.cfg_steps),
+        ..f
+    };
     // The file's own values passed `load`: a problem now is a flag's.
     if let Some((field, msg)) = file.sampler_problem() {
         bail!("--{}: {msg}", field.replace('_', "-"));
     }
-    Model::from_parts(file, &dir.join("aerodm.safetensors")).with_context(|| format!("{}: cannot load the model", dir.display()))
+    Model::from_parts(file, &dir.join("aerodm.safetensors"))
+        .with_context(|| format!("{}: cannot load the model", dir.display()))
 }
 
 /// Loads the model in `dir` ([`load_sampler`]); with `no_history`, checks that it was trained
@@ -69,7 +75,10 @@ pub fn load_sampler(dir: &Path, flags: &SamplerFlags) -> Result<Model> {
 fn load_model(dir: &Path, no_history: bool, flags: &SamplerFlags) -> Result<Model> {
     let m = load_sampler(dir, flags)?;
     if no_history && m.file.history {
-        bail!("--no-history: the model in {} was trained with history; give the no-history model (weights/no_history) with --model", dir.display());
+        bail!(
+            "--no-history: the model in {} was trained with history; give the no-history model (weights/no_history) with --model",
+            dir.display()
+        );
     }
     Ok(m)
 }
@@ -148,9 +157,16 @@ pub fn generate(a: &GenerateArgs) -> Result<ExitCode> {
         None => routine.scene_path(base),
     };
     let world = World::load(&scene_path)?;
-    let settings = GenerateSettings { batch: a.batch, guidance: guidance_from(&a.guidance, a.no_guidance)?, check: !a.no_check, action: !a.no_action, retries: a.retries };
+    let settings = GenerateSettings {
+        batch: a.batch,
+        guidance: guidance_from(&a.guidance, a.no_guidance)?,
+        check: !a.no_check,
+        action: !a.no_action,
+        retries: a.retries,
+    };
     let model = load_model(&model_dir(&a.model, a.no_history), a.no_history, &a.sampler)?;
-    aerodm::plan::generate::validate(&routine, &world, &model, &settings).with_context(|| format!("{}", a.routine.display()))?;
+    aerodm::plan::generate::validate(&routine, &world, &model, &settings)
+        .with_context(|| format!("{}", a.routine.display()))?;
     let classifier = Classifier::new(&lib);
     let n = routine.primitives.len();
     let mut p = Progress::new("denoising steps", (n * model.network_passes(settings.guidance.as_ref())) as u64, 0);
@@ -179,7 +195,13 @@ pub fn generate(a: &GenerateArgs) -> Result<ExitCode> {
             if o.tries == 1 { "y" } else { "ies" }
         );
     }
-    eprintln!("{} frames ({:.1} s of flight) in {:.1} s → {}", g.frames.positions.len(), g.frames.positions.len() as f64 * g.frames.dt, t.elapsed().as_secs_f64(), a.output.display());
+    eprintln!(
+        "{} frames ({:.1} s of flight) in {:.1} s → {}",
+        g.frames.positions.len(),
+        g.frames.positions.len() as f64 * g.frames.dt,
+        t.elapsed().as_secs_f64(),
+        a.output.display()
+    );
     Ok(ExitCode::SUCCESS)
 }
 
@@ -221,7 +243,14 @@ pub struct EvalCollisionArgs {
 }
 
 pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
-    let variants: Vec<Variant> = a.variants.iter().map(|v| Variant::parse(v).ok_or_else(|| anyhow::anyhow!("--variants: unknown {v:?}; expected ours, unguided, uncheck"))).collect::<Result<_>>()?;
+    let variants: Vec<Variant> = a
+        .variants
+        .iter()
+        .map(|v| {
+            Variant::parse(v)
+                .ok_or_else(|| anyhow::anyhow!("--variants: unknown {v:?}; expected ours, unguided, uncheck"))
+        })
+        .collect::<Result<_>>()?;
     if a.n_aero.is_empty() || a.n_aero.contains(&0) {
         bail!("--n-aero: expected primitive counts >= 1, got {:?}", a.n_aero);
     }
@@ -237,15 +266,51 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     let model = load_model(&dir, false, &SamplerFlags::default())?;
     let runs_path = a.output.with_extension("runs.json");
     let mut runs: Vec<Run> = if runs_path.exists() { read_json(&runs_path)? } else { Vec::new() };
-    let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
+    let worlds: Vec<World> = a
+        .scene
+        .iter()
+        .map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new("."))))
+        .collect::<Result<_, _>>()?;
     let total = worlds.len() as u64 * variants.len() as u64 * a.seeds * n_max as u64;
-    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(|w| aerodm::plan::generate::Venue::new(w).map(|v| aerodm::plan::generate::Venue { coarse_interpolate: a.coarse_interpolate, coarse_threshold: a.coarse_threshold, ..v })).collect::<Result<_, _>>()?;
-    let protocols: Vec<[String; 2]> = venues.iter().map(|v| [aerodm::eval::collision::protocol(None, v), aerodm::eval::collision::protocol(Some(&guidance), v)]).collect();
+    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds
+        .iter()
+        .map(|w| {
+            aerodm::plan::generate::Venue::new(w).map(|v| aerodm::plan::generate::Venue {
+                coarse_interpolate: a.coarse_interpolate,
+                coarse_threshold: a.coarse_threshold,
+                ..v
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let protocols: Vec<[String; 2]> = venues
+        .iter()
+        .map(|v| [aerodm::eval::collision::protocol(None, v), aerodm::eval::collision::protocol(Some(&guidance), v)])
+        .collect();
     // A kept run counts only if it was made the same way (venue, batch, guidance, check) with
     // the same weights.
-    let current = |r: &Run| worlds.iter().position(|w| w.scene.name == r.venue).is_some_and(|i| r.batch == a.batch && r.weights == model.fingerprint && r.protocol == protocols[i][usize::from(r.variant != Variant::UnGuided)]);
-    let done = |runs: &[Run], w: &World, v: Variant, s: u64| runs.iter().any(|r| r.venue == w.scene.name && r.variant == v && r.seed == s && r.success.len() >= n_max && r.success_centre.len() >= n_max && current(r));
-    let resumed: u64 = worlds.iter().flat_map(|w| variants.iter().flat_map(move |&v| (0..a.seeds).map(move |s| (w, v, s)))).filter(|&(w, v, s)| done(&runs, w, v, s)).count() as u64 * n_max as u64;
+    let current = |r: &Run| {
+        worlds.iter().position(|w| w.scene.name == r.venue).is_some_and(|i| {
+            r.batch == a.batch
+                && r.weights == model.fingerprint
+                && r.protocol == protocols[i][usize::from(r.variant != Variant::UnGuided)]
+        })
+    };
+    let done = |runs: &[Run], w: &World, v: Variant, s: u64| {
+        runs.iter().any(|r| {
+            r.venue == w.scene.name
+                && r.variant == v
+                && r.seed == s
+                && r.success.len() >= n_max
+                && r.success_centre.len() >= n_max
+                && current(r)
+        })
+    };
+    let resumed: u64 = worlds
+        .iter()
+        .flat_map(|w| variants.iter().flat_map(move |&v| (0..a.seeds).map(move |s| (w, v, s))))
+        .filter(|&(w, v, s)| done(&runs, w, v, s))
+        .count() as u64
+        * n_max as u64;
     let mut p = Progress::new("primitives", total, resumed);
     let t = std::time::Instant::now();
     for (w, venue) in worlds.iter().zip(&venues) {
@@ -261,7 +326,10 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
                 }
                 let note = format!("{} {} seed {seed}", w.scene.name, v.label());
                 let r = run(&model, venue, &tg, v, &guidance, a.batch, seed, |_, _| ControlFlow::Continue(()))?;
-                p.advance(n_max as u64, &format!("{note}: {:.1} % after {n_max}", 100.0 * r.success.last().copied().unwrap_or(0.0)));
+                p.advance(
+                    n_max as u64,
+                    &format!("{note}: {:.1} % after {n_max}", 100.0 * r.success.last().copied().unwrap_or(0.0)),
+                );
                 runs.retain(|x| !(x.venue == r.venue && x.variant == r.variant && x.seed == r.seed));
                 runs.push(r);
                 write_json(&runs_path, &runs, true)?;
@@ -270,13 +338,35 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
     }
     let names: Vec<String> = worlds.iter().map(|w| w.scene.name.clone()).collect();
     let mine: Vec<Run> = runs.iter().filter(|r| current(r)).cloned().collect();
-    std::fs::write(&a.output, report(&mine, &a.n_aero, &names, &model, &dir, a.batch, &guidance, venues.first().context("--scene: expected at least one venue")?)).with_context(|| format!("{}: cannot write", a.output.display()))?;
+    std::fs::write(
+        &a.output,
+        report(
+            &mine,
+            &a.n_aero,
+            &names,
+            &model,
+            &dir,
+            a.batch,
+            &guidance,
+            venues.first().context("--scene: expected at least one venue")?,
+        ),
+    )
+    .with_context(|| format!("{}: cannot write", a.output.display()))?;
     eprintln!("{} runs in {:.0} s → {}", mine.len(), t.elapsed().as_secs_f64(), a.output.display());
     Ok(ExitCode::SUCCESS)
 }
 
 #[allow(clippy::too_many_arguments)]
-fn report(runs: &[Run], n_aero: &[usize], venues: &[String], model: &Model, dir: &Path, batch: usize, g: &GuidanceConfig, coarse: &aerodm::plan::generate::Venue<'_>) -> String {
+fn report(
+    runs: &[Run],
+    n_aero: &[usize],
+    venues: &[String],
+    model: &Model,
+    dir: &Path,
+    batch: usize,
+    g: &GuidanceConfig,
+    coarse: &aerodm::plan::generate::Venue<'_>,
+) -> String {
     let mut s = String::from("# Table I: success rate of long-horizon generation in cluttered venues\n\n");
     s.push_str(&format!(
         "`aerodm eval collision --batch {batch}` with the model in `{}` (weights {}; d {}, {} layers, {} heads; {} denoising steps), guidance {}.\n\n",
@@ -339,13 +429,24 @@ pub fn bench(model: &Option<PathBuf>, scene: &str, batches: &[usize]) -> Result<
         let guided = time(true)?;
         let plain = time(false)?;
         let n_guided = m.network_passes(Some(&g));
-        eprintln!("B = {b}: guided primitive {guided:.3} s ({:.1} ms per network pass), unguided {plain:.3} s ({:.1} ms per step)", 1e3 * guided / n_guided as f64, 1e3 * plain / steps as f64);
+        eprintln!(
+            "B = {b}: guided primitive {guided:.3} s ({:.1} ms per network pass), unguided {plain:.3} s ({:.1} ms per step)",
+            1e3 * guided / n_guided as f64,
+            1e3 * plain / steps as f64
+        );
         rows.push(serde_json::json!({ "batch": b, "guided_s": guided, "guided_ms_per_pass": 1e3 * guided / n_guided as f64, "network_passes": n_guided, "unguided_s": plain, "unguided_ms_per_step": 1e3 * plain / steps as f64 }));
     }
     let lib = Library::builtin()?;
     let classifier = Classifier::new(&lib);
     let mut routine = Routine::new(scene, &world);
-    routine.primitives = tg.iter().map(|p| aerodm::routine::Primitive { target: [p.x, p.y, p.z], maneuver: aerodm::routine::ANY.into(), mirrored: None }).collect();
+    routine.primitives = tg
+        .iter()
+        .map(|p| aerodm::routine::Primitive {
+            target: [p.x, p.y, p.z],
+            maneuver: aerodm::routine::ANY.into(),
+            mirrored: None,
+        })
+        .collect();
     let settings = GenerateSettings::default();
     let t = std::time::Instant::now();
     let r = generate_routine(&m, &world, &routine, &settings, &lib, &classifier, |_| ControlFlow::Continue(()));
@@ -392,10 +493,16 @@ pub struct EvalGuidanceArgs {
 pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
     let dir = model_dir(&a.model, false);
     let model = load_model(&dir, false, &SamplerFlags::default())?;
-    let worlds: Vec<World> = a.scene.iter().map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new(".")))).collect::<Result<_, _>>()?;
-    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds.iter().map(aerodm::plan::generate::Venue::new).collect::<Result<_, _>>()?;
+    let worlds: Vec<World> = a
+        .scene
+        .iter()
+        .map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new("."))))
+        .collect::<Result<_, _>>()?;
+    let venues: Vec<aerodm::plan::generate::Venue<'_>> =
+        worlds.iter().map(aerodm::plan::generate::Venue::new).collect::<Result<_, _>>()?;
     let d = GuidanceConfig::default();
-    let mut configs: Vec<(String, Option<GuidanceConfig>)> = vec![("no guidance".into(), None), ("defaults".into(), Some(d))];
+    let mut configs: Vec<(String, Option<GuidanceConfig>)> =
+        vec![("no guidance".into(), None), ("defaults".into(), Some(d))];
     let vary: Vec<(String, GuidanceConfig)> = vec![
         ("start_fraction 0.25".into(), GuidanceConfig { start_fraction: 0.25, ..d }),
         ("start_fraction 1.0".into(), GuidanceConfig { start_fraction: 1.0, ..d }),
@@ -444,7 +551,10 @@ pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
             for seed in 0..a.seeds {
                 let start = &w.scene.start;
                 let tg = targets(w, start.pos.into(), start.yaw, a.n_aero, &TargetRule::default(), seed);
-                let r = aerodm::eval::collision::run_with(&model, venue, &tg, c.as_ref(), false, a.batch, seed, |_, _| ControlFlow::Continue(()))?;
+                let r =
+                    aerodm::eval::collision::run_with(&model, venue, &tg, c.as_ref(), false, a.batch, seed, |_, _| {
+                        ControlFlow::Continue(())
+                    })?;
                 succ.push(100.0 * r.success.last().copied().unwrap_or(0.0));
                 errs.extend(r.target_error.iter().copied());
                 within += r.seams.position_within.min(r.seams.attitude_within);

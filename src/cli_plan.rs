@@ -71,11 +71,14 @@ fn settings_from(path: &Option<PathBuf>, alpha: Option<f64>, single_stage: bool)
 pub fn postprocess(a: &PostprocessArgs) -> Result<ExitCode> {
     let world = World::load(&a.scene)?;
     let file: FramesFile = read_json(&a.frames)?;
-    let frames = Frames::from_file(&file, &world.scene.name).map_err(|e| anyhow::anyhow!("{}: {e}", a.frames.display()))?;
+    let frames =
+        Frames::from_file(&file, &world.scene.name).map_err(|e| anyhow::anyhow!("{}: {e}", a.frames.display()))?;
     let quad = a.vehicle.apply(Quadrotor::default())?;
     let settings = settings_from(&a.settings, a.alpha, a.single_stage)?;
     let corridors = CorridorBuilder::new(&world, settings.corridor);
-    let res = PostProcessor::new(&corridors, quad, settings).run(&frames).map_err(|e| anyhow::anyhow!("{}: {e}", a.frames.display()))?;
+    let res = PostProcessor::new(&corridors, quad, settings)
+        .run(&frames)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.frames.display()))?;
     if let Some(p) = &a.report {
         write_json(p, &res.report, a.overwrite)?;
     }
@@ -122,10 +125,17 @@ fn print_post(res: &aerodm::plan::PostResult, n_frames: usize) {
 }
 
 /// Writes the trajectory if it passed (or `keep_failed`); exit code 2 if it did not pass.
-fn write_post(res: &aerodm::plan::PostResult, output: &Path, seed: Option<u64>, keep_failed: bool, overwrite: bool) -> Result<ExitCode> {
+fn write_post(
+    res: &aerodm::plan::PostResult,
+    output: &Path,
+    seed: Option<u64>,
+    keep_failed: bool,
+    overwrite: bool,
+) -> Result<ExitCode> {
     let r = &res.report;
     if r.passed || keep_failed {
-        let mut tf = TrajectoryFile::new(res.vehicle, res.trajectory.clone(), r.optimizer.clone()).with_problem(res.problem.clone());
+        let mut tf = TrajectoryFile::new(res.vehicle, res.trajectory.clone(), r.optimizer.clone())
+            .with_problem(res.problem.clone());
         tf.seed = seed;
         write_json(output, &tf, overwrite)?;
     }
@@ -178,16 +188,24 @@ pub fn plan(a: &PlanArgs) -> Result<ExitCode> {
     }
     let settings = preview::PreviewSettings::default();
     let cancel = std::sync::atomic::AtomicBool::new(false);
-    let plans = preview::plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &cancel, &mut |i, p| {
-        eprintln!(
-            "primitive {} ({}): {:.2} s, {}",
-            i + 1,
-            routine.primitives[i].maneuver,
-            p.trajectory.duration(),
-            if p.report.passed { "optimized".to_string() } else { format!("optimizer check failed: {:?}", p.report.violations.iter().map(|v| v.constraint.as_str()).collect::<Vec<_>>()) }
-        )
-    })
-    .map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
+    let plans =
+        preview::plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &cancel, &mut |i, p| {
+            eprintln!(
+                "primitive {} ({}): {:.2} s, {}",
+                i + 1,
+                routine.primitives[i].maneuver,
+                p.trajectory.duration(),
+                if p.report.passed {
+                    "optimized".to_string()
+                } else {
+                    format!(
+                        "optimizer check failed: {:?}",
+                        p.report.violations.iter().map(|v| v.constraint.as_str()).collect::<Vec<_>>()
+                    )
+                }
+            )
+        })
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
     if plans.is_empty() {
         bail!("{}: `primitives`: expected at least one primitive, got none", a.routine.display());
     }
@@ -195,7 +213,8 @@ pub fn plan(a: &PlanArgs) -> Result<ExitCode> {
     if let Some(p) = &a.frames {
         write_json(p, &file, a.overwrite)?;
     }
-    let res = preview::post_process_frames(&file, &world, &quad, &settings, &routine.scene).map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
+    let res = preview::post_process_frames(&file, &world, &quad, &settings, &routine.scene)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
     if let Some(p) = &a.report {
         write_json(p, &res.report, a.overwrite)?;
     }
@@ -231,8 +250,14 @@ pub fn simulate(a: &SimulateArgs) -> Result<ExitCode> {
         bail!("settings: dt: expected a step in (0, 0.01] s, got {}", s.dt);
     }
     let quad = tf.vehicle;
-    let r = fly_trajectory(&quad, &tf.trajectory, &s).with_context(|| format!("{}: the flight diverged or the trajectory's attitude is singular somewhere", a.trajectory.display()))?;
-    write_json(&a.output, &serde_json::json!({ "format": "aerodm.sim", "version": 1, "settings": s, "vehicle": quad, "result": r }), a.overwrite)?;
+    let r = fly_trajectory(&quad, &tf.trajectory, &s).with_context(|| {
+        format!("{}: the flight diverged or the trajectory's attitude is singular somewhere", a.trajectory.display())
+    })?;
+    write_json(
+        &a.output,
+        &serde_json::json!({ "format": "aerodm.sim", "version": 1, "settings": s, "vehicle": quad, "result": r }),
+        a.overwrite,
+    )?;
     eprintln!(
         "{:.2} s flown: max position error {:.3} m (RMS {:.3}), max tilt error {:.1}°, max attitude error {:.1}°",
         tf.trajectory.duration(),
@@ -251,7 +276,9 @@ pub fn simulate(a: &SimulateArgs) -> Result<ExitCode> {
 /// limits. The bitmap font has ASCII only.
 fn plot_sim(r: &SimResult, q: &Quadrotor, path: &Path) -> Result<()> {
     use aerodm::plot::{Canvas, Series, colors::SERIES, line_chart};
-    let col = |f: &dyn Fn(&aerodm::sim::SimSample) -> f64| -> Vec<(f64, f64)> { r.samples.iter().map(|s| (s.t, f(s))).collect() };
+    let col = |f: &dyn Fn(&aerodm::sim::SimSample) -> f64| -> Vec<(f64, f64)> {
+        r.samples.iter().map(|s| (s.t, f(s))).collect()
+    };
     let t1 = r.samples.last().map_or(1.0, |s| s.t);
     let flat = |v: f64| vec![(0.0, v), (t1, v)];
     let mut cv = Canvas::new(900, 1050);
@@ -362,14 +389,19 @@ pub fn eval(c: &EvalCommand) -> Result<ExitCode> {
 fn sources(dir: &Path, pool: usize) -> Result<Vec<aerodm::eval::postprocess::Source>> {
     use aerodm::dataset::{frame_pos, frame_rot};
     use aerodm::eval::postprocess::Source;
-    let ds = aerodm::dataset::stats::Dataset::open(dir).with_context(|| format!("{}: cannot open the dataset", dir.display()))?;
+    let ds = aerodm::dataset::stats::Dataset::open(dir)
+        .with_context(|| format!("{}: cannot open the dataset", dir.display()))?;
     let names = ds.manifest.actions.clone();
     let prims = aerodm::diffusion::eval::held_out(&ds.records, names.len(), pool);
     Ok(prims
         .iter()
         .map(|p| {
             let f = p.real_frames();
-            Source { maneuver: names[p.action as usize].clone(), pos: f.iter().map(frame_pos).collect(), rot: f.iter().map(frame_rot).collect() }
+            Source {
+                maneuver: names[p.action as usize].clone(),
+                pos: f.iter().map(frame_pos).collect(),
+                rot: f.iter().map(frame_rot).collect(),
+            }
         })
         .collect())
 }
@@ -380,8 +412,10 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
     // A pool of 20 per case wanted: long maneuvers often fit nowhere in a cluttered venue.
     let src = sources(&a.data, 20 * a.per)?;
     let settings = settings_from(&a.settings, a.alpha, false)?;
-    let worlds: Vec<(String, World)> = a.scenes.iter().map(|p| World::load(p).map(|w| (w.scene.name.clone(), w))).collect::<Result<_, _>>()?;
-    let venues: Vec<(String, CorridorBuilder)> = worlds.iter().map(|(n, w)| (n.clone(), CorridorBuilder::new(w, settings.corridor))).collect();
+    let worlds: Vec<(String, World)> =
+        a.scenes.iter().map(|p| World::load(p).map(|w| (w.scene.name.clone(), w))).collect::<Result<_, _>>()?;
+    let venues: Vec<(String, CorridorBuilder)> =
+        worlds.iter().map(|(n, w)| (n.clone(), CorridorBuilder::new(w, settings.corridor))).collect();
     let sim = match &a.sim_settings {
         Some(p) => read_json(p)?,
         None => SimSettings::default(),
@@ -395,7 +429,8 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
             b.advance(1, "");
         }
     });
-    let skipped: Vec<(String, String, usize)> = skipped.into_iter().map(|(v, m, k)| (worlds[v].0.clone(), m, k)).collect();
+    let skipped: Vec<(String, String, usize)> =
+        skipped.into_iter().map(|(v, m, k)| (worlds[v].0.clone(), m, k)).collect();
     let md = render(&cases, &skipped, &settings, &ex, t.elapsed().as_secs_f64());
     aerodm::io::write_atomic(&a.output, md.as_bytes(), true)?;
     if let Some(j) = &a.json {

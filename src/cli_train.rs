@@ -36,16 +36,28 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     };
     if let Some(init) = &a.init {
         if cfg.init.as_ref().is_some_and(|c| c != init) {
-            bail!("--init {}: the configuration names another init, {}", init.display(), cfg.init.as_ref().map(|c| c.display().to_string()).unwrap_or_default());
+            bail!(
+                "--init {}: the configuration names another init, {}",
+                init.display(),
+                cfg.init.as_ref().map(|c| c.display().to_string()).unwrap_or_default()
+            );
         }
         cfg.init = Some(init.clone());
     }
     if let Err(e) = cfg.validate() {
-        bail!("{}: {e}", a.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "default configuration".into()));
+        bail!(
+            "{}: {e}",
+            a.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "default configuration".into())
+        );
     }
     let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
     if ds.manifest.actions.len() != cfg.model.actions {
-        bail!("{}: the dataset has {} maneuvers, model.actions is {}", a.data.display(), ds.manifest.actions.len(), cfg.model.actions);
+        bail!(
+            "{}: the dataset has {} maneuvers, model.actions is {}",
+            a.data.display(),
+            ds.manifest.actions.len(),
+            cfg.model.actions
+        );
     }
     let data_id = format!("seed {} config {}", ds.manifest.seed, ds.manifest.config_hash);
     // A fine-tuning run keeps its model's normalization (`TrainConfig::fine_tune`): the one
@@ -89,7 +101,8 @@ pub fn export_model(a: &ExportModelArgs) -> Result<()> {
     Model::load(&a.out)?;
     let log = RunFiles::new(&a.run).log;
     if log.exists() {
-        std::fs::copy(&log, a.out.join("training_log.csv")).with_context(|| format!("{}: cannot copy the log", log.display()))?;
+        std::fs::copy(&log, a.out.join("training_log.csv"))
+            .with_context(|| format!("{}: cannot copy the log", log.display()))?;
     }
     println!("{}: step {}, {:.0} s of training", a.out.display(), info.step, info.train_seconds);
     Ok(())
@@ -133,7 +146,8 @@ pub fn grow_model(a: &GrowModelArgs) -> Result<()> {
         (tensors, model) = aerodm::diffusion::model::widen(&tensors, &model, a.seed).with_context(cannot)?;
     }
     if let Some(layers) = a.layers {
-        (tensors, model) = aerodm::diffusion::model::grow_layers(&tensors, &model, layers, a.seed).with_context(cannot)?;
+        (tensors, model) =
+            aerodm::diffusion::model::grow_layers(&tensors, &model, layers, a.seed).with_context(cannot)?;
     }
     let mut trained = file.trained.clone();
     if let Some(t) = trained.as_object_mut() {
@@ -184,7 +198,11 @@ pub fn sample(a: &SampleArgs) -> Result<()> {
     let target = match &a.target {
         None => None,
         Some(s) => {
-            let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>()).collect::<Result<_, _>>().map_err(|_| anyhow::anyhow!("--target: expected x,y,z in metres, got {s:?}"))?;
+            let v: Vec<f32> = s
+                .split(',')
+                .map(|x| x.trim().parse::<f32>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| anyhow::anyhow!("--target: expected x,y,z in metres, got {s:?}"))?;
             if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
                 bail!("--target: expected three finite numbers x,y,z, got {s:?}");
             }
@@ -193,18 +211,28 @@ pub fn sample(a: &SampleArgs) -> Result<()> {
     };
     let action = match &a.action {
         None => None,
-        Some(n) => Some(m.action_id(n).ok_or_else(|| anyhow::anyhow!("--action: unknown maneuver {n:?}; expected one of {}", m.file.actions.join(", ")))?),
+        Some(n) => Some(m.action_id(n).ok_or_else(|| {
+            anyhow::anyhow!("--action: unknown maneuver {n:?}; expected one of {}", m.file.actions.join(", "))
+        })?),
     };
     let history = match &a.history {
         None => hover_history(),
         Some(p) => {
             let v: Vec<[f32; 10]> = aerodm::io::read_json(p)?;
-            v.try_into().map_err(|v: Vec<[f32; 10]>| anyhow::anyhow!("{}: expected 5 history frames, found {}", p.display(), v.len()))?
+            v.try_into().map_err(|v: Vec<[f32; 10]>| {
+                anyhow::anyhow!("{}: expected 5 history frames, found {}", p.display(), v.len())
+            })?
         }
     };
-    let out = m.sample(&Request { history, target, action, batch: a.batch, seed: a.seed }, |_, _| std::ops::ControlFlow::Continue(()))?;
+    let out = m.sample(&Request { history, target, action, batch: a.batch, seed: a.seed }, |_, _| {
+        std::ops::ControlFlow::Continue(())
+    })?;
     let frames: Vec<Vec<[f32; 10]>> = out.iter().map(|s| truncate(s).to_vec()).collect();
-    aerodm::io::write_json(&a.output, &serde_json::json!({ "frame": "[s, x, y, z, r6 (first two columns of R_wb)], positions relative to the start, 0.1 s apart", "samples": frames }), true)?;
+    aerodm::io::write_json(
+        &a.output,
+        &serde_json::json!({ "frame": "[s, x, y, z, r6 (first two columns of R_wb)], positions relative to the start, 0.1 s apart", "samples": frames }),
+        true,
+    )?;
     Ok(())
 }
 
@@ -241,7 +269,12 @@ pub fn eval_model(a: &EvalModelArgs) -> Result<()> {
     let m = crate::cli_generate::load_sampler(&a.model, &a.sampler)?;
     let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
     if ds.manifest.actions != m.file.actions {
-        bail!("{}: the dataset's maneuvers {:?} differ from the model's {:?}", a.data.display(), ds.manifest.actions, m.file.actions);
+        bail!(
+            "{}: the dataset's maneuvers {:?} differ from the model's {:?}",
+            a.data.display(),
+            ds.manifest.actions,
+            m.file.actions
+        );
     }
     let lib = aerodm::maneuver::Library::builtin()?;
     let classifier = aerodm::maneuver::classify::Classifier::new(&lib);

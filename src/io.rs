@@ -123,7 +123,8 @@ pub fn relative_path(target: &Path, dir: &Path) -> String {
 
 /// Serializes `value` as pretty JSON and writes it atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T, overwrite: bool) -> Result<(), FileError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| FileError::Write { path: path.to_path_buf(), source: std::io::Error::other(e) })?;
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| FileError::Write { path: path.to_path_buf(), source: std::io::Error::other(e) })?;
     write_atomic(path, text.as_bytes(), overwrite)
 }
 

@@ -5,22 +5,22 @@
 //! pipeline: [`flight`] (vehicle and flatness) → [`minco`] (trajectory class) → [`optim`]
 //! (L-BFGS and the spatial-temporal optimizer).
 
-pub mod flight;
-pub mod minco;
-pub mod optim;
-pub mod corridor;
-pub mod io;
 pub mod bench;
-pub mod world;
-pub mod export;
-pub mod maneuver;
+pub mod corridor;
 pub mod dataset;
 pub mod diffusion;
-pub mod progress;
-pub mod plot;
-pub mod sim;
-pub mod plan;
-pub mod routine;
 #[cfg(feature = "editor")]
 pub mod editor;
 pub mod eval;
+pub mod export;
+pub mod flight;
+pub mod io;
+pub mod maneuver;
+pub mod minco;
+pub mod optim;
+pub mod plan;
+pub mod plot;
+pub mod progress;
+pub mod routine;
+pub mod sim;
+pub mod world;

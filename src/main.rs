@@ -11,14 +11,18 @@ use aerodm::io::{read_json, write_json};
 use aerodm::optim::{Problem, TrajectoryFile, solve};
 
 mod cli_dataset;
-mod cli_generate;
 #[cfg(feature = "editor")]
 mod cli_editor;
+mod cli_generate;
 mod cli_plan;
 mod cli_train;
 
 #[derive(Parser)]
-#[command(name = "aerodm", version, about = "Aerobatic quadrotor routines: diffusion-proposed maneuvers made flyable by trajectory optimization")]
+#[command(
+    name = "aerodm",
+    version,
+    about = "Aerobatic quadrotor routines: diffusion-proposed maneuvers made flyable by trajectory optimization"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
@@ -183,8 +187,19 @@ struct ExportArgs {
 
 fn export(args: &ExportArgs) -> Result<ExitCode> {
     let file: TrajectoryFile = read_json(&args.trajectory)?;
-    let options = aerodm::export::Options { rate_hz: args.rate, tolerance: args.tolerance, max_piece_duration: args.max_piece_duration };
-    let summary = aerodm::export::export(&file, &args.trajectory.display().to_string(), args.format, &args.output, &options, args.overwrite)?;
+    let options = aerodm::export::Options {
+        rate_hz: args.rate,
+        tolerance: args.tolerance,
+        max_piece_duration: args.max_piece_duration,
+    };
+    let summary = aerodm::export::export(
+        &file,
+        &args.trajectory.display().to_string(),
+        args.format,
+        &args.output,
+        &options,
+        args.overwrite,
+    )?;
     eprintln!("{}: {} items, max position error {:.2e} m", args.output.display(), summary.items, summary.max_error);
     for n in &summary.notes {
         eprintln!("note: {n}");
@@ -271,13 +286,15 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
     use aerodm::world::{SdfGrid, World, generate, mesh, sdf};
     match what {
         SceneCommand::Generate { venue, seed, output, mesh: mesh_path, overwrite } => {
-            let scene = generate::generate(&venue, seed)
-                .with_context(|| format!("unknown venue `{venue}` (expected one of {})", generate::VENUES.join(", ")))?;
+            let scene = generate::generate(&venue, seed).with_context(|| {
+                format!("unknown venue `{venue}` (expected one of {})", generate::VENUES.join(", "))
+            })?;
             let out = output.unwrap_or_else(|| PathBuf::from(format!("scenes/{venue}.json")));
             let mesh_out = mesh_path.unwrap_or_else(|| PathBuf::from(format!("assets/venues/{venue}.glb")));
             let mut scene = scene;
             // The render mesh path is stored relative to the scene file.
-            scene.render_mesh = Some(aerodm::io::relative_path(&mesh_out, out.parent().unwrap_or(std::path::Path::new("."))));
+            scene.render_mesh =
+                Some(aerodm::io::relative_path(&mesh_out, out.parent().unwrap_or(std::path::Path::new("."))));
             for p in [&out, &mesh_out] {
                 if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
                     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
@@ -300,7 +317,8 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
         SceneCommand::Info { scene, resolution } => {
             let world = World::load(&scene)?;
             let start = std::time::Instant::now();
-            let (grid, cached) = sdf::load_or_build(&scene, &world, resolution, aerodm::world::geometry::FIELD_PADDING)?;
+            let (grid, cached) =
+                sdf::load_or_build(&scene, &world, resolution, aerodm::world::geometry::FIELD_PADDING)?;
             let seconds = start.elapsed().as_secs_f64();
             let info = aerodm::world::info::scene_info(&world, &grid, seconds, cached);
             println!("{}", serde_json::to_string_pretty(&info)?);
@@ -340,9 +358,13 @@ fn scene_command(what: SceneCommand) -> Result<ExitCode> {
             let (lo, hi) = (world.scene.bounds.lo(), world.scene.bounds.hi());
             let pixels = (hi.x - lo.x) * scale * (2.0 * (hi.y - lo.y) + (hi.z - lo.z)) * scale;
             if pixels > 40e6 {
-                bail!("--scale: {scale} px/m makes a {:.0} Mpixel image of this venue; use a smaller scale", pixels / 1e6);
+                bail!(
+                    "--scale: {scale} px/m makes a {:.0} Mpixel image of this venue; use a smaller scale",
+                    pixels / 1e6
+                );
             }
-            let (grid, _): (SdfGrid, bool) = sdf::load_or_build(&scene, &world, resolution, aerodm::world::geometry::FIELD_PADDING)?;
+            let (grid, _): (SdfGrid, bool) =
+                sdf::load_or_build(&scene, &world, resolution, aerodm::world::geometry::FIELD_PADDING)?;
             let img = aerodm::world::plot::plot(&world.scene, &grid, scale);
             let mut png = std::io::Cursor::new(Vec::new());
             img.write_to(&mut png, image::ImageFormat::Png).context("encoding the PNG")?;
@@ -372,7 +394,11 @@ enum BenchCommand {
     /// corridor of each example maneuver placed in each venue.
     Corridor {
         /// Venues.
-        #[arg(long, value_delimiter = ',', default_value = "scenes/forest.json,scenes/factory.json,scenes/workshop.json")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "scenes/forest.json,scenes/factory.json,scenes/workshop.json"
+        )]
         scenes: Vec<PathBuf>,
         /// Polytopes per venue.
         #[arg(long, default_value_t = 200)]
@@ -447,7 +473,8 @@ fn optimize(args: &OptimizeArgs) -> Result<ExitCode> {
         write_json(path, report, args.overwrite)?;
     }
     if report.passed || args.keep_failed {
-        let file = TrajectoryFile::new(problem.vehicle, solution.trajectory.clone(), report.clone()).with_problem(problem.clone());
+        let file = TrajectoryFile::new(problem.vehicle, solution.trajectory.clone(), report.clone())
+            .with_problem(problem.clone());
         write_json(&args.output, &file, args.overwrite)?;
     }
     eprintln!(
@@ -466,7 +493,10 @@ fn optimize(args: &OptimizeArgs) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     for v in &report.violations {
-        eprintln!("post-check failed: {} = {:.4} beyond {:.4} at t = {:.2} s (piece {})", v.constraint, v.value, v.limit, v.t, v.piece);
+        eprintln!(
+            "post-check failed: {} = {:.4} beyond {:.4} at t = {:.2} s (piece {})",
+            v.constraint, v.value, v.limit, v.t, v.piece
+        );
     }
     if !args.keep_failed {
         eprintln!("{} not written (pass --keep-failed to write it anyway)", args.output.display());
@@ -517,7 +547,11 @@ fn run() -> Result<ExitCode> {
                     serde_json::json!({ "exported": dir })
                 }
                 BenchCommand::Model { quick, plain, torch, no_torch, export_check: None } => {
-                    let mut o = if quick { aerodm::bench::model::ModelBenchOptions::quick() } else { aerodm::bench::model::ModelBenchOptions::full() };
+                    let mut o = if quick {
+                        aerodm::bench::model::ModelBenchOptions::quick()
+                    } else {
+                        aerodm::bench::model::ModelBenchOptions::full()
+                    };
                     o.plain = plain;
                     o.torch_python = if no_torch {
                         None
@@ -533,7 +567,8 @@ fn run() -> Result<ExitCode> {
                 }
                 BenchCommand::Corridor { scenes, polytopes } => {
                     let names = ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"];
-                    let (sources, errors) = aerodm::eval::postprocess::example_sources(std::path::Path::new("assets/problems"), &names);
+                    let (sources, errors) =
+                        aerodm::eval::postprocess::example_sources(std::path::Path::new("assets/problems"), &names);
                     for e in errors {
                         eprintln!("skipped: {e}");
                     }
@@ -561,7 +596,8 @@ fn run() -> Result<ExitCode> {
                     {
                         bail!("--omega-z-max: expected a finite number > 0, got {w}");
                     }
-                    let (rows, cases) = aerodm::bench::hierarchy_comparison(problems, seed, stage1_omega_z_factor, omega_z_max);
+                    let (rows, cases) =
+                        aerodm::bench::hierarchy_comparison(problems, seed, stage1_omega_z_factor, omega_z_max);
                     let failed: Vec<_> = cases
                         .iter()
                         .filter(|c| !matches!((c.single_stage, c.hierarchical), (Some((true, _)), Some((true, _)))))

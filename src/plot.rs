@@ -25,7 +25,14 @@ pub mod colors {
     /// History.
     pub const ORANGE: Rgb<u8> = Rgb([240, 140, 20]);
     /// A palette for several series.
-    pub const SERIES: [Rgb<u8>; 6] = [Rgb([40, 80, 220]), Rgb([215, 40, 40]), Rgb([30, 150, 60]), Rgb([240, 140, 20]), Rgb([140, 60, 180]), Rgb([20, 160, 170])];
+    pub const SERIES: [Rgb<u8>; 6] = [
+        Rgb([40, 80, 220]),
+        Rgb([215, 40, 40]),
+        Rgb([30, 150, 60]),
+        Rgb([240, 140, 20]),
+        Rgb([140, 60, 180]),
+        Rgb([20, 160, 170]),
+    ];
 }
 
 /// 5×7 glyphs, one byte per row (bit 4 = leftmost column), for the characters of
@@ -176,7 +183,13 @@ impl Canvas {
             for (row, bits) in g.iter().enumerate() {
                 for col in 0..5 {
                     if bits & (0x10 >> col) != 0 {
-                        self.rect(ox + col * scale, y + row as i64 * scale, ox + (col + 1) * scale, y + (row as i64 + 1) * scale, c);
+                        self.rect(
+                            ox + col * scale,
+                            y + row as i64 * scale,
+                            ox + (col + 1) * scale,
+                            y + (row as i64 + 1) * scale,
+                            c,
+                        );
                     }
                 }
             }
@@ -219,7 +232,11 @@ pub fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
 }
 
 fn tick_label(v: f64) -> String {
-    if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) { format!("{v:.0e}") } else { format!("{}", (v * 1e6).round() / 1e6) }
+    if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) {
+        format!("{v:.0e}")
+    } else {
+        format!("{}", (v * 1e6).round() / 1e6)
+    }
 }
 
 /// `v` rounded to `digits` significant digits.
@@ -258,7 +275,14 @@ pub struct Series<'a> {
 
 /// A line chart in the rectangle `(x, y, w, h)` of the canvas, with axes, ticks, title and
 /// legend; `log_y` plots `log10(y)` (non-positive values skipped).
-pub fn line_chart(cv: &mut Canvas, rect: (i64, i64, i64, i64), title: &str, x_label: &str, series: &[Series<'_>], log_y: bool) {
+pub fn line_chart(
+    cv: &mut Canvas,
+    rect: (i64, i64, i64, i64),
+    title: &str,
+    x_label: &str,
+    series: &[Series<'_>],
+    log_y: bool,
+) {
     let (x, y, w, h) = rect;
     let (left, bottom, top, right) = (70, 40, 28, 12);
     let (px0, py0, pw, ph) = (x + left, y + top, w - left - right, h - top - bottom);
@@ -283,7 +307,9 @@ pub fn line_chart(cv: &mut Canvas, rect: (i64, i64, i64, i64), title: &str, x_la
     }
     let pad = 0.05 * (y1 - y0);
     let (y0, y1) = (y0 - pad, y1 + pad);
-    let to_px = |p: (f64, f64)| (px0 as f64 + (p.0 - x0) / (x1 - x0) * pw as f64, (py0 + ph) as f64 - (fy(p.1) - y0) / (y1 - y0) * ph as f64);
+    let to_px = |p: (f64, f64)| {
+        (px0 as f64 + (p.0 - x0) / (x1 - x0) * pw as f64, (py0 + ph) as f64 - (fy(p.1) - y0) / (y1 - y0) * ph as f64)
+    };
     cv.text(x + left, y + 6, title, 2, colors::BLACK);
     for t in ticks(x0, x1, 6) {
         let (tx, _) = to_px((t, 1.0));
@@ -389,7 +415,8 @@ mod tests {
 
     #[test]
     fn log_axis_ticks_fall_on_1_2_5_and_read_plainly() {
-        let t: Vec<f64> = log_ticks(0.15f64.log10(), 1.3f64.log10()).iter().map(|t| round_sig(10f64.powf(*t), 3)).collect();
+        let t: Vec<f64> =
+            log_ticks(0.15f64.log10(), 1.3f64.log10()).iter().map(|t| round_sig(10f64.powf(*t), 3)).collect();
         assert_eq!(t, vec![0.2, 0.5, 1.0]);
         assert_eq!(round_sig(0.630957, 3), 0.631);
         // A span without two 1-2-5 values falls back to even ticks.

@@ -120,7 +120,12 @@ impl Routine {
 
     /// Checks the fields a file can get wrong.
     pub fn validate(&self, path: &Path, library: &Library) -> Result<(), RoutineError> {
-        let bad = |field: String, expected: &str, got: String| RoutineError::Invalid { path: path.to_path_buf(), field, expected: expected.into(), got };
+        let bad = |field: String, expected: &str, got: String| RoutineError::Invalid {
+            path: path.to_path_buf(),
+            field,
+            expected: expected.into(),
+            got,
+        };
         if self.format != ROUTINE_FORMAT {
             return Err(bad("format".into(), &format!("\"{ROUTINE_FORMAT}\""), format!("{:?}", self.format)));
         }
@@ -139,10 +144,18 @@ impl Routine {
         let names = library.names();
         for (i, p) in self.primitives.iter().enumerate() {
             if !p.target.iter().all(|c| c.is_finite()) {
-                return Err(bad(format!("primitives[{i}].target"), "three finite numbers (m)", format!("{:?}", p.target)));
+                return Err(bad(
+                    format!("primitives[{i}].target"),
+                    "three finite numbers (m)",
+                    format!("{:?}", p.target),
+                ));
             }
             if p.maneuver != ANY && !names.contains(&p.maneuver) {
-                return Err(bad(format!("primitives[{i}].maneuver"), &format!("one of {}, {ANY}", names.join(", ")), format!("{:?}", p.maneuver)));
+                return Err(bad(
+                    format!("primitives[{i}].maneuver"),
+                    &format!("one of {}, {ANY}", names.join(", ")),
+                    format!("{:?}", p.maneuver),
+                ));
             }
         }
         Ok(())
@@ -178,12 +191,18 @@ impl Routine {
             }
             let sd = world.signed_distance(&t);
             if sd < clearance {
-                out.push(Issue { primitive: Some(i), kind: IssueKind::InObstacle { clearance: sd, needed: clearance } });
+                out.push(Issue {
+                    primitive: Some(i),
+                    kind: IssueKind::InObstacle { clearance: sd, needed: clearance },
+                });
             }
             let d = t - self.start_of(i);
             let h = d.xy().norm();
             if h > reach.max_horizontal || d.z.abs() > reach.max_vertical || d.norm() < reach.min_distance {
-                out.push(Issue { primitive: Some(i), kind: IssueKind::OutOfReach { horizontal: h, vertical: d.z, reach: *reach } });
+                out.push(Issue {
+                    primitive: Some(i),
+                    kind: IssueKind::OutOfReach { horizontal: h, vertical: d.z, reach: *reach },
+                });
             }
         }
         out
@@ -259,8 +278,12 @@ impl std::fmt::Display for Issue {
             None => write!(f, "start: ")?,
         }
         match self.kind {
-            IssueKind::InObstacle { clearance, needed } if clearance < 0.0 => write!(f, "inside an obstacle ({:.2} m deep; needs {needed:.2} m of clearance)", -clearance),
-            IssueKind::InObstacle { clearance, needed } => write!(f, "{clearance:.2} m from an obstacle (needs {needed:.2} m)"),
+            IssueKind::InObstacle { clearance, needed } if clearance < 0.0 => {
+                write!(f, "inside an obstacle ({:.2} m deep; needs {needed:.2} m of clearance)", -clearance)
+            }
+            IssueKind::InObstacle { clearance, needed } => {
+                write!(f, "{clearance:.2} m from an obstacle (needs {needed:.2} m)")
+            }
             IssueKind::OutOfBounds => write!(f, "outside the venue's flyable box"),
             IssueKind::OutOfReach { horizontal, vertical, reach } => write!(
                 f,
@@ -366,7 +389,11 @@ impl Edit {
     /// The first primitive whose flight this edit changes (everything after it is re-planned).
     pub fn first_affected(&self) -> usize {
         match self {
-            Edit::Insert { index, .. } | Edit::Remove { index, .. } | Edit::SetTarget { index, .. } | Edit::SetManeuver { index, .. } | Edit::SetMirrored { index, .. } => *index,
+            Edit::Insert { index, .. }
+            | Edit::Remove { index, .. }
+            | Edit::SetTarget { index, .. }
+            | Edit::SetManeuver { index, .. }
+            | Edit::SetMirrored { index, .. } => *index,
             Edit::Move { from, to } => *from.min(to),
             Edit::SetStart { .. } => 0,
             Edit::Rename { .. } => usize::MAX,
@@ -519,7 +546,9 @@ mod tests {
             name: "t".into(),
             scene: "factory".into(),
             start: Start { pos: [1.0, 0.0, 1.5], yaw: 0.0 },
-            primitives: (0..3).map(|i| Primitive { target: [3.0 * (i + 1) as f64, 0.0, 2.0], maneuver: ANY.into(), mirrored: None }).collect(),
+            primitives: (0..3)
+                .map(|i| Primitive { target: [3.0 * (i + 1) as f64, 0.0, 2.0], maneuver: ANY.into(), mirrored: None })
+                .collect(),
             seed: 0,
         }
     }
@@ -528,7 +557,10 @@ mod tests {
     fn every_edit_undoes_and_redoes_exactly() {
         let base = routine();
         let edits = vec![
-            Edit::Insert { index: 1, primitive: Primitive { target: [0.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None } },
+            Edit::Insert {
+                index: 1,
+                primitive: Primitive { target: [0.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None },
+            },
             Edit::Remove { index: 2, primitive: base.primitives[2].clone() },
             Edit::Move { from: 0, to: 2 },
             Edit::SetTarget { index: 1, from: base.primitives[1].target, to: [9.0, 9.0, 9.0] },
@@ -544,8 +576,12 @@ mod tests {
             let e = match e {
                 Edit::Remove { index, .. } => Edit::Remove { index, primitive: r.primitives[index].clone() },
                 Edit::SetTarget { index, to, .. } => Edit::SetTarget { index, from: r.primitives[index].target, to },
-                Edit::SetManeuver { index, to, .. } => Edit::SetManeuver { index, from: r.primitives[index].maneuver.clone(), to },
-                Edit::SetMirrored { index, to, .. } => Edit::SetMirrored { index, from: r.primitives[index].mirrored, to },
+                Edit::SetManeuver { index, to, .. } => {
+                    Edit::SetManeuver { index, from: r.primitives[index].maneuver.clone(), to }
+                }
+                Edit::SetMirrored { index, to, .. } => {
+                    Edit::SetMirrored { index, from: r.primitives[index].mirrored, to }
+                }
                 e => e,
             };
             h.apply(&mut r, e, None).unwrap();
@@ -580,7 +616,8 @@ mod tests {
         assert!((r.primitives[0].target[0] - (before.primitives[0].target[0] + 2.0)).abs() < 1e-9);
         h.undo(&mut r).unwrap();
         assert_eq!(r, before);
-        let err = h.apply(&mut r, Edit::Remove { index: 9, primitive: before.primitives[0].clone() }, None).unwrap_err();
+        let err =
+            h.apply(&mut r, Edit::Remove { index: 9, primitive: before.primitives[0].clone() }, None).unwrap_err();
         assert!(err.reason.contains("index 9"), "{err}");
         assert_eq!(r, before);
     }

@@ -67,7 +67,20 @@ pub struct SimSettings {
 
 impl Default for SimSettings {
     fn default() -> Self {
-        SimSettings { dt: 5e-4, k_p: 16.0, k_v: 8.0, k_r: 12.0, k_omega: 60.0, motor_tau: 0.02, rate_limit_factor: 2.0, thrust_headroom: 1.25, record_every: 20, yaw_weight: Some(0.4), angular_acc_feedforward: true, feedforward_lead: true }
+        SimSettings {
+            dt: 5e-4,
+            k_p: 16.0,
+            k_v: 8.0,
+            k_r: 12.0,
+            k_omega: 60.0,
+            motor_tau: 0.02,
+            rate_limit_factor: 2.0,
+            thrust_headroom: 1.25,
+            record_every: 20,
+            yaw_weight: Some(0.4),
+            angular_acc_feedforward: true,
+            feedforward_lead: true,
+        }
     }
 }
 
@@ -150,7 +163,12 @@ pub struct Reference {
 }
 
 /// Flies `reference(t)` for `duration` seconds from the reference's initial state.
-pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl FnMut(f64) -> Option<Reference>) -> Option<SimResult> {
+pub fn fly(
+    quad: &Quadrotor,
+    s: &SimSettings,
+    duration: f64,
+    mut reference: impl FnMut(f64) -> Option<Reference>,
+) -> Option<SimResult> {
     let g = Vector3::new(0.0, 0.0, quad.gravity);
     let j = Matrix3::from_diagonal(&Vector3::from(quad.inertia));
     let r0 = reference(0.0)?;
@@ -191,10 +209,16 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
         }
         w_cmd.z = w_cmd.z.clamp(-wz_max, wz_max);
         // Inner loop (with the reference's angular acceleration fed forward) and rotor limits.
-        let lead = if s.angular_acc_feedforward && s.feedforward_lead && s.motor_tau > 0.0 { Some(reference((t + s.motor_tau).min(duration))?) } else { None };
+        let lead = if s.angular_acc_feedforward && s.feedforward_lead && s.motor_tau > 0.0 {
+            Some(reference((t + s.motor_tau).min(duration))?)
+        } else {
+            None
+        };
         let (ff_rot, ff_omega) = lead.as_ref().map_or((r.rot, r.omega), |l| (l.rot, l.omega));
         let alpha_ff = match prev_ref_omega {
-            Some(prev) if s.angular_acc_feedforward && k > 0 => rot.transpose() * ff_rot * ((ff_omega - prev) / s.dt) - w.cross(&(rot.transpose() * ff_rot * ff_omega)),
+            Some(prev) if s.angular_acc_feedforward && k > 0 => {
+                rot.transpose() * ff_rot * ((ff_omega - prev) / s.dt) - w.cross(&(rot.transpose() * ff_rot * ff_omega))
+            }
             _ => Vector3::zeros(),
         };
         prev_ref_omega = Some(ff_omega);
@@ -221,7 +245,15 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
         sum_p2 += pe * pe;
         n += 1;
         if k % s.record_every.max(1) == 0 || k == steps {
-            samples.push(SimSample { t, pos: p.into(), pos_error: pe, att_error_deg: ae, tilt_error_deg: te, thrust, omega: w.into() });
+            samples.push(SimSample {
+                t,
+                pos: p.into(),
+                pos_error: pe,
+                att_error_deg: ae,
+                tilt_error_deg: te,
+                thrust,
+                omega: w.into(),
+            });
         }
         if k == steps {
             break;
@@ -241,7 +273,13 @@ pub fn fly(quad: &Quadrotor, s: &SimSettings, duration: f64, mut reference: impl
             return None;
         }
     }
-    Some(SimResult { max_pos_error: max_p, max_att_error_deg: max_a, max_tilt_error_deg: max_t, rms_pos_error: (sum_p2 / n.max(1) as f64).sqrt(), samples })
+    Some(SimResult {
+        max_pos_error: max_p,
+        max_att_error_deg: max_a,
+        max_tilt_error_deg: max_t,
+        rms_pos_error: (sum_p2 / n.max(1) as f64).sqrt(),
+        samples,
+    })
 }
 
 /// Flies a trajectory: its flat outputs are the references. `None` if the flatness map is
@@ -260,7 +298,13 @@ pub fn fly_trajectory(quad: &Quadrotor, traj: &Trajectory, s: &SimSettings) -> O
 /// attitude interpolated between frames (geodesic), and the feed-forward body rates from
 /// consecutive frames' relative rotation. This is what a drone would get if the model's
 /// output were sent to it as is.
-pub fn fly_frames(quad: &Quadrotor, s: &SimSettings, dt: f64, pos: &[Vector3<f64>], rot: &[Matrix3<f64>]) -> Option<SimResult> {
+pub fn fly_frames(
+    quad: &Quadrotor,
+    s: &SimSettings,
+    dt: f64,
+    pos: &[Vector3<f64>],
+    rot: &[Matrix3<f64>],
+) -> Option<SimResult> {
     let n = pos.len().min(rot.len());
     if n < 2 || dt.is_nan() || dt <= 0.0 {
         return None;
@@ -277,16 +321,24 @@ pub fn fly_frames(quad: &Quadrotor, s: &SimSettings, dt: f64, pos: &[Vector3<f64
             (pos[k + 1] - pos[k - 1]) / (2.0 * dt)
         }
     };
-    let rel_rates: Vec<Vector3<f64>> = (0..n - 1).map(|k| Rotation3::from_matrix_unchecked(rot[k].transpose() * rot[k + 1]).scaled_axis() / dt).collect();
+    let rel_rates: Vec<Vector3<f64>> = (0..n - 1)
+        .map(|k| Rotation3::from_matrix_unchecked(rot[k].transpose() * rot[k + 1]).scaled_axis() / dt)
+        .collect();
     fly(quad, s, (n - 1) as f64 * dt, |t| {
         let k = ((t / dt).floor() as usize).min(n - 2);
         let u = (t / dt - k as f64).clamp(0.0, 1.0);
         let (p0, p1, m0, m1) = (pos[k], pos[k + 1], tangent(k) * dt, tangent(k + 1) * dt);
         // Cubic Hermite basis and its derivatives in u; d/dt = d/du / dt.
         let (u2, u3) = (u * u, u * u * u);
-        let p = p0 * (2.0 * u3 - 3.0 * u2 + 1.0) + m0 * (u3 - 2.0 * u2 + u) + p1 * (-2.0 * u3 + 3.0 * u2) + m1 * (u3 - u2);
-        let v = (p0 * (6.0 * u2 - 6.0 * u) + m0 * (3.0 * u2 - 4.0 * u + 1.0) + p1 * (-6.0 * u2 + 6.0 * u) + m1 * (3.0 * u2 - 2.0 * u)) / dt;
-        let a = (p0 * (12.0 * u - 6.0) + m0 * (6.0 * u - 4.0) + p1 * (-12.0 * u + 6.0) + m1 * (6.0 * u - 2.0)) / (dt * dt);
+        let p =
+            p0 * (2.0 * u3 - 3.0 * u2 + 1.0) + m0 * (u3 - 2.0 * u2 + u) + p1 * (-2.0 * u3 + 3.0 * u2) + m1 * (u3 - u2);
+        let v = (p0 * (6.0 * u2 - 6.0 * u)
+            + m0 * (3.0 * u2 - 4.0 * u + 1.0)
+            + p1 * (-6.0 * u2 + 6.0 * u)
+            + m1 * (3.0 * u2 - 2.0 * u))
+            / dt;
+        let a =
+            (p0 * (12.0 * u - 6.0) + m0 * (6.0 * u - 4.0) + p1 * (-12.0 * u + 6.0) + m1 * (6.0 * u - 2.0)) / (dt * dt);
         let w = rel_rates[k];
         let r = rot[k] * Rotation3::new(w * (u * dt)).into_inner();
         Some(Reference { pos: p, vel: v, acc: a, rot: r, omega: w })
@@ -301,11 +353,27 @@ mod tests {
     fn hover_is_tracked_exactly_and_a_step_is_recovered() {
         let quad = Quadrotor::default();
         let s = SimSettings::default();
-        let hover = |_: f64| Some(Reference { pos: Vector3::zeros(), vel: Vector3::zeros(), acc: Vector3::zeros(), rot: Matrix3::identity(), omega: Vector3::zeros() });
+        let hover = |_: f64| {
+            Some(Reference {
+                pos: Vector3::zeros(),
+                vel: Vector3::zeros(),
+                acc: Vector3::zeros(),
+                rot: Matrix3::identity(),
+                omega: Vector3::zeros(),
+            })
+        };
         let r = fly(&quad, &s, 2.0, hover).unwrap();
         assert!(r.max_pos_error < 1e-9 && r.max_att_error_deg < 1e-6, "{} {}", r.max_pos_error, r.max_att_error_deg);
         // Reference 0.5 m to the side from t = 0.01 s: the error decays.
-        let step = |t: f64| Some(Reference { pos: Vector3::new(if t > 0.01 { 0.5 } else { 0.0 }, 0.0, 0.0), vel: Vector3::zeros(), acc: Vector3::zeros(), rot: Matrix3::identity(), omega: Vector3::zeros() });
+        let step = |t: f64| {
+            Some(Reference {
+                pos: Vector3::new(if t > 0.01 { 0.5 } else { 0.0 }, 0.0, 0.0),
+                vel: Vector3::zeros(),
+                acc: Vector3::zeros(),
+                rot: Matrix3::identity(),
+                omega: Vector3::zeros(),
+            })
+        };
         let r = fly(&quad, &s, 4.0, step).unwrap();
         assert!(r.max_pos_error > 0.49);
         assert!(r.samples.last().unwrap().pos_error < 0.01, "{:?}", r.samples.last());
@@ -329,7 +397,12 @@ mod tests {
             rot.push(Matrix3::from_columns(&[y.cross(&z), y, z]));
         }
         let res = fly_frames(&quad, &SimSettings::default(), 0.1, &pos, &rot).unwrap();
-        assert!(res.max_pos_error < 0.05 && res.max_att_error_deg < 5.0, "{} m, {}°", res.max_pos_error, res.max_att_error_deg);
+        assert!(
+            res.max_pos_error < 0.05 && res.max_att_error_deg < 5.0,
+            "{} m, {}°",
+            res.max_pos_error,
+            res.max_att_error_deg
+        );
     }
 
     #[test]
@@ -337,12 +410,27 @@ mod tests {
         // The optimized power loop of the examples, flown with the lead and without: the lead
         // must cut the attitude error (measured: 8.1° → 7.4°; on the post-processing
         // experiment's 76 cases the median 4.0° → 3.6°), and both must stay on the path.
-        let problem: crate::optim::Problem = crate::io::read_json(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems/power_loop.json")).unwrap();
+        let problem: crate::optim::Problem = crate::io::read_json(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems/power_loop.json"),
+        )
+        .unwrap();
         let traj = crate::optim::solve(&problem).unwrap().trajectory;
         let with = fly_trajectory(&problem.vehicle, &traj, &SimSettings::default()).unwrap();
-        let without = fly_trajectory(&problem.vehicle, &traj, &SimSettings { feedforward_lead: false, ..SimSettings::default() }).unwrap();
-        assert!(with.max_att_error_deg < 0.95 * without.max_att_error_deg, "with {}°, without {}°", with.max_att_error_deg, without.max_att_error_deg);
-        assert!(with.max_pos_error < 0.1 && without.max_pos_error < 0.1, "{} {}", with.max_pos_error, without.max_pos_error);
+        let without =
+            fly_trajectory(&problem.vehicle, &traj, &SimSettings { feedforward_lead: false, ..SimSettings::default() })
+                .unwrap();
+        assert!(
+            with.max_att_error_deg < 0.95 * without.max_att_error_deg,
+            "with {}°, without {}°",
+            with.max_att_error_deg,
+            without.max_att_error_deg
+        );
+        assert!(
+            with.max_pos_error < 0.1 && without.max_pos_error < 0.1,
+            "{} {}",
+            with.max_pos_error,
+            without.max_pos_error
+        );
     }
 
     #[test]
@@ -355,10 +443,13 @@ mod tests {
         let c = tilt_first_correction(&rot, &yaw, 0.4);
         assert!((c - Vector3::new(0.0, 0.0, 0.12)).norm() < 1e-9, "{c}");
         // Both: applying the tilt part and then the full yaw part reaches the target.
-        let both = rot * Rotation3::from_axis_angle(&Vector3::y_axis(), 0.7).into_inner() * Rotation3::from_axis_angle(&Vector3::z_axis(), -0.5).into_inner();
+        let both = rot
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), 0.7).into_inner()
+            * Rotation3::from_axis_angle(&Vector3::z_axis(), -0.5).into_inner();
         let c = tilt_first_correction(&rot, &both, 1.0);
         let tilt = Vector3::new(c.x, c.y, 0.0);
-        let reached = rot * Rotation3::new(tilt).into_inner() * Rotation3::from_axis_angle(&Vector3::z_axis(), c.z).into_inner();
+        let reached =
+            rot * Rotation3::new(tilt).into_inner() * Rotation3::from_axis_angle(&Vector3::z_axis(), c.z).into_inner();
         assert!((reached - both).norm() < 1e-9);
     }
 }

@@ -19,7 +19,8 @@ fn names_every_expert_maneuver_and_no_maneuver_in_transits() {
     let mut tally: BTreeMap<String, (usize, usize)> = BTreeMap::new();
     for i in 0..r.len() {
         let p = r.get(i);
-        let truth = if p.action == NO_ACTION { NONE.to_string() } else { lib.maneuvers[p.action as usize].name.clone() };
+        let truth =
+            if p.action == NO_ACTION { NONE.to_string() } else { lib.maneuvers[p.action as usize].name.clone() };
         let e = tally.entry(truth.clone()).or_default();
         e.0 += 1;
         e.1 += usize::from(c.classify_primitive(&p) == truth);

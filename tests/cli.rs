@@ -20,7 +20,8 @@ fn optimize_text(dir: &Path, name: &str, text: &str) -> (i32, String) {
     aerodm(&["optimize", p.to_str().unwrap(), "-o", o.to_str().unwrap()])
 }
 
-const GOOD: &str = r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [2, 0, 1.5], "time": 1.0 }, { "pos": [4, 1, 1] } ] }"#;
+const GOOD: &str =
+    r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [2, 0, 1.5], "time": 1.0 }, { "pos": [4, 1, 1] } ] }"#;
 
 #[test]
 fn good_problem_writes_a_trajectory_and_report() {
@@ -29,20 +30,23 @@ fn good_problem_writes_a_trajectory_and_report() {
     std::fs::write(&p, GOOD).unwrap();
     let o = dir.path().join("t.json");
     let r = dir.path().join("r.json");
-    let (code, err) = aerodm(&["optimize", p.to_str().unwrap(), "-o", o.to_str().unwrap(), "--report", r.to_str().unwrap()]);
+    let (code, err) =
+        aerodm(&["optimize", p.to_str().unwrap(), "-o", o.to_str().unwrap(), "--report", r.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     let file: TrajectoryFile = serde_json::from_str(&std::fs::read_to_string(&o).unwrap()).unwrap();
     assert!(file.report.passed);
     assert_eq!(file.trajectory.pieces.len(), 2);
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&r).unwrap()).unwrap();
-    for key in ["duration", "stages", "max_speed", "thrust_min", "thrust_max", "max_omega_xy", "max_omega_z", "passed"] {
+    for key in ["duration", "stages", "max_speed", "thrust_min", "thrust_max", "max_omega_xy", "max_omega_z", "passed"]
+    {
         assert!(report.get(key).is_some(), "report has {key}");
     }
     // The output is not replaced unless asked.
     let (code, err) = aerodm(&["optimize", p.to_str().unwrap(), "-o", o.to_str().unwrap()]);
     assert_ne!(code, 0);
     assert!(err.contains("already exists"), "{err}");
-    let (code, err) = aerodm(&["optimize", p.to_str().unwrap(), "-o", o.to_str().unwrap(), "--overwrite", "--v-max", "3"]);
+    let (code, err) =
+        aerodm(&["optimize", p.to_str().unwrap(), "-o", o.to_str().unwrap(), "--overwrite", "--v-max", "3"]);
     assert_eq!(code, 0, "{err}");
     let file: TrajectoryFile = serde_json::from_str(&std::fs::read_to_string(&o).unwrap()).unwrap();
     assert_eq!(file.vehicle.v_max, 3.0);
@@ -56,27 +60,103 @@ fn bad_input_names_the_field_and_exits_nonzero() {
         ("malformed", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, } "#, &["malformed JSON", "line 1"]),
         ("truncated", r#"{ "waypoints": [ { "pos": [0, 0"#, &["truncated JSON"]),
         ("nan", r#"{ "waypoints": [ { "pos": [NaN, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["malformed JSON"]),
-        ("infinite", r#"{ "waypoints": [ { "pos": [1e999, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["number out of range"]),
+        (
+            "infinite",
+            r#"{ "waypoints": [ { "pos": [1e999, 0, 1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["number out of range"],
+        ),
         ("no waypoints", r#"{ "waypoints": [] }"#, &["`waypoints`", "at least two"]),
         ("one waypoint", r#"{ "waypoints": [ { "pos": [0, 0, 1] } ] }"#, &["`waypoints`", "1 waypoint"]),
-        ("zero time", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1], "time": 0 } ] }"#, &["`waypoints[1].time`", "> 0"]),
-        ("negative time", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1], "time": -2 } ] }"#, &["`waypoints[1].time`"]),
-        ("time on first", r#"{ "waypoints": [ { "pos": [0, 0, 1], "time": 1 }, { "pos": [1, 0, 1] } ] }"#, &["`waypoints[0].time`"]),
-        ("missing pos", r#"{ "waypoints": [ { "body_z": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["missing field `pos`"]),
-        ("unknown field", r#"{ "waypoints": [ { "pos": [0, 0, 1], "speed": 3 }, { "pos": [1, 0, 1] } ] }"#, &["unknown field `speed`"]),
-        ("zero body z", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1], "body_z": [0, 0, 0] }, { "pos": [2, 0, 1] } ] }"#, &["`waypoints[1].body_z`", "nonzero"]),
-        ("cannot hover", r#"{ "vehicle": { "thrust_max": 9.0 }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["`vehicle.thrust_max`", "hover"]),
-        ("thrust range inverted", r#"{ "vehicle": { "thrust_min": 15, "thrust_max": 12 }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["`vehicle.thrust_min`"]),
-        ("negative speed limit", r#"{ "vehicle": { "v_max": -1 }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["`vehicle.v_max`"]),
-        ("start too fast", r#"{ "start": { "vel": [20, 0, 0] }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["`start.vel`", "v_max"]),
-        ("start thrust", r#"{ "start": { "acc": [0, 0, 30] }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["`start.acc`", "thrust"]),
-        ("start key vs acc", r#"{ "waypoints": [ { "pos": [0, 0, 1], "body_z": [0, 0, -1] }, { "pos": [1, 0, 1] } ] }"#, &["`waypoints[0].body_z`", "start.acc"]),
-        ("empty polytope", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ], "polytopes": [ { "a": [], "b": [] } ] }"#, &["`polytopes[0].a`", "at least one face"]),
-        ("polytope count", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] }, { "pos": [2, 0, 1] } ], "polytopes": [ { "a": [[1, 0, 0]], "b": [5] } ] }"#, &["`polytopes`", "one per piece (2)"]),
-        ("polytope offsets", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ], "polytopes": [ { "a": [[1, 0, 0], [-1, 0, 0]], "b": [5] } ] }"#, &["`polytopes[0].b`", "one offset per face"]),
-        ("polytope zero normal", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ], "polytopes": [ { "a": [[0, 0, 0]], "b": [5] } ] }"#, &["`polytopes[0].a[0]`", "nonzero"]),
-        ("polytope misses path", r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ], "polytopes": [ { "a": [[1, 0, 0]], "b": [0.5] } ] }"#, &["`polytopes[0]`", "waypoints[1]"]),
-        ("bad order", r#"{ "settings": { "order": 7 }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#, &["`settings.order`"]),
+        (
+            "zero time",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1], "time": 0 } ] }"#,
+            &["`waypoints[1].time`", "> 0"],
+        ),
+        (
+            "negative time",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1], "time": -2 } ] }"#,
+            &["`waypoints[1].time`"],
+        ),
+        (
+            "time on first",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1], "time": 1 }, { "pos": [1, 0, 1] } ] }"#,
+            &["`waypoints[0].time`"],
+        ),
+        (
+            "missing pos",
+            r#"{ "waypoints": [ { "body_z": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["missing field `pos`"],
+        ),
+        (
+            "unknown field",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1], "speed": 3 }, { "pos": [1, 0, 1] } ] }"#,
+            &["unknown field `speed`"],
+        ),
+        (
+            "zero body z",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1], "body_z": [0, 0, 0] }, { "pos": [2, 0, 1] } ] }"#,
+            &["`waypoints[1].body_z`", "nonzero"],
+        ),
+        (
+            "cannot hover",
+            r#"{ "vehicle": { "thrust_max": 9.0 }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["`vehicle.thrust_max`", "hover"],
+        ),
+        (
+            "thrust range inverted",
+            r#"{ "vehicle": { "thrust_min": 15, "thrust_max": 12 }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["`vehicle.thrust_min`"],
+        ),
+        (
+            "negative speed limit",
+            r#"{ "vehicle": { "v_max": -1 }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["`vehicle.v_max`"],
+        ),
+        (
+            "start too fast",
+            r#"{ "start": { "vel": [20, 0, 0] }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["`start.vel`", "v_max"],
+        ),
+        (
+            "start thrust",
+            r#"{ "start": { "acc": [0, 0, 30] }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["`start.acc`", "thrust"],
+        ),
+        (
+            "start key vs acc",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1], "body_z": [0, 0, -1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["`waypoints[0].body_z`", "start.acc"],
+        ),
+        (
+            "empty polytope",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ], "polytopes": [ { "a": [], "b": [] } ] }"#,
+            &["`polytopes[0].a`", "at least one face"],
+        ),
+        (
+            "polytope count",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] }, { "pos": [2, 0, 1] } ], "polytopes": [ { "a": [[1, 0, 0]], "b": [5] } ] }"#,
+            &["`polytopes`", "one per piece (2)"],
+        ),
+        (
+            "polytope offsets",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ], "polytopes": [ { "a": [[1, 0, 0], [-1, 0, 0]], "b": [5] } ] }"#,
+            &["`polytopes[0].b`", "one offset per face"],
+        ),
+        (
+            "polytope zero normal",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ], "polytopes": [ { "a": [[0, 0, 0]], "b": [5] } ] }"#,
+            &["`polytopes[0].a[0]`", "nonzero"],
+        ),
+        (
+            "polytope misses path",
+            r#"{ "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ], "polytopes": [ { "a": [[1, 0, 0]], "b": [0.5] } ] }"#,
+            &["`polytopes[0]`", "waypoints[1]"],
+        ),
+        (
+            "bad order",
+            r#"{ "settings": { "order": 7 }, "waypoints": [ { "pos": [0, 0, 1] }, { "pos": [1, 0, 1] } ] }"#,
+            &["`settings.order`"],
+        ),
     ];
     for (name, text, needles) in cases {
         let (code, err) = optimize_text(dir.path(), &name.replace(' ', "_"), text);
@@ -91,7 +171,8 @@ fn bad_input_names_the_field_and_exits_nonzero() {
     std::fs::write(&v, r#"{ "omega_xy_max": 0 }"#).unwrap();
     let p = dir.path().join("ok.json");
     std::fs::write(&p, GOOD).unwrap();
-    let (code, err) = aerodm(&["optimize", p.to_str().unwrap(), "-o", "/nonexistent/x.json", "--vehicle", v.to_str().unwrap()]);
+    let (code, err) =
+        aerodm(&["optimize", p.to_str().unwrap(), "-o", "/nonexistent/x.json", "--vehicle", v.to_str().unwrap()]);
     assert_ne!(code, 0);
     assert!(err.contains("vehicle.json") && err.contains("omega_xy_max"), "{err}");
     let (code, err) = aerodm(&["optimize", "/nonexistent/problem.json", "-o", "x.json"]);

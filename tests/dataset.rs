@@ -37,7 +37,10 @@ fn rotation_augmentation_equals_generating_from_the_rotated_start() {
         demonstrate(&d, m.id, &m.name, 0, 0, &cfg, &mut rng)
     };
     // The first of a few seeds whose design passes and gives primitives.
-    let (seed, base) = (40..50).map(|s| (s, run(s, 0.0))).find(|(_, d)| d.record.passed && !d.primitives.is_empty()).expect("a design of ten passes");
+    let (seed, base) = (40..50)
+        .map(|s| (s, run(s, 0.0)))
+        .find(|(_, d)| d.record.passed && !d.primitives.is_empty())
+        .expect("a design of ten passes");
     for k in 1..4u32 {
         let turned = run(seed, k as f64 * std::f64::consts::FRAC_PI_2);
         assert_eq!(turned.primitives.len(), base.primitives.len(), "quarter turn {k}: same windows");
@@ -52,7 +55,12 @@ fn rotation_augmentation_equals_generating_from_the_rotated_start() {
                     }
                 }
             }
-            assert!(worst < 2e-3, "quarter turn {k}: augmented and regenerated frames differ by {worst} at frame {} value {}", at.0, at.1);
+            assert!(
+                worst < 2e-3,
+                "quarter turn {k}: augmented and regenerated frames differ by {worst} at frame {} value {}",
+                at.0,
+                at.1
+            );
         }
     }
     // The augmentation's own rotation is the world rotation by the same angle.
@@ -77,7 +85,10 @@ fn generation_is_deterministic_resumes_and_refuses_to_mix() {
         for f in p.history.iter().chain(&p.frames) {
             let a = Vector3::new(f[4], f[5], f[6]).map(|x| x as f64);
             let b = Vector3::new(f[7], f[8], f[9]).map(|x| x as f64);
-            assert!((a.norm() - 1.0).abs() < 1e-5 && (b.norm() - 1.0).abs() < 1e-5 && a.dot(&b).abs() < 1e-5, "record {i}: r6 not orthonormal");
+            assert!(
+                (a.norm() - 1.0).abs() < 1e-5 && (b.norm() - 1.0).abs() < 1e-5 && a.dot(&b).abs() < 1e-5,
+                "record {i}: r6 not orthonormal"
+            );
         }
         assert!(p.history.iter().all(|f| f[0] == 0.0));
         assert_eq!(&p.history[HISTORY - 1][1..4], &[0.0, 0.0, 0.0], "positions are relative to the last history frame");

@@ -41,7 +41,11 @@ fn example_problems_optimize_to_flyable_inverted_trajectories() {
                 assert!(v.iter().all(|x| x.is_finite()), "{name}: NaN at t = {}", s.t);
             }
             let out = traj.flat_output_with(&mut map, s.t).unwrap_or_else(|| panic!("{name}: singular at t = {}", s.t));
-            assert!(out.thrust.is_finite() && out.omega.iter().all(|x| x.is_finite()) && out.quat.coords.iter().all(|x| x.is_finite()));
+            assert!(
+                out.thrust.is_finite()
+                    && out.omega.iter().all(|x| x.is_finite())
+                    && out.quat.coords.iter().all(|x| x.is_finite())
+            );
             min_z = min_z.min(out.body_z().z);
         }
         assert!(min_z < -0.95, "{name}: must fly inverted, min body-z·e3 = {min_z}");
@@ -85,8 +89,18 @@ fn optimized_examples_are_tracked_in_simulation() {
         let quad = p.vehicle;
         let sol = aerodm::optim::solve(&p).unwrap();
         assert!(sol.report.passed, "{name} passes its post-check");
-        let r = aerodm::sim::fly_trajectory(&quad, &sol.trajectory, &aerodm::sim::SimSettings::default()).expect("flies");
-        eprintln!("{name}: tilt {:.2}°, attitude {:.2}°, position {:.3} m", r.max_tilt_error_deg, r.max_att_error_deg, r.max_pos_error);
-        assert!(r.max_tilt_error_deg < 10.0 && r.max_pos_error < 0.10, "{name}: tilt {:.2}°, attitude {:.2}°, position {:.3} m", r.max_tilt_error_deg, r.max_att_error_deg, r.max_pos_error);
+        let r =
+            aerodm::sim::fly_trajectory(&quad, &sol.trajectory, &aerodm::sim::SimSettings::default()).expect("flies");
+        eprintln!(
+            "{name}: tilt {:.2}°, attitude {:.2}°, position {:.3} m",
+            r.max_tilt_error_deg, r.max_att_error_deg, r.max_pos_error
+        );
+        assert!(
+            r.max_tilt_error_deg < 10.0 && r.max_pos_error < 0.10,
+            "{name}: tilt {:.2}°, attitude {:.2}°, position {:.3} m",
+            r.max_tilt_error_deg,
+            r.max_att_error_deg,
+            r.max_pos_error
+        );
     }
 }

@@ -50,7 +50,11 @@ fn every_export_of_every_example_loads_in_the_consumer_checks() {
             .output()
             .expect("python3 is installed (.ci/run installs it)");
         let stdout = String::from_utf8_lossy(&py.stdout);
-        assert!(py.status.success(), "{name}: consumer checks failed:\n{stdout}\n{}", String::from_utf8_lossy(&py.stderr));
+        assert!(
+            py.status.success(),
+            "{name}: consumer checks failed:\n{stdout}\n{}",
+            String::from_utf8_lossy(&py.stderr)
+        );
         assert!(stdout.contains("consumers: 3 passed, 0 failed"), "{stdout}");
     }
 }
@@ -61,7 +65,9 @@ fn skyc_fit_error_is_reported_and_within_tolerance() {
     let dir = tempfile::tempdir().unwrap();
     for tol in [1e-2, 1e-3, 1e-4] {
         let out = dir.path().join(format!("{tol}.skyc"));
-        let summary = export(&file, "test", Format::Skyc, &out, &Options { tolerance: tol, ..Options::default() }, false).unwrap();
+        let summary =
+            export(&file, "test", Format::Skyc, &out, &Options { tolerance: tol, ..Options::default() }, false)
+                .unwrap();
         assert!(summary.max_error <= tol, "{tol}: {}", summary.max_error);
         // Independent check of the fit: sample the trajectory against the segments.
         let (segs, worst) = aerodm::export::skyc::fit(&file, tol);

@@ -6,7 +6,7 @@ use std::ops::ControlFlow;
 use std::path::Path;
 
 use aerodm::dataset::{DT, FRAME_DIM, HISTORY, HORIZON, frame_pos};
-use aerodm::diffusion::guidance::{Collision, Cost, Guide, GuideFrames, GuidanceConfig, Placement};
+use aerodm::diffusion::guidance::{Collision, Cost, GuidanceConfig, Guide, GuideFrames, Placement};
 use aerodm::diffusion::sampler::{Conditions, Model, hover_history, truncate};
 use aerodm::diffusion::train::Normalizer;
 use aerodm::eval::collision::{Seams, seams};
@@ -55,11 +55,20 @@ fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_norma
     let norm = skewed_normalizer();
     let origin = Vector3::new(1.0, 0.3, 2.1);
     // Frames along x through the ball, in physical units relative to the origin.
-    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [0.0, 0.12 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let phys: Vec<[f32; FRAME_DIM]> =
+        (0..HORIZON).map(|i| [0.0, 0.12 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
     let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
     norm.frames_to_unit(&mut x);
     let before = x.clone();
-    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, target_weight: 0.0, continuity_weight: 0.0, step_size: 0.05, margin: 0.3, ..Default::default() };
+    let config = GuidanceConfig {
+        steps: 1,
+        smooth_weight: 0.0,
+        target_weight: 0.0,
+        continuity_weight: 0.0,
+        step_size: 0.05,
+        margin: 0.3,
+        ..Default::default()
+    };
     let guide = Guide::collision(config, field.clone(), 0.25);
     let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![None] };
     guide.apply(&mut x, &norm, &at);
@@ -77,8 +86,15 @@ fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_norma
         } else if clearance < 0.3 - 0.05 && (p - c).norm() > 0.2 {
             moved += 1;
             let normal = (p - c).normalize();
-            assert!((dp.norm() - 0.05).abs() < 0.004, "frame {i}: moved {:.4} m, expected the step size 0.05 m", dp.norm());
-            assert!(dp.normalize().dot(&normal) > 0.97, "frame {i}: moved along {dp:?}, not the outward normal {normal:?}");
+            assert!(
+                (dp.norm() - 0.05).abs() < 0.004,
+                "frame {i}: moved {:.4} m, expected the step size 0.05 m",
+                dp.norm()
+            );
+            assert!(
+                dp.normalize().dot(&normal) > 0.97,
+                "frame {i}: moved along {dp:?}, not the outward normal {normal:?}"
+            );
         }
     }
     assert!(moved >= 10, "only {moved} frames were inside the margin");
@@ -89,17 +105,31 @@ fn the_target_pull_moves_the_end_onto_the_target_and_ramps_in_from_the_start() {
     let w = ball_world([30.0, 20.0, 5.0], 0.5, [-10.0, -10.0, -10.0], [40.0, 30.0, 20.0]);
     let norm = skewed_normalizer();
     // 30 real frames along x, then padding repeating the last one.
-    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 30 { 0.0 } else { 1.0 }, 0.2 * i.min(29) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON)
+        .map(|i| [if i < 30 { 0.0 } else { 1.0 }, 0.2 * i.min(29) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+        .collect();
     let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
     norm.frames_to_unit(&mut x);
     let before = x.clone();
     let origin = Vector3::new(0.0, 0.0, 2.0);
     let target = origin + Vector3::new(5.8, 2.0, 0.0);
-    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, collision_weight: 0.0, target_weight: 1.0, continuity_weight: 0.0, step_size: 0.1, ..Default::default() };
+    let config = GuidanceConfig {
+        steps: 1,
+        smooth_weight: 0.0,
+        collision_weight: 0.0,
+        target_weight: 1.0,
+        continuity_weight: 0.0,
+        step_size: 0.1,
+        ..Default::default()
+    };
     let guide = Guide::collision(config, w.field().unwrap(), 0.25);
     let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![Some(target)] };
     guide.apply(&mut x, &norm, &at);
-    let dp = |i: usize| -> Vector3<f64> { Vector3::from_fn(|k, _| (x[i * FRAME_DIM + 1 + k] - before[i * FRAME_DIM + 1 + k]) as f64 * norm.frame_std[1 + k] as f64) };
+    let dp = |i: usize| -> Vector3<f64> {
+        Vector3::from_fn(|k, _| {
+            (x[i * FRAME_DIM + 1 + k] - before[i * FRAME_DIM + 1 + k]) as f64 * norm.frame_std[1 + k] as f64
+        })
+    };
     // The end moves 0.1 m (the clipped step) straight at the target; frame 0 a thirtieth of it.
     let toward = Vector3::new(0.0, 1.0, 0.0);
     assert!((dp(29) - toward * 0.1).norm() < 1e-5, "end moved {:?}", dp(29));
@@ -118,17 +148,33 @@ fn the_continuity_term_pulls_the_first_frame_onto_the_historys_velocity_and_fade
     let norm = skewed_normalizer();
     // The history flies +x at 0.2 m per frame; the sample starts 0.3 m to the side (+y) of
     // where that velocity leads and goes on along x.
-    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 30 { 0.0 } else { 1.0 }, 0.2 * (i.min(29) + 1) as f32, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON)
+        .map(|i| [if i < 30 { 0.0 } else { 1.0 }, 0.2 * (i.min(29) + 1) as f32, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+        .collect();
     let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
     norm.frames_to_unit(&mut x);
     let before = x.clone();
     let origin = Vector3::new(0.0, 0.0, 2.0);
-    let history: [Vector3<f64>; HISTORY] = std::array::from_fn(|i| origin - Vector3::new(0.2 * (4 - i) as f64, 0.0, 0.0));
-    let config = GuidanceConfig { steps: 1, smooth_weight: 0.0, collision_weight: 0.0, target_weight: 0.0, continuity_weight: 1.0, continuity_frames: 10, step_size: 0.1, ..Default::default() };
+    let history: [Vector3<f64>; HISTORY] =
+        std::array::from_fn(|i| origin - Vector3::new(0.2 * (4 - i) as f64, 0.0, 0.0));
+    let config = GuidanceConfig {
+        steps: 1,
+        smooth_weight: 0.0,
+        collision_weight: 0.0,
+        target_weight: 0.0,
+        continuity_weight: 1.0,
+        continuity_frames: 10,
+        step_size: 0.1,
+        ..Default::default()
+    };
     let guide = Guide::collision(config, w.field().unwrap(), 0.25);
     let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![None] };
     guide.apply(&mut x, &norm, &at);
-    let dp = |i: usize| -> Vector3<f64> { Vector3::from_fn(|k, _| (x[i * FRAME_DIM + 1 + k] - before[i * FRAME_DIM + 1 + k]) as f64 * norm.frame_std[1 + k] as f64) };
+    let dp = |i: usize| -> Vector3<f64> {
+        Vector3::from_fn(|k, _| {
+            (x[i * FRAME_DIM + 1 + k] - before[i * FRAME_DIM + 1 + k]) as f64 * norm.frame_std[1 + k] as f64
+        })
+    };
     // The error is (0, 0.3, 0): the first frame moves 0.1 × 0.3 m towards −y, frame 5 half
     // of that, frames from 10 on not at all.
     let back = Vector3::new(0.0, -1.0, 0.0);
@@ -146,8 +192,15 @@ fn the_continuity_term_pulls_the_first_frame_onto_the_historys_velocity_and_fade
 }
 
 /// The timed world flight of frames (physical units, relative to `origin`) flown from `origin`.
-fn flight<'a>(origin: Vector3<f64>, frames: impl IntoIterator<Item = &'a [f32; FRAME_DIM]>) -> Vec<(f64, Vector3<f64>)> {
-    std::iter::once(origin).chain(frames.into_iter().map(|f| origin + frame_pos(f))).enumerate().map(|(i, p)| (i as f64 * DT, p)).collect()
+fn flight<'a>(
+    origin: Vector3<f64>,
+    frames: impl IntoIterator<Item = &'a [f32; FRAME_DIM]>,
+) -> Vec<(f64, Vector3<f64>)> {
+    std::iter::once(origin)
+        .chain(frames.into_iter().map(|f| origin + frame_pos(f)))
+        .enumerate()
+        .map(|(i, p)| (i as f64 * DT, p))
+        .collect()
 }
 
 /// The timed world flight of normalized frames flown from `origin`.
@@ -162,7 +215,22 @@ fn world_frames(x: &[f32], norm: &Normalizer, origin: Vector3<f64>) -> Vec<(f64,
 /// speed, and 20 real frames (then padding) as the model's normalized sample.
 fn straight_flight(origin: Vector3<f64>, step: f64, norm: &Normalizer) -> ([Vector3<f64>; HISTORY], Vec<f32>) {
     let history = std::array::from_fn(|i| origin - Vector3::new(step * (HISTORY - 1 - i) as f64, 0.0, 0.0));
-    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON).map(|i| [if i < 20 { 0.0 } else { 1.0 }, (step * (i.min(19) + 1) as f64) as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect();
+    let phys: Vec<[f32; FRAME_DIM]> = (0..HORIZON)
+        .map(|i| {
+            [
+                if i < 20 { 0.0 } else { 1.0 },
+                (step * (i.min(19) + 1) as f64) as f32,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+            ]
+        })
+        .collect();
     let mut x: Vec<f32> = phys.iter().flatten().copied().collect();
     norm.frames_to_unit(&mut x);
     (history, x)
@@ -180,8 +248,15 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
     let (history, mut x) = straight_flight(origin, 1.2, &norm);
     let start = x.clone();
     let guide = Guide::collision(GuidanceConfig::default(), field.clone(), 0.25);
-    let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![Some(origin + Vector3::new(24.0, 0.0, 0.0))] };
-    assert!(w.check_frames(&world_frames(&x, &norm, origin), 0.25).collision.is_some(), "the straight path must hit the ball");
+    let at = Placement {
+        origins: vec![origin],
+        histories: vec![history],
+        targets: vec![Some(origin + Vector3::new(24.0, 0.0, 0.0))],
+    };
+    assert!(
+        w.check_frames(&world_frames(&x, &norm, origin), 0.25).collision.is_some(),
+        "the straight path must hit the ball"
+    );
     // The per-step guide (what each guided denoising step runs) leaves it colliding…
     guide.apply(&mut x, &norm, &at);
     let after_step = world_frames(&x, &norm, origin);
@@ -193,9 +268,17 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
     let fin = world_frames(&y, &norm, origin);
     let report = w.check_frames(&fin, 0.25);
     assert!(report.collision.is_none(), "the final pass left a collision: {:?}", report.collision);
-    let exact = fin.windows(2).flat_map(|s| (0..=20).map(move |q| s[0].1 + (s[1].1 - s[0].1) * (q as f64 / 20.0))).map(|p| (p - c).norm() - 1.0 - 0.25).fold(f64::INFINITY, f64::min);
+    let exact = fin
+        .windows(2)
+        .flat_map(|s| (0..=20).map(move |q| s[0].1 + (s[1].1 - s[0].1) * (q as f64 / 20.0)))
+        .map(|p| (p - c).norm() - 1.0 - 0.25)
+        .fold(f64::INFINITY, f64::min);
     assert!(exact > 0.0, "closest approach to the ball {exact:.3} m beyond the drone radius");
-    assert!((fin.last().unwrap().1 - (origin + Vector3::new(24.0, 0.0, 0.0))).norm() < 0.5, "the end wandered to {:?}", fin.last().unwrap().1);
+    assert!(
+        (fin.last().unwrap().1 - (origin + Vector3::new(24.0, 0.0, 0.0))).norm() < 0.5,
+        "the end wandered to {:?}",
+        fin.last().unwrap().1
+    );
     // It moves the frames across the path (x), not along it: their timing stays.
     // (A quarter of the frame spacing: as the path bends the local tangent turns off x.)
     for (i, (_, p)) in fin.iter().enumerate().take(21) {
@@ -203,7 +286,11 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
     }
     // A sample already clear of the margin is left exactly as it is (the target pull alone
     // would move it: its end is 1 m off the target).
-    let far = Placement { origins: vec![origin + Vector3::new(0.0, 6.0, 0.0)], histories: vec![history.map(|h| h + Vector3::new(0.0, 6.0, 0.0))], targets: vec![Some(origin + Vector3::new(25.0, 6.0, 0.0))] };
+    let far = Placement {
+        origins: vec![origin + Vector3::new(0.0, 6.0, 0.0)],
+        histories: vec![history.map(|h| h + Vector3::new(0.0, 6.0, 0.0))],
+        targets: vec![Some(origin + Vector3::new(25.0, 6.0, 0.0))],
+    };
     let mut z = start.clone();
     guide.finish(&mut z, &norm, &far);
     assert_eq!(z, start, "a clear sample must not move in the final pass");
@@ -227,7 +314,10 @@ fn the_closest_approach_of_a_segment_is_found_and_pushed_across_it() {
     // away from the ball), split between the ends as the point divides the segment. (The
     // field is trilinear on a 0.1 m grid: its gradient is the exact normal within ~0.1.)
     let total = g[0] + g[1];
-    assert!(total.x.abs() < 0.1 && total.z.abs() < 0.1 && (total.y - 1.0).abs() < 0.05, "gradient {total:?}, expected (0, 1, 0)");
+    assert!(
+        total.x.abs() < 0.1 && total.z.abs() < 0.1 && (total.y - 1.0).abs() < 0.05,
+        "gradient {total:?}, expected (0, 1, 0)"
+    );
     let s = g[1].y / total.y;
     assert!((s - 0.65).abs() < 0.02, "the closest approach found at {s:.3} of the segment, expected 0.65");
     // Clear of the margin everywhere: no cost, no push.
@@ -256,14 +346,25 @@ fn the_final_pass_lifts_a_fast_segment_off_a_partition_top_under_a_low_ceiling()
     let norm = skewed_normalizer();
     let origin = Vector3::new(0.75, 0.0, 3.35);
     let (history, x) = straight_flight(origin, 1.5, &norm);
-    let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![Some(origin + Vector3::new(30.0, 0.0, 0.0))] };
+    let at = Placement {
+        origins: vec![origin],
+        histories: vec![history],
+        targets: vec![Some(origin + Vector3::new(30.0, 0.0, 0.0))],
+    };
     let hit = w.check_frames(&world_frames(&x, &norm, origin), 0.25).collision;
-    assert!(hit.as_ref().is_some_and(|c| c.obstacle == "partition" && c.kind == "segment"), "the straight path must clip the partition between two frames: {hit:?}");
+    assert!(
+        hit.as_ref().is_some_and(|c| c.obstacle == "partition" && c.kind == "segment"),
+        "the straight path must clip the partition between two frames: {hit:?}"
+    );
     // With the guidance margin the final pass holds the segment on the partition: the frames'
     // pushes off the ceiling (0.4 m < 0.5 m) outweigh the segment's push off the partition.
     let mut y = x.clone();
-    Guide::collision(GuidanceConfig { final_margin: 0.5, ..Default::default() }, field.clone(), 0.25).finish(&mut y, &norm, &at);
-    assert!(w.check_frames(&world_frames(&y, &norm, origin), 0.25).collision.is_some(), "with the full margin the pass was expected to stay stuck");
+    Guide::collision(GuidanceConfig { final_margin: 0.5, ..Default::default() }, field.clone(), 0.25)
+        .finish(&mut y, &norm, &at);
+    assert!(
+        w.check_frames(&world_frames(&y, &norm, origin), 0.25).collision.is_some(),
+        "with the full margin the pass was expected to stay stuck"
+    );
     // The shipped final margin clears the body under the ceiling, on the exact geometry…
     let mut z = x.clone();
     Guide::collision(GuidanceConfig::default(), field.clone(), 0.25).finish(&mut z, &norm, &at);
@@ -297,12 +398,7 @@ fn guided_samples_of_the_shipped_model_bend_around_a_ball_on_their_path() {
     let center = origin + Vector3::new(xs[b / 2], 0.0, zs[b / 2]);
     let w = ball_world([center.x, center.y, center.z], 0.6, [-4.0, -10.0, -2.0], [20.0, 10.0, 12.0]);
     let hits = |samples: &[Vec<[f32; FRAME_DIM]>]| {
-        samples
-            .iter()
-            .filter(|s| {
-                w.check_frames(&flight(origin, truncate(s)), 0.25).collision.is_some()
-            })
-            .count()
+        samples.iter().filter(|s| w.check_frames(&flight(origin, truncate(s)), 0.25).collision.is_some()).count()
     };
     let guide = Guide::collision(GuidanceConfig::default(), w.field().unwrap(), 0.25);
     let at = Placement { origins: vec![origin; b], histories: vec![[origin; HISTORY]; b], targets: vec![None; b] };
@@ -313,11 +409,17 @@ fn guided_samples_of_the_shipped_model_bend_around_a_ball_on_their_path() {
     assert!(hg * 10 <= b, "guided samples should bend around it: {hg}/{b} hit it");
     // They still go where they were asked.
     let err = |s: &[Vec<[f32; FRAME_DIM]>]| {
-        let mut e: Vec<f64> = s.iter().map(|s| (frame_pos(truncate(s).last().unwrap()) - Vector3::new(6.0, 0.0, 0.0)).norm()).collect();
+        let mut e: Vec<f64> =
+            s.iter().map(|s| (frame_pos(truncate(s).last().unwrap()) - Vector3::new(6.0, 0.0, 0.0)).norm()).collect();
         e.sort_by(f64::total_cmp);
         e[e.len() / 2]
     };
-    assert!(err(&guided) < err(&plain) + 1.0, "guided median terminal error {:.2} m vs unguided {:.2} m", err(&guided), err(&plain));
+    assert!(
+        err(&guided) < err(&plain) + 1.0,
+        "guided median terminal error {:.2} m vs unguided {:.2} m",
+        err(&guided),
+        err(&plain)
+    );
 }
 
 /// A tiny, freshly trained model (garbage flights, but a real network) and an open venue.
@@ -326,7 +428,10 @@ fn tiny_setup(dir: &Path) -> (Model, World, Routine) {
     let m = Model::load(&out).unwrap();
     let w = ball_world([30.0, 20.0, 5.0], 1.0, [-60.0, -60.0, -30.0], [60.0, 60.0, 30.0]);
     let mut r = Routine::new("ball", &w);
-    r.primitives = vec![Primitive { target: [5.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None }, Primitive { target: [10.0, -1.0, 2.5], maneuver: "any".into(), mirrored: None }];
+    r.primitives = vec![
+        Primitive { target: [5.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None },
+        Primitive { target: [10.0, -1.0, 2.5], maneuver: "any".into(), mirrored: None },
+    ];
     r.seed = 4;
     (m, w, r)
 }
@@ -353,7 +458,8 @@ fn generation_is_seeded_and_cancels_within_one_denoising_step() {
     let b = generate(&m, &w, &r, &s, &lib, &c, |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(a.frames, b.frames, "the same seed gives the same routine");
     assert_eq!(a.track.primitives(), 2);
-    let other = generate(&m, &w, &Routine { seed: 5, ..r.clone() }, &s, &lib, &c, |_| ControlFlow::Continue(())).unwrap();
+    let other =
+        generate(&m, &w, &Routine { seed: 5, ..r.clone() }, &s, &lib, &c, |_| ControlFlow::Continue(())).unwrap();
     assert_ne!(a.frames.positions, other.frames.positions, "another seed, another routine");
     // Cancel at the 7th denoising step of the second primitive: nothing runs after it.
     let mut after = 0;
@@ -447,7 +553,9 @@ fn the_coarse_check_sees_centres_inside_and_with_the_radius_near_misses() {
 #[test]
 fn seams_compare_junction_jumps_with_the_steps_inside_primitives() {
     let mut t = Track::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
-    let prim = |x0: f32, n: usize| -> Vec<[f32; FRAME_DIM]> { (1..=n).map(|i| [0.0, x0 + 0.2 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect() };
+    let prim = |x0: f32, n: usize| -> Vec<[f32; FRAME_DIM]> {
+        (1..=n).map(|i| [0.0, x0 + 0.2 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect()
+    };
     t.push(&prim(0.0, 10));
     t.push(&prim(0.0, 10));
     let s: Seams = seams(&[&t]);
@@ -478,7 +586,12 @@ fn table_one_runs_are_consistent_and_say_how_they_were_made() {
             assert!((0.0..=1.0).contains(s) && c >= s, "{v:?}: sphere {s}, point {c}");
         }
         assert_eq!(r.weights, m.fingerprint, "the run names the weights that made it");
-        assert!(r.protocol.contains("coarse sdf < 0") && r.protocol.contains(if v == Variant::Ours { "start_fraction" } else { "guidance off" }), "{}", r.protocol);
+        assert!(
+            r.protocol.contains("coarse sdf < 0")
+                && r.protocol.contains(if v == Variant::Ours { "start_fraction" } else { "guidance off" }),
+            "{}",
+            r.protocol
+        );
         for t in &r.targets {
             assert!(w.signed_distance(&Vector3::from(*t)) >= 1.0, "target {t:?} is not clear by 1 m");
         }
@@ -500,12 +613,19 @@ fn the_shipped_no_history_model_starts_worse_than_its_twin() {
     let twin = Model::load(&root.join("weights/no_history_twin")).expect("its twin loads");
     assert!(!blind.file.history && twin.file.history);
     assert_eq!(blind.file.model, twin.file.model);
-    assert_eq!((&blind.file.trained["steps"], &blind.file.trained["data"]), (&twin.file.trained["steps"], &twin.file.trained["data"]));
+    assert_eq!(
+        (&blind.file.trained["steps"], &blind.file.trained["data"]),
+        (&twin.file.trained["steps"], &twin.file.trained["data"])
+    );
     let ds = aerodm::dataset::stats::Dataset::open(&root.join("tests/data/dataset_sample")).unwrap();
     let r = &ds.records;
-    let prims: Vec<_> = (0..5u32).flat_map(|a| (0..r.len()).filter(move |&i| r.action[i] == a).take(8)).map(|i| r.get(i)).collect();
+    let prims: Vec<_> =
+        (0..5u32).flat_map(|a| (0..r.len()).filter(move |&i| r.action[i] == a).take(8)).map(|i| r.get(i)).collect();
     assert_eq!(prims.len(), 40);
-    let conds: Vec<Conditions> = prims.iter().map(|p| Conditions { history: p.history, target: Some(p.target), action: Some(p.action) }).collect();
+    let conds: Vec<Conditions> = prims
+        .iter()
+        .map(|p| Conditions { history: p.history, target: Some(p.target), action: Some(p.action) })
+        .collect();
     let jumps = |m: &Model| {
         let s = m.sample_each(&conds, 3, |_, _| ControlFlow::Continue(())).unwrap();
         aerodm::diffusion::eval::transitions(&prims, &s).attitude_jump.median
@@ -538,7 +658,8 @@ fn the_shipped_model_flies_the_wall_ride_on_the_side_asked() {
     };
     for mirrored in [false, true] {
         let mut r = Routine::new("ball", &w);
-        r.primitives = vec![Primitive { target: [14.0, 0.0, 2.0], maneuver: "wall_ride".into(), mirrored: Some(mirrored) }];
+        r.primitives =
+            vec![Primitive { target: [14.0, 0.0, 2.0], maneuver: "wall_ride".into(), mirrored: Some(mirrored) }];
         r.seed = 2;
         let g = generate(&m, &w, &r, &s, &lib, &c, |_| ControlFlow::Continue(())).unwrap();
         assert_eq!(g.outcomes[0].classified, "wall_ride");

@@ -31,7 +31,11 @@ fn firi_polytopes_in_the_venues_hold_their_seed_and_no_obstacle() {
         while tested < 12 {
             let a = Vector3::from_fn(|k, _| rng.random_range(lo[k]..hi[k]));
             let c = a + Vector3::from_fn(|_, _| rng.random_range(-0.8..0.8));
-            if world.signed_distance(&a) < need || world.signed_distance(&c) < need || world.sweep(&a, &c, need).is_some() || !(0..3).all(|k| c[k] > lo[k] && c[k] < hi[k]) {
+            if world.signed_distance(&a) < need
+                || world.signed_distance(&c) < need
+                || world.sweep(&a, &c, need).is_some()
+                || !(0..3).all(|k| c[k] > lo[k] && c[k] < hi[k])
+            {
                 continue;
             }
             tested += 1;
@@ -42,7 +46,10 @@ fn firi_polytopes_in_the_venues_hold_their_seed_and_no_obstacle() {
             // drone radius and the margin to spare.
             for x in p.sample_inside(400, &mut rng).iter().chain(p.vertices().iter()) {
                 let d = world.signed_distance(x);
-                assert!(d >= world.scene.drone_radius + b.settings.margin - 1e-6, "{name}: a point of the polytope is {d:.3} m from an obstacle");
+                assert!(
+                    d >= world.scene.drone_radius + b.settings.margin - 1e-6,
+                    "{name}: a point of the polytope is {d:.3} m from an obstacle"
+                );
             }
         }
     }
@@ -50,7 +57,10 @@ fn firi_polytopes_in_the_venues_hold_their_seed_and_no_obstacle() {
 
 /// The optimized example of a maneuver sampled at 0.1 s.
 fn example_source(name: &str) -> Source {
-    let (mut s, errors) = aerodm::eval::postprocess::example_sources(&Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems"), &[name]);
+    let (mut s, errors) = aerodm::eval::postprocess::example_sources(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems"),
+        &[name],
+    );
     assert!(errors.is_empty(), "{errors:?}");
     s.remove(0)
 }
@@ -71,12 +81,20 @@ fn noisy_maneuvers_post_process_into_flyable_collision_free_trajectories() {
     let names = ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"];
     for name in names {
         let src = example_source(name);
-        let (pos, rot) = place(&world, &src, world.scene.drone_radius + world.scene.safety_margin, 3000, &mut rng).expect("fits in the factory");
+        let (pos, rot) = place(&world, &src, world.scene.drone_radius + world.scene.safety_margin, 3000, &mut rng)
+            .expect("fits in the factory");
         let frames = noisy(&pos, &rot, &mut rng);
         let res = pp.run(&frames).unwrap();
         let r = &res.report;
         let raw = fly_frames(&quad, &SimSettings::default(), 0.1, &frames.pos, &frames.rot);
-        eprintln!("{name}: passed {} ({:?}), attempts {}, keys ≤ {:.1}°, raw frames tilt {:?}", r.passed, r.failures, r.attempts.len(), r.whole.max_key_error_deg, raw.map(|s| s.max_tilt_error_deg));
+        eprintln!(
+            "{name}: passed {} ({:?}), attempts {}, keys ≤ {:.1}°, raw frames tilt {:?}",
+            r.passed,
+            r.failures,
+            r.attempts.len(),
+            r.whole.max_key_error_deg,
+            raw.map(|s| s.max_tilt_error_deg)
+        );
         if !r.passed {
             continue;
         }
@@ -89,14 +107,20 @@ fn noisy_maneuvers_post_process_into_flyable_collision_free_trajectories() {
         // Thrust and |ω_xy| do not depend on the heading: the velocity heading's map checks them.
         let mut map = FlatnessMap::new(&quad);
         let vehicle = res.problem.vehicle;
-        let Heading::Transported { follow_rate: follow } = vehicle.heading else { panic!("{name}: flown heading {:?}", vehicle.heading) };
+        let Heading::Transported { follow_rate: follow } = vehicle.heading else {
+            panic!("{name}: flown heading {:?}", vehicle.heading)
+        };
         let mut flown = AttitudeTrack::new(traj, &vehicle);
         let tol = 1.0 + settings.optim.limit_tolerance;
         for k in 0..=(traj.duration() / 0.005) as usize {
             let t = (k as f64 * 0.005).min(traj.duration());
             let fo = traj.flat_output_with(&mut map, t).unwrap();
             assert!(traj.state(t).vel.norm() <= quad.v_max * tol);
-            assert!(fo.thrust <= quad.thrust_max * tol && fo.thrust >= quad.thrust_min * (2.0 - tol), "{name}: thrust {} at {t}", fo.thrust);
+            assert!(
+                fo.thrust <= quad.thrust_max * tol && fo.thrust >= quad.thrust_min * (2.0 - tol),
+                "{name}: thrust {} at {t}",
+                fo.thrust
+            );
             assert!(fo.omega.xy().norm() <= quad.omega_xy_max * tol * 1.01, "{name}: rates {} at {t}", fo.omega);
             // The flown (transported) heading turns at no more than its follow rate.
             let flown = flown.flat_output(t).unwrap();
@@ -115,8 +139,16 @@ fn noisy_maneuvers_post_process_into_flyable_collision_free_trajectories() {
         }
         // Simulated tracking of the result.
         let sim = fly_trajectory(&vehicle, traj, &SimSettings::default()).unwrap();
-        eprintln!("{name}: tracking attitude {:.1}° (tilt {:.1}°), position {:.3} m", sim.max_att_error_deg, sim.max_tilt_error_deg, sim.max_pos_error);
-        assert!(sim.max_att_error_deg < 10.0 && sim.max_pos_error < 0.10, "{name}: tracking {:.1}° {:.3} m", sim.max_att_error_deg, sim.max_pos_error);
+        eprintln!(
+            "{name}: tracking attitude {:.1}° (tilt {:.1}°), position {:.3} m",
+            sim.max_att_error_deg, sim.max_tilt_error_deg, sim.max_pos_error
+        );
+        assert!(
+            sim.max_att_error_deg < 10.0 && sim.max_pos_error < 0.10,
+            "{name}: tracking {:.1}° {:.3} m",
+            sim.max_att_error_deg,
+            sim.max_pos_error
+        );
     }
     assert!(passed >= 4, "{passed} of {} noisy maneuvers post-processed", names.len());
 }
@@ -176,7 +208,13 @@ fn cli_post_processes_frames_and_simulates_the_result() {
     f.r6 = Some(frames.rot.iter().map(aerodm::flight::rotation::matrix_to_r6).collect());
     f.scene = Some("factory".into());
     let dir = tempfile::tempdir().unwrap();
-    let (fp, tp, rp, sp, png) = (dir.path().join("f.json"), dir.path().join("t.json"), dir.path().join("r.json"), dir.path().join("s.json"), dir.path().join("s.png"));
+    let (fp, tp, rp, sp, png) = (
+        dir.path().join("f.json"),
+        dir.path().join("t.json"),
+        dir.path().join("r.json"),
+        dir.path().join("s.json"),
+        dir.path().join("s.png"),
+    );
     std::fs::write(&fp, serde_json::to_string(&f).unwrap()).unwrap();
     let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/factory.json");
     let run = |args: &[&str]| {
@@ -185,7 +223,16 @@ fn cli_post_processes_frames_and_simulates_the_result() {
         assert!(!err.contains("panicked"), "{err}");
         (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into_owned(), err)
     };
-    let (code, _, err) = run(&["postprocess", fp.to_str().unwrap(), "--scene", scene.to_str().unwrap(), "-o", tp.to_str().unwrap(), "--report", rp.to_str().unwrap()]);
+    let (code, _, err) = run(&[
+        "postprocess",
+        fp.to_str().unwrap(),
+        "--scene",
+        scene.to_str().unwrap(),
+        "-o",
+        tp.to_str().unwrap(),
+        "--report",
+        rp.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{err}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&rp).unwrap()).unwrap();
     assert_eq!(report["passed"], true);
@@ -196,17 +243,26 @@ fn cli_post_processes_frames_and_simulates_the_result() {
     let (code, out, err) = run(&["scene", "check", scene.to_str().unwrap(), tp.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("\"collision\": null"), "{out}");
-    let (code, _, err) = run(&["simulate", tp.to_str().unwrap(), "-o", sp.to_str().unwrap(), "--plot", png.to_str().unwrap()]);
+    let (code, _, err) =
+        run(&["simulate", tp.to_str().unwrap(), "-o", sp.to_str().unwrap(), "--plot", png.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     let sim: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&sp).unwrap()).unwrap();
     assert!(sim["result"]["max_pos_error"].as_f64().unwrap() < 0.1);
     assert!(image::open(&png).unwrap().width() > 100);
     // Existing outputs are kept unless asked; a scene mismatch is named.
-    let (code, _, err) = run(&["postprocess", fp.to_str().unwrap(), "--scene", scene.to_str().unwrap(), "-o", tp.to_str().unwrap()]);
+    let (code, _, err) =
+        run(&["postprocess", fp.to_str().unwrap(), "--scene", scene.to_str().unwrap(), "-o", tp.to_str().unwrap()]);
     assert_ne!(code, 0);
     assert!(err.contains("already exists"), "{err}");
     let forest = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/forest.json");
-    let (code, _, err) = run(&["postprocess", fp.to_str().unwrap(), "--scene", forest.to_str().unwrap(), "-o", dir.path().join("x.json").to_str().unwrap()]);
+    let (code, _, err) = run(&[
+        "postprocess",
+        fp.to_str().unwrap(),
+        "--scene",
+        forest.to_str().unwrap(),
+        "-o",
+        dir.path().join("x.json").to_str().unwrap(),
+    ]);
     assert_ne!(code, 0);
     assert!(err.contains("scene") && err.contains("factory"), "{err}");
 }
@@ -219,7 +275,8 @@ fn corridors_along_maneuvers_cover_every_frame_and_consecutive_polytopes_interse
         let b = CorridorBuilder::new(&world, CorridorSettings::default());
         for m in ["power_loop", "barrel_roll", "wall_ride"] {
             let src = example_source(m);
-            let (pos, _) = place(&world, &src, world.scene.drone_radius + world.scene.safety_margin, 3000, &mut rng).expect("fits");
+            let (pos, _) = place(&world, &src, world.scene.drone_radius + world.scene.safety_margin, 3000, &mut rng)
+                .expect("fits");
             let c = b.along(&pos).unwrap();
             assert_eq!(c.polytopes.len(), c.spans.len());
             assert_eq!(c.spans.first().unwrap().0, 0);
@@ -230,7 +287,9 @@ fn corridors_along_maneuvers_cover_every_frame_and_consecutive_polytopes_interse
                 }
                 if j + 1 < c.polytopes.len() {
                     assert_eq!(e, c.spans[j + 1].0, "{name} {m}: spans share their boundary frame");
-                    let (x, _) = p.intersection_ball(&c.polytopes[j + 1], &pos[e], 20.0).unwrap_or_else(|| panic!("{name} {m}: polytopes {j} and {} do not intersect", j + 1));
+                    let (x, _) = p
+                        .intersection_ball(&c.polytopes[j + 1], &pos[e], 20.0)
+                        .unwrap_or_else(|| panic!("{name} {m}: polytopes {j} and {} do not intersect", j + 1));
                     assert!(p.contains(&x, 1e-7) && c.polytopes[j + 1].contains(&x, 1e-7));
                 }
             }

@@ -32,10 +32,19 @@ fn targets_in_obstacles_out_of_bounds_or_out_of_reach_are_flagged_with_the_reaso
     }
     let issues = r.issues(&world, &Reach::default());
     assert!(!issues.iter().any(|i| i.primitive == Some(0)), "{issues:?}");
-    assert!(issues.iter().any(|i| i.primitive == Some(1) && matches!(i.kind, IssueKind::InObstacle { clearance, .. } if clearance < 0.0)), "{issues:?}");
+    assert!(
+        issues
+            .iter()
+            .any(|i| i.primitive == Some(1)
+                && matches!(i.kind, IssueKind::InObstacle { clearance, .. } if clearance < 0.0)),
+        "{issues:?}"
+    );
     assert!(issues.iter().any(|i| i.primitive == Some(2) && i.kind == IssueKind::OutOfBounds), "{issues:?}");
     // The last is 24 m from the one before it (the out-of-bounds target) — far beyond a primitive.
-    assert!(issues.iter().any(|i| i.primitive == Some(3) && matches!(i.kind, IssueKind::OutOfReach { .. })), "{issues:?}");
+    assert!(
+        issues.iter().any(|i| i.primitive == Some(3) && matches!(i.kind, IssueKind::OutOfReach { .. })),
+        "{issues:?}"
+    );
     // Independently of the routine's own check: the flagged target really is inside the tank.
     assert!(world.signed_distance(&in_tank.into()) < 0.0);
     let text = issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("\n");
@@ -51,13 +60,27 @@ fn a_routine_plans_into_a_flyable_collision_free_trajectory() {
     let quad = Quadrotor::default();
     let settings = PreviewSettings::default();
     let mut seen = Vec::new();
-    let plans = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &AtomicBool::new(false), &mut |i, _| seen.push(i)).unwrap();
+    let plans = plan_primitives(
+        &routine,
+        Vec::new(),
+        &library,
+        &world,
+        &quad,
+        &settings,
+        &AtomicBool::new(false),
+        &mut |i, _| seen.push(i),
+    )
+    .unwrap();
     assert_eq!(seen, (0..routine.primitives.len()).collect::<Vec<_>>());
     // Each primitive ends at its target (within the target radius) and starts where the
     // previous ended.
     for (i, p) in plans.iter().enumerate() {
         let end = p.trajectory.eval(p.trajectory.duration(), 0);
-        assert!((end - nalgebra::Vector3::from(routine.primitives[i].target)).norm() <= settings.layout.target_radius + 0.06, "primitive {i} ends at {end:?}");
+        assert!(
+            (end - nalgebra::Vector3::from(routine.primitives[i].target)).norm()
+                <= settings.layout.target_radius + 0.06,
+            "primitive {i} ends at {end:?}"
+        );
         if i > 0 {
             assert!((p.trajectory.eval(0.0, 0) - plans[i - 1].end_pos).norm() < 1e-9);
         }
@@ -82,12 +105,24 @@ fn replanning_from_an_edited_primitive_keeps_the_ones_before_it() {
     let all = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
     routine.primitives[2].target[2] += 0.5;
     let mut redone = Vec::new();
-    let again = plan_primitives(&routine, all[..2].to_vec(), &library, &world, &quad, &settings, &stop, &mut |i, _| redone.push(i)).unwrap();
+    let again = plan_primitives(&routine, all[..2].to_vec(), &library, &world, &quad, &settings, &stop, &mut |i, _| {
+        redone.push(i)
+    })
+    .unwrap();
     assert_eq!(redone, vec![2]);
     assert_eq!(again[1].trajectory, all[1].trajectory);
     assert!((again[2].end_pos - all[2].end_pos).norm() > 0.2);
     // Cancellation stops before the next primitive.
-    let cancelled = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &AtomicBool::new(true), &mut |_, _| {});
+    let cancelled = plan_primitives(
+        &routine,
+        Vec::new(),
+        &library,
+        &world,
+        &quad,
+        &settings,
+        &AtomicBool::new(true),
+        &mut |_, _| {},
+    );
     assert!(matches!(cancelled, Err(aerodm::plan::preview::PreviewError::Cancelled)));
 }
 
@@ -124,7 +159,8 @@ fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
         for i in [1, 2] {
             routine.primitives[i].mirrored = mirrored;
         }
-        let plans = plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
+        let plans =
+            plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
         let f = frames(&plans, &quad, "factory").unwrap();
         let tags = f.primitive.as_ref().unwrap();
         let mut side = Vec::new();
@@ -132,16 +168,35 @@ fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
             let l = lean(&plans[i].trajectory);
             // The detector on the primitive's frames, in the layout's local frame.
             let start = plans[i - 1].end_pos;
-            let psi = layout_heading(library.get(&routine.primitives[i].maneuver).unwrap(), start, Vector3::from(routine.primitives[i].target));
+            let psi = layout_heading(
+                library.get(&routine.primitives[i].maneuver).unwrap(),
+                start,
+                Vector3::from(routine.primitives[i].target),
+            );
             let r6 = f.r6.as_ref().unwrap();
             let own: Vec<aerodm::dataset::Frame> = (0..f.positions.len())
                 .filter(|&k| tags[k] as usize == i)
                 .map(|k| {
                     let (p, r) = (f.positions[k], r6[k]);
-                    [0.0, p[0] as f32, p[1] as f32, p[2] as f32, r[0] as f32, r[1] as f32, r[2] as f32, r[3] as f32, r[4] as f32, r[5] as f32]
+                    [
+                        0.0,
+                        p[0] as f32,
+                        p[1] as f32,
+                        p[2] as f32,
+                        r[0] as f32,
+                        r[1] as f32,
+                        r[2] as f32,
+                        r[3] as f32,
+                        r[4] as f32,
+                        r[5] as f32,
+                    ]
                 })
                 .collect();
-            assert_eq!(flies_mirrored(&own, &Vector3::new(-psi.sin(), psi.cos(), 0.0)), Some(l < 0.0), "primitive {i}, mirrored {mirrored:?}: lean {l:.2}");
+            assert_eq!(
+                flies_mirrored(&own, &Vector3::new(-psi.sin(), psi.cos(), 0.0)),
+                Some(l < 0.0),
+                "primitive {i}, mirrored {mirrored:?}: lean {l:.2}"
+            );
             side.push(l > 0.0);
         }
         sides.push(side);

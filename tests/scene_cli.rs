@@ -4,7 +4,11 @@ use std::path::Path;
 use std::process::Command;
 
 fn aerodm(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_aerodm")).args(args).env("XDG_CACHE_HOME", std::env::temp_dir().join("aerodm-test-cache")).output().expect("runs");
+    let out = Command::new(env!("CARGO_BIN_EXE_aerodm"))
+        .args(args)
+        .env("XDG_CACHE_HOME", std::env::temp_dir().join("aerodm-test-cache"))
+        .output()
+        .expect("runs");
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(!stderr.contains("panicked"), "no panic: {stderr}");
     (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into_owned(), stderr)
@@ -37,11 +41,16 @@ fn generate_info_check_plot_and_import_work_end_to_end() {
     assert_eq!(info["sdf_cached"], true, "the second open uses the cache");
     // A frames file crossing the whole room hits something; one hovering at the start does not.
     let frames = dir.path().join("frames.json");
-    std::fs::write(&frames, r#"{ "format": "aerodm.frames", "dt": 0.1, "positions": [[1, 0, 1.2], [6, 0, 1.2], [13, 0, 1.2]] }"#).unwrap();
+    std::fs::write(
+        &frames,
+        r#"{ "format": "aerodm.frames", "dt": 0.1, "positions": [[1, 0, 1.2], [6, 0, 1.2], [13, 0, 1.2]] }"#,
+    )
+    .unwrap();
     let (code, out, _) = aerodm(&["scene", "check", s(&scene), s(&frames)]);
     assert_eq!(code, 3, "{out}");
     assert!(out.contains("\"collision\""));
-    std::fs::write(&frames, r#"{ "format": "aerodm.frames", "dt": 0.1, "positions": [[1, 0, 1.2], [1.05, 0, 1.2]] }"#).unwrap();
+    std::fs::write(&frames, r#"{ "format": "aerodm.frames", "dt": 0.1, "positions": [[1, 0, 1.2], [1.05, 0, 1.2]] }"#)
+        .unwrap();
     let (code, out, _) = aerodm(&["scene", "check", s(&scene), s(&frames)]);
     assert_eq!(code, 0, "{out}");
     // A trajectory file from the optimizer: a hop in the free corner by the start, then one
@@ -57,7 +66,15 @@ fn generate_info_check_plot_and_import_work_end_to_end() {
     assert!(report["frames"].as_u64().unwrap() > 100, "sampled every 10 ms");
     let room = aerodm::world::generate::generate("room", 2).unwrap();
     let aerodm::world::Shape::Cylinder { base, .. } = room.obstacles[0].shape else { panic!("column first") };
-    std::fs::write(&problem, format!(r#"{{ "waypoints": [ {{ "pos": [0.8, {y}, 1.2] }}, {{ "pos": [{x2}, {y}, 1.2] }} ] }}"#, y = base[1], x2 = base[0] + 1.5)).unwrap();
+    std::fs::write(
+        &problem,
+        format!(
+            r#"{{ "waypoints": [ {{ "pos": [0.8, {y}, 1.2] }}, {{ "pos": [{x2}, {y}, 1.2] }} ] }}"#,
+            y = base[1],
+            x2 = base[0] + 1.5
+        ),
+    )
+    .unwrap();
     let (code, _, err) = aerodm(&["optimize", s(&problem), "-o", s(&traj), "--overwrite"]);
     assert_eq!(code, 0, "{err}");
     let (code, out, _) = aerodm(&["scene", "check", s(&scene), s(&traj)]);
@@ -79,7 +96,10 @@ fn generate_info_check_plot_and_import_work_end_to_end() {
     let info: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(info["obstacles"]["mesh"], 1);
     let b = &info["bounds"];
-    assert!((b["max"][0].as_f64().unwrap() - 12.0).abs() < 1e-3 && (b["min"][1].as_f64().unwrap() + 3.0).abs() < 1e-3, "{b}");
+    assert!(
+        (b["max"][0].as_f64().unwrap() - 12.0).abs() < 1e-3 && (b["min"][1].as_f64().unwrap() + 3.0).abs() < 1e-3,
+        "{b}"
+    );
 }
 
 #[test]
@@ -95,16 +115,44 @@ fn bad_scenes_name_the_file_and_field() {
     std::fs::write(dir.path().join("empty.obj"), "v 0 0 0\nv 1 0 0\n").unwrap();
     let cases: Vec<(&str, String, Vec<&str>)> = vec![
         ("malformed", "{ \"format\": \"aerodm.scene\", ".into(), vec!["truncated JSON"]),
-        ("unknown shape", with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "cone", "radius": 1.0})), vec!["unknown variant `cone`"]),
-        ("negative radius", with(&|v| v["obstacles"][0]["shape"]["radius"] = serde_json::json!(-0.2)), vec!["`obstacles[0].shape.radius`", "> 0"]),
-        ("negative extent", with(&|v| v["obstacles"][4]["shape"]["half_extents"][1] = serde_json::json!(-1.0)), vec!["`obstacles[4].shape.half_extents[1]`"]),
+        (
+            "unknown shape",
+            with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "cone", "radius": 1.0})),
+            vec!["unknown variant `cone`"],
+        ),
+        (
+            "negative radius",
+            with(&|v| v["obstacles"][0]["shape"]["radius"] = serde_json::json!(-0.2)),
+            vec!["`obstacles[0].shape.radius`", "> 0"],
+        ),
+        (
+            "negative extent",
+            with(&|v| v["obstacles"][4]["shape"]["half_extents"][1] = serde_json::json!(-1.0)),
+            vec!["`obstacles[4].shape.half_extents[1]`"],
+        ),
         ("inverted bounds", with(&|v| v["bounds"]["min"][2] = serde_json::json!(9.0)), vec!["`bounds.min[2]`"]),
         ("bad version", with(&|v| v["version"] = serde_json::json!(7)), vec!["`version`"]),
         ("start outside", with(&|v| v["start"]["pos"] = serde_json::json!([50.0, 0.0, 1.0])), vec!["`start.pos`"]),
-        ("missing mesh", with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "mesh", "path": "nowhere.glb"})), vec!["nowhere.glb", "`obstacles[0].shape.path`"]),
-        ("corrupt mesh", with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "mesh", "path": "corrupt.glb"})), vec!["corrupt.glb", "`obstacles[0].shape.path`"]),
-        ("mesh without triangles", with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "mesh", "path": "empty.obj"})), vec!["empty.obj", "no triangles"]),
-        ("unknown mesh format", with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "mesh", "path": "empty.stl"})), vec!["unsupported mesh format"]),
+        (
+            "missing mesh",
+            with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "mesh", "path": "nowhere.glb"})),
+            vec!["nowhere.glb", "`obstacles[0].shape.path`"],
+        ),
+        (
+            "corrupt mesh",
+            with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "mesh", "path": "corrupt.glb"})),
+            vec!["corrupt.glb", "`obstacles[0].shape.path`"],
+        ),
+        (
+            "mesh without triangles",
+            with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "mesh", "path": "empty.obj"})),
+            vec!["empty.obj", "no triangles"],
+        ),
+        (
+            "unknown mesh format",
+            with(&|v| v["obstacles"][0]["shape"] = serde_json::json!({"type": "mesh", "path": "empty.stl"})),
+            vec!["unsupported mesh format"],
+        ),
     ];
     for (name, text, needles) in &cases {
         let p = dir.path().join(format!("{}.json", name.replace(' ', "_")));
@@ -130,7 +178,8 @@ fn bad_scenes_name_the_file_and_field() {
     assert!(err.contains("unknown venue `moon`"), "{err}");
     // The sampler's flags are checked against the model before anything runs.
     let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights");
-    let (code, _, err) = aerodm(&["eval-model", "--model", s(&weights), "--data", "/nonexistent", "--cfg-steps", "5,40"]);
+    let (code, _, err) =
+        aerodm(&["eval-model", "--model", s(&weights), "--data", "/nonexistent", "--cfg-steps", "5,40"]);
     assert_ne!(code, 0);
     assert!(err.contains("--cfg-steps: expected [lo, hi] with lo ≤ hi < diffusion_steps = 30, found [5, 40]"), "{err}");
     let (code, _, err) = aerodm(&["eval-model", "--model", s(&weights), "--data", "/nonexistent", "--cfg-steps", "5"]);

@@ -46,7 +46,9 @@ fn check(name: &str, opts: RenderOptions) -> Result<(), String> {
         eprintln!("{name}: reference written to {}", reference.display());
         return Ok(());
     }
-    let expected = image::open(&reference).map_err(|e| format!("{name}: {}: {e} (make it with AERODM_UPDATE_SNAPSHOTS=1)", reference.display()))?.to_rgba8();
+    let expected = image::open(&reference)
+        .map_err(|e| format!("{name}: {}: {e} (make it with AERODM_UPDATE_SNAPSHOTS=1)", reference.display()))?
+        .to_rgba8();
     let out = root().join("target").join("snapshots");
     let _ = std::fs::create_dir_all(&out);
     if expected.dimensions() != actual.dimensions() {
@@ -58,7 +60,12 @@ fn check(name: &str, opts: RenderOptions) -> Result<(), String> {
     if share > MAX_DIFFERING_SHARE {
         let _ = actual.save(out.join(format!("{name}.actual.png")));
         let _ = diff.save(out.join(format!("{name}.diff.png")));
-        return Err(format!("{name}: {:.2} % of pixels differ (allowed {:.2} %); see {}", share * 100.0, MAX_DIFFERING_SHARE * 100.0, out.display()));
+        return Err(format!(
+            "{name}: {:.2} % of pixels differ (allowed {:.2} %); see {}",
+            share * 100.0,
+            MAX_DIFFERING_SHARE * 100.0,
+            out.display()
+        ));
     }
     Ok(())
 }
@@ -71,11 +78,66 @@ fn routine(name: &str) -> PathBuf {
 fn the_editor_renders_like_its_snapshots() {
     // One after another: each is a whole app (and planning runs inside it).
     let cases = [
-        ("factory_perspective", RenderOptions { routine: routine("factory5.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 6.0, select: Some(1), model: None }),
-        ("factory_top", RenderOptions { routine: routine("factory5.json"), scene: None, size: (640, 400), camera: Preset::Top, time: 0.0, select: None, model: None }),
-        ("workshop_side", RenderOptions { routine: routine("workshop3.json"), scene: None, size: (640, 400), camera: Preset::Side, time: 3.0, select: Some(0), model: None }),
-        ("forest_perspective", RenderOptions { routine: routine("forest3.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 4.0, select: Some(0), model: None }),
-        ("room_perspective", RenderOptions { routine: routine("room3.json"), scene: None, size: (640, 400), camera: Preset::Perspective, time: 5.0, select: Some(1), model: None }),
+        (
+            "factory_perspective",
+            RenderOptions {
+                routine: routine("factory5.json"),
+                scene: None,
+                size: (640, 400),
+                camera: Preset::Perspective,
+                time: 6.0,
+                select: Some(1),
+                model: None,
+            },
+        ),
+        (
+            "factory_top",
+            RenderOptions {
+                routine: routine("factory5.json"),
+                scene: None,
+                size: (640, 400),
+                camera: Preset::Top,
+                time: 0.0,
+                select: None,
+                model: None,
+            },
+        ),
+        (
+            "workshop_side",
+            RenderOptions {
+                routine: routine("workshop3.json"),
+                scene: None,
+                size: (640, 400),
+                camera: Preset::Side,
+                time: 3.0,
+                select: Some(0),
+                model: None,
+            },
+        ),
+        (
+            "forest_perspective",
+            RenderOptions {
+                routine: routine("forest3.json"),
+                scene: None,
+                size: (640, 400),
+                camera: Preset::Perspective,
+                time: 4.0,
+                select: Some(0),
+                model: None,
+            },
+        ),
+        (
+            "room_perspective",
+            RenderOptions {
+                routine: routine("room3.json"),
+                scene: None,
+                size: (640, 400),
+                camera: Preset::Perspective,
+                time: 5.0,
+                select: Some(1),
+                model: None,
+            },
+        ),
     ];
     let errors: Vec<String> = cases.into_iter().filter_map(|(n, o)| check(n, o).err()).collect();
     assert!(errors.is_empty(), "{}", errors.join("\n"));

@@ -41,7 +41,8 @@ fn resuming_after_an_interruption_gives_the_same_weights() {
     let (wb, ib) = checkpoint_ema(&RunFiles::new(b.path()).checkpoint).unwrap();
     assert_eq!(ib.step, 30);
     for (k, t) in &wa {
-        let diff = (t - &wb[k]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        let diff =
+            (t - &wb[k]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
         assert_eq!(diff, 0.0, "{k}");
     }
     let la: Vec<_> = read_log(&RunFiles::new(a.path()).log).iter().map(|r| (r.0, r.1.to_bits())).collect();
@@ -69,7 +70,8 @@ fn a_warm_restart_carries_on_the_earlier_run() {
     let (wc, ic) = checkpoint_ema(&RunFiles::new(c.path()).checkpoint).unwrap();
     assert_eq!((ic.step, ic.init_step), (15, 15));
     for (k, t) in &wa {
-        let diff = (t - &wc[k]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        let diff =
+            (t - &wc[k]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
         assert_eq!(diff, 0.0, "{k}");
     }
     // A checkpoint of another network or other data is refused, naming it.
@@ -93,7 +95,8 @@ fn a_run_can_start_from_a_model_directory() {
     let (file, out) = trained_model(dir.path());
     let d = data(8);
     let lr = 1e-3;
-    let cfg = TrainConfig { lr, warmup: 0, lr_final_fraction: 1.0, weight_decay: 0.0, init: Some(out.clone()), ..tiny(1) };
+    let cfg =
+        TrainConfig { lr, warmup: 0, lr_final_fraction: 1.0, weight_decay: 0.0, init: Some(out.clone()), ..tiny(1) };
     let run = dir.path().join("from_model");
     train(&run, &cfg, &d, "test", None, true).unwrap();
     let ckpt = RunFiles::new(&run).checkpoint;
@@ -153,11 +156,16 @@ fn model_directories_are_checked_on_load() {
     let bad = dir.path().join("bad");
     std::fs::create_dir_all(&bad).unwrap();
     std::fs::copy(out.join("aerodm.safetensors"), bad.join("aerodm.safetensors")).unwrap();
-    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { format: "other".into(), ..file.clone() }).unwrap()).unwrap();
+    std::fs::write(
+        bad.join("config.json"),
+        serde_json::to_string(&ModelFile { format: "other".into(), ..file.clone() }).unwrap(),
+    )
+    .unwrap();
     let e = Model::load(&bad).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("aerodm.model"), "{e}");
     // A guidance scale below 0 (the check also turns away a NaN or infinite one).
-    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { cfg_scale: -1.0, ..file }).unwrap()).unwrap();
+    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { cfg_scale: -1.0, ..file }).unwrap())
+        .unwrap();
     let e = Model::load(&bad).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("cfg_scale"), "{e}");
 }
@@ -183,7 +191,9 @@ fn sampling_is_seeded_cancellable_and_checks_its_request() {
     assert!(a.iter().all(|s| s.len() == 60) && a[0] != a[1], "a batch of different samples");
     let r = m.sample(&req, |k, _| if k == 20 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) });
     assert!(matches!(r, Err(SampleError::Cancelled)));
-    let e = m.sample(&Request { target: Some([f32::NAN, 0.0, 0.0]), ..req.clone() }, |_, _| ControlFlow::Continue(())).unwrap_err();
+    let e = m
+        .sample(&Request { target: Some([f32::NAN, 0.0, 0.0]), ..req.clone() }, |_, _| ControlFlow::Continue(()))
+        .unwrap_err();
     assert!(e.to_string().contains("target"), "{e}");
     let e = m.sample(&Request { action: Some(9), ..req }, |_, _| ControlFlow::Continue(())).unwrap_err();
     assert!(e.to_string().contains("action"), "{e}");
@@ -208,7 +218,11 @@ fn classifier_free_guidance_blends_the_conditional_and_none_predictions() {
     let max_diff = |a: &[Vec<[f32; 10]>], b: &[Vec<[f32; 10]>]| {
         a.iter().flatten().flatten().zip(b.iter().flatten().flatten()).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max)
     };
-    assert!(max_diff(&zero, &unconditional) < 1e-4, "w = 0 is the none-conditioned chain: {}", max_diff(&zero, &unconditional));
+    assert!(
+        max_diff(&zero, &unconditional) < 1e-4,
+        "w = 0 is the none-conditioned chain: {}",
+        max_diff(&zero, &unconditional)
+    );
     assert!(max_diff(&plain, &unconditional) > 1e-2, "the conditions matter in this model");
     m.file.cfg_scale = 2.0;
     let two = go(&m, &req);
@@ -221,7 +235,11 @@ fn classifier_free_guidance_blends_the_conditional_and_none_predictions() {
     let zero_action = go(&m, &req);
     m.file.cfg_scale = 1.0;
     let plain_target_only = go(&m, &target_only);
-    assert!(max_diff(&zero_action, &plain_target_only) < 1e-4, "w = 0 keeps the target: {}", max_diff(&zero_action, &plain_target_only));
+    assert!(
+        max_diff(&zero_action, &plain_target_only) < 1e-4,
+        "w = 0 keeps the target: {}",
+        max_diff(&zero_action, &plain_target_only)
+    );
     assert!(max_diff(&zero_action, &unconditional) > 1e-2, "and differs from the fully unconditional chain");
     m.file.cfg_scale = 2.0;
     assert_eq!(go(&m, &target_only), plain_target_only, "no action, nothing to guide");
@@ -267,7 +285,11 @@ fn the_guidance_interval_guides_only_its_steps() {
     let bad = dir.path().join("bad_interval");
     std::fs::create_dir_all(&bad).unwrap();
     std::fs::copy(out.join("aerodm.safetensors"), bad.join("aerodm.safetensors")).unwrap();
-    std::fs::write(bad.join("config.json"), serde_json::to_string(&ModelFile { cfg_steps: Some([5, 30]), ..file }).unwrap()).unwrap();
+    std::fs::write(
+        bad.join("config.json"),
+        serde_json::to_string(&ModelFile { cfg_steps: Some([5, 30]), ..file }).unwrap(),
+    )
+    .unwrap();
     let e = Model::load(&bad).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("cfg_steps") && e.contains("diffusion_steps = 30"), "{e}");
 }
@@ -304,9 +326,17 @@ fn a_model_overfit_on_one_primitive_samples_it_back() {
     Model::save(&dir.path().join("m"), &file, &ema).unwrap();
     let m = Model::load(&dir.path().join("m")).unwrap();
     let action = (prim.action != aerodm::dataset::NO_ACTION).then_some(prim.action);
-    let out = m.sample(&Request { history: prim.history, target: Some(prim.target), action, batch: 4, seed: 3 }, |_, _| ControlFlow::Continue(())).unwrap();
+    let out = m
+        .sample(&Request { history: prim.history, target: Some(prim.target), action, batch: 4, seed: 3 }, |_, _| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
     for s in &out {
-        let err: f64 = s.iter().zip(&prim.frames).map(|(a, b)| (aerodm::dataset::frame_pos(a) - aerodm::dataset::frame_pos(b)).norm()).fold(0.0, f64::max);
+        let err: f64 = s
+            .iter()
+            .zip(&prim.frames)
+            .map(|(a, b)| (aerodm::dataset::frame_pos(a) - aerodm::dataset::frame_pos(b)).norm())
+            .fold(0.0, f64::max);
         eprintln!("max position error {err:.3} m over {} frames", s.len());
         assert!(err < 0.5, "max position error {err} m");
     }
@@ -359,7 +389,10 @@ fn the_model_evaluation_adds_up_to_its_pairs() {
         let misses = &rep.action_misses[a];
         for p in of.iter().filter(|p| p.named != a) {
             let failed = c.misses(a, &p.generated).unwrap();
-            assert!(failed.is_empty() || failed.iter().all(|f| misses.get(*f).is_some_and(|n| *n >= 1)), "{a}: {failed:?} in {misses:?}");
+            assert!(
+                failed.is_empty() || failed.iter().all(|f| misses.get(*f).is_some_and(|n| *n >= 1)),
+                "{a}: {failed:?} in {misses:?}"
+            );
         }
         let mut g: Vec<f64> = of.iter().map(|p| p.length[0] as f64).collect();
         g.sort_by(f64::total_cmp);
@@ -377,11 +410,22 @@ fn fine_tuning_starts_from_a_model_of_other_data_and_keeps_its_normalization() {
     let other = sample_records(16);
     let fitted = Normalizer::fit(&other);
     assert!(fitted != file.normalizer, "the other data normalizes otherwise");
-    let cfg = TrainConfig { lr: 1e-9, warmup: 0, lr_final_fraction: 1.0, weight_decay: 0.0, init: Some(out.clone()), ..tiny(2) };
-    let e = train(&dir.path().join("a"), &cfg, &TrainData::new(other.clone(), fitted.clone(), 5), "other", None, true).unwrap_err().to_string();
+    let cfg = TrainConfig {
+        lr: 1e-9,
+        warmup: 0,
+        lr_final_fraction: 1.0,
+        weight_decay: 0.0,
+        init: Some(out.clone()),
+        ..tiny(2)
+    };
+    let e = train(&dir.path().join("a"), &cfg, &TrainData::new(other.clone(), fitted.clone(), 5), "other", None, true)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("config.json") && e.contains("other") && e.contains("fine_tune"), "{e}");
     let ft = TrainConfig { fine_tune: true, ..cfg.clone() };
-    let e = train(&dir.path().join("b"), &ft, &TrainData::new(other.clone(), fitted, 5), "other", None, true).unwrap_err().to_string();
+    let e = train(&dir.path().join("b"), &ft, &TrainData::new(other.clone(), fitted, 5), "other", None, true)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("config.json") && e.contains("fine_tune") && e.contains("normalized"), "{e}");
     let run = dir.path().join("c");
     train(&run, &ft, &TrainData::new(other, file.normalizer.clone(), 5), "other", None, true).unwrap();
@@ -391,12 +435,22 @@ fn fine_tuning_starts_from_a_model_of_other_data_and_keeps_its_normalization() {
     // It started from the model: at lr 1e-9 its weights are still the model's.
     let start = candle_core::safetensors::load(out.join("aerodm.safetensors"), &candle_core::Device::Cpu).unwrap();
     for (n, w0) in &start {
-        let d = (w0 - &ema[n]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        let d =
+            (w0 - &ema[n]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
         assert!(d < 1e-6, "{n}: {d} from the model's weights");
     }
     // A checkpoint file carries its own run's data: only a model directory is fine-tuned.
     let ckpt = RunFiles::new(dir.path()).checkpoint;
-    let e = train(&dir.path().join("d"), &TrainConfig { init: Some(ckpt.clone()), ..ft.clone() }, &data(8), "other", None, true).unwrap_err().to_string();
+    let e = train(
+        &dir.path().join("d"),
+        &TrainConfig { init: Some(ckpt.clone()), ..ft.clone() },
+        &data(8),
+        "other",
+        None,
+        true,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("fine_tune") && e.contains("model directory") && e.contains(&ckpt.display().to_string()), "{e}");
     assert!(TrainConfig { init: None, ..ft.clone() }.validate().unwrap_err().contains("fine_tune"));
     // The command line: the committed sample (336 primitives) against the model fit on 8.
@@ -405,7 +459,15 @@ fn fine_tuning_starts_from_a_model_of_other_data_and_keeps_its_normalization() {
     let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample");
     let train_cli = || {
         let o = std::process::Command::new(env!("CARGO_BIN_EXE_aerodm"))
-            .args(["train", "--data", sample.to_str().unwrap(), "--config", config.to_str().unwrap(), "--out", dir.path().join("e").to_str().unwrap()])
+            .args([
+                "train",
+                "--data",
+                sample.to_str().unwrap(),
+                "--config",
+                config.to_str().unwrap(),
+                "--out",
+                dir.path().join("e").to_str().unwrap(),
+            ])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -40,7 +40,9 @@ fn sdf_matches_exact_distance_in_every_venue() {
                 sign_errors += 1;
             }
         }
-        println!("{venue}: {n} points, worst |error| {worst:.4} m, beyond two cells {worst_far:.4} m ({far} points), sign errors {sign_errors}");
+        println!(
+            "{venue}: {n} points, worst |error| {worst:.4} m, beyond two cells {worst_far:.4} m ({far} points), sign errors {sign_errors}"
+        );
         assert!(worst <= RES, "{venue}: worst error {worst} > {RES}");
         assert!(worst_far <= 0.5 * RES, "{venue}: worst error beyond two cells {worst_far} > {}", 0.5 * RES);
         assert_eq!(sign_errors, 0, "{venue}: wrong sign more than a cell from a surface");
@@ -72,7 +74,10 @@ fn sdf_gradient_is_the_interpolant_derivative() {
 
 fn thin_wall_scene() -> Scene {
     let mut s = generate("room", 1).unwrap();
-    s.obstacles = vec![Obstacle { name: Some("thin wall".into()), shape: Shape::Box { center: [6.0, 0.0, 2.0], half_extents: [0.01, 2.5, 2.0], yaw: 0.0 } }];
+    s.obstacles = vec![Obstacle {
+        name: Some("thin wall".into()),
+        shape: Shape::Box { center: [6.0, 0.0, 2.0], half_extents: [0.01, 2.5, 2.0], yaw: 0.0 },
+    }];
     s
 }
 
@@ -82,7 +87,8 @@ fn precise_check_catches_a_segment_through_a_thin_wall_the_coarse_check_misses()
     let grid = SdfGrid::build(&world, RES, 0.5).unwrap();
     let r = world.scene.drone_radius;
     // Frames 1.2 m apart along x at 0.1 s: free on both sides of a 2 cm wall at x = 6.
-    let frames: Vec<(f64, Vector3<f64>)> = (0..6).map(|k| (0.1 * k as f64, Vector3::new(3.0 + 1.2 * k as f64, 0.3, 1.5))).collect();
+    let frames: Vec<(f64, Vector3<f64>)> =
+        (0..6).map(|k| (0.1 * k as f64, Vector3::new(3.0 + 1.2 * k as f64, 0.3, 1.5))).collect();
     let positions: Vec<Vector3<f64>> = frames.iter().map(|f| f.1).collect();
     assert!(positions.iter().all(|p| (p.x - 6.0).abs() > 0.5), "no frame is near the wall");
     assert_eq!(grid.coarse_check(&positions, r), None, "the coarse check sees only frames");
@@ -96,12 +102,16 @@ fn precise_check_catches_a_segment_through_a_thin_wall_the_coarse_check_misses()
     let t_expected = 0.1 * (x_contact - 3.0) / 1.2;
     assert!((c.t - t_expected).abs() < 1e-6, "{c:?}");
     // Clear of the wall: no collision.
-    let frames: Vec<(f64, Vector3<f64>)> = (0..3).map(|k| (0.1 * k as f64, Vector3::new(2.0 + 1.2 * k as f64, 0.3, 1.5))).collect();
+    let frames: Vec<(f64, Vector3<f64>)> =
+        (0..3).map(|k| (0.1 * k as f64, Vector3::new(2.0 + 1.2 * k as f64, 0.3, 1.5))).collect();
     assert!(world.check_frames(&frames, r).collision.is_none());
     // A frame inside an obstacle is a frame collision; leaving the bounds hits `bounds`.
     let inside = world.check_frames(&[(0.0, Vector3::new(6.0, 0.0, 1.0))], r).collision.unwrap();
     assert_eq!((inside.kind.as_str(), inside.obstacle.as_str()), ("frame", "thin wall"));
-    let out = world.check_frames(&[(0.0, Vector3::new(1.0, 0.0, 1.0)), (1.0, Vector3::new(1.0, 0.0, 5.0))], r).collision.unwrap();
+    let out = world
+        .check_frames(&[(0.0, Vector3::new(1.0, 0.0, 1.0)), (1.0, Vector3::new(1.0, 0.0, 5.0))], r)
+        .collision
+        .unwrap();
     assert_eq!(out.obstacle, "bounds");
     assert!((out.point[2] - (4.0 - r)).abs() < 1e-9, "{out:?}");
 }
@@ -130,12 +140,24 @@ fn reachable(world: &World, grid: &SdfGrid) -> (usize, usize) {
                 q.push_back(j);
             }
         };
-        if x > 0 { push(i - 1) }
-        if x + 1 < nx { push(i + 1) }
-        if y > 0 { push(i - nx) }
-        if y + 1 < ny { push(i + nx) }
-        if z > 0 { push(i - nx * ny) }
-        if z + 1 < nz { push(i + nx * ny) }
+        if x > 0 {
+            push(i - 1)
+        }
+        if x + 1 < nx {
+            push(i + 1)
+        }
+        if y > 0 {
+            push(i - nx)
+        }
+        if y + 1 < ny {
+            push(i + nx)
+        }
+        if z > 0 {
+            push(i - nx * ny)
+        }
+        if z + 1 < nz {
+            push(i + nx * ny)
+        }
     }
     let (mut target_free, mut target_reached) = (0, 0);
     for z in 0..nz {
@@ -179,7 +201,8 @@ fn generators_are_deterministic_and_seeded() {
 fn glb_round_trip_gives_a_solid_mesh_with_the_primitive_distance() {
     let dir = tempfile::tempdir().unwrap();
     let sphere = Shape::Sphere { center: [2.0, 1.0, 1.5], radius: 1.0 };
-    let parts = vec![RenderPart { name: "ball".into(), color: [1.0, 0.0, 0.0, 1.0], mesh: tessellate(&sphere).unwrap() }];
+    let parts =
+        vec![RenderPart { name: "ball".into(), color: [1.0, 0.0, 0.0, 1.0], mesh: tessellate(&sphere).unwrap() }];
     let path = dir.path().join("ball.glb");
     std::fs::write(&path, write_glb(&parts)).unwrap();
     // The written file is flat-shaded (unshared vertices); loading merges them back to a
@@ -187,7 +210,10 @@ fn glb_round_trip_gives_a_solid_mesh_with_the_primitive_distance() {
     let mesh = load_mesh(&path, None).unwrap();
     assert!(mesh.is_closed_manifold());
     let mut scene = generate("room", 1).unwrap();
-    scene.obstacles = vec![Obstacle { name: Some("ball mesh".into()), shape: Shape::Mesh { path: "ball.glb".into(), scale: 1.0, offset: [0.0; 3], z_up: None } }];
+    scene.obstacles = vec![Obstacle {
+        name: Some("ball mesh".into()),
+        shape: Shape::Mesh { path: "ball.glb".into(), scale: 1.0, offset: [0.0; 3], z_up: None },
+    }];
     let world = World::new(scene, dir.path(), "test").unwrap();
     assert!(world.warnings.is_empty(), "{:?}", world.warnings);
     // Against the analytic sphere, up to the tessellation's chord error.
@@ -207,7 +233,10 @@ fn open_mesh_is_a_thin_surface_and_obj_loads() {
     let path = dir.path().join("sheet.obj");
     std::fs::write(&path, obj).unwrap();
     let mut scene = generate("room", 1).unwrap();
-    scene.obstacles = vec![Obstacle { name: None, shape: Shape::Mesh { path: "sheet.obj".into(), scale: 1.0, offset: [5.0, 0.0, 0.5], z_up: None } }];
+    scene.obstacles = vec![Obstacle {
+        name: None,
+        shape: Shape::Mesh { path: "sheet.obj".into(), scale: 1.0, offset: [5.0, 0.0, 0.5], z_up: None },
+    }];
     let world = World::new(scene, dir.path(), "test").unwrap();
     assert_eq!(world.warnings.len(), 1);
     assert!(world.warnings[0].contains("thin surface"), "{:?}", world.warnings);
@@ -233,10 +262,13 @@ fn render_meshes_load_back_as_gltf() {
         assert_eq!(buffers.len(), 1);
         assert!(doc.materials().count() >= 2);
         let mesh = load_mesh(&path, None).unwrap();
-        let tris: usize = scene.obstacles.iter().filter_map(|o| tessellate(&o.shape)).map(|m: TriangleMesh| m.triangles.len()).sum();
+        let tris: usize =
+            scene.obstacles.iter().filter_map(|o| tessellate(&o.shape)).map(|m: TriangleMesh| m.triangles.len()).sum();
         assert_eq!(mesh.triangles.len(), tris + 2, "{venue}: every obstacle and the ground");
         // y-up in the file, z-up again after loading: the same lowest and highest points.
-        let span = |vs: &mut dyn Iterator<Item = f64>| vs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), z| (a.min(z), b.max(z)));
+        let span = |vs: &mut dyn Iterator<Item = f64>| {
+            vs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), z| (a.min(z), b.max(z)))
+        };
         let (lo, hi) = span(&mut mesh.vertices.iter().map(|v| v.z));
         let parts = render_parts(&scene);
         let (elo, ehi) = span(&mut parts.iter().flat_map(|p| p.mesh.vertices.iter().map(|v| v.z)));

@@ -56,7 +56,11 @@ pub struct CorridorBench {
 
 /// Runs the benchmark (one thread: FIRI itself is serial; corridors of different primitives
 /// run in parallel in the experiments).
-pub fn run(scenes: &[PathBuf], sources: &[crate::eval::postprocess::Source], polytopes: usize) -> Result<CorridorBench, crate::world::SceneError> {
+pub fn run(
+    scenes: &[PathBuf],
+    sources: &[crate::eval::postprocess::Source],
+    polytopes: usize,
+) -> Result<CorridorBench, crate::world::SceneError> {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut synthetic = Vec::new();
     for n in [1000, 3000, 10_000] {
@@ -69,7 +73,15 @@ pub fn run(scenes: &[PathBuf], sources: &[crate::eval::postprocess::Source], pol
                 .filter(|p: &Vector3<f64>| (p - a).norm() > 0.3 && (p - b).norm() > 0.3)
                 .collect();
             let t = Instant::now();
-            let (p, _) = firi(&Vector3::repeat(-3.0), &Vector3::repeat(3.0), &pts, &a, &b, &FiriSettings { iterations: 4, inflate: 0.0 }).expect("seed inside");
+            let (p, _) = firi(
+                &Vector3::repeat(-3.0),
+                &Vector3::repeat(3.0),
+                &pts,
+                &a,
+                &b,
+                &FiriSettings { iterations: 4, inflate: 0.0 },
+            )
+            .expect("seed inside");
             ms.push(t.elapsed().as_secs_f64() * 1e3);
             faces.push(p.b.len() as f64);
         }
@@ -89,11 +101,18 @@ pub fn run(scenes: &[PathBuf], sources: &[crate::eval::postprocess::Source], pol
             tries += 1;
             let a = Vector3::from_fn(|k, _| rng.random_range(lo[k]..hi[k]));
             let c = a + Vector3::from_fn(|_, _| rng.random_range(-0.5..0.5));
-            if world.signed_distance(&a) < need || world.signed_distance(&c) < need || !(0..3).all(|k| c[k] > lo[k] && c[k] < hi[k]) {
+            if world.signed_distance(&a) < need
+                || world.signed_distance(&c) < need
+                || !(0..3).all(|k| c[k] > lo[k] && c[k] < hi[k])
+            {
                 continue;
             }
             let r = b.settings.range;
-            local.push(b.cloud.in_box(&(a.inf(&c).add_scalar(-r - b.inflate())), &(a.sup(&c).add_scalar(r + b.inflate()))).len() as f64);
+            local.push(
+                b.cloud
+                    .in_box(&(a.inf(&c).add_scalar(-r - b.inflate())), &(a.sup(&c).add_scalar(r + b.inflate())))
+                    .len() as f64,
+            );
             let t = Instant::now();
             let Ok(p) = b.polytope(&a, &c) else { continue };
             ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -102,7 +121,9 @@ pub fn run(scenes: &[PathBuf], sources: &[crate::eval::postprocess::Source], pol
         let mut primitives = Vec::new();
         let clearance = world.scene.drone_radius + world.scene.safety_margin;
         for s in sources {
-            let Some((pos, _)) = crate::eval::postprocess::place(&world, s, clearance, 3000, &mut rng) else { continue };
+            let Some((pos, _)) = crate::eval::postprocess::place(&world, s, clearance, 3000, &mut rng) else {
+                continue;
+            };
             let t = Instant::now();
             let Ok(c) = b.along(&pos) else { continue };
             primitives.push((s.maneuver.clone(), pos.len(), c.polytopes.len(), t.elapsed().as_secs_f64() * 1e3));
@@ -124,7 +145,9 @@ pub fn run(scenes: &[PathBuf], sources: &[crate::eval::postprocess::Source], pol
 /// The benchmark as Markdown tables.
 pub fn table(r: &CorridorBench) -> String {
     use std::fmt::Write;
-    let mut s = String::from("| FIRI, random points in a 6 m box | ms per polytope: median (p90) | faces |\n| ---: | ---: | ---: |\n");
+    let mut s = String::from(
+        "| FIRI, random points in a 6 m box | ms per polytope: median (p90) | faces |\n| ---: | ---: | ---: |\n",
+    );
     for x in &r.synthetic {
         let _ = writeln!(s, "| {} | {:.2} ({:.2}) | {:.0} |", x.points, x.ms.median, x.ms.p90, x.faces.median);
     }

@@ -75,25 +75,32 @@ pub fn minco_timings(sizes: &[usize], min_seconds: f64) -> Vec<MincoTiming> {
     for s in [3usize, 4] {
         for &n in sizes {
             let Ok(mut m) = Minco::new(s, n) else { continue };
-            let bc: Vec<Vector3<f64>> = (0..s).map(|_| Vector3::new(rng.random(), rng.random(), rng.random())).collect();
+            let bc: Vec<Vector3<f64>> =
+                (0..s).map(|_| Vector3::new(rng.random(), rng.random(), rng.random())).collect();
             let _ = m.set_conditions(&bc, &bc);
             let q: Vec<Vector3<f64>> = (0..n - 1).map(|i| Vector3::new(i as f64, rng.random(), rng.random())).collect();
             let t: Vec<f64> = (0..n).map(|_| rng.random_range(0.5..1.5)).collect();
-            let solve = time_per_call(|| {
-                let _ = m.set_parameters(&q, &t);
-            }, min_seconds);
+            let solve = time_per_call(
+                || {
+                    let _ = m.set_parameters(&q, &t);
+                },
+                min_seconds,
+            );
             let mut gc = vec![Vector3::zeros(); 2 * s * n];
             let mut gt = vec![0.0; n];
             let mut sink = 0.0;
-            let grad = time_per_call(|| {
-                let _ = m.set_parameters(&q, &t);
-                gc.iter_mut().for_each(|v| *v = Vector3::zeros());
-                gt.iter_mut().for_each(|v| *v = 0.0);
-                sink += m.energy();
-                m.add_energy_grad(1.0, &mut gc, &mut gt);
-                let (gq, gtt) = m.propagate_grad(&mut gc, &gt);
-                sink += gq.first().map_or(0.0, |v| v.x) + gtt[0];
-            }, min_seconds);
+            let grad = time_per_call(
+                || {
+                    let _ = m.set_parameters(&q, &t);
+                    gc.iter_mut().for_each(|v| *v = Vector3::zeros());
+                    gt.iter_mut().for_each(|v| *v = 0.0);
+                    sink += m.energy();
+                    m.add_energy_grad(1.0, &mut gc, &mut gt);
+                    let (gq, gtt) = m.propagate_grad(&mut gc, &gt);
+                    sink += gq.first().map_or(0.0, |v| v.x) + gtt[0];
+                },
+                min_seconds,
+            );
             std::hint::black_box(sink);
             out.push(MincoTiming {
                 s,
@@ -180,7 +187,11 @@ pub fn random_keyframe_problem(rng: &mut ChaCha8Rng) -> Option<Problem> {
         pos.z = pos.z.max(1.0);
         w.pos = pos.into();
         if let Some(z) = w.body_z {
-            let jitter = Vector3::new(rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15), rng.random_range(-0.15..0.15));
+            let jitter = Vector3::new(
+                rng.random_range(-0.15..0.15),
+                rng.random_range(-0.15..0.15),
+                rng.random_range(-0.15..0.15),
+            );
             w.body_z = Some((rot * (Vector3::from(z).normalize() + jitter)).into());
         }
     }
@@ -192,7 +203,10 @@ pub fn random_keyframe_problem(rng: &mut ChaCha8Rng) -> Option<Problem> {
             lo = lo.inf(&Vector3::from(w.pos));
             hi = hi.sup(&Vector3::from(w.pos));
         }
-        p.bounds = Some(crate::optim::Bounds { min: [lo.x - 2.0, lo.y - 2.0, 0.5], max: [hi.x + 2.0, hi.y + 2.0, hi.z + 1.5] });
+        p.bounds = Some(crate::optim::Bounds {
+            min: [lo.x - 2.0, lo.y - 2.0, 0.5],
+            max: [hi.x + 2.0, hi.y + 2.0, hi.z + 1.5],
+        });
     }
     p.description = Some(format!("random {name}: scale {scale:.2}, heading {:.0}°", yaw.to_degrees()));
     Some(p)
@@ -223,7 +237,12 @@ pub struct HierarchyRow {
 
 /// Runs `count` seeded random keyframe problems single-stage and hierarchically; `relax`
 /// overrides stage 1's yaw-rate factor (infinite: no limit in stage 1, as the paper words it).
-pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>, omega_z_max: Option<f64>) -> (Vec<HierarchyRow>, Vec<HierarchyCase>) {
+pub fn hierarchy_comparison(
+    count: usize,
+    seed: u64,
+    relax: Option<f64>,
+    omega_z_max: Option<f64>,
+) -> (Vec<HierarchyRow>, Vec<HierarchyCase>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let problems: Vec<Problem> = (0..count).filter_map(|_| random_keyframe_problem(&mut rng)).collect();
     let mut rows = Vec::new();
@@ -267,7 +286,10 @@ pub fn hierarchy_comparison(count: usize, seed: u64, relax: Option<f64>, omega_z
             success_rate: passed as f64 / problems.len().max(1) as f64,
             worst_omega_z: sorted.last().copied().unwrap_or(0.0),
             worst_omega_z_passed: wz_passed,
-            p95_omega_z: sorted.get((sorted.len() * 95 / 100).min(sorted.len().saturating_sub(1))).copied().unwrap_or(0.0),
+            p95_omega_z: sorted
+                .get((sorted.len() * 95 / 100).min(sorted.len().saturating_sub(1)))
+                .copied()
+                .unwrap_or(0.0),
             median_omega_z: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
             seconds: start.elapsed().as_secs_f64(),
         });
@@ -329,17 +351,23 @@ pub fn world_timings(resolution: f64, queries: usize) -> Vec<WorldTiming> {
         });
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let (lo, hi) = (world.scene.bounds.lo(), world.scene.bounds.hi());
-        let pts: Vec<Vector3<f64>> = (0..queries).map(|_| Vector3::from_fn(|k, _| rng.random_range(lo[k]..hi[k]))).collect();
+        let pts: Vec<Vector3<f64>> =
+            (0..queries).map(|_| Vector3::from_fn(|k, _| rng.random_range(lo[k]..hi[k]))).collect();
         let mut res = vec![(0.0, Vector3::zeros()); queries];
         let all = time_per_call(|| grid.value_grads_at(&pts, &mut res), 0.5);
-        let single = one.as_ref().map_or(f64::NAN, |pool| pool.install(|| time_per_call(|| grid.value_grads_at(&pts, &mut res), 0.5)));
+        let single = one
+            .as_ref()
+            .map_or(f64::NAN, |pool| pool.install(|| time_per_call(|| grid.value_grads_at(&pts, &mut res), 0.5)));
         let exact_n = queries.min(20_000);
         let mut sink = 0.0;
-        let exact = time_per_call(|| {
-            for p in &pts[..exact_n] {
-                sink += world.signed_distance(p);
-            }
-        }, 0.5);
+        let exact = time_per_call(
+            || {
+                for p in &pts[..exact_n] {
+                    sink += world.signed_distance(p);
+                }
+            },
+            0.5,
+        );
         std::hint::black_box(sink);
         out.push(WorldTiming {
             venue: venue.to_string(),

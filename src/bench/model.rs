@@ -43,13 +43,23 @@ impl ModelBenchOptions {
             train_batch: 256,
             plain: false,
             torch_python: None,
-            sizes: vec![("paper".into(), Config::default()), ("small".into(), Config { d_model: 128, layers: 4, heads: 4, ff: 512, actions: 5 })],
+            sizes: vec![
+                ("paper".into(), Config::default()),
+                ("small".into(), Config { d_model: 128, layers: 4, heads: 4, ff: 512, actions: 5 }),
+            ],
             min_seconds: 1.0,
         }
     }
     /// A smoke run: small batches, the small size only.
     pub fn quick() -> Self {
-        ModelBenchOptions { forward_batches: vec![1, 8], gradient_batch: 8, train_batch: 8, sizes: vec![("small".into(), Config { d_model: 128, layers: 4, heads: 4, ff: 512, actions: 5 })], min_seconds: 0.05, ..Self::full() }
+        ModelBenchOptions {
+            forward_batches: vec![1, 8],
+            gradient_batch: 8,
+            train_batch: 8,
+            sizes: vec![("small".into(), Config { d_model: 128, layers: 4, heads: 4, ff: 512, actions: 5 })],
+            min_seconds: 0.05,
+            ..Self::full()
+        }
     }
 }
 
@@ -117,7 +127,8 @@ pub struct ModelBench {
 /// work is not counted).
 pub fn forward_flops(c: &Config) -> f64 {
     let (n, m, k, d, f) = ((HISTORY + HORIZON) as f64, HORIZON as f64, 3.0, c.d_model as f64, c.ff as f64);
-    let block = 2.0 * n * d * (3.0 * d + d + d + d + 2.0 * f) + 2.0 * k * d * 2.0 * d + 4.0 * n * n * d + 4.0 * n * k * d;
+    let block =
+        2.0 * n * d * (3.0 * d + d + d + d + 2.0 * f) + 2.0 * k * d * 2.0 * d + 4.0 * n * n * d + 4.0 * n * k * d;
     let embed = 2.0 * n * FRAME_DIM as f64 * d + 2.0 * m * d * FRAME_DIM as f64 + 2.0 * 3.0 * 2.0 * d * d;
     c.layers as f64 * block + embed
 }
@@ -166,7 +177,12 @@ fn loss(y: &Tensor, clean: &Tensor) -> Result<Tensor> {
 }
 
 fn row(batch: usize, seconds: f64, flops_per_sample: f64) -> Row {
-    Row { batch, seconds, samples_per_second: batch as f64 / seconds, gflops: flops_per_sample * batch as f64 / seconds / 1e9 }
+    Row {
+        batch,
+        seconds,
+        samples_per_second: batch as f64 / seconds,
+        gflops: flops_per_sample * batch as f64 / seconds / 1e9,
+    }
 }
 
 fn bench_path(cfg: Config, path: Path, o: &ModelBenchOptions) -> Result<PathReport> {
@@ -221,22 +237,44 @@ fn bench_path(cfg: Config, path: Path, o: &ModelBenchOptions) -> Result<PathRepo
 /// Where `bench/torch_reference.py` is: under the working directory, else the source tree.
 fn torch_script() -> PathBuf {
     let here = FsPath::new("bench/torch_reference.py");
-    if here.exists() { here.to_path_buf() } else { FsPath::new(env!("CARGO_MANIFEST_DIR")).join("bench/torch_reference.py") }
+    if here.exists() {
+        here.to_path_buf()
+    } else {
+        FsPath::new(env!("CARGO_MANIFEST_DIR")).join("bench/torch_reference.py")
+    }
 }
 
 fn run_torch(python: &FsPath, cfg: &Config, o: &ModelBenchOptions) -> serde_json::Value {
     let out = std::process::Command::new(python)
         .arg(torch_script())
         .arg("time")
-        .args(["--d", &cfg.d_model.to_string(), "--layers", &cfg.layers.to_string(), "--heads", &cfg.heads.to_string(), "--ff", &cfg.ff.to_string()])
+        .args([
+            "--d",
+            &cfg.d_model.to_string(),
+            "--layers",
+            &cfg.layers.to_string(),
+            "--heads",
+            &cfg.heads.to_string(),
+            "--ff",
+            &cfg.ff.to_string(),
+        ])
         .args(["--threads", &rayon::current_num_threads().to_string(), "--train-batch", &o.train_batch.to_string()])
-        .args(["--batches", &o.forward_batches.iter().map(|b| b.to_string()).collect::<Vec<_>>().join(","), "--grad-batch", &o.gradient_batch.to_string()])
+        .args([
+            "--batches",
+            &o.forward_batches.iter().map(|b| b.to_string()).collect::<Vec<_>>().join(","),
+            "--grad-batch",
+            &o.gradient_batch.to_string(),
+        ])
         .args(["--min-seconds", &o.min_seconds.to_string()])
         .output();
     match out {
         Err(e) => serde_json::json!({ "error": format!("{}: {e}", python.display()) }),
-        Ok(o) if !o.status.success() => serde_json::json!({ "error": String::from_utf8_lossy(&o.stderr).trim().to_string() }),
-        Ok(o) => serde_json::from_slice(&o.stdout).unwrap_or_else(|e| serde_json::json!({ "error": format!("unreadable output of the PyTorch script: {e}") })),
+        Ok(o) if !o.status.success() => {
+            serde_json::json!({ "error": String::from_utf8_lossy(&o.stderr).trim().to_string() })
+        }
+        Ok(o) => serde_json::from_slice(&o.stdout).unwrap_or_else(
+            |e| serde_json::json!({ "error": format!("unreadable output of the PyTorch script: {e}") }),
+        ),
     }
 }
 
@@ -257,7 +295,9 @@ pub fn run(o: &ModelBenchOptions) -> Result<ModelBench> {
         }
         let torch = match &o.torch_python {
             Some(p) => run_torch(p, cfg, o),
-            None => serde_json::json!({ "error": "not run (pass --torch PYTHON, e.g. the interpreter bench/setup_torch.sh prints)" }),
+            None => {
+                serde_json::json!({ "error": "not run (pass --torch PYTHON, e.g. the interpreter bench/setup_torch.sh prints)" })
+            }
         };
         let mut ratio = serde_json::Map::new();
         let f = &candle[0];
@@ -271,7 +311,16 @@ pub fn run(o: &ModelBenchOptions) -> Result<ModelBench> {
         }
         put(format!("input_grad_b{}_s", f.input_gradient.batch), f.input_gradient.seconds);
         put(format!("train_step_b{}_s", f.train_step.batch), f.train_step.seconds);
-        sizes.push(SizeReport { name: name.clone(), config: *cfg, params, forward_gflop_per_sample: forward_flops(cfg) / 1e9, fast_vs_plain_max_abs: diff, candle, torch, ratio_to_torch: ratio });
+        sizes.push(SizeReport {
+            name: name.clone(),
+            config: *cfg,
+            params,
+            forward_gflop_per_sample: forward_flops(cfg) / 1e9,
+            fast_vs_plain_max_abs: diff,
+            candle,
+            torch,
+            ratio_to_torch: ratio,
+        });
     }
     Ok(ModelBench { threads: rayon::current_num_threads(), gemm_peak_gflops: gemm_peak_gflops(), sizes })
 }
@@ -318,13 +367,22 @@ pub fn export_check(cfg: Config, batch: usize, dir: &FsPath) -> Result<()> {
     let y = m.forward_batch(&x, &x.noisy)?;
     std::fs::create_dir_all(dir).map_err(candle_core::Error::wrap)?;
     vm.save(dir.join("weights.safetensors"))?;
-    let inputs: std::collections::HashMap<String, Tensor> =
-        [("history", x.history), ("noisy", x.noisy), ("t", x.t), ("target", x.target), ("target_mask", x.target_mask), ("action", x.action)]
-            .into_iter()
-            .map(|(k, v)| (k.to_string(), v))
-            .collect();
+    let inputs: std::collections::HashMap<String, Tensor> = [
+        ("history", x.history),
+        ("noisy", x.noisy),
+        ("t", x.t),
+        ("target", x.target),
+        ("target_mask", x.target_mask),
+        ("action", x.action),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
     candle_core::safetensors::save(&inputs, dir.join("inputs.safetensors"))?;
-    candle_core::safetensors::save(&std::collections::HashMap::from([("output".to_string(), y)]), dir.join("outputs.safetensors"))?;
+    candle_core::safetensors::save(
+        &std::collections::HashMap::from([("output".to_string(), y)]),
+        dir.join("outputs.safetensors"),
+    )?;
     Ok(())
 }
 

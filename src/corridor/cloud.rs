@@ -13,8 +13,8 @@ use std::collections::HashMap;
 use nalgebra::Vector3;
 
 use crate::world::World;
-use crate::world::scene::Shape;
 use crate::world::mesh::TriangleMesh;
+use crate::world::scene::Shape;
 use crate::world::tessellate::{SEGMENTS, SPHERE_STEPS};
 
 /// Obstacle surface samples with a spatial hash.
@@ -119,7 +119,11 @@ impl ObstacleCloud {
             for y in a[1]..=b[1] {
                 for z in a[2]..=b[2] {
                     if let Some(ids) = self.cells.get(&[x, y, z]) {
-                        out.extend(ids.iter().map(|&i| self.points[i as usize]).filter(|p| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k])));
+                        out.extend(
+                            ids.iter()
+                                .map(|&i| self.points[i as usize])
+                                .filter(|p| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k])),
+                        );
                     }
                 }
             }
@@ -142,7 +146,9 @@ mod tests {
             // Random triangles, from equilateral to needle-thin.
             let a = Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0));
             let b = a + Vector3::from_fn(|_, _| rng.random_range(-3.0..3.0));
-            let c = a + (b - a) * rng.random_range(0.0..1.0) + Vector3::from_fn(|_, _| rng.random_range(-0.3..0.3)) * rng.random_range(0.01..3.0);
+            let c = a
+                + (b - a) * rng.random_range(0.0..1.0)
+                + Vector3::from_fn(|_, _| rng.random_range(-0.3..0.3)) * rng.random_range(0.01..3.0);
             let mut s = Vec::new();
             sample_triangle(a, b, c, h, &mut s);
             for _ in 0..300 {

@@ -69,7 +69,14 @@ struct Cand {
 
 /// Inflates a polytope around the seed segment `a–b` inside the box `[lo, hi]` that excludes
 /// the obstacle samples `pts` (given in world coordinates, any inside the box).
-pub fn firi(lo: &Vector3<f64>, hi: &Vector3<f64>, pts: &[Vector3<f64>], a: &Vector3<f64>, b: &Vector3<f64>, s: &FiriSettings) -> Result<(Polytope, Ellipsoid), FiriError> {
+pub fn firi(
+    lo: &Vector3<f64>,
+    hi: &Vector3<f64>,
+    pts: &[Vector3<f64>],
+    a: &Vector3<f64>,
+    b: &Vector3<f64>,
+    s: &FiriSettings,
+) -> Result<(Polytope, Ellipsoid), FiriError> {
     if !(a.iter().chain(b.iter()).all(|v| v.is_finite())) {
         return Err(FiriError::NotFinite);
     }
@@ -153,7 +160,8 @@ pub fn firi(lo: &Vector3<f64>, hi: &Vector3<f64>, pts: &[Vector3<f64>], a: &Vect
             }
         }
         while !live.is_empty() {
-            let (pos, &c) = live.iter().enumerate().min_by(|x, y| cands[*x.1].off.total_cmp(&cands[*y.1].off)).expect("non-empty");
+            let (pos, &c) =
+                live.iter().enumerate().min_by(|x, y| cands[*x.1].off.total_cmp(&cands[*y.1].off)).expect("non-empty");
             live.swap_remove(pos);
             let cand = &cands[c];
             // Back to the world: ñ·F(x − p) ≤ off ⇔ (Fᵀñ)·x ≤ off + (Fᵀñ)·p.
@@ -167,7 +175,11 @@ pub fn firi(lo: &Vector3<f64>, hi: &Vector3<f64>, pts: &[Vector3<f64>], a: &Vect
                 // point from the seed's closest point instead, which keeps both ends inside
                 // whenever the point is at least `inflate` from the seed.
                 let ab = b - a;
-                let t = if ab.norm_squared() > 1e-24 { ((x - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0) } else { 0.0 };
+                let t = if ab.norm_squared() > 1e-24 {
+                    ((x - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
                 let away = x - (a + ab * t);
                 if away.norm() > 1e-12 {
                     n = away.normalize();
@@ -214,7 +226,15 @@ pub fn mvie(faces: &[(Vector3<f64>, f64)], x0: &Vector3<f64>, warm: &Ellipsoid) 
         l0[(2, 1)],
     ];
     let cost = |v: &[f64], g: &mut [f64]| mvie_cost(&at, v, g);
-    let params = LbfgsParams { mem_size: 18, g_epsilon: 0.0, past: 3, delta: 1e-7, min_step: 1e-32, max_iterations: 500, ..LbfgsParams::default() };
+    let params = LbfgsParams {
+        mem_size: 18,
+        g_epsilon: 0.0,
+        past: 3,
+        delta: 1e-7,
+        min_step: 1e-32,
+        max_iterations: 500,
+        ..LbfgsParams::default()
+    };
     lbfgs::minimize(&mut x, cost, &params);
     let l = lower(&x);
     let svd = l.svd(true, false);
@@ -295,7 +315,8 @@ mod tests {
     #[test]
     fn mvie_of_a_box_is_its_inscribed_ellipsoid() {
         let p = Polytope::from_box(&Vector3::new(0.0, 0.0, 0.0), &Vector3::new(4.0, 2.0, 1.0));
-        let warm = Ellipsoid { rot: Matrix3::identity(), radii: Vector3::repeat(0.1), center: Vector3::new(1.0, 1.0, 0.5) };
+        let warm =
+            Ellipsoid { rot: Matrix3::identity(), radii: Vector3::repeat(0.1), center: Vector3::new(1.0, 1.0, 0.5) };
         let e = mvie(&p.unit_faces(), &Vector3::new(1.0, 1.0, 0.5), &warm);
         let mut r: Vec<f64> = e.radii.iter().copied().collect();
         r.sort_by(f64::total_cmp);

@@ -118,7 +118,8 @@ impl<'w> CorridorBuilder<'w> {
         let lo = a.inf(b).add_scalar(-r).sup(&self.lo).inf(&a.inf(b));
         let hi = a.sup(b).add_scalar(r).inf(&self.hi).sup(&a.sup(b));
         let pts = self.cloud.in_box(&lo.add_scalar(-self.inflate()), &hi.add_scalar(self.inflate()));
-        firi(&lo, &hi, &pts, a, b, &FiriSettings { iterations: self.settings.iterations, inflate: self.inflate() }).map(|(p, _)| p)
+        firi(&lo, &hi, &pts, a, b, &FiriSettings { iterations: self.settings.iterations, inflate: self.inflate() })
+            .map(|(p, _)| p)
     }
 
     /// Polytopes covering the polyline through `path`.
@@ -131,7 +132,8 @@ impl<'w> CorridorBuilder<'w> {
             return Err(CorridorError::NotFinite(k));
         }
         let tol = 1e-7;
-        let mut polytopes = vec![self.polytope(&path[0], &path[1]).map_err(|source| CorridorError::Firi { frame: 0, source })?];
+        let mut polytopes =
+            vec![self.polytope(&path[0], &path[1]).map_err(|source| CorridorError::Firi { frame: 0, source })?];
         let mut spans = Vec::new();
         let mut first = 0;
         let mut k = 1;
@@ -145,7 +147,9 @@ impl<'w> CorridorBuilder<'w> {
                 break;
             }
             spans.push((first, k - 1));
-            polytopes.push(self.polytope(&path[k - 1], &path[k]).map_err(|source| CorridorError::Firi { frame: k - 1, source })?);
+            polytopes.push(
+                self.polytope(&path[k - 1], &path[k]).map_err(|source| CorridorError::Firi { frame: k - 1, source })?,
+            );
             first = k - 1;
             k += 1;
         }

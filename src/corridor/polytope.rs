@@ -31,7 +31,12 @@ impl Polytope {
     }
 
     /// The largest ball inside both `self` and `other` (`None` if they do not intersect).
-    pub fn intersection_ball(&self, other: &Polytope, near: &Vector3<f64>, half_width: f64) -> Option<(Vector3<f64>, f64)> {
+    pub fn intersection_ball(
+        &self,
+        other: &Polytope,
+        near: &Vector3<f64>,
+        half_width: f64,
+    ) -> Option<(Vector3<f64>, f64)> {
         let mut f = self.unit_faces();
         f.extend(other.unit_faces());
         chebyshev_of(&f, near, half_width)
@@ -82,7 +87,11 @@ impl Polytope {
 }
 
 /// Chebyshev center of unit-normal faces: max t s.t. n·x + t ≤ d.
-pub(crate) fn chebyshev_of(faces: &[(Vector3<f64>, f64)], near: &Vector3<f64>, half_width: f64) -> Option<(Vector3<f64>, f64)> {
+pub(crate) fn chebyshev_of(
+    faces: &[(Vector3<f64>, f64)],
+    near: &Vector3<f64>,
+    half_width: f64,
+) -> Option<(Vector3<f64>, f64)> {
     let a: Vec<Vec<f64>> = faces.iter().map(|(n, _)| vec![n.x, n.y, n.z, 1.0]).collect();
     let b: Vec<f64> = faces.iter().map(|(_, d)| *d).collect();
     let lo = [near.x - half_width, near.y - half_width, near.z - half_width, -half_width];
@@ -101,7 +110,10 @@ mod tests {
     fn box_center_vertices_and_intersections() {
         let p = Polytope::from_box(&Vector3::new(0.0, 0.0, 0.0), &Vector3::new(4.0, 2.0, 1.0));
         let (c, r) = p.chebyshev(&Vector3::zeros(), 10.0).unwrap();
-        assert!((r - 0.5).abs() < 1e-9 && (c.z - 0.5).abs() < 1e-9 && c.x >= 0.5 - 1e-9 && c.x <= 3.5 + 1e-9, "{c} {r}");
+        assert!(
+            (r - 0.5).abs() < 1e-9 && (c.z - 0.5).abs() < 1e-9 && c.x >= 0.5 - 1e-9 && c.x <= 3.5 + 1e-9,
+            "{c} {r}"
+        );
         let v = p.vertices();
         assert_eq!(v.len(), 8);
         assert!(v.iter().any(|w| (w - Vector3::new(4.0, 2.0, 1.0)).norm() < 1e-12));

@@ -150,7 +150,9 @@ impl GenerateConfig {
     pub fn targets(&self) -> Vec<[f64; 3]> {
         let all = self.grid.points();
         match self.limit {
-            Some(k) if k < all.len() => (0..k).map(|i| all[(i * all.len()) / k.max(1) + all.len() / (2 * k.max(1))]).collect(),
+            Some(k) if k < all.len() => {
+                (0..k).map(|i| all[(i * all.len()) / k.max(1) + all.len() / (2 * k.max(1))]).collect()
+            }
             _ => all,
         }
     }
@@ -209,7 +211,9 @@ pub enum GenerateError {
     #[error(transparent)]
     Store(#[from] StoreError),
     /// The directory holds another dataset.
-    #[error("{path}: this directory holds a different dataset ({what}); use another --out, or the same settings to resume it")]
+    #[error(
+        "{path}: this directory holds a different dataset ({what}); use another --out, or the same settings to resume it"
+    )]
     Foreign {
         /// `generator.json` of the directory.
         path: PathBuf,
@@ -229,7 +233,14 @@ fn waypoint_times(traj: &crate::minco::Trajectory) -> Vec<f64> {
 /// target) first, then random ones. Every window contains the maneuver's keys and its
 /// aerobatic core (`core`: first and last frame tilted beyond 50°, if any) with at least
 /// `exit_margin` frames of margin on either side, so the whole maneuver is in the primitive.
-pub fn windows(design: &Design, times: &[f64], frames: usize, core: Option<(usize, usize)>, cfg: &GenerateConfig, rng: &mut ChaCha8Rng) -> Vec<(usize, usize)> {
+pub fn windows(
+    design: &Design,
+    times: &[f64],
+    frames: usize,
+    core: Option<(usize, usize)>,
+    cfg: &GenerateConfig,
+    rng: &mut ChaCha8Rng,
+) -> Vec<(usize, usize)> {
     let frame_at = |t: f64| (t / DT).round() as usize;
     let mut s_max = (times[design.keys.0] / DT).floor() as usize;
     let mut e_min = (times[design.keys.1] / DT).ceil() as usize + cfg.exit_margin;
@@ -238,7 +249,9 @@ pub fn windows(design: &Design, times: &[f64], frames: usize, core: Option<(usiz
         e_min = e_min.max(c1 + cfg.exit_margin);
     }
     let s_min = HISTORY - 1;
-    let ok = |s: usize, e: usize| s >= s_min && s <= s_max && e >= e_min && e < frames && e > s && e - s <= HORIZON && e - s >= cfg.min_length;
+    let ok = |s: usize, e: usize| {
+        s >= s_min && s <= s_max && e >= e_min && e < frames && e > s && e - s <= HORIZON && e - s >= cfg.min_length
+    };
     let mut out = Vec::new();
     let designed = (frame_at(times[design.start_index]).max(s_min), frame_at(times[design.target_index]));
     if ok(designed.0, designed.1) {
@@ -280,7 +293,15 @@ pub struct Demonstration {
 }
 
 /// Optimizes one design and cuts it (no primitives if it failed the post-check).
-pub fn demonstrate(d: &Design, action: u32, name: &str, id: u32, target_index: u32, cfg: &GenerateConfig, rng: &mut ChaCha8Rng) -> Demonstration {
+pub fn demonstrate(
+    d: &Design,
+    action: u32,
+    name: &str,
+    id: u32,
+    target_index: u32,
+    cfg: &GenerateConfig,
+    rng: &mut ChaCha8Rng,
+) -> Demonstration {
     let mut problem = d.problem.clone();
     problem.vehicle = cfg.vehicle;
     problem.settings = cfg.settings;
@@ -307,7 +328,8 @@ pub fn demonstrate(d: &Design, action: u32, name: &str, id: u32, target_index: u
     };
     let sol = match solve(&aimed) {
         Ok(mut s) => {
-            let (stages, retries, seconds) = (std::mem::take(&mut s.report.stages), s.report.retries, s.report.total_seconds);
+            let (stages, retries, seconds) =
+                (std::mem::take(&mut s.report.stages), s.report.retries, s.report.total_seconds);
             s.report = post_check(&problem, &s.trajectory);
             (s.report.stages, s.report.retries, s.report.total_seconds) = (stages, retries, seconds);
             s
@@ -340,7 +362,10 @@ pub fn demonstrate(d: &Design, action: u32, name: &str, id: u32, target_index: u
     let tilted: Vec<usize> = (0..sampled.len()).filter(|&k| sampled.rot[k][(2, 2)] < cos_core).collect();
     let core = tilted.first().zip(tilted.last()).map(|(a, b)| (*a, *b));
     let primitives: Vec<Primitive> =
-        windows(d, &times, sampled.len(), if action == NO_ACTION { None } else { core }, cfg, rng).into_iter().filter_map(|(s, e)| Primitive::slice(&sampled, s, e, action)).collect();
+        windows(d, &times, sampled.len(), if action == NO_ACTION { None } else { core }, cfg, rng)
+            .into_iter()
+            .filter_map(|(s, e)| Primitive::slice(&sampled, s, e, action))
+            .collect();
     record.windows = primitives.len() as u32;
     Demonstration { primitives, record, trajectory: Some(placed) }
 }
@@ -396,7 +421,10 @@ pub fn generate(dir: &Path, cfg: &GenerateConfig) -> Result<super::stats::Manife
     if gen_path.exists() {
         let old: GeneratorFile = read_json(&gen_path)?;
         if old.config.seed != cfg.seed {
-            return Err(GenerateError::Foreign { path: gen_path, what: format!("seed {} where --seed {} was asked", old.config.seed, cfg.seed) });
+            return Err(GenerateError::Foreign {
+                path: gen_path,
+                what: format!("seed {} where --seed {} was asked", old.config.seed, cfg.seed),
+            });
         }
         if old.generator_version != GENERATOR_VERSION || old.config_hash != hash {
             return Err(GenerateError::Foreign {
@@ -410,7 +438,12 @@ pub fn generate(dir: &Path, cfg: &GenerateConfig) -> Result<super::stats::Manife
             });
         }
     } else {
-        let file = GeneratorFile { format: DATASET_FORMAT.into(), generator_version: GENERATOR_VERSION, config_hash: hash.clone(), config: cfg.clone() };
+        let file = GeneratorFile {
+            format: DATASET_FORMAT.into(),
+            generator_version: GENERATOR_VERSION,
+            config_hash: hash.clone(),
+            config: cfg.clone(),
+        };
         write_json(&gen_path, &file, false)?;
     }
     // Leftovers of an interrupted atomic write are never chunks; remove them.
@@ -431,7 +464,11 @@ pub fn generate(dir: &Path, cfg: &GenerateConfig) -> Result<super::stats::Manife
             let info = read_chunk_info(&path)?;
             let units = chunk_units(cfg, c);
             if info.config_hash != hash || info.seed != cfg.seed || info.chunk as usize != c || info.units != units {
-                return Err(StoreError::Corrupt { path, reason: "written by a different configuration or for another chunk".into() }.into());
+                return Err(StoreError::Corrupt {
+                    path,
+                    reason: "written by a different configuration or for another chunk".into(),
+                }
+                .into());
             }
             done.push(c);
         }
@@ -448,7 +485,8 @@ pub fn generate(dir: &Path, cfg: &GenerateConfig) -> Result<super::stats::Manife
         }
         let started = std::time::Instant::now();
         let [u0, u1] = chunk_units(cfg, c);
-        let outputs: Vec<UnitOutput> = (u0 as usize..u1 as usize).into_par_iter().map(|u| run_unit(cfg, &targets, u)).collect();
+        let outputs: Vec<UnitOutput> =
+            (u0 as usize..u1 as usize).into_par_iter().map(|u| run_unit(cfg, &targets, u)).collect();
         let mut records = Records::default();
         let mut trajectories = Vec::new();
         for o in outputs {

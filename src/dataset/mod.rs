@@ -143,7 +143,9 @@ impl Primitive {
         }
         let origin = sampled.pos[start];
         let history = std::array::from_fn(|k| sampled.frame(start + 1 + k - HISTORY, &origin, false));
-        let frames = std::array::from_fn(|k| if k < length { sampled.frame(start + 1 + k, &origin, false) } else { sampled.frame(end, &origin, true) });
+        let frames = std::array::from_fn(|k| {
+            if k < length { sampled.frame(start + 1 + k, &origin, false) } else { sampled.frame(end, &origin, true) }
+        });
         let t = sampled.pos[end] - origin;
         Some(Primitive { history, frames, target: [t.x as f32, t.y as f32, t.z as f32], action, length: length as u32 })
     }
@@ -202,7 +204,9 @@ mod tests {
 
     fn fake_sampled(n: usize) -> Sampled {
         let pos = (0..n).map(|k| Vector3::new(k as f64 * 0.3, (k as f64 * 0.2).sin(), 2.0 + 0.01 * k as f64)).collect();
-        let rot = (0..n).map(|k| *Rotation3::from_euler_angles(0.1 * k as f64, 0.05 * k as f64, 0.2 * k as f64).matrix()).collect();
+        let rot = (0..n)
+            .map(|k| *Rotation3::from_euler_angles(0.1 * k as f64, 0.05 * k as f64, 0.2 * k as f64).matrix())
+            .collect();
         Sampled { pos, rot }
     }
 

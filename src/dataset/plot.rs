@@ -41,7 +41,13 @@ pub fn draw_primitive(cv: &mut Canvas, rect: (f64, f64, f64, f64), p: &Primitive
     let mut prev = hist.last().copied();
     for (q, f) in real.iter().zip(p.real_frames()) {
         let up = frame_rot(f)[(2, 2)];
-        let c = if up < -0.1 { colors::RED } else if up < 0.5 { colors::SERIES[4] } else { colors::GREY };
+        let c = if up < -0.1 {
+            colors::RED
+        } else if up < 0.5 {
+            colors::SERIES[4]
+        } else {
+            colors::GREY
+        };
         if let Some(a) = prev {
             cv.line(view.project(&a), view.project(q), c, 3);
         }
@@ -84,7 +90,14 @@ pub fn plot(ds: &Dataset, classifier: &Classifier, out: &Path) -> Result<Vec<Pat
             let p = r.get(i);
             let (cx, cy) = ((slot % cols) as f64 * pw, 40.0 + (slot / cols) as f64 * ph);
             let t = p.target;
-            let title = format!("target ({:.1}, {:.1}, {:.1}) m, {} frames, classified: {}", t[0], t[1], t[2], p.length, classifier.classify_primitive(&p));
+            let title = format!(
+                "target ({:.1}, {:.1}, {:.1}) m, {} frames, classified: {}",
+                t[0],
+                t[1],
+                t[2],
+                p.length,
+                classifier.classify_primitive(&p)
+            );
             draw_primitive(&mut cv, (cx, cy, pw, ph), &p, &title, 3);
         }
         let path = out.join(format!("{}.png", m.name));

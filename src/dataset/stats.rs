@@ -149,7 +149,11 @@ pub fn build_manifest(dir: &Path, cfg: &GenerateConfig) -> Result<Manifest, Gene
         seconds += info.seconds;
         count_trajectories(&info, &mut per);
         for i in 0..r.len() {
-            let name = if r.action[i] == NO_ACTION { "transit".to_string() } else { names.get(r.action[i] as usize).cloned().unwrap_or_default() };
+            let name = if r.action[i] == NO_ACTION {
+                "transit".to_string()
+            } else {
+                names.get(r.action[i] as usize).cloned().unwrap_or_default()
+            };
             per.entry(name).or_default().primitives += 1;
             if r.action[i] == NO_ACTION {
                 transit_primitives += 1;
@@ -190,7 +194,11 @@ pub fn build_manifest(dir: &Path, cfg: &GenerateConfig) -> Result<Manifest, Gene
         primitives,
         transit_primitives,
         per_maneuver: per,
-        split: Split { train, validation, validation_targets: (0..targets.len()).filter(|&t| cfg.is_validation(t)).map(|t| targets[t]).collect() },
+        split: Split {
+            train,
+            validation,
+            validation_targets: (0..targets.len()).filter(|&t| cfg.is_validation(t)).map(|t| targets[t]).collect(),
+        },
         normalization: Normalization { history_mean, history_std, frames_mean, frames_std, target_mean, target_std },
         limits: cfg.vehicle,
         generation_seconds: seconds,
@@ -233,13 +241,19 @@ impl Dataset {
         if !manifest_path.exists() {
             return Err(FileError::Read {
                 path: manifest_path,
-                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no manifest: the generation has not finished (run `aerodm dataset generate` again to resume it)"),
+                source: std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    "no manifest: the generation has not finished (run `aerodm dataset generate` again to resume it)",
+                ),
             }
             .into());
         }
         let manifest: Manifest = read_json(&manifest_path)?;
         if manifest.config_hash != generator.config_hash {
-            return Err(GenerateError::Foreign { path: manifest_path, what: "manifest and generator.json describe different configurations".into() });
+            return Err(GenerateError::Foreign {
+                path: manifest_path,
+                what: "manifest and generator.json describe different configurations".into(),
+            });
         }
         let (records, chunks) = super::generate::read_all(dir, &generator.config)?;
         for (c, i) in chunks.iter().enumerate() {
@@ -304,9 +318,16 @@ pub struct Stats {
 pub fn stats(ds: &Dataset, classifier: &Classifier) -> Stats {
     use rayon::prelude::*;
     let names = &ds.manifest.actions;
-    let class_name = |a: u32| if a == NO_ACTION { "transit".to_string() } else { names.get(a as usize).cloned().unwrap_or_else(|| format!("#{a}")) };
+    let class_name = |a: u32| {
+        if a == NO_ACTION {
+            "transit".to_string()
+        } else {
+            names.get(a as usize).cloned().unwrap_or_else(|| format!("#{a}"))
+        }
+    };
     let r = &ds.records;
-    let predicted: Vec<String> = (0..r.len()).into_par_iter().map(|i| classifier.classify_primitive(&r.get(i)).to_string()).collect();
+    let predicted: Vec<String> =
+        (0..r.len()).into_par_iter().map(|i| classifier.classify_primitive(&r.get(i)).to_string()).collect();
     let mut confusion: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
     let mut lengths: BTreeMap<String, Vec<u32>> = BTreeMap::new();
     for i in 0..r.len() {

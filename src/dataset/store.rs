@@ -21,7 +21,9 @@ pub enum StoreError {
     #[error(transparent)]
     File(#[from] FileError),
     /// The file is not a valid chunk.
-    #[error("{path}: corrupt or foreign dataset chunk: {reason} (delete it and run `aerodm dataset generate` again with the same --seed to regenerate it)")]
+    #[error(
+        "{path}: corrupt or foreign dataset chunk: {reason} (delete it and run `aerodm dataset generate` again with the same --seed to regenerate it)"
+    )]
     Corrupt {
         /// The file.
         path: PathBuf,
@@ -163,7 +165,9 @@ impl Records {
         ];
         let views: Vec<(&str, TensorView<'_>)> = columns
             .iter()
-            .map(|(name, dt, shape, data)| (*name, TensorView::new(*dt, shape.clone(), data).expect("shapes match the column lengths")))
+            .map(|(name, dt, shape, data)| {
+                (*name, TensorView::new(*dt, shape.clone(), data).expect("shapes match the column lengths"))
+            })
             .collect();
         let meta = HashMap::from([(CHUNK_META_KEY.to_string(), meta.to_string())]);
         safetensors::tensor::serialize(views, Some(meta)).expect("a chunk's header is far below the safetensors limit")
@@ -181,16 +185,30 @@ impl Records {
             .and_then(|m| m.get(CHUNK_META_KEY))
             .cloned()
             .ok_or_else(|| corrupt(format!("no `{CHUNK_META_KEY}` metadata")))?;
-        let n = st.tensor("action").map_err(|e| corrupt(format!("tensor `action`: {e}")))?.shape().first().copied().unwrap_or(0);
+        let n = st
+            .tensor("action")
+            .map_err(|e| corrupt(format!("tensor `action`: {e}")))?
+            .shape()
+            .first()
+            .copied()
+            .unwrap_or(0);
         let column = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<&[u8], StoreError> {
             let t = st.tensor(name).map_err(|e| corrupt(format!("tensor `{name}`: {e}")))?;
             if t.dtype() != dtype || t.shape() != shape {
-                return Err(corrupt(format!("tensor `{name}`: expected {dtype:?} {shape:?}, got {:?} {:?}", t.dtype(), t.shape())));
+                return Err(corrupt(format!(
+                    "tensor `{name}`: expected {dtype:?} {shape:?}, got {:?} {:?}",
+                    t.dtype(),
+                    t.shape()
+                )));
             }
             Ok(t.data())
         };
-        let f32s = |b: &[u8]| -> Vec<f32> { b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect() };
-        let u32s = |b: &[u8]| -> Vec<u32> { b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect() };
+        let f32s = |b: &[u8]| -> Vec<f32> {
+            b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+        };
+        let u32s = |b: &[u8]| -> Vec<u32> {
+            b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+        };
         let r = Records {
             history: f32s(column("history", Dtype::F32, &[n, HISTORY, FRAME_DIM])?),
             frames: f32s(column("frames", Dtype::F32, &[n, HORIZON, FRAME_DIM])?),
@@ -221,7 +239,8 @@ pub fn write_chunk(path: &Path, records: &Records, info: &ChunkInfo) -> Result<(
 pub fn read_chunk(path: &Path) -> Result<(Records, ChunkInfo), StoreError> {
     let bytes = std::fs::read(path).map_err(|e| FileError::Read { path: path.to_path_buf(), source: e })?;
     let (records, meta) = Records::from_safetensors(path, &bytes)?;
-    let info: ChunkInfo = serde_json::from_str(&meta).map_err(|e| StoreError::Corrupt { path: path.to_path_buf(), reason: format!("metadata: {e}") })?;
+    let info: ChunkInfo = serde_json::from_str(&meta)
+        .map_err(|e| StoreError::Corrupt { path: path.to_path_buf(), reason: format!("metadata: {e}") })?;
     if info.records as usize != records.len() {
         return Err(StoreError::Corrupt {
             path: path.to_path_buf(),

@@ -188,7 +188,12 @@ pub fn transitions(prims: &[Primitive], samples: &[Vec<Frame>]) -> Transition {
         da.push(c.acos());
     }
     let share = |v: &[f64], t: f64| v.iter().filter(|x| **x <= t).count() as f64 / v.len().max(1) as f64;
-    Transition { share_position_within_0_15: share(&dp, 0.15), share_attitude_within_0_3: share(&da, 0.3), position_jump: stats(dp), attitude_jump: stats(da) }
+    Transition {
+        share_position_within_0_15: share(&dp, 0.15),
+        share_attitude_within_0_3: share(&da, 0.3),
+        position_jump: stats(dp),
+        attitude_jump: stats(da),
+    }
 }
 
 /// Angles (deg) between finite-difference thrust and body z over real frames.
@@ -214,20 +219,44 @@ fn orthonormality_error(f: &Frame) -> f64 {
 }
 
 /// Evaluates `m` on `per` held-out primitives of each maneuver of `r`.
-pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, seed: u64, batch: usize) -> Result<Report, SampleError> {
+pub fn evaluate(
+    m: &Model,
+    r: &Records,
+    classifier: &Classifier,
+    per: usize,
+    seed: u64,
+    batch: usize,
+) -> Result<Report, SampleError> {
     let actions = m.file.actions.len();
     let prims = held_out(r, actions, per);
-    let cond = |p: &Primitive, target: Option<[f32; 3]>| Conditions { history: p.history, target, action: Some(p.action) };
+    let cond =
+        |p: &Primitive, target: Option<[f32; 3]>| Conditions { history: p.history, target, action: Some(p.action) };
     let full: Vec<Conditions> = prims.iter().map(|p| cond(p, Some(p.target))).collect();
     let samples = run(m, &full, seed, batch)?;
     let terminal: Vec<f64> = prims.iter().zip(&samples).map(|(p, s)| terminal_error(s, p.target)).collect();
     let target_in_distribution = stats(terminal.clone());
     let tv = |t: [f32; 3]| Vector3::new(t[0] as f64, t[1] as f64, t[2] as f64);
-    let target_closest = stats(prims.iter().zip(&samples).map(|(p, s)| truncate(s).iter().map(|f| (frame_pos(f) - tv(p.target)).norm()).fold(f64::INFINITY, f64::min)).collect());
-    let target_padding = stats(
-        prims.iter().zip(&samples).filter_map(|(p, s)| { let n = truncate(s).len(); s.get(n).map(|f| (frame_pos(f) - tv(p.target)).norm()) }).collect(),
+    let target_closest = stats(
+        prims
+            .iter()
+            .zip(&samples)
+            .map(|(p, s)| {
+                truncate(s).iter().map(|f| (frame_pos(f) - tv(p.target)).norm()).fold(f64::INFINITY, f64::min)
+            })
+            .collect(),
     );
-    let length_error = stats(prims.iter().zip(&samples).map(|(p, s)| truncate(s).len() as f64 - p.length as f64).collect());
+    let target_padding = stats(
+        prims
+            .iter()
+            .zip(&samples)
+            .filter_map(|(p, s)| {
+                let n = truncate(s).len();
+                s.get(n).map(|f| (frame_pos(f) - tv(p.target)).norm())
+            })
+            .collect(),
+    );
+    let length_error =
+        stats(prims.iter().zip(&samples).map(|(p, s)| truncate(s).len() as f64 - p.length as f64).collect());
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00d);
     let pushed: Vec<[f32; 3]> = prims
         .iter()
@@ -241,7 +270,8 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
     let target_near_ood = stats(pushed.iter().zip(&ood_samples).map(|(t, s)| terminal_error(s, *t)).collect());
     let unc: Vec<Conditions> = prims.iter().map(|p| cond(p, None)).collect();
     let unc_samples = run(m, &unc, seed + 2, batch)?;
-    let target_unconditional = stats(prims.iter().zip(&unc_samples).map(|(p, s)| terminal_error(s, p.target)).collect());
+    let target_unconditional =
+        stats(prims.iter().zip(&unc_samples).map(|(p, s)| terminal_error(s, p.target)).collect());
 
     let mut action_accuracy = BTreeMap::new();
     let mut action_confusion: BTreeMap<String, BTreeMap<String, usize>> = BTreeMap::new();
@@ -250,8 +280,13 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
     let mut lengths = BTreeMap::new();
     let mut detail = Vec::new();
     for (a, name) in m.file.actions.iter().enumerate() {
-        let pairs: Vec<(usize, &Primitive, &Vec<Frame>)> =
-            prims.iter().zip(&samples).enumerate().filter(|(_, (p, _))| p.action == a as u32).map(|(i, (p, s))| (i, p, s)).collect();
+        let pairs: Vec<(usize, &Primitive, &Vec<Frame>)> = prims
+            .iter()
+            .zip(&samples)
+            .enumerate()
+            .filter(|(_, (p, _))| p.action == a as u32)
+            .map(|(i, (p, s))| (i, p, s))
+            .collect();
         if pairs.is_empty() {
             continue;
         }
@@ -289,7 +324,11 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         let share_inv = |v: &[Features]| v.iter().filter(|f| f.apex.is_some()).count() as f64 / v.len().max(1) as f64;
         shapes.insert(
             name.clone(),
-            Shape { max_tilt_deg: [med(&gen_f, &tilt), med(&exp_f, &tilt)], bank_hold_s: [med(&gen_f, &hold), med(&exp_f, &hold)], inverted: [share_inv(&gen_f), share_inv(&exp_f)] },
+            Shape {
+                max_tilt_deg: [med(&gen_f, &tilt), med(&exp_f, &tilt)],
+                bank_hold_s: [med(&gen_f, &hold), med(&exp_f, &hold)],
+                inverted: [share_inv(&gen_f), share_inv(&exp_f)],
+            },
         );
         let misses = action_misses.entry(name.clone()).or_default();
         for (f, _) in gen_f.iter().zip(&named).filter(|(_, n)| **n != name.as_str()) {
@@ -308,7 +347,8 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         }
         let generated = stats(pairs.iter().map(|(_, _, s)| truncate(s).len() as f64).collect()).median;
         let exp = stats(pairs.iter().map(|(_, p, _)| p.length as f64).collect()).median;
-        lengths.insert(name.clone(), Lengths { generated_median: generated, expert_median: exp, ratio: generated / exp });
+        lengths
+            .insert(name.clone(), Lengths { generated_median: generated, expert_median: exp, ratio: generated / exp });
     }
     let transition = transitions(&prims, &samples);
 
@@ -338,7 +378,23 @@ pub fn evaluate(m: &Model, r: &Records, classifier: &Classifier, per: usize, see
         expert_share_thrust_within_25deg: share25(&expert_angles),
         thrust_angle_deg: stats(angles),
     };
-    Ok(Report { per_maneuver: per, target_in_distribution, target_closest, target_padding, length_error, target_near_ood, target_unconditional, action_accuracy, action_confusion, action_misses, shapes, transition, lengths, dynamics, pairs: detail })
+    Ok(Report {
+        per_maneuver: per,
+        target_in_distribution,
+        target_closest,
+        target_padding,
+        length_error,
+        target_near_ood,
+        target_unconditional,
+        action_accuracy,
+        action_confusion,
+        action_misses,
+        shapes,
+        transition,
+        lengths,
+        dynamics,
+        pairs: detail,
+    })
 }
 
 #[cfg(test)]

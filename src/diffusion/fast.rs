@@ -177,7 +177,12 @@ fn take(len: usize) -> Vec<f32> {
     let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
     // Only a close fit: handing a much larger buffer to a small request would leave the next
     // large request to a fresh allocation (the block's output leaves the pool every call).
-    let best = pool.iter().enumerate().filter(|(_, v)| v.capacity() >= len && v.capacity() <= len + len / 4).min_by_key(|(_, v)| v.capacity()).map(|(i, _)| i);
+    let best = pool
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.capacity() >= len && v.capacity() <= len + len / 4)
+        .min_by_key(|(_, v)| v.capacity())
+        .map(|(i, _)| i);
     match best {
         Some(i) => {
             let mut v = pool.swap_remove(i);
@@ -218,7 +223,17 @@ fn linear(k: Kernels, x: &[f32], m: usize, i: usize, wt: &[f32], b: &[f32], o: u
 /// Backward of [`linear`]: `gWᵀ = xᵀ gy` (the stored layout), `gb = Σ gy`, and
 /// `gx = gy W` (accumulated into `gx` when `accumulate`).
 #[allow(clippy::too_many_arguments)]
-fn linear_bwd(k: Kernels, gy: &[f32], x: &[f32], m: usize, i: usize, wt: &[f32], o: usize, gx: Option<(&mut [f32], bool)>, gwb: Option<(&mut [f32], &mut [f32])>) {
+fn linear_bwd(
+    k: Kernels,
+    gy: &[f32],
+    x: &[f32],
+    m: usize,
+    i: usize,
+    wt: &[f32],
+    o: usize,
+    gx: Option<(&mut [f32], bool)>,
+    gwb: Option<(&mut [f32], &mut [f32])>,
+) {
     if let Some((gw, gb)) = gwb {
         kernels::matmul(MatMut::new(gw, i, o, o), Mat::new(x, m, i, i).t(), Mat::new(gy, m, o, o), false, Par::Pool);
         kernels::col_sum(k, gy, gb);
@@ -239,17 +254,42 @@ fn norm(k: Kernels, x: &[f32], d: usize, w: &[f32], b: &[f32]) -> (Vec<f32>, (Ve
 /// `nk` rows (strides `ks`, values at column offset `voff`), into `out` (`n × d`, stride `d`),
 /// probabilities into `p` (`h × n × nk`).
 #[allow(clippy::too_many_arguments)]
-fn attend_one(k: Kernels, q: &[f32], qs: usize, kv: &[f32], ks: usize, voff: usize, n: usize, nk: usize, h: usize, d: usize, out: &mut [f32], p: &mut [f32]) {
+fn attend_one(
+    k: Kernels,
+    q: &[f32],
+    qs: usize,
+    kv: &[f32],
+    ks: usize,
+    voff: usize,
+    n: usize,
+    nk: usize,
+    h: usize,
+    d: usize,
+    out: &mut [f32],
+    p: &mut [f32],
+) {
     let dh = d / h;
     let scale = 1.0 / (dh as f32).sqrt();
     for hd in 0..h {
         let ph = &mut p[hd * n * nk..(hd + 1) * n * nk];
-        kernels::matmul(MatMut::new(ph, n, nk, nk), Mat::new(&q[hd * dh..], n, dh, qs), Mat::new(&kv[hd * dh..], nk, dh, ks).t(), false, Par::Serial);
+        kernels::matmul(
+            MatMut::new(ph, n, nk, nk),
+            Mat::new(&q[hd * dh..], n, dh, qs),
+            Mat::new(&kv[hd * dh..], nk, dh, ks).t(),
+            false,
+            Par::Serial,
+        );
         for v in ph.iter_mut() {
             *v *= scale;
         }
         kernels::softmax_rows(k, ph, nk);
-        kernels::matmul(MatMut::new(&mut out[hd * dh..], n, dh, d), Mat::new(ph, n, nk, nk), Mat::new(&kv[voff + hd * dh..], nk, dh, ks), false, Par::Serial);
+        kernels::matmul(
+            MatMut::new(&mut out[hd * dh..], n, dh, d),
+            Mat::new(ph, n, nk, nk),
+            Mat::new(&kv[voff + hd * dh..], nk, dh, ks),
+            false,
+            Par::Serial,
+        );
     }
 }
 
@@ -257,21 +297,63 @@ fn attend_one(k: Kernels, q: &[f32], qs: usize, kv: &[f32], ks: usize, voff: usi
 /// stride `gqs`, overwritten), of keys and values into `gkv` (stride `gks`, values at
 /// `voff` as in `kv`, overwritten).
 #[allow(clippy::too_many_arguments)]
-fn attend_one_bwd(k: Kernels, go: &[f32], q: &[f32], qs: usize, kv: &[f32], ks: usize, voff: usize, n: usize, nk: usize, h: usize, d: usize, p: &[f32], gq: &mut [f32], gqs: usize, gkv: &mut [f32], gks: usize, tmp: &mut [f32]) {
+fn attend_one_bwd(
+    k: Kernels,
+    go: &[f32],
+    q: &[f32],
+    qs: usize,
+    kv: &[f32],
+    ks: usize,
+    voff: usize,
+    n: usize,
+    nk: usize,
+    h: usize,
+    d: usize,
+    p: &[f32],
+    gq: &mut [f32],
+    gqs: usize,
+    gkv: &mut [f32],
+    gks: usize,
+    tmp: &mut [f32],
+) {
     let dh = d / h;
     let scale = 1.0 / (dh as f32).sqrt();
     for hd in 0..h {
         let ph = &p[hd * n * nk..(hd + 1) * n * nk];
         let go_h = Mat::new(&go[hd * dh..], n, dh, d);
         // dV = Pᵀ dO
-        kernels::matmul(MatMut::new(&mut gkv[voff + hd * dh..], nk, dh, gks), Mat::new(ph, n, nk, nk).t(), go_h, false, Par::Serial);
+        kernels::matmul(
+            MatMut::new(&mut gkv[voff + hd * dh..], nk, dh, gks),
+            Mat::new(ph, n, nk, nk).t(),
+            go_h,
+            false,
+            Par::Serial,
+        );
         // dP = dO Vᵀ, then dS = scale · P ∘ (dP − rowsum(dP ∘ P))
         let dp = &mut tmp[..n * nk];
-        kernels::matmul(MatMut::new(dp, n, nk, nk), go_h, Mat::new(&kv[voff + hd * dh..], nk, dh, ks).t(), false, Par::Serial);
+        kernels::matmul(
+            MatMut::new(dp, n, nk, nk),
+            go_h,
+            Mat::new(&kv[voff + hd * dh..], nk, dh, ks).t(),
+            false,
+            Par::Serial,
+        );
         kernels::softmax_bwd_rows(k, ph, dp, nk, scale);
         // dQ = dS K, dK = dSᵀ Q
-        kernels::matmul(MatMut::new(&mut gq[hd * dh..], n, dh, gqs), Mat::new(dp, n, nk, nk), Mat::new(&kv[hd * dh..], nk, dh, ks), false, Par::Serial);
-        kernels::matmul(MatMut::new(&mut gkv[hd * dh..], nk, dh, gks), Mat::new(dp, n, nk, nk).t(), Mat::new(&q[hd * dh..], n, dh, qs), false, Par::Serial);
+        kernels::matmul(
+            MatMut::new(&mut gq[hd * dh..], n, dh, gqs),
+            Mat::new(dp, n, nk, nk),
+            Mat::new(&kv[hd * dh..], nk, dh, ks),
+            false,
+            Par::Serial,
+        );
+        kernels::matmul(
+            MatMut::new(&mut gkv[hd * dh..], nk, dh, gks),
+            Mat::new(dp, n, nk, nk).t(),
+            Mat::new(&q[hd * dh..], n, dh, qs),
+            false,
+            Par::Serial,
+        );
     }
 }
 
@@ -285,15 +367,38 @@ impl BlockOp {
         let (k, b, n, c, h) = (self.kernels, self.b, self.n, self.c, self.h);
         let (d, f) = (self.params.d, self.params.f);
         let m = b * n;
-        let [ln1w, ln1b, wqkv, bqkv, wout, bout, ln2w, ln2b, wcq, bcq, wckv, bckv, wcout, bcout, ln3w, ln3b, w1, b1, w2, b2] = self.params.split(p);
+        let [
+            ln1w,
+            ln1b,
+            wqkv,
+            bqkv,
+            wout,
+            bout,
+            ln2w,
+            ln2b,
+            wcq,
+            bcq,
+            wckv,
+            bckv,
+            wcout,
+            bcout,
+            ln3w,
+            ln3b,
+            w1,
+            b1,
+            w2,
+            b2,
+        ] = self.params.split(p);
         // Self-attention.
         let (a1, s1) = norm(k, x, d, ln1w, ln1b);
         let qkv = linear(k, &a1, m, d, wqkv, bqkv, 3 * d);
         let mut o1 = take(m * d);
         let mut p1 = take(b * h * n * n);
-        o1.par_chunks_mut(n * d).zip(p1.par_chunks_mut(h * n * n)).zip(qkv.par_chunks(n * 3 * d)).for_each(|((o, p), qkv)| {
-            attend_one(k, qkv, 3 * d, &qkv[d..], 3 * d, d, n, n, h, d, o, p);
-        });
+        o1.par_chunks_mut(n * d).zip(p1.par_chunks_mut(h * n * n)).zip(qkv.par_chunks(n * 3 * d)).for_each(
+            |((o, p), qkv)| {
+                attend_one(k, qkv, 3 * d, &qkv[d..], 3 * d, d, n, n, h, d, o, p);
+            },
+        );
         let mut x2 = linear(k, &o1, m, d, wout, bout, d);
         kernels::add(k, &mut x2, x);
         // Cross-attention to the condition tokens.
@@ -302,9 +407,12 @@ impl BlockOp {
         let ckv = linear(k, cond, b * c, d, wckv, bckv, 2 * d);
         let mut o2 = take(m * d);
         let mut p2 = take(b * h * n * c);
-        o2.par_chunks_mut(n * d).zip(p2.par_chunks_mut(h * n * c)).zip(q2.par_chunks(n * d).zip(ckv.par_chunks(c * 2 * d))).for_each(|((o, p), (q, kv))| {
-            attend_one(k, q, d, kv, 2 * d, d, n, c, h, d, o, p);
-        });
+        o2.par_chunks_mut(n * d)
+            .zip(p2.par_chunks_mut(h * n * c))
+            .zip(q2.par_chunks(n * d).zip(ckv.par_chunks(c * 2 * d)))
+            .for_each(|((o, p), (q, kv))| {
+                attend_one(k, q, d, kv, 2 * d, d, n, c, h, d, o, p);
+            });
         let mut x3 = linear(k, &o2, m, d, wcout, bcout, d);
         kernels::add(k, &mut x3, &x2);
         // Feed-forward.
@@ -318,11 +426,20 @@ impl BlockOp {
     }
 
     /// Gradients of the block's input, condition tokens and (if `want_params`) parameters.
-    fn backward_impl(&self, s: &Saved, x: &[f32], cond: &[f32], p: &[f32], gy: &[f32], want_params: bool) -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>) {
+    fn backward_impl(
+        &self,
+        s: &Saved,
+        x: &[f32],
+        cond: &[f32],
+        p: &[f32],
+        gy: &[f32],
+        want_params: bool,
+    ) -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>) {
         let (k, b, n, c, h) = (self.kernels, self.b, self.n, self.c, self.h);
         let (d, f) = (self.params.d, self.params.f);
         let m = b * n;
-        let [ln1w, _, wqkv, _, wout, _, ln2w, _, wcq, _, wckv, _, wcout, _, ln3w, _, w1, _, w2, _] = self.params.split(p);
+        let [ln1w, _, wqkv, _, wout, _, ln2w, _, wcq, _, wckv, _, wcout, _, ln3w, _, w1, _, w2, _] =
+            self.params.split(p);
         let mut gp = if want_params { vec![0f32; self.params.len()] } else { Vec::new() };
         let mut gs: Option<[&mut [f32]; 20]> = if want_params { Some(self.params.split_mut(&mut gp)) } else { None };
         macro_rules! wb {
@@ -377,18 +494,40 @@ impl BlockOp {
         // Self-attention: x2 = x + out(attn(qkv(ln1(x)))).
         linear_bwd(k, &gx2, &s.o1, m, d, wout, d, Some((&mut g_o, false)), wb!(4));
         let mut g_qkv = take(m * 3 * d);
-        g_qkv.par_chunks_mut(n * 3 * d).zip(g_o.par_chunks(n * d)).zip(s.qkv.par_chunks(n * 3 * d).zip(s.p1.par_chunks(h * n * n))).for_each(|((gqkv, go), (qkv, p))| {
-            let mut tmp = vec![0f32; n * n];
-            // Queries and keys/values share a row of `qkv`: their gradients go to two buffers
-            // that are then interleaved back into the row layout.
-            let mut gq = vec![0f32; n * d];
-            let mut gkv = vec![0f32; n * 2 * d];
-            attend_one_bwd(k, go, qkv, 3 * d, &qkv[d..], 3 * d, d, n, n, h, d, p, &mut gq, d, &mut gkv, 2 * d, &mut tmp);
-            for i in 0..n {
-                gqkv[i * 3 * d..i * 3 * d + d].copy_from_slice(&gq[i * d..(i + 1) * d]);
-                gqkv[i * 3 * d + d..(i + 1) * 3 * d].copy_from_slice(&gkv[i * 2 * d..(i + 1) * 2 * d]);
-            }
-        });
+        g_qkv
+            .par_chunks_mut(n * 3 * d)
+            .zip(g_o.par_chunks(n * d))
+            .zip(s.qkv.par_chunks(n * 3 * d).zip(s.p1.par_chunks(h * n * n)))
+            .for_each(|((gqkv, go), (qkv, p))| {
+                let mut tmp = vec![0f32; n * n];
+                // Queries and keys/values share a row of `qkv`: their gradients go to two buffers
+                // that are then interleaved back into the row layout.
+                let mut gq = vec![0f32; n * d];
+                let mut gkv = vec![0f32; n * 2 * d];
+                attend_one_bwd(
+                    k,
+                    go,
+                    qkv,
+                    3 * d,
+                    &qkv[d..],
+                    3 * d,
+                    d,
+                    n,
+                    n,
+                    h,
+                    d,
+                    p,
+                    &mut gq,
+                    d,
+                    &mut gkv,
+                    2 * d,
+                    &mut tmp,
+                );
+                for i in 0..n {
+                    gqkv[i * 3 * d..i * 3 * d + d].copy_from_slice(&gq[i * d..(i + 1) * d]);
+                    gqkv[i * 3 * d + d..(i + 1) * 3 * d].copy_from_slice(&gkv[i * 2 * d..(i + 1) * 2 * d]);
+                }
+            });
         linear_bwd(k, &g_qkv, &s.a1, m, d, wqkv, 3 * d, Some((&mut g_a, false)), wb!(2));
         let mut gx = gx2;
         kernels::layer_norm_bwd(k, &g_a, x, d, &s.s1.0, &s.s1.1, ln1w, &mut gx, true, &mut gw, &mut gb);
@@ -406,13 +545,27 @@ impl CustomOp3 for BlockOp {
         "aerodm-block"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let (b, n, c, d) = (self.b, self.n, self.c, self.params.d);
         let x = cpu_f32(s1, l1, "block input")?;
         let cond = cpu_f32(s2, l2, "condition tokens")?;
         let p = cpu_f32(s3, l3, "block parameters")?;
         if x.len() != b * n * d || cond.len() != b * c * d || p.len() != self.params.len() {
-            bail!("block op: sizes {} / {} / {} do not match b={b} n={n} c={c} d={d} params={}", x.len(), cond.len(), p.len(), self.params.len());
+            bail!(
+                "block op: sizes {} / {} / {} do not match b={b} n={n} c={c} d={d} params={}",
+                x.len(),
+                cond.len(),
+                p.len(),
+                self.params.len()
+            );
         }
         let (y, saved) = self.forward_impl(x, cond, p);
         if self.save {
@@ -423,7 +576,14 @@ impl CustomOp3 for BlockOp {
         Ok((CpuStorage::F32(y), Shape::from((b, n, d))))
     }
 
-    fn bwd(&self, x: &Tensor, cond: &Tensor, p: &Tensor, _res: &Tensor, gy: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        cond: &Tensor,
+        p: &Tensor,
+        _res: &Tensor,
+        gy: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let saved = self.saved.lock().unwrap_or_else(|e| e.into_inner()).take();
         let gy = gy.contiguous()?;
         let (gx, gc, gp) = with_f32([x, cond, p, &gy], |[xv, cv, pv, gv]| {
@@ -460,7 +620,15 @@ impl CustomOp3 for LayerNormOp {
         "aerodm-layer-norm"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let x = cpu_f32(s1, l1, "layer norm input")?;
         let w = cpu_f32(s2, l2, "layer norm weight")?;
         let b = cpu_f32(s3, l3, "layer norm bias")?;
@@ -472,7 +640,14 @@ impl CustomOp3 for LayerNormOp {
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
-    fn bwd(&self, x: &Tensor, w: &Tensor, b: &Tensor, _res: &Tensor, gy: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        gy: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let gy = gy.contiguous()?;
         let k = self.kernels;
         let (gx, gw, gb) = with_f32([x, w, b, &gy], |[xv, wv, bv, gv]| {
@@ -484,6 +659,10 @@ impl CustomOp3 for LayerNormOp {
             (gx, gw, gb)
         })?;
         let dev = x.device();
-        Ok((Some(Tensor::from_vec(gx, x.shape(), dev)?), Some(Tensor::from_vec(gw, w.shape(), dev)?), Some(Tensor::from_vec(gb, b.shape(), dev)?)))
+        Ok((
+            Some(Tensor::from_vec(gx, x.shape(), dev)?),
+            Some(Tensor::from_vec(gw, w.shape(), dev)?),
+            Some(Tensor::from_vec(gb, b.shape(), dev)?),
+        ))
     }
 }

@@ -138,13 +138,21 @@ impl GuidanceConfig {
             }
         }
         if !(1..=HORIZON).contains(&self.continuity_frames) {
-            return bad("continuity_frames", &format!("a number of frames in 1..={HORIZON}"), self.continuity_frames.to_string());
+            return bad(
+                "continuity_frames",
+                &format!("a number of frames in 1..={HORIZON}"),
+                self.continuity_frames.to_string(),
+            );
         }
         if self.interpolate > 20 {
             return bad("interpolate", "at most 20 points between frames", self.interpolate.to_string());
         }
         if self.steps > 100 || self.extra_steps > 100 {
-            return bad("steps", "at most 100 guide steps and 100 extra steps", format!("{} and {}", self.steps, self.extra_steps));
+            return bad(
+                "steps",
+                "at most 100 guide steps and 100 extra steps",
+                format!("{} and {}", self.steps, self.extra_steps),
+            );
         }
         if self.final_steps > 1000 {
             return bad("final_steps", "at most 1000 guide steps", self.final_steps.to_string());
@@ -272,7 +280,11 @@ impl Cost for Collision {
             // The segment ending at this frame.
             let prev = if i == 0 { f.history.last().copied() } else { Some(f.frames[i - 1]) };
             let Some(a) = prev else { continue };
-            let fixed = (!self.closest).then_some(1..=self.interpolate).into_iter().flatten().map(|m| m as f64 / (self.interpolate + 1) as f64);
+            let fixed = (!self.closest)
+                .then_some(1..=self.interpolate)
+                .into_iter()
+                .flatten()
+                .map(|m| m as f64 / (self.interpolate + 1) as f64);
             let nearest = if self.closest { self.closest_on(&a, p) } else { None };
             for s in fixed.chain(nearest) {
                 if let Some((c, g)) = self.at(&(a * (1.0 - s) + p * s)) {
@@ -360,7 +372,9 @@ impl Cost for Continuity {
         "continuity"
     }
     fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
-        let (Some(h4), Some(h3)) = (f.history.last(), f.history.len().checked_sub(2).map(|i| f.history[i])) else { return 0.0 };
+        let (Some(h4), Some(h3)) = (f.history.last(), f.history.len().checked_sub(2).map(|i| f.history[i])) else {
+            return 0.0;
+        };
         let Some(p0) = f.frames.first() else { return 0.0 };
         let e = p0 - (2.0 * h4 - h3);
         let n = e.norm();
@@ -389,7 +403,11 @@ pub struct Guide {
 
 impl std::fmt::Debug for Guide {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Guide").field("config", &self.config).field("costs", &self.costs.iter().map(|(w, c)| (w, c.name())).collect::<Vec<_>>()).field("final_costs", &self.final_costs.iter().map(|(w, c)| (w, c.name())).collect::<Vec<_>>()).finish()
+        f.debug_struct("Guide")
+            .field("config", &self.config)
+            .field("costs", &self.costs.iter().map(|(w, c)| (w, c.name())).collect::<Vec<_>>())
+            .field("final_costs", &self.final_costs.iter().map(|(w, c)| (w, c.name())).collect::<Vec<_>>())
+            .finish()
     }
 }
 
@@ -409,9 +427,13 @@ impl Guide {
     /// continuity terms whose weights are above 0. Its final pass has the collision and the
     /// smoothing terms.
     pub fn collision(config: GuidanceConfig, field: Arc<SdfGrid>, radius: f64) -> Guide {
-        let hinge = |margin, interpolate, closest| Box::new(Collision { field: field.clone(), radius, margin, interpolate, closest });
-        let mut costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, hinge(config.margin, config.interpolate, false))];
-        let mut final_costs: Vec<(f64, Box<dyn Cost>)> = vec![(config.collision_weight, hinge(config.final_margin, FINAL_PROBES, true))];
+        let hinge = |margin, interpolate, closest| {
+            Box::new(Collision { field: field.clone(), radius, margin, interpolate, closest })
+        };
+        let mut costs: Vec<(f64, Box<dyn Cost>)> =
+            vec![(config.collision_weight, hinge(config.margin, config.interpolate, false))];
+        let mut final_costs: Vec<(f64, Box<dyn Cost>)> =
+            vec![(config.collision_weight, hinge(config.final_margin, FINAL_PROBES, true))];
         if config.smooth_weight > 0.0 {
             costs.push((config.smooth_weight, Box::new(SmoothPush)));
             final_costs.push((config.smooth_weight, Box::new(SmoothPush)));
@@ -453,18 +475,36 @@ impl Guide {
 
     /// `steps` guide steps of `costs`; with `until_clear` (the final pass), each frame moves
     /// only across the path and a sample stops as soon as its constraint costs are 0.
-    fn run(&self, costs: &[(f64, Box<dyn Cost>)], x: &mut [f32], norm: &Normalizer, at: &Placement, steps: usize, until_clear: bool) -> f64 {
+    fn run(
+        &self,
+        costs: &[(f64, Box<dyn Cost>)],
+        x: &mut [f32],
+        norm: &Normalizer,
+        at: &Placement,
+        steps: usize,
+        until_clear: bool,
+    ) -> f64 {
         let per = HORIZON * FRAME_DIM;
         let (mean, std) = (norm.frame_mean, norm.frame_std);
         x.par_chunks_mut(per)
             .enumerate()
             .map(|(b, s)| {
                 let world = |s: &[f32]| -> Vec<Vector3<f64>> {
-                    s.chunks(FRAME_DIM).map(|f| at.origins[b] + Vector3::from_fn(|k, _| f[1 + k] as f64 * std[1 + k] as f64 + mean[1 + k] as f64)).collect()
+                    s.chunks(FRAME_DIM)
+                        .map(|f| {
+                            at.origins[b]
+                                + Vector3::from_fn(|k, _| f[1 + k] as f64 * std[1 + k] as f64 + mean[1 + k] as f64)
+                        })
+                        .collect()
                 };
                 let reference = world(s);
                 // The last real frame: before the first padding flag (de-normalized s > 0.5).
-                let end = s.chunks(FRAME_DIM).position(|f| f[0] as f64 * std[0] as f64 + mean[0] as f64 > 0.5).unwrap_or(HORIZON).max(1) - 1;
+                let end = s
+                    .chunks(FRAME_DIM)
+                    .position(|f| f[0] as f64 * std[0] as f64 + mean[0] as f64 > 0.5)
+                    .unwrap_or(HORIZON)
+                    .max(1)
+                    - 1;
                 let target = at.targets.get(b).copied().flatten();
                 let mut frames = reference.clone();
                 let mut grad = vec![Vector3::zeros(); HORIZON];
@@ -473,7 +513,8 @@ impl Guide {
                 let mut first = 0.0;
                 for step in 0..steps {
                     grad.iter_mut().for_each(|g| *g = Vector3::zeros());
-                    let gf = GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames, target, end };
+                    let gf =
+                        GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames, target, end };
                     let (mut cost, mut violation) = (0.0, 0.0);
                     for (w, c) in costs {
                         g.iter_mut().for_each(|g| *g = Vector3::zeros());
@@ -533,7 +574,10 @@ mod tests {
     fn check(cost: &dyn Cost, f: &[Vector3<f64>], reference: &[Vector3<f64>]) {
         let hist = [Vector3::zeros(); HISTORY];
         let mut g = vec![Vector3::zeros(); f.len()];
-        cost.add_gradient(&GuideFrames { history: &hist, reference, frames: f, target: None, end: f.len() - 1 }, &mut g);
+        cost.add_gradient(
+            &GuideFrames { history: &hist, reference, frames: f, target: None, end: f.len() - 1 },
+            &mut g,
+        );
         let h = 1e-6;
         for i in 0..f.len() {
             for k in 0..3 {
@@ -542,10 +586,21 @@ mod tests {
                 let mut b = f.to_vec();
                 b[i][k] -= h;
                 let mut sink = vec![Vector3::zeros(); f.len()];
-                let ca = cost.add_gradient(&GuideFrames { history: &hist, reference, frames: &a, target: None, end: f.len() - 1 }, &mut sink);
-                let cb = cost.add_gradient(&GuideFrames { history: &hist, reference, frames: &b, target: None, end: f.len() - 1 }, &mut sink);
+                let ca = cost.add_gradient(
+                    &GuideFrames { history: &hist, reference, frames: &a, target: None, end: f.len() - 1 },
+                    &mut sink,
+                );
+                let cb = cost.add_gradient(
+                    &GuideFrames { history: &hist, reference, frames: &b, target: None, end: f.len() - 1 },
+                    &mut sink,
+                );
                 let fd = (ca - cb) / (2.0 * h);
-                assert!((fd - g[i][k]).abs() < 1e-5 * (1.0 + fd.abs()), "{} frame {i} axis {k}: fd {fd} vs {}", cost.name(), g[i][k]);
+                assert!(
+                    (fd - g[i][k]).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "{} frame {i} axis {k}: fd {fd} vs {}",
+                    cost.name(),
+                    g[i][k]
+                );
             }
         }
     }
@@ -553,7 +608,11 @@ mod tests {
     #[test]
     fn smooth_push_gradient_matches_finite_differences() {
         let f = frames(12);
-        let r: Vec<_> = f.iter().enumerate().map(|(i, p)| p + Vector3::new(0.1 * (i as f64).cos(), 0.05 * i as f64, -0.02)).collect();
+        let r: Vec<_> = f
+            .iter()
+            .enumerate()
+            .map(|(i, p)| p + Vector3::new(0.1 * (i as f64).cos(), 0.05 * i as f64, -0.02))
+            .collect();
         check(&SmoothPush, &f, &r);
     }
 

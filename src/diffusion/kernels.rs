@@ -32,7 +32,10 @@ impl Kernels {
         }
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512vl") && std::arch::is_x86_feature_detected!("fma") {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
                 return Kernels(Level::Avx512);
             }
             if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
@@ -200,7 +203,9 @@ pub fn gelu(k: Kernels, x: &[f32], y: &mut [f32]) {
 
 /// `gx = gy · GELU'(x)` in parallel.
 pub fn gelu_bwd(k: Kernels, x: &[f32], gy: &[f32], gx: &mut [f32]) {
-    gx.par_chunks_mut(GRAIN).zip(x.par_chunks(GRAIN).zip(gy.par_chunks(GRAIN))).for_each(|(gx, (x, gy))| gelu_bwd_slice(k, x, gy, gx));
+    gx.par_chunks_mut(GRAIN)
+        .zip(x.par_chunks(GRAIN).zip(gy.par_chunks(GRAIN)))
+        .for_each(|(gx, (x, gy))| gelu_bwd_slice(k, x, gy, gx));
 }
 
 /// Epsilon of every layer norm (PyTorch's default).
@@ -234,7 +239,16 @@ fn row_grain(d: usize) -> usize {
 }
 
 /// Layer norm over rows of width `d` in parallel (see [`ln_slice`]).
-pub fn layer_norm(k: Kernels, x: &[f32], d: usize, w: &[f32], b: &[f32], y: &mut [f32], mean: &mut [f32], rstd: &mut [f32]) {
+pub fn layer_norm(
+    k: Kernels,
+    x: &[f32],
+    d: usize,
+    w: &[f32],
+    b: &[f32],
+    y: &mut [f32],
+    mean: &mut [f32],
+    rstd: &mut [f32],
+) {
     let g = row_grain(d);
     y.par_chunks_mut(g * d)
         .zip(x.par_chunks(g * d))
@@ -246,8 +260,22 @@ pub fn layer_norm(k: Kernels, x: &[f32], d: usize, w: &[f32], b: &[f32], y: &mut
 /// holds when `accumulate`), `gw` and `gb` the block's parameter gradients (added).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn ln_bwd_rows(gy: &[f32], x: &[f32], d: usize, mean: &[f32], rstd: &[f32], w: &[f32], gx: &mut [f32], accumulate: bool, gw: &mut [f32], gb: &mut [f32], tmp: &mut [f32]) {
-    for ((((gyr, xr), gxr), &mu), &rs) in gy.chunks_exact(d).zip(x.chunks_exact(d)).zip(gx.chunks_exact_mut(d)).zip(mean).zip(rstd) {
+fn ln_bwd_rows(
+    gy: &[f32],
+    x: &[f32],
+    d: usize,
+    mean: &[f32],
+    rstd: &[f32],
+    w: &[f32],
+    gx: &mut [f32],
+    accumulate: bool,
+    gw: &mut [f32],
+    gb: &mut [f32],
+    tmp: &mut [f32],
+) {
+    for ((((gyr, xr), gxr), &mu), &rs) in
+        gy.chunks_exact(d).zip(x.chunks_exact(d)).zip(gx.chunks_exact_mut(d)).zip(mean).zip(rstd)
+    {
         // tmp = x̂; gxhat = gy·w accumulated with x̂ for the two means.
         for (t, &v) in tmp.iter_mut().zip(xr) {
             *t = (v - mu) * rs;
@@ -281,7 +309,19 @@ multiversion!(
 /// Backward of [`layer_norm`] in parallel; `gx` is overwritten or accumulated into, `gw`
 /// and `gb` (length `d`) are overwritten.
 #[allow(clippy::too_many_arguments)]
-pub fn layer_norm_bwd(k: Kernels, gy: &[f32], x: &[f32], d: usize, mean: &[f32], rstd: &[f32], w: &[f32], gx: &mut [f32], accumulate: bool, gw: &mut [f32], gb: &mut [f32]) {
+pub fn layer_norm_bwd(
+    k: Kernels,
+    gy: &[f32],
+    x: &[f32],
+    d: usize,
+    mean: &[f32],
+    rstd: &[f32],
+    w: &[f32],
+    gx: &mut [f32],
+    accumulate: bool,
+    gw: &mut [f32],
+    gb: &mut [f32],
+) {
     let g = row_grain(d);
     let partial: Vec<Vec<f32>> = gx
         .par_chunks_mut(g * d)
@@ -469,9 +509,21 @@ const POOL_MIN_ROWS: usize = 128;
 /// # Panics
 /// If the shapes do not agree or a view does not fit in its slice (a programming error).
 pub fn matmul(c: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, par: Par) {
-    assert!(a.rows == c.rows && b.cols == c.cols && a.cols == b.rows, "matmul shapes {}x{} · {}x{} → {}x{}", a.rows, a.cols, b.rows, b.cols, c.rows, c.cols);
+    assert!(
+        a.rows == c.rows && b.cols == c.cols && a.cols == b.rows,
+        "matmul shapes {}x{} · {}x{} → {}x{}",
+        a.rows,
+        a.cols,
+        b.rows,
+        b.cols,
+        c.rows,
+        c.cols
+    );
     assert!(a.fits() && b.fits(), "matmul operand view outside its slice");
-    assert!(c.rows == 0 || c.cols == 0 || (c.rows - 1) * c.rs + c.cols - 1 < c.data.len(), "matmul output view outside its slice");
+    assert!(
+        c.rows == 0 || c.cols == 0 || (c.rows - 1) * c.rs + c.cols - 1 < c.data.len(),
+        "matmul output view outside its slice"
+    );
     assert!(c.cols <= c.rs || c.rows <= 1, "matmul output rows overlap");
     if c.rows == 0 || c.cols == 0 {
         return;
@@ -488,7 +540,12 @@ pub fn matmul(c: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, par: Par)
     // hand-off costs more than the second core gives (measured: 65×256·256×768 runs at 62
     // GFLOP/s serial, 49 split over 2 threads, also when split by rows).
     let threads = rayon::current_num_threads();
-    if par == Par::Pool && c.rows < POOL_MIN_ROWS && threads > 1 && c.cols >= 64 * threads && c.rows * c.cols * a.cols >= 1 << 20 {
+    if par == Par::Pool
+        && c.rows < POOL_MIN_ROWS
+        && threads > 1
+        && c.cols >= 64 * threads
+        && c.rows * c.cols * a.cols >= 1 << 20
+    {
         // Few rows (B = 1): split the *columns* of `b` instead, so each thread packs only its
         // share of the weights (packing dominates at this size); each part is computed into
         // its own buffer and copied into place.
@@ -518,7 +575,8 @@ pub fn matmul(c: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, par: Par)
         }
         return;
     }
-    let parallelism = if par == Par::Pool && c.rows >= POOL_MIN_ROWS { gemm::Parallelism::Rayon(0) } else { gemm::Parallelism::None };
+    let parallelism =
+        if par == Par::Pool && c.rows >= POOL_MIN_ROWS { gemm::Parallelism::Rayon(0) } else { gemm::Parallelism::None };
     // SAFETY: the asserts above keep every element the strides address inside its slice; `c`
     // is borrowed mutably and `a`, `b` shared, so the output does not alias the operands,
     // and distinct output elements are distinct memory (columns within a row are contiguous
@@ -624,7 +682,12 @@ mod tests {
                 xp[i] += h;
                 xm[i] -= h;
                 let fd = (loss(&xp, &w, &b) - loss(&xm, &w, &b)) / (2.0 * h as f64);
-                assert!((fd - gx[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "{} x[{i}]: fd {fd} vs {}", k.name(), gx[i]);
+                assert!(
+                    (fd - gx[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()),
+                    "{} x[{i}]: fd {fd} vs {}",
+                    k.name(),
+                    gx[i]
+                );
             }
             for i in [0, 9, 36] {
                 let (mut wp, mut wm) = (w.clone(), w.clone());

@@ -4,10 +4,10 @@
 //! The architecture is specified in DESIGN.md ("The denoiser") and mirrored by
 //! `bench/torch_reference.py`; parameter names are the same in both.
 
+pub mod eval;
 pub mod fast;
 pub mod guidance;
 pub mod kernels;
-pub mod eval;
 pub mod model;
 pub mod sampler;
 pub mod schedule;
@@ -39,8 +39,15 @@ pub(crate) fn file_err(path: &FsPath, msg: impl std::fmt::Display) -> Error {
 }
 
 /// Tensor `name` of a safetensors file, checked to be f32 of shape `shape`.
-pub(crate) fn read_f32(st: &safetensors::SafeTensors<'_>, name: &str, shape: &[usize], path: &FsPath) -> Result<candle_core::Tensor, Error> {
-    let t = st.tensor(name).map_err(|_| file_err(path, format!("tensor {name} missing (expected with shape {shape:?})")))?;
+pub(crate) fn read_f32(
+    st: &safetensors::SafeTensors<'_>,
+    name: &str,
+    shape: &[usize],
+    path: &FsPath,
+) -> Result<candle_core::Tensor, Error> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| file_err(path, format!("tensor {name} missing (expected with shape {shape:?})")))?;
     if t.dtype() != safetensors::Dtype::F32 {
         return Err(file_err(path, format!("tensor {name}: expected dtype F32, found {:?}", t.dtype())));
     }

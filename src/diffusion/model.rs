@@ -27,7 +27,11 @@ impl Path {
     /// `AERODM_DENOISER=plain` gives [`Path::Plain`]; otherwise the fast path with the best
     /// kernels the CPU supports (see [`Kernels::detect`]).
     pub fn from_env() -> Path {
-        if std::env::var("AERODM_DENOISER").is_ok_and(|v| v.eq_ignore_ascii_case("plain")) { Path::Plain } else { Path::Fast(Kernels::detect()) }
+        if std::env::var("AERODM_DENOISER").is_ok_and(|v| v.eq_ignore_ascii_case("plain")) {
+            Path::Plain
+        } else {
+            Path::Fast(Kernels::detect())
+        }
     }
 
     /// A short name for reports.
@@ -96,7 +100,10 @@ impl Norm {
         Norm { weight: self.weight.detach(), bias: self.bias.detach() }
     }
     fn new(vb: VarBuilder, d: usize) -> Result<Self> {
-        Ok(Norm { weight: vb.get_with_hints(d, "weight", candle_nn::Init::Const(1.0))?, bias: vb.get_with_hints(d, "bias", candle_nn::Init::Const(0.0))? })
+        Ok(Norm {
+            weight: vb.get_with_hints(d, "weight", candle_nn::Init::Const(1.0))?,
+            bias: vb.get_with_hints(d, "bias", candle_nn::Init::Const(0.0))?,
+        })
     }
     fn forward_path(&self, x: &Tensor, path: Path) -> Result<Tensor> {
         match path {
@@ -340,7 +347,15 @@ impl Denoiser {
 
     /// The predicted clean primitive `[B, 60, 10]` from the history `[B, 5, 10]`, the noisy
     /// primitive `[B, 60, 10]` and the conditions (see [`conditions`](Self::conditions)).
-    pub fn forward(&self, history: &Tensor, noisy: &Tensor, t: &Tensor, target: &Tensor, target_mask: &Tensor, action: &Tensor) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        history: &Tensor,
+        noisy: &Tensor,
+        t: &Tensor,
+        target: &Tensor,
+        target_mask: &Tensor,
+        action: &Tensor,
+    ) -> Result<Tensor> {
         let cond = self.conditions(t, target, target_mask, action)?;
         self.forward_with(history, noisy, &cond)
     }
@@ -352,7 +367,13 @@ impl Denoiser {
 
     /// As [`forward_with`](Self::forward_with) with the fast path's flattened weights built
     /// by the caller (ignored on the plain path; built here, trainable, when not given).
-    pub fn forward_weights(&self, history: &Tensor, noisy: &Tensor, cond: &Tensor, weights: Option<&BlockWeights>) -> Result<Tensor> {
+    pub fn forward_weights(
+        &self,
+        history: &Tensor,
+        noisy: &Tensor,
+        cond: &Tensor,
+        weights: Option<&BlockWeights>,
+    ) -> Result<Tensor> {
         let built;
         let weights = match (self.path, weights) {
             (Path::Fast(_), None) => {
@@ -380,7 +401,6 @@ impl Denoiser {
         self.output.forward(&self.final_ln.forward_path(&x.narrow(1, HISTORY, HORIZON)?, self.path)?)
     }
 }
-
 
 /// One batch of the denoiser's inputs.
 #[derive(Debug, Clone)]
@@ -434,7 +454,9 @@ pub fn initial_value(name: &str, dims: &[usize], seed: u64) -> Result<Tensor> {
                 .collect();
             Tensor::from_vec(table, (*rows, *cols), &dev)?
         }
-        [_, cols] => (Tensor::from_vec(seeded_normal(dims.iter().product(), seed), dims, &dev)? / (*cols as f64).sqrt())?,
+        [_, cols] => {
+            (Tensor::from_vec(seeded_normal(dims.iter().product(), seed), dims, &dev)? / (*cols as f64).sqrt())?
+        }
         _ if name.ends_with("weight") && name.contains("ln") => Tensor::ones(dims, DType::F32, &dev)?,
         _ => Tensor::zeros(dims, DType::F32, &dev)?,
     })
@@ -446,7 +468,12 @@ pub fn initial_value(name: &str, dims: &[usize], seed: u64) -> Result<Tensor> {
 /// (`out`, `cout`, `fc2`) zero, the rest of it seeded as a fresh run's ([`initial_value`]) so
 /// that training can grow it. The network's function is
 /// unchanged; only its capacity is. Returns the grown weights and their [`Config`].
-pub fn grow_layers(tensors: &HashMap<String, Tensor>, from: &Config, layers: usize, seed: u64) -> Result<(HashMap<String, Tensor>, Config)> {
+pub fn grow_layers(
+    tensors: &HashMap<String, Tensor>,
+    from: &Config,
+    layers: usize,
+    seed: u64,
+) -> Result<(HashMap<String, Tensor>, Config)> {
     if layers <= from.layers {
         candle_core::bail!("layers: expected more than the model's {} blocks, got {layers}", from.layers);
     }
@@ -454,7 +481,8 @@ pub fn grow_layers(tensors: &HashMap<String, Tensor>, from: &Config, layers: usi
     let dev = candle_core::Device::Cpu;
     let mut out = HashMap::new();
     for (i, (name, shape)) in super::sampler::expected_tensors(&to)?.into_iter().enumerate() {
-        let block = name.strip_prefix("layers.").and_then(|r| r.split('.').next()).and_then(|b| b.parse::<usize>().ok());
+        let block =
+            name.strip_prefix("layers.").and_then(|r| r.split('.').next()).and_then(|b| b.parse::<usize>().ok());
         let t = match block {
             Some(b) if b >= from.layers => {
                 if [".out.", ".cout.", ".fc2."].iter().any(|p| name.contains(p)) {
@@ -464,7 +492,9 @@ pub fn grow_layers(tensors: &HashMap<String, Tensor>, from: &Config, layers: usi
                 }
             }
             _ => {
-                let t = tensors.get(&name).ok_or_else(|| candle_core::Error::Msg(format!("tensor {name}: missing from the model to grow")))?;
+                let t = tensors
+                    .get(&name)
+                    .ok_or_else(|| candle_core::Error::Msg(format!("tensor {name}: missing from the model to grow")))?;
                 if t.dims() != shape.as_slice() {
                     candle_core::bail!("tensor {name}: shape {:?}, the model's config says {shape:?}", t.dims());
                 }
@@ -550,9 +580,13 @@ pub fn widen(tensors: &HashMap<String, Tensor>, from: &Config, seed: u64) -> Res
     let q_scale = std::f32::consts::FRAC_1_SQRT_2;
     let mut out = HashMap::new();
     for (i, (name, shape)) in super::sampler::expected_tensors(&to)?.into_iter().enumerate() {
-        let t = tensors.get(&name).ok_or_else(|| candle_core::Error::Msg(format!("tensor {name}: missing from the model to widen")))?;
+        let t = tensors
+            .get(&name)
+            .ok_or_else(|| candle_core::Error::Msg(format!("tensor {name}: missing from the model to widen")))?;
         let (rows_axis, cols_axis, linear_input) = widen_rule(&name);
-        let is_query = |r: usize| (name.ends_with("qkv.weight") || name.ends_with("qkv.bias")) && r < to.d_model || name.contains(".cq.");
+        let is_query = |r: usize| {
+            (name.ends_with("qkv.weight") || name.ends_with("qkv.bias")) && r < to.d_model || name.contains(".cq.")
+        };
         let narrow_len = |axis: Axis, n: usize| if matches!(axis, Axis::Keep) { n } else { n / 2 };
         // A vector is a matrix of one column that is not widened.
         let (rows, cols, cols_axis) = match shape.as_slice() {
@@ -568,7 +602,11 @@ pub fn widen(tensors: &HashMap<String, Tensor>, from: &Config, seed: u64) -> Res
         let v = t.flatten_all()?.to_vec1::<f32>()?;
         let twins = linear_input && matches!(cols_axis, Axis::Latent | Axis::Ff);
         let rms = (v.iter().map(|x| x * x).sum::<f32>() / v.len().max(1) as f32).sqrt();
-        let noise = if twins { seeded_normal(rows * narrow_cols, seed.wrapping_mul(7919).wrapping_add(i as u64)) } else { Vec::new() };
+        let noise = if twins {
+            seeded_normal(rows * narrow_cols, seed.wrapping_mul(7919).wrapping_add(i as u64))
+        } else {
+            Vec::new()
+        };
         let sigma = 0.1 * rms / 2.0;
         let mut wide = Vec::with_capacity(rows * cols);
         for r in 0..rows {
@@ -607,7 +645,11 @@ impl Batch {
             noisy: Tensor::from_vec(seeded_normal(b * HORIZON * FRAME_DIM, seed + 1), (b, HORIZON, FRAME_DIM), dev)?,
             t: Tensor::from_vec((0..b as u32).map(|i| (7 * i) % 30).collect::<Vec<_>>(), b, dev)?,
             target: Tensor::from_vec(seeded_normal(b * 3, seed + 2), (b, 3), dev)?,
-            target_mask: Tensor::from_vec((0..b).map(|i| if i % 3 == 2 { 0f32 } else { 1.0 }).collect::<Vec<_>>(), b, dev)?,
+            target_mask: Tensor::from_vec(
+                (0..b).map(|i| if i % 3 == 2 { 0f32 } else { 1.0 }).collect::<Vec<_>>(),
+                b,
+                dev,
+            )?,
             action: Tensor::from_vec((0..b as u32).map(|i| i % 6).collect::<Vec<_>>(), b, dev)?,
         })
     }
@@ -710,9 +752,17 @@ mod tests {
             assert!(dy < 1e-4, "{}: outputs differ by {dy}", path.name());
             let gi = (g0.get(noisy.as_tensor()).unwrap(), g1.get(noisy.as_tensor()).expect("input gradient"));
             let scale = gi.0.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?.max(1.0);
-            assert!(max_diff(gi.0, gi.1)? < 1e-4 * scale, "{}: input gradients differ by {} (scale {scale})", path.name(), max_diff(gi.0, gi.1)?);
+            assert!(
+                max_diff(gi.0, gi.1)? < 1e-4 * scale,
+                "{}: input gradients differ by {} (scale {scale})",
+                path.name(),
+                max_diff(gi.0, gi.1)?
+            );
             for (name, v) in vm.data().lock().unwrap().iter() {
-                let (a, c) = (g0.get(v.as_tensor()).expect("plain gradient"), g1.get(v.as_tensor()).unwrap_or_else(|| panic!("{}: no gradient for {name}", path.name())));
+                let (a, c) = (
+                    g0.get(v.as_tensor()).expect("plain gradient"),
+                    g1.get(v.as_tensor()).unwrap_or_else(|| panic!("{}: no gradient for {name}", path.name())),
+                );
                 let scale = a.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?.max(1.0);
                 let diff = max_diff(a, c)?;
                 assert!(diff < 2e-4 * scale, "{}: gradient of {name} differs by {diff} (scale {scale})", path.name());
@@ -732,8 +782,11 @@ mod tests {
         for path in paths().into_iter().chain([Path::Plain]) {
             let (m, _) = small_model(path)?;
             let b = Batch::random(2, &Device::Cpu)?;
-            let r = Tensor::from_vec(seeded_normal(2 * HORIZON * FRAME_DIM, 98), (2, HORIZON, FRAME_DIM), &Device::Cpu)?;
-            let loss = |noisy: &Tensor| -> Result<f64> { Ok((m.forward_batch(&b, noisy)? * &r)?.sum_all()?.to_scalar::<f32>()? as f64) };
+            let r =
+                Tensor::from_vec(seeded_normal(2 * HORIZON * FRAME_DIM, 98), (2, HORIZON, FRAME_DIM), &Device::Cpu)?;
+            let loss = |noisy: &Tensor| -> Result<f64> {
+                Ok((m.forward_batch(&b, noisy)? * &r)?.sum_all()?.to_scalar::<f32>()? as f64)
+            };
             let noisy = candle_core::Var::from_tensor(&b.noisy)?;
             let g = (m.forward_batch(&b, noisy.as_tensor())? * &r)?.sum_all()?.backward()?;
             let g = g.get(noisy.as_tensor()).unwrap().flatten_all()?.to_vec1::<f32>()?;
@@ -746,13 +799,19 @@ mod tests {
             let h = 2e-3;
             for dir in 0..3 {
                 let v = Tensor::from_vec(seeded_normal(b.noisy.elem_count(), 50 + dir), b.noisy.shape(), &Device::Cpu)?;
-                let cd = |h: f64| -> Result<f64> { Ok((loss(&(&b.noisy + (&v * h)?)?)? - loss(&(&b.noisy - (&v * h)?)?)?) / (2.0 * h)) };
+                let cd = |h: f64| -> Result<f64> {
+                    Ok((loss(&(&b.noisy + (&v * h)?)?)? - loss(&(&b.noisy - (&v * h)?)?)?) / (2.0 * h))
+                };
                 let fd = (4.0 * cd(h / 2.0)? - cd(h)?) / 3.0;
                 let an = (&g * &v)?.sum_all()?.to_scalar::<f32>()? as f64;
                 // 2 %: what f32 forward passes resolve on this function (the exact check is the
                 // 1e-4 equality with candle's own autograd above); a missing or wrong term is
                 // off by far more.
-                assert!((fd - an).abs() < 2e-2 * (1.0 + an.abs()), "{}: directional derivative fd {fd} vs {an}", path.name());
+                assert!(
+                    (fd - an).abs() < 2e-2 * (1.0 + an.abs()),
+                    "{}: directional derivative fd {fd} vs {an}",
+                    path.name()
+                );
             }
         }
         Ok(())
@@ -766,10 +825,15 @@ mod tests {
         for (l, flat) in w.0.iter().enumerate() {
             let mut off = 0;
             for (name, [r, c]) in super::super::fast::block_param_shapes(32, 48) {
-                let v = data.get(&format!("layers.{l}.{name}")).unwrap_or_else(|| panic!("no variable layers.{l}.{name}"));
+                let v =
+                    data.get(&format!("layers.{l}.{name}")).unwrap_or_else(|| panic!("no variable layers.{l}.{name}"));
                 let seg = flat.narrow(0, off, r * c)?;
                 // Weights are stored transposed, vectors as they are.
-                let want = if r > 1 { v.as_tensor().t()?.contiguous()?.flatten_all()? } else { v.as_tensor().flatten_all()? };
+                let want = if r > 1 {
+                    v.as_tensor().t()?.contiguous()?.flatten_all()?
+                } else {
+                    v.as_tensor().flatten_all()?
+                };
                 assert_eq!(max_diff(&seg, &want)?, 0.0, "layers.{l}.{name}");
                 off += r * c;
             }
@@ -780,7 +844,13 @@ mod tests {
 
     /// The network of `cfg` with `weights`, checked to give `m`'s outputs on `b` within `tol`
     /// on the plain path and every fast one.
-    fn same_function(m: &Denoiser, weights: &HashMap<String, Tensor>, cfg: Config, b: &Batch, tol: f32) -> Result<(Denoiser, VarMap)> {
+    fn same_function(
+        m: &Denoiser,
+        weights: &HashMap<String, Tensor>,
+        cfg: Config,
+        b: &Batch,
+        tol: f32,
+    ) -> Result<(Denoiser, VarMap)> {
         let vm = VarMap::new();
         let g = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu), cfg)?;
         for (name, var) in vm.data().lock().unwrap().iter() {
@@ -799,7 +869,8 @@ mod tests {
         let dev = Device::Cpu;
         let (m, vm) = small_model_seeded(Path::Plain, 3)?;
         let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
-        let tensors: HashMap<String, Tensor> = vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();
+        let tensors: HashMap<String, Tensor> =
+            vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();
         let (grown, to) = grow_layers(&tensors, &cfg, 4, 7)?;
         assert_eq!(to, Config { layers: 4, ..cfg });
         let want = super::super::sampler::expected_tensors(&to)?;
@@ -808,7 +879,8 @@ mod tests {
             assert_eq!(grown[name].dims(), shape.as_slice(), "{name}");
         }
         // The new blocks: zero residual outputs, seeded (non-zero) inner weights, unit norms.
-        let abs_max = |n: &str| grown[n].abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        let abs_max =
+            |n: &str| grown[n].abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
         for n in ["layers.2.out.weight", "layers.3.cout.weight", "layers.3.fc2.bias"] {
             assert_eq!(abs_max(n), 0.0, "{n}");
         }
@@ -836,7 +908,8 @@ mod tests {
         let dev = Device::Cpu;
         let (m, vm) = small_model_seeded(Path::Plain, 4)?;
         let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
-        let tensors: HashMap<String, Tensor> = vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();
+        let tensors: HashMap<String, Tensor> =
+            vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();
         let (wide, to) = widen(&tensors, &cfg, 3)?;
         assert_eq!(to, Config { d_model: 64, ff: 96, ..cfg });
         let want = super::super::sampler::expected_tensors(&to)?;

@@ -14,9 +14,9 @@ use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use super::guidance::{Guide, Placement};
 use super::model::{Config, Denoiser, seeded_normal};
 use super::schedule::Schedule;
-use super::guidance::{Guide, Placement};
 use super::train::{CheckpointInfo, Normalizer};
 use super::{Error, file_err, read_f32};
 use crate::dataset::{FRAME_DIM, Frame, HISTORY, HORIZON};
@@ -88,12 +88,24 @@ impl ModelFile {
     /// Reads and checks `dir/config.json` (format, version, action names, guidance scale).
     pub fn load(dir: &Path) -> Result<ModelFile, Error> {
         let cfg_path = dir.join("config.json");
-        let file: ModelFile = crate::io::read_json(&cfg_path).map_err(|e| Error::File { path: cfg_path.clone(), msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1) })?;
+        let file: ModelFile = crate::io::read_json(&cfg_path).map_err(|e| Error::File {
+            path: cfg_path.clone(),
+            msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1),
+        })?;
         if file.format != "aerodm.model" || file.version != 1 {
-            return Err(file_err(&cfg_path, format!("format: expected \"aerodm.model\" version 1, found {:?} version {}", file.format, file.version)));
+            return Err(file_err(
+                &cfg_path,
+                format!(
+                    "format: expected \"aerodm.model\" version 1, found {:?} version {}",
+                    file.format, file.version
+                ),
+            ));
         }
         if file.actions.len() != file.model.actions {
-            return Err(file_err(&cfg_path, format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions)));
+            return Err(file_err(
+                &cfg_path,
+                format!("actions: {} names for model.actions = {}", file.actions.len(), file.model.actions),
+            ));
         }
         if let Some((field, msg)) = file.sampler_problem() {
             return Err(file_err(&cfg_path, format!("{field}: {msg}")));
@@ -110,7 +122,13 @@ impl ModelFile {
         if let Some([lo, hi]) = self.cfg_steps
             && !(lo <= hi && hi < self.diffusion_steps)
         {
-            return Some(("cfg_steps", format!("expected [lo, hi] with lo ≤ hi < diffusion_steps = {}, found [{lo}, {hi}]", self.diffusion_steps)));
+            return Some((
+                "cfg_steps",
+                format!(
+                    "expected [lo, hi] with lo ≤ hi < diffusion_steps = {}, found [{lo}, {hi}]",
+                    self.diffusion_steps
+                ),
+            ));
         }
         None
     }
@@ -119,7 +137,8 @@ impl ModelFile {
     /// shape, dtype, finite values; no extra tensors), with the file's bytes.
     pub fn read_weights(&self, weights: &Path) -> Result<(HashMap<String, Tensor>, Vec<u8>), Error> {
         let bytes = std::fs::read(weights).map_err(|e| file_err(weights, e))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(weights, format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| file_err(weights, format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
         let want = expected_tensors(&self.model)?;
         let mut tensors = HashMap::new();
         for (name, shape) in &want {
@@ -129,7 +148,8 @@ impl ModelFile {
             }
             tensors.insert(name.clone(), t);
         }
-        let extra: Vec<String> = st.names().into_iter().filter(|n| !tensors.contains_key(*n)).map(String::from).collect();
+        let extra: Vec<String> =
+            st.names().into_iter().filter(|n| !tensors.contains_key(*n)).map(String::from).collect();
         if !extra.is_empty() {
             return Err(file_err(weights, format!("tensors the configuration does not have: {}", extra.join(", "))));
         }
@@ -186,7 +206,8 @@ impl Model {
         std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
         let w = dir.join("aerodm.safetensors");
         candle_core::safetensors::save(tensors, &w).map_err(|e| file_err(&w, e))?;
-        crate::io::write_json(&dir.join("config.json"), file, true).map_err(|e| file_err(&dir.join("config.json"), e))?;
+        crate::io::write_json(&dir.join("config.json"), file, true)
+            .map_err(|e| file_err(&dir.join("config.json"), e))?;
         Ok(())
     }
 
@@ -260,14 +281,23 @@ impl Model {
     /// in physical units (the flag included; see [`truncate`]). `on_step(k, x̂⁰)` runs after
     /// each denoising step with the step index (from `T−1` down to 0) and the clamped
     /// prediction in normalized space; returning `Break` cancels.
-    pub fn sample(&self, req: &Request, on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
+    pub fn sample(
+        &self,
+        req: &Request,
+        on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>,
+    ) -> Result<Vec<Vec<Frame>>, SampleError> {
         let c = Conditions { history: req.history, target: req.target, action: req.action };
         self.sample_each(&vec![c; req.batch], req.seed, on_step)
     }
 
     /// Samples one primitive per entry of `conds` (each with its own conditions) in one
     /// batch.
-    pub fn sample_each(&self, conds: &[Conditions], seed: u64, on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>) -> Result<Vec<Vec<Frame>>, SampleError> {
+    pub fn sample_each(
+        &self,
+        conds: &[Conditions],
+        seed: u64,
+        on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>,
+    ) -> Result<Vec<Vec<Frame>>, SampleError> {
         self.sample_guided(conds, seed, None, on_step)
     }
 
@@ -288,7 +318,9 @@ impl Model {
             if let Some(t) = c.target
                 && t.iter().any(|v| !v.is_finite())
             {
-                return Err(SampleError::Request(format!("target (sample {i}): expected three finite numbers, got {t:?}")));
+                return Err(SampleError::Request(format!(
+                    "target (sample {i}): expected three finite numbers, got {t:?}"
+                )));
             }
             if c.history.iter().flatten().any(|v| !v.is_finite()) {
                 return Err(SampleError::Request(format!("history (sample {i}): holds a NaN or infinity")));
@@ -296,13 +328,20 @@ impl Model {
             if let Some(a) = c.action
                 && a as usize >= self.file.actions.len()
             {
-                return Err(SampleError::Request(format!("action (sample {i}): expected an id below {}, got {a}", self.file.actions.len())));
+                return Err(SampleError::Request(format!(
+                    "action (sample {i}): expected an id below {}, got {a}",
+                    self.file.actions.len()
+                )));
             }
         }
         if let Some((_, at)) = guide
             && (at.origins.len() != b || at.histories.len() != b)
         {
-            return Err(SampleError::Request(format!("guidance: {} origins and {} histories for {b} samples", at.origins.len(), at.histories.len())));
+            return Err(SampleError::Request(format!(
+                "guidance: {} origins and {} histories for {b} samples",
+                at.origins.len(),
+                at.histories.len()
+            )));
         }
         let dev = Device::Cpu;
         let norm = &self.file.normalizer;
@@ -315,7 +354,11 @@ impl Model {
         let mut tg: Vec<f32> = conds.iter().flat_map(|c| c.target.unwrap_or([0.0; 3])).collect();
         norm.targets_to_unit(&mut tg);
         let target = Tensor::from_vec(tg, (b, 3), &dev)?;
-        let mask = Tensor::from_vec(conds.iter().map(|c| if c.target.is_some() { 1f32 } else { 0.0 }).collect::<Vec<_>>(), b, &dev)?;
+        let mask = Tensor::from_vec(
+            conds.iter().map(|c| if c.target.is_some() { 1f32 } else { 0.0 }).collect::<Vec<_>>(),
+            b,
+            &dev,
+        )?;
         let none = self.file.model.actions as u32;
         let action = Tensor::from_vec(conds.iter().map(|c| c.action.unwrap_or(none)).collect::<Vec<_>>(), b, &dev)?;
         let weights = self.net.block_weights(false)?;
@@ -351,7 +394,9 @@ impl Model {
         };
         let mut v = denoise(&self.schedule, norm, b, seed, predict, guide, on_step)?;
         norm.frames_from_unit(&mut v);
-        Ok(v.chunks(HORIZON * FRAME_DIM).map(|s| s.chunks(FRAME_DIM).map(|f| std::array::from_fn(|j| f[j])).collect()).collect())
+        Ok(v.chunks(HORIZON * FRAME_DIM)
+            .map(|s| s.chunks(FRAME_DIM).map(|f| std::array::from_fn(|j| f[j])).collect())
+            .collect())
     }
 }
 

@@ -27,8 +27,9 @@ impl Schedule {
     pub fn exponential_with(steps: usize, beta_start: f64, beta_end: f64) -> Schedule {
         let t = steps.max(1) as f64;
         let a = (beta_end / beta_start).ln() / t;
-        let beta: Vec<f64> =
-            (0..steps).map(|k| if steps == 1 { beta_end } else { (beta_start * (a * k as f64 * t / (t - 1.0)).exp()).min(1.0) }).collect();
+        let beta: Vec<f64> = (0..steps)
+            .map(|k| if steps == 1 { beta_end } else { (beta_start * (a * k as f64 * t / (t - 1.0)).exp()).min(1.0) })
+            .collect();
         let mut alpha_bar = Vec::with_capacity(steps);
         let mut acc = 1.0;
         for b in &beta {

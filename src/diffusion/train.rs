@@ -92,7 +92,9 @@ impl Normalizer {
         }
         let mut frame_box = [[f32::INFINITY, f32::NEG_INFINITY]; FRAME_DIM];
         for i in train() {
-            let rows = r.history[i * HISTORY * FRAME_DIM..(i + 1) * HISTORY * FRAME_DIM].chunks(FRAME_DIM).chain(r.frames[i * HORIZON * FRAME_DIM..(i + 1) * HORIZON * FRAME_DIM].chunks(FRAME_DIM));
+            let rows = r.history[i * HISTORY * FRAME_DIM..(i + 1) * HISTORY * FRAME_DIM]
+                .chunks(FRAME_DIM)
+                .chain(r.frames[i * HORIZON * FRAME_DIM..(i + 1) * HORIZON * FRAME_DIM].chunks(FRAME_DIM));
             for row in rows {
                 for c in 0..FRAME_DIM {
                     let u = (row[c] - frame_mean[c]) / frame_std[c];
@@ -295,10 +297,17 @@ impl TrainConfig {
         }
         if !self.action_weights.is_empty() {
             if self.action_weights.len() != self.model.actions {
-                return Err(format!("action_weights: expected {} weights (one per maneuver, by id) or none, found {}", self.model.actions, self.action_weights.len()));
+                return Err(format!(
+                    "action_weights: expected {} weights (one per maneuver, by id) or none, found {}",
+                    self.model.actions,
+                    self.action_weights.len()
+                ));
             }
             if let Some(i) = self.action_weights.iter().position(|w| !(w.is_finite() && *w >= 0.0)) {
-                return Err(format!("action_weights[{i}]: expected a finite number ≥ 0, found {}", self.action_weights[i]));
+                return Err(format!(
+                    "action_weights[{i}]: expected a finite number ≥ 0, found {}",
+                    self.action_weights[i]
+                ));
             }
         }
         if !(self.acceleration_snr.is_finite() && self.acceleration_snr > 0.0) {
@@ -387,7 +396,13 @@ impl TrainData {
         &self.norm
     }
 
-    fn batch(&self, rows: &[usize], drops: &[(bool, bool)], with_history: bool, dev: &Device) -> candle_core::Result<TrainBatch> {
+    fn batch(
+        &self,
+        rows: &[usize],
+        drops: &[(bool, bool)],
+        with_history: bool,
+        dev: &Device,
+    ) -> candle_core::Result<TrainBatch> {
         let b = rows.len();
         let r = &self.records;
         let mut h = Vec::with_capacity(b * HISTORY * FRAME_DIM);
@@ -449,7 +464,13 @@ pub fn loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, w: f64) -> candle_cor
 /// centimetres; in normalized units a 6 m/s² error at 0.1 s is 0.011 (positions' std 5.4 m), a
 /// share of the reconstruction loss too small to learn from. `scale` is
 /// `std_c / (Δt² g)` for the three position channels (`[1, 1, 3]`).
-pub fn acceleration_loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, scale: &Tensor, signal: &Tensor) -> candle_core::Result<Tensor> {
+pub fn acceleration_loss(
+    pred: &Tensor,
+    x0: &Tensor,
+    vel_mask: &Tensor,
+    scale: &Tensor,
+    signal: &Tensor,
+) -> candle_core::Result<Tensor> {
     let n = pred.dim(1)?;
     let d2 = |t: &Tensor| -> candle_core::Result<Tensor> {
         let p = t.narrow(2, 1, 3)?;
@@ -475,7 +496,13 @@ pub fn acceleration_loss(pred: &Tensor, x0: &Tensor, vel_mask: &Tensor, scale: &
 /// positions' 5.4 m std: a 0.3 m miss is 0.003 of a loss near 0.03, diluted 600 times.
 /// `scale` is `std_c` (metres per normalized unit) for the three position channels
 /// ([`position_scale`]).
-pub fn anchor_loss(pred: &Tensor, x0: &Tensor, mask: &Tensor, scale: &Tensor, signal: &Tensor) -> candle_core::Result<Tensor> {
+pub fn anchor_loss(
+    pred: &Tensor,
+    x0: &Tensor,
+    mask: &Tensor,
+    scale: &Tensor,
+    signal: &Tensor,
+) -> candle_core::Result<Tensor> {
     let d = (pred.narrow(2, 1, 3)? - x0.narrow(2, 1, 3)?)?.broadcast_mul(scale)?;
     let se = d.sqr()?.broadcast_mul(mask)?.broadcast_mul(signal)?.sum_all()?;
     se / mask.sum_all()?.maximum(1.0)?
@@ -496,11 +523,18 @@ pub fn anchor_loss(pred: &Tensor, x0: &Tensor, mask: &Tensor, scale: &Tensor, si
 /// their bank (`assets/train/probes/README.md`); this term asks for the same agreement the
 /// evaluation measures (`eval::thrust_angles`) from the generated frames alone, whatever
 /// maneuver they make. `acc_scale` is [`acceleration_scale`]; `rot` is [`rotation_affine`].
-pub fn thrust_loss(pred: &Tensor, vel_mask: &Tensor, acc_scale: &Tensor, rot: &(Tensor, Tensor), signal: &Tensor) -> candle_core::Result<Tensor> {
+pub fn thrust_loss(
+    pred: &Tensor,
+    vel_mask: &Tensor,
+    acc_scale: &Tensor,
+    rot: &(Tensor, Tensor),
+    signal: &Tensor,
+) -> candle_core::Result<Tensor> {
     let n = pred.dim(1)?;
     let dev = pred.device();
     let p = pred.narrow(2, 1, 3)?;
-    let acc = ((p.narrow(1, 2, n - 2)? - p.narrow(1, 1, n - 2)?.affine(2.0, 0.0)?)? + p.narrow(1, 0, n - 2)?)?.broadcast_mul(acc_scale)?;
+    let acc = ((p.narrow(1, 2, n - 2)? - p.narrow(1, 1, n - 2)?.affine(2.0, 0.0)?)? + p.narrow(1, 0, n - 2)?)?
+        .broadcast_mul(acc_scale)?;
     let up = Tensor::from_vec(vec![0f32, 0.0, 1.0], (1, 1, 3), dev)?;
     let t = acc.broadcast_add(&up)?;
     // Body z of the middle frames: the unit cross product of the two 6-D columns (the third
@@ -528,7 +562,10 @@ pub fn thrust_loss(pred: &Tensor, vel_mask: &Tensor, acc_scale: &Tensor, rot: &(
 /// `(std_c, mean_c)` of the six rotation channels, each `[1, 1, 6]`: normalized 6-D rotations
 /// back to physical units ([`thrust_loss`]).
 pub fn rotation_affine(norm: &Normalizer, dev: &Device) -> candle_core::Result<(Tensor, Tensor)> {
-    Ok((Tensor::from_vec(norm.frame_std[4..10].to_vec(), (1, 1, 6), dev)?, Tensor::from_vec(norm.frame_mean[4..10].to_vec(), (1, 1, 6), dev)?))
+    Ok((
+        Tensor::from_vec(norm.frame_std[4..10].to_vec(), (1, 1, 6), dev)?,
+        Tensor::from_vec(norm.frame_mean[4..10].to_vec(), (1, 1, 6), dev)?,
+    ))
 }
 
 /// `std_c` (metres per normalized unit) for the position channels: [`anchor_loss`]'s scale.
@@ -583,7 +620,8 @@ fn draws(cfg: &TrainConfig, step: usize, pool: &[usize], cum: Option<&[f64]>) ->
 fn noised(x0: &Tensor, k: &[u32], noise: Vec<f32>, s: &Schedule) -> candle_core::Result<Tensor> {
     let b = k.len();
     let dev = x0.device();
-    let (a, c): (Vec<f32>, Vec<f32>) = k.iter().map(|&k| s.q_coefficients(k as usize)).map(|(a, c)| (a as f32, c as f32)).unzip();
+    let (a, c): (Vec<f32>, Vec<f32>) =
+        k.iter().map(|&k| s.q_coefficients(k as usize)).map(|(a, c)| (a as f32, c as f32)).unzip();
     let a = Tensor::from_vec(a, (b, 1, 1), dev)?;
     let c = Tensor::from_vec(c, (b, 1, 1), dev)?;
     let eps = Tensor::from_vec(noise, x0.shape(), dev)?;
@@ -657,10 +695,13 @@ fn save_checkpoint(path: &Path, vars: &[(String, Var)], st: &OptState, info: &Ch
         .collect::<candle_core::Result<_>>()?;
     let tv: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
         .iter()
-        .map(|(n, b, s)| safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)))
+        .map(|(n, b, s)| {
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).map(|v| (n.clone(), v))
+        })
         .collect::<Result<_, _>>()
         .map_err(|e| file_err(path, e))?;
-    let serialized = safetensors::serialize(tv, Some(HashMap::from([("aerodm".to_string(), meta)]))).map_err(|e| file_err(path, e))?;
+    let serialized = safetensors::serialize(tv, Some(HashMap::from([("aerodm".to_string(), meta)])))
+        .map_err(|e| file_err(path, e))?;
     std::fs::write(&tmp, serialized).map_err(|e| file_err(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| file_err(path, e))?;
     Ok(())
@@ -668,7 +709,8 @@ fn save_checkpoint(path: &Path, vars: &[(String, Var)], st: &OptState, info: &Ch
 
 /// The description a checkpoint carries in its safetensors metadata.
 fn checkpoint_info(path: &Path, bytes: &[u8]) -> Result<CheckpointInfo, Error> {
-    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| file_err(path, format!("not a checkpoint: {e}")))?;
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(bytes).map_err(|e| file_err(path, format!("not a checkpoint: {e}")))?;
     meta.metadata()
         .as_ref()
         .and_then(|m| m.get("aerodm"))
@@ -677,7 +719,11 @@ fn checkpoint_info(path: &Path, bytes: &[u8]) -> Result<CheckpointInfo, Error> {
 }
 
 /// Loads a checkpoint into `vars` after `check` has accepted its description.
-fn load_checkpoint(path: &Path, vars: &[(String, Var)], check: impl Fn(&CheckpointInfo) -> Result<(), Error>) -> Result<(OptState, CheckpointInfo), Error> {
+fn load_checkpoint(
+    path: &Path,
+    vars: &[(String, Var)],
+    check: impl Fn(&CheckpointInfo) -> Result<(), Error>,
+) -> Result<(OptState, CheckpointInfo), Error> {
     let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
     let info = checkpoint_info(path, &bytes)?;
     check(&info)?;
@@ -697,21 +743,46 @@ fn load_checkpoint(path: &Path, vars: &[(String, Var)], check: impl Fn(&Checkpoi
 /// The start of a run from a model directory (`TrainConfig::init`): its weights into `vars`
 /// (checked as `Model::load` checks them, and against this run's network and data); returns
 /// the steps and seconds it was trained for.
-fn init_from_model(dir: &Path, vars: &[(String, Var)], cfg: &TrainConfig, data: &TrainData, data_id: &str) -> Result<(usize, f64), Error> {
+fn init_from_model(
+    dir: &Path,
+    vars: &[(String, Var)],
+    cfg: &TrainConfig,
+    data: &TrainData,
+    data_id: &str,
+) -> Result<(usize, f64), Error> {
     let f = super::sampler::ModelFile::load(dir)?;
     let cfg_path = dir.join("config.json");
     if f.model != cfg.model || f.diffusion_steps != cfg.diffusion_steps || f.history != cfg.history {
-        return Err(file_err(&cfg_path, format!("init: this model is another network (model {:?}, {} denoising steps, history {}; the config asks for {:?}, {}, {})", f.model, f.diffusion_steps, f.history, cfg.model, cfg.diffusion_steps, cfg.history)));
+        return Err(file_err(
+            &cfg_path,
+            format!(
+                "init: this model is another network (model {:?}, {} denoising steps, history {}; the config asks for {:?}, {}, {})",
+                f.model, f.diffusion_steps, f.history, cfg.model, cfg.diffusion_steps, cfg.history
+            ),
+        ));
     }
     let trained_on = f.trained.get("data").and_then(|d| d.as_str()).unwrap_or("(not recorded)");
     if cfg.fine_tune {
         if f.normalizer != data.norm {
-            return Err(file_err(&cfg_path, "fine_tune: the data must be normalized as this model normalizes it (its config.json's normalizer)"));
+            return Err(file_err(
+                &cfg_path,
+                "fine_tune: the data must be normalized as this model normalizes it (its config.json's normalizer)",
+            ));
         }
     } else if trained_on != data_id || f.normalizer != data.norm {
-        return Err(file_err(&cfg_path, format!("init: this model was trained on data {trained_on}, not {data_id} (or with another normalization; `fine_tune` starts from a model of other data)")));
+        return Err(file_err(
+            &cfg_path,
+            format!(
+                "init: this model was trained on data {trained_on}, not {data_id} (or with another normalization; `fine_tune` starts from a model of other data)"
+            ),
+        ));
     }
-    let steps = f.trained.get("steps").and_then(|s| s.as_u64()).ok_or_else(|| file_err(&cfg_path, "init: trained.steps: expected the steps the model was trained for"))? as usize;
+    let steps = f
+        .trained
+        .get("steps")
+        .and_then(|s| s.as_u64())
+        .ok_or_else(|| file_err(&cfg_path, "init: trained.steps: expected the steps the model was trained for"))?
+        as usize;
     let secs = f.trained.get("train_seconds").and_then(|s| s.as_f64()).unwrap_or(0.0);
     let (tensors, _) = f.read_weights(&dir.join("aerodm.safetensors"))?;
     for (n, var) in vars {
@@ -794,7 +865,12 @@ pub struct RunFiles {
 impl RunFiles {
     /// The files under `dir`.
     pub fn new(dir: &Path) -> RunFiles {
-        RunFiles { checkpoint: dir.join("checkpoint.safetensors"), log: dir.join("log.csv"), plot: dir.join("loss.png"), config: dir.join("config.json") }
+        RunFiles {
+            checkpoint: dir.join("checkpoint.safetensors"),
+            log: dir.join("log.csv"),
+            plot: dir.join("loss.png"),
+            config: dir.join("config.json"),
+        }
     }
 }
 
@@ -807,7 +883,11 @@ pub fn read_log(path: &Path) -> Vec<(usize, f64, f64)> {
         .skip(1)
         .filter_map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            Some((f.first()?.parse().ok()?, f.get(2)?.parse().unwrap_or(f64::NAN), f.get(3)?.parse().unwrap_or(f64::NAN)))
+            Some((
+                f.first()?.parse().ok()?,
+                f.get(2)?.parse().unwrap_or(f64::NAN),
+                f.get(3)?.parse().unwrap_or(f64::NAN),
+            ))
         })
         .collect()
 }
@@ -829,7 +909,14 @@ pub fn plot_log(log: &Path, png: &Path, title: &str) -> Result<(), crate::io::Fi
 /// Trains (or resumes) the run in `dir` on `data` up to `cfg.steps` or `stop_after` more
 /// steps, whichever comes first; checkpoints every `cfg.checkpoint_every` steps and at the
 /// end. `data_id` names the data in the checkpoint.
-pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, stop_after: Option<usize>, quiet: bool) -> Result<TrainSummary, Error> {
+pub fn train(
+    dir: &Path,
+    cfg: &TrainConfig,
+    data: &TrainData,
+    data_id: &str,
+    stop_after: Option<usize>,
+    quiet: bool,
+) -> Result<TrainSummary, Error> {
     cfg.validate().map_err(|e| file_err(&dir.join("config.json"), e))?;
     std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
     let files = RunFiles::new(dir);
@@ -845,13 +932,19 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     let (mut st, mut step, mut train_seconds, pending, init_step, init_moment_steps) = if files.checkpoint.exists() {
         let (st, info) = load_checkpoint(&files.checkpoint, &vars, |info| {
             if info.config != *cfg {
-                return Err(file_err(&files.checkpoint, "was written with another configuration (start a new run directory, or use the same --config)"));
+                return Err(file_err(
+                    &files.checkpoint,
+                    "was written with another configuration (start a new run directory, or use the same --config)",
+                ));
             }
             if info.data != data_id {
                 return Err(file_err(&files.checkpoint, format!("was trained on data {}, not {data_id}", info.data)));
             }
             if info.normalizer != data.norm {
-                return Err(file_err(&files.checkpoint, "was trained with another normalization of the data (an older aerodm?); start a new run directory"));
+                return Err(file_err(
+                    &files.checkpoint,
+                    "was trained with another normalization of the data (an older aerodm?); start a new run directory",
+                ));
             }
             Ok(())
         })?;
@@ -860,15 +953,30 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         let (steps, secs) = init_from_model(init, &vars, cfg, data, data_id)?;
         (fresh_state(&vars)?, 0, secs, (0.0, 0), steps, Some(0))
     } else if let Some(init) = cfg.init.as_ref().filter(|_| cfg.fine_tune) {
-        return Err(file_err(init, "fine_tune: expected a model directory (config.json + aerodm.safetensors, `aerodm export-model`) to start from"));
+        return Err(file_err(
+            init,
+            "fine_tune: expected a model directory (config.json + aerodm.safetensors, `aerodm export-model`) to start from",
+        ));
     } else if let Some(init) = &cfg.init {
         let (st, info) = load_checkpoint(init, &vars, |info| {
             let c = &info.config;
             if c.model != cfg.model || c.diffusion_steps != cfg.diffusion_steps {
-                return Err(file_err(init, format!("init: this checkpoint is of another network (model {:?}, {} denoising steps; the config asks for {:?}, {})", c.model, c.diffusion_steps, cfg.model, cfg.diffusion_steps)));
+                return Err(file_err(
+                    init,
+                    format!(
+                        "init: this checkpoint is of another network (model {:?}, {} denoising steps; the config asks for {:?}, {})",
+                        c.model, c.diffusion_steps, cfg.model, cfg.diffusion_steps
+                    ),
+                ));
             }
             if info.data != data_id || info.normalizer != data.norm {
-                return Err(file_err(init, format!("init: this checkpoint was trained on data {}, not {data_id} (or with another normalization)", info.data)));
+                return Err(file_err(
+                    init,
+                    format!(
+                        "init: this checkpoint was trained on data {}, not {data_id} (or with another normalization)",
+                        info.data
+                    ),
+                ));
             }
             Ok(())
         })?;
@@ -877,7 +985,8 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         (fresh_state(&vars)?, 0, 0.0, (0.0, 0), 0, None)
     };
     let moment_steps = init_moment_steps.unwrap_or(init_step);
-    std::fs::write(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default()).map_err(|e| file_err(&files.config, e))?;
+    std::fs::write(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default())
+        .map_err(|e| file_err(&files.config, e))?;
     // The log keeps only rows up to the checkpoint (a killed run may have logged past it).
     let mut rows: Vec<String> = std::fs::read_to_string(&files.log)
         .unwrap_or_default()
@@ -901,7 +1010,16 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
     let run_start = std::time::Instant::now();
     let (mut loss_acc, mut loss_n) = pending;
     let mut last_val = None;
-    let info = |step: usize, secs: f64, pending_loss: (f64, usize)| CheckpointInfo { step, config: cfg.clone(), normalizer: data.norm.clone(), train_seconds: secs, data: data_id.to_string(), pending_loss, init_step, init_moment_steps };
+    let info = |step: usize, secs: f64, pending_loss: (f64, usize)| CheckpointInfo {
+        step,
+        config: cfg.clone(),
+        normalizer: data.norm.clone(),
+        train_seconds: secs,
+        data: data_id.to_string(),
+        pending_loss,
+        init_step,
+        init_moment_steps,
+    };
     while step < end {
         let t0 = std::time::Instant::now();
         // Every step these weights have seen, the earlier run's included: the batches and the
@@ -914,10 +1032,15 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         let kt = Tensor::from_vec(d.k.clone(), cfg.batch, &dev)?;
         let pred = model.forward(&b.history, &x, &kt, &b.target, &b.target_mask, &b.action)?;
         let mut l = loss(&pred, &b.x0, &b.vel_mask, cfg.velocity_weight)?;
-        if cfg.acceleration_weight > 0.0 || cfg.terminal_weight > 0.0 || cfg.start_weight > 0.0 || cfg.thrust_weight > 0.0 {
+        if cfg.acceleration_weight > 0.0
+            || cfg.terminal_weight > 0.0
+            || cfg.start_weight > 0.0
+            || cfg.thrust_weight > 0.0
+        {
             let signal = snr_weight(&d.k, &schedule, cfg.acceleration_snr, &dev)?;
             if cfg.acceleration_weight > 0.0 {
-                l = (l + (acceleration_loss(&pred, &b.x0, &b.vel_mask, &acc_scale, &signal)? * cfg.acceleration_weight)?)?;
+                l = (l
+                    + (acceleration_loss(&pred, &b.x0, &b.vel_mask, &acc_scale, &signal)? * cfg.acceleration_weight)?)?;
             }
             if cfg.terminal_weight > 0.0 {
                 l = (l + (anchor_loss(&pred, &b.x0, &b.end_mask, &pos_scale, &signal)? * cfg.terminal_weight)?)?;
@@ -931,7 +1054,10 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         }
         let lv = l.to_scalar::<f32>()? as f64;
         if !lv.is_finite() {
-            return Err(file_err(&files.checkpoint, format!("the loss became {lv} at step {step}; the last checkpoint is kept")));
+            return Err(file_err(
+                &files.checkpoint,
+                format!("the loss became {lv} at step {step}; the last checkpoint is kept"),
+            ));
         }
         let grads = l.backward()?;
         // Global gradient norm, then clipping, AdamW and the EMA in one pass per variable
@@ -987,8 +1113,13 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
         }
         if step.is_multiple_of(cfg.log_every) || val.is_some() || step == cfg.steps {
             let sps = (step - start_step) as f64 * cfg.batch as f64 / run_start.elapsed().as_secs_f64().max(1e-9);
-            writeln!(log, "{step},{lr:.6e},{:.6},{},{sps:.1},{train_seconds:.1}", loss_acc / loss_n.max(1) as f64, val.map(|v| format!("{v:.6}")).unwrap_or_default())
-                .map_err(|e| file_err(&files.log, e))?;
+            writeln!(
+                log,
+                "{step},{lr:.6e},{:.6},{},{sps:.1},{train_seconds:.1}",
+                loss_acc / loss_n.max(1) as f64,
+                val.map(|v| format!("{v:.6}")).unwrap_or_default()
+            )
+            .map_err(|e| file_err(&files.log, e))?;
             (loss_acc, loss_n) = (0.0, 0);
         }
         if step.is_multiple_of(cfg.checkpoint_every) || step == end {
@@ -996,7 +1127,10 @@ pub fn train(dir: &Path, cfg: &TrainConfig, data: &TrainData, data_id: &str, sto
             let _ = plot_log(&files.log, &files.plot, "AeroDM training");
         }
         if !quiet {
-            progress.advance(1, &format!("loss {lv:.4}, lr {lr:.2e}, {:.0} samples/s", cfg.batch as f64 / t0.elapsed().as_secs_f64()));
+            progress.advance(
+                1,
+                &format!("loss {lv:.4}, lr {lr:.2e}, {:.0} samples/s", cfg.batch as f64 / t0.elapsed().as_secs_f64()),
+            );
         }
     }
     Ok(TrainSummary {
@@ -1053,7 +1187,13 @@ mod tests {
         p[FRAME_DIM + 5] = -2.0;
         let pred = Tensor::from_vec(p, (1, 3, FRAME_DIM), &dev)?;
         let x0 = Tensor::zeros((1, 3, FRAME_DIM), DType::F32, &dev)?;
-        let mut norm = Normalizer { frame_mean: [0.0; FRAME_DIM], frame_std: [1.0; FRAME_DIM], frame_box: [[-1.0, 1.0]; FRAME_DIM], target_mean: [0.0; 3], target_std: [1.0; 3] };
+        let mut norm = Normalizer {
+            frame_mean: [0.0; FRAME_DIM],
+            frame_std: [1.0; FRAME_DIM],
+            frame_box: [[-1.0, 1.0]; FRAME_DIM],
+            target_mean: [0.0; 3],
+            target_std: [1.0; 3],
+        };
         norm.frame_std[1] = 5.0;
         let scale = acceleration_scale(&norm, &dev)?;
         let sx = 5.0 / (crate::dataset::DT * crate::dataset::DT * crate::flight::Quadrotor::default().gravity);
@@ -1084,7 +1224,13 @@ mod tests {
         }
         let pred = Tensor::from_vec(p, (2, 3, FRAME_DIM), &dev)?;
         let x0 = Tensor::zeros((2, 3, FRAME_DIM), DType::F32, &dev)?;
-        let mut norm = Normalizer { frame_mean: [0.0; FRAME_DIM], frame_std: [1.0; FRAME_DIM], frame_box: [[-1.0, 1.0]; FRAME_DIM], target_mean: [0.0; 3], target_std: [1.0; 3] };
+        let mut norm = Normalizer {
+            frame_mean: [0.0; FRAME_DIM],
+            frame_std: [1.0; FRAME_DIM],
+            frame_box: [[-1.0, 1.0]; FRAME_DIM],
+            target_mean: [0.0; 3],
+            target_std: [1.0; 3],
+        };
         norm.frame_std[2] = 4.0;
         let scale = position_scale(&norm, &dev)?;
         let end = Tensor::from_vec(vec![0f32, 1.0, 0.0, 0.0, 0.0, 0.0], (2, 3, 1), &dev)?;
@@ -1093,7 +1239,11 @@ mod tests {
         // One masked frame: ½ (4 δ)² metres².
         let want = 0.5 * (4.0 * d as f64).powi(2);
         assert!((l - want).abs() < 1e-6 * want, "{l} vs {want}");
-        assert_eq!(anchor_loss(&pred, &x0, &Tensor::zeros((2, 3, 1), DType::F32, &dev)?, &scale, &signal)?.to_scalar::<f32>()?, 0.0);
+        assert_eq!(
+            anchor_loss(&pred, &x0, &Tensor::zeros((2, 3, 1), DType::F32, &dev)?, &scale, &signal)?
+                .to_scalar::<f32>()?,
+            0.0
+        );
         Ok(())
     }
 
@@ -1104,7 +1254,13 @@ mod tests {
         let dt = crate::dataset::DT;
         // Rotation channel 4 (the first column's x) is stored as (v − 0.5) / 2: the loss must
         // read rotations in physical units.
-        let mut norm = Normalizer { frame_mean: [0.0; FRAME_DIM], frame_std: [1.0; FRAME_DIM], frame_box: [[-1.0, 1.0]; FRAME_DIM], target_mean: [0.0; 3], target_std: [1.0; 3] };
+        let mut norm = Normalizer {
+            frame_mean: [0.0; FRAME_DIM],
+            frame_std: [1.0; FRAME_DIM],
+            frame_box: [[-1.0, 1.0]; FRAME_DIM],
+            target_mean: [0.0; 3],
+            target_std: [1.0; 3],
+        };
         norm.frame_mean[4] = 0.5;
         norm.frame_std[4] = 2.0;
         norm.frame_std[1] = 3.0;
@@ -1153,20 +1309,31 @@ mod tests {
             let at = |d: f32| -> candle_core::Result<f64> {
                 let mut p = base.clone();
                 p[i] += d;
-                Ok(thrust_loss(&Tensor::from_vec(p, (1, 3, FRAME_DIM), &dev)?, &real, &acc, &rot, &signal)?.to_scalar::<f32>()? as f64)
+                Ok(thrust_loss(&Tensor::from_vec(p, (1, 3, FRAME_DIM), &dev)?, &real, &acc, &rot, &signal)?
+                    .to_scalar::<f32>()? as f64)
             };
             let fd = (at(e)? - at(-e)?) / (2.0 * e as f64);
-            assert!((gi as f64 - fd).abs() < 2e-2 * fd.abs().max(1.0), "entry {i}: gradient {gi} vs finite difference {fd}");
+            assert!(
+                (gi as f64 - fd).abs() < 2e-2 * fd.abs().max(1.0),
+                "entry {i}: gradient {gi} vs finite difference {fd}"
+            );
         }
         assert!(grad[FRAME_DIM + 1].abs() > 1.0, "the middle frame's x pulls the loss");
         Ok(())
     }
 
     #[test]
-    fn the_anchor_masks_mark_the_last_real_frame_of_targeted_samples_and_the_first_with_history() -> candle_core::Result<()> {
+    fn the_anchor_masks_mark_the_last_real_frame_of_targeted_samples_and_the_first_with_history()
+    -> candle_core::Result<()> {
         let mut r = Records::default();
         for (length, action) in [(3u32, 0u32), (HORIZON as u32, 1)] {
-            let p = crate::dataset::Primitive { history: [[0.0; FRAME_DIM]; HISTORY], frames: [[0.0; FRAME_DIM]; HORIZON], target: [1.0, 2.0, 3.0], action, length };
+            let p = crate::dataset::Primitive {
+                history: [[0.0; FRAME_DIM]; HISTORY],
+                frames: [[0.0; FRAME_DIM]; HORIZON],
+                target: [1.0, 2.0, 3.0],
+                action,
+                length,
+            };
             r.push(&p, 0, 0);
         }
         let norm = Normalizer::fit(&r);
@@ -1190,7 +1357,13 @@ mod tests {
         // 400 primitives of each of 5 maneuvers, and 400 without an action.
         for i in 0..2400u32 {
             let action = if i % 6 == 5 { NO_ACTION } else { i % 6 };
-            let p = crate::dataset::Primitive { history: [[0.0; FRAME_DIM]; HISTORY], frames: [[0.0; FRAME_DIM]; HORIZON], target: [1.0, 2.0, 3.0], action, length: 10 };
+            let p = crate::dataset::Primitive {
+                history: [[0.0; FRAME_DIM]; HISTORY],
+                frames: [[0.0; FRAME_DIM]; HORIZON],
+                target: [1.0, 2.0, 3.0],
+                action,
+                length: 10,
+            };
             r.push(&p, 0, 0);
         }
         let norm = Normalizer::fit(&r);
@@ -1199,9 +1372,12 @@ mod tests {
         assert!(cfg.validate().is_ok());
         let cum = data.cumulative_weights(&cfg.action_weights).unwrap();
         let d = draws(&cfg, 3, &data.train, cum.as_deref());
-        let share = |a: u32| d.rows.iter().filter(|&&i| data.records.action[i] == a).count() as f64 / d.rows.len() as f64;
+        let share =
+            |a: u32| d.rows.iter().filter(|&&i| data.records.action[i] == a).count() as f64 / d.rows.len() as f64;
         // Weights 1, 2, 0, 1, 4 and 1 (no action): shares 1/9, 2/9, 0, 1/9, 4/9, 1/9.
-        for (a, want) in [(0, 1.0 / 9.0), (1, 2.0 / 9.0), (2, 0.0), (3, 1.0 / 9.0), (4, 4.0 / 9.0), (NO_ACTION, 1.0 / 9.0)] {
+        for (a, want) in
+            [(0, 1.0 / 9.0), (1, 2.0 / 9.0), (2, 0.0), (3, 1.0 / 9.0), (4, 4.0 / 9.0), (NO_ACTION, 1.0 / 9.0)]
+        {
             assert!((share(a) - want).abs() < 0.025, "action {a}: share {} vs {want}", share(a));
         }
         // Reproducible, and no weights is uniform sampling as before.
@@ -1210,7 +1386,9 @@ mod tests {
         // Bad weights name the field.
         let e = TrainConfig { action_weights: vec![1.0; 3], ..Default::default() }.validate().unwrap_err();
         assert!(e.starts_with("action_weights:"), "{e}");
-        let e = TrainConfig { action_weights: vec![1.0, f64::NAN, 1.0, 1.0, 1.0], ..Default::default() }.validate().unwrap_err();
+        let e = TrainConfig { action_weights: vec![1.0, f64::NAN, 1.0, 1.0, 1.0], ..Default::default() }
+            .validate()
+            .unwrap_err();
         assert!(e.starts_with("action_weights[1]"), "{e}");
         assert!(data.cumulative_weights(&[0.0; 5]).is_ok(), "the primitives without an action still weigh 1");
     }

@@ -7,7 +7,7 @@ use bevy::prelude::*;
 use nalgebra::Vector3;
 
 use super::convert::to_bevy;
-use super::state::{Doc, Playback, Plans};
+use super::state::{Doc, Plans, Playback};
 
 /// Camera presets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,7 +79,9 @@ impl Orbit {
 
 /// The box the routine occupies (start, targets, and the planned flight), or the venue's.
 pub fn routine_box(doc: &Doc, plans: &Plans) -> (Vector3<f64>, Vector3<f64>) {
-    let mut pts: Vec<Vector3<f64>> = std::iter::once(Vector3::from(doc.routine.start.pos)).chain(doc.routine.primitives.iter().map(|p| Vector3::from(p.target))).collect();
+    let mut pts: Vec<Vector3<f64>> = std::iter::once(Vector3::from(doc.routine.start.pos))
+        .chain(doc.routine.primitives.iter().map(|p| Vector3::from(p.target)))
+        .collect();
     for p in &plans.primitives {
         pts.extend(p.trajectory.sample(0.25).iter().map(|s| s.pos));
     }
@@ -138,7 +140,13 @@ pub fn orbit_input(
 }
 
 /// Applies view requests, follows the drone, and writes the transform.
-pub fn update_camera(mut cams: Query<(&mut Orbit, &mut Transform)>, mut req: ResMut<ViewRequest>, doc: Res<Doc>, plans: Res<Plans>, playback: Res<Playback>) {
+pub fn update_camera(
+    mut cams: Query<(&mut Orbit, &mut Transform)>,
+    mut req: ResMut<ViewRequest>,
+    doc: Res<Doc>,
+    plans: Res<Plans>,
+    playback: Res<Playback>,
+) {
     let Ok((mut o, mut tf)) = cams.single_mut() else { return };
     if let Some(p) = req.0.take() {
         let (lo, hi) = routine_box(&doc, &plans);

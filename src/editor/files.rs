@@ -59,7 +59,10 @@ pub struct FileRequest {
 
 /// Where aerodm keeps its own files (`$XDG_CONFIG_HOME/aerodm`, else `~/.config/aerodm`).
 pub fn config_dir() -> Option<PathBuf> {
-    std::env::var_os("XDG_CONFIG_HOME").map(PathBuf::from).or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".config"))).map(|d| d.join("aerodm"))
+    std::env::var_os("XDG_CONFIG_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".config")))
+        .map(|d| d.join("aerodm"))
 }
 
 fn recovery_path() -> Option<PathBuf> {
@@ -73,7 +76,10 @@ fn recent_path() -> Option<PathBuf> {
 impl FileRequest {
     /// Loads the recent list and looks for a recovery file.
     pub fn load() -> Self {
-        let recent = recent_path().and_then(|p| std::fs::read_to_string(p).ok()).and_then(|s| serde_json::from_str::<Vec<PathBuf>>(&s).ok()).unwrap_or_default();
+        let recent = recent_path()
+            .and_then(|p| std::fs::read_to_string(p).ok())
+            .and_then(|s| serde_json::from_str::<Vec<PathBuf>>(&s).ok())
+            .unwrap_or_default();
         let recovery = recovery_path().filter(|p| p.is_file());
         FileRequest { recent, recovery, ..default() }
     }
@@ -103,16 +109,27 @@ impl FileRequest {
         let (mut confirm, mut cancel, mut browse) = (false, false, false);
         let listing = &mut self.listing;
         banner(root, if opening { "Open routine" } else { "Save routine as" }, |ui| {
-            let r = ui.add(egui::TextEdit::singleline(&mut text).desired_width(420.0).hint_text("path/to/routine.json"));
+            let r =
+                ui.add(egui::TextEdit::singleline(&mut text).desired_width(420.0).hint_text("path/to/routine.json"));
             if r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter)) {
                 confirm = true;
             }
             let typed_buf = PathBuf::from(text.trim());
             let typed = typed_buf.as_path();
-            let dir = if typed.is_dir() { typed.to_path_buf() } else { typed.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), Path::to_path_buf) };
+            let dir = if typed.is_dir() {
+                typed.to_path_buf()
+            } else {
+                typed.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), Path::to_path_buf)
+            };
             // The folder is read when it changes, not every frame.
             if listing.as_ref().is_none_or(|(d, _)| *d != dir) {
-                let mut found: Vec<PathBuf> = std::fs::read_dir(&dir).map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "json")).collect()).unwrap_or_default();
+                let mut found: Vec<PathBuf> = std::fs::read_dir(&dir)
+                    .map(|rd| {
+                        rd.filter_map(|e| e.ok().map(|e| e.path()))
+                            .filter(|p| p.extension().is_some_and(|x| x == "json"))
+                            .collect()
+                    })
+                    .unwrap_or_default();
                 found.sort();
                 *listing = Some((dir.clone(), found));
             }
@@ -143,7 +160,8 @@ impl FileRequest {
             self.prompt = None;
         } else if browse {
             self.prompt = None;
-            self.dialog = Some((action.clone(), spawn_dialog(!opening, doc.path.clone().or_else(|| Some(path.clone())))));
+            self.dialog =
+                Some((action.clone(), spawn_dialog(!opening, doc.path.clone().or_else(|| Some(path.clone())))));
         } else if confirm && !path.as_os_str().is_empty() && !path.is_dir() {
             self.prompt = None;
             self.answer(action, path, doc);
@@ -228,7 +246,8 @@ impl FileRequest {
 
     /// Does (or guards, or starts the dialog of) an action.
     fn run(&mut self, action: FileAction, doc: &mut Doc, confirmed: bool) {
-        let needs_guard = matches!(action, FileAction::New | FileAction::Open | FileAction::OpenPath(_) | FileAction::Quit);
+        let needs_guard =
+            matches!(action, FileAction::New | FileAction::Open | FileAction::OpenPath(_) | FileAction::Quit);
         if needs_guard && doc.history.dirty() && !confirmed {
             self.guard = Some(action);
             return;
@@ -274,7 +293,12 @@ fn spawn_dialog(save: bool, current: Option<PathBuf>) -> Task<Option<PathBuf>> {
             d = d.set_directory(dir);
         }
         if save {
-            d = d.set_file_name(current.as_ref().and_then(|p| p.file_name()).map_or("routine.json".to_string(), |n| n.to_string_lossy().into_owned()));
+            d = d.set_file_name(
+                current
+                    .as_ref()
+                    .and_then(|p| p.file_name())
+                    .map_or("routine.json".to_string(), |n| n.to_string_lossy().into_owned()),
+            );
             d.save_file().await.map(|h| h.path().to_path_buf())
         } else {
             d.pick_file().await.map(|h| h.path().to_path_buf())
@@ -297,7 +321,10 @@ pub fn load_venue(routine: &Routine, path: &Path) -> (Arc<World>, Option<String>
         Err(e) => {
             let mut points = vec![routine.start.pos];
             points.extend(routine.primitives.iter().map(|p| p.target));
-            let msg = format!("{}: `scene`: {e}\nThe routine is shown in an empty venue; its targets are not checked against obstacles until the venue loads.", path.display());
+            let msg = format!(
+                "{}: `scene`: {e}\nThe routine is shown in an empty venue; its targets are not checked against obstacles until the venue loads.",
+                path.display()
+            );
             (Arc::new(World::empty_around(&routine.scene, &points)), Some(msg))
         }
     }
@@ -308,7 +335,10 @@ pub fn load_venue(routine: &Routine, path: &Path) -> (Arc<World>, Option<String>
 pub fn open(path: &Path, doc: &mut Doc) -> Result<(), String> {
     let r = Routine::load(path, &doc.library).map_err(|e| e.to_string())?;
     let scene = r.scene_path(path.parent().unwrap_or(Path::new(".")));
-    let (world, message) = if scene == r.scene_path(Path::new(".")) && doc.world.scene.name == r.scene && !doc.world.scene.obstacles.is_empty() {
+    let (world, message) = if scene == r.scene_path(Path::new("."))
+        && doc.world.scene.name == r.scene
+        && !doc.world.scene.obstacles.is_empty()
+    {
         (doc.world.clone(), None)
     } else {
         load_venue(&r, path)
@@ -341,7 +371,12 @@ fn save(doc: &mut Doc, files: &mut FileRequest) -> bool {
 }
 
 /// Runs queued actions, polls dialogs, autosaves, and quits when asked.
-pub fn file_system(mut files: ResMut<FileRequest>, mut doc: ResMut<Doc>, time: Res<Time>, mut exit: MessageWriter<AppExit>) {
+pub fn file_system(
+    mut files: ResMut<FileRequest>,
+    mut doc: ResMut<Doc>,
+    time: Res<Time>,
+    mut exit: MessageWriter<AppExit>,
+) {
     if let Some(a) = files.pending.take() {
         files.run(a, &mut doc, false);
     }
@@ -380,7 +415,11 @@ mod tests {
         let library = Library::load(&root.join("assets/maneuvers")).unwrap();
         let mut r = Routine::new("room", &world);
         r.name = "mine".into();
-        r.primitives.push(crate::routine::Primitive { target: [5.0, 0.0, 1.5], maneuver: "barrel_roll".into(), mirrored: None });
+        r.primitives.push(crate::routine::Primitive {
+            target: [5.0, 0.0, 1.5],
+            maneuver: "barrel_roll".into(),
+            mirrored: None,
+        });
         Doc::new(r, None, Arc::new(world), Arc::new(library), Quadrotor::default())
     }
 
@@ -415,19 +454,35 @@ mod tests {
         open(&p, &mut d).unwrap();
         assert_eq!(d.routine.primitives, r.primitives);
         assert_eq!(d.routine.scene, "no_such_venue");
-        assert!(d.world.scene.obstacles.is_empty() && d.world.scene.bounds.contains(&nalgebra::Vector3::new(5.0, 0.0, 1.5)));
-        assert!(d.message.as_deref().is_some_and(|m| m.contains("`scene`") && m.contains("empty venue")), "{:?}", d.message);
+        assert!(
+            d.world.scene.obstacles.is_empty() && d.world.scene.bounds.contains(&nalgebra::Vector3::new(5.0, 0.0, 1.5))
+        );
+        assert!(
+            d.message.as_deref().is_some_and(|m| m.contains("`scene`") && m.contains("empty venue")),
+            "{:?}",
+            d.message
+        );
         // A scene whose mesh obstacle is missing: the other obstacles load, the mesh is named.
         let scene = dir.path().join("half.json");
-        let mut s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/room.json")).unwrap()).unwrap();
+        let mut s: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/room.json")).unwrap(),
+        )
+        .unwrap();
         s["render_mesh"] = serde_json::Value::Null;
-        s["obstacles"].as_array_mut().unwrap().push(serde_json::json!({ "name": "statue", "shape": { "type": "mesh", "path": "statue.glb" } }));
+        s["obstacles"]
+            .as_array_mut()
+            .unwrap()
+            .push(serde_json::json!({ "name": "statue", "shape": { "type": "mesh", "path": "statue.glb" } }));
         std::fs::write(&scene, s.to_string()).unwrap();
         r.scene = "half.json".into();
         write_json(&p, &r, true).unwrap();
         open(&p, &mut d).unwrap();
         assert_eq!(d.world.scene.obstacles.len(), 10, "the room's own obstacles");
-        assert!(d.message.as_deref().is_some_and(|m| m.contains("statue.glb") && m.contains("left out")), "{:?}", d.message);
+        assert!(
+            d.message.as_deref().is_some_and(|m| m.contains("statue.glb") && m.contains("left out")),
+            "{:?}",
+            d.message
+        );
         // Saving keeps what the designer wrote.
         let out = dir.path().join("saved.json");
         d.path = Some(out.clone());

@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use super::camera::{Preset, ViewRequest};
 use super::convert::{from_bevy, to_bevy};
 use super::files::{FileAction, FileRequest};
-use super::state::{Doc, Playback, Plans, Selection, ViewOptions};
+use super::state::{Doc, Plans, Playback, Selection, ViewOptions};
 use super::ui::{UiCapture, ViewportCamera, delete_selected};
 use crate::routine::{ANY, Edit, Primitive};
 
@@ -63,7 +63,9 @@ pub fn mouse(
             .primitives
             .iter()
             .enumerate()
-            .filter_map(|(i, p)| camera.world_to_viewport(gt, to_bevy(&Vector3::from(p.target))).ok().map(|s| (i, s.distance(cursor))))
+            .filter_map(|(i, p)| {
+                camera.world_to_viewport(gt, to_bevy(&Vector3::from(p.target))).ok().map(|s| (i, s.distance(cursor)))
+            })
             .filter(|(_, d)| *d < 14.0)
             .min_by(|a, b| a.1.total_cmp(&b.1));
         if let Some((i, _)) = nearest {
@@ -105,7 +107,14 @@ pub fn mouse(
     }
 }
 
-fn add_at_cursor(doc: &mut Doc, sel: &mut Selection, view: &ViewOptions, camera: &Camera, gt: &GlobalTransform, window: &Window) {
+fn add_at_cursor(
+    doc: &mut Doc,
+    sel: &mut Selection,
+    view: &ViewOptions,
+    camera: &Camera,
+    gt: &GlobalTransform,
+    window: &Window,
+) {
     let Some((o, d)) = cursor_ray(camera, gt, window) else { return };
     let d = d.normalize();
     let clearance = doc.world.scene.drone_radius + doc.world.scene.safety_margin + 0.2;
@@ -128,9 +137,16 @@ fn add_at_cursor(doc: &mut Doc, sel: &mut Selection, view: &ViewOptions, camera:
     };
     // A click past the venue's edge lands on its flyable box, not outside it.
     let b = crate::plan::preview::flyable_bounds(&doc.world);
-    let target = Vector3::new(target.x.clamp(b.min[0], b.max[0]), target.y.clamp(b.min[1], b.max[1]), target.z.clamp(b.min[2], b.max[2]));
+    let target = Vector3::new(
+        target.x.clamp(b.min[0], b.max[0]),
+        target.y.clamp(b.min[1], b.max[1]),
+        target.z.clamp(b.min[2], b.max[2]),
+    );
     let index = sel.primitive.map_or(doc.routine.primitives.len(), |i| i + 1).min(doc.routine.primitives.len());
-    doc.edit(Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into(), mirrored: None } }, None);
+    doc.edit(
+        Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into(), mirrored: None } },
+        None,
+    );
     sel.primitive = Some(index);
 }
 
@@ -155,7 +171,8 @@ pub fn shortcuts(
     }
     // A modifier released within the same frame as the key still counts (at a few frames per
     // second a quick Ctrl+Z is pressed and released between two frames).
-    let held = |a: KeyCode, b: KeyCode| keys.pressed(a) || keys.pressed(b) || keys.just_released(a) || keys.just_released(b);
+    let held =
+        |a: KeyCode, b: KeyCode| keys.pressed(a) || keys.pressed(b) || keys.just_released(a) || keys.just_released(b);
     let ctrl = held(KeyCode::ControlLeft, KeyCode::ControlRight);
     let shift = held(KeyCode::ShiftLeft, KeyCode::ShiftRight);
     if ctrl && keys.just_pressed(KeyCode::KeyZ) {
@@ -190,7 +207,13 @@ pub fn shortcuts(
         doc.edit(Edit::SetManeuver { index: i, from, to: names[next].clone() }, None);
     }
     // `]` / `[` select the next / previous primitive (Tab belongs to egui's focus).
-    let step = if keys.just_pressed(KeyCode::BracketRight) { Some(1) } else if keys.just_pressed(KeyCode::BracketLeft) { Some(-1) } else { None };
+    let step = if keys.just_pressed(KeyCode::BracketRight) {
+        Some(1)
+    } else if keys.just_pressed(KeyCode::BracketLeft) {
+        Some(-1)
+    } else {
+        None
+    };
     if let Some(s) = step
         && !doc.routine.primitives.is_empty()
     {
@@ -206,7 +229,13 @@ pub fn shortcuts(
     if keys.just_pressed(KeyCode::F1) {
         view.help = !view.help;
     }
-    for (k, p) in [(KeyCode::Digit1, Preset::Top), (KeyCode::Digit2, Preset::Side), (KeyCode::Digit3, Preset::Perspective), (KeyCode::Digit4, Preset::Follow), (KeyCode::KeyF, Preset::Perspective)] {
+    for (k, p) in [
+        (KeyCode::Digit1, Preset::Top),
+        (KeyCode::Digit2, Preset::Side),
+        (KeyCode::Digit3, Preset::Perspective),
+        (KeyCode::Digit4, Preset::Follow),
+        (KeyCode::KeyF, Preset::Perspective),
+    ] {
         if keys.just_pressed(k) {
             view_req.0 = Some(p);
         }

@@ -32,7 +32,7 @@ use bevy::window::{ExitCondition, PresentMode};
 use bevy_egui::{EguiGlobalSettings, EguiPlugin, EguiPrimaryContextPass, PrimaryEguiContext};
 
 use self::camera::{Orbit, Preset, ViewRequest};
-use self::state::{Doc, Planner, Playback, Plans, Selection, ViewOptions};
+use self::state::{Doc, Planner, Plans, Playback, Selection, ViewOptions};
 use crate::flight::Quadrotor;
 use crate::maneuver::Library;
 use crate::routine::Routine;
@@ -56,22 +56,47 @@ impl Plugin for EditorPlugin {
             .init_resource::<ui::FrameRate>()
             .init_resource::<input::Drag>()
             .add_systems(Startup, spawn_cameras)
-            .add_systems(Update, ((state::request_plans, state::receive_plans).chain(), camera::update_camera, ui::measure_fps))
+            .add_systems(
+                Update,
+                ((state::request_plans, state::receive_plans).chain(), camera::update_camera, ui::measure_fps),
+            )
             .add_systems(EguiPrimaryContextPass, ui::panels);
         if self.interactive {
-            app.insert_resource(files::FileRequest::load())
-                .add_systems(Update, (camera::orbit_input, input::mouse, input::shortcuts, input::advance_playback, files::file_system, window_title));
+            app.insert_resource(files::FileRequest::load()).add_systems(
+                Update,
+                (
+                    camera::orbit_input,
+                    input::mouse,
+                    input::shortcuts,
+                    input::advance_playback,
+                    files::file_system,
+                    window_title,
+                ),
+            );
         } else {
             app.init_resource::<files::FileRequest>();
         }
     }
 }
 
-fn spawn_cameras(mut commands: Commands, doc: Res<Doc>, plans: Res<Plans>, target: Option<Res<OffscreenTarget>>, mut egui: ResMut<EguiGlobalSettings>) {
+fn spawn_cameras(
+    mut commands: Commands,
+    doc: Res<Doc>,
+    plans: Res<Plans>,
+    target: Option<Res<OffscreenTarget>>,
+    mut egui: ResMut<EguiGlobalSettings>,
+) {
     egui.auto_create_primary_context = false;
     let (lo, hi) = camera::routine_box(&doc, &plans);
     let orbit = Orbit::framing(lo, hi, Preset::Perspective);
-    let mut cam3d = commands.spawn((Camera3d::default(), Camera { order: 0, ..default() }, Msaa::Off, orbit, orbit.transform(), ui::ViewportCamera));
+    let mut cam3d = commands.spawn((
+        Camera3d::default(),
+        Camera { order: 0, ..default() },
+        Msaa::Off,
+        orbit,
+        orbit.transform(),
+        ui::ViewportCamera,
+    ));
     if let Some(t) = &target {
         cam3d.insert(RenderTarget::Image(t.0.clone().into()));
     }
@@ -80,7 +105,15 @@ fn spawn_cameras(mut commands: Commands, doc: Res<Doc>, plans: Res<Plans>, targe
         PrimaryEguiContext,
         Camera2d,
         RenderLayers::none(),
-        Camera { order: 1, output_mode: CameraOutputMode::Write { blend_state: Some(bevy::render::render_resource::BlendState::ALPHA_BLENDING), clear_color: ClearColorConfig::None }, clear_color: ClearColorConfig::Custom(Color::NONE), ..default() },
+        Camera {
+            order: 1,
+            output_mode: CameraOutputMode::Write {
+                blend_state: Some(bevy::render::render_resource::BlendState::ALPHA_BLENDING),
+                clear_color: ClearColorConfig::None,
+            },
+            clear_color: ClearColorConfig::Custom(Color::NONE),
+            ..default()
+        },
     ));
     if let Some(t) = &target {
         cam_ui.insert(RenderTarget::Image(t.0.clone().into()));
@@ -136,7 +169,10 @@ pub fn run(launch: Launch) -> Result<()> {
     let planner = match &launch.model {
         Some(dir) => {
             let mut p = Planner::default();
-            p.model = Ok(Arc::new(crate::diffusion::sampler::Model::load(dir).with_context(|| format!("{}: cannot load the model", dir.display()))?));
+            p.model = Ok(Arc::new(
+                crate::diffusion::sampler::Model::load(dir)
+                    .with_context(|| format!("{}: cannot load the model", dir.display()))?,
+            ));
             p.proposer = state::Proposer::Model;
             p
         }
@@ -144,7 +180,12 @@ pub fn run(launch: Launch) -> Result<()> {
     };
     App::new()
         .add_plugins(DefaultPlugins.set(WindowPlugin {
-            primary_window: Some(Window { title: doc.title(), resolution: (1400, 900).into(), present_mode: PresentMode::AutoNoVsync, ..default() }),
+            primary_window: Some(Window {
+                title: doc.title(),
+                resolution: (1400, 900).into(),
+                present_mode: PresentMode::AutoNoVsync,
+                ..default()
+            }),
             close_when_requested: false,
             ..default()
         }))
@@ -186,7 +227,8 @@ struct PipelinesReady(Arc<AtomicBool>);
 struct Captured(Arc<Mutex<Option<Image>>>);
 
 fn check_pipelines(cache: Res<PipelineCache>, ready: Res<PipelinesReady>) {
-    let ok = cache.waiting_pipelines().count() == 0 && cache.pipelines().all(|p| matches!(p.state, CachedPipelineState::Ok(_)));
+    let ok = cache.waiting_pipelines().count() == 0
+        && cache.pipelines().all(|p| matches!(p.state, CachedPipelineState::Ok(_)));
     ready.0.store(ok, Ordering::Relaxed);
 }
 
@@ -239,7 +281,8 @@ pub fn render(opts: &RenderOptions) -> Result<image::RgbaImage> {
         routine.scene = s.clone();
     }
     let dir = opts.routine.parent().unwrap_or(Path::new(".")).to_path_buf();
-    let world = World::load(&routine.scene_path(&dir)).with_context(|| format!("{}: `scene`", opts.routine.display()))?;
+    let world =
+        World::load(&routine.scene_path(&dir)).with_context(|| format!("{}: `scene`", opts.routine.display()))?;
     let doc = Doc::new(routine, Some(opts.routine.clone()), Arc::new(world), Arc::new(library), Quadrotor::default());
     let (w, h) = opts.size;
     if !(16..=8192).contains(&w) || !(16..=8192).contains(&h) {
@@ -250,7 +293,12 @@ pub fn render(opts: &RenderOptions) -> Result<image::RgbaImage> {
     let mut app = App::new();
     app.add_plugins(
         DefaultPlugins
-            .set(WindowPlugin { primary_window: None, exit_condition: ExitCondition::DontExit, close_when_requested: false, ..default() })
+            .set(WindowPlugin {
+                primary_window: None,
+                exit_condition: ExitCondition::DontExit,
+                close_when_requested: false,
+                ..default()
+            })
             .disable::<bevy::winit::WinitPlugin>()
             .disable::<bevy::log::LogPlugin>(),
     )
@@ -261,7 +309,10 @@ pub fn render(opts: &RenderOptions) -> Result<image::RgbaImage> {
     let mut planner = Planner::default();
     planner.blocking = true;
     if let Some(dir) = &opts.model {
-        planner.model = Ok(Arc::new(crate::diffusion::sampler::Model::load(dir).with_context(|| format!("{}: cannot load the model", dir.display()))?));
+        planner.model = Ok(Arc::new(
+            crate::diffusion::sampler::Model::load(dir)
+                .with_context(|| format!("{}: cannot load the model", dir.display()))?,
+        ));
         planner.proposer = state::Proposer::Model;
     }
     app.insert_resource(OffscreenTarget(handle))

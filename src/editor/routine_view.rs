@@ -6,7 +6,7 @@ use bevy::prelude::*;
 use nalgebra::Vector3;
 
 use super::convert::{rotation_to_bevy, to_bevy};
-use super::state::{ColorBy, Doc, Playback, Plans, Selection, ViewOptions};
+use super::state::{ColorBy, Doc, Plans, Playback, Selection, ViewOptions};
 
 /// The colour of a maneuver (timeline, markers).
 pub fn maneuver_color(name: &str) -> Color {
@@ -23,7 +23,8 @@ pub fn maneuver_color(name: &str) -> Color {
 /// Blue → green → yellow → red over `[0, 1]`.
 pub fn ramp(x: f64) -> Color {
     let x = x.clamp(0.0, 1.0) as f32;
-    let (r, g, b) = if x < 0.5 { (0.0, 2.0 * x, 1.0 - 2.0 * x) } else { (2.0 * (x - 0.5), 1.0 - 2.0 * (x - 0.5) * 0.6, 0.0) };
+    let (r, g, b) =
+        if x < 0.5 { (0.0, 2.0 * x, 1.0 - 2.0 * x) } else { (2.0 * (x - 0.5), 1.0 - 2.0 * (x - 0.5) * 0.6, 0.0) };
     Color::srgb(0.15 + 0.85 * r, 0.2 + 0.8 * g, 0.15 + 0.85 * b)
 }
 
@@ -40,28 +41,46 @@ impl Plugin for RoutineViewPlugin {
     }
 }
 
-fn spawn_drone(mut commands: Commands, mut meshes: ResMut<Assets<Mesh>>, mut materials: ResMut<Assets<StandardMaterial>>) {
+fn spawn_drone(
+    mut commands: Commands,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut materials: ResMut<Assets<StandardMaterial>>,
+) {
     let body = materials.add(StandardMaterial { base_color: Color::srgb(0.12, 0.12, 0.13), ..default() });
-    let rotor = materials.add(StandardMaterial { base_color: Color::srgba(0.85, 0.85, 0.9, 0.6), alpha_mode: AlphaMode::Blend, ..default() });
+    let rotor = materials.add(StandardMaterial {
+        base_color: Color::srgba(0.85, 0.85, 0.9, 0.6),
+        alpha_mode: AlphaMode::Blend,
+        ..default()
+    });
     let nose = materials.add(StandardMaterial { base_color: Color::srgb(0.9, 0.2, 0.2), ..default() });
     // Bevy axes of the body: x forward, y = body z (up), −z = body y (left).
-    commands
-        .spawn((Transform::default(), Visibility::Hidden, Drone))
-        .with_children(|c| {
-            c.spawn((Mesh3d(meshes.add(Cuboid::new(0.14, 0.05, 0.09))), MeshMaterial3d(body.clone()), Transform::default()));
-            c.spawn((Mesh3d(meshes.add(Cuboid::new(0.05, 0.03, 0.03))), MeshMaterial3d(nose), Transform::from_xyz(0.09, 0.0, 0.0)));
-            for k in 0..4 {
-                let a = std::f32::consts::FRAC_PI_4 + k as f32 * std::f32::consts::FRAC_PI_2;
-                let (s, c2) = a.sin_cos();
-                let arm = 0.12;
-                c.spawn((
-                    Mesh3d(meshes.add(Cuboid::new(arm, 0.015, 0.02))),
-                    MeshMaterial3d(body.clone()),
-                    Transform::from_xyz(c2 * arm * 0.5, 0.0, -s * arm * 0.5).with_rotation(Quat::from_rotation_y(a)),
-                ));
-                c.spawn((Mesh3d(meshes.add(Cylinder::new(0.065, 0.005))), MeshMaterial3d(rotor.clone()), Transform::from_xyz(c2 * arm, 0.03, -s * arm)));
-            }
-        });
+    commands.spawn((Transform::default(), Visibility::Hidden, Drone)).with_children(|c| {
+        c.spawn((
+            Mesh3d(meshes.add(Cuboid::new(0.14, 0.05, 0.09))),
+            MeshMaterial3d(body.clone()),
+            Transform::default(),
+        ));
+        c.spawn((
+            Mesh3d(meshes.add(Cuboid::new(0.05, 0.03, 0.03))),
+            MeshMaterial3d(nose),
+            Transform::from_xyz(0.09, 0.0, 0.0),
+        ));
+        for k in 0..4 {
+            let a = std::f32::consts::FRAC_PI_4 + k as f32 * std::f32::consts::FRAC_PI_2;
+            let (s, c2) = a.sin_cos();
+            let arm = 0.12;
+            c.spawn((
+                Mesh3d(meshes.add(Cuboid::new(arm, 0.015, 0.02))),
+                MeshMaterial3d(body.clone()),
+                Transform::from_xyz(c2 * arm * 0.5, 0.0, -s * arm * 0.5).with_rotation(Quat::from_rotation_y(a)),
+            ));
+            c.spawn((
+                Mesh3d(meshes.add(Cylinder::new(0.065, 0.005))),
+                MeshMaterial3d(rotor.clone()),
+                Transform::from_xyz(c2 * arm, 0.03, -s * arm),
+            ));
+        }
+    });
 }
 
 fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res<ViewOptions>, mut gizmos: Gizmos) {
@@ -82,7 +101,14 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
         };
         gizmos.sphere(iso(&t), if sel.primitive == Some(i) { 0.3 } else { 0.22 }, color);
         gizmos.line(to_bevy(&t), to_bevy(&Vector3::new(t.x, t.y, floor)), color.with_alpha(0.45));
-        gizmos.circle(Isometry3d::new(to_bevy(&Vector3::new(t.x, t.y, floor + 0.01)), Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2)), 0.25, color.with_alpha(0.45));
+        gizmos.circle(
+            Isometry3d::new(
+                to_bevy(&Vector3::new(t.x, t.y, floor + 0.01)),
+                Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2),
+            ),
+            0.25,
+            color.with_alpha(0.45),
+        );
     }
     // The flight: post-processed (coloured) once ready, else the primitives as planned (grey).
     if plans.post.is_some() {
@@ -95,7 +121,11 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
                 let c = match view.color_by {
                     ColorBy::Speed => ramp(s.speed / doc.quad.v_max),
                     ColorBy::Clearance => {
-                        if s.clearance < clearance { Color::srgb(1.0, 0.1, 0.1) } else { ramp(1.0 - ((s.clearance - clearance) / 2.0).min(1.0) * 0.5) }
+                        if s.clearance < clearance {
+                            Color::srgb(1.0, 0.1, 0.1)
+                        } else {
+                            ramp(1.0 - ((s.clearance - clearance) / 2.0).min(1.0) * 0.5)
+                        }
                     }
                 };
                 (to_bevy(&s.pos), c)
@@ -108,12 +138,20 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
         }
         for p in &plans.primitives {
             let pts: Vec<Vec3> = p.trajectory.sample(0.05).iter().map(|s| to_bevy(&s.pos)).collect();
-            gizmos.linestrip(pts, if p.report.passed { Color::srgba(0.8, 0.8, 0.8, 0.6) } else { Color::srgba(1.0, 0.35, 0.3, 0.8) });
+            gizmos.linestrip(
+                pts,
+                if p.report.passed { Color::srgba(0.8, 0.8, 0.8, 0.6) } else { Color::srgba(1.0, 0.35, 0.3, 0.8) },
+            );
         }
     }
 }
 
-fn move_drone(plans: Res<Plans>, playback: Res<Playback>, mut drone: Query<(&mut Transform, &mut Visibility), With<Drone>>, mut gizmos: Gizmos) {
+fn move_drone(
+    plans: Res<Plans>,
+    playback: Res<Playback>,
+    mut drone: Query<(&mut Transform, &mut Visibility), With<Drone>>,
+    mut gizmos: Gizmos,
+) {
     let Ok((mut tf, mut vis)) = drone.single_mut() else { return };
     let Some(s) = plans.flown_at(playback.t) else {
         *vis = Visibility::Hidden;
@@ -122,7 +160,11 @@ fn move_drone(plans: Res<Plans>, playback: Res<Playback>, mut drone: Query<(&mut
     *vis = Visibility::Visible;
     let (p, r) = (s.pos, s.rot);
     // Body axes in Bevy: the model's x forward, y up (= body z), z = −body y.
-    let model = nalgebra::Matrix3::from_columns(&[r.column(0).into_owned(), r.column(2).into_owned(), -r.column(1).into_owned()]);
+    let model = nalgebra::Matrix3::from_columns(&[
+        r.column(0).into_owned(),
+        r.column(2).into_owned(),
+        -r.column(1).into_owned(),
+    ]);
     *tf = Transform::from_translation(to_bevy(&p)).with_rotation(rotation_to_bevy(&model)).with_scale(Vec3::splat(2.0));
     let axis = |k: usize| r.column(k).into_owned();
     gizmos.arrow(to_bevy(&p), to_bevy(&(p + axis(0) * 0.6)), Color::srgb(0.95, 0.25, 0.25));

@@ -13,8 +13,8 @@ use bevy::prelude::*;
 use crate::diffusion::sampler::Model;
 use crate::flight::Quadrotor;
 use crate::maneuver::Library;
-use crate::plan::generate::{Event, GenerateSettings};
 use crate::plan::PostResult;
+use crate::plan::generate::{Event, GenerateSettings};
 use crate::plan::preview::{self, PreviewSettings, PrimitivePlan};
 use crate::routine::{Edit, History, Issue, Reach, Routine};
 use crate::world::World;
@@ -46,8 +46,25 @@ pub struct Doc {
 
 impl Doc {
     /// A document over `routine` in `world`.
-    pub fn new(routine: Routine, path: Option<PathBuf>, world: Arc<World>, library: Arc<Library>, quad: Quadrotor) -> Self {
-        let mut d = Doc { routine, history: History::default(), path, world, library, quad, issues: Vec::new(), revision: 0, dirty_from: Some(0), message: None };
+    pub fn new(
+        routine: Routine,
+        path: Option<PathBuf>,
+        world: Arc<World>,
+        library: Arc<Library>,
+        quad: Quadrotor,
+    ) -> Self {
+        let mut d = Doc {
+            routine,
+            history: History::default(),
+            path,
+            world,
+            library,
+            quad,
+            issues: Vec::new(),
+            revision: 0,
+            dirty_from: Some(0),
+            message: None,
+        };
         d.refresh();
         d
     }
@@ -110,7 +127,11 @@ impl Doc {
 
     /// The title for the window and the status bar.
     pub fn title(&self) -> String {
-        let name = self.path.as_ref().and_then(|p| p.file_name()).map_or("untitled".to_string(), |n| n.to_string_lossy().into_owned());
+        let name = self
+            .path
+            .as_ref()
+            .and_then(|p| p.file_name())
+            .map_or("untitled".to_string(), |n| n.to_string_lossy().into_owned());
         format!("{}{} — aerodm", name, if self.history.dirty() { " •" } else { "" })
     }
 }
@@ -149,7 +170,15 @@ pub fn sample_flown(post: &PostResult, world: &World) -> Vec<FlownSample> {
             let t = (k as f64 * FLOWN_DT).min(traj.duration());
             let o = track.flat_output(t)?;
             let pos = traj.eval(t, 0);
-            Some(FlownSample { t, pos, speed: traj.eval(t, 1).norm(), rot: o.rotation, thrust: o.thrust, omega: o.omega, clearance: world.signed_distance(&pos) })
+            Some(FlownSample {
+                t,
+                pos,
+                speed: traj.eval(t, 1).norm(),
+                rot: o.rotation,
+                thrust: o.thrust,
+                omega: o.omega,
+                clearance: world.signed_distance(&pos),
+            })
         })
         .collect()
 }
@@ -261,7 +290,18 @@ impl Planner {
 
 /// Generates the routine with the model, then post-processes its frames.
 #[allow(clippy::too_many_arguments)]
-fn run_generate(tx: &Sender<PlanMsg>, revision: u64, routine: &Routine, world: &World, library: &Library, quad: &Quadrotor, model: &Model, settings: &PreviewSettings, generate: &GenerateSettings, cancel: &AtomicBool) {
+fn run_generate(
+    tx: &Sender<PlanMsg>,
+    revision: u64,
+    routine: &Routine,
+    world: &World,
+    library: &Library,
+    quad: &Quadrotor,
+    model: &Model,
+    settings: &PreviewSettings,
+    generate: &GenerateSettings,
+    cancel: &AtomicBool,
+) {
     if routine.primitives.is_empty() {
         return;
     }
@@ -276,10 +316,17 @@ fn run_generate(tx: &Sender<PlanMsg>, revision: u64, routine: &Routine, world: &
                 let _ = tx.send(PlanMsg::Step(revision, primitive, k));
             }
             Event::Primitive { primitive, track } => {
-                let per: Vec<Vec<nalgebra::Vector3<f64>>> =
-                    (0..track.primitives()).map(|i| track.pos[track.starts[i] - 1..track.starts.get(i + 1).copied().unwrap_or(track.pos.len())].to_vec()).collect();
+                let per: Vec<Vec<nalgebra::Vector3<f64>>> = (0..track.primitives())
+                    .map(|i| {
+                        track.pos[track.starts[i] - 1..track.starts.get(i + 1).copied().unwrap_or(track.pos.len())]
+                            .to_vec()
+                    })
+                    .collect();
                 let _ = tx.send(PlanMsg::Generated(revision, per));
-                let _ = tx.send(PlanMsg::Started(revision, (primitive + 1 < routine.primitives.len()).then_some(primitive + 1)));
+                let _ = tx.send(PlanMsg::Started(
+                    revision,
+                    (primitive + 1 < routine.primitives.len()).then_some(primitive + 1),
+                ));
             }
         }
         std::ops::ControlFlow::Continue(())
@@ -304,7 +351,17 @@ fn run_generate(tx: &Sender<PlanMsg>, revision: u64, routine: &Routine, world: &
     }
 }
 
-fn run_plan(tx: &Sender<PlanMsg>, revision: u64, routine: &Routine, keep: Vec<PrimitivePlan>, world: &World, library: &Library, quad: &Quadrotor, settings: &PreviewSettings, cancel: &AtomicBool) {
+fn run_plan(
+    tx: &Sender<PlanMsg>,
+    revision: u64,
+    routine: &Routine,
+    keep: Vec<PrimitivePlan>,
+    world: &World,
+    library: &Library,
+    quad: &Quadrotor,
+    settings: &PreviewSettings,
+    cancel: &AtomicBool,
+) {
     if routine.primitives.is_empty() {
         return;
     }
@@ -364,10 +421,19 @@ pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner
     let cancel = Arc::new(AtomicBool::new(false));
     planner.cancel = Some(cancel.clone());
     planner.started = Some(Instant::now());
-    let (tx, routine, world, library, quad, settings, revision) = (planner.tx.clone(), doc.routine.clone(), doc.world.clone(), doc.library.clone(), doc.quad, planner.settings, doc.revision);
+    let (tx, routine, world, library, quad, settings, revision) = (
+        planner.tx.clone(),
+        doc.routine.clone(),
+        doc.world.clone(),
+        doc.library.clone(),
+        doc.quad,
+        planner.settings,
+        doc.revision,
+    );
     if let Some(m) = model {
         let generate = planner.generate;
-        let run = move || run_generate(&tx, revision, &routine, &world, &library, &quad, &m, &settings, &generate, &cancel);
+        let run =
+            move || run_generate(&tx, revision, &routine, &world, &library, &quad, &m, &settings, &generate, &cancel);
         if planner.blocking {
             run();
         } else {
@@ -390,9 +456,12 @@ pub fn receive_plans(mut plans: ResMut<Plans>, planner: Res<Planner>, time: Res<
     let Ok(rx) = planner.rx.lock() else { return };
     while let Ok(msg) = rx.try_recv() {
         match msg {
-            PlanMsg::Started(r, primitive) if r == plans.revision => plans.status = PlanStatus::Running { primitive, since: time.elapsed_secs_f64(), step: None },
+            PlanMsg::Started(r, primitive) if r == plans.revision => {
+                plans.status = PlanStatus::Running { primitive, since: time.elapsed_secs_f64(), step: None }
+            }
             PlanMsg::Step(r, primitive, k) if r == plans.revision => {
-                let since = if let PlanStatus::Running { since, .. } = plans.status { since } else { time.elapsed_secs_f64() };
+                let since =
+                    if let PlanStatus::Running { since, .. } = plans.status { since } else { time.elapsed_secs_f64() };
                 plans.status = PlanStatus::Running { primitive: Some(primitive), since, step: Some(k) };
             }
             PlanMsg::Generated(r, g) if r == plans.revision => plans.generated = g,

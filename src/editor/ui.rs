@@ -14,7 +14,7 @@ use nalgebra::Vector3;
 use super::camera::{Preset, ViewRequest};
 use super::files::FileRequest;
 use super::routine_view::maneuver_color;
-use super::state::{ColorBy, Doc, PlanStatus, Playback, Plans, Selection, ViewOptions};
+use super::state::{ColorBy, Doc, PlanStatus, Plans, Playback, Selection, ViewOptions};
 use crate::routine::{ANY, Edit, Primitive};
 
 /// Whether egui wants the pointer / keyboard this frame (the viewport ignores them then).
@@ -48,11 +48,20 @@ pub struct FrameRate(pub f64);
 
 fn to_egui(c: Color) -> egui::Color32 {
     let s = c.to_srgba();
-    egui::Color32::from_rgba_unmultiplied((s.red * 255.0) as u8, (s.green * 255.0) as u8, (s.blue * 255.0) as u8, (s.alpha * 255.0) as u8)
+    egui::Color32::from_rgba_unmultiplied(
+        (s.red * 255.0) as u8,
+        (s.green * 255.0) as u8,
+        (s.blue * 255.0) as u8,
+        (s.alpha * 255.0) as u8,
+    )
 }
 
 fn title(doc: &Doc, name: &str) -> String {
-    if name == ANY { "Any (model's choice)".into() } else { doc.library.get(name).map_or(name.to_string(), |m| m.title.clone()) }
+    if name == ANY {
+        "Any (model's choice)".into()
+    } else {
+        doc.library.get(name).map_or(name.to_string(), |m| m.title.clone())
+    }
 }
 
 /// Draws every panel and sets the viewport.
@@ -74,7 +83,11 @@ pub fn panels(
     mut drag_id: Local<u64>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?.clone();
-    let mut root = egui::Ui::new(ctx.clone(), "root".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+    let mut root = egui::Ui::new(
+        ctx.clone(),
+        "root".into(),
+        egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()),
+    );
     // Everything outside last frame's 3-D view is panel: fill it first, so no pixel the
     // panels leave unpainted shows a stale frame.
     let full = ctx.viewport_rect();
@@ -92,7 +105,8 @@ pub fn panels(
     } else {
         root.painter().rect_filled(full, 0.0, fill);
     }
-    egui::Panel::top("menu").show(&mut root, |ui| menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files));
+    egui::Panel::top("menu")
+        .show(&mut root, |ui| menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files));
     if let Some(msg) = doc.message.clone() {
         let mut dismiss = false;
         super::files::banner(&mut root, "Problem", |ui| {
@@ -104,11 +118,22 @@ pub fn panels(
         }
     }
     files.show_dialogs(&mut root, &mut doc);
-    egui::Panel::bottom("status").exact_size(22.0).show(&mut root, |ui| status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }));
-    egui::Panel::bottom("timeline").exact_size(240.0).show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback));
-    egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| side_panel(ui, &mut doc, &plans, &mut planner, &mut sel, &mut drag_id));
+    egui::Panel::bottom("status")
+        .exact_size(22.0)
+        .show(&mut root, |ui| status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }));
+    egui::Panel::bottom("timeline")
+        .exact_size(240.0)
+        .show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback));
+    egui::Panel::left("routine")
+        .resizable(true)
+        .default_size(300.0)
+        .show(&mut root, |ui| side_panel(ui, &mut doc, &plans, &mut planner, &mut sel, &mut drag_id));
     if view.help {
-        egui::Window::new("Keyboard and mouse").collapsible(false).resizable(false).anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(&ctx, |ui| help(ui, &mut view.help));
+        egui::Window::new("Keyboard and mouse")
+            .collapsible(false)
+            .resizable(false)
+            .anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO)
+            .show(&ctx, |ui| help(ui, &mut view.help));
     }
     capture.pointer = ctx.egui_wants_pointer_input() || ctx.is_pointer_over_egui();
     capture.keyboard = ctx.egui_wants_keyboard_input();
@@ -117,7 +142,10 @@ pub fn panels(
     capture.view = Some(free);
     let scale = windows.single().map_or(ctx.pixels_per_point(), |w| w.scale_factor());
     if let Ok(mut cam) = cams.single_mut() {
-        let target = cam.physical_target_size().unwrap_or(UVec2::new((ctx.viewport_rect().width() * scale) as u32, (ctx.viewport_rect().height() * scale) as u32));
+        let target = cam.physical_target_size().unwrap_or(UVec2::new(
+            (ctx.viewport_rect().width() * scale) as u32,
+            (ctx.viewport_rect().height() * scale) as u32,
+        ));
         let pos = UVec2::new((free.left() * scale).round() as u32, (free.top() * scale).round() as u32);
         let size = UVec2::new((free.width() * scale).round() as u32, (free.height() * scale).round() as u32);
         if size.x >= 8 && size.y >= 8 && pos.x + size.x <= target.x && pos.y + size.y <= target.y {
@@ -130,7 +158,14 @@ pub fn panels(
     Ok(())
 }
 
-fn menu_bar(ui: &mut egui::Ui, doc: &mut Doc, sel: &mut Selection, view: &mut ViewOptions, view_req: &mut ViewRequest, files: &mut FileRequest) {
+fn menu_bar(
+    ui: &mut egui::Ui,
+    doc: &mut Doc,
+    sel: &mut Selection,
+    view: &mut ViewOptions,
+    view_req: &mut ViewRequest,
+    files: &mut FileRequest,
+) {
     egui::MenuBar::new().ui(ui, |ui| {
         ui.menu_button("File", |ui| {
             if ui.button("New").clicked() {
@@ -177,7 +212,12 @@ fn menu_bar(ui: &mut egui::Ui, doc: &mut Doc, sel: &mut Selection, view: &mut Vi
             }
         });
         ui.menu_button("View", |ui| {
-            for (name, p) in [("Top  (1)", Preset::Top), ("Side  (2)", Preset::Side), ("Perspective  (3)", Preset::Perspective), ("Follow the drone  (4)", Preset::Follow)] {
+            for (name, p) in [
+                ("Top  (1)", Preset::Top),
+                ("Side  (2)", Preset::Side),
+                ("Perspective  (3)", Preset::Perspective),
+                ("Follow the drone  (4)", Preset::Follow),
+            ] {
                 if ui.button(name).clicked() {
                     view_req.0 = Some(p);
                 }
@@ -205,7 +245,10 @@ pub fn add_primitive(doc: &mut Doc, sel: &mut Selection, after: Option<usize>) {
     let index = after.map_or(doc.routine.primitives.len(), |i| i + 1);
     let from = doc.routine.start_of(index);
     let target = from + Vector3::new(4.0, 0.0, 0.0);
-    doc.edit(Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into(), mirrored: None } }, None);
+    doc.edit(
+        Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into(), mirrored: None } },
+        None,
+    );
     sel.primitive = Some(index);
 }
 
@@ -214,10 +257,18 @@ pub fn delete_selected(doc: &mut Doc, sel: &mut Selection) {
     let Some(i) = sel.primitive else { return };
     let Some(p) = doc.routine.primitives.get(i).cloned() else { return };
     doc.edit(Edit::Remove { index: i, primitive: p }, None);
-    sel.primitive = if doc.routine.primitives.is_empty() { None } else { Some(i.min(doc.routine.primitives.len() - 1)) };
+    sel.primitive =
+        if doc.routine.primitives.is_empty() { None } else { Some(i.min(doc.routine.primitives.len() - 1)) };
 }
 
-fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, planner: &mut super::state::Planner, sel: &mut Selection, drag_id: &mut u64) {
+fn side_panel(
+    ui: &mut egui::Ui,
+    doc: &mut Doc,
+    plans: &Plans,
+    planner: &mut super::state::Planner,
+    sel: &mut Selection,
+    drag_id: &mut u64,
+) {
     ui.heading("Routine");
     proposer(ui, doc, planner);
     let mut name = doc.routine.name.clone();
@@ -242,7 +293,8 @@ fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, planner: &mut sup
             add_primitive(doc, sel, None);
         }
     });
-    let durations: Vec<Option<f64>> = (0..doc.routine.primitives.len()).map(|i| plans.primitives.get(i).map(|p| p.trajectory.duration())).collect();
+    let durations: Vec<Option<f64>> =
+        (0..doc.routine.primitives.len()).map(|i| plans.primitives.get(i).map(|p| p.trajectory.duration())).collect();
     egui::ScrollArea::vertical().max_height(ui.available_height() * 0.5).id_salt("list").show(ui, |ui| {
         for i in 0..doc.routine.primitives.len() {
             let p = doc.routine.primitives[i].clone();
@@ -251,8 +303,20 @@ fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, planner: &mut sup
                 let (rect, _) = ui.allocate_exact_size(egui::vec2(10.0, 10.0), egui::Sense::hover());
                 ui.painter().rect_filled(rect, 2.0, to_egui(maneuver_color(&p.maneuver)));
                 let dur = durations[i].map_or("…".into(), |d| format!("{d:.1} s"));
-                let text = format!("{}. {}  ({:.1}, {:.1}, {:.1})  {dur}{}", i + 1, title(doc, &p.maneuver), p.target[0], p.target[1], p.target[2], if flagged { "  (!)" } else { "" });
-                let text = if flagged { egui::RichText::new(text).color(egui::Color32::from_rgb(255, 110, 100)) } else { egui::RichText::new(text) };
+                let text = format!(
+                    "{}. {}  ({:.1}, {:.1}, {:.1})  {dur}{}",
+                    i + 1,
+                    title(doc, &p.maneuver),
+                    p.target[0],
+                    p.target[1],
+                    p.target[2],
+                    if flagged { "  (!)" } else { "" }
+                );
+                let text = if flagged {
+                    egui::RichText::new(text).color(egui::Color32::from_rgb(255, 110, 100))
+                } else {
+                    egui::RichText::new(text)
+                };
                 if ui.selectable_label(sel.primitive == Some(i), text).clicked() {
                     sel.primitive = Some(i);
                 }
@@ -312,7 +376,11 @@ fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, planner: &mut sup
             doc.edit(Edit::Move { from: i, to: i - 1 }, None);
             sel.primitive = Some(i - 1);
         }
-        if ui.add_enabled(i + 1 < doc.routine.primitives.len(), egui::Button::new("Down")).on_hover_text("Move later").clicked() {
+        if ui
+            .add_enabled(i + 1 < doc.routine.primitives.len(), egui::Button::new("Down"))
+            .on_hover_text("Move later")
+            .clicked()
+        {
             doc.edit(Edit::Move { from: i, to: i + 1 }, None);
             sel.primitive = Some(i + 1);
         }
@@ -325,10 +393,20 @@ fn side_panel(ui: &mut egui::Ui, doc: &mut Doc, plans: &Plans, planner: &mut sup
     }
     if let Some(plan) = plans.primitives.get(i) {
         let r = &plan.report;
-        ui.label(format!("optimized: {:.2} s, max speed {:.1} m/s, thrust {:.1}–{:.1} m/s², |ω_xy| ≤ {:.1} rad/s", plan.trajectory.duration(), r.max_speed, r.thrust_min, r.thrust_max, r.max_omega_xy));
+        ui.label(format!(
+            "optimized: {:.2} s, max speed {:.1} m/s, thrust {:.1}–{:.1} m/s², |ω_xy| ≤ {:.1} rad/s",
+            plan.trajectory.duration(),
+            r.max_speed,
+            r.thrust_min,
+            r.thrust_max,
+            r.max_omega_xy
+        ));
         if !r.passed {
             for v in &r.violations {
-                ui.colored_label(egui::Color32::from_rgb(255, 170, 80), format!("{}: {:.2} beyond {:.2} at {:.2} s", v.constraint, v.value, v.limit, v.t));
+                ui.colored_label(
+                    egui::Color32::from_rgb(255, 170, 80),
+                    format!("{}: {:.2} beyond {:.2} at {:.2} s", v.constraint, v.value, v.limit, v.t),
+                );
             }
         }
     }
@@ -353,7 +431,8 @@ fn proposer(ui: &mut egui::Ui, doc: &mut Doc, planner: &mut super::state::Planne
                     ui.selectable_value(&mut planner.proposer, Proposer::Model, name(Proposer::Model));
                 }
                 Err(e) => {
-                    ui.add_enabled(false, egui::Button::new(name(Proposer::Model))).on_disabled_hover_text(format!("no model: {e}"));
+                    ui.add_enabled(false, egui::Button::new(name(Proposer::Model)))
+                        .on_disabled_hover_text(format!("no model: {e}"));
                 }
             }
         });
@@ -378,7 +457,9 @@ fn xyz(ui: &mut egui::Ui, id: &str, v: &mut [f64; 3], drag_id: &mut u64) -> bool
     ui.horizontal(|ui| {
         for (k, axis) in ["x", "y", "z"].iter().enumerate() {
             ui.label(*axis);
-            let r = ui.add(egui::DragValue::new(&mut v[k]).speed(0.05).fixed_decimals(2).suffix(" m").range(-500.0..=500.0)).on_hover_text(format!("{id} {axis} (m)"));
+            let r = ui
+                .add(egui::DragValue::new(&mut v[k]).speed(0.05).fixed_decimals(2).suffix(" m").range(-500.0..=500.0))
+                .on_hover_text(format!("{id} {axis} (m)"));
             if r.drag_started() || r.gained_focus() {
                 *drag_id += 1;
             }
@@ -402,44 +483,76 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
             playback.t = 0.0;
         }
         ui.add(egui::Slider::new(&mut playback.t, 0.0..=total.max(0.01)).text("s").fixed_decimals(2));
-        egui::ComboBox::from_id_salt("speed").selected_text(format!("×{}", playback.speed)).width(60.0).show_ui(ui, |ui| {
-            for s in [0.25, 0.5, 1.0, 2.0] {
-                ui.selectable_value(&mut playback.speed, s, format!("×{s}"));
-            }
-        });
+        egui::ComboBox::from_id_salt("speed").selected_text(format!("×{}", playback.speed)).width(60.0).show_ui(
+            ui,
+            |ui| {
+                for s in [0.25, 0.5, 1.0, 2.0] {
+                    ui.selectable_value(&mut playback.speed, s, format!("×{s}"));
+                }
+            },
+        );
     });
     // Timeline: one box per primitive, coloured by maneuver, width by duration.
     let (rect, resp) = ui.allocate_exact_size(egui::vec2(ui.available_width(), 26.0), egui::Sense::click_and_drag());
     let painter = ui.painter_at(rect);
     painter.rect_filled(rect, 3.0, egui::Color32::from_gray(35));
-    let starts: Vec<f64> = plans.primitives.iter().scan(0.0, |t, p| {
-        let s = *t;
-        *t += p.trajectory.duration();
-        Some(s)
-    }).collect();
-    let span = if plans.post.is_some() { total } else { plans.primitives.iter().map(|p| p.trajectory.duration()).sum::<f64>() }.max(1e-6);
+    let starts: Vec<f64> = plans
+        .primitives
+        .iter()
+        .scan(0.0, |t, p| {
+            let s = *t;
+            *t += p.trajectory.duration();
+            Some(s)
+        })
+        .collect();
+    let span = if plans.post.is_some() {
+        total
+    } else {
+        plans.primitives.iter().map(|p| p.trajectory.duration()).sum::<f64>()
+    }
+    .max(1e-6);
     let x_of = |t: f64| rect.left() + (t / span) as f32 * rect.width();
     for (i, (p, s)) in plans.primitives.iter().zip(&starts).enumerate() {
         let name = doc.routine.primitives.get(i).map_or(ANY, |p| p.maneuver.as_str());
         // Post-processing may retime the flight: scale the planned boxes onto its duration.
-        let scale = if plans.post.is_some() { total / plans.primitives.iter().map(|q| q.trajectory.duration()).sum::<f64>().max(1e-6) } else { 1.0 };
-        let r = egui::Rect::from_min_max(egui::pos2(x_of(s * scale), rect.top() + 2.0), egui::pos2(x_of((s + p.trajectory.duration()) * scale) - 1.0, rect.bottom() - 2.0));
+        let scale = if plans.post.is_some() {
+            total / plans.primitives.iter().map(|q| q.trajectory.duration()).sum::<f64>().max(1e-6)
+        } else {
+            1.0
+        };
+        let r = egui::Rect::from_min_max(
+            egui::pos2(x_of(s * scale), rect.top() + 2.0),
+            egui::pos2(x_of((s + p.trajectory.duration()) * scale) - 1.0, rect.bottom() - 2.0),
+        );
         let mut c = to_egui(maneuver_color(name));
         if sel.primitive != Some(i) {
             c = c.gamma_multiply(0.7);
         }
         painter.rect_filled(r, 2.0, c);
-        painter.text(r.left_center() + egui::vec2(4.0, 0.0), egui::Align2::LEFT_CENTER, format!("{} {:.1} s", i + 1, p.trajectory.duration() * scale), egui::FontId::proportional(11.0), egui::Color32::BLACK);
+        painter.text(
+            r.left_center() + egui::vec2(4.0, 0.0),
+            egui::Align2::LEFT_CENTER,
+            format!("{} {:.1} s", i + 1, p.trajectory.duration() * scale),
+            egui::FontId::proportional(11.0),
+            egui::Color32::BLACK,
+        );
     }
     if let Some(pos) = resp.interact_pointer_pos() {
         playback.t = (((pos.x - rect.left()) / rect.width()) as f64 * span).clamp(0.0, total);
         if resp.clicked() {
-            let scale = if plans.post.is_some() { total / plans.primitives.iter().map(|q| q.trajectory.duration()).sum::<f64>().max(1e-6) } else { 1.0 };
+            let scale = if plans.post.is_some() {
+                total / plans.primitives.iter().map(|q| q.trajectory.duration()).sum::<f64>().max(1e-6)
+            } else {
+                1.0
+            };
             sel.primitive = starts.iter().rposition(|&s| s * scale <= playback.t);
         }
     }
     let cursor = x_of(playback.t);
-    painter.line_segment([egui::pos2(cursor, rect.top()), egui::pos2(cursor, rect.bottom())], egui::Stroke::new(2.0, egui::Color32::WHITE));
+    painter.line_segment(
+        [egui::pos2(cursor, rect.top()), egui::pos2(cursor, rect.bottom())],
+        egui::Stroke::new(2.0, egui::Color32::WHITE),
+    );
     // Plots.
     if plans.flown.is_empty() {
         ui.label(match &plans.status {
@@ -451,13 +564,25 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
     }
     let q = &doc.quad;
     let ts: Vec<f64> = plans.flown.iter().map(|s| s.t).collect();
-    let series = |f: &dyn Fn(&super::state::FlownSample) -> f64| -> PlotPoints<'static> { ts.iter().zip(&plans.flown).map(|(t, s)| [*t, f(s)]).collect::<Vec<_>>().into() };
+    let series = |f: &dyn Fn(&super::state::FlownSample) -> f64| -> PlotPoints<'static> {
+        ts.iter().zip(&plans.flown).map(|(t, s)| [*t, f(s)]).collect::<Vec<_>>().into()
+    };
     let band = egui::Color32::from_rgba_unmultiplied(255, 90, 80, 150);
     let h = (ui.available_height() - 8.0).max(60.0);
     let w = (ui.available_width() / 3.0 - 8.0).max(100.0);
     let mut set_t: Option<f64> = None;
     ui.horizontal(|ui| {
-        let plot = |id: &str, label: &str| Plot::new(id.to_string()).height(h).width(w).link_cursor("time", [true, false]).allow_zoom(false).allow_drag(false).allow_scroll(false).y_axis_label(label.to_string()).x_axis_label("t (s)");
+        let plot = |id: &str, label: &str| {
+            Plot::new(id.to_string())
+                .height(h)
+                .width(w)
+                .link_cursor("time", [true, false])
+                .allow_zoom(false)
+                .allow_drag(false)
+                .allow_scroll(false)
+                .y_axis_label(label.to_string())
+                .x_axis_label("t (s)")
+        };
         let r = plot("speed", "speed (m/s)").include_y(0.0).include_y(q.v_max * 1.1).show(ui, |p| {
             p.line(Line::new("speed", series(&|s| s.speed)).color(egui::Color32::from_rgb(120, 200, 255)));
             p.hline(HLine::new("", q.v_max).color(band));
@@ -477,17 +602,23 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
         if r.response.clicked() || r.response.dragged() {
             set_t = r.inner.map(|c| c.x);
         }
-        let r = plot("rates", "body rates (rad/s)").include_y(-q.omega_xy_max * 1.1).include_y(q.omega_xy_max * 1.1).legend(egui_plot::Legend::default().position(egui_plot::Corner::LeftTop)).show(ui, |p| {
-            p.line(Line::new("ω_x", series(&|s| s.omega.x)).color(egui::Color32::from_rgb(240, 90, 90)));
-            p.line(Line::new("ω_y", series(&|s| s.omega.y)).color(egui::Color32::from_rgb(110, 220, 110)));
-            p.line(Line::new("ω_z", series(&|s| s.omega.z)).color(egui::Color32::from_rgb(110, 150, 255)));
-            p.hline(HLine::new("", q.omega_xy_max).color(band));
-            p.hline(HLine::new("", -q.omega_xy_max).color(band));
-            p.hline(HLine::new("", q.omega_z_max).color(egui::Color32::from_rgba_unmultiplied(120, 150, 255, 120)));
-            p.hline(HLine::new("", -q.omega_z_max).color(egui::Color32::from_rgba_unmultiplied(120, 150, 255, 120)));
-            p.vline(VLine::new("", playback.t).color(egui::Color32::WHITE));
-            p.pointer_coordinate()
-        });
+        let r = plot("rates", "body rates (rad/s)")
+            .include_y(-q.omega_xy_max * 1.1)
+            .include_y(q.omega_xy_max * 1.1)
+            .legend(egui_plot::Legend::default().position(egui_plot::Corner::LeftTop))
+            .show(ui, |p| {
+                p.line(Line::new("ω_x", series(&|s| s.omega.x)).color(egui::Color32::from_rgb(240, 90, 90)));
+                p.line(Line::new("ω_y", series(&|s| s.omega.y)).color(egui::Color32::from_rgb(110, 220, 110)));
+                p.line(Line::new("ω_z", series(&|s| s.omega.z)).color(egui::Color32::from_rgb(110, 150, 255)));
+                p.hline(HLine::new("", q.omega_xy_max).color(band));
+                p.hline(HLine::new("", -q.omega_xy_max).color(band));
+                p.hline(HLine::new("", q.omega_z_max).color(egui::Color32::from_rgba_unmultiplied(120, 150, 255, 120)));
+                p.hline(
+                    HLine::new("", -q.omega_z_max).color(egui::Color32::from_rgba_unmultiplied(120, 150, 255, 120)),
+                );
+                p.vline(VLine::new("", playback.t).color(egui::Color32::WHITE));
+                p.pointer_coordinate()
+            });
         if r.response.clicked() || r.response.dragged() {
             set_t = r.inner.map(|c| c.x);
         }
@@ -504,7 +635,11 @@ fn status_bar(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, fps: Option<f64>) {
         if n == 0 {
             ui.colored_label(egui::Color32::from_rgb(120, 220, 120), "targets valid");
         } else {
-            ui.colored_label(egui::Color32::from_rgb(255, 110, 100), format!("{n} issue{}: {}", if n == 1 { "" } else { "s" }, doc.issues[0])).on_hover_text(doc.issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("\n"));
+            ui.colored_label(
+                egui::Color32::from_rgb(255, 110, 100),
+                format!("{n} issue{}: {}", if n == 1 { "" } else { "s" }, doc.issues[0]),
+            )
+            .on_hover_text(doc.issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("\n"));
         }
         ui.separator();
         match &plans.status {
@@ -513,7 +648,12 @@ fn status_bar(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, fps: Option<f64>) {
             }
             PlanStatus::Running { primitive: Some(i), step: Some(k), .. } => {
                 ui.spinner();
-                ui.label(format!("sampling primitive {} of {} (denoising step {})", i + 1, doc.routine.primitives.len(), k));
+                ui.label(format!(
+                    "sampling primitive {} of {} (denoising step {})",
+                    i + 1,
+                    doc.routine.primitives.len(),
+                    k
+                ));
             }
             PlanStatus::Running { primitive: Some(i), .. } => {
                 ui.spinner();
@@ -527,10 +667,25 @@ fn status_bar(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, fps: Option<f64>) {
                 if let Some(post) = &plans.post {
                     let r = &post.report;
                     if r.passed {
-                        ui.colored_label(egui::Color32::from_rgb(120, 220, 120), format!("flyable: {:.1} s, every limit met, clearance ≥ {:.2} m", post.trajectory.duration(), r.whole.min_clearance));
+                        ui.colored_label(
+                            egui::Color32::from_rgb(120, 220, 120),
+                            format!(
+                                "flyable: {:.1} s, every limit met, clearance ≥ {:.2} m",
+                                post.trajectory.duration(),
+                                r.whole.min_clearance
+                            ),
+                        );
                     } else {
-                        let what: Vec<String> = r.failures.iter().take(3).map(|f| format!("{} (primitive {})", f.constraint, f.primitive + 1)).collect();
-                        ui.colored_label(egui::Color32::from_rgb(255, 170, 80), format!("NOT flyable: {}", what.join(", ")));
+                        let what: Vec<String> = r
+                            .failures
+                            .iter()
+                            .take(3)
+                            .map(|f| format!("{} (primitive {})", f.constraint, f.primitive + 1))
+                            .collect();
+                        ui.colored_label(
+                            egui::Color32::from_rgb(255, 170, 80),
+                            format!("NOT flyable: {}", what.join(", ")),
+                        );
                     }
                 }
                 if fps.is_some() {
@@ -631,8 +786,17 @@ mod tests {
     fn harness(st: State) -> Harness<'static, State> {
         Harness::builder().with_size(egui::vec2(900.0, 900.0)).build_ui_state(
             |ui, st: &mut State| {
-                egui::Panel::top("menu").show(ui, |ui| menu_bar(ui, &mut st.doc, &mut st.sel, &mut st.view, &mut st.view_req, &mut st.files));
-                side_panel(ui, &mut st.doc, &st.plans, &mut super::super::state::Planner::default(), &mut st.sel, &mut st.drag_id);
+                egui::Panel::top("menu").show(ui, |ui| {
+                    menu_bar(ui, &mut st.doc, &mut st.sel, &mut st.view, &mut st.view_req, &mut st.files)
+                });
+                side_panel(
+                    ui,
+                    &mut st.doc,
+                    &st.plans,
+                    &mut super::super::state::Planner::default(),
+                    &mut st.sel,
+                    &mut st.drag_id,
+                );
             },
             st,
         )
@@ -749,7 +913,8 @@ mod tests {
         // What a user sees when planning fails (a routine whose frames cross an obstacle): no
         // plots, a pointer to the status bar, and the planner's reason there.
         let mut st = state(&[[4.0, 0.0, 2.0]]);
-        st.plans.status = PlanStatus::Failed("frame 48 (primitive 0) is 0.030 m from obstacle \"partition 1 left\"".into());
+        st.plans.status =
+            PlanStatus::Failed("frame 48 (primitive 0) is 0.030 m from obstacle \"partition 1 left\"".into());
         let mut playback = Playback::default();
         let mut h = Harness::builder().with_size(egui::vec2(900.0, 400.0)).build_ui_state(
             move |ui, st: &mut State| {
@@ -760,7 +925,9 @@ mod tests {
         );
         h.run();
         h.get_by_label("no flight: planning failed (see the status bar)");
-        h.get_by_label_contains("planning failed: frame 48 (primitive 0) is 0.030 m from obstacle \"partition 1 left\"");
+        h.get_by_label_contains(
+            "planning failed: frame 48 (primitive 0) is 0.030 m from obstacle \"partition 1 left\"",
+        );
     }
 
     #[test]
@@ -770,7 +937,11 @@ mod tests {
         let mut h = Harness::builder().with_size(egui::vec2(600.0, 400.0)).build_ui_state(
             |ui, pressed: &mut bool| {
                 let ctx = ui.ctx().clone();
-                let mut root = egui::Ui::new(ctx.clone(), "root".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+                let mut root = egui::Ui::new(
+                    ctx.clone(),
+                    "root".into(),
+                    egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()),
+                );
                 egui::Panel::left("side").show(&mut root, |ui| ui.label("side"));
                 egui::Window::new("Ask").anchor(egui::Align2::CENTER_CENTER, egui::Vec2::ZERO).show(&ctx, |ui| {
                     if ui.button("Press").clicked() {

@@ -88,7 +88,13 @@ fn respawn_venue(
         let Some(mesh) = obstacle_mesh(w, i) else { continue };
         let name = o.name.clone().unwrap_or_else(|| format!("obstacle {i}"));
         let mat = StandardMaterial { base_color: obstacle_color(&name), perceptual_roughness: 0.85, ..default() };
-        commands.spawn((Mesh3d(meshes.add(mesh)), MeshMaterial3d(materials.add(mat)), Transform::IDENTITY, VenueEntity, Name::new(name)));
+        commands.spawn((
+            Mesh3d(meshes.add(mesh)),
+            MeshMaterial3d(materials.add(mat)),
+            Transform::IDENTITY,
+            VenueEntity,
+            Name::new(name),
+        ));
     }
     // The floor: the bottom face of the bounds.
     let (lo, hi) = (Vector3::from(w.scene.bounds.min), Vector3::from(w.scene.bounds.max));
@@ -96,14 +102,19 @@ fn respawn_venue(
     let centre = Vector3::new((lo.x + hi.x) * 0.5, (lo.y + hi.y) * 0.5, lo.z - 0.01);
     commands.spawn((
         Mesh3d(meshes.add(Cuboid::new(size.x as f32, 0.02, size.y as f32))),
-        MeshMaterial3d(materials.add(StandardMaterial { base_color: Color::srgb(0.20, 0.21, 0.23), perceptual_roughness: 1.0, ..default() })),
+        MeshMaterial3d(materials.add(StandardMaterial {
+            base_color: Color::srgb(0.20, 0.21, 0.23),
+            perceptual_roughness: 1.0,
+            ..default()
+        })),
         Transform::from_translation(to_bevy(&centre)),
         VenueEntity,
     ));
     // One sun, no shadows (software rendering: shadow maps cost more than the whole scene).
     commands.spawn((
         DirectionalLight { illuminance: 9000.0, shadow_maps_enabled: false, ..default() },
-        Transform::from_translation(to_bevy(&(centre + Vector3::new(-10.0, -20.0, 30.0)))).looking_at(to_bevy(&centre), Vec3::Y),
+        Transform::from_translation(to_bevy(&(centre + Vector3::new(-10.0, -20.0, 30.0))))
+            .looking_at(to_bevy(&centre), Vec3::Y),
         VenueEntity,
     ));
 }
@@ -112,7 +123,8 @@ fn draw_grid(doc: Res<Doc>, mut gizmos: Gizmos) {
     let b = &doc.world.scene.bounds;
     let z = b.min[2] + 0.005;
     let (minor, major) = (Color::srgba(1.0, 1.0, 1.0, 0.06), Color::srgba(1.0, 1.0, 1.0, 0.18));
-    let (x0, x1, y0, y1) = (b.min[0].ceil() as i64, b.max[0].floor() as i64, b.min[1].ceil() as i64, b.max[1].floor() as i64);
+    let (x0, x1, y0, y1) =
+        (b.min[0].ceil() as i64, b.max[0].floor() as i64, b.min[1].ceil() as i64, b.max[1].floor() as i64);
     for x in x0..=x1 {
         let c = if x % 5 == 0 { major } else { minor };
         gizmos.line(to_bevy(&Vector3::new(x as f64, b.min[1], z)), to_bevy(&Vector3::new(x as f64, b.max[1], z)), c);
@@ -123,7 +135,13 @@ fn draw_grid(doc: Res<Doc>, mut gizmos: Gizmos) {
     }
     // The flyable box's edges.
     let (lo, hi) = (Vector3::from(b.min), Vector3::from(b.max));
-    let corner = |i: usize| Vector3::new(if i & 1 == 0 { lo.x } else { hi.x }, if i & 2 == 0 { lo.y } else { hi.y }, if i & 4 == 0 { lo.z } else { hi.z });
+    let corner = |i: usize| {
+        Vector3::new(
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        )
+    };
     for i in 0..8 {
         for bit in [1, 2, 4] {
             if i & bit == 0 {
@@ -133,7 +151,11 @@ fn draw_grid(doc: Res<Doc>, mut gizmos: Gizmos) {
     }
     // Axes at the origin: x red, y green, z blue, 1 m.
     let o = Vector3::new(lo.x.max(0.0).min(hi.x), lo.y.max(0.0).min(hi.y), z);
-    for (d, c) in [(Vector3::x(), Color::srgb(0.9, 0.2, 0.2)), (Vector3::y(), Color::srgb(0.2, 0.8, 0.2)), (Vector3::z(), Color::srgb(0.3, 0.4, 1.0))] {
+    for (d, c) in [
+        (Vector3::x(), Color::srgb(0.9, 0.2, 0.2)),
+        (Vector3::y(), Color::srgb(0.2, 0.8, 0.2)),
+        (Vector3::z(), Color::srgb(0.3, 0.4, 1.0)),
+    ] {
         gizmos.arrow(to_bevy(&o), to_bevy(&(o + d)), c);
     }
 }

@@ -99,14 +99,29 @@ pub struct TargetRule {
 
 impl Default for TargetRule {
     fn default() -> Self {
-        TargetRule { horizontal: [4.0, 8.0], vertical: 1.0, clearance: 1.0, max_turn_deg: 100.0, height: [1.2, 6.0], candidates: 24, leg_clearance: 0.6 }
+        TargetRule {
+            horizontal: [4.0, 8.0],
+            vertical: 1.0,
+            clearance: 1.0,
+            max_turn_deg: 100.0,
+            height: [1.2, 6.0],
+            candidates: 24,
+            leg_clearance: 0.6,
+        }
     }
 }
 
 /// `n` collision-free targets from the start: each within a primitive's reach of the previous
 /// one, clear of obstacles, inside the venue, the straight leg to it clear, the most distant of several candidates from the
 /// targets so far (so the sequence covers the venue). Seeded.
-pub fn targets(world: &World, start: Vector3<f64>, start_yaw: f64, n: usize, rule: &TargetRule, seed: u64) -> Vec<Vector3<f64>> {
+pub fn targets(
+    world: &World,
+    start: Vector3<f64>,
+    start_yaw: f64,
+    n: usize,
+    rule: &TargetRule,
+    seed: u64,
+) -> Vec<Vector3<f64>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x007a_29e7);
     let b = &world.scene.bounds;
     let (zlo, zhi) = (b.min[2] + rule.height[0], (b.min[2] + rule.height[1]).min(b.max[2] - rule.height[0]));
@@ -124,10 +139,14 @@ pub fn targets(world: &World, start: Vector3<f64>, start_yaw: f64, n: usize, rul
             let r = rng.random_range(rule.horizontal[0]..=rule.horizontal[1]);
             let z = (prev.z + rng.random_range(-rule.vertical..=rule.vertical)).clamp(zlo, zhi.max(zlo));
             let p = Vector3::new(prev.x + r * a.cos(), prev.y + r * a.sin(), z);
-            if (0..3).any(|k| p[k] < b.min[k] + margin || p[k] > b.max[k] - margin) || world.signed_distance(&p) < margin || world.sweep(&prev, &p, rule.leg_clearance).is_some() {
+            if (0..3).any(|k| p[k] < b.min[k] + margin || p[k] > b.max[k] - margin)
+                || world.signed_distance(&p) < margin
+                || world.sweep(&prev, &p, rule.leg_clearance).is_some()
+            {
                 continue;
             }
-            let spread = out.iter().chain(std::iter::once(&start)).map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min);
+            let spread =
+                out.iter().chain(std::iter::once(&start)).map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min);
             if best.is_none_or(|(s, _)| spread > s) {
                 best = Some((spread, p));
             }
@@ -278,7 +297,8 @@ pub fn run(
     seed: u64,
     on_step: impl FnMut(usize, usize) -> ControlFlow<()>,
 ) -> Result<Run, SampleError> {
-    let mut r = run_with(model, venue, targets, variant.guided().then_some(guidance), variant.checked(), batch, seed, on_step)?;
+    let mut r =
+        run_with(model, venue, targets, variant.guided().then_some(guidance), variant.checked(), batch, seed, on_step)?;
     r.variant = variant;
     r.seed = seed;
     Ok(r)
@@ -297,7 +317,13 @@ pub fn run_with(
     seed: u64,
     mut on_step: impl FnMut(usize, usize) -> ControlFlow<()>,
 ) -> Result<Run, SampleError> {
-    let variant = if !checked { Variant::UnCheck } else if guidance.is_none() { Variant::UnGuided } else { Variant::Ours };
+    let variant = if !checked {
+        Variant::UnCheck
+    } else if guidance.is_none() {
+        Variant::UnGuided
+    } else {
+        Variant::Ours
+    };
     let t0 = std::time::Instant::now();
     let world = venue.world;
     let start = &world.scene.start;
@@ -310,9 +336,21 @@ pub fn run_with(
     let mut hits = BTreeMap::new();
     for (i, target) in targets.iter().enumerate() {
         let refs: Vec<&Track> = tracks.iter().collect();
-        let out = step(model, venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k| on_step(i, k))?;
-        target_error.push(crate::eval::stats(tracks.iter().zip(&out).map(|(t, f)| (t.origin() + crate::dataset::frame_pos(f.last().expect("a frame")) - target).norm()).collect()).median);
-        let collides: Vec<bool> = tracks.par_iter().zip(out.par_iter()).map(|(t, f)| venue.coarse_collides(&t.origin(), f)).collect();
+        let out = step(model, venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k| {
+            on_step(i, k)
+        })?;
+        target_error.push(
+            crate::eval::stats(
+                tracks
+                    .iter()
+                    .zip(&out)
+                    .map(|(t, f)| (t.origin() + crate::dataset::frame_pos(f.last().expect("a frame")) - target).norm())
+                    .collect(),
+            )
+            .median,
+        );
+        let collides: Vec<bool> =
+            tracks.par_iter().zip(out.par_iter()).map(|(t, f)| venue.coarse_collides(&t.origin(), f)).collect();
         let free: Vec<usize> = (0..batch).filter(|&j| !collides[j]).collect();
         // Which sample each track continues with (its own, or a free one's whole track).
         let source: Vec<usize> = if checked && !free.is_empty() {
@@ -332,7 +370,8 @@ pub fn run_with(
                 let from = t.pos.len() - 1;
                 t.push(&out[j]);
                 let frames = t.timed(from);
-                let hit = world.check_frames(&frames, venue.radius).collision.map(|c| format!("{} ({})", c.obstacle, c.kind));
+                let hit =
+                    world.check_frames(&frames, venue.radius).collision.map(|c| format!("{} ({})", c.obstacle, c.kind));
                 let centre_hit = hit.is_some() && world.check_frames(&frames, CENTRE_RADIUS).collision.is_some();
                 (t, hit, centre_hit)
             })
@@ -394,7 +433,10 @@ pub fn render(runs: &[Run], n_aero: &[usize], venues: &[String]) -> String {
 /// [`render`] of another success series of the runs (e.g. [`Run::success_centre`]).
 pub fn render_series(runs: &[Run], n_aero: &[usize], venues: &[String], series: impl Fn(&Run) -> &Vec<f64>) -> String {
     let mut s = String::new();
-    s.push_str(&format!("| venue | variant | {} |\n", n_aero.iter().map(|n| format!("N_aero = {n} (%)")).collect::<Vec<_>>().join(" | ")));
+    s.push_str(&format!(
+        "| venue | variant | {} |\n",
+        n_aero.iter().map(|n| format!("N_aero = {n} (%)")).collect::<Vec<_>>().join(" | ")
+    ));
     s.push_str(&format!("| --- | --- | {} |\n", n_aero.iter().map(|_| "---:").collect::<Vec<_>>().join(" | ")));
     for v in venues {
         for var in Variant::ALL {
@@ -410,7 +452,13 @@ pub fn render_series(runs: &[Run], n_aero: &[usize], venues: &[String], series: 
                     Some((m, sp)) => format!("{m:.1} ± {sp:.1}"),
                 })
                 .collect();
-            s.push_str(&format!("| {v} | {} ({} seed{}) | {} |\n", var.label(), rs.len(), if rs.len() == 1 { "" } else { "s" }, cells.join(" | ")));
+            s.push_str(&format!(
+                "| {v} | {} ({} seed{}) | {} |\n",
+                var.label(),
+                rs.len(),
+                if rs.len() == 1 { "" } else { "s" },
+                cells.join(" | ")
+            ));
         }
     }
     s
@@ -451,7 +499,10 @@ pub fn ordering(runs: &[Run], n_aero: &[usize], venues: &[String]) -> String {
             continue;
         }
         let idle = !ours.is_empty() && ours.iter().all(|r| r.replaced.iter().all(|&k| k == 0));
-        let mut line = format!("- {v}: Ours > UnCheck > UnGuided at N_aero = {}", if strict.is_empty() { "none".into() } else { list(&strict) });
+        let mut line = format!(
+            "- {v}: Ours > UnCheck > UnGuided at N_aero = {}",
+            if strict.is_empty() { "none".into() } else { list(&strict) }
+        );
         if !tie.is_empty() {
             line.push_str(&format!("; ties (≥ holds) at {}", list(&tie)));
             if idle {
@@ -527,8 +578,16 @@ mod tests {
         let s = ordering(&runs, &[1, 2, 3], &["a".into(), "b".into(), "c".into()]);
         let lines: Vec<&str> = s.lines().collect();
         assert_eq!(lines.len(), 2, "{s}");
-        assert!(lines[0].starts_with("- a: Ours > UnCheck > UnGuided at N_aero = 1; ties (≥ holds) at 2 — the coarse check replaced no track"), "{s}");
+        assert!(
+            lines[0].starts_with(
+                "- a: Ours > UnCheck > UnGuided at N_aero = 1; ties (≥ holds) at 2 — the coarse check replaced no track"
+            ),
+            "{s}"
+        );
         assert!(lines[0].ends_with("**order broken** at 3."), "{s}");
-        assert_eq!(lines[1], "- b: Ours > UnCheck > UnGuided at N_aero = none; ties (≥ holds) at 1; **order broken** at 2.", "{s}");
+        assert_eq!(
+            lines[1], "- b: Ours > UnCheck > UnGuided at N_aero = none; ties (≥ holds) at 1; **order broken** at 2.",
+            "{s}"
+        );
     }
 }

@@ -17,11 +17,11 @@ use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::stats;
+use crate::corridor::CorridorBuilder;
 use crate::flight::Quadrotor;
 use crate::plan::postprocess::{Frames, PostProcessor, PostSettings};
 use crate::sim::{SimSettings, fly_frames, fly_trajectory};
-use super::stats;
-use crate::corridor::CorridorBuilder;
 use crate::world::World;
 
 /// A clean primitive: frames 0.1 s apart with their attitudes, and its maneuver.
@@ -54,7 +54,14 @@ pub struct ExperimentSettings {
 
 impl Default for ExperimentSettings {
     fn default() -> Self {
-        ExperimentSettings { sigma_pos: 0.05, sigma_att_deg: 3.0, dt: 0.1, seed: 0, compare: true, sim: SimSettings::default() }
+        ExperimentSettings {
+            sigma_pos: 0.05,
+            sigma_att_deg: 3.0,
+            dt: 0.1,
+            seed: 0,
+            compare: true,
+            sim: SimSettings::default(),
+        }
     }
 }
 
@@ -84,7 +91,13 @@ pub struct Fidelity {
 
 /// The trajectory against frames: frame `k` between waypoint frames `cuts[i] ≤ k ≤ cuts[i+1]`
 /// maps linearly into piece `i`'s optimized duration.
-pub fn fidelity(traj: &crate::minco::Trajectory, cuts: &[usize], pos: &[Vector3<f64>], rot: &[Matrix3<f64>], gravity: f64) -> Fidelity {
+pub fn fidelity(
+    traj: &crate::minco::Trajectory,
+    cuts: &[usize],
+    pos: &[Vector3<f64>],
+    rot: &[Matrix3<f64>],
+    gravity: f64,
+) -> Fidelity {
     let starts = traj.piece_starts();
     let mut times = vec![0.0; pos.len()];
     for i in 0..cuts.len() - 1 {
@@ -97,7 +110,13 @@ pub fn fidelity(traj: &crate::minco::Trajectory, cuts: &[usize], pos: &[Vector3<
 }
 
 /// The trajectory at `times[k]` against frame `k`.
-pub fn fidelity_at(traj: &crate::minco::Trajectory, times: &[f64], pos: &[Vector3<f64>], rot: &[Matrix3<f64>], gravity: f64) -> Fidelity {
+pub fn fidelity_at(
+    traj: &crate::minco::Trajectory,
+    times: &[f64],
+    pos: &[Vector3<f64>],
+    rot: &[Matrix3<f64>],
+    gravity: f64,
+) -> Fidelity {
     let (dp, da): (Vec<f64>, Vec<f64>) = times
         .iter()
         .zip(pos.iter().zip(rot))
@@ -186,7 +205,13 @@ pub fn noisy_frames(pos: &[Vector3<f64>], rot: &[Matrix3<f64>], ex: &ExperimentS
 /// Puts a source in the venue: a turn about z and an offset of its first frame anywhere in
 /// the flyable box, accepted when the frames and the swept sphere between them keep
 /// `clearance` from everything (up to `tries` tries).
-pub fn place(world: &World, src: &Source, clearance: f64, tries: usize, rng: &mut impl Rng) -> Option<(Vec<Vector3<f64>>, Vec<Matrix3<f64>>)> {
+pub fn place(
+    world: &World,
+    src: &Source,
+    clearance: f64,
+    tries: usize,
+    rng: &mut impl Rng,
+) -> Option<(Vec<Vector3<f64>>, Vec<Matrix3<f64>>)> {
     let b = &world.scene.bounds;
     for _ in 0..tries {
         let yaw = rng.random_range(0.0..std::f64::consts::TAU);
@@ -195,7 +220,8 @@ pub fn place(world: &World, src: &Source, clearance: f64, tries: usize, rng: &mu
         let lo = rel.iter().fold(Vector3::repeat(f64::INFINITY), |m, p| m.inf(p));
         let hi = rel.iter().fold(Vector3::repeat(f64::NEG_INFINITY), |m, p| m.sup(p));
         // Offsets of the first frame that keep every frame inside the shrunk bounds.
-        let (from, to) = (Vector3::from(b.min).add_scalar(clearance) - lo, Vector3::from(b.max).add_scalar(-clearance) - hi);
+        let (from, to) =
+            (Vector3::from(b.min).add_scalar(clearance) - lo, Vector3::from(b.max).add_scalar(-clearance) - hi);
         if (0..3).any(|k| from[k] > to[k]) {
             continue;
         }
@@ -229,7 +255,12 @@ pub struct Placed {
 
 /// For each venue and maneuver, the first `per` sources of that maneuver (in a seeded
 /// shuffled order) that fit somewhere free; also how many sources were tried and did not fit.
-pub fn place_all(venues: &[&World], sources: &[Source], per: usize, seed: u64) -> (Vec<Placed>, Vec<(usize, String, usize)>) {
+pub fn place_all(
+    venues: &[&World],
+    sources: &[Source],
+    per: usize,
+    seed: u64,
+) -> (Vec<Placed>, Vec<(usize, String, usize)>) {
     let mut maneuvers: Vec<String> = Vec::new();
     for s in sources {
         if !maneuvers.contains(&s.maneuver) {
@@ -241,7 +272,9 @@ pub fn place_all(venues: &[&World], sources: &[Source], per: usize, seed: u64) -
     for (v, world) in venues.iter().enumerate() {
         let clearance = world.scene.drone_radius + world.scene.safety_margin;
         for m in &maneuvers {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (v as u64 * 7919 + maneuvers.iter().position(|x| x == m).unwrap_or(0) as u64 * 104_729));
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                seed ^ (v as u64 * 7919 + maneuvers.iter().position(|x| x == m).unwrap_or(0) as u64 * 104_729),
+            );
             let mut idx: Vec<usize> = (0..sources.len()).filter(|&i| &sources[i].maneuver == m).collect();
             for i in (1..idx.len()).rev() {
                 idx.swap(i, rng.random_range(0..=i));
@@ -275,7 +308,16 @@ fn tracking(r: &crate::sim::SimResult) -> Tracking {
 }
 
 /// Runs one source in one venue.
-pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src: &Source, placed: &Placed, settings: &PostSettings, ex: &ExperimentSettings, seed: u64) -> CaseResult {
+pub fn run_case(
+    corridors: &CorridorBuilder,
+    venue: &str,
+    quad: &Quadrotor,
+    src: &Source,
+    placed: &Placed,
+    settings: &PostSettings,
+    ex: &ExperimentSettings,
+    seed: u64,
+) -> CaseResult {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out = CaseResult {
         maneuver: src.maneuver.clone(),
@@ -306,7 +348,16 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
             out.post = Outcome {
                 passed: r.passed,
                 failed: r.failures.iter().map(|f| f.constraint.clone()).collect(),
-                details: r.failures.iter().map(|f| format!("{} {:.3} vs {:.3} at t = {:.2} of {:.2} s", f.constraint, f.value, f.limit, f.t, r.whole.t[1])).collect(),
+                details: r
+                    .failures
+                    .iter()
+                    .map(|f| {
+                        format!(
+                            "{} {:.3} vs {:.3} at t = {:.2} of {:.2} s",
+                            f.constraint, f.value, f.limit, f.t, r.whole.t[1]
+                        )
+                    })
+                    .collect(),
                 worst_rate_ratio: worst_rate_ratio(quad, [r.optimizer.max_omega_xy, r.optimizer.max_omega_z]),
                 seconds: t.elapsed().as_secs_f64(),
             };
@@ -337,7 +388,10 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
                     passed: r.report.passed,
                     failed: r.report.failures.iter().map(|f| f.constraint.clone()).collect(),
                     details: Vec::new(),
-                    worst_rate_ratio: worst_rate_ratio(quad, [r.report.optimizer.max_omega_xy, r.report.optimizer.max_omega_z]),
+                    worst_rate_ratio: worst_rate_ratio(
+                        quad,
+                        [r.report.optimizer.max_omega_xy, r.report.optimizer.max_omega_z],
+                    ),
                     seconds: t.elapsed().as_secs_f64(),
                 });
                 if settings.optim.hierarchical {
@@ -355,7 +409,15 @@ pub fn run_case(corridors: &CorridorBuilder, venue: &str, quad: &Quadrotor, src:
 }
 
 /// Runs every placed case (in parallel).
-pub fn run(venues: &[(String, CorridorBuilder)], quad: &Quadrotor, sources: &[Source], placed: &[Placed], settings: &PostSettings, ex: &ExperimentSettings, progress: &(dyn Fn(usize, usize) + Sync)) -> Vec<CaseResult> {
+pub fn run(
+    venues: &[(String, CorridorBuilder)],
+    quad: &Quadrotor,
+    sources: &[Source],
+    placed: &[Placed],
+    settings: &PostSettings,
+    ex: &ExperimentSettings,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Vec<CaseResult> {
     let done = std::sync::atomic::AtomicUsize::new(0);
     placed
         .par_iter()
@@ -374,7 +436,13 @@ fn pct(k: usize, n: usize) -> String {
 }
 
 /// The experiment as a Markdown report.
-pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], settings: &PostSettings, ex: &ExperimentSettings, seconds: f64) -> String {
+pub fn render(
+    cases: &[CaseResult],
+    skipped: &[(String, String, usize)],
+    settings: &PostSettings,
+    ex: &ExperimentSettings,
+    seconds: f64,
+) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let ran: Vec<&CaseResult> = cases.iter().filter(|c| c.error.is_none()).collect();
@@ -395,10 +463,20 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
         seconds
     );
     let errors: Vec<&CaseResult> = cases.iter().filter(|c| c.error.is_some()).collect();
-    let _ = writeln!(s, "**{passed} of {} post-processed cases pass every check ({})**; {} could not run.\n", ran.len(), pct(passed, ran.len()), errors.len());
+    let _ = writeln!(
+        s,
+        "**{passed} of {} post-processed cases pass every check ({})**; {} could not run.\n",
+        ran.len(),
+        pct(passed, ran.len()),
+        errors.len()
+    );
     let skip: Vec<String> = skipped.iter().filter(|x| x.2 > 0).map(|(v, m, k)| format!("{m} in {v}: {k}")).collect();
     if !skip.is_empty() {
-        let _ = writeln!(s, "Sources tried and skipped because they fit nowhere free in the venue (3,000 random placements each): {}.\n", skip.join(", "));
+        let _ = writeln!(
+            s,
+            "Sources tried and skipped because they fit nowhere free in the venue (3,000 random placements each): {}.\n",
+            skip.join(", ")
+        );
     }
     let mut venues: Vec<String> = cases.iter().map(|c| c.venue.clone()).collect();
     venues.dedup();
@@ -416,7 +494,8 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
     for m in maneuvers.iter().map(Some).chain([None]) {
         let mut row = format!("| {} |", m.map_or("**all**", |m| m.as_str()));
         for v in venues.iter().map(Some).chain([None]) {
-            let sel: Vec<&&CaseResult> = ran.iter().filter(|c| m.is_none_or(|m| &c.maneuver == m) && v.is_none_or(|v| &c.venue == v)).collect();
+            let sel: Vec<&&CaseResult> =
+                ran.iter().filter(|c| m.is_none_or(|m| &c.maneuver == m) && v.is_none_or(|v| &c.venue == v)).collect();
             let _ = write!(row, " {} ({}) |", pct(sel.iter().filter(|c| c.post.passed).count(), sel.len()), sel.len());
         }
         let _ = writeln!(s, "{row}");
@@ -446,7 +525,8 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
     );
     let fp: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_pos)).collect();
     let fa: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_att_deg)).collect();
-    let fam: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.median_att_deg)).collect();
+    let fam: Vec<f64> =
+        ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.median_att_deg)).collect();
     let _ = writeln!(
         s,
         "Fidelity to the clean frames (the trajectory at each frame's time): largest position deviation per case median {:.3} m, max {:.3} m; largest thrust-axis deviation per case median {:.1}°, max {:.1}°; per-case median thrust-axis deviation median {:.1}°.\n",
@@ -466,7 +546,11 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
         }
     }
     if !failed.is_empty() {
-        let _ = writeln!(s, "Failed checks (cases): {}.\n", failed.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "));
+        let _ = writeln!(
+            s,
+            "Failed checks (cases): {}.\n",
+            failed.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+        );
     }
     for c in &errors {
         let _ = writeln!(s, "- not run: {} in {}: {}", c.maneuver, c.venue, c.error.as_deref().unwrap_or(""));
@@ -476,7 +560,10 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
         let _ = writeln!(s, "| solve | passed | worst body rate / limit: median | 90th pct | max | median time |");
         let _ = writeln!(s, "| --- | ---: | ---: | ---: | ---: | ---: |");
         for (name, get) in [("hierarchical", 0), ("single stage", 1)] {
-            let o: Vec<&Outcome> = ran.iter().filter_map(|c| if get == 0 { c.hierarchical.as_ref() } else { c.single_stage.as_ref() }).collect();
+            let o: Vec<&Outcome> = ran
+                .iter()
+                .filter_map(|c| if get == 0 { c.hierarchical.as_ref() } else { c.single_stage.as_ref() })
+                .collect();
             let r: Vec<f64> = o.iter().map(|o| o.worst_rate_ratio).collect();
             let t: Vec<f64> = o.iter().map(|o| o.seconds).collect();
             let _ = writeln!(
@@ -494,12 +581,25 @@ pub fn render(cases: &[CaseResult], skipped: &[(String, String, usize)], setting
         let _ = writeln!(s);
     }
     let _ = writeln!(s, "## Simulated tracking (SE(3) controller, rate loop, motor lag)\n");
-    let _ = writeln!(s, "| reference | flights | attitude < 10° and position < 0.10 m | attitude error median / p90 / max | tilt error median / max | position error median / p90 / max |");
+    let _ = writeln!(
+        s,
+        "| reference | flights | attitude < 10° and position < 0.10 m | attitude error median / p90 / max | tilt error median / max | position error median / p90 / max |"
+    );
     let _ = writeln!(s, "| --- | ---: | ---: | ---: | ---: | ---: |");
     let flown_directly = if ex.compare { 3 } else { 1 };
-    for (name, which) in [("post-processed trajectory (passed cases)", 0), ("noisy frames flown directly (same cases)", 1), ("clean frames flown directly (same cases)", 2)].into_iter().take(flown_directly) {
-        let tr: Vec<Option<&Tracking>> =
-            ran.iter().filter(|c| c.post.passed).map(|c| [c.tracking.as_ref(), c.raw_tracking.as_ref(), c.clean_tracking.as_ref()][which]).collect();
+    for (name, which) in [
+        ("post-processed trajectory (passed cases)", 0),
+        ("noisy frames flown directly (same cases)", 1),
+        ("clean frames flown directly (same cases)", 2),
+    ]
+    .into_iter()
+    .take(flown_directly)
+    {
+        let tr: Vec<Option<&Tracking>> = ran
+            .iter()
+            .filter(|c| c.post.passed)
+            .map(|c| [c.tracking.as_ref(), c.raw_tracking.as_ref(), c.clean_tracking.as_ref()][which])
+            .collect();
         let flown: Vec<&Tracking> = tr.iter().flatten().copied().collect();
         let ok = flown.iter().filter(|t| t.att_deg < 10.0 && t.pos < 0.10).count();
         let tilt: Vec<f64> = flown.iter().map(|t| t.tilt_deg).collect();
@@ -558,19 +658,35 @@ mod tests {
 
     #[test]
     fn fidelity_of_a_trajectory_to_its_own_samples_is_zero_and_sees_a_shift() {
-        let (sources, errors) = example_sources(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems"), &["power_loop"]);
+        let (sources, errors) =
+            example_sources(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems"), &["power_loop"]);
         assert!(errors.is_empty(), "{errors:?}");
         let s = &sources[0];
-        let problem: crate::optim::Problem = crate::io::read_json(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems/power_loop.json")).unwrap();
+        let problem: crate::optim::Problem = crate::io::read_json(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/problems/power_loop.json"),
+        )
+        .unwrap();
         let traj = crate::optim::solve(&problem).unwrap().trajectory;
         // The example sampled at 0.1 s (what `example_sources` gives) against the trajectory at
         // those times: zero; shifted frames: the shift.
         let n = s.pos.len();
         let dur = (n - 1) as f64 * 0.1;
-        let f = fidelity_at(&traj, &(0..n).map(|k| k as f64 * 0.1).collect::<Vec<_>>(), &s.pos, &s.rot, problem.vehicle.gravity);
+        let f = fidelity_at(
+            &traj,
+            &(0..n).map(|k| k as f64 * 0.1).collect::<Vec<_>>(),
+            &s.pos,
+            &s.rot,
+            problem.vehicle.gravity,
+        );
         assert!(f.max_pos < 1e-9 && f.max_att_deg < 1e-4, "{f:?}"); // acos near 1 resolves ~1e-6°
         let shifted: Vec<Vector3<f64>> = s.pos.iter().map(|p| p + Vector3::new(0.0, 0.3, 0.0)).collect();
-        let f = fidelity_at(&traj, &(0..n).map(|k| k as f64 * 0.1).collect::<Vec<_>>(), &shifted, &s.rot, problem.vehicle.gravity);
+        let f = fidelity_at(
+            &traj,
+            &(0..n).map(|k| k as f64 * 0.1).collect::<Vec<_>>(),
+            &shifted,
+            &s.rot,
+            problem.vehicle.gravity,
+        );
         assert!((f.max_pos - 0.3).abs() < 1e-9 && (f.median_pos - 0.3).abs() < 1e-9);
         assert!(dur <= traj.duration() + 1e-9);
     }

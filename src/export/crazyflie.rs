@@ -53,7 +53,9 @@ fn eight(piece: &Piece) -> ([[f64; 8]; 3], f64) {
         }
         return (out, 0.0);
     }
-    let nodes: Vec<f64> = (0..64).map(|i| 0.5 * piece.duration * (1.0 - (std::f64::consts::PI * (i as f64 + 0.5) / 64.0).cos())).collect();
+    let nodes: Vec<f64> = (0..64)
+        .map(|i| 0.5 * piece.duration * (1.0 - (std::f64::consts::PI * (i as f64 + 0.5) / 64.0).cos()))
+        .collect();
     let a = DMatrix::from_fn(nodes.len(), 8, |r, k| nodes[r].powi(k as i32));
     let svd = a.clone().svd(true, true);
     let mut err = 0.0_f64;
@@ -78,7 +80,10 @@ pub fn write(file: &TrajectoryFile, max_piece: f64) -> (Vec<u8>, Summary) {
     let mut rows: Vec<(Piece, Vec<f64>)> = Vec::new();
     let single = traj.pieces.len() == 1;
     for (i, p) in traj.pieces.iter().enumerate() {
-        let (a, b) = (traj.yaw.get(i).copied().unwrap_or(0.0), traj.yaw.get(i + 1).copied().unwrap_or(traj.yaw.get(i).copied().unwrap_or(0.0)));
+        let (a, b) = (
+            traj.yaw.get(i).copied().unwrap_or(0.0),
+            traj.yaw.get(i + 1).copied().unwrap_or(traj.yaw.get(i).copied().unwrap_or(0.0)),
+        );
         let d = b - a;
         let t = p.duration;
         let yaw = vec![a, 0.0, 3.0 * d / (t * t), -2.0 * d / (t * t * t)];
@@ -143,7 +148,10 @@ mod tests {
         assert_eq!(c[0][7], exact.coeffs[7].x, "copied, not refitted");
         // Degree 9: cannot be written exactly; the refit's error is measured, small for a
         // smooth piece, and what is reported matches an independent evaluation.
-        let high = Piece { duration: 1.0, coeffs: (0..10).map(|k| Vector3::new(1.0 / (k + 1) as f64, 0.0, if k == 9 { 0.5 } else { 0.0 })).collect() };
+        let high = Piece {
+            duration: 1.0,
+            coeffs: (0..10).map(|k| Vector3::new(1.0 / (k + 1) as f64, 0.0, if k == 9 { 0.5 } else { 0.0 })).collect(),
+        };
         let (c, err) = eight(&high);
         assert!(err > 0.0 && err < 1e-2, "{err}");
         let mut worst = 0.0_f64;

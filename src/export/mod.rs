@@ -101,7 +101,12 @@ pub struct Summary {
 /// Checks that a trajectory file can be exported: its format and version, and that every
 /// number in it is finite.
 pub fn validate(file: &TrajectoryFile, origin: &str) -> Result<(), ExportError> {
-    let bad = |field: String, expected: &str, got: String| ExportError::Input { path: origin.to_string(), field, expected: expected.to_string(), got };
+    let bad = |field: String, expected: &str, got: String| ExportError::Input {
+        path: origin.to_string(),
+        field,
+        expected: expected.to_string(),
+        got,
+    };
     if file.format != TRAJECTORY_FORMAT {
         return Err(bad("format".into(), &format!("\"{TRAJECTORY_FORMAT}\""), format!("{:?}", file.format)));
     }
@@ -113,7 +118,11 @@ pub fn validate(file: &TrajectoryFile, origin: &str) -> Result<(), ExportError> 
     }
     for (i, p) in file.trajectory.pieces.iter().enumerate() {
         if !(p.duration.is_finite() && p.duration > 0.0) {
-            return Err(bad(format!("trajectory.pieces[{i}].duration"), "a finite duration > 0", p.duration.to_string()));
+            return Err(bad(
+                format!("trajectory.pieces[{i}].duration"),
+                "a finite duration > 0",
+                p.duration.to_string(),
+            ));
         }
         if p.coeffs.is_empty() {
             return Err(bad(format!("trajectory.pieces[{i}].coeffs"), "at least one coefficient", "none".into()));
@@ -133,7 +142,14 @@ pub fn validate(file: &TrajectoryFile, origin: &str) -> Result<(), ExportError> 
 
 /// Writes `file` in `format` to `out` atomically (refusing to replace an existing file unless
 /// `overwrite`); `origin` names the input in errors.
-pub fn export(file: &TrajectoryFile, origin: &str, format: Format, out: &Path, options: &Options, overwrite: bool) -> Result<Summary, ExportError> {
+pub fn export(
+    file: &TrajectoryFile,
+    origin: &str,
+    format: Format,
+    out: &Path,
+    options: &Options,
+    overwrite: bool,
+) -> Result<Summary, ExportError> {
     validate(file, origin)?;
     if !(options.rate_hz.is_finite() && options.rate_hz > 0.0 && options.rate_hz <= 10_000.0) {
         return Err(ExportError::Option(format!("--rate: expected a rate in (0, 10000] Hz, got {}", options.rate_hz)));
@@ -142,7 +158,10 @@ pub fn export(file: &TrajectoryFile, origin: &str, format: Format, out: &Path, o
         return Err(ExportError::Option(format!("--tolerance: expected at least 1e-6 m, got {}", options.tolerance)));
     }
     if !(options.max_piece_duration.is_finite() && options.max_piece_duration > 0.0) {
-        return Err(ExportError::Option(format!("--max-piece-duration: expected > 0 s, got {}", options.max_piece_duration)));
+        return Err(ExportError::Option(format!(
+            "--max-piece-duration: expected > 0 s, got {}",
+            options.max_piece_duration
+        )));
     }
     if !overwrite && out.exists() {
         return Err(FileError::Exists { path: out.to_path_buf() }.into());

@@ -142,6 +142,11 @@ pub fn write(file: &TrajectoryFile, tol: f64) -> Result<(Vec<u8>, Summary), Expo
         zip.write_all(&text).map_err(|e| ExportError::Archive(e.to_string()))?;
     }
     let bytes = zip.finish().map_err(arc)?.into_inner();
-    let notes = vec![format!("{} cubic Bézier segments for {} pieces, max position error {:.2e} m (tolerance {tol} m)", segs.len(), traj.pieces.len(), worst)];
+    let notes = vec![format!(
+        "{} cubic Bézier segments for {} pieces, max position error {:.2e} m (tolerance {tol} m)",
+        segs.len(),
+        traj.pieces.len(),
+        worst
+    )];
     Ok((bytes, Summary { items: segs.len(), max_error: worst, notes }))
 }

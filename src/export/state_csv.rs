@@ -71,8 +71,9 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Summary) {
         let f = q.mass * o.thrust;
         let u = rotor_thrusts(q, f, &tau);
         let vals = [
-            t, s.pos.x, s.pos.y, s.pos.z, quat.w, quat.i, quat.j, quat.k, s.vel.x, s.vel.y, s.vel.z, w.x, w.y, w.z, s.acc.x, s.acc.y, s.acc.z, alpha.x,
-            alpha.y, alpha.z, u[0], u[1], u[2], u[3], s.jerk.x, s.jerk.y, s.jerk.z, s.snap.x, s.snap.y, s.snap.z, f, yaw, yaw_rate,
+            t, s.pos.x, s.pos.y, s.pos.z, quat.w, quat.i, quat.j, quat.k, s.vel.x, s.vel.y, s.vel.z, w.x, w.y, w.z,
+            s.acc.x, s.acc.y, s.acc.z, alpha.x, alpha.y, alpha.z, u[0], u[1], u[2], u[3], s.jerk.x, s.jerk.y, s.jerk.z,
+            s.snap.x, s.snap.y, s.snap.z, f, yaw, yaw_rate,
         ];
         let line: Vec<String> = vals.iter().map(|v| format!("{v:.9}")).collect();
         let _ = writeln!(out, "{},{piece}", line.join(","));
@@ -96,6 +97,11 @@ mod tests {
         let tx: f64 = (0..4).map(|i| pos[i].1 * u[i]).sum();
         let ty: f64 = (0..4).map(|i| -pos[i].0 * u[i]).sum();
         let tz: f64 = (0..4).map(|i| spin[i] * q.torque_ratio * u[i]).sum();
-        assert!((f - 12.0).abs() < 1e-12 && (tx - 0.1).abs() < 1e-12 && (ty + 0.05).abs() < 1e-12 && (tz - 0.02).abs() < 1e-12);
+        assert!(
+            (f - 12.0).abs() < 1e-12
+                && (tx - 0.1).abs() < 1e-12
+                && (ty + 0.05).abs() < 1e-12
+                && (tz - 0.02).abs() < 1e-12
+        );
     }
 }

@@ -98,7 +98,12 @@ pub struct FlatnessMap {
 
 /// The body frame and rates from the thrust axis `z`, its rate `ż`, the lateral reference `m`
 /// and its rate `ṁ`: `(R, ω, m·z, |u|)`, or `None` where `m ∥ z`.
-fn frame(z: &Vector3<f64>, zd: &Vector3<f64>, m: &Vector3<f64>, md: &Vector3<f64>) -> Option<(Matrix3<f64>, Vector3<f64>, f64, f64)> {
+fn frame(
+    z: &Vector3<f64>,
+    zd: &Vector3<f64>,
+    m: &Vector3<f64>,
+    md: &Vector3<f64>,
+) -> Option<(Matrix3<f64>, Vector3<f64>, f64, f64)> {
     let mz = m.dot(z);
     let u = m - z * mz;
     let n = u.norm();
@@ -208,7 +213,6 @@ impl FlatnessMap {
         Some(FlatOutput { thrust: f, rotation, quat, omega })
     }
 
-
     /// Reverse mode at the last successful forward point: given ∂L/∂f, ∂L/∂q and ∂L/∂ω, returns
     /// ∂L/∂(v, a, j, ψ, ψ̇).
     pub fn backward(&self, g_thrust: f64, g_quat: &Quaternion<f64>, g_omega: &Vector3<f64>) -> FlatGrad {
@@ -303,7 +307,15 @@ mod tests {
         }
     }
 
-    fn check_state(map_quad: &Quadrotor, v: Vector3<f64>, a: Vector3<f64>, j: Vector3<f64>, psi: f64, dpsi: f64, probe: &Probe) {
+    fn check_state(
+        map_quad: &Quadrotor,
+        v: Vector3<f64>,
+        a: Vector3<f64>,
+        j: Vector3<f64>,
+        psi: f64,
+        dpsi: f64,
+        probe: &Probe,
+    ) {
         let mut map = FlatnessMap::new(map_quad);
         let out = map.forward(&v, &a, &j, psi, dpsi).expect("regular state");
         let grad = map.backward(probe.gf, &probe.gq, &(probe.gw + out.omega));
@@ -338,7 +350,12 @@ mod tests {
     fn probe(rng: &mut ChaCha8Rng) -> Probe {
         Probe {
             gf: rng.random_range(-1.0..1.0),
-            gq: Quaternion::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)),
+            gq: Quaternion::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ),
             gw: rvec(rng, 1.0),
         }
     }

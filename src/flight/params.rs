@@ -186,8 +186,14 @@ impl Quadrotor {
         }
         match self.heading {
             Heading::Velocity { blend_speed } => positive("heading.blend_speed", blend_speed)?,
-            Heading::Transported { follow_rate } if !(follow_rate.is_finite() && follow_rate >= 0.0 && follow_rate <= self.omega_z_max) => {
-                return Err(InvalidParameter { field: "heading.follow_rate", expected: "a number in [0, omega_z_max] (rad/s)", value: follow_rate });
+            Heading::Transported { follow_rate }
+                if !(follow_rate.is_finite() && follow_rate >= 0.0 && follow_rate <= self.omega_z_max) =>
+            {
+                return Err(InvalidParameter {
+                    field: "heading.follow_rate",
+                    expected: "a number in [0, omega_z_max] (rad/s)",
+                    value: follow_rate,
+                });
             }
             _ => {}
         }

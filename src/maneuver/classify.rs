@@ -49,11 +49,7 @@ pub struct Thresholds {
 
 impl Default for Thresholds {
     fn default() -> Self {
-        Thresholds {
-            core_tilt_deg: CORE_TILT_DEG,
-            inverted_dot: -0.8,
-            bank_dot: 0.42,
-        }
+        Thresholds { core_tilt_deg: CORE_TILT_DEG, inverted_dot: -0.8, bank_dot: 0.42 }
     }
 }
 
@@ -269,20 +265,33 @@ mod tests {
         assert_eq!(c.misses("power_loop", &f), Some(vec![]));
         assert!(c.misses("wall_ride", &f).unwrap().contains(&"inverted"));
         assert_eq!(c.misses("no_such_maneuver", &f), None);
-        assert_eq!(c.misses("power_loop", &c.features(&frames(60, |_| Vector3::zeros(), |_| Vector3::z()))), Some(vec!["core"]));
+        assert_eq!(
+            c.misses("power_loop", &c.features(&frames(60, |_| Vector3::zeros(), |_| Vector3::z()))),
+            Some(vec!["core"])
+        );
         // Hover, straight flight, and a 45° banked level turn are no maneuver.
         assert_eq!(c.classify(&frames(60, |_| Vector3::zeros(), |_| Vector3::z())), NONE);
         assert_eq!(c.classify(&frames(60, |t| Vector3::new(5.0 * t, 0.0, 0.0), |_| Vector3::new(0.3, 0.0, 1.0))), NONE);
         let turn = |t: f64| Vector3::new(3.0 * (t / 1.5).sin(), 3.0 - 3.0 * (t / 1.5).cos(), 0.0);
-        let bank = |t: f64| (Vector3::new(0.0, 3.0, 0.0) - Vector3::new(turn(t).x, turn(t).y - 0.0, 0.0)).normalize() + Vector3::z();
+        let bank = |t: f64| {
+            (Vector3::new(0.0, 3.0, 0.0) - Vector3::new(turn(t).x, turn(t).y - 0.0, 0.0)).normalize() + Vector3::z()
+        };
         assert_eq!(c.classify(&frames(60, turn, bank)), NONE);
         // A pull-up into a vertical climb (thrust horizontal, across a vertical travel) is no
         // wall ride, and a 60° banked level turn at full thrust is no maneuver either.
-        let climb = |t: f64| if t < 2.0 { Vector3::new(4.0 * t, 0.0, 0.0) } else { Vector3::new(8.0 + 1.0 * (t - 2.0), 0.0, 4.0 * (t - 2.0)) };
+        let climb = |t: f64| {
+            if t < 2.0 {
+                Vector3::new(4.0 * t, 0.0, 0.0)
+            } else {
+                Vector3::new(8.0 + 1.0 * (t - 2.0), 0.0, 4.0 * (t - 2.0))
+            }
+        };
         let pitch = |t: f64| if t < 2.0 { Vector3::z() } else { Vector3::new(-1.0, 0.0, 0.35) };
         assert_eq!(c.classify(&frames(50, climb, pitch)), NONE);
         let hard = |t: f64| Vector3::new(4.0 * (t / 1.0).sin(), 4.0 - 4.0 * (t / 1.0).cos(), 0.0);
-        let hard_bank = |t: f64| (Vector3::new(0.0, 4.0, 0.0) - hard(t)).normalize() * 16.0_f64.sqrt() * 1.0 + Vector3::z() * 9.81 / 4.0;
+        let hard_bank = |t: f64| {
+            (Vector3::new(0.0, 4.0, 0.0) - hard(t)).normalize() * 16.0_f64.sqrt() * 1.0 + Vector3::z() * 9.81 / 4.0
+        };
         assert_eq!(c.classify(&frames(60, hard, hard_bank)), NONE);
     }
 }

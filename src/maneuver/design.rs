@@ -161,7 +161,12 @@ fn approach(rng: &mut ChaCha8Rng, rules: &DesignRules, speed: [f64; 2]) -> (Vect
 }
 
 /// The continuation after the target.
-fn continuation(rng: &mut ChaCha8Rng, rules: &DesignRules, target: Vector3<f64>, exit_heading: f64) -> (Vector3<f64>, Vector3<f64>) {
+fn continuation(
+    rng: &mut ChaCha8Rng,
+    rules: &DesignRules,
+    target: Vector3<f64>,
+    exit_heading: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
     let psi = exit_heading + sym(rng, rules.post_turn_deg.to_radians());
     let len = uniform(rng, rules.post_length);
     let slope = sym(rng, rules.pre_slope);
@@ -174,10 +179,18 @@ fn anchor(pos: Vector3<f64>, radius: f64) -> Waypoint {
     Waypoint { pos: pos.into(), body_z: None, time: None, radius: Some(radius), yaw: None }
 }
 
-fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<f64>, description: String, room: Option<f64>) -> Problem {
+fn assemble(
+    waypoints: Vec<Waypoint>,
+    start_vel: Vector3<f64>,
+    end_vel: Vector3<f64>,
+    description: String,
+    room: Option<f64>,
+) -> Problem {
     let origin = Vector3::from(DESIGN_ORIGIN);
     let bounds = room.map(|m| {
-        let (lo, hi) = waypoints.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| (lo.min(w.pos[2]), hi.max(w.pos[2])));
+        let (lo, hi) = waypoints
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| (lo.min(w.pos[2]), hi.max(w.pos[2])));
         crate::optim::Bounds { min: [-1e3, -1e3, origin.z + lo - m], max: [1e3, 1e3, origin.z + hi + m] }
     });
     let waypoints = waypoints
@@ -191,7 +204,13 @@ fn assemble(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<
 }
 
 /// A problem through `waypoints` with start and end velocities, default vehicle and settings.
-fn problem(waypoints: Vec<Waypoint>, start_vel: Vector3<f64>, end_vel: Vector3<f64>, description: String, bounds: Option<crate::optim::Bounds>) -> Problem {
+fn problem(
+    waypoints: Vec<Waypoint>,
+    start_vel: Vector3<f64>,
+    end_vel: Vector3<f64>,
+    description: String,
+    bounds: Option<crate::optim::Bounds>,
+) -> Problem {
     Problem {
         soft_start: None,
         soft_end: None,
@@ -239,7 +258,8 @@ pub fn design(m: &Maneuver, g: Vector3<f64>, rules: &DesignRules, place: &Placem
     let exit_point = Vector3::from(waypoints[last_key].pos);
     let exit = rot * flip(Vector3::from(m.exit_direction));
     let psi_exit = exit.y.atan2(exit.x);
-    let target = exit_point + Rotation3::from_axis_angle(&Vector3::z_axis(), psi_exit) * (g + Vector3::new(rules.exit_gap, 0.0, 0.0));
+    let target = exit_point
+        + Rotation3::from_axis_angle(&Vector3::z_axis(), psi_exit) * (g + Vector3::new(rules.exit_gap, 0.0, 0.0));
     let arrive = target - exit_point;
     let (post, end_vel) = continuation(rng, rules, target, arrive.y.atan2(arrive.x));
     waypoints.push(anchor(target, rules.anchor_radius));
@@ -292,7 +312,15 @@ impl Default for Between {
 /// where its keys would leave `bounds`) and no jitter. `bounds` keeps the flight inside the
 /// venue. `mirrored`: the maneuver's mirror image (local y → −y), where its file allows one.
 #[allow(clippy::too_many_arguments)]
-pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vector3<f64>, target: Vector3<f64>, layout: &Between, bounds: Option<crate::optim::Bounds>, mirrored: bool) -> Problem {
+pub fn between(
+    maneuver: Option<&Maneuver>,
+    start: Vector3<f64>,
+    start_vel: Vector3<f64>,
+    target: Vector3<f64>,
+    layout: &Between,
+    bounds: Option<crate::optim::Bounds>,
+    mirrored: bool,
+) -> Problem {
     let to = target - start;
     let mut waypoints = vec![Waypoint { pos: start.into(), body_z: None, time: None, radius: None, yaw: None }];
     let (description, arrive) = match maneuver {
@@ -303,24 +331,53 @@ pub fn between(maneuver: Option<&Maneuver>, start: Vector3<f64>, start_vel: Vect
             // The largest geometry up to `size` whose keys lie inside the bounds (a loop in a
             // 4 m room is smaller than one in a hall).
             let at = |size: f64| -> (ParamValues, Vector3<f64>, Vec<Vector3<f64>>) {
-                let params: ParamValues = m.params.iter().map(|(k, r)| (k.clone(), r[0] + (r[1] - r[0]) * size)).collect();
-                let entry = start + rot * Vector3::new(layout.lead, 0.0, 0.0) + Vector3::new(0.0, 0.0, m.entry_height(&params));
+                let params: ParamValues =
+                    m.params.iter().map(|(k, r)| (k.clone(), r[0] + (r[1] - r[0]) * size)).collect();
+                let entry =
+                    start + rot * Vector3::new(layout.lead, 0.0, 0.0) + Vector3::new(0.0, 0.0, m.entry_height(&params));
                 let keys = m.key_positions(&params).iter().map(|p| entry + rot * flip(*p)).collect();
                 (params, entry, keys)
             };
-            let fits = |keys: &[Vector3<f64>]| bounds.is_none_or(|b| keys.iter().all(|k| (0..3).all(|i| k[i] >= b.min[i] && k[i] <= b.max[i])));
+            let fits = |keys: &[Vector3<f64>]| {
+                bounds.is_none_or(|b| keys.iter().all(|k| (0..3).all(|i| k[i] >= b.min[i] && k[i] <= b.max[i])))
+            };
             let top = layout.size.clamp(0.0, 1.0);
             let size = (0..=8).map(|s| top * (1.0 - s as f64 / 8.0)).find(|&s| fits(&at(s).2)).unwrap_or(0.0);
             let (params, entry, _) = at(size);
             let local = m.key_positions(&params);
             for ((key, p), radius) in m.keys.iter().zip(&local).zip(m.key_radii(&params)) {
                 let body_z = key.body_z.map(|z| (rot * flip(Vector3::from(z)).normalize()).into());
-                waypoints.push(Waypoint { pos: (entry + rot * flip(*p)).into(), body_z, time: None, radius, yaw: None });
+                waypoints.push(Waypoint {
+                    pos: (entry + rot * flip(*p)).into(),
+                    body_z,
+                    time: None,
+                    radius,
+                    yaw: None,
+                });
             }
             let exit = Vector3::from(waypoints.last().map_or(start.into(), |w| w.pos));
-            (format!("{}{} from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})", m.title, if mirrored { " (mirrored)" } else { "" }, start.x, start.y, start.z, target.x, target.y, target.z), target - exit)
+            (
+                format!(
+                    "{}{} from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})",
+                    m.title,
+                    if mirrored { " (mirrored)" } else { "" },
+                    start.x,
+                    start.y,
+                    start.z,
+                    target.x,
+                    target.y,
+                    target.z
+                ),
+                target - exit,
+            )
         }
-        None => (format!("transit from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})", start.x, start.y, start.z, target.x, target.y, target.z), to),
+        None => (
+            format!(
+                "transit from ({:.1}, {:.1}, {:.1}) to ({:.1}, {:.1}, {:.1})",
+                start.x, start.y, start.z, target.x, target.y, target.z
+            ),
+            to,
+        ),
     };
     waypoints.push(anchor(target, layout.target_radius));
     let end_vel = arrive.try_normalize(1e-9).unwrap_or_else(Vector3::x) * layout.end_speed;
@@ -348,7 +405,12 @@ pub fn layout_heading(m: &Maneuver, start: Vector3<f64>, target: Vector3<f64>) -
 /// ride's bank, the Immelmann's half roll), so `false` is the design, `true` its mirror
 /// image. `None` if no frame leans that far sideways.
 pub fn flies_mirrored(frames: &[crate::dataset::Frame], local_y: &Vector3<f64>) -> Option<bool> {
-    frames.iter().filter(|f| f[0] < 0.5).map(|f| crate::dataset::frame_body_z(f).dot(local_y)).find(|d| d.abs() > 0.5).map(|d| d < 0.0)
+    frames
+        .iter()
+        .filter(|f| f[0] < 0.5)
+        .map(|f| crate::dataset::frame_body_z(f).dot(local_y))
+        .find(|d| d.abs() > 0.5)
+        .map(|d| d < 0.0)
 }
 
 /// A plain transit (no maneuver) from the design origin to grid point `g` moved 2 m ahead,
@@ -362,12 +424,19 @@ pub fn design_transit(g: Vector3<f64>, rules: &DesignRules, place: &Placement3, 
         let f = i as f64 / (n + 1) as f64;
         let lateral = Vector3::new(sym(rng, 2.5), sym(rng, 2.5), sym(rng, 1.0));
         let ahead = Vector3::new(1.5 * (1.0 - f), 0.0, 0.0);
-        waypoints.push(Waypoint { pos: (target * f + ahead + lateral).into(), body_z: None, time: None, radius: None, yaw: None });
+        waypoints.push(Waypoint {
+            pos: (target * f + ahead + lateral).into(),
+            body_z: None,
+            time: None,
+            radius: None,
+            yaw: None,
+        });
     }
     let last = waypoints.len() - 1;
     let from = Vector3::from(waypoints[last].pos);
     let exit = target - from;
-    let (post, end_vel) = continuation(rng, rules, target, if exit.xy().norm() > 1e-6 { exit.y.atan2(exit.x) } else { 0.0 });
+    let (post, end_vel) =
+        continuation(rng, rules, target, if exit.xy().norm() > 1e-6 { exit.y.atan2(exit.x) } else { 0.0 });
     waypoints.push(anchor(target, rules.anchor_radius));
     waypoints.push(Waypoint { pos: post.into(), body_z: None, time: None, radius: None, yaw: None });
     let description = format!("transit to target ({:.1}, {:.1}, {:.1}) m", target.x, target.y, target.z);
@@ -407,13 +476,18 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(3);
             let d = design(m, Vector3::new(2.0, -3.0, 1.0), &rules, &Placement3::default(), &mut rng);
             let b = d.problem.bounds.expect("bounds with a vertical room");
-            let (lo, hi) = d.problem.waypoints.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| (lo.min(w.pos[2]), hi.max(w.pos[2])));
+            let (lo, hi) = d
+                .problem
+                .waypoints
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| (lo.min(w.pos[2]), hi.max(w.pos[2])));
             // A maneuver's own room overrides the shared rules'.
             let room = m.vertical_room.unwrap_or(1.5);
             assert!((b.min[2] - (lo - room)).abs() < 1e-9 && (b.max[2] - (hi + room)).abs() < 1e-9, "{}", m.name);
             d.problem.validate().unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(3);
-            let plain = design(m, Vector3::new(2.0, -3.0, 1.0), &DesignRules::default(), &Placement3::default(), &mut rng);
+            let plain =
+                design(m, Vector3::new(2.0, -3.0, 1.0), &DesignRules::default(), &Placement3::default(), &mut rng);
             assert_eq!(plain.problem.bounds.is_some(), m.vertical_room.is_some(), "{}", m.name);
         }
     }

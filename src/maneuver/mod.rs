@@ -186,11 +186,16 @@ impl Maneuver {
         if self.version != 1 {
             return Err(bad("version", "1", self.version.to_string()));
         }
-        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_') {
+        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+        {
             return Err(bad("name", "lowercase letters, digits and `_`", format!("{:?}", self.name)));
         }
         if self.name == "none" {
-            return Err(bad("name", "a name other than `none` (the classifier's answer for no maneuver)", "\"none\"".into()));
+            return Err(bad(
+                "name",
+                "a name other than `none` (the classifier's answer for no maneuver)",
+                "\"none\"".into(),
+            ));
         }
         for (k, r) in &self.params {
             if k == "m" {
@@ -214,7 +219,9 @@ impl Maneuver {
             return Err(bad("vertical_room", "a finite number > 0 (m)", r.to_string()));
         }
         let j = self.jitter;
-        for (name, v) in [("position", j.position), ("body_z", j.body_z), ("heading_deg", j.heading_deg), ("height", j.height)] {
+        for (name, v) in
+            [("position", j.position), ("body_z", j.body_z), ("heading_deg", j.heading_deg), ("height", j.height)]
+        {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(&format!("jitter.{name}"), "a finite number ≥ 0", v.to_string()));
             }
@@ -239,12 +246,20 @@ impl Maneuver {
             }
             if let Some(r) = &k.radius {
                 if let Some(t) = r.keys().find(|t| !known(t)) {
-                    return Err(bad(&format!("keys[{i}].radius"), "terms in the declared params or `m`", format!("{t:?}")));
+                    return Err(bad(
+                        &format!("keys[{i}].radius"),
+                        "terms in the declared params or `m`",
+                        format!("{t:?}"),
+                    ));
                 }
                 let lo: ParamValues = self.params.iter().map(|(k, r)| (k.clone(), r[0])).collect();
                 let v = eval_expr(r, &lo);
                 if !(v.is_finite() && v > 0.0) {
-                    return Err(bad(&format!("keys[{i}].radius"), "a radius > 0 at the smallest parameters", v.to_string()));
+                    return Err(bad(
+                        &format!("keys[{i}].radius"),
+                        "a radius > 0 at the smallest parameters",
+                        v.to_string(),
+                    ));
                 }
             }
         }
@@ -260,7 +275,12 @@ impl Maneuver {
         {
             return Err(bad("signature.bank_hold_s", "a duration > 0 (s)", h.to_string()));
         }
-        for (name, r) in [("max_tilt_deg", sig.max_tilt_deg), ("heading_change_deg", sig.heading_change_deg), ("altitude_change_m", sig.altitude_change_m), ("roll_share", sig.roll_share)] {
+        for (name, r) in [
+            ("max_tilt_deg", sig.max_tilt_deg),
+            ("heading_change_deg", sig.heading_change_deg),
+            ("altitude_change_m", sig.altitude_change_m),
+            ("roll_share", sig.roll_share),
+        ] {
             if let Some([lo, hi]) = r
                 && !(lo <= hi && !lo.is_nan() && !hi.is_nan())
             {
@@ -345,10 +365,10 @@ impl Library {
 
     /// The maneuver of a name.
     pub fn get(&self, name: &str) -> Result<&Maneuver, ManeuverError> {
-        self.maneuvers.iter().find(|m| m.name == name).ok_or_else(|| ManeuverError::Unknown {
-            name: name.into(),
-            known: self.names().join(", "),
-        })
+        self.maneuvers
+            .iter()
+            .find(|m| m.name == name)
+            .ok_or_else(|| ManeuverError::Unknown { name: name.into(), known: self.names().join(", ") })
     }
 
     /// Names by id.
@@ -371,7 +391,9 @@ mod tests {
     #[test]
     fn malformed_files_are_rejected_with_file_and_field() {
         let dir = tempfile::tempdir().unwrap();
-        let good = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/maneuvers/power_loop.json")).unwrap();
+        let good =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/maneuvers/power_loop.json"))
+                .unwrap();
         let cases = [
             (good.replace("\"r\": [1.0", "\"r\": [-1.0"), "params.r"),
             (good.replace("\"aerodm.maneuver\"", "\"aerodm.scene\""), "format"),

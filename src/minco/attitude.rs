@@ -74,8 +74,15 @@ impl<'a> AttitudeTrack<'a> {
         // derivative, so the rates reported are exactly those of the attitude reported.
         let s = ((t - k as f64 * STEP) / STEP).clamp(0.0, 1.0);
         let (s2, s3) = (s * s, s * s * s);
-        let m = y0 * (2.0 * s3 - 3.0 * s2 + 1.0) + d0 * (STEP * (s3 - 2.0 * s2 + s)) + y1 * (-2.0 * s3 + 3.0 * s2) + d1 * (STEP * (s3 - s2));
-        let md = (y0 * (6.0 * s2 - 6.0 * s) + d0 * (STEP * (3.0 * s2 - 4.0 * s + 1.0)) + y1 * (-6.0 * s2 + 6.0 * s) + d1 * (STEP * (3.0 * s2 - 2.0 * s))) / STEP;
+        let m = y0 * (2.0 * s3 - 3.0 * s2 + 1.0)
+            + d0 * (STEP * (s3 - 2.0 * s2 + s))
+            + y1 * (-2.0 * s3 + 3.0 * s2)
+            + d1 * (STEP * (s3 - s2));
+        let md = (y0 * (6.0 * s2 - 6.0 * s)
+            + d0 * (STEP * (3.0 * s2 - 4.0 * s + 1.0))
+            + y1 * (-6.0 * s2 + 6.0 * s)
+            + d1 * (STEP * (3.0 * s2 - 2.0 * s)))
+            / STEP;
         let st = self.traj.state(t);
         self.map.forward_lateral(&st.acc, &st.jerk, &m, &md)
     }
@@ -129,7 +136,9 @@ impl<'a> AttitudeTrack<'a> {
         // The start: the velocity frame's y at the first instant it is defined (else world y
         // tilted onto the thrust axis).
         let mut y = (0..n)
-            .find_map(|k| self.traj.flat_output_with(&mut self.map, k as f64 * STEP).map(|o| o.rotation.column(1).into_owned()))
+            .find_map(|k| {
+                self.traj.flat_output_with(&mut self.map, k as f64 * STEP).map(|o| o.rotation.column(1).into_owned())
+            })
             .unwrap_or_else(Vector3::y);
         let tau0 = self.traj.eval(0.0, 2) + Vector3::new(0.0, 0.0, self.map.gravity());
         if tau0.norm() > 1e-9 {

@@ -364,7 +364,13 @@ mod tests {
 
     /// The MINCO conditions as a dense system, one equation per condition, solved by LU with
     /// partial pivoting; shares nothing with the banded builder but the unknown layout.
-    fn dense_solve(s: usize, head: &[Vector3<f64>], tail: &[Vector3<f64>], q: &[Vector3<f64>], t: &[f64]) -> DMatrix<f64> {
+    fn dense_solve(
+        s: usize,
+        head: &[Vector3<f64>],
+        tail: &[Vector3<f64>],
+        q: &[Vector3<f64>],
+        t: &[f64],
+    ) -> DMatrix<f64> {
         let n = t.len();
         let m = 2 * s;
         let dim = m * n;
@@ -495,7 +501,10 @@ mod tests {
         let samples = traj.sample(0.01);
         assert!((samples.last().unwrap().t - traj.duration()).abs() < 1e-12);
         let mut m = Minco::new(3, 2).unwrap();
-        assert!(matches!(m.set_parameters(&[Vector3::zeros()], &[1.0, 0.0]), Err(MincoError::Duration { index: 1, .. })));
+        assert!(matches!(
+            m.set_parameters(&[Vector3::zeros()], &[1.0, 0.0]),
+            Err(MincoError::Duration { index: 1, .. })
+        ));
         assert!(matches!(m.set_parameters(&[Vector3::zeros()], &[1.0, f64::NAN]), Err(MincoError::Duration { .. })));
         assert!(matches!(m.set_parameters(&[], &[1.0, 1.0]), Err(MincoError::Count { .. })));
         assert!(matches!(Minco::new(5, 2), Err(MincoError::Order(5))));

@@ -103,7 +103,12 @@ impl Trajectory {
             .iter()
             .map(|p| Piece {
                 duration: p.duration,
-                coeffs: p.coeffs.iter().enumerate().map(|(k, c)| rot * c + if k == 0 { *offset } else { Vector3::zeros() }).collect(),
+                coeffs: p
+                    .coeffs
+                    .iter()
+                    .enumerate()
+                    .map(|(k, c)| rot * c + if k == 0 { *offset } else { Vector3::zeros() })
+                    .collect(),
             })
             .collect();
         let yaw = if self.yaw.is_empty() { Vec::new() } else { self.yaw.iter().map(|y| y + heading).collect() };
@@ -158,7 +163,14 @@ impl Trajectory {
         }
         let (i, tl) = self.locate(t);
         let p = &self.pieces[i];
-        State { t, pos: p.eval(tl, 0), vel: p.eval(tl, 1), acc: p.eval(tl, 2), jerk: p.eval(tl, 3), snap: p.eval(tl, 4) }
+        State {
+            t,
+            pos: p.eval(tl, 0),
+            vel: p.eval(tl, 1),
+            acc: p.eval(tl, 2),
+            jerk: p.eval(tl, 3),
+            snap: p.eval(tl, 4),
+        }
     }
 
     /// States at `0, dt, 2 dt, …` and at the very end.
@@ -222,7 +234,10 @@ mod tests {
 
     #[test]
     fn split_pieces_are_exact() {
-        let p = Piece { duration: 2.0, coeffs: (0..8).map(|k| Vector3::new(k as f64, -0.5 * k as f64, 0.1 * (k * k) as f64)).collect() };
+        let p = Piece {
+            duration: 2.0,
+            coeffs: (0..8).map(|k| Vector3::new(k as f64, -0.5 * k as f64, 0.1 * (k * k) as f64)).collect(),
+        };
         let (a, b) = p.split_at(0.7);
         assert!((a.duration - 0.7).abs() < 1e-15 && (b.duration - 1.3).abs() < 1e-15);
         for k in 0..=20 {

@@ -305,10 +305,14 @@ mod tests {
     #[test]
     fn invalid_start_is_reported() {
         let mut x = vec![0.0];
-        let r = minimize(&mut x, |_, g| {
-            g[0] = 0.0;
-            f64::NAN
-        }, &LbfgsParams::default());
+        let r = minimize(
+            &mut x,
+            |_, g| {
+                g[0] = 0.0;
+                f64::NAN
+            },
+            &LbfgsParams::default(),
+        );
         assert_eq!(r.status, LbfgsStatus::InvalidStart);
     }
 }

@@ -94,7 +94,14 @@ impl Bounds {
     /// The box as a polytope.
     pub fn polytope(&self) -> Polytope {
         Polytope {
-            a: vec![[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]],
+            a: vec![
+                [1.0, 0.0, 0.0],
+                [-1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [0.0, -1.0, 0.0],
+                [0.0, 0.0, 1.0],
+                [0.0, 0.0, -1.0],
+            ],
             b: vec![self.max[0], -self.min[0], self.max[1], -self.min[1], self.max[2], -self.min[2]],
         }
     }
@@ -350,7 +357,11 @@ impl Problem {
             }
         }
         if st.relaxed_omega_z_factor.is_nan() || st.relaxed_omega_z_factor < 1.0 {
-            return Err(err("settings.relaxed_omega_z_factor", "a number >= 1, or null (no limit in stage 1)", st.relaxed_omega_z_factor));
+            return Err(err(
+                "settings.relaxed_omega_z_factor",
+                "a number >= 1, or null (no limit in stage 1)",
+                st.relaxed_omega_z_factor,
+            ));
         }
         if st.min_quadrature == 0 {
             return Err(err("settings.min_quadrature", "an integer >= 1", 0));
@@ -373,13 +384,20 @@ impl Problem {
             finite3(format!("{name}.jerk"), &s.jerk)?;
             let v = Vector3::from(s.vel).norm();
             if v > self.vehicle.v_max {
-                return Err(err(format!("{name}.vel"), format!("a speed within v_max = {} m/s", self.vehicle.v_max), format!("{v:.3} m/s")));
+                return Err(err(
+                    format!("{name}.vel"),
+                    format!("a speed within v_max = {} m/s", self.vehicle.v_max),
+                    format!("{v:.3} m/s"),
+                ));
             }
             let f = (Vector3::from(s.acc) + Vector3::new(0.0, 0.0, self.vehicle.gravity)).norm();
             if f > self.vehicle.thrust_max || f < self.vehicle.thrust_min {
                 return Err(err(
                     format!("{name}.acc"),
-                    format!("an acceleration whose thrust lies in [{}, {}] m/s²", self.vehicle.thrust_min, self.vehicle.thrust_max),
+                    format!(
+                        "an acceleration whose thrust lies in [{}, {}] m/s²",
+                        self.vehicle.thrust_min, self.vehicle.thrust_max
+                    ),
                     format!("thrust {f:.3} m/s²"),
                 ));
             }
@@ -402,19 +420,32 @@ impl Problem {
                         let which = if i == 0 { "start.acc" } else { "end.acc" };
                         return Err(err(
                             format!("waypoints[{i}].body_z"),
-                            format!("a direction within {}° of the thrust fixed by `{which}`", st.attitude_tolerance_deg),
+                            format!(
+                                "a direction within {}° of the thrust fixed by `{which}`",
+                                st.attitude_tolerance_deg
+                            ),
                             format!("{ang:.1}° away"),
                         ));
                     }
                 }
             }
             match (i, w.time) {
-                (0, Some(t)) => return Err(err("waypoints[0].time", "no time on the first waypoint (times are per piece, on the waypoint that ends it)", t)),
+                (0, Some(t)) => {
+                    return Err(err(
+                        "waypoints[0].time",
+                        "no time on the first waypoint (times are per piece, on the waypoint that ends it)",
+                        t,
+                    ));
+                }
                 (_, Some(t)) if !(t.is_finite() && t > 0.0) => {
                     return Err(err(format!("waypoints[{i}].time"), "a finite duration > 0 s", t));
                 }
                 (_, Some(t)) if t < st.min_piece_time => {
-                    return Err(err(format!("waypoints[{i}].time"), format!("a duration >= settings.min_piece_time = {} s", st.min_piece_time), t));
+                    return Err(err(
+                        format!("waypoints[{i}].time"),
+                        format!("a duration >= settings.min_piece_time = {} s", st.min_piece_time),
+                        t,
+                    ));
                 }
                 _ => {}
             }
@@ -431,7 +462,11 @@ impl Problem {
             if i > 0 {
                 let d = (Vector3::from(w.pos) - Vector3::from(self.waypoints[i - 1].pos)).norm();
                 if d < 1e-6 && w.time.is_none() {
-                    return Err(err(format!("waypoints[{i}]"), "a position apart from the previous waypoint, or an explicit `time`", "the same position"));
+                    return Err(err(
+                        format!("waypoints[{i}]"),
+                        "a position apart from the previous waypoint, or an explicit `time`",
+                        "the same position",
+                    ));
                 }
             }
         }
@@ -440,27 +475,43 @@ impl Problem {
             finite3("bounds.max".into(), &b.max)?;
             for k in 0..3 {
                 if b.min[k] >= b.max[k] {
-                    return Err(err(format!("bounds.min[{k}]"), "less than bounds.max", format!("{} >= {}", b.min[k], b.max[k])));
+                    return Err(err(
+                        format!("bounds.min[{k}]"),
+                        "less than bounds.max",
+                        format!("{} >= {}", b.min[k], b.max[k]),
+                    ));
                 }
             }
             let poly = b.polytope();
             for (i, w) in self.waypoints.iter().enumerate() {
                 let v = poly.violation(&Vector3::from(w.pos));
                 if v > st.corridor_tolerance {
-                    return Err(err(format!("waypoints[{i}].pos"), "a position inside `bounds`", format!("{v:.3} m outside")));
+                    return Err(err(
+                        format!("waypoints[{i}].pos"),
+                        "a position inside `bounds`",
+                        format!("{v:.3} m outside"),
+                    ));
                 }
             }
         }
         if !self.polytopes.is_empty() {
             if self.polytopes.len() != self.pieces() {
-                return Err(err("polytopes", format!("none, or one per piece ({})", self.pieces()), format!("{} polytopes", self.polytopes.len())));
+                return Err(err(
+                    "polytopes",
+                    format!("none, or one per piece ({})", self.pieces()),
+                    format!("{} polytopes", self.polytopes.len()),
+                ));
             }
             for (k, poly) in self.polytopes.iter().enumerate() {
                 if poly.a.is_empty() {
                     return Err(err(format!("polytopes[{k}].a"), "at least one face", "none"));
                 }
                 if poly.a.len() != poly.b.len() {
-                    return Err(err(format!("polytopes[{k}].b"), format!("one offset per face ({})", poly.a.len()), format!("{} offsets", poly.b.len())));
+                    return Err(err(
+                        format!("polytopes[{k}].b"),
+                        format!("one offset per face ({})", poly.a.len()),
+                        format!("{} offsets", poly.b.len()),
+                    ));
                 }
                 for (f, a) in poly.a.iter().enumerate() {
                     finite3(format!("polytopes[{k}].a[{f}]"), a)?;

@@ -143,14 +143,20 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
             }
             r.corridor_violation = Some(r.corridor_violation.map_or(viol, |c: f64| c.max(viol)));
             if viol > st.corridor_tolerance {
-                keep_worst(&mut vs, Violation { constraint: "corridor".into(), value: viol, limit: st.corridor_tolerance, t, piece });
+                keep_worst(
+                    &mut vs,
+                    Violation { constraint: "corridor".into(), value: viol, limit: st.corridor_tolerance, t, piece },
+                );
             }
         }
         if let Some(b) = &bounds {
             let viol = b.violation(&pos);
             r.bounds_violation = Some(r.bounds_violation.map_or(viol, |c: f64| c.max(viol)));
             if viol > st.corridor_tolerance {
-                keep_worst(&mut vs, Violation { constraint: "bounds".into(), value: viol, limit: st.corridor_tolerance, t, piece });
+                keep_worst(
+                    &mut vs,
+                    Violation { constraint: "bounds".into(), value: viol, limit: st.corridor_tolerance, t, piece },
+                );
             }
         }
         let Some(out) = track.flat_output(t) else {
@@ -161,7 +167,10 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         r.thrust_min = r.thrust_min.min(out.thrust);
         r.thrust_max = r.thrust_max.max(out.thrust);
         if out.thrust > q.thrust_max * tol {
-            keep_worst(&mut vs, Violation { constraint: "thrust".into(), value: out.thrust, limit: q.thrust_max * tol, t, piece });
+            keep_worst(
+                &mut vs,
+                Violation { constraint: "thrust".into(), value: out.thrust, limit: q.thrust_max * tol, t, piece },
+            );
         }
         let low = q.thrust_min * (1.0 - st.limit_tolerance);
         if out.thrust < low {
@@ -172,17 +181,32 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         r.max_omega_xy = r.max_omega_xy.max(wxy);
         r.max_omega_z = r.max_omega_z.max(wz);
         if wxy > q.omega_xy_max * tol {
-            keep_worst(&mut vs, Violation { constraint: "omega_xy".into(), value: wxy, limit: q.omega_xy_max * tol, t, piece });
+            keep_worst(
+                &mut vs,
+                Violation { constraint: "omega_xy".into(), value: wxy, limit: q.omega_xy_max * tol, t, piece },
+            );
         }
         if wz > q.omega_z_max * tol {
-            keep_worst(&mut vs, Violation { constraint: "omega_z".into(), value: wz, limit: q.omega_z_max * tol, t, piece });
+            keep_worst(
+                &mut vs,
+                Violation { constraint: "omega_z".into(), value: wz, limit: q.omega_z_max * tol, t, piece },
+            );
         }
         r.min_body_z = r.min_body_z.min(out.body_z().z);
         if let Some((w0, f0)) = prev_wz {
             let share = ((out.omega.z - w0) / st.check_dt).abs() / (yaw_authority * 0.5 * (f0 + out.thrust)).max(1e-9);
             r.max_yaw_acc_share = r.max_yaw_acc_share.max(share);
             if st.chi_yaw_acc > 0.0 && share > st.yaw_acc_share * tol {
-                keep_worst(&mut vs, Violation { constraint: "yaw acceleration".into(), value: share, limit: st.yaw_acc_share * tol, t, piece });
+                keep_worst(
+                    &mut vs,
+                    Violation {
+                        constraint: "yaw acceleration".into(),
+                        value: share,
+                        limit: st.yaw_acc_share * tol,
+                        t,
+                        piece,
+                    },
+                );
             }
         }
         prev_wz = Some((out.omega.z, out.thrust));
@@ -195,7 +219,10 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
             let allowed = out.omega.norm().max(pw) * st.check_dt * (1.0 + st.limit_tolerance) * 1.5 + 0.02;
             r.max_attitude_step = r.max_attitude_step.max(angle);
             if angle > allowed {
-                keep_worst(&mut vs, Violation { constraint: "attitude jump".into(), value: angle, limit: allowed, t, piece });
+                keep_worst(
+                    &mut vs,
+                    Violation { constraint: "attitude jump".into(), value: angle, limit: allowed, t, piece },
+                );
             }
         }
         prev_att = Some((out.rotation, out.omega.norm()));
@@ -212,7 +239,13 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
             if d > radius + st.corridor_tolerance {
                 keep_worst(
                     &mut vs,
-                    Violation { constraint: "waypoint radius".into(), value: d, limit: radius + st.corridor_tolerance, t: t_acc, piece: i.saturating_sub(1) },
+                    Violation {
+                        constraint: "waypoint radius".into(),
+                        value: d,
+                        limit: radius + st.corridor_tolerance,
+                        t: t_acc,
+                        piece: i.saturating_sub(1),
+                    },
                 );
             }
         }
@@ -224,7 +257,13 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         if ang > st.attitude_tolerance_deg {
             keep_worst(
                 &mut vs,
-                Violation { constraint: "keyframe attitude".into(), value: ang, limit: st.attitude_tolerance_deg, t: t_acc, piece: i.saturating_sub(1) },
+                Violation {
+                    constraint: "keyframe attitude".into(),
+                    value: ang,
+                    limit: st.attitude_tolerance_deg,
+                    t: t_acc,
+                    piece: i.saturating_sub(1),
+                },
             );
         }
     }

@@ -197,7 +197,9 @@ pub fn yaw_knots(problem: &Problem) -> Vec<f64> {
         anchors[0] = Some(heading(Vector3::from(problem.start.vel)).or_else(|| along(0, 1)).unwrap_or(0.0));
     }
     if anchors[n - 1].is_none() {
-        anchors[n - 1] = Some(heading(Vector3::from(problem.end.vel)).or_else(|| along(n - 1, -1)).unwrap_or(anchors[0].unwrap_or(0.0)));
+        anchors[n - 1] = Some(
+            heading(Vector3::from(problem.end.vel)).or_else(|| along(n - 1, -1)).unwrap_or(anchors[0].unwrap_or(0.0)),
+        );
     }
     let mut arc = vec![0.0; n];
     for k in 1..n {
@@ -240,9 +242,11 @@ impl SpatialTemporal {
             v
         };
         let (head0, tail0) = (b(&problem.start, p0), b(&problem.end, pn));
-        minco
-            .set_conditions(&head0, &tail0)
-            .map_err(|e| ProblemError { field: "start".into(), expected: "boundary states".into(), got: e.to_string() })?;
+        minco.set_conditions(&head0, &tail0).map_err(|e| ProblemError {
+            field: "start".into(),
+            expected: "boundary states".into(),
+            got: e.to_string(),
+        })?;
         let yaw = yaw_knots(problem);
         let mut ff = [[0.0; 8]; 5];
         for (d, row) in ff.iter_mut().enumerate() {
@@ -384,7 +388,8 @@ impl SpatialTemporal {
     pub fn update_quadrature(&mut self, x: &[f64]) {
         for i in 0..self.n {
             let t = forward_t(x[i]);
-            self.quad_k[i] = ((t / self.settings.quadrature_dt).ceil() as usize).clamp(self.settings.min_quadrature, 512);
+            self.quad_k[i] =
+                ((t / self.settings.quadrature_dt).ceil() as usize).clamp(self.settings.min_quadrature, 512);
         }
     }
 
@@ -424,7 +429,9 @@ impl SpatialTemporal {
     /// The cost and its gradient at `x`; infinite where MINCO cannot be solved.
     pub fn cost(&mut self, x: &[f64], grad: &mut [f64]) -> f64 {
         self.unpack(x);
-        if self.t.iter().any(|&t| t < self.settings.min_piece_time) || self.minco.set_parameters(&self.q, &self.t).is_err() {
+        if self.t.iter().any(|&t| t < self.settings.min_piece_time)
+            || self.minco.set_parameters(&self.q, &self.t).is_err()
+        {
             return f64::INFINITY;
         }
         let st = self.settings;
@@ -446,7 +453,8 @@ impl SpatialTemporal {
         // A transported heading needs no yaw rate beyond its follow rate (by construction; the
         // post-check measures it on the integrated attitude), so ω_z is not penalized.
         let omega_z_on = !self.quad.heading.is_transported()
-            && (self.stage == StageKind::Full || (self.stage == StageKind::Relaxed && st.relaxed_omega_z_factor.is_finite()));
+            && (self.stage == StageKind::Full
+                || (self.stage == StageKind::Relaxed && st.relaxed_omega_z_factor.is_finite()));
         let wz_max = if self.stage == StageKind::Relaxed { wz_max * st.relaxed_omega_z_factor } else { wz_max };
         // Yaw acceleration: ∫ χ L1(|Δω_z/h| − share·κ·f̄·m/J_z) over node pairs, in the stages
         // that limit the yaw rate. Needs both nodes of a pair, so a first pass collects ω_z and
@@ -469,7 +477,9 @@ impl SpatialTemporal {
                         let alpha = j as f64 / k as f64;
                         let [_, v, a, jr, _] = derivs(c, &self.ff, alpha * ti);
                         let (sm, dsm) = smoothstep(alpha);
-                        self.flat.forward_rates(&v, &a, &jr, self.yaw[i] + dyaw * sm, dyaw * dsm / ti).map(|(f, _, om)| (om.z, f))
+                        self.flat
+                            .forward_rates(&v, &a, &jr, self.yaw[i] + dyaw * sm, dyaw * dsm / ti)
+                            .map(|(f, _, om)| (om.z, f))
                     })
                     .collect();
                 for j in 0..k {
@@ -604,7 +614,13 @@ impl SpatialTemporal {
                 let d = tau - zr * f_ref;
                 cost += st.weight_seed * d.norm_squared();
                 let ga = d * (2.0 * st.weight_seed);
-                add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, ti, &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros()], 1.0);
+                add_basis(
+                    &mut self.gc[m * i..m * (i + 1)],
+                    &self.ff,
+                    ti,
+                    &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros()],
+                    1.0,
+                );
                 self.gt[i] += ga.dot(&jr);
                 continue;
             }
@@ -618,7 +634,13 @@ impl SpatialTemporal {
                 cost += st.chi_attitude * f;
                 ga -= dcos * (st.chi_attitude * df);
             }
-            add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, ti, &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros()], 1.0);
+            add_basis(
+                &mut self.gc[m * i..m * (i + 1)],
+                &self.ff,
+                ti,
+                &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros()],
+                1.0,
+            );
             self.gt[i] += ga.dot(&jr);
         }
 
@@ -663,7 +685,8 @@ impl SpatialTemporal {
     pub fn run_stage(&mut self, kind: StageKind, name: &str, x: &mut [f64]) -> StageReport {
         self.stage = kind;
         self.update_quadrature(x);
-        let max_iterations = if kind == StageKind::Seed { self.settings.seed_iterations } else { self.settings.max_iterations };
+        let max_iterations =
+            if kind == StageKind::Seed { self.settings.seed_iterations } else { self.settings.max_iterations };
         let params = LbfgsParams {
             mem_size: 32,
             g_epsilon: 1e-6,
@@ -721,7 +744,13 @@ pub fn solve_with(problem: &Problem, clearance: Option<&Clearance>) -> Result<So
         {
             r.passed = false;
             let piece = traj.locate(t).0;
-            r.violations.push(super::report::Violation { constraint: "clearance".into(), value: d, limit: c.distance, t, piece });
+            r.violations.push(super::report::Violation {
+                constraint: "clearance".into(),
+                value: d,
+                limit: c.distance,
+                t,
+                piece,
+            });
         }
         r
     };
@@ -807,12 +836,25 @@ mod tests {
     /// A problem where every penalty is active at the starting point.
     fn busy_problem(order: usize) -> Problem {
         let box_around = |lo: [f64; 3], hi: [f64; 3]| Polytope {
-            a: vec![[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]],
+            a: vec![
+                [1.0, 0.0, 0.0],
+                [-1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [0.0, -1.0, 0.0],
+                [0.0, 0.0, 1.0],
+                [0.0, 0.0, -1.0],
+            ],
             b: vec![hi[0], -lo[0], hi[1], -lo[1], hi[2], -lo[2]],
         };
         Problem {
             description: None,
-            vehicle: Quadrotor { v_max: 3.0, thrust_max: 14.0, omega_xy_max: 1.0, omega_z_max: 0.3, ..Quadrotor::default() },
+            vehicle: Quadrotor {
+                v_max: 3.0,
+                thrust_max: 14.0,
+                omega_xy_max: 1.0,
+                omega_z_max: 0.3,
+                ..Quadrotor::default()
+            },
             start: Default::default(),
             end: Default::default(),
             soft_start: None,
@@ -861,8 +903,16 @@ mod tests {
         use crate::optim::problem::SoftEnd;
         for order in [3, 4] {
             let mut problem = busy_problem(order);
-            problem.start = crate::optim::problem::BoundaryState { vel: [1.0, 0.5, 0.0], acc: [0.0, 2.0, 1.0], jerk: [3.0, 0.0, 0.0] };
-            problem.end = crate::optim::problem::BoundaryState { vel: [0.5, -1.0, 0.3], acc: [1.0, 0.0, -2.0], jerk: [0.0, 1.0, 0.0] };
+            problem.start = crate::optim::problem::BoundaryState {
+                vel: [1.0, 0.5, 0.0],
+                acc: [0.0, 2.0, 1.0],
+                jerk: [3.0, 0.0, 0.0],
+            };
+            problem.end = crate::optim::problem::BoundaryState {
+                vel: [0.5, -1.0, 0.3],
+                acc: [1.0, 0.0, -2.0],
+                jerk: [0.0, 1.0, 0.0],
+            };
             problem.soft_start = Some(SoftEnd { vel: 3.0, acc: 0.5, jerk: 0.1 });
             problem.soft_end = Some(SoftEnd { vel: 2.0, acc: 0.7, jerk: 0.2 });
             let mut opt = SpatialTemporal::new(&problem).unwrap();
@@ -906,10 +956,13 @@ mod tests {
             ("omega_z", only(&|s| s.chi_omega_z = 1.0)),
             ("waypoint radius", only(&|s| s.chi_waypoint = 1.0)),
             ("yaw acceleration", only(&|s| s.chi_yaw_acc = 1.0)),
-            ("yaw acceleration, tight", only(&|s| {
-                s.chi_yaw_acc = 1.0;
-                s.yaw_acc_share = 0.01;
-            })),
+            (
+                "yaw acceleration, tight",
+                only(&|s| {
+                    s.chi_yaw_acc = 1.0;
+                    s.yaw_acc_share = 0.01;
+                }),
+            ),
         ];
         for (name, problem) in cases {
             let mut opt = SpatialTemporal::new(&problem).unwrap();
@@ -984,15 +1037,27 @@ mod tests {
         // on the exact sphere, not the grid); solved without, it flies through it.
         let center = Vector3::new(3.0, 0.0, 1.5);
         let free = Problem {
-            waypoints: vec![wp([0.0, 0.0, 1.5], None), Waypoint { radius: Some(2.0), ..wp([3.0, 0.0, 1.5], None) }, wp([6.0, 0.0, 1.5], None)],
+            waypoints: vec![
+                wp([0.0, 0.0, 1.5], None),
+                Waypoint { radius: Some(2.0), ..wp([3.0, 0.0, 1.5], None) },
+                wp([6.0, 0.0, 1.5], None),
+            ],
             bounds: None,
             polytopes: Vec::new(),
             ..busy_problem(4)
         };
         let free = Problem { vehicle: Quadrotor::default(), settings: Settings::default(), ..free };
-        let ball = |traj: &Trajectory| (0..=400).map(|k| (traj.eval(traj.duration() * k as f64 / 400.0, 0) - center).norm() - 0.4).fold(f64::INFINITY, f64::min);
+        let ball = |traj: &Trajectory| {
+            (0..=400)
+                .map(|k| (traj.eval(traj.duration() * k as f64 / 400.0, 0) - center).norm() - 0.4)
+                .fold(f64::INFINITY, f64::min)
+        };
         let without = solve(&free).unwrap();
-        assert!(ball(&without.trajectory) < 0.0, "the plain solve passes through the ball ({})", ball(&without.trajectory));
+        assert!(
+            ball(&without.trajectory) < 0.0,
+            "the plain solve passes through the ball ({})",
+            ball(&without.trajectory)
+        );
         let ball_field = std::sync::Arc::new(field(|p| (p - center).norm() - 0.4));
         let with = solve_with(&free, Some(&Clearance::new(ball_field, 0.3))).unwrap();
         assert!(ball(&with.trajectory) > 0.28, "kept {} m from the ball", ball(&with.trajectory));

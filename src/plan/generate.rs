@@ -38,7 +38,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{DT, Frame, HISTORY, frame_pos, make_frame};
-use crate::diffusion::guidance::{Guide, GuidanceConfig, Placement};
+use crate::diffusion::guidance::{GuidanceConfig, Guide, Placement};
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
 use crate::flight::rotation::r6_to_matrix;
 use crate::maneuver::Library;
@@ -97,7 +97,9 @@ impl Track {
     pub fn history(&self) -> [Frame; HISTORY] {
         let o = self.origin();
         let n = self.pos.len();
-        std::array::from_fn(|i| make_frame(false, &(self.pos[n - HISTORY + i] - o), &r6_to_matrix(&self.r6[n - HISTORY + i])))
+        std::array::from_fn(|i| {
+            make_frame(false, &(self.pos[n - HISTORY + i] - o), &r6_to_matrix(&self.r6[n - HISTORY + i]))
+        })
     }
 
     /// The world positions of the last [`HISTORY`] frames.
@@ -131,7 +133,9 @@ impl Track {
         let from = HISTORY - 1;
         let mut f = FramesFile::new(DT, self.pos[from..].iter().map(|p| [p.x, p.y, p.z]).collect());
         f.r6 = Some(self.r6[from..].to_vec());
-        f.primitive = Some((from..self.pos.len()).map(|i| self.starts.iter().rposition(|&s| s <= i).unwrap_or(0) as u32).collect());
+        f.primitive = Some(
+            (from..self.pos.len()).map(|i| self.starts.iter().rposition(|&s| s <= i).unwrap_or(0) as u32).collect(),
+        );
         f.maneuvers = Some(maneuvers);
         f.scene = Some(scene.to_string());
         f.seed = Some(seed);
@@ -185,9 +189,19 @@ impl<'a> Venue<'a> {
     pub fn new(world: &'a World) -> Result<Venue<'a>, GenerateError> {
         let field = world.field().ok_or_else(|| GenerateError::Invalid {
             field: "scene".into(),
-            message: format!("scene {:?}: its signed distance field cannot be built (too large for this machine's memory at {} m)", world.scene.name, crate::world::geometry::FIELD_RESOLUTION),
+            message: format!(
+                "scene {:?}: its signed distance field cannot be built (too large for this machine's memory at {} m)",
+                world.scene.name,
+                crate::world::geometry::FIELD_RESOLUTION
+            ),
         })?;
-        Ok(Venue { world, field, radius: world.scene.drone_radius, coarse_threshold: 0.0, coarse_interpolate: COARSE_INTERPOLATE })
+        Ok(Venue {
+            world,
+            field,
+            radius: world.scene.drone_radius,
+            coarse_threshold: 0.0,
+            coarse_interpolate: COARSE_INTERPOLATE,
+        })
     }
 
     /// The coarse check of one sampled primitive placed at `origin`: whether the field is
@@ -232,7 +246,11 @@ pub fn step(
         })
         .collect();
     let guide = guidance.map(|g| Guide::collision(*g, venue.field.clone(), venue.radius));
-    let at = Placement { origins: tracks.iter().map(|t| t.origin()).collect(), histories: tracks.iter().map(|t| t.history_world()).collect(), targets: vec![Some(ask.target); tracks.len()] };
+    let at = Placement {
+        origins: tracks.iter().map(|t| t.origin()).collect(),
+        histories: tracks.iter().map(|t| t.history_world()).collect(),
+        targets: vec![Some(ask.target); tracks.len()],
+    };
     let out = model.sample_guided(&conds, seed, guide.as_ref().map(|g| (g, &at)), |k, _| on_step(k))?;
     Ok(out.iter().map(|s| truncate(s).to_vec()).collect())
 }
@@ -343,7 +361,12 @@ impl From<SampleError> for GenerateError {
 /// Checks a routine against the venue and the model before any sampling: at least one
 /// primitive, every target inside the venue and clear of obstacles by the drone radius and
 /// the safety margin, within a primitive's reach, every maneuver one the model knows.
-pub fn validate(routine: &Routine, world: &World, model: &Model, settings: &GenerateSettings) -> Result<(), GenerateError> {
+pub fn validate(
+    routine: &Routine,
+    world: &World,
+    model: &Model,
+    settings: &GenerateSettings,
+) -> Result<(), GenerateError> {
     let bad = |field: String, message: String| Err(GenerateError::Invalid { field, message });
     if routine.primitives.is_empty() {
         return bad("primitives".into(), "the routine has no primitives: add at least one target".into());
@@ -358,14 +381,23 @@ pub fn validate(routine: &Routine, world: &World, model: &Model, settings: &Gene
     }
     for (i, p) in routine.primitives.iter().enumerate() {
         if p.maneuver != ANY && model.action_id(&p.maneuver).is_none() {
-            return bad(format!("primitives[{i}].maneuver"), format!("unknown maneuver {:?}; the model knows {}, {ANY}", p.maneuver, model.file.actions.join(", ")));
+            return bad(
+                format!("primitives[{i}].maneuver"),
+                format!("unknown maneuver {:?}; the model knows {}, {ANY}", p.maneuver, model.file.actions.join(", ")),
+            );
         }
     }
     if let Some(issue) = routine.issues(world, &Reach::default()).into_iter().next() {
         let field = issue.primitive.map_or("start.pos".to_string(), |i| format!("primitives[{i}].target"));
         let message = match issue.kind {
-            IssueKind::InObstacle { clearance, needed } => format!("{clearance:.2} m from the nearest obstacle in {:?}, needs at least {needed:.2} m (drone radius + safety margin)", world.scene.name),
-            IssueKind::OutOfBounds => format!("outside the flyable box of {:?} (its bounds shrunk by the drone radius and safety margin)", world.scene.name),
+            IssueKind::InObstacle { clearance, needed } => format!(
+                "{clearance:.2} m from the nearest obstacle in {:?}, needs at least {needed:.2} m (drone radius + safety margin)",
+                world.scene.name
+            ),
+            IssueKind::OutOfBounds => format!(
+                "outside the flyable box of {:?} (its bounds shrunk by the drone radius and safety margin)",
+                world.scene.name
+            ),
             kind => format!("{}", crate::routine::Issue { primitive: issue.primitive, kind }),
         };
         return bad(field, message);
@@ -411,7 +443,9 @@ pub fn generate(
             let b = settings.batch << attempt;
             let seed = rng.random::<u64>();
             let copies = vec![&track; b];
-            let out = step(model, &venue, &copies, ask, settings.guidance.as_ref(), seed, |k| on_event(Event::Step { primitive: i, attempt, k }))?;
+            let out = step(model, &venue, &copies, ask, settings.guidance.as_ref(), seed, |k| {
+                on_event(Event::Step { primitive: i, attempt, k })
+            })?;
             samples += b;
             let history = track.history();
             let o = track.origin();
@@ -465,11 +499,21 @@ pub fn generate(
                 let mut t = track.clone();
                 t.push(&out[scored[0].1]);
                 let r = world.check_frames(&t.timed(track.pos.len() - 1), venue.radius);
-                closest = Some((r.min_clearance, r.collision.map_or("an obstacle (by the field)".into(), |c| c.obstacle)));
+                closest =
+                    Some((r.min_clearance, r.collision.map_or("an obstacle (by the field)".into(), |c| c.obstacle)));
             }
             if attempt == settings.retries {
                 let (clearance, obstacle) = closest.clone().unwrap_or((f64::NAN, String::new()));
-                return Err(GenerateError::NoFreeSample { primitive: i + 1, target: p.target, maneuver: p.maneuver.clone(), samples, tries, clearance, obstacle, radius: venue.radius });
+                return Err(GenerateError::NoFreeSample {
+                    primitive: i + 1,
+                    target: p.target,
+                    maneuver: p.maneuver.clone(),
+                    samples,
+                    tries,
+                    clearance,
+                    obstacle,
+                    radius: venue.radius,
+                });
             }
         }
         let (t, min_clearance, f) = kept.expect("a kept sample or an error above");
@@ -493,7 +537,8 @@ pub fn generate(
             return Err(GenerateError::Cancelled);
         }
     }
-    let names = outcomes.iter().map(|o| if o.requested == ANY { o.classified.clone() } else { o.requested.clone() }).collect();
+    let names =
+        outcomes.iter().map(|o| if o.requested == ANY { o.classified.clone() } else { o.requested.clone() }).collect();
     let frames = track.frames_file(&world.scene.name, names, routine.seed);
     Ok(Generated { track, outcomes, frames })
 }

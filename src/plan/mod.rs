@@ -1,8 +1,8 @@
 //! A routine end to end. [`postprocess`]: dense frames → key frames → corridor → hierarchical
 //! optimization → a checked trajectory.
 
-pub mod postprocess;
 pub mod generate;
+pub mod postprocess;
 pub mod preview;
 
 pub use postprocess::{FeasibilityReport, Frames, PostError, PostProcessor, PostResult, PostSettings, keyframes};

@@ -23,8 +23,8 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::corridor::{Corridor, CorridorBuilder, CorridorError};
-use crate::flight::{Heading, Quadrotor};
 use crate::flight::rotation::r6_to_matrix;
+use crate::flight::{Heading, Quadrotor};
 use crate::minco::Trajectory;
 use crate::optim::problem::{BoundaryState, Problem, Settings, SoftEnd, Waypoint};
 use crate::optim::report::{Report, Violation};
@@ -83,7 +83,12 @@ impl Default for PostSettings {
 impl PostSettings {
     /// Checks the numbers a settings file can get wrong; the error names the field.
     pub fn validate(&self) -> Result<(), PostError> {
-        let bad = |field: &str, expected: &str, got: f64| Err(PostError::Input { field: format!("settings.{field}"), message: format!("expected {expected}, got {got}") });
+        let bad = |field: &str, expected: &str, got: f64| {
+            Err(PostError::Input {
+                field: format!("settings.{field}"),
+                message: format!("expected {expected}, got {got}"),
+            })
+        };
         if !(self.alpha_deg.is_finite() && self.alpha_deg > 0.0 && self.alpha_deg < 180.0) {
             return bad("alpha_deg", "an angle in (0, 180) degrees", self.alpha_deg);
         }
@@ -173,30 +178,52 @@ impl Frames {
             return Err(input("positions", format!("expected at least 2 frames, found {n}")));
         }
         if let Some(k) = f.positions.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
-            return Err(input(&format!("positions[{k}]"), format!("expected finite numbers, found {:?}", f.positions[k])));
+            return Err(input(
+                &format!("positions[{k}]"),
+                format!("expected finite numbers, found {:?}", f.positions[k]),
+            ));
         }
         if let Some(s) = &f.scene
             && s != scene_name
         {
-            return Err(input("scene", format!("the frames were made for the venue {s:?}, but the scene given is {scene_name:?}")));
+            return Err(input(
+                "scene",
+                format!("the frames were made for the venue {s:?}, but the scene given is {scene_name:?}"),
+            ));
         }
-        let r6 = f.r6.as_ref().ok_or_else(|| input("r6", "expected the frames' attitudes (6-D rotations); post-processing needs their body z-axes".into()))?;
+        let r6 = f.r6.as_ref().ok_or_else(|| {
+            input(
+                "r6",
+                "expected the frames' attitudes (6-D rotations); post-processing needs their body z-axes".into(),
+            )
+        })?;
         if r6.len() != n {
             return Err(input("r6", format!("expected one attitude per frame ({n}), found {}", r6.len())));
         }
         let mut rot = Vec::with_capacity(n);
         for (k, r) in r6.iter().enumerate() {
             let (a, b) = (Vector3::new(r[0], r[1], r[2]), Vector3::new(r[3], r[4], r[5]));
-            if !r.iter().all(|v| v.is_finite()) || a.norm() < 1e-6 || a.cross(&b).norm() < 1e-6 * a.norm() * b.norm().max(1e-12) {
-                return Err(input(&format!("r6[{k}]"), format!("expected two finite, non-parallel, non-zero columns, found {r:?}")));
+            if !r.iter().all(|v| v.is_finite())
+                || a.norm() < 1e-6
+                || a.cross(&b).norm() < 1e-6 * a.norm() * b.norm().max(1e-12)
+            {
+                return Err(input(
+                    &format!("r6[{k}]"),
+                    format!("expected two finite, non-parallel, non-zero columns, found {r:?}"),
+                ));
             }
             rot.push(r6_to_matrix(r));
         }
         let primitive = match &f.primitive {
-            Some(p) if p.len() != n => return Err(input("primitive", format!("expected one index per frame ({n}), found {}", p.len()))),
+            Some(p) if p.len() != n => {
+                return Err(input("primitive", format!("expected one index per frame ({n}), found {}", p.len())));
+            }
             Some(p) => {
                 if let Some(k) = p.windows(2).position(|w| w[1] < w[0]) {
-                    return Err(input(&format!("primitive[{}]", k + 1), "expected non-decreasing primitive indices".into()));
+                    return Err(input(
+                        &format!("primitive[{}]", k + 1),
+                        "expected non-decreasing primitive indices".into(),
+                    ));
                 }
                 p.clone()
             }
@@ -209,7 +236,14 @@ impl Frames {
                 return Err(input(name, "expected finite velocity, acceleration and jerk".into()));
             }
         }
-        Ok(Frames { dt: f.dt, pos: f.positions.iter().map(|p| Vector3::from(*p)).collect(), rot, primitive, start: f.start, end: f.end })
+        Ok(Frames {
+            dt: f.dt,
+            pos: f.positions.iter().map(|p| Vector3::from(*p)).collect(),
+            rot,
+            primitive,
+            start: f.start,
+            end: f.end,
+        })
     }
 
     /// Time of frame `k` (s).
@@ -446,7 +480,10 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
                     t: frames.time(k),
                     point: (*p).into(),
                     clearance: d,
-                    obstacle: what.map_or_else(|| "the venue bounds".to_string(), |i| format!("obstacle {:?}", world.bodies[i].name)),
+                    obstacle: what.map_or_else(
+                        || "the venue bounds".to_string(),
+                        |i| format!("obstacle {:?}", world.bodies[i].name),
+                    ),
                     radius,
                 });
             }
@@ -455,7 +492,13 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     }
 
     /// The optimization problem for frames with the given key frames and corridor.
-    pub fn problem(&self, frames: &Frames, keys: &[usize], corridor: &Corridor, time_factor: f64) -> (Problem, Vec<usize>) {
+    pub fn problem(
+        &self,
+        frames: &Frames,
+        keys: &[usize],
+        corridor: &Corridor,
+        time_factor: f64,
+    ) -> (Problem, Vec<usize>) {
         let n = frames.pos.len();
         let mut cuts: Vec<usize> = keys.to_vec();
         cuts.extend(corridor.spans.iter().map(|s| s.0));
@@ -482,7 +525,11 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         let polytopes = cuts
             .windows(2)
             .map(|w| {
-                let j = corridor.spans.iter().rposition(|&(s, e)| s <= w[0] && w[1] <= e).expect("pieces are cut at every span boundary");
+                let j = corridor
+                    .spans
+                    .iter()
+                    .rposition(|&(s, e)| s <= w[0] && w[1] <= e)
+                    .expect("pieces are cut at every span boundary");
                 corridor.polytopes[j].clone()
             })
             .collect();
@@ -521,7 +568,11 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             let f = self.settings.time_factor;
             plans.push((format!("{:.0} % more time", (f - 1.0) * 100.0), alpha, f));
             plans.push((format!("key frames at α = {:.1}°", alpha / 2.0), alpha / 2.0, 1.0));
-            plans.push((format!("key frames at α = {:.1}° and {:.0} % more time", alpha / 2.0, (f - 1.0) * 100.0), alpha / 2.0, f));
+            plans.push((
+                format!("key frames at α = {:.1}° and {:.0} % more time", alpha / 2.0, (f - 1.0) * 100.0),
+                alpha / 2.0,
+                f,
+            ));
             plans.push((format!("{:.0} % more time", (f * f - 1.0) * 100.0), alpha, f * f));
         }
         let mut attempts = Vec::new();
@@ -598,7 +649,14 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     /// Every check of a result: the optimizer's post-check (limits, corridor, key attitudes,
     /// attitude continuity) and the precise collision check against the exact geometry; the
     /// figures per primitive and whole.
-    fn check(&self, frames: &Frames, problem: &Problem, cuts: &[usize], traj: &Trajectory, report: &Report) -> (Vec<Failure>, Summary, Vec<Summary>) {
+    fn check(
+        &self,
+        frames: &Frames,
+        problem: &Problem,
+        cuts: &[usize],
+        traj: &Trajectory,
+        report: &Report,
+    ) -> (Vec<Failure>, Summary, Vec<Summary>) {
         let world = self.world();
         let radius = world.scene.drone_radius;
         // Primitive of a trajectory time: that of the piece's first frame.
@@ -620,7 +678,14 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             .collect();
         let check = world.check_trajectory(traj, self.settings.clearance_dt, radius);
         if let Some(c) = &check.collision {
-            failures.push(Failure { constraint: format!("collision with {} ({})", c.obstacle, c.kind), value: check.min_clearance, limit: radius, t: c.t, primitive: primitive_at(c.t), point: c.point });
+            failures.push(Failure {
+                constraint: format!("collision with {} ({})", c.obstacle, c.kind),
+                value: check.min_clearance,
+                limit: radius,
+                t: c.t,
+                primitive: primitive_at(c.t),
+                point: c.point,
+            });
         }
         // Per-primitive figures over the pieces that start in each primitive.
         let mut track = crate::minco::AttitudeTrack::new(traj, &self.quad);

@@ -88,26 +88,49 @@ pub fn plan_primitive(
     settings: &PreviewSettings,
 ) -> Result<PrimitivePlan, PreviewError> {
     let p = &routine.primitives[i];
-    let maneuver = if p.maneuver == ANY { None } else { Some(library.get(&p.maneuver).map_err(|e| PreviewError::Problem { primitive: i + 1, message: e.to_string() })?) };
+    let maneuver = if p.maneuver == ANY {
+        None
+    } else {
+        Some(library.get(&p.maneuver).map_err(|e| PreviewError::Problem { primitive: i + 1, message: e.to_string() })?)
+    };
     let start = within_limits(start, quad);
     // The layout as set, then smaller with a longer run-up: the first that passes its check,
     // else the one with the fewest failed checks.
-    let layouts = [settings.layout, Between { size: settings.layout.size * 0.5, lead: settings.layout.lead + 1.0, ..settings.layout }, Between { size: 0.0, lead: settings.layout.lead + 2.0, ..settings.layout }];
+    let layouts = [
+        settings.layout,
+        Between { size: settings.layout.size * 0.5, lead: settings.layout.lead + 1.0, ..settings.layout },
+        Between { size: 0.0, lead: settings.layout.lead + 2.0, ..settings.layout },
+    ];
     let mut best: Option<PrimitivePlan> = None;
     // The flight keeps the drone radius and the safety margin from the venue's obstacles (the
     // frames' own check asks for the radius; post-processing then has room to move).
-    let clearance = world.field().map(|f| crate::optim::Clearance::new(f, world.scene.drone_radius + world.scene.safety_margin));
+    let clearance =
+        world.field().map(|f| crate::optim::Clearance::new(f, world.scene.drone_radius + world.scene.safety_margin));
     for layout in &layouts {
-        let mut problem = between(maneuver, start_pos, Vector3::from(start.vel), Vector3::from(p.target), layout, Some(flyable_bounds(world)), p.mirrored == Some(true));
-        problem.bounds = Some(layout_box(&problem, maneuver.and_then(|m| m.vertical_room).unwrap_or(1.0), flyable_bounds(world)));
+        let mut problem = between(
+            maneuver,
+            start_pos,
+            Vector3::from(start.vel),
+            Vector3::from(p.target),
+            layout,
+            Some(flyable_bounds(world)),
+            p.mirrored == Some(true),
+        );
+        problem.bounds =
+            Some(layout_box(&problem, maneuver.and_then(|m| m.vertical_room).unwrap_or(1.0), flyable_bounds(world)));
         problem.start = start;
         // Only the thrust axes of these flights reach post-processing, so they are solved with
         // the flown (transported) heading, which has no yaw-rate limit to fail.
         problem.vehicle = Quadrotor { heading: crate::flight::Heading::FLOWN, ..*quad };
-        let sol = crate::optim::solve_with(&problem, clearance.as_ref()).map_err(|e| PreviewError::Problem { primitive: i + 1, message: e.to_string() })?;
+        let sol = crate::optim::solve_with(&problem, clearance.as_ref())
+            .map_err(|e| PreviewError::Problem { primitive: i + 1, message: e.to_string() })?;
         let t = sol.trajectory.duration();
         let end_pos = sol.trajectory.eval(t, 0);
-        let end = BoundaryState { vel: sol.trajectory.eval(t, 1).into(), acc: sol.trajectory.eval(t, 2).into(), jerk: sol.trajectory.eval(t, 3).into() };
+        let end = BoundaryState {
+            vel: sol.trajectory.eval(t, 1).into(),
+            acc: sol.trajectory.eval(t, 2).into(),
+            jerk: sol.trajectory.eval(t, 3).into(),
+        };
         let plan = PrimitivePlan { problem, trajectory: sol.trajectory, report: sol.report, end_pos, end };
         if plan.report.passed {
             return Ok(plan);
@@ -225,14 +248,29 @@ pub fn frames(plans: &[PrimitivePlan], quad: &Quadrotor, scene: &str) -> Option<
 }
 
 /// Post-processes the chained frames of `plans` in `world`.
-pub fn post_process(plans: &[PrimitivePlan], world: &World, quad: &Quadrotor, settings: &PreviewSettings, scene: &str) -> Result<PostResult, PreviewError> {
-    let file = frames(plans, quad, scene).ok_or(PreviewError::Problem { primitive: plans.len(), message: "singular attitude in the chained flight".into() })?;
+pub fn post_process(
+    plans: &[PrimitivePlan],
+    world: &World,
+    quad: &Quadrotor,
+    settings: &PreviewSettings,
+    scene: &str,
+) -> Result<PostResult, PreviewError> {
+    let file = frames(plans, quad, scene).ok_or(PreviewError::Problem {
+        primitive: plans.len(),
+        message: "singular attitude in the chained flight".into(),
+    })?;
     post_process_frames(&file, world, quad, settings, scene)
 }
 
 /// Post-processes a frames file of the chained flight (what [`post_process`] does after
 /// [`frames`]; the command line writes the file in between).
-pub fn post_process_frames(file: &FramesFile, world: &World, quad: &Quadrotor, settings: &PreviewSettings, scene: &str) -> Result<PostResult, PreviewError> {
+pub fn post_process_frames(
+    file: &FramesFile,
+    world: &World,
+    quad: &Quadrotor,
+    settings: &PreviewSettings,
+    scene: &str,
+) -> Result<PostResult, PreviewError> {
     let frames = Frames::from_file(file, scene)?;
     let corridors = CorridorBuilder::new(world, settings.post.corridor);
     Ok(PostProcessor::new(&corridors, *quad, settings.post).run(&frames)?)

@@ -38,7 +38,15 @@ impl Builder {
     }
 }
 
-fn scene(name: &str, seed: u64, description: &str, bounds: Aabb, target: Aabb, start: [f64; 3], obstacles: Vec<Obstacle>) -> Scene {
+fn scene(
+    name: &str,
+    seed: u64,
+    description: &str,
+    bounds: Aabb,
+    target: Aabb,
+    start: [f64; 3],
+    obstacles: Vec<Obstacle>,
+) -> Scene {
     Scene {
         format: SCENE_FORMAT.to_string(),
         version: SCENE_VERSION,
@@ -56,7 +64,13 @@ fn scene(name: &str, seed: u64, description: &str, bounds: Aabb, target: Aabb, s
 }
 
 /// Poisson-disc points in a rectangle (dart throwing with a fixed number of tries).
-fn poisson(rng: &mut ChaCha8Rng, lo: [f64; 2], hi: [f64; 2], spacing: f64, keep_out: &[([f64; 2], f64)]) -> Vec<[f64; 2]> {
+fn poisson(
+    rng: &mut ChaCha8Rng,
+    lo: [f64; 2],
+    hi: [f64; 2],
+    spacing: f64,
+    keep_out: &[([f64; 2], f64)],
+) -> Vec<[f64; 2]> {
     let mut pts: Vec<[f64; 2]> = Vec::new();
     let area = (hi[0] - lo[0]) * (hi[1] - lo[1]);
     let tries = (area / (spacing * spacing) * 30.0) as usize;
@@ -79,11 +93,22 @@ fn forest(seed: u64) -> Scene {
         let height = b.r(3.0, 6.5);
         let canopy = b.r(0.8, 1.5);
         b.add(format!("tree {i} trunk"), Shape::Cylinder { base: [p[0], p[1], 0.0], radius: trunk_r, height });
-        b.add(format!("tree {i} canopy"), Shape::Sphere { center: [p[0], p[1], height + 0.6 * canopy], radius: canopy });
+        b.add(
+            format!("tree {i} canopy"),
+            Shape::Sphere { center: [p[0], p[1], height + 0.6 * canopy], radius: canopy },
+        );
     }
     let bounds = Aabb { min: [0.0, -20.0, 0.0], max: [40.0, 20.0, 10.0] };
     let target = Aabb { min: [1.0, -19.0, 0.8], max: [39.0, 19.0, 4.0] };
-    scene("forest", seed, "Random forest: trunks and low canopies at >= 3 m spacing, closer than a loop is wide.", bounds, target, start, b.obstacles)
+    scene(
+        "forest",
+        seed,
+        "Random forest: trunks and low canopies at >= 3 m spacing, closer than a loop is wide.",
+        bounds,
+        target,
+        start,
+        b.obstacles,
+    )
 }
 
 fn factory(seed: u64) -> Scene {
@@ -127,7 +152,10 @@ fn factory(seed: u64) -> Scene {
             b.bx(format!("girder {g} column {c}"), [cx, cy + dy, 0.5 * h], [0.15, 0.15, 0.5 * h], 0.0);
         }
         b.bx(format!("girder {g} beam"), [cx, cy, h], [0.15, 0.5 * span + 0.15, 0.2], 0.0);
-        b.add(format!("girder {g} brace"), Shape::Capsule { a: [cx, cy - 0.5 * span, 0.5], b: [cx, cy + 0.5 * span, h - 0.3], radius: 0.06 });
+        b.add(
+            format!("girder {g} brace"),
+            Shape::Capsule { a: [cx, cy - 0.5 * span, 0.5], b: [cx, cy + 0.5 * span, h - 0.3], radius: 0.06 },
+        );
     }
     // Stacked crates in a few yards.
     for yard in 0..5 {
@@ -138,7 +166,12 @@ fn factory(seed: u64) -> Scene {
             let levels = b.rng.random_range(1..4);
             let yaw = b.r(-0.2, 0.2);
             for l in 0..levels {
-                b.bx(format!("crate yard {yard} stack {s} level {l}"), [sx, sy, 0.6 + 1.2 * l as f64], [0.6, 0.6, 0.6], yaw);
+                b.bx(
+                    format!("crate yard {yard} stack {s} level {l}"),
+                    [sx, sy, 0.6 + 1.2 * l as f64],
+                    [0.6, 0.6, 0.6],
+                    yaw,
+                );
             }
         }
     }
@@ -153,7 +186,15 @@ fn factory(seed: u64) -> Scene {
     b.bx("gantry hook block".into(), [gx, 1.0, hz - 0.3], [0.3, 0.3, 0.3], 0.0);
     let bounds = Aabb { min: [0.0, -15.0, 0.0], max: [40.0, 15.0, 12.0] };
     let target = Aabb { min: [1.0, -14.0, 0.8], max: [39.0, 14.0, 8.0] };
-    scene("factory", seed, "Outdoor factory: small, complex, unstructured obstacles — pipe runs and risers, tanks, girder frames, stacked crates, a gantry crane.", bounds, target, [2.0, 0.0, 1.5], b.obstacles)
+    scene(
+        "factory",
+        seed,
+        "Outdoor factory: small, complex, unstructured obstacles — pipe runs and risers, tanks, girder frames, stacked crates, a gantry crane.",
+        bounds,
+        target,
+        [2.0, 0.0, 1.5],
+        b.obstacles,
+    )
 }
 
 fn workshop(seed: u64) -> Scene {
@@ -168,10 +209,20 @@ fn workshop(seed: u64) -> Scene {
         let (y0, y1) = (-ly / 2.0, ly / 2.0);
         let top = if b.rng.random_bool(0.5) { lz } else { b.r(2.6, 3.2) };
         if dy - y0 > 0.05 {
-            b.bx(format!("partition {w} left"), [x, 0.5 * (y0 + dy), 0.5 * top], [0.1, 0.5 * (dy - y0), 0.5 * top], 0.0);
+            b.bx(
+                format!("partition {w} left"),
+                [x, 0.5 * (y0 + dy), 0.5 * top],
+                [0.1, 0.5 * (dy - y0), 0.5 * top],
+                0.0,
+            );
         }
         if y1 - (dy + door) > 0.05 {
-            b.bx(format!("partition {w} right"), [x, 0.5 * (dy + door + y1), 0.5 * top], [0.1, 0.5 * (y1 - dy - door), 0.5 * top], 0.0);
+            b.bx(
+                format!("partition {w} right"),
+                [x, 0.5 * (dy + door + y1), 0.5 * top],
+                [0.1, 0.5 * (y1 - dy - door), 0.5 * top],
+                0.0,
+            );
         }
         x += b.r(4.0, 5.5);
         w += 1;
@@ -193,7 +244,15 @@ fn workshop(seed: u64) -> Scene {
     }
     let bounds = Aabb { min: [0.0, -ly / 2.0, 0.0], max: [lx, ly / 2.0, lz] };
     let target = Aabb { min: [0.6, -ly / 2.0 + 0.6, 0.6], max: [lx - 0.6, ly / 2.0 - 0.6, lz - 0.6] };
-    scene("workshop", seed, "Indoor industrial workshop: a 4 m ceiling, partitions across the hall with doorways, machines, shelving and an overhead duct.", bounds, target, [1.5, 0.0, 1.5], b.obstacles)
+    scene(
+        "workshop",
+        seed,
+        "Indoor industrial workshop: a 4 m ceiling, partitions across the hall with doorways, machines, shelving and an overhead duct.",
+        bounds,
+        target,
+        [1.5, 0.0, 1.5],
+        b.obstacles,
+    )
 }
 
 fn room(seed: u64) -> Scene {
@@ -214,7 +273,15 @@ fn room(seed: u64) -> Scene {
     }
     let bounds = Aabb { min: [0.0, -3.0, 0.0], max: [12.0, 3.0, 4.0] };
     let target = Aabb { min: [0.5, -2.5, 0.5], max: [11.5, 2.5, 3.5] };
-    scene("room", seed, "The paper's 12 × 6 × 4 m motion-capture room: enclosed, with columns and gates.", bounds, target, [1.0, 0.0, 1.2], b.obstacles)
+    scene(
+        "room",
+        seed,
+        "The paper's 12 × 6 × 4 m motion-capture room: enclosed, with columns and gates.",
+        bounds,
+        target,
+        [1.0, 0.0, 1.2],
+        b.obstacles,
+    )
 }
 
 /// Generates a venue by name.

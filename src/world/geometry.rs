@@ -134,7 +134,10 @@ impl World {
             let (shape, iso, solid) = match &o.shape {
                 Shape::Box { center, half_extents, yaw } => (
                     SharedShape::new(Cuboid::new(Vector3::from(*half_extents))),
-                    Isometry3::from_parts(Translation3::from(Vector3::from(*center)), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), *yaw)),
+                    Isometry3::from_parts(
+                        Translation3::from(Vector3::from(*center)),
+                        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), *yaw),
+                    ),
                     true,
                 ),
                 Shape::Cylinder { base, radius, height } => (
@@ -146,12 +149,16 @@ impl World {
                     ),
                     true,
                 ),
-                Shape::Sphere { center, radius } => {
-                    (SharedShape::new(Ball::new(*radius)), Isometry3::translation(center[0], center[1], center[2]), true)
-                }
-                Shape::Capsule { a, b, radius } => {
-                    (SharedShape::new(Capsule::new(Point3::from(*a), Point3::from(*b), *radius)), Isometry3::identity(), true)
-                }
+                Shape::Sphere { center, radius } => (
+                    SharedShape::new(Ball::new(*radius)),
+                    Isometry3::translation(center[0], center[1], center[2]),
+                    true,
+                ),
+                Shape::Capsule { a, b, radius } => (
+                    SharedShape::new(Capsule::new(Point3::from(*a), Point3::from(*b), *radius)),
+                    Isometry3::identity(),
+                    true,
+                ),
                 Shape::Mesh { path, scale, offset, z_up } => {
                     let field = format!("obstacles[{i}].shape.path");
                     let file = base_dir.join(path);
@@ -161,7 +168,9 @@ impl World {
                         mesh: file.display().to_string(),
                         message,
                     };
-                    let built = load_mesh(&file, *z_up).map_err(|e| mesh_err(e.to_string())).and_then(|m| mesh_shape(&m, *scale, Vector3::from(*offset)).map_err(&mesh_err));
+                    let built = load_mesh(&file, *z_up)
+                        .map_err(|e| mesh_err(e.to_string()))
+                        .and_then(|m| mesh_shape(&m, *scale, Vector3::from(*offset)).map_err(&mesh_err));
                     let (shape, solid) = match built {
                         Ok(b) => b,
                         Err(e) if lenient => {
@@ -193,7 +202,11 @@ impl World {
     /// The venue's signed distance field at [`FIELD_RESOLUTION`], built on the first call
     /// (0.2 s for the forest) and kept; `None` if the grid would not fit in memory.
     pub fn field(&self) -> Option<std::sync::Arc<super::sdf::SdfGrid>> {
-        self.field.get_or_init(|| super::sdf::SdfGrid::build(self, FIELD_RESOLUTION, FIELD_PADDING).ok().map(std::sync::Arc::new)).clone()
+        self.field
+            .get_or_init(|| {
+                super::sdf::SdfGrid::build(self, FIELD_RESOLUTION, FIELD_PADDING).ok().map(std::sync::Arc::new)
+            })
+            .clone()
     }
 
     /// Loads a scene file and its meshes.
@@ -268,7 +281,10 @@ impl World {
     pub fn surface(&self, i: usize) -> Option<TriangleMesh> {
         let (o, body) = (self.scene.obstacles.get(i)?, self.bodies.get(i)?);
         super::tessellate::tessellate(&o.shape).or_else(|| {
-            body.shape.as_trimesh().map(|t| TriangleMesh { vertices: t.vertices().iter().map(|p| (body.iso * p).coords).collect(), triangles: t.indices().to_vec() })
+            body.shape.as_trimesh().map(|t| TriangleMesh {
+                vertices: t.vertices().iter().map(|p| (body.iso * p).coords).collect(),
+                triangles: t.indices().to_vec(),
+            })
         })
     }
 
@@ -292,7 +308,13 @@ impl World {
             for (wall, outward) in [(lo[k], -1.0), (hi[k], 1.0)] {
                 let gap = outward * (wall - a[k]);
                 let rate = outward * d[k];
-                let t = if gap < 0.0 { 0.0 } else if rate > 0.0 { gap / rate } else { f64::INFINITY };
+                let t = if gap < 0.0 {
+                    0.0
+                } else if rate > 0.0 {
+                    gap / rate
+                } else {
+                    f64::INFINITY
+                };
                 if t <= 1.0 && best.is_none_or(|(bt, _)| t < bt) {
                     best = Some((t, None));
                 }
@@ -307,8 +329,10 @@ impl World {
             if (0..3).any(|k| blo[k] > seg_hi[k] || bhi[k] < seg_lo[k]) {
                 continue;
             }
-            let opts = ShapeCastOptions { max_time_of_impact: 1.0, stop_at_penetration: true, ..ShapeCastOptions::default() };
-            let hit = cast_shapes(&start, &d, &ball, &body.iso, &Vector3::zeros(), body.shape.as_ref(), opts).ok().flatten();
+            let opts =
+                ShapeCastOptions { max_time_of_impact: 1.0, stop_at_penetration: true, ..ShapeCastOptions::default() };
+            let hit =
+                cast_shapes(&start, &d, &ball, &body.iso, &Vector3::zeros(), body.shape.as_ref(), opts).ok().flatten();
             let t = match hit {
                 Some(h) => Some(h.time_of_impact),
                 // A sphere starting inside a solid is a hit at once even if the cast reports none.
@@ -334,14 +358,20 @@ impl World {
             let (d, what) = self.nearest(p);
             min_clearance = min_clearance.min(d);
             if collision.is_none() && d < radius {
-                collision = Some(Collision { t: *t, point: (*p).into(), obstacle: self.name_of(what), kind: "frame".into() });
+                collision =
+                    Some(Collision { t: *t, point: (*p).into(), obstacle: self.name_of(what), kind: "frame".into() });
             }
             if collision.is_none()
                 && let Some((t1, p1)) = frames.get(k + 1)
                 && let Some((s, what)) = self.sweep(p, p1, radius)
             {
                 let at = p + (p1 - p) * s;
-                collision = Some(Collision { t: t + (t1 - t) * s, point: at.into(), obstacle: self.name_of(what), kind: "segment".into() });
+                collision = Some(Collision {
+                    t: t + (t1 - t) * s,
+                    point: at.into(),
+                    obstacle: self.name_of(what),
+                    kind: "segment".into(),
+                });
             }
         }
         CheckReport { frames: frames.len(), min_clearance, collision }
@@ -395,7 +425,18 @@ pub struct FramesFile {
 impl FramesFile {
     /// Frames with positions only.
     pub fn new(dt: f64, positions: Vec<[f64; 3]>) -> FramesFile {
-        FramesFile { format: "aerodm.frames".into(), dt, positions, r6: None, primitive: None, maneuvers: None, scene: None, start: None, end: None, seed: None }
+        FramesFile {
+            format: "aerodm.frames".into(),
+            dt,
+            positions,
+            r6: None,
+            primitive: None,
+            maneuvers: None,
+            scene: None,
+            start: None,
+            end: None,
+            seed: None,
+        }
     }
 }
 
@@ -409,6 +450,7 @@ fn mesh_shape(mesh: &TriangleMesh, scale: f64, offset: Vector3<f64>) -> Result<(
             return Ok((SharedShape::new(t), true));
         }
     }
-    let t = TriMesh::with_flags(verts, mesh.triangles.clone(), TriMeshFlags::MERGE_DUPLICATE_VERTICES).map_err(|e| e.to_string())?;
+    let t = TriMesh::with_flags(verts, mesh.triangles.clone(), TriMeshFlags::MERGE_DUPLICATE_VERTICES)
+        .map_err(|e| e.to_string())?;
     Ok((SharedShape::new(t), false))
 }

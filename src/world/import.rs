@@ -12,7 +12,12 @@ use super::scene::{Aabb, Obstacle, SCENE_FORMAT, SCENE_VERSION, Scene, SceneErro
 /// floor), with the start at the freest point 1.5 m above the floor and the target region the
 /// bounds less a 0.5 m margin. The mesh path is stored relative to the scene file. Returns the
 /// scene and the loader's warnings (e.g. an open mesh treated as a thin surface).
-pub fn scene_from_mesh(mesh_path: &Path, scene_path: &Path, scale: f64, z_up: Option<bool>) -> Result<(Scene, Vec<String>), SceneError> {
+pub fn scene_from_mesh(
+    mesh_path: &Path,
+    scene_path: &Path,
+    scale: f64,
+    z_up: Option<bool>,
+) -> Result<(Scene, Vec<String>), SceneError> {
     let mesh_err = |message: String| SceneError::Mesh {
         scene: "scene import".to_string(),
         field: "MESH".to_string(),

@@ -150,8 +150,9 @@ fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
 }
 
 fn load_obj(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
-    let (models, _) = tobj::load_obj(path, &tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() })
-        .map_err(|e| MeshError::Read(e.to_string()))?;
+    let (models, _) =
+        tobj::load_obj(path, &tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() })
+            .map_err(|e| MeshError::Read(e.to_string()))?;
     let mut out = TriangleMesh::default();
     for m in models {
         let base = out.vertices.len() as u32;
@@ -220,7 +221,8 @@ pub fn write_glb(parts: &[RenderPart]) -> Vec<u8> {
         let vn = push_view(&nrm);
         accessors.push(serde_json::json!({ "bufferView": vp, "componentType": 5126, "count": pos.len(), "type": "VEC3", "min": lo, "max": hi }));
         let ap = accessors.len() - 1;
-        accessors.push(serde_json::json!({ "bufferView": vn, "componentType": 5126, "count": nrm.len(), "type": "VEC3" }));
+        accessors
+            .push(serde_json::json!({ "bufferView": vn, "componentType": 5126, "count": nrm.len(), "type": "VEC3" }));
         let an = accessors.len() - 1;
         materials.push(serde_json::json!({
             "name": part.name,

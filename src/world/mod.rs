@@ -17,5 +17,5 @@ pub mod sdf;
 pub mod tessellate;
 
 pub use geometry::{Body, CheckReport, Collision, FramesFile, World};
-pub use sdf::{SdfError, SdfGrid};
 pub use scene::{Aabb, Obstacle, Scene, SceneError, Shape, StartPose};
+pub use sdf::{SdfError, SdfGrid};

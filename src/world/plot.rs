@@ -7,8 +7,8 @@
 use image::{Rgb, RgbImage};
 use nalgebra::Vector3;
 
-use super::sdf::SdfGrid;
 use super::scene::Scene;
+use super::sdf::SdfGrid;
 
 /// Colour of a signed distance: inside dark red, free space from pale (near) to blue (far).
 fn color(d: f64) -> Rgb<u8> {
@@ -100,7 +100,9 @@ pub fn plot(scene: &Scene, sdf: &SdfGrid, px_per_m: f64) -> RgbImage {
     let g2 = sdf.clone();
     let g3 = sdf.clone();
     let (zlo, zhi) = (tr.min[2], tr.max[2]);
-    let zs: Vec<f64> = (0..=((zhi - zlo) / sdf.resolution).ceil() as usize).map(|k| (zlo + k as f64 * sdf.resolution).min(zhi)).collect();
+    let zs: Vec<f64> = (0..=((zhi - zlo) / sdf.resolution).ceil() as usize)
+        .map(|k| (zlo + k as f64 * sdf.resolution).min(zhi))
+        .collect();
     let panels = [
         Panel {
             u_range: (lo.x, hi.x),
@@ -112,7 +114,9 @@ pub fn plot(scene: &Scene, sdf: &SdfGrid, px_per_m: f64) -> RgbImage {
         Panel {
             u_range: (lo.x, hi.x),
             v_range: (lo.y, hi.y),
-            sample: Box::new(move |u, v| zs.iter().map(|&z| g2.value(&Vector3::new(u, v, z))).fold(f64::INFINITY, f64::min)),
+            sample: Box::new(move |u, v| {
+                zs.iter().map(|&z| g2.value(&Vector3::new(u, v, z))).fold(f64::INFINITY, f64::min)
+            }),
             outline: (tr.min[0], tr.min[1], tr.max[0], tr.max[1]),
             mark: (s.x, s.y),
         },

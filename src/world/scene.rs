@@ -219,7 +219,11 @@ impl Scene {
             return Err(bad("version".into(), &format!("{SCENE_VERSION}"), self.version.to_string()));
         }
         let finite3 = |field: String, v: &[f64; 3]| {
-            if v.iter().all(|x| x.is_finite()) { Ok(()) } else { Err(bad(field, "three finite numbers", format!("{v:?}"))) }
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(bad(field, "three finite numbers", format!("{v:?}")))
+            }
         };
         let positive = |field: String, v: f64| {
             if v.is_finite() && v > 0.0 { Ok(()) } else { Err(bad(field, "a finite number > 0", v.to_string())) }
@@ -229,7 +233,11 @@ impl Scene {
             finite3(format!("{name}.max"), &b.max)?;
             for k in 0..3 {
                 if b.min[k] >= b.max[k] {
-                    return Err(bad(format!("{name}.min[{k}]"), "less than max", format!("{} >= {}", b.min[k], b.max[k])));
+                    return Err(bad(
+                        format!("{name}.min[{k}]"),
+                        "less than max",
+                        format!("{} >= {}", b.min[k], b.max[k]),
+                    ));
                 }
             }
         }

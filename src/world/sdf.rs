@@ -28,7 +28,9 @@ pub enum SdfError {
     #[error("`resolution`: expected a finite number > 0 m, got {0}")]
     Resolution(f64),
     /// The grid would not fit in memory.
-    #[error("`resolution`: {resolution} m needs {nodes} nodes ({gib:.1} GiB), more than half of this machine's {avail_gib:.1} GiB of memory; use a coarser resolution")]
+    #[error(
+        "`resolution`: {resolution} m needs {nodes} nodes ({gib:.1} GiB), more than half of this machine's {avail_gib:.1} GiB of memory; use a coarser resolution"
+    )]
     TooLarge {
         /// Requested resolution.
         resolution: f64,
@@ -104,7 +106,8 @@ impl SdfGrid {
                 let y1 = (y0 + BLOCK).min(ny);
                 for x0 in (0..nx).step_by(BLOCK) {
                     let x1 = (x0 + BLOCK).min(nx);
-                    let node = |x: usize, y: usize, z: usize| origin + Vector3::new(x as f64, y as f64, z as f64) * resolution;
+                    let node =
+                        |x: usize, y: usize, z: usize| origin + Vector3::new(x as f64, y as f64, z as f64) * resolution;
                     let c = (node(x0, y0, z0) + node(x1 - 1, y1 - 1, z1 - 1)) * 0.5;
                     let (dc, _) = world.nearest(&c);
                     candidates.clear();
@@ -160,7 +163,8 @@ impl SdfGrid {
             f[k] = (g[k] - ik as f64).clamp(0.0, 1.0);
         }
         let [x, y, z] = i;
-        let (x1, y1, z1) = ((x + 1).min(self.dims[0] - 1), (y + 1).min(self.dims[1] - 1), (z + 1).min(self.dims[2] - 1));
+        let (x1, y1, z1) =
+            ((x + 1).min(self.dims[0] - 1), (y + 1).min(self.dims[1] - 1), (z + 1).min(self.dims[2] - 1));
         let c = [
             [[self.at(x, y, z), self.at(x, y, z1)], [self.at(x, y1, z), self.at(x, y1, z1)]],
             [[self.at(x1, y, z), self.at(x1, y, z1)], [self.at(x1, y1, z), self.at(x1, y1, z1)]],
@@ -299,7 +303,12 @@ pub fn cache_dir() -> PathBuf {
 
 /// Loads a scene's field from the cache or builds and caches it. Returns the field and whether
 /// it came from the cache.
-pub fn load_or_build(scene_path: &Path, world: &World, resolution: f64, padding: f64) -> Result<(SdfGrid, bool), SdfError> {
+pub fn load_or_build(
+    scene_path: &Path,
+    world: &World,
+    resolution: f64,
+    padding: f64,
+) -> Result<(SdfGrid, bool), SdfError> {
     let text = std::fs::read(scene_path).unwrap_or_default();
     let base = super::scene::Scene::base_dir(scene_path);
     let meshes: Vec<Vec<u8>> = world

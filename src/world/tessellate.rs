@@ -16,18 +16,28 @@ fn box_mesh(center: Vector3<f64>, half: Vector3<f64>, yaw: f64) -> TriangleMesh 
     let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw);
     let vertices = (0..8)
         .map(|i| {
-            let s = Vector3::new(if i & 1 == 0 { -1.0 } else { 1.0 }, if i & 2 == 0 { -1.0 } else { 1.0 }, if i & 4 == 0 { -1.0 } else { 1.0 });
+            let s = Vector3::new(
+                if i & 1 == 0 { -1.0 } else { 1.0 },
+                if i & 2 == 0 { -1.0 } else { 1.0 },
+                if i & 4 == 0 { -1.0 } else { 1.0 },
+            );
             center + rot * half.component_mul(&s)
         })
         .collect();
     // Outward, counter-clockwise faces.
     let triangles = vec![
-        [0, 2, 1], [1, 2, 3], // -z
-        [4, 5, 6], [5, 7, 6], // +z
-        [0, 1, 4], [1, 5, 4], // -y
-        [2, 6, 3], [3, 6, 7], // +y
-        [0, 4, 2], [2, 4, 6], // -x
-        [1, 3, 5], [3, 7, 5], // +x
+        [0, 2, 1],
+        [1, 2, 3], // -z
+        [4, 5, 6],
+        [5, 7, 6], // +z
+        [0, 1, 4],
+        [1, 5, 4], // -y
+        [2, 6, 3],
+        [3, 6, 7], // +y
+        [0, 4, 2],
+        [2, 4, 6], // -x
+        [1, 3, 5],
+        [3, 7, 5], // +x
     ];
     TriangleMesh { vertices, triangles }
 }
@@ -76,9 +86,15 @@ fn sphere_profile(radius: f64, z0: f64, from: f64, to: f64, steps: usize) -> Vec
 /// A closed, outward-oriented triangle mesh of a primitive shape (`None` for meshes).
 pub fn tessellate(shape: &Shape) -> Option<TriangleMesh> {
     Some(match shape {
-        Shape::Box { center, half_extents, yaw } => box_mesh(Vector3::from(*center), Vector3::from(*half_extents), *yaw),
-        Shape::Cylinder { base, radius, height } => revolve(Vector3::from(*base), &[(0.0, 0.0), (*radius, 0.0), (*radius, *height), (0.0, *height)]),
-        Shape::Sphere { center, radius } => revolve(Vector3::from(*center), &sphere_profile(*radius, 0.0, 0.0, PI, SPHERE_STEPS)),
+        Shape::Box { center, half_extents, yaw } => {
+            box_mesh(Vector3::from(*center), Vector3::from(*half_extents), *yaw)
+        }
+        Shape::Cylinder { base, radius, height } => {
+            revolve(Vector3::from(*base), &[(0.0, 0.0), (*radius, 0.0), (*radius, *height), (0.0, *height)])
+        }
+        Shape::Sphere { center, radius } => {
+            revolve(Vector3::from(*center), &sphere_profile(*radius, 0.0, 0.0, PI, SPHERE_STEPS))
+        }
         Shape::Capsule { a, b, radius } => {
             let (a, b) = (Vector3::from(*a), Vector3::from(*b));
             let axis = b - a;
@@ -114,10 +130,14 @@ mod tests {
             let m = tessellate(s).unwrap();
             assert!(m.is_closed_manifold(), "{s:?}");
             // Outward: positive signed volume.
-            let vol: f64 = m.triangles.iter().map(|t| {
-                let (a, b, c) = (m.vertices[t[0] as usize], m.vertices[t[1] as usize], m.vertices[t[2] as usize]);
-                a.dot(&b.cross(&c)) / 6.0
-            }).sum();
+            let vol: f64 = m
+                .triangles
+                .iter()
+                .map(|t| {
+                    let (a, b, c) = (m.vertices[t[0] as usize], m.vertices[t[1] as usize], m.vertices[t[2] as usize]);
+                    a.dot(&b.cross(&c)) / 6.0
+                })
+                .sum();
             assert!(vol > 0.0, "{s:?}: volume {vol}");
         }
     }

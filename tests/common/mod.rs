@@ -54,4 +54,3 @@ pub fn trained_model(dir: &Path) -> (ModelFile, std::path::PathBuf) {
     Model::save(&out, &file, &ema).unwrap();
     (file, out)
 }
-
