@@ -445,13 +445,23 @@ impl Edit {
 
 /// The undo/redo stack of one document. Edits pushed with the same `merge` key one after
 /// another (the moves of one drag) become one undo step.
+///
+/// Every state the document passes through gets an id of its own (a new edit, or a merged one,
+/// makes a new id; undo and redo return to the ids they left), so "unsaved" means "not the state
+/// that was saved" — not "a different number of edits from it", which a save, an undo and another
+/// edit would give back.
 #[derive(Debug, Clone, Default)]
 pub struct History {
-    undo: Vec<(Edit, Option<u64>)>,
-    redo: Vec<Edit>,
-    /// Edits applied since the document was last saved (negative after undoing past it).
-    revision: i64,
-    saved: i64,
+    /// Applied steps: the edit, its merge key and the id of the state before it.
+    undo: Vec<(Edit, Option<u64>, u64)>,
+    /// Undone steps: the edit and the id of the state it leads back to.
+    redo: Vec<(Edit, u64)>,
+    /// The id of the current state (0: as opened or created).
+    state: u64,
+    /// The last id handed out.
+    last_id: u64,
+    /// The id of the state last saved (0: as opened or created).
+    saved: u64,
 }
 
 impl History {
@@ -460,7 +470,10 @@ impl History {
     pub fn apply(&mut self, r: &mut Routine, edit: Edit, merge: Option<u64>) -> Result<(), EditError> {
         edit.apply(r)?;
         self.redo.clear();
-        if let (Some(key), Some((last, Some(k)))) = (merge, self.undo.last_mut())
+        let before = self.state;
+        self.last_id += 1;
+        self.state = self.last_id;
+        if let (Some(key), Some((last, Some(k), _))) = (merge, self.undo.last_mut())
             && *k == key
         {
             match (last, &edit) {
@@ -475,31 +488,36 @@ impl History {
                 _ => {}
             }
         }
-        self.undo.push((edit, merge));
-        self.revision += 1;
+        self.undo.push((edit, merge, before));
         Ok(())
     }
 
     /// Undoes the last step; returns it (as applied before the undo) or `None` if there is none.
     pub fn undo(&mut self, r: &mut Routine) -> Option<Edit> {
-        let (edit, _) = self.undo.pop()?;
+        let (edit, _, before) = self.undo.pop()?;
         if edit.inverse().apply(r).is_err() {
             return None;
         }
-        self.revision -= 1;
-        self.redo.push(edit.clone());
+        self.redo.push((edit.clone(), self.state));
+        self.state = before;
         Some(edit)
     }
 
     /// Redoes the last undone step.
     pub fn redo(&mut self, r: &mut Routine) -> Option<Edit> {
-        let edit = self.redo.pop()?;
+        let (edit, after) = self.redo.pop()?;
         if edit.apply(r).is_err() {
             return None;
         }
-        self.revision += 1;
-        self.undo.push((edit.clone(), None));
+        self.undo.push((edit.clone(), None, self.state));
+        self.state = after;
         Some(edit)
+    }
+
+    /// The id of the current state: equal ids are equal documents (as far as this history's
+    /// edits go), whichever way the state was reached.
+    pub fn state(&self) -> u64 {
+        self.state
     }
 
     /// Whether there is something to undo / redo.
@@ -514,19 +532,19 @@ impl History {
 
     /// Ends a merge run: the next edit starts a new undo step even with the same key.
     pub fn seal(&mut self) {
-        if let Some((_, k)) = self.undo.last_mut() {
+        if let Some((_, k, _)) = self.undo.last_mut() {
             *k = None;
         }
     }
 
     /// Whether the document differs from what was last saved.
     pub fn dirty(&self) -> bool {
-        self.revision != self.saved
+        self.state != self.saved
     }
 
     /// Marks the current state as saved.
     pub fn mark_saved(&mut self) {
-        self.saved = self.revision;
+        self.saved = self.state;
     }
 
     /// Forgets everything (a new or opened document).
@@ -620,6 +638,54 @@ mod tests {
             h.apply(&mut r, Edit::Remove { index: 9, primitive: before.primitives[0].clone() }, None).unwrap_err();
         assert!(err.reason.contains("index 9"), "{err}");
         assert_eq!(r, before);
+    }
+
+    #[test]
+    fn unsaved_means_not_the_saved_state_whichever_way_it_was_reached() {
+        let (mut r, mut h) = (routine(), History::default());
+        assert!(!h.dirty());
+        let target =
+            |i: usize, to: [f64; 3], r: &Routine| Edit::SetTarget { index: i, from: r.primitives[i].target, to };
+        let e = target(0, [1.0, 1.0, 1.0], &r);
+        h.apply(&mut r, e, None).unwrap();
+        h.mark_saved();
+        let saved = r.clone();
+        assert!(!h.dirty());
+        // Save, undo, then a different edit: as many edits as at the save, but another document.
+        h.undo(&mut r).unwrap();
+        assert!(h.dirty());
+        let e = target(1, [5.0, 5.0, 5.0], &r);
+        h.apply(&mut r, e, None).unwrap();
+        assert_ne!(r, saved);
+        assert!(h.dirty(), "a different edit after save and undo must be unsaved");
+        // Undoing back to the state before the save is still not the saved state.
+        h.undo(&mut r).unwrap();
+        assert!(h.dirty());
+        // Save, undo, redo: back at the saved state.
+        let (mut r, mut h) = (routine(), History::default());
+        let e = target(0, [1.0, 1.0, 1.0], &r);
+        h.apply(&mut r, e, None).unwrap();
+        let e = target(1, [2.0, 2.0, 2.0], &r);
+        h.apply(&mut r, e, None).unwrap();
+        h.mark_saved();
+        h.undo(&mut r).unwrap();
+        h.undo(&mut r).unwrap();
+        assert!(h.dirty());
+        h.redo(&mut r).unwrap();
+        assert!(h.dirty());
+        h.redo(&mut r).unwrap();
+        assert!(!h.dirty(), "redo back to the saved state is clean");
+        // A drag merged into the saved step changes the document: unsaved.
+        let e = target(2, [3.0, 0.0, 2.0], &r);
+        h.apply(&mut r, e, Some(4)).unwrap();
+        h.mark_saved();
+        let e = target(2, [3.5, 0.0, 2.0], &r);
+        h.apply(&mut r, e, Some(4)).unwrap();
+        assert!(h.dirty(), "a drag continued after a save is unsaved");
+        h.undo(&mut r).unwrap();
+        assert!(h.dirty());
+        h.redo(&mut r).unwrap();
+        assert!(h.dirty());
     }
 
     #[test]
