@@ -9,8 +9,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::base::{ErrorStats as Spread, stats as spread};
 use crate::corridor::{CorridorBuilder, CorridorSettings, FiriSettings, firi};
-use crate::eval::{ErrorStats as Spread, stats as spread};
 use crate::world::World;
 
 /// FIRI on random points, as GCOPTER's measurement.

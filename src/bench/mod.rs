@@ -14,6 +14,7 @@ use crate::optim::{Problem, solve};
 
 pub mod corridor;
 pub mod model;
+pub mod sampling;
 
 /// The example problems shipped in `assets/problems/`, embedded so the binary runs anywhere.
 pub const EXAMPLE_PROBLEMS: [(&str, &str); 3] = [
@@ -203,10 +204,8 @@ pub fn random_keyframe_problem(rng: &mut ChaCha8Rng) -> Option<Problem> {
             lo = lo.inf(&Vector3::from(w.pos));
             hi = hi.sup(&Vector3::from(w.pos));
         }
-        p.bounds = Some(crate::optim::Bounds {
-            min: [lo.x - 2.0, lo.y - 2.0, 0.5],
-            max: [hi.x + 2.0, hi.y + 2.0, hi.z + 1.5],
-        });
+        p.bounds =
+            Some(crate::base::Aabb { min: [lo.x - 2.0, lo.y - 2.0, 0.5], max: [hi.x + 2.0, hi.y + 2.0, hi.z + 1.5] });
     }
     p.description = Some(format!("random {name}: scale {scale:.2}, heading {:.0}°", yaw.to_degrees()));
     Some(p)
@@ -333,11 +332,11 @@ pub struct WorldTiming {
 
 /// Times the SDF build and batch queries for each generated venue at `resolution`.
 pub fn world_timings(resolution: f64, queries: usize) -> Vec<WorldTiming> {
-    use crate::world::{SdfGrid, World, generate};
+    use crate::world::{SdfGrid, World, venues};
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().ok();
     let mut out = Vec::new();
-    for venue in generate::VENUES {
-        let Some(scene) = generate::generate(venue, 1) else { continue };
+    for venue in venues::VENUES {
+        let Some(scene) = venues::generate(venue, 1) else { continue };
         let Ok(world) = World::new(scene, std::path::Path::new("."), venue) else { continue };
         let start = Instant::now();
         let Ok(grid) = SdfGrid::build(&world, resolution, 0.5) else { continue };

@@ -4,16 +4,17 @@
 //! one on request), with the PyTorch reference (`bench/torch_reference.py`) run in the same
 //! command for the ratios, and achieved GFLOP/s against this machine's measured GEMM peak.
 
-use std::path::{Path as FsPath, PathBuf};
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use serde::Serialize;
 
-use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
+use crate::base::FRAME_DIM;
+use crate::dataset::{HISTORY, HORIZON};
 use crate::diffusion::kernels::{self, Mat, MatMut, Par};
-use crate::diffusion::{Batch, Config, Denoiser, Path};
+use crate::diffusion::{Backend, Batch, Config, Denoiser};
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -160,9 +161,9 @@ pub fn gemm_peak_gflops() -> f64 {
     2.0 * (n as f64).powi(3) / best / 1e9
 }
 
-fn random_model(cfg: Config, path: Path) -> Result<(Denoiser, VarMap)> {
+fn random_model(cfg: Config, path: Backend) -> Result<(Denoiser, VarMap)> {
     let vm = VarMap::new();
-    let m = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu), cfg)?.with_path(path);
+    let m = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu), cfg)?.with_backend(path);
     Ok((m, vm))
 }
 
@@ -185,7 +186,7 @@ fn row(batch: usize, seconds: f64, flops_per_sample: f64) -> Row {
     }
 }
 
-fn bench_path(cfg: Config, path: Path, o: &ModelBenchOptions) -> Result<PathReport> {
+fn bench_path(cfg: Config, path: Backend, o: &ModelBenchOptions) -> Result<PathReport> {
     let (trained, vm) = random_model(cfg, path)?;
     let m = trained.detached();
     let fl = forward_flops(&cfg);
@@ -236,15 +237,15 @@ fn bench_path(cfg: Config, path: Path, o: &ModelBenchOptions) -> Result<PathRepo
 
 /// Where `bench/torch_reference.py` is: under the working directory, else the source tree.
 fn torch_script() -> PathBuf {
-    let here = FsPath::new("bench/torch_reference.py");
+    let here = Path::new("bench/torch_reference.py");
     if here.exists() {
         here.to_path_buf()
     } else {
-        FsPath::new(env!("CARGO_MANIFEST_DIR")).join("bench/torch_reference.py")
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/torch_reference.py")
     }
 }
 
-fn run_torch(python: &FsPath, cfg: &Config, o: &ModelBenchOptions) -> serde_json::Value {
+fn run_torch(python: &Path, cfg: &Config, o: &ModelBenchOptions) -> serde_json::Value {
     let out = std::process::Command::new(python)
         .arg(torch_script())
         .arg("time")
@@ -281,17 +282,17 @@ fn run_torch(python: &FsPath, cfg: &Config, o: &ModelBenchOptions) -> serde_json
 /// Runs the benchmark.
 pub fn run(o: &ModelBenchOptions) -> Result<ModelBench> {
     let mut sizes = Vec::new();
-    let fast = Path::Fast(kernels::Kernels::detect());
+    let fast = Backend::Fast(kernels::Kernels::detect());
     for (name, cfg) in &o.sizes {
-        let (plain, vm) = random_model(*cfg, Path::Plain)?;
+        let (plain, vm) = random_model(*cfg, Backend::Plain)?;
         let params = vm.all_vars().iter().map(|v| v.elem_count()).sum();
         let x = Batch::random(4, &Device::Cpu)?;
         let y0 = plain.forward_batch(&x, &x.noisy)?;
-        let y1 = plain.clone().with_path(fast).forward_batch(&x, &x.noisy)?;
+        let y1 = plain.clone().with_backend(fast).forward_batch(&x, &x.noisy)?;
         let diff = (y0 - y1)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
         let mut candle = vec![bench_path(*cfg, fast, o)?];
         if o.plain {
-            candle.push(bench_path(*cfg, Path::Plain, o)?);
+            candle.push(bench_path(*cfg, Backend::Plain, o)?);
         }
         let torch = match &o.torch_python {
             Some(p) => run_torch(p, cfg, o),
@@ -359,10 +360,10 @@ pub fn table(r: &ModelBench) -> String {
 
 /// Writes random weights (`weights.safetensors`), a batch of inputs (`inputs.safetensors`)
 /// and the candle model's outputs on them (`outputs.safetensors`, the path
-/// [`Path::from_env`] selects: the fast one unless `AERODM_DENOISER=plain`) into `dir`, for
+/// [`Backend::from_env`] selects: the fast one unless `AERODM_DENOISER=plain`) into `dir`, for
 /// the PyTorch reference to check equality on the same weights.
-pub fn export_check(cfg: Config, batch: usize, dir: &FsPath) -> Result<()> {
-    let (m, vm) = random_model(cfg, Path::from_env())?;
+pub fn export_check(cfg: Config, batch: usize, dir: &Path) -> Result<()> {
+    let (m, vm) = random_model(cfg, Backend::from_env())?;
     let x = Batch::random(batch, &Device::Cpu)?;
     let y = m.forward_batch(&x, &x.noisy)?;
     std::fs::create_dir_all(dir).map_err(candle_core::Error::wrap)?;

@@ -35,8 +35,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::diffusion::guidance::GuidanceConfig;
 use crate::diffusion::sampler::{Model, SampleError};
-use crate::flight::rotation::r6_to_matrix;
-use crate::plan::generate::{Ask, Track, Venue, step};
+use crate::flight::rotation::{r6_to_matrix, rotation_angle};
+use crate::plan::generate::{Ask, FrameChain, Venue, step};
 use crate::world::World;
 
 /// One of the compared configurations.
@@ -186,11 +186,11 @@ pub struct Seams {
 
 fn angle(a: &[f64; 6], b: &[f64; 6]) -> f64 {
     let (ra, rb) = (r6_to_matrix(a), r6_to_matrix(b));
-    (((ra.transpose() * rb).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
+    rotation_angle(&ra, &rb)
 }
 
 /// The [`Seams`] of tracks.
-pub fn seams(tracks: &[&Track]) -> Seams {
+pub fn seams(tracks: &[&FrameChain]) -> Seams {
     let mut s = Seams::default();
     let (mut pj, mut aj) = (Vec::new(), Vec::new());
     for t in tracks {
@@ -220,8 +220,8 @@ pub fn seams(tracks: &[&Track]) -> Seams {
     }
     // (0 with no junctions: a one-primitive run, kept in a file that must read back.)
     if s.junctions > 0 {
-        s.median_position_jump = crate::eval::stats(pj).median;
-        s.median_attitude_jump = crate::eval::stats(aj).median;
+        s.median_position_jump = crate::base::stats(pj).median;
+        s.median_attitude_jump = crate::base::stats(aj).median;
     }
     s
 }
@@ -327,7 +327,7 @@ pub fn run_with(
     let t0 = std::time::Instant::now();
     let world = venue.world;
     let start = &world.scene.start;
-    let mut tracks = vec![Track::hover(Vector3::from(start.pos), start.yaw); batch];
+    let mut tracks = vec![FrameChain::hover(Vector3::from(start.pos), start.yaw); batch];
     let mut ok = vec![true; batch];
     let mut ok_centre = vec![true; batch];
     let mut success_centre = Vec::new();
@@ -335,16 +335,16 @@ pub fn run_with(
     let (mut success, mut replaced, mut no_free, mut target_error) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut hits = BTreeMap::new();
     for (i, target) in targets.iter().enumerate() {
-        let refs: Vec<&Track> = tracks.iter().collect();
+        let refs: Vec<&FrameChain> = tracks.iter().collect();
         let out = step(model, venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k| {
             on_step(i, k)
         })?;
         target_error.push(
-            crate::eval::stats(
+            crate::base::stats(
                 tracks
                     .iter()
                     .zip(&out)
-                    .map(|(t, f)| (t.origin() + crate::dataset::frame_pos(f.last().expect("a frame")) - target).norm())
+                    .map(|(t, f)| (t.origin() + crate::base::frame_pos(f.last().expect("a frame")) - target).norm())
                     .collect(),
             )
             .median,
@@ -363,7 +363,7 @@ pub fn run_with(
             no_free.push(i + 1);
         }
         // The precise check of each distinct source's new primitive (and the junction).
-        let grown: Vec<(Track, Option<String>, bool)> = (0..batch)
+        let grown: Vec<(FrameChain, Option<String>, bool)> = (0..batch)
             .into_par_iter()
             .map(|j| {
                 let mut t = tracks[j].clone();
@@ -393,7 +393,7 @@ pub fn run_with(
         success_centre.push(ok_centre.iter().filter(|&&o| o).count() as f64 / batch as f64);
     }
     // Seams of up to 100 distinct tracks (copies share their frames).
-    let mut distinct: Vec<&Track> = Vec::new();
+    let mut distinct: Vec<&FrameChain> = Vec::new();
     for t in &tracks {
         if distinct.len() < 100 && !distinct.iter().any(|d| d.pos == t.pos) {
             distinct.push(t);
@@ -420,7 +420,7 @@ pub fn run_with(
 
 /// Median over seeds and the largest deviation from it.
 pub fn median_spread(v: &[f64]) -> (f64, f64) {
-    let m = crate::eval::stats(v.to_vec()).median;
+    let m = crate::base::stats(v.to_vec()).median;
     let spread = v.iter().map(|x| (x - m).abs()).fold(0.0, f64::max);
     (m, spread)
 }
@@ -533,6 +533,55 @@ pub fn details(runs: &[Run]) -> BTreeMap<(String, Variant), (f64, f64, usize)> {
             (k, (secs, repl, rs.iter().map(|r| r.no_free.len()).sum()))
         })
         .collect()
+}
+
+/// The Table I report (Markdown): the protocol, the success table of every variant, the paper's
+/// order, the point-drone series, the per-run details and the seams of Ours.
+pub fn report(
+    runs: &[Run],
+    n_aero: &[usize],
+    venues: &[String],
+    model: &Model,
+    dir: &std::path::Path,
+    batch: usize,
+    g: &GuidanceConfig,
+    coarse: &Venue<'_>,
+) -> String {
+    let mut s = String::from("# Table I: success rate of long-horizon generation in cluttered venues\n\n");
+    s.push_str(&format!(
+        "`aerodm eval collision --batch {batch}` with the model in `{}` (weights {}; d {}, {} layers, {} heads; {} denoising steps), guidance {}.\n\n",
+        dir.display(),
+        model.fingerprint,
+        model.file.model.d_model,
+        model.file.model.layers,
+        model.file.model.heads,
+        model.file.diffusion_steps,
+        serde_json::to_string(g).unwrap_or_default()
+    ));
+    s.push_str(&format!("Protocol (`src/eval/collision.rs`): per venue and seed, collision-free targets covering the venue (each leg from the previous target clear by 0.6 m); B tracks grow side by side from the venue's start, each sample from its own history (target only); the coarse check (`sdf < {} m` on the field at the frames and {} points between each two) replaces colliding tracks with copies of random free ones; success = share of tracks passing the precise check (exact geometry at every frame and the swept drone sphere between frames) after N_aero primitives. Cells: median over seeds ± the largest deviation of a seed from it.\n\n", coarse.coarse_threshold, coarse.coarse_interpolate));
+    s.push_str(&render(runs, n_aero, venues));
+    s.push_str("\n**The paper's order** (medians):\n\n");
+    s.push_str(&ordering(runs, n_aero, venues));
+    s.push_str("\n**The same runs with the drone as a point** (the centre's interpolated path against the exact geometry, no radius): what is left when near-misses within the drone radius are not counted — the reading of the paper's precise check in which only the path itself must stay out of the obstacles.\n\n");
+    s.push_str(&render_series(runs, n_aero, venues, |r| &r.success_centre));
+    s.push_str("\n| venue | variant | seconds per run | tracks replaced per primitive | primitives with no free sample |\n| --- | --- | ---: | ---: | ---: |\n");
+    for ((v, var), (secs, repl, none)) in details(runs) {
+        s.push_str(&format!("| {v} | {} | {secs:.0} | {repl:.1} | {none} |\n", var.label()));
+    }
+    let ours: Vec<&Run> = runs.iter().filter(|r| r.variant == Variant::Ours).collect();
+    if !ours.is_empty() {
+        let j: usize = ours.iter().map(|r| r.seams.junctions).sum();
+        let pw: usize = ours.iter().map(|r| r.seams.position_within).sum();
+        let aw: usize = ours.iter().map(|r| r.seams.attitude_within).sum();
+        let pr = ours.iter().map(|r| r.seams.max_position_ratio).fold(0.0, f64::max);
+        let ar = ours.iter().map(|r| r.seams.max_attitude_ratio).fold(0.0, f64::max);
+        s.push_str(&format!(
+            "\n**Seams** (Ours, up to 100 distinct tracks per run, {j} junctions): position jump no larger than the track's largest step inside a primitive at {:.1} % of junctions (worst ratio {pr:.2}), attitude at {:.1} % (worst ratio {ar:.2}).\n",
+            100.0 * pw as f64 / j.max(1) as f64,
+            100.0 * aw as f64 / j.max(1) as f64
+        ));
+    }
+    s
 }
 
 #[cfg(test)]

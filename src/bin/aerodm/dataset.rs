@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 
-use aerodm::dataset::generate::{GenerateConfig, generate};
-use aerodm::dataset::stats::{Dataset, stats};
+use aerodm::dataset::expert::{GenerateConfig, generate};
+use aerodm::dataset::manifest::{Dataset, stats};
 use aerodm::io::write_json;
 use aerodm::maneuver::Library;
 use aerodm::maneuver::classify::Classifier;
@@ -175,7 +175,7 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                 if let Some(w) = weight_time {
                     cfg.settings.weight_time = w;
                 }
-                let demo = aerodm::dataset::generate::demonstrate(&d, m.id, &m.name, 0, 0, &cfg, &mut rng);
+                let demo = aerodm::dataset::expert::demonstrate(&d, m.id, &m.name, 0, 0, &cfg, &mut rng);
                 let classifier = Classifier::new(&lib);
                 eprintln!(
                     "passed: {} {:?}, {:.2} s flight, {} primitives, classified: {:?}",
@@ -183,7 +183,10 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                     demo.record.failed,
                     demo.record.duration,
                     demo.primitives.len(),
-                    demo.primitives.iter().map(|p| classifier.classify_primitive(p).to_string()).collect::<Vec<_>>()
+                    demo.primitives
+                        .iter()
+                        .map(|p| classifier.classify(&p.flown_frames()).to_string())
+                        .collect::<Vec<_>>()
                 );
                 if let Some(p) = demo.primitives.first() {
                     eprintln!(
@@ -194,8 +197,14 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                 let n = demo.primitives.len().min(3);
                 let mut cv = aerodm::plot::Canvas::new(520 * n.max(1) as u32, 440);
                 for (i, p) in demo.primitives.iter().take(n).enumerate() {
-                    let title = format!("{} frames, classified: {}", p.length, classifier.classify_primitive(p));
-                    aerodm::dataset::plot::draw_primitive(&mut cv, (520.0 * i as f64, 0.0, 520.0, 440.0), p, &title, 3);
+                    let title = format!("{} frames, classified: {}", p.length, classifier.classify(&p.flown_frames()));
+                    aerodm::dataset::figures::draw_primitive(
+                        &mut cv,
+                        (520.0 * i as f64, 0.0, 520.0, 440.0),
+                        p,
+                        &title,
+                        3,
+                    );
                 }
                 cv.save(&png)?;
             }
@@ -204,7 +213,7 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
         DatasetCommand::Plot { dir, output, maneuvers } => {
             let ds = Dataset::open(&dir)?;
             let classifier = Classifier::new(&library(&maneuvers)?);
-            for p in aerodm::dataset::plot::plot(&ds, &classifier, &output)? {
+            for p in aerodm::dataset::figures::plot(&ds, &classifier, &output)? {
                 println!("{}", p.display());
             }
             Ok(ExitCode::SUCCESS)
@@ -233,7 +242,7 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
                 } else {
                     lib.maneuvers[p.action as usize].name.clone()
                 };
-                let got = classifier.classify_primitive(&p).to_string();
+                let got = classifier.classify(&p.flown_frames()).to_string();
                 if wrong && got == truth {
                     continue;
                 }

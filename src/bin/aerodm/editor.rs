@@ -37,9 +37,9 @@ pub struct RenderArgs {
     /// The PNG to write.
     #[arg(short, long)]
     output: PathBuf,
-    /// Camera: top, side, perspective or follow.
-    #[arg(long, default_value = "perspective")]
-    camera: String,
+    /// Camera.
+    #[arg(long, value_enum, default_value_t = Preset::Perspective)]
+    camera: Preset,
     /// Image size, WxH (physical pixels).
     #[arg(long, default_value = "1280x800")]
     size: String,
@@ -55,9 +55,7 @@ pub struct RenderArgs {
 }
 
 pub fn render(a: &RenderArgs) -> Result<ExitCode> {
-    let Some(camera) = Preset::parse(&a.camera) else {
-        bail!("--camera: expected top, side, perspective or follow, got {:?}", a.camera)
-    };
+    let camera = a.camera;
     let size = a
         .size
         .split_once('x')

@@ -1,0 +1,126 @@
+//! `aerodm generate`: a routine's primitives from the model, chained by their histories.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+use aerodm::io::write_json;
+use aerodm::maneuver::Library;
+use aerodm::maneuver::classify::Classifier;
+use aerodm::plan::generate::{Event, GenerateSettings, generate as generate_routine};
+use aerodm::progress::Progress;
+use aerodm::routine::Routine;
+use aerodm::world::World;
+
+use crate::sampler::{SamplerFlags, guidance_from, load_model, model_dir};
+
+#[derive(Args)]
+pub struct GenerateArgs {
+    /// The routine (start, targets, maneuvers).
+    routine: PathBuf,
+    /// The venue (a scene name or file); default: the routine's own.
+    #[arg(long)]
+    scene: Option<String>,
+    /// Where the frames go (`aerodm.frames`, for `aerodm postprocess`).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Seed (default: the routine's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Model directory (default: the shipped `weights/`).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Samples per primitive.
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Guidance settings (JSON, fields of `GuidanceConfig`).
+    #[arg(long)]
+    guidance: Option<PathBuf>,
+    /// No cost guidance (the UnGuided ablation).
+    #[arg(long)]
+    no_guidance: bool,
+    /// No coarse collision check (the UnCheck ablation): the best-scored sample is kept
+    /// whatever it hits.
+    #[arg(long)]
+    no_check: bool,
+    /// Use the model trained without history (the transition ablation).
+    #[arg(long)]
+    no_history: bool,
+    /// Ignore the routine's maneuvers (target-only conditioning).
+    #[arg(long)]
+    no_action: bool,
+    /// Retries (new seed, twice the batch) when no sample is collision-free.
+    #[arg(long, default_value_t = 2)]
+    retries: usize,
+    #[command(flatten)]
+    sampler: SamplerFlags,
+    /// Replace an existing output.
+    #[arg(long)]
+    overwrite: bool,
+}
+
+pub fn run(a: &GenerateArgs) -> Result<ExitCode> {
+    if a.output.exists() && !a.overwrite {
+        bail!("{}: exists; pass --overwrite to replace it", a.output.display());
+    }
+    let lib = Library::builtin()?;
+    let mut routine = Routine::load(&a.routine, &lib)?;
+    if let Some(s) = a.seed {
+        routine.seed = s;
+    }
+    let base = a.routine.parent().unwrap_or(Path::new("."));
+    let scene_path = match &a.scene {
+        Some(s) => aerodm::routine::resolve_scene(s, Path::new(".")),
+        None => routine.scene_path(base),
+    };
+    let world = World::load(&scene_path)?;
+    let settings = GenerateSettings {
+        batch: a.batch,
+        guidance: guidance_from(&a.guidance, a.no_guidance)?,
+        check: !a.no_check,
+        action: !a.no_action,
+        retries: a.retries,
+    };
+    let model = load_model(&model_dir(&a.model, a.no_history), a.no_history, &a.sampler)?;
+    aerodm::plan::generate::validate(&routine, &world, &model, &settings)
+        .with_context(|| format!("{}", a.routine.display()))?;
+    let classifier = Classifier::new(&lib);
+    let n = routine.primitives.len();
+    let mut p = Progress::new("denoising steps", (n * model.network_passes(settings.guidance.as_ref())) as u64, 0);
+    let t = std::time::Instant::now();
+    let g = generate_routine(&model, &world, &routine, &settings, &lib, &classifier, |e| {
+        if let Event::Step { primitive, attempt: 0, .. } = e {
+            p.advance(1, &format!("primitive {}/{n}", primitive + 1));
+        }
+        ControlFlow::Continue(())
+    })
+    .with_context(|| format!("{}", a.routine.display()))?;
+    write_json(&a.output, &g.frames, true)?;
+    for (i, o) in g.outcomes.iter().enumerate() {
+        eprintln!(
+            "primitive {}: {} (classified {}), {} frames, target error {:.2} m, seam {:.3} m, clearance {:.2} m, {}/{} samples coarse-free, {} tr{}",
+            i + 1,
+            o.requested,
+            o.classified,
+            o.frames,
+            o.target_error,
+            o.seam_jump,
+            o.min_clearance,
+            o.coarse_free,
+            o.samples,
+            o.tries,
+            if o.tries == 1 { "y" } else { "ies" }
+        );
+    }
+    eprintln!(
+        "{} frames ({:.1} s of flight) in {:.1} s → {}",
+        g.frames.positions.len(),
+        g.frames.positions.len() as f64 * g.frames.dt,
+        t.elapsed().as_secs_f64(),
+        a.output.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,59 @@
+//! The vehicle-limit flags several commands share.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+
+use aerodm::flight::Quadrotor;
+use aerodm::io::read_json;
+
+/// Vehicle limits from a file and/or flags (flags win over the file, the file over the
+/// problem's own `vehicle`).
+#[derive(Args, Default)]
+pub struct VehicleArgs {
+    /// JSON file with vehicle parameters (fields of `vehicle` in a problem file).
+    #[arg(long, value_name = "FILE")]
+    vehicle: Option<PathBuf>,
+    /// Maximum speed (m/s).
+    #[arg(long)]
+    v_max: Option<f64>,
+    /// Minimum mass-normalized thrust (m/s²).
+    #[arg(long)]
+    thrust_min: Option<f64>,
+    /// Maximum mass-normalized thrust (m/s²).
+    #[arg(long)]
+    thrust_max: Option<f64>,
+    /// Maximum roll/pitch rate (rad/s).
+    #[arg(long)]
+    omega_xy_max: Option<f64>,
+    /// Maximum yaw rate (rad/s).
+    #[arg(long)]
+    omega_z_max: Option<f64>,
+}
+
+impl VehicleArgs {
+    pub fn apply(&self, base: Quadrotor) -> Result<Quadrotor> {
+        let mut q = match &self.vehicle {
+            Some(path) => {
+                let q = read_json::<Quadrotor>(path)?;
+                q.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                q
+            }
+            None => base,
+        };
+        for (flag, field) in [
+            (self.v_max, &mut q.v_max),
+            (self.thrust_min, &mut q.thrust_min),
+            (self.thrust_max, &mut q.thrust_max),
+            (self.omega_xy_max, &mut q.omega_xy_max),
+            (self.omega_z_max, &mut q.omega_z_max),
+        ] {
+            if let Some(v) = flag {
+                *field = v;
+            }
+        }
+        // The merged result is validated with the problem, which names `vehicle.<field>`.
+        Ok(q)
+    }
+}
