@@ -58,8 +58,8 @@ fn immelmann_and_wall_ride_problems_optimize() {
     // problems' descriptions): Immelmann = half loop up + half roll to upright; wall ride =
     // a bank of ~90° held over three keys.
     for (name, text) in [
-        ("immelmann", include_str!("../assets/problems/immelmann.json")),
-        ("wall_ride", include_str!("../assets/problems/wall_ride.json")),
+        ("immelmann", include_str!("../../assets/problems/immelmann.json")),
+        ("wall_ride", include_str!("../../assets/problems/wall_ride.json")),
     ] {
         let problem: aerodm::optim::Problem = serde_json::from_str(text).unwrap();
         let sol = solve(&problem).unwrap();

@@ -4,13 +4,14 @@
 
 use std::path::Path;
 
+use aerodm::base::FramesFile;
 use aerodm::corridor::{CorridorBuilder, CorridorSettings};
 use aerodm::eval::postprocess::{Source, place};
 use aerodm::flight::{FlatnessMap, Heading, Quadrotor};
 use aerodm::minco::AttitudeTrack;
-use aerodm::plan::{Frames, PostError, PostProcessor, PostSettings};
+use aerodm::plan::{LabeledFrames, PostError, PostProcessor, PostSettings};
 use aerodm::sim::{SimSettings, fly_frames, fly_trajectory};
-use aerodm::world::{FramesFile, World};
+use aerodm::world::World;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -65,7 +66,7 @@ fn example_source(name: &str) -> Source {
     s.remove(0)
 }
 
-fn noisy(pos: &[Vector3<f64>], rot: &[nalgebra::Matrix3<f64>], rng: &mut ChaCha8Rng) -> Frames {
+fn noisy(pos: &[Vector3<f64>], rot: &[nalgebra::Matrix3<f64>], rng: &mut ChaCha8Rng) -> LabeledFrames {
     aerodm::eval::postprocess::noisy_frames(pos, rot, &aerodm::eval::postprocess::ExperimentSettings::default(), rng)
 }
 
@@ -164,7 +165,7 @@ fn bad_frames_get_errors_that_name_the_problem() {
         f.r6 = Some(vec![up; 10]);
         f
     };
-    let err = |f: &FramesFile| Frames::from_file(f, "factory").map(|_| ()).unwrap_err().to_string();
+    let err = |f: &FramesFile| LabeledFrames::from_file(f, "factory").map(|_| ()).unwrap_err().to_string();
     let mut f = good();
     f.positions[3][1] = f64::NAN;
     assert!(err(&f).contains("positions[3]"), "{}", err(&f));
@@ -190,7 +191,7 @@ fn bad_frames_get_errors_that_name_the_problem() {
     assert!(world.signed_distance(&inside) < world.scene.drone_radius);
     let mut f = good();
     f.positions[4] = inside.into();
-    let frames = Frames::from_file(&f, "factory").unwrap();
+    let frames = LabeledFrames::from_file(&f, "factory").unwrap();
     match pp.run(&frames) {
         Err(e @ PostError::FrameInObstacle { frame: 4, .. }) => assert!(e.to_string().contains(&body.name), "{e}"),
         other => panic!("expected a frame-in-obstacle error, got {:?}", other.map(|r| r.report.passed)),

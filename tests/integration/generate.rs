@@ -5,19 +5,20 @@
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use aerodm::dataset::{DT, FRAME_DIM, HISTORY, HORIZON, frame_pos};
+use aerodm::base::{DT, FRAME_DIM, frame_pos};
+use aerodm::dataset::{HISTORY, HORIZON};
 use aerodm::diffusion::guidance::{Collision, Cost, GuidanceConfig, Guide, GuideFrames, Placement};
 use aerodm::diffusion::sampler::{Conditions, Model, hover_history, truncate};
 use aerodm::diffusion::train::Normalizer;
 use aerodm::eval::collision::{Seams, seams};
 use aerodm::maneuver::Library;
 use aerodm::maneuver::classify::Classifier;
-use aerodm::plan::generate::{Event, GenerateError, GenerateSettings, Track, generate};
+use aerodm::plan::generate::{Event, FrameChain, GenerateError, GenerateSettings, generate};
 use aerodm::routine::{Primitive, Routine};
 use aerodm::world::{Scene, World};
 use nalgebra::Vector3;
 
-mod common;
+use crate::common;
 
 fn world(json: serde_json::Value) -> World {
     let scene: Scene = serde_json::from_value(json).unwrap();
@@ -552,7 +553,7 @@ fn the_coarse_check_sees_centres_inside_and_with_the_radius_near_misses() {
 
 #[test]
 fn seams_compare_junction_jumps_with_the_steps_inside_primitives() {
-    let mut t = Track::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
+    let mut t = FrameChain::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
     let prim = |x0: f32, n: usize| -> Vec<[f32; FRAME_DIM]> {
         (1..=n).map(|i| [0.0, x0 + 0.2 * i as f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect()
     };
@@ -617,7 +618,7 @@ fn the_shipped_no_history_model_starts_worse_than_its_twin() {
         (&blind.file.trained["steps"], &blind.file.trained["data"]),
         (&twin.file.trained["steps"], &twin.file.trained["data"])
     );
-    let ds = aerodm::dataset::stats::Dataset::open(&root.join("tests/data/dataset_sample")).unwrap();
+    let ds = aerodm::dataset::manifest::Dataset::open(&root.join("tests/data/dataset_sample")).unwrap();
     let r = &ds.records;
     let prims: Vec<_> =
         (0..5u32).flat_map(|a| (0..r.len()).filter(move |&i| r.action[i] == a).take(8)).map(|i| r.get(i)).collect();
@@ -628,7 +629,7 @@ fn the_shipped_no_history_model_starts_worse_than_its_twin() {
         .collect();
     let jumps = |m: &Model| {
         let s = m.sample_each(&conds, 3, |_, _| ControlFlow::Continue(())).unwrap();
-        aerodm::diffusion::eval::transitions(&prims, &s).attitude_jump.median
+        aerodm::diffusion::quality::transitions(&prims, &s).attitude_jump.median
     };
     let (b, t) = (jumps(&blind), jumps(&twin));
     eprintln!("attitude jump, median: no history {b:.3} rad, twin {t:.3} rad");

@@ -174,7 +174,7 @@ fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
                 Vector3::from(routine.primitives[i].target),
             );
             let r6 = f.r6.as_ref().unwrap();
-            let own: Vec<aerodm::dataset::Frame> = (0..f.positions.len())
+            let own: Vec<aerodm::base::Frame> = (0..f.positions.len())
                 .filter(|&k| tags[k] as usize == i)
                 .map(|k| {
                     let (p, r) = (f.positions[k], r6[k]);

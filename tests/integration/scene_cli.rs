@@ -64,7 +64,7 @@ fn generate_info_check_plot_and_import_work_end_to_end() {
     assert_eq!(code, 0, "{out}");
     let report: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!(report["frames"].as_u64().unwrap() > 100, "sampled every 10 ms");
-    let room = aerodm::world::generate::generate("room", 2).unwrap();
+    let room = aerodm::world::venues::generate("room", 2).unwrap();
     let aerodm::world::Shape::Cylinder { base, .. } = room.obstacles[0].shape else { panic!("column first") };
     std::fs::write(
         &problem,
@@ -105,7 +105,7 @@ fn generate_info_check_plot_and_import_work_end_to_end() {
 #[test]
 fn bad_scenes_name_the_file_and_field() {
     let dir = tempfile::tempdir().unwrap();
-    let good = serde_json::to_value(aerodm::world::generate::generate("room", 1).unwrap()).unwrap();
+    let good = serde_json::to_value(aerodm::world::venues::generate("room", 1).unwrap()).unwrap();
     let with = |f: &dyn Fn(&mut serde_json::Value)| {
         let mut v = good.clone();
         f(&mut v);

@@ -129,6 +129,7 @@ fn bad_input_is_refused_and_leaves_the_previous_file_intact() {
     assert!(err.contains("--rate"), "{err}");
     let (code, err) = aerodm(&["export", s(&traj), "--format", "mp4", "-o", s(&out)]);
     assert_ne!(code, 0);
-    assert!(err.contains("unknown format `mp4`"), "{err}");
+    // clap names the option, the value and every accepted one.
+    assert!(err.contains("'mp4'") && err.contains("--format") && err.contains("csv, crazyflie, skyc, json"), "{err}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "previous");
 }

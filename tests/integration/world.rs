@@ -3,9 +3,9 @@
 
 use std::collections::VecDeque;
 
-use aerodm::world::generate::{VENUES, generate, render_parts};
 use aerodm::world::mesh::{RenderPart, TriangleMesh, load_mesh, write_glb};
 use aerodm::world::tessellate::tessellate;
+use aerodm::world::venues::{VENUES, generate, render_parts};
 use aerodm::world::{Obstacle, Scene, SdfGrid, Shape, World};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};

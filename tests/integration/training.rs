@@ -5,13 +5,12 @@
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use aerodm::dataset::stats::Dataset;
+use aerodm::dataset::manifest::Dataset;
 use aerodm::diffusion::Config;
 use aerodm::diffusion::sampler::{Model, ModelFile, Request, SampleError, hover_history};
 use aerodm::diffusion::train::{Normalizer, RunFiles, TrainConfig, TrainData, checkpoint_ema, read_log, train};
 
-mod common;
-use common::{ACTIONS, data, sample_records, tiny, trained_model};
+use crate::common::{ACTIONS, data, sample_records, tiny, trained_model};
 
 #[test]
 fn overfits_a_few_primitives() {
@@ -299,7 +298,7 @@ fn the_guidance_interval_guides_only_its_steps() {
 /// the history.
 #[test]
 fn quality_metrics_accept_the_expert_data() {
-    use aerodm::diffusion::eval::{thrust_angles, transitions};
+    use aerodm::diffusion::quality::{thrust_angles, transitions};
     let ds = Dataset::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample")).unwrap();
     let prims: Vec<_> = (0..ds.records.len()).map(|i| ds.records.get(i)).collect();
     let angles: Vec<f64> = prims.iter().flat_map(|p| thrust_angles(p.real_frames())).collect();
@@ -335,7 +334,7 @@ fn a_model_overfit_on_one_primitive_samples_it_back() {
         let err: f64 = s
             .iter()
             .zip(&prim.frames)
-            .map(|(a, b)| (aerodm::dataset::frame_pos(a) - aerodm::dataset::frame_pos(b)).norm())
+            .map(|(a, b)| (aerodm::base::frame_pos(a) - aerodm::base::frame_pos(b)).norm())
             .fold(0.0, f64::max);
         eprintln!("max position error {err:.3} m over {} frames", s.len());
         assert!(err < 0.5, "max position error {err} m");
@@ -348,7 +347,7 @@ fn a_model_overfit_on_one_primitive_samples_it_back() {
 #[test]
 fn the_model_evaluation_adds_up_to_its_pairs() {
     use aerodm::dataset::store::Records;
-    use aerodm::diffusion::eval::{evaluate, held_out};
+    use aerodm::diffusion::quality::{evaluate, held_out};
     use aerodm::diffusion::sampler::truncate;
     use aerodm::maneuver::{Library, classify::Classifier};
     let dir = tempfile::tempdir().unwrap();
@@ -377,7 +376,7 @@ fn the_model_evaluation_adds_up_to_its_pairs() {
         assert_eq!(c.features(&flown), p.generated);
         assert_eq!(c.features(&prim.flown_frames()), p.expert);
         assert_eq!(truncate(&p.generated_frames).len(), p.generated_frames.len(), "only real frames are written");
-        let last = aerodm::dataset::frame_pos(p.generated_frames.last().unwrap());
+        let last = aerodm::base::frame_pos(p.generated_frames.last().unwrap());
         let t = nalgebra::Vector3::new(p.target[0] as f64, p.target[1] as f64, p.target[2] as f64);
         assert!(((last - t).norm() - p.terminal_error).abs() < 1e-9);
     }

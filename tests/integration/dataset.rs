@@ -5,10 +5,11 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use aerodm::dataset::generate::{GenerateConfig, GenerateError, chunk_name, demonstrate, generate};
-use aerodm::dataset::stats::Dataset;
+use aerodm::base::FRAME_DIM;
+use aerodm::dataset::expert::{GenerateConfig, GenerateError, chunk_name, demonstrate, generate};
+use aerodm::dataset::manifest::Dataset;
 use aerodm::dataset::store::{StoreError, read_chunk};
-use aerodm::dataset::{FRAME_DIM, HISTORY, HORIZON, quarter_turn};
+use aerodm::dataset::{HISTORY, HORIZON, quarter_turn};
 use aerodm::maneuver::Library;
 use aerodm::maneuver::design::{Placement3, design};
 

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use aerodm::dataset::NO_ACTION;
-use aerodm::dataset::stats::Dataset;
+use aerodm::dataset::manifest::Dataset;
 use aerodm::maneuver::Library;
 use aerodm::maneuver::classify::{Classifier, NONE};
 
@@ -23,7 +23,7 @@ fn names_every_expert_maneuver_and_no_maneuver_in_transits() {
             if p.action == NO_ACTION { NONE.to_string() } else { lib.maneuvers[p.action as usize].name.clone() };
         let e = tally.entry(truth.clone()).or_default();
         e.0 += 1;
-        e.1 += usize::from(c.classify_primitive(&p) == truth);
+        e.1 += usize::from(c.classify(&p.flown_frames()) == truth);
     }
     assert_eq!(tally.len(), 6, "all five maneuvers and the transits are in the sample: {tally:?}");
     for (name, (n, right)) in &tally {
@@ -40,8 +40,8 @@ fn labels_are_never_read() {
     let c = Classifier::new(&Library::builtin().unwrap());
     for i in (0..ds.records.len()).step_by(7) {
         let mut p = ds.records.get(i);
-        let said = c.classify_primitive(&p).to_string();
+        let said = c.classify(&p.flown_frames()).to_string();
         p.action = (p.action.wrapping_add(1)) % 5;
-        assert_eq!(c.classify_primitive(&p), said);
+        assert_eq!(c.classify(&p.flown_frames()), said);
     }
 }

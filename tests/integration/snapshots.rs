@@ -2,7 +2,7 @@
 //! in fixed venues, compared with `screenshots/snapshot_*.png` within a tolerance — a pixel
 //! differs when a channel is off by more than 24 of 255, and at most 0.5 % may differ. On a
 //! failure the actual image and a diff (differing pixels red) are written to
-//! `target/snapshots/`. `AERODM_UPDATE_SNAPSHOTS=1 cargo test --release --test snapshots`
+//! `target/snapshots/`. `AERODM_UPDATE_SNAPSHOTS=1 cargo test --release --test integration snapshots`
 //! rewrites the references. Needs a Vulkan driver (lavapipe on machines without a GPU: see
 //! `.ci/run`).
 #![cfg(feature = "editor")]

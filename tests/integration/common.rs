@@ -1,0 +1,79 @@
+//! Helpers shared by the test files that need a (tiny, freshly trained) model.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use aerodm::dataset::manifest::Dataset;
+use aerodm::dataset::store::Records;
+use aerodm::diffusion::Config;
+use aerodm::diffusion::sampler::{Model, ModelFile};
+use aerodm::diffusion::train::{Normalizer, RunFiles, TrainConfig, TrainData, checkpoint_ema, train};
+
+pub const ACTIONS: [&str; 5] = ["power_loop", "barrel_roll", "split_s", "immelmann", "wall_ride"];
+
+pub fn sample_records(n: usize) -> Records {
+    let ds = Dataset::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample")).unwrap();
+    let mut r = Records::default();
+    // Every 37th primitive: several maneuvers and transits.
+    for i in (0..ds.records.len()).step_by(37).take(n) {
+        r.push(&ds.records.get(i), 0, i as u32);
+    }
+    r
+}
+
+pub fn tiny(steps: usize) -> TrainConfig {
+    TrainConfig {
+        model: Config { d_model: 32, layers: 2, heads: 4, ff: 64, actions: 5 },
+        steps,
+        batch: 8,
+        lr: 3e-3,
+        warmup: 10,
+        lr_final_fraction: 0.1,
+        drop_target: 0.0,
+        drop_action: 0.0,
+        log_every: 10,
+        validate_every: 1_000_000,
+        checkpoint_every: 10,
+        ..Default::default()
+    }
+}
+
+pub fn data(n: usize) -> TrainData {
+    let r = sample_records(n);
+    let norm = Normalizer::fit(&r);
+    TrainData::new(r, norm, 5)
+}
+
+/// A tiny model trained for 20 steps on 8 primitives, as a training run in `dir` (its checkpoint,
+/// log and plot) with the model directory `dir/model`: its description and that directory. The
+/// model is trained once per test run (the first call) and copied into each caller's `dir`, so
+/// a test may change or delete its copy.
+pub fn trained_model(dir: &Path) -> (ModelFile, PathBuf) {
+    static TRAINED: OnceLock<(ModelFile, PathBuf)> = OnceLock::new();
+    let (file, run) = TRAINED.get_or_init(|| {
+        let run = Path::new(env!("CARGO_TARGET_TMPDIR")).join("tiny-model");
+        // Left by an earlier run (the binary may have changed since): trained again.
+        let _ = std::fs::remove_dir_all(&run);
+        train(&run, &tiny(20), &data(8), "test", None, true).unwrap();
+        let (ema, info) = checkpoint_ema(&RunFiles::new(&run).checkpoint).unwrap();
+        let file = ModelFile::from_checkpoint(&info, ACTIONS.map(String::from).to_vec());
+        Model::save(&run.join("model"), &file, &ema).unwrap();
+        (file, run)
+    });
+    copy_dir(run, dir);
+    (file.clone(), dir.join("model"))
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dest = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), dest).unwrap();
+        }
+    }
+}

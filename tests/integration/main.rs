@@ -1,0 +1,17 @@
+//! The integration tests, one binary (each file of this folder a module): built and linked once
+//! instead of once per file, and sharing what is costly to make — the tiny model of
+//! [`common::trained_model`] is trained once per run.
+
+mod classifier;
+mod cli;
+mod common;
+mod dataset;
+mod examples;
+mod exports;
+mod generate;
+mod postprocess;
+mod routine;
+mod scene_cli;
+mod snapshots;
+mod training;
+mod world;
