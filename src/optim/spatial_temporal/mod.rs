@@ -22,10 +22,12 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use super::constraints;
 use super::lbfgs::{self, LbfgsParams, LbfgsStatus};
-use super::penalty::{backward_t, forward_t, forward_t_grad, smoothed_l1};
+use super::penalty::{backward_t, forward_t, forward_t_grad};
 use super::problem::{Problem, ProblemError, Settings};
 use super::report::{Report, post_check};
+use crate::base::DistanceField;
 use crate::flight::{FlatnessMap, Quadrotor};
 use crate::minco::{Minco, Trajectory, smoothstep};
 
@@ -68,13 +70,13 @@ pub struct Solution {
     pub report: Report,
 }
 
-/// Keep-away from a venue's obstacles through its signed distance field: positions closer
-/// than `distance` to an obstacle (or to the venue's bounds, which the field treats as walls)
-/// are penalized with weight `weight`, and the post-check fails them as `clearance`.
+/// Keep-away from obstacles through a signed distance field (a venue's, whose field treats its
+/// bounds as walls): positions closer than `distance` to an obstacle are penalized with weight
+/// `weight`, and the post-check fails them as `clearance`.
 #[derive(Debug, Clone)]
 pub struct Clearance {
-    /// The venue's field.
-    pub field: std::sync::Arc<crate::world::sdf::SdfGrid>,
+    /// The field.
+    pub field: std::sync::Arc<dyn DistanceField>,
     /// Least distance (m) from the flight to an obstacle surface.
     pub distance: f64,
     /// Penalty weight (raised tenfold on each retry that still fails it).
@@ -82,16 +84,15 @@ pub struct Clearance {
 }
 
 impl Clearance {
-    /// A venue's field with a distance and the corridor's default weight.
-    pub fn new(field: std::sync::Arc<crate::world::sdf::SdfGrid>, distance: f64) -> Self {
+    /// A field with a distance and the corridor's default weight.
+    pub fn new(field: std::sync::Arc<dyn DistanceField>, distance: f64) -> Self {
         Clearance { field, distance, weight: Settings::default().chi_corridor }
     }
 
     /// The first instant (s) along `traj`, sampled every `dt`, where the field is closer than
     /// the distance, with the distance there.
     pub fn first_violation(&self, traj: &Trajectory, dt: f64, tolerance: f64) -> Option<(f64, f64, [f64; 3])> {
-        let n = (traj.duration() / dt).ceil().max(1.0) as usize;
-        (0..=n).map(|k| (k as f64 * dt).min(traj.duration())).find_map(|t| {
+        crate::minco::sample_times(traj.duration(), dt).find_map(|t| {
             let p = traj.eval(t, 0);
             let d = self.field.value(&p);
             (d < self.distance - tolerance).then_some((t, d, p.into()))
@@ -236,7 +237,7 @@ impl SpatialTemporal {
         let wp = &problem.waypoints;
         let p0 = Vector3::from(wp[0].pos);
         let pn = Vector3::from(wp[n].pos);
-        let b = |st: &super::problem::BoundaryState, p: Vector3<f64>| {
+        let b = |st: &crate::base::BoundaryState, p: Vector3<f64>| {
             let mut v = vec![p, Vector3::from(st.vel), Vector3::from(st.acc), Vector3::from(st.jerk)];
             v.truncate(s);
             v
@@ -354,7 +355,9 @@ impl SpatialTemporal {
                 let d = (Vector3::from(wp[i + 1].pos) - Vector3::from(wp[i].pos)).norm();
                 let by_distance = d / (0.5 * self.quad.v_max);
                 let by_attitude = match (key(i), key(i + 1)) {
-                    (Some(a), Some(b)) => a.dot(&b).clamp(-1.0, 1.0).acos() / (0.5 * self.quad.omega_xy_max),
+                    (Some(a), Some(b)) => {
+                        crate::flight::rotation::angle_between(&a, &b) / (0.5 * self.quad.omega_xy_max)
+                    }
                     _ => 0.0,
                 };
                 by_distance.max(by_attitude).max(2.0 * self.settings.min_piece_time)
@@ -484,19 +487,14 @@ impl SpatialTemporal {
                     .collect();
                 for j in 0..k {
                     let (Some((w0, f0)), Some((w1, f1))) = (nodes[j], nodes[j + 1]) else { continue };
-                    let r = (w1 - w0) / step;
-                    let viol = r.abs() - yaw_gain * 0.5 * (f0 + f1);
-                    if viol > 0.0 {
-                        let (fv, dfv) = smoothed_l1(viol, mu);
-                        cost += step * st.chi_yaw_acc * fv;
-                        let gr = st.chi_yaw_acc * dfv * r.signum();
-                        yaw_g[j + 1][0] += gr;
-                        yaw_g[j][0] -= gr;
-                        let gfl = -step * st.chi_yaw_acc * dfv * yaw_gain * 0.5;
-                        yaw_g[j][1] += gfl;
-                        yaw_g[j + 1][1] += gfl;
-                        // ∂/∂h of h·χ·F(|Δω|/h − lim), h = T_i/k.
-                        g_t += st.chi_yaw_acc * (fv - dfv * r.abs()) / k as f64;
+                    if let Some(y) = constraints::yaw_acc(w0, f0, w1, f1, step, yaw_gain, mu, st.chi_yaw_acc) {
+                        cost += y.cost;
+                        yaw_g[j + 1][0] += y.d_omega;
+                        yaw_g[j][0] -= y.d_omega;
+                        yaw_g[j][1] += y.d_thrust;
+                        yaw_g[j + 1][1] += y.d_thrust;
+                        // h = T_i/k.
+                        g_t += y.d_h / k as f64;
                     }
                 }
             }
@@ -505,37 +503,22 @@ impl SpatialTemporal {
                 let tl = alpha * ti;
                 let w = if j == 0 || j == k { 0.5 } else { 1.0 };
                 let [p, v, a, jr, sn] = derivs(c, &self.ff, tl);
-                let mut pen = 0.0;
-                let (mut gp, mut gv) = (Vector3::zeros(), Vector3::zeros());
-                {
-                    for (nrm, d) in &self.faces[i] {
-                        let viol = nrm.dot(&p) - d;
-                        if viol > 0.0 {
-                            let (f, df) = smoothed_l1(viol, mu);
-                            pen += st.chi_corridor * f;
-                            gp += nrm * (st.chi_corridor * df);
-                        }
-                    }
-                }
+                let (mut pen, mut gp) = constraints::corridor(&self.faces[i], &p, mu, st.chi_corridor);
+                let mut gv = Vector3::zeros();
                 if let Some(c) = &self.clearance {
                     let (d, grad_d) = c.field.value_grad(&p);
-                    let viol = c.distance - d;
-                    if viol > 0.0 {
-                        let (f, df) = smoothed_l1(viol, mu);
-                        pen += c.weight * f;
-                        gp -= grad_d * (c.weight * df);
-                    }
+                    let (f, g) = constraints::clearance(d, &grad_d, c.distance, mu, c.weight);
+                    pen += f;
+                    gp += g;
                 }
                 // Limits are penalized on the excess itself (m/s, m/s², rad/s), not on a
                 // difference of squares: the gradient stays bounded far from feasibility (a
                 // near-singular heading can reach hundreds of rad/s in stage 1, which a squared
                 // penalty would turn into a cost that swamps every other term in stage 2).
-                let speed = v.norm();
-                let viol = speed - vmax;
-                if limits_on && viol > 0.0 {
-                    let (f, df) = smoothed_l1(viol, mu);
-                    pen += st.chi_speed * f;
-                    gv += v * (st.chi_speed * df / speed);
+                if limits_on {
+                    let (f, g) = constraints::speed(&v, vmax, mu, st.chi_speed);
+                    pen += f;
+                    gv += g;
                 }
                 let (mut ga, mut gj) = (Vector3::zeros(), Vector3::zeros());
                 let (sm, dsm) = smoothstep(alpha);
@@ -545,29 +528,14 @@ impl SpatialTemporal {
                 let extra = yaw_acc_on && yaw_g[j] != [0.0; 2];
                 let flat = if limits_on { self.flat.forward_rates(&v, &a, &jr, psi, dpsi) } else { None };
                 if let Some((thrust, _, om)) = flat {
-                    let mut g_thr = 0.0;
-                    let mut g_om = Vector3::zeros();
-                    let viol = (thrust - f_mean).abs() - f_rad;
-                    if viol > 0.0 {
-                        let (f, df) = smoothed_l1(viol, mu);
-                        pen += st.chi_thrust * f;
-                        g_thr = st.chi_thrust * df * (thrust - f_mean).signum();
-                    }
-                    let wxy = (om.x * om.x + om.y * om.y).sqrt();
-                    let viol = wxy - wxy_max;
-                    if viol > 0.0 {
-                        let (f, df) = smoothed_l1(viol, mu);
-                        pen += st.chi_omega_xy * f;
-                        g_om.x = st.chi_omega_xy * df * om.x / wxy;
-                        g_om.y = st.chi_omega_xy * df * om.y / wxy;
-                    }
+                    let (f, mut g_thr) = constraints::thrust(thrust, f_mean, f_rad, mu, st.chi_thrust);
+                    pen += f;
+                    let (f, mut g_om) = constraints::omega_xy(&om, wxy_max, mu, st.chi_omega_xy);
+                    pen += f;
                     if omega_z_on {
-                        let viol = om.z.abs() - wz_max;
-                        if viol > 0.0 {
-                            let (f, df) = smoothed_l1(viol, mu);
-                            pen += st.chi_omega_z * f;
-                            g_om.z = st.chi_omega_z * df * om.z.signum();
-                        }
+                        let (f, g) = constraints::omega_z(om.z, wz_max, mu, st.chi_omega_z);
+                        pen += f;
+                        g_om.z = g;
                     }
                     let ws = w * step;
                     if extra {
@@ -605,15 +573,13 @@ impl SpatialTemporal {
             let ti = self.t[i];
             let [_, _, a, jr, _] = derivs(c, &self.ff, ti);
             let tau = a + Vector3::new(0.0, 0.0, g);
-            let nt = tau.norm();
-            if nt < 1e-9 {
+            if tau.norm() < 1e-9 {
                 continue;
             }
             if !limits_on {
                 let f_ref = 0.5 * (self.quad.thrust_min + self.quad.thrust_max);
-                let d = tau - zr * f_ref;
-                cost += st.weight_seed * d.norm_squared();
-                let ga = d * (2.0 * st.weight_seed);
+                let (f, ga) = constraints::keyframe_seed(&tau, &zr, f_ref, st.weight_seed);
+                cost += f;
                 add_basis(
                     &mut self.gc[m * i..m * (i + 1)],
                     &self.ff,
@@ -624,16 +590,13 @@ impl SpatialTemporal {
                 self.gt[i] += ga.dot(&jr);
                 continue;
             }
-            let cosv = tau.dot(&zr) / nt;
-            let dcos = (zr - tau * (cosv / nt)) / nt;
-            cost += st.weight_attitude * (1.0 - cosv);
-            let mut ga = -dcos * st.weight_attitude;
-            let viol = cos_funnel - cosv;
-            if viol > 0.0 {
-                let (f, df) = smoothed_l1(viol, mu);
-                cost += st.chi_attitude * f;
-                ga -= dcos * (st.chi_attitude * df);
-            }
+            let Some((f, ga)) =
+                constraints::keyframe_attitude(&tau, &zr, cos_funnel, st.weight_attitude, mu, st.chi_attitude)
+            else {
+                continue;
+            };
+            cost += f[0];
+            cost += f[1];
             add_basis(
                 &mut self.gc[m * i..m * (i + 1)],
                 &self.ff,
@@ -647,13 +610,9 @@ impl SpatialTemporal {
         let (mut gq, gtt, ghead, gtail) = self.minco.propagate_grad_full(&mut self.gc, &self.gt);
         for (i, (anchor, radius)) in self.anchors.iter().enumerate() {
             if let Some(r) = radius {
-                let d = self.q[i] - anchor;
-                let viol = d.norm_squared() - r * r;
-                if viol > 0.0 {
-                    let (f, df) = smoothed_l1(viol, mu);
-                    cost += st.chi_waypoint * f;
-                    gq[i] += d * (2.0 * st.chi_waypoint * df);
-                }
+                let (f, g) = constraints::waypoint_radius(&(self.q[i] - anchor), *r, mu, st.chi_waypoint);
+                cost += f;
+                gq[i] += g;
             }
         }
         for i in 0..self.n {
@@ -811,256 +770,4 @@ pub fn solve_with(problem: &Problem, clearance: Option<&Clearance>) -> Result<So
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::optim::problem::{Polytope, Waypoint};
-    use rand::{Rng, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
-
-    fn wp(p: [f64; 3], z: Option<[f64; 3]>) -> Waypoint {
-        Waypoint { pos: p, body_z: z, time: None, radius: Some(0.3), yaw: None }
-    }
-
-    /// ∂cost/∂x_i by the fourth-order central stencil (step 1e-6).
-    fn fd_partial(opt: &mut SpatialTemporal, x: &[f64], i: usize) -> f64 {
-        let h = 1e-6;
-        let mut scratch = vec![0.0; x.len()];
-        let mut at = |d: f64| {
-            let mut xx = x.to_vec();
-            xx[i] += d;
-            opt.cost(&xx, &mut scratch)
-        };
-        (-at(2.0 * h) + 8.0 * at(h) - 8.0 * at(-h) + at(-2.0 * h)) / (12.0 * h)
-    }
-
-    /// A problem where every penalty is active at the starting point.
-    fn busy_problem(order: usize) -> Problem {
-        let box_around = |lo: [f64; 3], hi: [f64; 3]| Polytope {
-            a: vec![
-                [1.0, 0.0, 0.0],
-                [-1.0, 0.0, 0.0],
-                [0.0, 1.0, 0.0],
-                [0.0, -1.0, 0.0],
-                [0.0, 0.0, 1.0],
-                [0.0, 0.0, -1.0],
-            ],
-            b: vec![hi[0], -lo[0], hi[1], -lo[1], hi[2], -lo[2]],
-        };
-        Problem {
-            description: None,
-            vehicle: Quadrotor {
-                v_max: 3.0,
-                thrust_max: 14.0,
-                omega_xy_max: 1.0,
-                omega_z_max: 0.3,
-                ..Quadrotor::default()
-            },
-            start: Default::default(),
-            end: Default::default(),
-            soft_start: None,
-            soft_end: None,
-            waypoints: vec![
-                wp([0.0, 0.0, 1.0], None),
-                Waypoint { time: Some(0.6), ..wp([2.0, 0.5, 1.6], Some([-1.0, 0.2, 0.3])) },
-                Waypoint { time: Some(0.5), ..wp([3.0, -0.5, 2.5], Some([0.1, 0.3, -1.0])) },
-                wp([5.0, 0.0, 1.0], None),
-            ],
-            bounds: Some(crate::optim::problem::Bounds { min: [-1.0, -2.0, 0.6], max: [5.4, 2.0, 2.6] }),
-            polytopes: vec![
-                box_around([-0.5, -0.3, 0.5], [2.2, 0.6, 1.7]),
-                box_around([1.5, -0.6, 1.2], [3.2, 0.7, 2.6]),
-                box_around([2.5, -0.6, 0.8], [5.5, 0.4, 2.7]),
-            ],
-            yaw: None,
-            settings: Settings { order, ..Settings::default() },
-        }
-    }
-
-    #[test]
-    fn whole_objective_matches_finite_differences() {
-        let mut rng = ChaCha8Rng::seed_from_u64(21);
-        for order in [3, 4] {
-            let problem = busy_problem(order);
-            let mut opt = SpatialTemporal::new(&problem).unwrap();
-            let x0 = opt.initial(&problem);
-            opt.update_quadrature(&x0);
-            for trial in 0..4 {
-                let x: Vec<f64> = x0.iter().map(|v| v + rng.random_range(-0.05..0.05) * (trial as f64)).collect();
-                let mut g = vec![0.0; x.len()];
-                let f0 = opt.cost(&x, &mut g);
-                assert!(f0.is_finite() && f0 > 0.0);
-                for i in 0..x.len() {
-                    let fd = fd_partial(&mut opt, &x, i);
-                    let rel = (fd - g[i]).abs() / (1.0 + fd.abs().max(g[i].abs()));
-                    assert!(rel < 1e-5, "order {order} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn soft_ends_gradient_matches_finite_differences() {
-        use crate::optim::problem::SoftEnd;
-        for order in [3, 4] {
-            let mut problem = busy_problem(order);
-            problem.start = crate::optim::problem::BoundaryState {
-                vel: [1.0, 0.5, 0.0],
-                acc: [0.0, 2.0, 1.0],
-                jerk: [3.0, 0.0, 0.0],
-            };
-            problem.end = crate::optim::problem::BoundaryState {
-                vel: [0.5, -1.0, 0.3],
-                acc: [1.0, 0.0, -2.0],
-                jerk: [0.0, 1.0, 0.0],
-            };
-            problem.soft_start = Some(SoftEnd { vel: 3.0, acc: 0.5, jerk: 0.1 });
-            problem.soft_end = Some(SoftEnd { vel: 2.0, acc: 0.7, jerk: 0.2 });
-            let mut opt = SpatialTemporal::new(&problem).unwrap();
-            let mut x = opt.initial(&problem);
-            assert_eq!(x.len(), opt.dim());
-            let k0 = problem.pieces() + 3 * (problem.pieces() - 1);
-            assert_eq!(x.len() - k0, 2 * 3 * (order - 1));
-            // Move the boundary derivatives off their given values so the tie is active.
-            for (i, v) in x[k0..].iter_mut().enumerate() {
-                *v += 0.3 * ((i as f64) * 1.7).sin();
-            }
-            opt.update_quadrature(&x);
-            let mut g = vec![0.0; x.len()];
-            let f0 = opt.cost(&x, &mut g);
-            assert!(f0.is_finite());
-            for i in 0..x.len() {
-                let fd = fd_partial(&mut opt, &x, i);
-                let rel = (fd - g[i]).abs() / (1.0 + fd.abs().max(g[i].abs()));
-                assert!(rel < 1e-5, "order {order} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
-            }
-            // The trajectory starts with the variables' derivatives.
-            let traj = opt.trajectory(&x).unwrap();
-            let v0 = traj.eval(0.0, 1);
-            assert!((v0 - Vector3::new(x[k0], x[k0 + 1], x[k0 + 2])).norm() < 1e-9);
-        }
-    }
-
-    #[test]
-    fn each_penalty_term_alone_matches_finite_differences() {
-        // Switch all but one term off (weights to ~0), so a cancellation between terms cannot
-        // hide a wrong gradient.
-        let cases: Vec<(&str, Problem)> = vec![
-            ("energy", only(&|s| s.weight_energy = 1.0)),
-            ("time", only(&|s| s.weight_time = 1.0)),
-            ("attitude", only(&|s| s.weight_attitude = 1.0)),
-            ("attitude funnel", only(&|s| s.chi_attitude = 1.0)),
-            ("corridor", only(&|s| s.chi_corridor = 1.0)),
-            ("speed", only(&|s| s.chi_speed = 1.0)),
-            ("thrust", only(&|s| s.chi_thrust = 1.0)),
-            ("omega_xy", only(&|s| s.chi_omega_xy = 1.0)),
-            ("omega_z", only(&|s| s.chi_omega_z = 1.0)),
-            ("waypoint radius", only(&|s| s.chi_waypoint = 1.0)),
-            ("yaw acceleration", only(&|s| s.chi_yaw_acc = 1.0)),
-            (
-                "yaw acceleration, tight",
-                only(&|s| {
-                    s.chi_yaw_acc = 1.0;
-                    s.yaw_acc_share = 0.01;
-                }),
-            ),
-        ];
-        for (name, problem) in cases {
-            let mut opt = SpatialTemporal::new(&problem).unwrap();
-            // Move the inner waypoints off their anchors so the waypoint term is active too.
-            assert_gradient(name, &mut opt, &problem, 0.5);
-        }
-    }
-
-    /// The busy problem with every term weighted ~0, then `f` applied (to switch one on).
-    fn only(f: &dyn Fn(&mut Settings)) -> Problem {
-        let mut p = busy_problem(4);
-        let tiny = 1e-30;
-        let s = &mut p.settings;
-        s.weight_energy = tiny;
-        s.weight_time = tiny;
-        s.weight_attitude = 0.0;
-        s.chi_attitude = tiny;
-        s.chi_corridor = tiny;
-        s.chi_speed = tiny;
-        s.chi_thrust = tiny;
-        s.chi_omega_xy = tiny;
-        s.chi_omega_z = tiny;
-        s.chi_waypoint = tiny;
-        f(s);
-        p
-    }
-
-    /// The cost at the problem's initial point (its first inner-waypoint coordinate moved by
-    /// `shift`) is active and its gradient matches finite differences in every variable.
-    fn assert_gradient(name: &str, opt: &mut SpatialTemporal, problem: &Problem, shift: f64) {
-        let mut x = opt.initial(problem);
-        x[problem.pieces()] += shift;
-        opt.update_quadrature(&x);
-        let mut g = vec![0.0; x.len()];
-        let f0 = opt.cost(&x, &mut g);
-        assert!(f0 > 1e-6, "{name}: the term must be active (cost {f0})");
-        for i in 0..x.len() {
-            let fd = fd_partial(opt, &x, i);
-            let rel = (fd - g[i]).abs() / (1e-3 * f0.abs() + fd.abs().max(g[i].abs()));
-            assert!(rel < 1e-5, "{name} var {i}: fd {fd} vs {}, rel {rel}", g[i]);
-        }
-    }
-
-    /// A field sampled every 0.1 m over the busy problem's box.
-    fn field(f: impl Fn(Vector3<f64>) -> f64) -> crate::world::sdf::SdfGrid {
-        let origin = Vector3::new(-1.5, -2.5, 0.0);
-        let dims = [80, 60, 35];
-        let mut values = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
-        for z in 0..dims[2] {
-            for y in 0..dims[1] {
-                for x in 0..dims[0] {
-                    let p = origin + Vector3::new(x as f64, y as f64, z as f64) * 0.1;
-                    values.push(f(p) as f32);
-                }
-            }
-        }
-        crate::world::sdf::SdfGrid { origin, resolution: 0.1, dims, values }
-    }
-
-    #[test]
-    fn clearance_term_alone_matches_finite_differences_and_pushes_the_flight_away() {
-        // Every other term off.
-        let problem = only(&|_| {});
-        // A bilinear field (which the grid's trilinear interpolation reproduces exactly, so
-        // no cell face puts a kink under the finite differences), below the keep-away
-        // distance over part of the flight.
-        let bilinear = std::sync::Arc::new(field(|p| 0.2 + 0.5 * (p.z - 1.6) + 0.3 * (p.x - 2.0) * (p.y - 0.5)));
-        let mut opt = SpatialTemporal::new(&problem).unwrap();
-        opt.clearance = Some(Clearance { field: bilinear, distance: 0.3, weight: 1.0 });
-        assert_gradient("clearance", &mut opt, &problem, 0.05);
-        // Solved with it, a straight flight through a ball keeps its distance from it (checked
-        // on the exact sphere, not the grid); solved without, it flies through it.
-        let center = Vector3::new(3.0, 0.0, 1.5);
-        let free = Problem {
-            waypoints: vec![
-                wp([0.0, 0.0, 1.5], None),
-                Waypoint { radius: Some(2.0), ..wp([3.0, 0.0, 1.5], None) },
-                wp([6.0, 0.0, 1.5], None),
-            ],
-            bounds: None,
-            polytopes: Vec::new(),
-            ..busy_problem(4)
-        };
-        let free = Problem { vehicle: Quadrotor::default(), settings: Settings::default(), ..free };
-        let ball = |traj: &Trajectory| {
-            (0..=400)
-                .map(|k| (traj.eval(traj.duration() * k as f64 / 400.0, 0) - center).norm() - 0.4)
-                .fold(f64::INFINITY, f64::min)
-        };
-        let without = solve(&free).unwrap();
-        assert!(
-            ball(&without.trajectory) < 0.0,
-            "the plain solve passes through the ball ({})",
-            ball(&without.trajectory)
-        );
-        let ball_field = std::sync::Arc::new(field(|p| (p - center).norm() - 0.4));
-        let with = solve_with(&free, Some(&Clearance::new(ball_field, 0.3))).unwrap();
-        assert!(ball(&with.trajectory) > 0.28, "kept {} m from the ball", ball(&with.trajectory));
-        assert!(!with.report.violations.iter().any(|v| v.constraint == "clearance"), "{:?}", with.report.violations);
-    }
-}
+mod tests;
