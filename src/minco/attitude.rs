@@ -16,8 +16,23 @@
 
 use nalgebra::Vector3;
 
-use super::Trajectory;
+use super::{State, Trajectory, sample_times};
 use crate::flight::{FlatOutput, FlatnessMap, Heading, Quadrotor};
+
+/// One instant of a trajectory's dense sampling ([`AttitudeTrack::samples`]): what every check
+/// of a flight (the optimizer's post-check, the post-processor's figures, the editor's plots)
+/// reads at it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Index of the piece the instant lies in (a junction belongs to the piece it ends).
+    pub piece: usize,
+    /// Time within that piece (s).
+    pub local: f64,
+    /// Position and derivatives (its `t` is the instant's time from the start).
+    pub state: State,
+    /// Thrust, attitude and body rates, `None` where the attitude is singular.
+    pub flat: Option<FlatOutput>,
+}
 
 /// Integration step (s) of the transported heading.
 pub const STEP: f64 = 0.002;
@@ -85,6 +100,15 @@ impl<'a> AttitudeTrack<'a> {
             / STEP;
         let st = self.traj.state(t);
         self.map.forward_lateral(&st.acc, &st.jerk, &m, &md)
+    }
+
+    /// The trajectory sampled every `dt` from its start to its end (see [`sample_times`]).
+    pub fn samples(&mut self, dt: f64) -> impl Iterator<Item = Sample> + '_ {
+        let traj = self.traj;
+        sample_times(traj.duration(), dt).map(move |t| {
+            let (piece, local) = traj.locate(t);
+            Sample { piece, local, state: traj.state(t), flat: self.flat_output(t) }
+        })
     }
 
     /// Thrust axis and `ẏ` at `t` for body y-axis `y`, or `None` at zero thrust.

@@ -13,6 +13,6 @@ pub mod band;
 pub mod solver;
 pub mod trajectory;
 
-pub use attitude::AttitudeTrack;
+pub use attitude::{AttitudeTrack, Sample};
 pub use solver::{Minco, MincoError};
-pub use trajectory::{Piece, State, Trajectory, falling_factorial, smoothstep};
+pub use trajectory::{Piece, State, Trajectory, falling_factorial, sample_times, smoothstep};

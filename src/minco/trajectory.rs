@@ -72,6 +72,15 @@ pub struct State {
     pub snap: Vector3<f64>,
 }
 
+/// The instants of a dense sampling every `dt` over `[0, duration]`: `0, dt, 2 dt, …` and the end
+/// unless the last of those is within 1 ns of it (only `0` when `duration` is not positive).
+/// Every check of a flight samples it at these.
+pub fn sample_times(duration: f64, dt: f64) -> impl Iterator<Item = f64> {
+    let n = if dt > 0.0 && duration > 0.0 { (duration / dt).floor() as usize } else { 0 };
+    let end = (duration > 0.0 && duration - n as f64 * dt.max(0.0) > 1e-9).then_some(duration);
+    (0..=n).map(move |k| (k as f64 * dt).min(duration).max(0.0)).chain(end)
+}
+
 /// Smoothstep `3s² − 2s³` and its derivative: the yaw reference's shape within a piece.
 #[inline]
 pub fn smoothstep(s: f64) -> (f64, f64) {
@@ -173,15 +182,9 @@ impl Trajectory {
         }
     }
 
-    /// States at `0, dt, 2 dt, …` and at the very end.
+    /// States at `0, dt, 2 dt, …` and at the very end ([`sample_times`]).
     pub fn sample(&self, dt: f64) -> Vec<State> {
-        let total = self.duration();
-        let n = if dt > 0.0 { (total / dt).floor() as usize } else { 0 };
-        let mut out: Vec<State> = (0..=n).map(|k| self.state(k as f64 * dt)).collect();
-        if out.last().is_none_or(|s| total - s.t > 1e-9) {
-            out.push(self.state(total));
-        }
-        out
+        sample_times(self.duration(), dt).map(|t| self.state(t)).collect()
     }
 
     /// Yaw reference and its rate `(ψ, ψ̇)` at local time `tl` of piece `i`.
@@ -247,5 +250,17 @@ mod tests {
                 assert!((q - p.eval(t, d)).norm() < 1e-9 * (1.0 + p.eval(t, d).norm()), "t={t} d={d}");
             }
         }
+    }
+    #[test]
+    fn sample_times_cover_the_whole_duration_once() {
+        let t: Vec<f64> = sample_times(1.0, 0.3).collect();
+        assert_eq!(t.len(), 5);
+        assert!((t[3] - 0.9).abs() < 1e-12 && t[4] == 1.0);
+        // An end on the grid (up to rounding) is not repeated.
+        let t: Vec<f64> = sample_times(0.1 * 3.0, 0.1).collect();
+        assert_eq!(t.len(), 4, "{t:?}");
+        assert!(t.windows(2).all(|w| w[1] - w[0] > 0.099));
+        assert_eq!(sample_times(0.0, 0.1).collect::<Vec<_>>(), [0.0]);
+        assert_eq!(sample_times(1.0, 0.0).collect::<Vec<_>>(), [0.0, 1.0]);
     }
 }

@@ -121,13 +121,11 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
     let yaw_authority = q.torque_ratio * q.mass / q.inertia[2];
     let mut prev_wz: Option<(f64, f64)> = None;
     let mut vs = Vec::new();
-    let n_samples = (duration / st.check_dt).ceil() as usize;
     let mut prev_att: Option<(nalgebra::Matrix3<f64>, f64)> = None;
-    for k in 0..=n_samples {
-        let t = (k as f64 * st.check_dt).min(duration);
-        let (piece, tl) = traj.locate(t);
+    for sample in track.samples(st.check_dt) {
+        let (t, piece, tl) = (sample.state.t, sample.piece, sample.local);
         let p = &traj.pieces[piece];
-        let (pos, vel) = (p.eval(tl, 0), p.eval(tl, 1));
+        let (pos, vel) = (sample.state.pos, sample.state.vel);
         let speed = vel.norm();
         r.max_speed = r.max_speed.max(speed);
         if speed > q.v_max * tol {
@@ -159,7 +157,7 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
                 );
             }
         }
-        let Some(out) = track.flat_output(t) else {
+        let Some(out) = sample.flat else {
             r.singular_samples += 1;
             keep_worst(&mut vs, Violation { constraint: "singular attitude".into(), value: 1.0, limit: 0.0, t, piece });
             continue;
@@ -214,8 +212,7 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         // rates allow. A heading that flips where the rates do not show it (the heading
         // construction's singular set, crossed in exactly planar motion) fails here.
         if let Some((pr, pw)) = prev_att {
-            let rel: nalgebra::Matrix3<f64> = pr.transpose() * out.rotation;
-            let angle = ((rel.trace() - 1.0) * 0.5).clamp(-1.0, 1.0).acos();
+            let angle = crate::flight::rotation::rotation_angle(&pr, &out.rotation);
             let allowed = out.omega.norm().max(pw) * st.check_dt * (1.0 + st.limit_tolerance) * 1.5 + 0.02;
             r.max_attitude_step = r.max_attitude_step.max(angle);
             if angle > allowed {
@@ -252,7 +249,7 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         let Some(z) = w.body_z else { continue };
         let zr = Vector3::from(z).normalize();
         let tau = traj.eval(t_acc, 2) + Vector3::new(0.0, 0.0, q.gravity);
-        let ang = (tau.normalize().dot(&zr)).clamp(-1.0, 1.0).acos().to_degrees();
+        let ang = crate::flight::rotation::angle_between(&tau.normalize(), &zr).to_degrees();
         r.keyframe_errors_deg.push((i, ang));
         if ang > st.attitude_tolerance_deg {
             keep_worst(
