@@ -9,30 +9,18 @@ use nalgebra::Vector3;
 use super::convert::to_bevy;
 use super::state::{Doc, Plans, Playback};
 
-/// Camera presets.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Camera presets (also `aerodm render --camera`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preset {
     /// Looking down.
     Top,
     /// From the side (−y), level.
     Side,
     /// Three-quarter view.
+    #[value(alias = "persp")]
     Perspective,
     /// Behind and above the drone, following it.
     Follow,
-}
-
-impl Preset {
-    /// By name (for `aerodm render --camera`).
-    pub fn parse(s: &str) -> Option<Preset> {
-        Some(match s {
-            "top" => Preset::Top,
-            "side" => Preset::Side,
-            "perspective" | "persp" => Preset::Perspective,
-            "follow" => Preset::Follow,
-            _ => return None,
-        })
-    }
 }
 
 /// The orbit camera's state (world coordinates).

@@ -1,19 +1,20 @@
-//! The one place where the document's z-up world meets Bevy's y-up render world.
-//!
-//! World `(x, y, z)` (z up, right-handed) is Bevy `(x, z, −y)` (y up, right-handed): a rotation
-//! of −90° about x, so handedness, lengths and angles are kept.
+//! Where the document's z-up world meets Bevy's y-up render world: the axes map of
+//! [`crate::base::axes`] in Bevy's `f32` types.
 
 use bevy::math::{Mat3, Quat, Vec3};
 use nalgebra::{Matrix3, Vector3};
 
+use crate::base::axes::{y_up_to_z_up, z_up_to_y_up};
+
 /// A world point or direction in Bevy coordinates.
 pub fn to_bevy(v: &Vector3<f64>) -> Vec3 {
-    Vec3::new(v.x as f32, v.z as f32, -v.y as f32)
+    let y = z_up_to_y_up(v);
+    Vec3::new(y.x as f32, y.y as f32, y.z as f32)
 }
 
 /// A Bevy point or direction in world coordinates.
 pub fn from_bevy(v: Vec3) -> Vector3<f64> {
-    Vector3::new(v.x as f64, -v.z as f64, v.y as f64)
+    y_up_to_z_up(&Vector3::new(v.x as f64, v.y as f64, v.z as f64))
 }
 
 /// A world attitude (body to world, columns = body axes) as a Bevy rotation.

@@ -57,12 +57,9 @@ pub struct FileRequest {
     listing: Option<(PathBuf, Vec<PathBuf>)>,
 }
 
-/// Where aerodm keeps its own files (`$XDG_CONFIG_HOME/aerodm`, else `~/.config/aerodm`).
+/// Where aerodm keeps its own files ([`crate::io::user_dir`]: `~/.config/aerodm` on Linux).
 pub fn config_dir() -> Option<PathBuf> {
-    std::env::var_os("XDG_CONFIG_HOME")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".config")))
-        .map(|d| d.join("aerodm"))
+    crate::io::user_dir(crate::io::UserDir::Config)
 }
 
 fn recovery_path() -> Option<PathBuf> {

@@ -1,10 +1,14 @@
 //! The desktop editor (Bevy + egui) and its headless twin, which renders the same app offscreen
 //! into an image for `aerodm render` and the snapshot tests.
 //!
-//! One plugin per feature: [`venue::VenuePlugin`] (meshes, grid), [`routine_view::RoutineViewPlugin`]
-//! (targets, path, drone), and [`EditorPlugin`] (document, planning, panels, camera, input,
-//! files). The document is plain data ([`crate::routine`]); systems turn input into edits on it
-//! and draw from it.
+//! One plugin per feature — [`CorePlugin`] (the shared state and the order of a frame),
+//! [`ViewportPlugin`] (cameras), [`InputPlugin`] (mouse and keys), [`PanelsPlugin`] (egui),
+//! [`PlanningPlugin`] (the background planner), [`FilesPlugin`] (open, save, autosave, title),
+//! [`venue::VenuePlugin`] and [`routine_view::RoutineViewPlugin`] (drawing) and
+//! [`HeadlessCapturePlugin`] (the offscreen screenshot) — whose systems run in the
+//! [`EditorSet`]s, in that set order. The document is plain data ([`crate::routine`]); input and
+//! panels turn into edits on it (and [`state::PlannerCommand`]s to the planner), and the scene
+//! is drawn from it.
 
 pub mod camera;
 pub mod convert;
@@ -38,44 +42,115 @@ use crate::maneuver::Library;
 use crate::routine::Routine;
 use crate::world::World;
 
-/// Everything but the venue and routine drawing: the document, planning, panels, camera,
-/// input and files.
-pub struct EditorPlugin {
-    /// Interactive (input, files, autosave) or headless (drawing only).
-    pub interactive: bool,
+/// The order of the editor's work within a frame's `Update`: input becomes edits, files are
+/// read and written, the planner hears the panels and is asked for what changed, the camera
+/// follows, and the scene is drawn from the result. The panels run in egui's pass after
+/// `Update`; what they send is applied by the next frame's [`EditorSet::Plan`].
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum EditorSet {
+    /// Mouse, keys, playback.
+    Input,
+    /// File dialogs, autosave, the window title.
+    Files,
+    /// Planner commands, plan requests and their results.
+    Plan,
+    /// The viewport camera.
+    Camera,
+    /// The venue, the routine and the drone.
+    Draw,
 }
 
-impl Plugin for EditorPlugin {
+/// The state every feature shares (selection, playback, view options, plans) and the order of
+/// the [`EditorSet`]s.
+pub struct CorePlugin;
+
+impl Plugin for CorePlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<Plans>()
             .init_resource::<Selection>()
             .init_resource::<Playback>()
             .init_resource::<ViewOptions>()
             .init_resource::<ViewRequest>()
-            .init_resource::<ui::UiCapture>()
-            .init_resource::<ui::FrameRate>()
-            .init_resource::<input::Drag>()
-            .add_systems(Startup, spawn_cameras)
-            .add_systems(
+            .configure_sets(
                 Update,
-                ((state::request_plans, state::receive_plans).chain(), camera::update_camera, ui::measure_fps),
-            )
-            .add_systems(EguiPrimaryContextPass, ui::panels);
-        if self.interactive {
-            app.insert_resource(files::FileRequest::load()).add_systems(
-                Update,
-                (
-                    camera::orbit_input,
-                    input::mouse,
-                    input::shortcuts,
-                    input::advance_playback,
-                    files::file_system,
-                    window_title,
-                ),
+                (EditorSet::Input, EditorSet::Files, EditorSet::Plan, EditorSet::Camera, EditorSet::Draw).chain(),
             );
-        } else {
-            app.init_resource::<files::FileRequest>();
-        }
+    }
+}
+
+/// The 3-D camera (with the viewport the panels leave) and egui's camera over the whole target.
+pub struct ViewportPlugin;
+
+impl Plugin for ViewportPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_systems(Startup, spawn_cameras).add_systems(Update, camera::update_camera.in_set(EditorSet::Camera));
+    }
+}
+
+/// Mouse (pick, place, drag, orbit), keyboard shortcuts and playback; interactive only.
+pub struct InputPlugin;
+
+impl Plugin for InputPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<input::Drag>().add_systems(
+            Update,
+            (camera::orbit_input, input::mouse, input::shortcuts, input::advance_playback).in_set(EditorSet::Input),
+        );
+    }
+}
+
+/// The panels (menus, routine, properties, timeline, plots, status): they edit the document and
+/// send [`state::PlannerCommand`]s.
+pub struct PanelsPlugin;
+
+impl Plugin for PanelsPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<ui::UiCapture>()
+            .init_resource::<ui::FrameRate>()
+            .add_message::<state::PlannerCommand>()
+            .add_systems(Update, ui::measure_fps.in_set(EditorSet::Input))
+            .add_systems(EguiPrimaryContextPass, ui::panels);
+    }
+}
+
+/// The background planner: the panels' commands, then a request for what the edits made stale,
+/// then whatever the workers have finished.
+pub struct PlanningPlugin;
+
+impl Plugin for PlanningPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_systems(
+            Update,
+            (state::apply_planner_commands, state::request_plans, state::receive_plans).chain().in_set(EditorSet::Plan),
+        );
+    }
+}
+
+/// Open, save, recent files, autosave and recovery, the window title; interactive only (the
+/// headless render reads no user files).
+pub struct FilesPlugin;
+
+impl Plugin for FilesPlugin {
+    fn build(&self, app: &mut App) {
+        app.insert_resource(files::FileRequest::load())
+            .add_systems(Update, (files::file_system, window_title).in_set(EditorSet::Files));
+    }
+}
+
+/// Every plugin of the editor; with `interactive`, input and files too.
+fn add_editor(app: &mut App, interactive: bool) {
+    app.add_plugins((
+        CorePlugin,
+        ViewportPlugin,
+        PanelsPlugin,
+        PlanningPlugin,
+        venue::VenuePlugin,
+        routine_view::RoutineViewPlugin,
+    ));
+    if interactive {
+        app.add_plugins((InputPlugin, FilesPlugin));
+    } else {
+        app.init_resource::<files::FileRequest>();
     }
 }
 
@@ -178,22 +253,22 @@ pub fn run(launch: Launch) -> Result<()> {
         }
         None => Planner::with_shipped_model(),
     };
-    App::new()
-        .add_plugins(DefaultPlugins.set(WindowPlugin {
-            primary_window: Some(Window {
-                title: doc.title(),
-                resolution: (1400, 900).into(),
-                present_mode: PresentMode::AutoNoVsync,
-                ..default()
-            }),
-            close_when_requested: false,
+    let mut app = App::new();
+    app.add_plugins(DefaultPlugins.set(WindowPlugin {
+        primary_window: Some(Window {
+            title: doc.title(),
+            resolution: (1400, 900).into(),
+            present_mode: PresentMode::AutoNoVsync,
             ..default()
-        }))
-        .add_plugins(EguiPlugin::default())
-        .insert_resource(doc)
-        .insert_resource(planner)
-        .add_plugins((venue::VenuePlugin, routine_view::RoutineViewPlugin, EditorPlugin { interactive: true }))
-        .run();
+        }),
+        close_when_requested: false,
+        ..default()
+    }))
+    .add_plugins(EguiPlugin::default())
+    .insert_resource(doc)
+    .insert_resource(planner);
+    add_editor(&mut app, true);
+    app.run();
     Ok(())
 }
 
@@ -218,6 +293,22 @@ pub struct RenderOptions {
 
 #[derive(Resource)]
 struct OffscreenTarget(Handle<Image>);
+
+/// The offscreen screenshot: once planning is done and every render pipeline is compiled (the
+/// render world reports it), a few frames later the target is captured and the app exits.
+struct HeadlessCapturePlugin {
+    ready: PipelinesReady,
+    captured: Captured,
+}
+
+impl Plugin for HeadlessCapturePlugin {
+    fn build(&self, app: &mut App) {
+        app.insert_resource(self.ready.clone())
+            .insert_resource(self.captured.clone())
+            .add_systems(Update, capture_when_ready.after(EditorSet::Draw));
+        app.sub_app_mut(RenderApp).insert_resource(self.ready.clone()).add_systems(Render, check_pipelines);
+    }
+}
 
 /// Set by the render world when every pipeline is compiled.
 #[derive(Resource, Clone, Default)]
@@ -321,11 +412,8 @@ pub fn render(opts: &RenderOptions) -> Result<image::RgbaImage> {
         .insert_resource(Selection { primitive: opts.select })
         .insert_resource(Playback { t: opts.time, playing: false, speed: 1.0 })
         .insert_resource(ViewRequest(Some(opts.camera)))
-        .insert_resource(ready.clone())
-        .insert_resource(captured.clone())
-        .add_plugins((venue::VenuePlugin, routine_view::RoutineViewPlugin, EditorPlugin { interactive: false }))
-        .add_systems(Update, capture_when_ready);
-    app.sub_app_mut(RenderApp).insert_resource(ready).add_systems(Render, check_pipelines);
+        .add_plugins(HeadlessCapturePlugin { ready, captured: captured.clone() });
+    add_editor(&mut app, false);
     let exit = app.run();
     if exit.is_error() {
         bail!("the offscreen render did not finish (pipelines never ready or the capture failed)");

@@ -37,7 +37,8 @@ pub struct RoutineViewPlugin;
 
 impl Plugin for RoutineViewPlugin {
     fn build(&self, app: &mut App) {
-        app.add_systems(Startup, spawn_drone).add_systems(Update, (draw_routine, move_drone));
+        app.add_systems(Startup, spawn_drone)
+            .add_systems(Update, (draw_routine, move_drone).in_set(super::EditorSet::Draw));
     }
 }
 

@@ -136,8 +136,9 @@ impl Doc {
     }
 }
 
-/// One instant of the flown trajectory, sampled once when it arrives (playback and plots read
-/// these instead of integrating the heading every frame).
+/// One instant of the flown trajectory (a [`crate::minco::Sample`] with its clearance), sampled
+/// once when it arrives (playback and plots read these instead of integrating the heading every
+/// frame).
 #[derive(Debug, Clone, Copy)]
 pub struct FlownSample {
     /// Time (s).
@@ -164,20 +165,18 @@ pub const FLOWN_DT: f64 = 0.01;
 pub fn sample_flown(post: &PostResult, world: &World) -> Vec<FlownSample> {
     let traj = &post.trajectory;
     let mut track = crate::minco::AttitudeTrack::new(traj, &post.vehicle);
-    let n = (traj.duration() / FLOWN_DT).ceil() as usize;
-    (0..=n)
-        .filter_map(|k| {
-            let t = (k as f64 * FLOWN_DT).min(traj.duration());
-            let o = track.flat_output(t)?;
-            let pos = traj.eval(t, 0);
+    track
+        .samples(FLOWN_DT)
+        .filter_map(|s| {
+            let o = s.flat?;
             Some(FlownSample {
-                t,
-                pos,
-                speed: traj.eval(t, 1).norm(),
+                t: s.state.t,
+                pos: s.state.pos,
+                speed: s.state.vel.norm(),
                 rot: o.rotation,
                 thrust: o.thrust,
                 omega: o.omega,
-                clearance: world.signed_distance(&pos),
+                clearance: world.signed_distance(&s.state.pos),
             })
         })
         .collect()
@@ -242,6 +241,41 @@ pub enum Proposer {
     Optimizer,
     /// The AeroDM model: batched, guided, collision-checked sampling chained by histories.
     Model,
+}
+
+/// What the panels ask of the planner; [`apply_planner_commands`] carries it out (and re-plans
+/// the routine when it changes anything) before the plans are requested.
+#[derive(Message, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlannerCommand {
+    /// Propose the flights with this.
+    Proposer(Proposer),
+    /// Samples per primitive of the model.
+    Batch(usize),
+}
+
+/// Applies the panels' [`PlannerCommand`]s: the whole routine is planned again after any that
+/// changes the planner.
+pub fn apply_planner_commands(
+    mut doc: ResMut<Doc>,
+    mut planner: ResMut<Planner>,
+    mut commands: MessageReader<PlannerCommand>,
+) {
+    for c in commands.read() {
+        let changed = match *c {
+            PlannerCommand::Proposer(p) if p != planner.proposer => {
+                planner.proposer = p;
+                true
+            }
+            PlannerCommand::Batch(b) if b != planner.generate.batch && b > 0 => {
+                planner.generate.batch = b;
+                true
+            }
+            _ => false,
+        };
+        if changed {
+            doc.replan();
+        }
+    }
 }
 
 /// The background planner: one thread per request, superseded (cancelled) by the next.

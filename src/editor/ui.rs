@@ -77,7 +77,8 @@ pub fn panels(
     mut files: ResMut<FileRequest>,
     mut capture: ResMut<UiCapture>,
     fps: Res<FrameRate>,
-    mut planner: ResMut<super::state::Planner>,
+    planner: Res<super::state::Planner>,
+    mut to_planner: MessageWriter<super::state::PlannerCommand>,
     mut cams: Query<&mut Camera, With<ViewportCamera>>,
     windows: Query<&Window, With<PrimaryWindow>>,
     mut drag_id: Local<u64>,
@@ -124,10 +125,11 @@ pub fn panels(
     egui::Panel::bottom("timeline")
         .exact_size(240.0)
         .show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback));
-    egui::Panel::left("routine")
-        .resizable(true)
-        .default_size(300.0)
-        .show(&mut root, |ui| side_panel(ui, &mut doc, &plans, &mut planner, &mut sel, &mut drag_id));
+    egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| {
+        let mut asks = Vec::new();
+        side_panel(ui, &mut doc, &plans, (&planner, &mut asks), &mut sel, &mut drag_id);
+        to_planner.write_batch(asks);
+    });
     if view.help {
         egui::Window::new("Keyboard and mouse")
             .collapsible(false)
@@ -149,9 +151,6 @@ pub fn panels(
         let pos = UVec2::new((free.left() * scale).round() as u32, (free.top() * scale).round() as u32);
         let size = UVec2::new((free.width() * scale).round() as u32, (free.height() * scale).round() as u32);
         if size.x >= 8 && size.y >= 8 && pos.x + size.x <= target.x && pos.y + size.y <= target.y {
-            if std::env::var_os("AERODM_DEBUG_VIEWPORT").is_some() {
-                eprintln!("viewport free {free:?} target {target:?} scale {scale} pos {pos:?} size {size:?}");
-            }
             cam.viewport = Some(Viewport { physical_position: pos, physical_size: size, ..default() });
         }
     }
@@ -265,12 +264,12 @@ fn side_panel(
     ui: &mut egui::Ui,
     doc: &mut Doc,
     plans: &Plans,
-    planner: &mut super::state::Planner,
+    (planner, asks): (&super::state::Planner, &mut Vec<super::state::PlannerCommand>),
     sel: &mut Selection,
     drag_id: &mut u64,
 ) {
     ui.heading("Routine");
-    proposer(ui, doc, planner);
+    proposer(ui, planner, asks);
     let mut name = doc.routine.name.clone();
     ui.horizontal(|ui| {
         ui.label("Name");
@@ -415,20 +414,20 @@ fn side_panel(
 /// x/y/z drag values; returns whether one changed. A drag of one widget is one merge key.
 /// Which proposer makes the flights: the optimizer's layouts or the model (disabled with the
 /// reason when no model loaded). Changing it re-plans the whole routine.
-fn proposer(ui: &mut egui::Ui, doc: &mut Doc, planner: &mut super::state::Planner) {
-    use super::state::Proposer;
+fn proposer(ui: &mut egui::Ui, planner: &super::state::Planner, asks: &mut Vec<super::state::PlannerCommand>) {
+    use super::state::{PlannerCommand, Proposer};
     let name = |p: Proposer| match p {
         Proposer::Optimizer => "optimizer (layouts)",
         Proposer::Model => "AeroDM model",
     };
-    let before = planner.proposer;
+    let mut chosen = planner.proposer;
     ui.horizontal(|ui| {
         ui.label("Flights from");
-        egui::ComboBox::from_id_salt("proposer").selected_text(name(planner.proposer)).show_ui(ui, |ui| {
-            ui.selectable_value(&mut planner.proposer, Proposer::Optimizer, name(Proposer::Optimizer));
+        egui::ComboBox::from_id_salt("proposer").selected_text(name(chosen)).show_ui(ui, |ui| {
+            ui.selectable_value(&mut chosen, Proposer::Optimizer, name(Proposer::Optimizer));
             match &planner.model {
                 Ok(_) => {
-                    ui.selectable_value(&mut planner.proposer, Proposer::Model, name(Proposer::Model));
+                    ui.selectable_value(&mut chosen, Proposer::Model, name(Proposer::Model));
                 }
                 Err(e) => {
                     ui.add_enabled(false, egui::Button::new(name(Proposer::Model)))
@@ -437,18 +436,17 @@ fn proposer(ui: &mut egui::Ui, doc: &mut Doc, planner: &mut super::state::Planne
             }
         });
     });
+    if chosen != planner.proposer {
+        asks.push(PlannerCommand::Proposer(chosen));
+    }
     if planner.proposer == Proposer::Model {
         ui.horizontal(|ui| {
             ui.label("Samples per primitive");
             let mut b = planner.generate.batch;
             if ui.add(egui::DragValue::new(&mut b).range(1..=1000)).changed() && b != planner.generate.batch {
-                planner.generate.batch = b;
-                doc.replan();
+                asks.push(PlannerCommand::Batch(b));
             }
         });
-    }
-    if planner.proposer != before {
-        doc.replan();
     }
 }
 
@@ -762,6 +760,9 @@ mod tests {
         view: ViewOptions,
         view_req: ViewRequest,
         files: FileRequest,
+        planner: super::super::state::Planner,
+        /// What the panels asked of the planner.
+        asks: Vec<super::super::state::PlannerCommand>,
     }
 
     fn state(targets: &[[f64; 3]]) -> State {
@@ -780,6 +781,8 @@ mod tests {
             view: ViewOptions::default(),
             view_req: ViewRequest::default(),
             files: FileRequest::default(),
+            planner: super::super::state::Planner::default(),
+            asks: Vec::new(),
         }
     }
 
@@ -789,14 +792,7 @@ mod tests {
                 egui::Panel::top("menu").show(ui, |ui| {
                     menu_bar(ui, &mut st.doc, &mut st.sel, &mut st.view, &mut st.view_req, &mut st.files)
                 });
-                side_panel(
-                    ui,
-                    &mut st.doc,
-                    &st.plans,
-                    &mut super::super::state::Planner::default(),
-                    &mut st.sel,
-                    &mut st.drag_id,
-                );
+                side_panel(ui, &mut st.doc, &st.plans, (&st.planner, &mut st.asks), &mut st.sel, &mut st.drag_id);
             },
             st,
         )

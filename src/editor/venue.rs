@@ -21,7 +21,7 @@ impl Plugin for VenuePlugin {
     fn build(&self, app: &mut App) {
         app.insert_resource(ClearColor(Color::srgb(0.11, 0.12, 0.14)))
             .insert_resource(GlobalAmbientLight { color: Color::WHITE, brightness: 350.0, ..default() })
-            .add_systems(Update, (respawn_venue, draw_grid));
+            .add_systems(Update, (respawn_venue, draw_grid).in_set(super::EditorSet::Draw));
     }
 }
 
@@ -73,13 +73,13 @@ fn respawn_venue(
     existing: Query<Entity, With<VenueEntity>>,
     mut meshes: ResMut<Assets<Mesh>>,
     mut materials: ResMut<Assets<StandardMaterial>>,
-    mut shown: Local<Option<String>>,
+    mut shown: Local<Option<std::sync::Arc<World>>>,
 ) {
-    let key = format!("{}:{}", doc.world.scene.name, doc.world.scene.obstacles.len());
-    if shown.as_deref() == Some(key.as_str()) {
+    // The venue drawn is kept, so its address is never reused by another while it is compared.
+    if shown.as_ref().is_some_and(|w| std::sync::Arc::ptr_eq(w, &doc.world)) {
         return;
     }
-    *shown = Some(key);
+    *shown = Some(doc.world.clone());
     for e in &existing {
         commands.entity(e).despawn();
     }
