@@ -80,26 +80,45 @@ pub fn parse_json<T: DeserializeOwned>(path: &Path, text: &str) -> Result<T, Fil
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, flushed, then
-/// renamed over the target. Refuses to replace an existing file unless `overwrite`.
+/// persisted over the target. Refuses to replace an existing file unless `overwrite` — also one
+/// that appears while the file is written (the final step is a no-clobber rename).
 pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: bool) -> Result<(), FileError> {
+    let exists = || FileError::Exists { path: path.to_path_buf() };
     if !overwrite && path.exists() {
-        return Err(FileError::Exists { path: path.to_path_buf() });
+        return Err(exists());
     }
     let werr = |source| FileError::Write { path: path.to_path_buf(), source };
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let result = (|| {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(werr(e));
+    let mut tmp =
+        tempfile::Builder::new().prefix(&format!(".{name}.")).suffix(".tmp").tempfile_in(dir).map_err(werr)?;
+    tmp.write_all(bytes).and_then(|_| tmp.as_file().sync_all()).map_err(werr)?;
+    let persisted = if overwrite { tmp.persist(path) } else { tmp.persist_noclobber(path) };
+    match persisted {
+        Ok(_) => Ok(()),
+        Err(e) if !overwrite && e.error.kind() == std::io::ErrorKind::AlreadyExists => Err(exists()),
+        Err(e) => Err(werr(e.error)),
     }
-    Ok(())
+}
+
+/// The folder where aerodm keeps its own files of `kind` ([`dirs::config_dir`] or
+/// [`dirs::cache_dir`] — on Linux `$XDG_CONFIG_HOME` or `~/.config`, `$XDG_CACHE_HOME` or
+/// `~/.cache` — and `aerodm` in it); `None` where the system has no such folder.
+pub fn user_dir(kind: UserDir) -> Option<PathBuf> {
+    match kind {
+        UserDir::Config => dirs::config_dir(),
+        UserDir::Cache => dirs::cache_dir(),
+    }
+    .map(|d| d.join("aerodm"))
+}
+
+/// Which of the user's folders ([`user_dir`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UserDir {
+    /// Settings and state: recent files, the recovery file.
+    Config,
+    /// What can be made again: the venues' distance fields.
+    Cache,
 }
 
 /// `target` as a path relative to the folder `dir` (both absolute, or both relative to the same

@@ -1,9 +1,11 @@
-//! A progress line for long jobs: done/total, rate, ETA and a caller's note. On a terminal it
-//! redraws one line; otherwise (a log file of a background job) it prints a line at most
-//! every `log_every` seconds.
+//! A progress line for long jobs: done/total, rate, ETA and a caller's note. On a terminal it is
+//! an [`indicatif`] bar; otherwise (the log file of a background job, where indicatif draws
+//! nothing) a plain line at most every `log_every` seconds, which `tail -f` shows.
 
 use std::io::{IsTerminal, Write};
 use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 /// Progress of a job of known size.
 pub struct Progress {
@@ -14,7 +16,8 @@ pub struct Progress {
     resumed: u64,
     start: Instant,
     last_print: Option<Instant>,
-    tty: bool,
+    /// The terminal's bar, `None` when stderr is not a terminal.
+    bar: Option<ProgressBar>,
     log_every: f64,
 }
 
@@ -41,7 +44,20 @@ impl Progress {
             resumed,
             start: Instant::now(),
             last_print: None,
-            tty: std::io::stderr().is_terminal(),
+            bar: std::io::stderr().is_terminal().then(|| {
+                let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr_with_hz(5));
+                bar.set_style(
+                    ProgressStyle::with_template(
+                        "{prefix} {bar:30} {pos}/{len} ({percent} %) {per_sec}, elapsed {elapsed}, ETA {eta}  {msg}",
+                    )
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+                );
+                bar.set_prefix(what.to_string());
+                bar.set_position(resumed);
+                // The rate and ETA count this run's work only.
+                bar.reset_eta();
+                bar
+            }),
             log_every: 10.0,
         }
     }
@@ -59,17 +75,23 @@ impl Progress {
     /// Records `n` more units done and redraws (rate-limited) with `note`.
     pub fn advance(&mut self, n: u64, note: &str) {
         self.done += n;
+        if let Some(bar) = &self.bar {
+            bar.set_message(note.to_string());
+            bar.set_position(self.done);
+            if self.done >= self.total {
+                bar.finish();
+            }
+            return;
+        }
         let now = Instant::now();
-        let due = match self.last_print {
-            None => true,
-            Some(t) => now.duration_since(t).as_secs_f64() >= if self.tty { 0.2 } else { self.log_every },
-        };
+        let due = self.last_print.is_none_or(|t| now.duration_since(t).as_secs_f64() >= self.log_every);
         if due || self.done >= self.total {
             self.last_print = Some(now);
             self.print(note);
         }
     }
 
+    /// The log line.
     fn print(&self, note: &str) {
         let rate = self.rate();
         let eta = if rate > 0.0 { (self.total - self.done.min(self.total)) as f64 / rate } else { f64::INFINITY };
@@ -83,14 +105,7 @@ impl Progress {
             format_duration(eta)
         );
         let mut err = std::io::stderr().lock();
-        if self.tty {
-            let _ = write!(err, "\r\x1b[2K{line}");
-            if self.done >= self.total {
-                let _ = writeln!(err);
-            }
-        } else {
-            let _ = writeln!(err, "{line}");
-        }
+        let _ = writeln!(err, "{line}");
         let _ = err.flush();
     }
 }

@@ -1,4 +1,4 @@
-//! Crazyflie / `uav_trajectories` polynomial CSV (formats.md §2.4, §2.9): a header line, then
+//! Crazyflie / `uav_trajectories` polynomial CSV (`docs/reference/formats.md` §2.4, §2.9): a header line, then
 //! one row per piece — `Duration`, then 8 ascending-power coefficients each for x, y, z and yaw
 //! in local piece time. Pieces of degree ≤ 7 (MINCO s = 3 and 4 give 5 and 7) are written
 //! exactly; a higher-degree piece is refitted by least squares on 64 Chebyshev nodes and the

@@ -1,5 +1,5 @@
 //! Exports that real consumers load, each written from the optimized [`Trajectory`]'s
-//! polynomials (`../shared/reference/formats.md` gives each format as its consumer parses it):
+//! polynomials (`docs/reference/formats.md` gives each format as its consumer parses it):
 //!
 //! * [`state_csv`]: full-state CSV at a chosen rate, RPG/agilicious column names;
 //! * [`crazyflie`]: `uav_trajectories` / Crazyswarm polynomial CSV, exact for degree ≤ 7;
@@ -18,8 +18,8 @@ use std::path::Path;
 use crate::io::{FileError, write_atomic};
 use crate::optim::{TRAJECTORY_FORMAT, TrajectoryFile};
 
-/// Export formats.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Export formats (`aerodm export --format`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
     /// Full-state CSV.
     Csv,
@@ -29,19 +29,6 @@ pub enum Format {
     Skyc,
     /// aerodm JSON.
     Json,
-}
-
-impl std::str::FromStr for Format {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "csv" => Ok(Format::Csv),
-            "crazyflie" => Ok(Format::Crazyflie),
-            "skyc" => Ok(Format::Skyc),
-            "json" => Ok(Format::Json),
-            _ => Err(format!("unknown format `{s}` (expected csv, crazyflie, skyc or json)")),
-        }
-    }
 }
 
 /// Options of the writers.

@@ -1,4 +1,4 @@
-//! Skybrush compiled show `.skyc` (formats.md §2.1, §2.9): a ZIP (deflated entries) with
+//! Skybrush compiled show `.skyc` (`docs/reference/formats.md` §2.1, §2.9): a ZIP (deflated entries) with
 //! `show.json` and `drones/drone_01/trajectory.json`, laid out as Skybrush's test fixture
 //! `packages/show-format/test/fixtures/test-show-with-assets.skyc`. Fields written:
 //!

@@ -1,4 +1,4 @@
-//! Full-state CSV: one row per sample, the RPG/agilicious column names (formats.md §2.5) plus
+//! Full-state CSV: one row per sample, the RPG/agilicious column names (`docs/reference/formats.md` §2.5) plus
 //! collective thrust, yaw reference and the piece index.
 
 use std::fmt::Write;

@@ -8,6 +8,8 @@ use std::path::Path;
 
 use nalgebra::Vector3;
 
+use crate::base::axes::z_up_to_y_up;
+
 /// Triangles: vertices and index triples.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TriangleMesh {
@@ -88,7 +90,7 @@ pub fn load_mesh(path: &Path, z_up: Option<bool>) -> Result<TriangleMesh, MeshEr
 }
 
 fn y_up_to_z_up(p: [f32; 3]) -> Vector3<f64> {
-    Vector3::new(p[0] as f64, -(p[2] as f64), p[1] as f64)
+    crate::base::axes::y_up_to_z_up(&Vector3::from(p).cast())
 }
 
 fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
@@ -181,11 +183,21 @@ pub struct RenderPart {
 /// Writes parts as one binary glTF 2.0 file (y-up, flat-shaded: vertices are not shared between
 /// triangles, so each face gets its own normal).
 pub fn write_glb(parts: &[RenderPart]) -> Vec<u8> {
+    use gltf::json::accessor::{ComponentType, GenericComponentType, Type};
+    use gltf::json::validation::Checked::Valid;
+    use gltf::json::validation::USize64;
+    use gltf::json::{self, Index};
+
+    let mut root = json::Root {
+        asset: json::Asset {
+            generator: Some(concat!("aerodm ", env!("CARGO_PKG_VERSION")).into()),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let buffer = Index::new(0);
     let mut bin: Vec<u8> = Vec::new();
-    let mut accessors = Vec::new();
-    let mut views = Vec::new();
     let mut primitives = Vec::new();
-    let mut materials = Vec::new();
     for part in parts {
         let mut pos: Vec<[f32; 3]> = Vec::new();
         let mut nrm: Vec<[f32; 3]> = Vec::new();
@@ -193,8 +205,8 @@ pub fn write_glb(parts: &[RenderPart]) -> Vec<u8> {
             let v: Vec<Vector3<f64>> = t.iter().map(|&i| part.mesh.vertices[i as usize]).collect();
             let n = (v[1] - v[0]).cross(&(v[2] - v[0])).try_normalize(1e-15).unwrap_or_else(Vector3::z);
             for p in &v {
-                pos.push([p.x as f32, p.z as f32, -p.y as f32]);
-                nrm.push([n.x as f32, n.z as f32, -n.y as f32]);
+                pos.push(z_up_to_y_up(p).cast::<f32>().into());
+                nrm.push(z_up_to_y_up(&n).cast::<f32>().into());
             }
         }
         if pos.is_empty() {
@@ -207,57 +219,85 @@ pub fn write_glb(parts: &[RenderPart]) -> Vec<u8> {
                 hi[k] = hi[k].max(p[k]);
             }
         }
-        let mut push_view = |data: &[[f32; 3]]| {
+        // One tightly packed VEC3 f32 view and accessor per attribute.
+        let mut vec3 = |root: &mut json::Root, data: &[[f32; 3]], bounds: Option<([f32; 3], [f32; 3])>| {
             let offset = bin.len();
-            for p in data {
-                for c in p {
-                    bin.extend_from_slice(&c.to_le_bytes());
-                }
-            }
-            views.push(serde_json::json!({ "buffer": 0, "byteOffset": offset, "byteLength": data.len() * 12, "target": 34962 }));
-            views.len() - 1
+            bin.extend(data.iter().flatten().flat_map(|c| c.to_le_bytes()));
+            let view = root.push(json::buffer::View {
+                buffer,
+                byte_length: USize64::from(data.len() * 12),
+                byte_offset: Some(USize64::from(offset)),
+                byte_stride: None,
+                extensions: None,
+                extras: Default::default(),
+                name: None,
+                target: Some(Valid(json::buffer::Target::ArrayBuffer)),
+            });
+            root.push(json::Accessor {
+                buffer_view: Some(view),
+                byte_offset: None,
+                count: USize64::from(data.len()),
+                component_type: Valid(GenericComponentType(ComponentType::F32)),
+                extensions: None,
+                extras: Default::default(),
+                type_: Valid(Type::Vec3),
+                min: bounds.map(|b| json::Value::from(b.0.to_vec())),
+                max: bounds.map(|b| json::Value::from(b.1.to_vec())),
+                name: None,
+                normalized: false,
+                sparse: None,
+            })
         };
-        let vp = push_view(&pos);
-        let vn = push_view(&nrm);
-        accessors.push(serde_json::json!({ "bufferView": vp, "componentType": 5126, "count": pos.len(), "type": "VEC3", "min": lo, "max": hi }));
-        let ap = accessors.len() - 1;
-        accessors
-            .push(serde_json::json!({ "bufferView": vn, "componentType": 5126, "count": nrm.len(), "type": "VEC3" }));
-        let an = accessors.len() - 1;
-        materials.push(serde_json::json!({
-            "name": part.name,
-            "pbrMetallicRoughness": { "baseColorFactor": part.color, "metallicFactor": 0.0, "roughnessFactor": 0.85 }
-        }));
-        primitives.push(serde_json::json!({ "attributes": { "POSITION": ap, "NORMAL": an }, "material": materials.len() - 1, "mode": 4 }));
+        let positions = vec3(&mut root, &pos, Some((lo, hi)));
+        let normals = vec3(&mut root, &nrm, None);
+        let material = root.push(json::Material {
+            name: Some(part.name.clone()),
+            pbr_metallic_roughness: json::material::PbrMetallicRoughness {
+                base_color_factor: json::material::PbrBaseColorFactor(part.color),
+                metallic_factor: json::material::StrengthFactor(0.0),
+                roughness_factor: json::material::StrengthFactor(0.85),
+                ..Default::default()
+            },
+            ..Default::default()
+        });
+        primitives.push(json::mesh::Primitive {
+            attributes: [
+                (Valid(json::mesh::Semantic::Positions), positions),
+                (Valid(json::mesh::Semantic::Normals), normals),
+            ]
+            .into_iter()
+            .collect(),
+            extensions: None,
+            extras: Default::default(),
+            indices: None,
+            material: Some(material),
+            mode: Valid(json::mesh::Mode::Triangles),
+            targets: None,
+        });
     }
-    let json = serde_json::json!({
-        "asset": { "version": "2.0", "generator": concat!("aerodm ", env!("CARGO_PKG_VERSION")) },
-        "scene": 0,
-        "scenes": [ { "nodes": [0] } ],
-        "nodes": [ { "mesh": 0, "name": "venue" } ],
-        "meshes": [ { "name": "venue", "primitives": primitives } ],
-        "materials": materials,
-        "accessors": accessors,
-        "bufferViews": views,
-        "buffers": [ { "byteLength": bin.len() } ],
+    let mesh = root.push(json::Mesh {
+        extensions: None,
+        extras: Default::default(),
+        name: Some("venue".into()),
+        primitives,
+        weights: None,
     });
-    let mut js = json.to_string().into_bytes();
-    while !js.len().is_multiple_of(4) {
-        js.push(b' ');
-    }
-    while !bin.len().is_multiple_of(4) {
-        bin.push(0);
-    }
-    let total = 12 + 8 + js.len() + 8 + bin.len();
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(js.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&js);
-    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&bin);
-    out
+    let node = root.push(json::Node { mesh: Some(mesh), name: Some("venue".into()), ..Default::default() });
+    let scene = root.push(json::Scene { extensions: None, extras: Default::default(), name: None, nodes: vec![node] });
+    root.scene = Some(scene);
+    root.push(json::Buffer {
+        byte_length: USize64::from(bin.len()),
+        extensions: None,
+        extras: Default::default(),
+        name: None,
+        uri: None,
+    });
+    let json = json::serialize::to_vec(&root).expect("a glTF document serializes");
+    let glb = gltf::binary::Glb {
+        // `to_vec` writes the header itself, with the padded length.
+        header: gltf::binary::Header { magic: *b"glTF", version: 2, length: 0 },
+        json: json.into(),
+        bin: Some(bin.into()),
+    };
+    glb.to_vec().expect("writing to memory cannot fail")
 }
