@@ -17,6 +17,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::flight::Quadrotor;
+use crate::flight::rotation::{angle_between, rotation_angle};
 use crate::minco::Trajectory;
 
 /// Controller and simulation settings.
@@ -122,17 +123,13 @@ fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
     Vector3::new(m[(2, 1)], m[(0, 2)], m[(1, 0)])
 }
 
-fn angle_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
-    (((a.transpose() * b).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
-}
-
 /// The rotation vector (body frame) that takes `rot` to `r_des`, tilt first: the shortest
 /// turn of the body z-axis onto the desired one, plus `yaw_weight` times the remaining turn
 /// about z.
 fn tilt_first_correction(rot: &Matrix3<f64>, r_des: &Matrix3<f64>, yaw_weight: f64) -> Vector3<f64> {
     let zd = rot.transpose() * r_des.column(2);
     let axis = Vector3::z().cross(&zd);
-    let angle = zd.z.clamp(-1.0, 1.0).acos();
+    let angle = angle_between(&Vector3::z(), &zd);
     let tilt = if axis.norm() > 1e-9 {
         axis.normalize() * angle
     } else if zd.z < 0.0 {
@@ -237,8 +234,8 @@ pub fn fly(
         torque += lag * (tau_cmd - torque);
         // Record.
         let pe = ep.norm();
-        let ae = angle_between(&rot, &r.rot).to_degrees();
-        let te = rot.column(2).dot(&r.rot.column(2)).clamp(-1.0, 1.0).acos().to_degrees();
+        let ae = rotation_angle(&rot, &r.rot).to_degrees();
+        let te = angle_between(&rot.column(2).into_owned(), &r.rot.column(2).into_owned()).to_degrees();
         max_p = max_p.max(pe);
         max_a = max_a.max(ae);
         max_t = max_t.max(te);

@@ -1,5 +1,5 @@
 //! FIRI (Wang et al. 2024, "Fast Iterative Region Inflation"), as GCOPTER's `firi.hpp`
-//! (`../shared/reference/algorithms.md` §2.6): from a seed segment `a–b` and obstacle points in
+//! (`docs/reference/algorithms.md` §2.6): from a seed segment `a–b` and obstacle points in
 //! a local box, alternate (1) restrictive inflation — one separating half-space per obstacle
 //! point in the current ellipsoid's metric, turned where needed so the seed stays inside — with
 //! greedy selection of the closest ones, and (2) the maximum-volume inscribed ellipsoid (MVIE)
@@ -11,7 +11,8 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::polytope::{Polytope, chebyshev_of};
+use super::polytope::chebyshev_of;
+use crate::base::Polytope;
 use crate::optim::lbfgs::{self, LbfgsParams};
 use crate::optim::penalty::smoothed_l1;
 

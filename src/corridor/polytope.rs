@@ -6,7 +6,7 @@ use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
 
 use super::lp::{LpResult, maximize};
-pub use crate::optim::problem::Polytope;
+use crate::base::Polytope;
 
 impl Polytope {
     /// A polytope from unit-normal faces `(n, d)`: `n·p ≤ d`.
@@ -16,7 +16,7 @@ impl Polytope {
 
     /// The axis-aligned box `[lo, hi]`.
     pub fn from_box(lo: &Vector3<f64>, hi: &Vector3<f64>) -> Polytope {
-        crate::world::Aabb { min: (*lo).into(), max: (*hi).into() }.polytope()
+        crate::base::Aabb { min: (*lo).into(), max: (*hi).into() }.polytope()
     }
 
     /// Whether `p` is inside, up to `tol` metres outside a face.

@@ -17,103 +17,19 @@
 //! the last real state with `s = 1`), the target = position of the last real frame, and the
 //! action = the maneuver's id.
 
-pub mod generate;
-pub mod plot;
-pub mod stats;
+pub mod expert;
+pub mod figures;
+pub mod manifest;
 pub mod store;
 
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use nalgebra::{Rotation3, Vector3};
 
-use crate::flight::Quadrotor;
-use crate::flight::rotation::{matrix_to_r6, r6_to_matrix};
-use crate::minco::Trajectory;
+use crate::base::{Frame, Frames};
 
-/// Time between frames (s).
-pub const DT: f64 = 0.1;
 /// History frames (the last one is the primitive's start).
 pub const HISTORY: usize = 5;
 /// Frames of a primitive (`N_a`).
 pub const HORIZON: usize = 60;
-/// Values per frame.
-pub const FRAME_DIM: usize = 10;
-
-/// One frame as stored.
-pub type Frame = [f32; FRAME_DIM];
-
-/// A trajectory sampled every [`DT`]: positions and attitudes.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Sampled {
-    /// Positions (m, world).
-    pub pos: Vec<Vector3<f64>>,
-    /// Attitudes `R_wb`.
-    pub rot: Vec<Matrix3<f64>>,
-}
-
-impl Sampled {
-    /// Samples `traj` flown by `quad` at `0, DT, 2 DT, …` up to its duration, or `None` if
-    /// the attitude is singular at a sample.
-    pub fn from_trajectory(traj: &Trajectory, quad: &Quadrotor) -> Option<Sampled> {
-        let mut track = crate::minco::AttitudeTrack::new(traj, quad);
-        let n = (traj.duration() / DT + 1e-9).floor() as usize + 1;
-        let mut pos = Vec::with_capacity(n);
-        let mut rot = Vec::with_capacity(n);
-        for k in 0..n {
-            let t = k as f64 * DT;
-            pos.push(traj.eval(t, 0));
-            rot.push(track.flat_output(t)?.rotation);
-        }
-        Some(Sampled { pos, rot })
-    }
-
-    /// Number of frames.
-    pub fn len(&self) -> usize {
-        self.pos.len()
-    }
-
-    /// Whether there are no frames.
-    pub fn is_empty(&self) -> bool {
-        self.pos.is_empty()
-    }
-
-    /// The frame at index `i` with positions relative to `origin`.
-    fn frame(&self, i: usize, origin: &Vector3<f64>, pad: bool) -> Frame {
-        make_frame(pad, &(self.pos[i] - origin), &self.rot[i])
-    }
-}
-
-/// A frame from its parts.
-pub fn make_frame(pad: bool, p: &Vector3<f64>, r: &Matrix3<f64>) -> Frame {
-    let r6 = matrix_to_r6(r);
-    let mut f = [0.0f32; FRAME_DIM];
-    f[0] = if pad { 1.0 } else { 0.0 };
-    for k in 0..3 {
-        f[1 + k] = p[k] as f32;
-    }
-    for k in 0..6 {
-        f[4 + k] = r6[k] as f32;
-    }
-    f
-}
-
-/// Position of a frame.
-pub fn frame_pos(f: &Frame) -> Vector3<f64> {
-    Vector3::new(f[1] as f64, f[2] as f64, f[3] as f64)
-}
-
-/// Attitude of a frame (Gram–Schmidt of its 6-D rotation: a proper rotation for any input).
-pub fn frame_rot(f: &Frame) -> Matrix3<f64> {
-    let mut r6 = [0.0; 6];
-    for k in 0..6 {
-        r6[k] = f[4 + k] as f64;
-    }
-    r6_to_matrix(&r6)
-}
-
-/// Body z-axis of a frame.
-pub fn frame_body_z(f: &Frame) -> Vector3<f64> {
-    frame_rot(f).column(2).into_owned()
-}
-
 /// One training example.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Primitive {
@@ -136,7 +52,7 @@ impl Primitive {
     /// The primitive of `sampled` that starts at frame `start` (the last history frame) and
     /// ends at frame `end` (its last real frame). Needs `start ≥ HISTORY − 1` and
     /// `1 ≤ end − start ≤ HORIZON`.
-    pub fn slice(sampled: &Sampled, start: usize, end: usize, action: u32) -> Option<Primitive> {
+    pub fn slice(sampled: &Frames, start: usize, end: usize, action: u32) -> Option<Primitive> {
         let length = end.checked_sub(start)?;
         if start + 1 < HISTORY || length == 0 || length > HORIZON || end >= sampled.len() {
             return None;
@@ -201,13 +117,14 @@ pub fn quarter_turn(quarter_turns: u32) -> Rotation3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::base::{frame_pos, frame_rot};
 
-    fn fake_sampled(n: usize) -> Sampled {
+    fn fake_sampled(n: usize) -> Frames {
         let pos = (0..n).map(|k| Vector3::new(k as f64 * 0.3, (k as f64 * 0.2).sin(), 2.0 + 0.01 * k as f64)).collect();
         let rot = (0..n)
             .map(|k| *Rotation3::from_euler_angles(0.1 * k as f64, 0.05 * k as f64, 0.2 * k as f64).matrix())
             .collect();
-        Sampled { pos, rot }
+        Frames { pos, rot }
     }
 
     #[test]

@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 
-use super::{FRAME_DIM, Frame, HISTORY, HORIZON, Primitive};
+use super::{HISTORY, HORIZON, Primitive};
+use crate::base::{FRAME_DIM, Frame};
 use crate::io::{FileError, write_atomic};
 
 /// Metadata key holding a chunk's [`ChunkInfo`] as JSON.

@@ -1,5 +1,5 @@
 //! Cost guidance of the sampler (paper Sec. III-E, following Motion Planning Diffusion; see
-//! `algorithms.md` §4.2): after each late denoising step the posterior mean `μ` is moved down
+//! `docs/reference/algorithms.md` §4.2): after each late denoising step the posterior mean `μ` is moved down
 //! the gradient of a cost on the frames' world positions, `μ ← μ − η·clip(Σ_c w_c ∇c)`, a few
 //! times, before the step's noise is added.
 //!
@@ -44,8 +44,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::train::Normalizer;
-use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
-use crate::world::SdfGrid;
+use crate::base::DistanceField;
+use crate::base::FRAME_DIM;
+use crate::dataset::{HISTORY, HORIZON};
 
 /// When and how strongly the sampler is guided.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -210,7 +211,7 @@ pub trait Cost: Send + Sync {
 #[derive(Debug, Clone)]
 pub struct Collision {
     /// The venue's field.
-    pub field: Arc<SdfGrid>,
+    pub field: Arc<dyn DistanceField>,
     /// Drone radius `r` (m).
     pub radius: f64,
     /// Margin `d` (m).
@@ -426,7 +427,7 @@ impl Guide {
     /// The paper's guide in a venue: the collision term, and the smoothing, target and
     /// continuity terms whose weights are above 0. Its final pass has the collision and the
     /// smoothing terms.
-    pub fn collision(config: GuidanceConfig, field: Arc<SdfGrid>, radius: f64) -> Guide {
+    pub fn collision(config: GuidanceConfig, field: Arc<dyn DistanceField>, radius: f64) -> Guide {
         let hinge = |margin, interpolate, closest| {
             Box::new(Collision { field: field.clone(), radius, margin, interpolate, closest })
         };

@@ -4,18 +4,18 @@
 //! The architecture is specified in DESIGN.md ("The denoiser") and mirrored by
 //! `bench/torch_reference.py`; parameter names are the same in both.
 
-pub mod eval;
 pub mod fast;
 pub mod guidance;
 pub mod kernels;
 pub mod model;
+pub mod quality;
 pub mod sampler;
 pub mod schedule;
 pub mod train;
 
-pub use model::{Batch, BlockWeights, Config, Denoiser, Path};
+pub use model::{Backend, Batch, BlockWeights, Config, Denoiser};
 
-use std::path::{Path as FsPath, PathBuf};
+use std::path::{Path, PathBuf};
 
 /// Errors of reading or writing models and training runs, naming the file.
 #[derive(Debug, thiserror::Error)]
@@ -28,13 +28,16 @@ pub enum Error {
         /// What was wrong.
         msg: String,
     },
+    /// A file could not be read or written (the error names it).
+    #[error(transparent)]
+    Io(#[from] crate::io::FileError),
     /// The network failed.
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }
 
 /// An [`Error::File`].
-pub(crate) fn file_err(path: &FsPath, msg: impl std::fmt::Display) -> Error {
+pub(crate) fn file_err(path: &Path, msg: impl std::fmt::Display) -> Error {
     Error::File { path: path.to_path_buf(), msg: msg.to_string() }
 }
 
@@ -43,7 +46,7 @@ pub(crate) fn read_f32(
     st: &safetensors::SafeTensors<'_>,
     name: &str,
     shape: &[usize],
-    path: &FsPath,
+    path: &Path,
 ) -> Result<candle_core::Tensor, Error> {
     let t = st
         .tensor(name)

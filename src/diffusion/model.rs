@@ -2,7 +2,7 @@
 //! weights: the *plain* one written from candle's differentiable operations (composite
 //! layer norm and softmax, which have backward rules) — the reference and the fallback —
 //! and the *fast* one ([`super::fast`]) that runs each block as one custom op with a
-//! hand-written backward. [`Path`] selects; `AERODM_DENOISER=plain` forces the plain one.
+//! hand-written backward. [`Backend`] selects; `AERODM_DENOISER=plain` forces the plain one.
 
 use std::collections::HashMap;
 
@@ -12,33 +12,34 @@ use serde::{Deserialize, Serialize};
 
 use super::fast::{BlockOp, BlockParams, LayerNormOp};
 use super::kernels::Kernels;
-use crate::dataset::{FRAME_DIM, HISTORY, HORIZON};
+use crate::base::FRAME_DIM;
+use crate::dataset::{HISTORY, HORIZON};
 
 /// Which implementation of the blocks runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Path {
+pub enum Backend {
     /// candle's composite operations (the reference, and the fallback).
     Plain,
     /// One custom op per block with the given kernels.
     Fast(Kernels),
 }
 
-impl Path {
-    /// `AERODM_DENOISER=plain` gives [`Path::Plain`]; otherwise the fast path with the best
+impl Backend {
+    /// `AERODM_DENOISER=plain` gives [`Backend::Plain`]; otherwise the fast path with the best
     /// kernels the CPU supports (see [`Kernels::detect`]).
-    pub fn from_env() -> Path {
+    pub fn from_env() -> Backend {
         if std::env::var("AERODM_DENOISER").is_ok_and(|v| v.eq_ignore_ascii_case("plain")) {
-            Path::Plain
+            Backend::Plain
         } else {
-            Path::Fast(Kernels::detect())
+            Backend::Fast(Kernels::detect())
         }
     }
 
     /// A short name for reports.
     pub fn name(&self) -> String {
         match self {
-            Path::Plain => "plain".into(),
-            Path::Fast(k) => format!("fast-{}", k.name()),
+            Backend::Plain => "plain".into(),
+            Backend::Fast(k) => format!("fast-{}", k.name()),
         }
     }
 }
@@ -105,10 +106,10 @@ impl Norm {
             bias: vb.get_with_hints(d, "bias", candle_nn::Init::Const(0.0))?,
         })
     }
-    fn forward_path(&self, x: &Tensor, path: Path) -> Result<Tensor> {
+    fn forward_with(&self, x: &Tensor, path: Backend) -> Result<Tensor> {
         match path {
-            Path::Plain => self.forward(x),
-            Path::Fast(kernels) => x.contiguous()?.apply_op3(&self.weight, &self.bias, LayerNormOp { kernels }),
+            Backend::Plain => self.forward(x),
+            Backend::Fast(kernels) => x.contiguous()?.apply_op3(&self.weight, &self.bias, LayerNormOp { kernels }),
         }
     }
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -235,7 +236,7 @@ pub struct BlockWeights(Vec<Tensor>);
 #[derive(Debug, Clone)]
 pub struct Denoiser {
     cfg: Config,
-    path: Path,
+    path: Backend,
     input: Linear,
     pos: Tensor,
     time: Mlp,
@@ -266,7 +267,7 @@ impl Denoiser {
         }
         Ok(Denoiser {
             cfg,
-            path: Path::from_env(),
+            path: Backend::from_env(),
             input: linear(FRAME_DIM, d, vb.pp("input"))?,
             pos: vb.get_with_hints((HISTORY + HORIZON, d), "pos", candle_nn::Init::Randn { mean: 0.0, stdev: 0.02 })?,
             time: Mlp::new(vb.pp("time"), d, d)?,
@@ -285,13 +286,13 @@ impl Denoiser {
         &self.cfg
     }
 
-    /// The implementation that runs (by default [`Path::from_env`]).
-    pub fn path(&self) -> Path {
+    /// The implementation that runs (by default [`Backend::from_env`]).
+    pub fn backend(&self) -> Backend {
         self.path
     }
 
     /// Selects the implementation (the weights are shared).
-    pub fn with_path(mut self, path: Path) -> Self {
+    pub fn with_backend(mut self, path: Backend) -> Self {
         self.path = path;
         self
     }
@@ -376,7 +377,7 @@ impl Denoiser {
     ) -> Result<Tensor> {
         let built;
         let weights = match (self.path, weights) {
-            (Path::Fast(_), None) => {
+            (Backend::Fast(_), None) => {
                 built = self.block_weights(true)?;
                 Some(&built)
             }
@@ -384,7 +385,7 @@ impl Denoiser {
         };
         let mut x = self.input.forward(&Tensor::cat(&[history, noisy], 1)?)?.broadcast_add(&self.pos)?;
         match (self.path, weights) {
-            (Path::Fast(kernels), Some(w)) => {
+            (Backend::Fast(kernels), Some(w)) => {
                 if w.0.len() != self.layers.len() {
                     candle_core::bail!("block weights for {} blocks, the model has {}", w.0.len(), self.layers.len());
                 }
@@ -392,13 +393,13 @@ impl Denoiser {
                     x = b.forward_fast(&x, cond, flat, kernels, self.cfg.ff)?;
                 }
             }
-            (Path::Fast(_), None) | (Path::Plain, _) => {
+            (Backend::Fast(_), None) | (Backend::Plain, _) => {
                 for b in &self.layers {
                     x = b.forward(&x, cond)?;
                 }
             }
         }
-        self.output.forward(&self.final_ln.forward_path(&x.narrow(1, HISTORY, HORIZON)?, self.path)?)
+        self.output.forward(&self.final_ln.forward_with(&x.narrow(1, HISTORY, HORIZON)?, self.path)?)
     }
 }
 
@@ -692,18 +693,18 @@ mod tests {
 
     /// A small model with every variable randomized (layer norms too, so their gradients
     /// are exercised away from the identity).
-    fn small_model(path: Path) -> Result<(Denoiser, VarMap)> {
+    fn small_model(path: Backend) -> Result<(Denoiser, VarMap)> {
         small_model_seeded(path, 7)
     }
 
     /// A small model with every variable set from `seed`: weights N(0, 1/fan-in), layer-norm
     /// gains 1 ± 0.1, biases and the rest N(0, 0.1) — so layer-norm and bias gradients are
     /// exercised away from the identity, and every run sees the same numbers.
-    fn small_model_seeded(path: Path, seed: u64) -> Result<(Denoiser, VarMap)> {
+    fn small_model_seeded(path: Backend, seed: u64) -> Result<(Denoiser, VarMap)> {
         let dev = Device::Cpu;
         let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
         let vm = VarMap::new();
-        let m = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?.with_path(path);
+        let m = Denoiser::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), cfg)?.with_backend(path);
         let data = vm.data().lock().unwrap();
         let mut names: Vec<&String> = data.keys().collect();
         names.sort();
@@ -721,10 +722,10 @@ mod tests {
         Ok((m, vm))
     }
 
-    fn paths() -> Vec<Path> {
-        let mut v = vec![Path::Fast(Kernels::portable())];
+    fn paths() -> Vec<Backend> {
+        let mut v = vec![Backend::Fast(Kernels::portable())];
         if Kernels::detect() != Kernels::portable() {
-            v.push(Path::Fast(Kernels::detect()));
+            v.push(Backend::Fast(Kernels::detect()));
         }
         v
     }
@@ -735,7 +736,7 @@ mod tests {
 
     #[test]
     fn fast_path_equals_plain_outputs_and_gradients() -> Result<()> {
-        let (plain, vm) = small_model(Path::Plain)?;
+        let (plain, vm) = small_model(Backend::Plain)?;
         let b = Batch::random(3, &Device::Cpu)?;
         let noisy = candle_core::Var::from_tensor(&b.noisy)?;
         let r = Tensor::from_vec(seeded_normal(3 * HORIZON * FRAME_DIM, 99), (3, HORIZON, FRAME_DIM), &Device::Cpu)?;
@@ -746,7 +747,7 @@ mod tests {
         };
         let (y0, g0) = run(&plain)?;
         for path in paths() {
-            let fast = plain.clone().with_path(path);
+            let fast = plain.clone().with_backend(path);
             let (y1, g1) = run(&fast)?;
             let dy = max_diff(&y0, &y1)?;
             assert!(dy < 1e-4, "{}: outputs differ by {dy}", path.name());
@@ -779,7 +780,7 @@ mod tests {
 
     #[test]
     fn fast_path_input_gradient_matches_finite_differences() -> Result<()> {
-        for path in paths().into_iter().chain([Path::Plain]) {
+        for path in paths().into_iter().chain([Backend::Plain]) {
             let (m, _) = small_model(path)?;
             let b = Batch::random(2, &Device::Cpu)?;
             let r =
@@ -819,7 +820,7 @@ mod tests {
 
     #[test]
     fn flat_block_weights_follow_the_documented_layout() -> Result<()> {
-        let (m, vm) = small_model(Path::Fast(Kernels::portable()))?;
+        let (m, vm) = small_model(Backend::Fast(Kernels::portable()))?;
         let w = m.block_weights(false)?;
         let data = vm.data().lock().unwrap();
         for (l, flat) in w.0.iter().enumerate() {
@@ -857,8 +858,8 @@ mod tests {
             var.set(&weights[name])?;
         }
         let y = m.forward_batch(b, &b.noisy)?;
-        for path in std::iter::once(Path::Plain).chain(paths()) {
-            let yg = g.clone().with_path(path).forward_batch(b, &b.noisy)?;
+        for path in std::iter::once(Backend::Plain).chain(paths()) {
+            let yg = g.clone().with_backend(path).forward_batch(b, &b.noisy)?;
             assert!(max_diff(&y, &yg)? < tol, "{}: outputs differ by {}", path.name(), max_diff(&y, &yg)?);
         }
         Ok((g, vm))
@@ -867,7 +868,7 @@ mod tests {
     #[test]
     fn grown_model_computes_the_same_function_and_its_new_blocks_can_learn() -> Result<()> {
         let dev = Device::Cpu;
-        let (m, vm) = small_model_seeded(Path::Plain, 3)?;
+        let (m, vm) = small_model_seeded(Backend::Plain, 3)?;
         let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
         let tensors: HashMap<String, Tensor> =
             vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();
@@ -906,7 +907,7 @@ mod tests {
     #[test]
     fn widened_model_computes_the_same_function_and_its_twins_can_learn_apart() -> Result<()> {
         let dev = Device::Cpu;
-        let (m, vm) = small_model_seeded(Path::Plain, 4)?;
+        let (m, vm) = small_model_seeded(Backend::Plain, 4)?;
         let cfg = Config { d_model: 32, layers: 2, heads: 4, ff: 48, actions: 5 };
         let tensors: HashMap<String, Tensor> =
             vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();

@@ -19,7 +19,13 @@ use super::model::{Config, Denoiser, seeded_normal};
 use super::schedule::Schedule;
 use super::train::{CheckpointInfo, Normalizer};
 use super::{Error, file_err, read_f32};
-use crate::dataset::{FRAME_DIM, Frame, HISTORY, HORIZON};
+use crate::base::{FRAME_DIM, Frame};
+use crate::dataset::{HISTORY, HORIZON};
+
+/// The `format` of a model's `config.json`.
+pub const MODEL_FORMAT: &str = "aerodm.model";
+/// The weights file of a model directory, beside its `config.json`.
+pub const WEIGHTS_FILE: &str = "aerodm.safetensors";
 
 /// `config.json` of a model directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -70,7 +76,7 @@ impl ModelFile {
     /// `actions` (by id).
     pub fn from_checkpoint(info: &CheckpointInfo, actions: Vec<String>) -> ModelFile {
         ModelFile {
-            format: "aerodm.model".into(),
+            format: MODEL_FORMAT.into(),
             version: 1,
             model: info.config.model,
             diffusion_steps: info.config.diffusion_steps,
@@ -92,11 +98,11 @@ impl ModelFile {
             path: cfg_path.clone(),
             msg: e.to_string().replacen(&format!("{}: ", cfg_path.display()), "", 1),
         })?;
-        if file.format != "aerodm.model" || file.version != 1 {
+        if file.format != MODEL_FORMAT || file.version != 1 {
             return Err(file_err(
                 &cfg_path,
                 format!(
-                    "format: expected \"aerodm.model\" version 1, found {:?} version {}",
+                    "format: expected {MODEL_FORMAT:?} version 1, found {:?} version {}",
                     file.format, file.version
                 ),
             ));
@@ -185,7 +191,7 @@ impl Model {
     /// Loads `dir/config.json` and `dir/aerodm.safetensors`, checking every tensor's name,
     /// shape and dtype against the configuration ([`ModelFile::load`], [`ModelFile::read_weights`]).
     pub fn load(dir: &Path) -> Result<Model, Error> {
-        Self::from_parts(ModelFile::load(dir)?, &dir.join("aerodm.safetensors"))
+        Self::from_parts(ModelFile::load(dir)?, &dir.join(WEIGHTS_FILE))
     }
 
     /// A model from its description and a weights file.
@@ -204,7 +210,7 @@ impl Model {
     /// variable names).
     pub fn save(dir: &Path, file: &ModelFile, tensors: &HashMap<String, Tensor>) -> Result<(), Error> {
         std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
-        let w = dir.join("aerodm.safetensors");
+        let w = dir.join(WEIGHTS_FILE);
         candle_core::safetensors::save(tensors, &w).map_err(|e| file_err(&w, e))?;
         crate::io::write_json(&dir.join("config.json"), file, true)
             .map_err(|e| file_err(&dir.join("config.json"), e))?;

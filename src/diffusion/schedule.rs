@@ -71,7 +71,7 @@ mod tests {
         let s = Schedule::exponential(30);
         assert!((s.beta[0] - 1e-4).abs() < 1e-12);
         assert!((s.beta[29] - 1.0).abs() < 1e-12);
-        // MPD's printed values for T = 30 (algorithms.md §4.1).
+        // MPD's printed values for T = 30 (docs/reference/algorithms.md §4.1).
         assert!((s.beta[28] - 0.728).abs() < 2e-3, "{}", s.beta[28]);
         assert!((s.alpha_bar[15] - 0.958).abs() < 2e-3, "{}", s.alpha_bar[15]);
         assert!((s.alpha_bar[23] - 0.564).abs() < 2e-3, "{}", s.alpha_bar[23]);

@@ -17,10 +17,10 @@ use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::stats;
+use crate::base::stats;
 use crate::corridor::CorridorBuilder;
 use crate::flight::Quadrotor;
-use crate::plan::postprocess::{Frames, PostProcessor, PostSettings};
+use crate::plan::postprocess::{LabeledFrames, PostProcessor, PostSettings};
 use crate::sim::{SimSettings, fly_frames, fly_trajectory};
 use crate::world::World;
 
@@ -122,14 +122,17 @@ pub fn fidelity_at(
         .zip(pos.iter().zip(rot))
         .map(|(&t, (p, r))| {
             let thrust = traj.eval(t, 2) + Vector3::new(0.0, 0.0, gravity);
-            ((traj.eval(t, 0) - p).norm(), thrust.normalize().dot(&r.column(2)).clamp(-1.0, 1.0).acos().to_degrees())
+            (
+                (traj.eval(t, 0) - p).norm(),
+                crate::flight::rotation::angle_between(&thrust.normalize(), &r.column(2).into_owned()).to_degrees(),
+            )
         })
         .unzip();
     Fidelity {
         max_pos: dp.iter().copied().fold(0.0, f64::max),
         max_att_deg: da.iter().copied().fold(0.0, f64::max),
-        median_pos: super::stats(dp).median,
-        median_att_deg: super::stats(da).median,
+        median_pos: crate::base::stats(dp).median,
+        median_att_deg: crate::base::stats(da).median,
     }
 }
 
@@ -194,12 +197,17 @@ pub struct CaseResult {
 
 /// Frames with the noise of a model's output: each position plus N(0, σ_p²) per axis, each
 /// attitude turned by a vector with N(0, σ_a²) per axis (positions drawn first).
-pub fn noisy_frames(pos: &[Vector3<f64>], rot: &[Matrix3<f64>], ex: &ExperimentSettings, rng: &mut impl Rng) -> Frames {
+pub fn noisy_frames(
+    pos: &[Vector3<f64>],
+    rot: &[Matrix3<f64>],
+    ex: &ExperimentSettings,
+    rng: &mut impl Rng,
+) -> LabeledFrames {
     let np = Normal::new(0.0, ex.sigma_pos).expect("finite σ");
     let na = Normal::new(0.0, ex.sigma_att_deg.to_radians()).expect("finite σ");
     let pos_n: Vec<Vector3<f64>> = pos.iter().map(|p| p + Vector3::from_fn(|_, _| np.sample(rng))).collect();
     let rot_n = rot.iter().map(|r| r * Rotation3::new(Vector3::from_fn(|_, _| na.sample(rng))).into_inner()).collect();
-    Frames { dt: ex.dt, pos: pos_n, rot: rot_n, primitive: vec![0; pos.len()], start: None, end: None }
+    LabeledFrames { dt: ex.dt, pos: pos_n, rot: rot_n, primitive: vec![0; pos.len()], start: None, end: None }
 }
 
 /// Puts a source in the venue: a turn about z and an offset of its first frame anywhere in
@@ -640,7 +648,7 @@ pub fn example_sources(dir: &std::path::Path, names: &[&str]) -> (Vec<Source>, V
         };
         match crate::optim::solve(&problem) {
             Ok(sol) if sol.report.passed => {
-                match crate::dataset::Sampled::from_trajectory(&sol.trajectory, &problem.vehicle) {
+                match crate::base::Frames::from_trajectory(&sol.trajectory, &problem.vehicle) {
                     Some(s) => out.push(Source { maneuver: name.to_string(), pos: s.pos, rot: s.rot }),
                     None => errors.push(format!("{}: singular attitude when sampled", path.display())),
                 }

@@ -30,7 +30,7 @@ pub enum Heading {
     /// parallel-transported, `ω_z = 0`), and turns towards the [`Heading::Velocity`] frame at
     /// no more than `follow_rate` rad/s (a smooth saturation, `ω_z = follow_rate · tanh(e / 0.5
     /// rad)` of the heading error `e`). The heading is then a property of the whole path, not
-    /// of the instant: [`crate::minco::AttitudeTrack`] integrates it from the start. Yaw is a
+    /// of the instant: `minco::AttitudeTrack` integrates it from the start. Yaw is a
     /// quadrotor's weakest axis (its torque is rotor drag, κ · thrust, least while inverted), so
     /// a heading that needs almost no yaw rate is what lets an airframe track the attitude
     /// through aerobatics; `|ω_xy| = |ż|` whatever the heading. Regular wherever the thrust

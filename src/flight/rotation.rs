@@ -172,6 +172,18 @@ pub fn r6_body_z(r6: &[f64; 6]) -> Vector3<f64> {
     r6_to_matrix(r6).column(2).into_owned()
 }
 
+/// The angle (rad, in [0, π]) of the rotation that takes `a` to `b`: the geodesic distance on
+/// SO(3), `acos((tr(aᵀb) − 1) / 2)`.
+pub fn rotation_angle(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    (((a.transpose() * b).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
+}
+
+/// The angle (rad, in [0, π]) between two unit vectors, `acos(a · b)` with the dot product
+/// clamped against rounding.
+pub fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    a.dot(b).clamp(-1.0, 1.0).acos()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -27,7 +27,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 use super::{Library, Signature};
-use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos, frame_rot};
+use crate::base::{DT, Frame, frame_body_z, frame_pos, frame_rot};
 
 /// The classifier's answer when no maneuver's signature holds.
 pub const NONE: &str = "none";
@@ -210,17 +210,12 @@ impl Classifier {
     pub fn name(&self, f: &Features) -> &str {
         self.signatures.iter().find(|(_, s)| Self::failed(s, f).is_empty()).map_or(NONE, |(n, _)| n.as_str())
     }
-
-    /// Names the maneuver of a primitive: its history and real frames.
-    pub fn classify_primitive(&self, p: &Primitive) -> &str {
-        self.classify(&p.flown_frames())
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::make_frame;
+    use crate::base::make_frame;
     use nalgebra::Matrix3;
 
     /// Frames of a parametric flight: position, and thrust direction; body x along the

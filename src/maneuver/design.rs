@@ -30,7 +30,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{Maneuver, ParamValues};
-use crate::optim::{BoundaryState, Problem, Waypoint};
+use crate::base::BoundaryState;
+use crate::optim::{Problem, Waypoint};
 
 /// The rules shared by every maneuver (the per-maneuver ones are in its file).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -191,7 +192,7 @@ fn assemble(
         let (lo, hi) = waypoints
             .iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| (lo.min(w.pos[2]), hi.max(w.pos[2])));
-        crate::optim::Bounds { min: [-1e3, -1e3, origin.z + lo - m], max: [1e3, 1e3, origin.z + hi + m] }
+        crate::base::Aabb { min: [-1e3, -1e3, origin.z + lo - m], max: [1e3, 1e3, origin.z + hi + m] }
     });
     let waypoints = waypoints
         .into_iter()
@@ -209,7 +210,7 @@ fn problem(
     start_vel: Vector3<f64>,
     end_vel: Vector3<f64>,
     description: String,
-    bounds: Option<crate::optim::Bounds>,
+    bounds: Option<crate::base::Aabb>,
 ) -> Problem {
     Problem {
         soft_start: None,
@@ -318,7 +319,7 @@ pub fn between(
     start_vel: Vector3<f64>,
     target: Vector3<f64>,
     layout: &Between,
-    bounds: Option<crate::optim::Bounds>,
+    bounds: Option<crate::base::Aabb>,
     mirrored: bool,
 ) -> Problem {
     let to = target - start;
@@ -404,11 +405,11 @@ pub fn layout_heading(m: &Maneuver, start: Vector3<f64>, target: Vector3<f64>) -
 /// first tilts its thrust towards its local +y (the barrel roll's and split-S's roll, the wall
 /// ride's bank, the Immelmann's half roll), so `false` is the design, `true` its mirror
 /// image. `None` if no frame leans that far sideways.
-pub fn flies_mirrored(frames: &[crate::dataset::Frame], local_y: &Vector3<f64>) -> Option<bool> {
+pub fn flies_mirrored(frames: &[crate::base::Frame], local_y: &Vector3<f64>) -> Option<bool> {
     frames
         .iter()
         .filter(|f| f[0] < 0.5)
-        .map(|f| crate::dataset::frame_body_z(f).dot(local_y))
+        .map(|f| crate::base::frame_body_z(f).dot(local_y))
         .find(|d| d.abs() > 0.5)
         .map(|d| d < 0.0)
 }

@@ -4,6 +4,7 @@
 //! smoothed-L1 penalties), solved hierarchically — first without the z body-rate limit, then
 //! warm-started with every constraint — and checked afterwards on a dense sampling.
 
+pub mod constraints;
 pub mod file;
 pub mod lbfgs;
 pub mod penalty;
@@ -13,6 +14,6 @@ pub mod spatial_temporal;
 
 pub use file::{TRAJECTORY_FORMAT, TrajectoryFile};
 pub use lbfgs::{LbfgsParams, LbfgsResult, LbfgsStatus};
-pub use problem::{BoundaryState, Bounds, Polytope, Problem, ProblemError, Settings, Waypoint};
+pub use problem::{Problem, ProblemError, Settings, Waypoint};
 pub use report::{Report, Violation};
 pub use spatial_temporal::{Clearance, Solution, SpatialTemporal, StageKind, StageReport, solve, solve_with};

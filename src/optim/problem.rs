@@ -5,19 +5,8 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::base::{Aabb, BoundaryState, Polytope};
 use crate::flight::Quadrotor;
-
-/// Derivatives of the trajectory at its start or end (position comes from the waypoints).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct BoundaryState {
-    /// Velocity (m/s).
-    pub vel: [f64; 3],
-    /// Acceleration (m/s²).
-    pub acc: [f64; 3],
-    /// Jerk (m/s³), used when the order is 4.
-    pub jerk: [f64; 3],
-}
 
 /// Makes an end's derivatives decision variables tied to their given values by
 /// `w_vel |v − v̂|² + w_acc |a − â|² + w_jerk |j − ĵ|²`: for ends known only roughly (estimated
@@ -54,57 +43,6 @@ pub struct Waypoint {
     /// Yaw reference (rad) at this waypoint; the direction of travel there if absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub yaw: Option<f64>,
-}
-
-/// A convex polytope `{p : A p ≤ b}` in H-representation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Polytope {
-    /// Face normals (rows of A); need not be unit length.
-    pub a: Vec<[f64; 3]>,
-    /// Offsets.
-    pub b: Vec<f64>,
-}
-
-impl Polytope {
-    /// Faces normalized to unit normals: `(n, d)` with `n·p ≤ d` inside.
-    pub fn unit_faces(&self) -> Vec<(Vector3<f64>, f64)> {
-        self.a
-            .iter()
-            .zip(&self.b)
-            .map(|(a, &b)| {
-                let n = Vector3::from(*a);
-                let len = n.norm();
-                (n / len, b / len)
-            })
-            .collect()
-    }
-
-    /// Largest signed distance of `p` outside any face (≤ 0 inside).
-    pub fn violation(&self, p: &Vector3<f64>) -> f64 {
-        self.unit_faces().iter().fold(f64::NEG_INFINITY, |m, (n, d)| m.max(n.dot(p) - d))
-    }
-}
-
-/// An axis-aligned box that the whole trajectory must stay in (the venue's free volume, e.g.
-/// above the floor and below the ceiling): the venue's own box type.
-pub use crate::world::Aabb as Bounds;
-
-impl Bounds {
-    /// The box as a polytope.
-    pub fn polytope(&self) -> Polytope {
-        Polytope {
-            a: vec![
-                [1.0, 0.0, 0.0],
-                [-1.0, 0.0, 0.0],
-                [0.0, 1.0, 0.0],
-                [0.0, -1.0, 0.0],
-                [0.0, 0.0, 1.0],
-                [0.0, 0.0, -1.0],
-            ],
-            b: vec![self.max[0], -self.min[0], self.max[1], -self.min[1], self.max[2], -self.min[2]],
-        }
-    }
 }
 
 /// Weights, tolerances and stopping rules of the optimizer.
@@ -263,7 +201,7 @@ pub struct Problem {
     pub polytopes: Vec<Polytope>,
     /// A box the whole trajectory must stay in, in addition to the per-piece polytopes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub bounds: Option<Bounds>,
+    pub bounds: Option<Aabb>,
     /// A constant yaw reference ψ (rad) for the whole trajectory; if absent, the reference at
     /// each waypoint is its own `yaw` or else the direction of travel there.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -415,7 +353,8 @@ impl Problem {
                 if i == 0 || i == last {
                     let b = if i == 0 { &self.start } else { &self.end };
                     let tau = Vector3::from(b.acc) + Vector3::new(0.0, 0.0, self.vehicle.gravity);
-                    let ang = (tau.normalize().dot(&(Vector3::from(*z) / n))).clamp(-1.0, 1.0).acos().to_degrees();
+                    let ang =
+                        crate::flight::rotation::angle_between(&tau.normalize(), &(Vector3::from(*z) / n)).to_degrees();
                     if ang > st.attitude_tolerance_deg {
                         let which = if i == 0 { "start.acc" } else { "end.acc" };
                         return Err(err(

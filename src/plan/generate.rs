@@ -3,7 +3,7 @@
 //! and (optionally) its maneuver, with a batch of samples per primitive, cost guidance in the
 //! venue's SDF, and a coarse collision check.
 //!
-//! **Tracks.** A [`Track`] is a flight grown primitive by primitive (world positions and
+//! **Tracks.** A [`FrameChain`] is a flight grown primitive by primitive (world positions and
 //! attitudes). One generation step ([`step`]) samples one primitive for each of several tracks,
 //! each from its own history; a sample *collides* when the coarse check (the paper's
 //! `sdf(τ) < 0` on the SDF grid, at its frames and at points between them) finds a point
@@ -25,7 +25,7 @@
 //! samples were tried and what they hit. With the check off (the UnCheck ablation) the best
 //! score wins whatever it hits.
 //!
-//! **The paper's experiment** ([`crate::eval::collision`]) grows `B` tracks side by side: the
+//! **The paper's experiment** (`aerodm eval collision`, in the `eval` module) grows `B` tracks side by side: the
 //! coarse check replaces each colliding track with a copy of a random collision-free one.
 
 use std::ops::ControlFlow;
@@ -37,14 +37,15 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{DT, Frame, HISTORY, frame_pos, make_frame};
+use crate::base::{DT, Frame, FramesFile, frame_pos, make_frame};
+use crate::dataset::HISTORY;
 use crate::diffusion::guidance::{GuidanceConfig, Guide, Placement};
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
 use crate::flight::rotation::r6_to_matrix;
 use crate::maneuver::Library;
 use crate::maneuver::classify::Classifier;
 use crate::routine::{ANY, IssueKind, Reach, Routine};
-use crate::world::{FramesFile, SdfGrid, World};
+use crate::world::{SdfGrid, World};
 
 /// How a routine is generated.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -71,7 +72,7 @@ impl Default for GenerateSettings {
 /// A flight grown primitive by primitive (world frame, 0.1 s apart). The first [`HISTORY`]
 /// frames are the start's hover; primitive `i` begins at frame `starts[i]`.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Track {
+pub struct FrameChain {
     /// Positions (m).
     pub pos: Vec<Vector3<f64>>,
     /// Attitudes, as 6-D rotations.
@@ -80,12 +81,12 @@ pub struct Track {
     pub starts: Vec<usize>,
 }
 
-impl Track {
+impl FrameChain {
     /// Hovering at `pos` with heading `yaw`, level.
-    pub fn hover(pos: Vector3<f64>, yaw: f64) -> Track {
+    pub fn hover(pos: Vector3<f64>, yaw: f64) -> FrameChain {
         let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner();
         let r6 = crate::flight::rotation::matrix_to_r6(&r);
-        Track { pos: vec![pos; HISTORY], r6: vec![r6; HISTORY], starts: Vec::new() }
+        FrameChain { pos: vec![pos; HISTORY], r6: vec![r6; HISTORY], starts: Vec::new() }
     }
 
     /// Where the next primitive starts.
@@ -232,7 +233,7 @@ impl<'a> Venue<'a> {
 pub fn step(
     model: &Model,
     venue: &Venue<'_>,
-    tracks: &[&Track],
+    tracks: &[&FrameChain],
     ask: Ask,
     guidance: Option<&GuidanceConfig>,
     seed: u64,
@@ -282,7 +283,7 @@ pub struct PrimitiveOutcome {
 #[derive(Debug, Clone)]
 pub struct Generated {
     /// The flight.
-    pub track: Track,
+    pub track: FrameChain,
     /// Per primitive.
     pub outcomes: Vec<PrimitiveOutcome>,
     /// The frames file.
@@ -306,7 +307,7 @@ pub enum Event<'a> {
         /// Primitive.
         primitive: usize,
         /// The track with it.
-        track: &'a Track,
+        track: &'a FrameChain,
     },
 }
 
@@ -419,7 +420,7 @@ pub fn generate(
 ) -> Result<Generated, GenerateError> {
     validate(routine, world, model, settings)?;
     let venue = Venue::new(world)?;
-    let mut track = Track::hover(Vector3::from(routine.start.pos), routine.start.yaw);
+    let mut track = FrameChain::hover(Vector3::from(routine.start.pos), routine.start.yaw);
     let mut outcomes = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(routine.seed);
     for (i, p) in routine.primitives.iter().enumerate() {

@@ -5,4 +5,6 @@ pub mod generate;
 pub mod postprocess;
 pub mod preview;
 
-pub use postprocess::{FeasibilityReport, Frames, PostError, PostProcessor, PostResult, PostSettings, keyframes};
+pub use postprocess::{
+    FeasibilityReport, LabeledFrames, PostError, PostProcessor, PostResult, PostSettings, keyframes,
+};

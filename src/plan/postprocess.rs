@@ -22,14 +22,15 @@ use std::time::Instant;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::base::{BoundaryState, FRAMES_FORMAT, FramesFile};
 use crate::corridor::{Corridor, CorridorBuilder, CorridorError};
 use crate::flight::rotation::r6_to_matrix;
 use crate::flight::{Heading, Quadrotor};
 use crate::minco::Trajectory;
-use crate::optim::problem::{BoundaryState, Problem, Settings, SoftEnd, Waypoint};
+use crate::optim::problem::{Problem, Settings, SoftEnd, Waypoint};
 use crate::optim::report::{Report, Violation};
 use crate::optim::spatial_temporal::{Solution, solve};
-use crate::world::{FramesFile, World};
+use crate::world::World;
 
 /// Post-processing settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -110,7 +111,7 @@ impl PostSettings {
 
 /// Frames ready for post-processing (world coordinates).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Frames {
+pub struct LabeledFrames {
     /// Time between frames (s).
     pub dt: f64,
     /// Positions (m).
@@ -162,13 +163,13 @@ pub enum PostError {
     Problem(String),
 }
 
-impl Frames {
+impl LabeledFrames {
     /// Frames from a frames file, validated: `dt`, the counts of `r6` and `primitive`, finite
     /// values, and the scene name if the file gives one.
-    pub fn from_file(f: &FramesFile, scene_name: &str) -> Result<Frames, PostError> {
+    pub fn from_file(f: &FramesFile, scene_name: &str) -> Result<LabeledFrames, PostError> {
         let input = |field: &str, message: String| PostError::Input { field: field.into(), message };
-        if f.format != "aerodm.frames" {
-            return Err(input("format", format!("expected \"aerodm.frames\", found {:?}", f.format)));
+        if f.format != FRAMES_FORMAT {
+            return Err(input("format", format!("expected {FRAMES_FORMAT:?}, found {:?}", f.format)));
         }
         if !(f.dt.is_finite() && f.dt > 0.0) {
             return Err(input("dt", format!("expected a finite time step > 0 s, found {}", f.dt)));
@@ -236,7 +237,7 @@ impl Frames {
                 return Err(input(name, "expected finite velocity, acceleration and jerk".into()));
             }
         }
-        Ok(Frames {
+        Ok(LabeledFrames {
             dt: f.dt,
             pos: f.positions.iter().map(|p| Vector3::from(*p)).collect(),
             rot,
@@ -258,7 +259,7 @@ impl Frames {
 
 /// Key frames: the first, every frame whose body z has turned more than `alpha_deg` from the
 /// previous key, and the last.
-pub fn keyframes(frames: &Frames, alpha_deg: f64) -> Vec<usize> {
+pub fn keyframes(frames: &LabeledFrames, alpha_deg: f64) -> Vec<usize> {
     let n = frames.pos.len();
     let cos_a = alpha_deg.to_radians().cos();
     let mut keys = vec![0];
@@ -275,7 +276,7 @@ pub fn keyframes(frames: &Frames, alpha_deg: f64) -> Vec<usize> {
 /// Velocity and acceleration at one end, from a least-squares cubic through up to six frames
 /// (`from_end`: the last ones, time reversed and the velocity negated back), the acceleration
 /// put on the frame's thrust axis with the thrust clamped to the vehicle's range.
-fn estimate_end(frames: &Frames, quad: &Quadrotor, from_end: bool) -> BoundaryState {
+fn estimate_end(frames: &LabeledFrames, quad: &Quadrotor, from_end: bool) -> BoundaryState {
     let n = frames.pos.len();
     let m = n.min(6);
     let idx: Vec<usize> = if from_end { (0..m).map(|i| n - 1 - i).collect() } else { (0..m).collect() };
@@ -468,7 +469,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
 
     /// Checks that every frame is inside the flyable box and clear of obstacles by the drone
     /// radius.
-    pub fn check_frames(&self, frames: &Frames) -> Result<(), PostError> {
+    pub fn check_frames(&self, frames: &LabeledFrames) -> Result<(), PostError> {
         let world = self.world();
         let radius = world.scene.drone_radius;
         for (k, p) in frames.pos.iter().enumerate() {
@@ -494,7 +495,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     /// The optimization problem for frames with the given key frames and corridor.
     pub fn problem(
         &self,
-        frames: &Frames,
+        frames: &LabeledFrames,
         keys: &[usize],
         corridor: &Corridor,
         time_factor: f64,
@@ -557,7 +558,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     }
 
     /// Post-processes frames into a checked trajectory.
-    pub fn run(&self, frames: &Frames) -> Result<PostResult, PostError> {
+    pub fn run(&self, frames: &LabeledFrames) -> Result<PostResult, PostError> {
         self.check_frames(frames)?;
         let t0 = Instant::now();
         let corridor = self.corridors.along(&frames.pos)?;
@@ -651,7 +652,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     /// figures per primitive and whole.
     fn check(
         &self,
-        frames: &Frames,
+        frames: &LabeledFrames,
         problem: &Problem,
         cuts: &[usize],
         traj: &Trajectory,
@@ -691,8 +692,6 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         let mut track = crate::minco::AttitudeTrack::new(traj, &self.quad);
         let n_prim = frames.primitive.last().map_or(1, |&p| p as usize + 1);
         let mut sums: Vec<Option<Summary>> = vec![None; n_prim];
-        let dt = problem.settings.check_dt;
-        let steps = (traj.duration() / dt).ceil() as usize;
         let blank = |p: Option<u32>, t: f64| Summary {
             primitive: p,
             t: [t, t],
@@ -705,14 +704,12 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             max_key_error_deg: 0.0,
         };
         let mut whole = blank(None, 0.0);
-        for k in 0..=steps {
-            let t = (k as f64 * dt).min(traj.duration());
-            let (piece, _) = traj.locate(t);
+        for sample in track.samples(problem.settings.check_dt) {
+            let (s, fo) = (sample.state, sample.flat);
+            let t = s.t;
             let prim = primitive_at(t);
-            let s = traj.state(t);
             let clearance = world.signed_distance(&s.pos);
-            let corr = problem.polytopes[piece].violation(&s.pos);
-            let fo = track.flat_output(t);
+            let corr = problem.polytopes[sample.piece].violation(&s.pos);
             for sum in [sums[prim as usize].get_or_insert_with(|| blank(Some(prim), t)), &mut whole] {
                 sum.t[1] = t;
                 sum.max_speed = sum.max_speed.max(s.vel.norm());

@@ -9,21 +9,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::postprocess::{Frames, PostError, PostProcessor, PostResult, PostSettings};
+use super::postprocess::{LabeledFrames, PostError, PostProcessor, PostResult, PostSettings};
+use crate::base::{Aabb, BoundaryState, DT, Frames, FramesFile};
 use crate::corridor::CorridorBuilder;
 use crate::flight::Quadrotor;
 use crate::flight::rotation::matrix_to_r6;
 use crate::maneuver::Library;
 use crate::maneuver::design::{Between, between};
-use crate::minco::{AttitudeTrack, Trajectory};
-use crate::optim::Bounds;
-use crate::optim::problem::{BoundaryState, Problem};
+use crate::minco::Trajectory;
+use crate::optim::problem::Problem;
 use crate::optim::report::Report;
 use crate::routine::{ANY, Routine};
-use crate::world::{FramesFile, World};
-
-/// Frame period of the chained flight (the model's 0.1 s).
-pub const FRAME_DT: f64 = 0.1;
+use crate::world::World;
 
 /// How a routine is previewed.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -70,10 +67,10 @@ pub enum PreviewError {
 }
 
 /// The venue's flyable box for the optimizer (bounds shrunk by the drone radius and margin).
-pub fn flyable_bounds(world: &World) -> Bounds {
+pub fn flyable_bounds(world: &World) -> Aabb {
     let c = world.scene.drone_radius + world.scene.safety_margin;
     let b = &world.scene.bounds;
-    Bounds { min: [b.min[0] + c, b.min[1] + c, b.min[2] + c], max: [b.max[0] - c, b.max[1] - c, b.max[2] - c] }
+    Aabb { min: [b.min[0] + c, b.min[1] + c, b.min[2] + c], max: [b.max[0] - c, b.max[1] - c, b.max[2] - c] }
 }
 
 /// Plans primitive `i` of `routine` from `start_pos` flying with `start` derivatives.
@@ -146,7 +143,7 @@ pub fn plan_primitive(
 /// `vertical` metres up and down and 1.5 m sideways, within the venue (as the expert designs
 /// keep their flights near their keys; without it, time-optimal flights swing wide into
 /// obstacles the per-primitive optimization does not see).
-fn layout_box(problem: &Problem, vertical: f64, venue: Bounds) -> Bounds {
+fn layout_box(problem: &Problem, vertical: f64, venue: Aabb) -> Aabb {
     let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     for w in &problem.waypoints {
         for k in 0..3 {
@@ -226,21 +223,16 @@ pub fn chain(plans: &[PrimitivePlan]) -> (Trajectory, Vec<f64>) {
     (Trajectory { pieces, yaw: Vec::new() }, starts)
 }
 
-/// The chained flight sampled into frames every [`FRAME_DT`] (attitudes of `quad`'s dataset
-/// heading, as the model's frames carry), tagged with their primitive.
+/// The chained flight sampled into frames every [`DT`] (attitudes of `quad`'s dataset heading,
+/// as the model's frames carry: [`Frames::from_trajectory`]), tagged with their primitive.
 pub fn frames(plans: &[PrimitivePlan], quad: &Quadrotor, scene: &str) -> Option<FramesFile> {
     let (traj, starts) = chain(plans);
-    let n = (traj.duration() / FRAME_DT + 1e-9).floor() as usize + 1;
-    let mut track = AttitudeTrack::new(&traj, quad);
-    let (mut pos, mut r6, mut prim) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
-    for k in 0..n {
-        let t = k as f64 * FRAME_DT;
-        pos.push(traj.eval(t, 0).into());
-        r6.push(matrix_to_r6(&track.flat_output(t)?.rotation));
-        prim.push(starts.iter().rposition(|&s| s <= t + 1e-9).unwrap_or(0) as u32);
-    }
-    let mut f = FramesFile::new(FRAME_DT, pos);
-    f.r6 = Some(r6);
+    let sampled = Frames::from_trajectory(&traj, quad)?;
+    let prim = (0..sampled.len())
+        .map(|k| starts.iter().rposition(|&s| s <= k as f64 * DT + 1e-9).unwrap_or(0) as u32)
+        .collect();
+    let mut f = FramesFile::new(DT, sampled.pos.iter().map(|&p| p.into()).collect());
+    f.r6 = Some(sampled.rot.iter().map(matrix_to_r6).collect());
     f.primitive = Some(prim);
     f.scene = Some(scene.to_string());
     f.start = Some(BoundaryState::default());
@@ -271,7 +263,7 @@ pub fn post_process_frames(
     settings: &PreviewSettings,
     scene: &str,
 ) -> Result<PostResult, PreviewError> {
-    let frames = Frames::from_file(file, scene)?;
+    let frames = LabeledFrames::from_file(file, scene)?;
     let corridors = CorridorBuilder::new(world, settings.post.corridor);
     Ok(PostProcessor::new(&corridors, *quad, settings.post).run(&frames)?)
 }

@@ -112,11 +112,11 @@ impl World {
             version: super::scene::SCENE_VERSION,
             name: name.into(),
             description: Some("empty stand-in for a venue that could not be loaded".into()),
-            bounds: super::scene::Aabb { min, max },
+            bounds: crate::base::Aabb { min, max },
             drone_radius: 0.25,
             safety_margin: 0.15,
             start: super::scene::StartPose { pos: start, yaw: 0.0 },
-            target_region: super::scene::Aabb { min, max },
+            target_region: crate::base::Aabb { min, max },
             obstacles: Vec::new(),
             render_mesh: None,
             generator: None,
@@ -384,59 +384,6 @@ impl World {
     pub fn check_trajectory(&self, traj: &crate::minco::Trajectory, dt: f64, radius: f64) -> CheckReport {
         let frames: Vec<(f64, Vector3<f64>)> = traj.sample(dt).iter().map(|s| (s.t, s.pos)).collect();
         self.check_frames(&frames, radius)
-    }
-}
-
-/// Timed frames, as a file: what the sampler and the generator write and what post-processing
-/// reads (`aerodm scene check` accepts these as well as trajectories). Only `dt` and the
-/// positions are required; the attitudes carry the key body-z for post-processing.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FramesFile {
-    /// Always `aerodm.frames`.
-    pub format: String,
-    /// Time between frames (s).
-    pub dt: f64,
-    /// Frame positions in the world (m).
-    pub positions: Vec<[f64; 3]>,
-    /// Attitudes as the 6-D rotation: the first two columns of R_wb, `[x_b, y_b]`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub r6: Option<Vec<[f64; 6]>>,
-    /// The primitive each frame belongs to (0, 1, …), for per-primitive reports.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub primitive: Option<Vec<u32>>,
-    /// The maneuver of each primitive, by name (informational).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub maneuvers: Option<Vec<String>>,
-    /// The venue the frames were made for (its scene `name`); checked against the scene given.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub scene: Option<String>,
-    /// Velocity and acceleration at the first frame; estimated from the frames if absent.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub start: Option<crate::optim::problem::BoundaryState>,
-    /// Velocity and acceleration at the last frame; estimated from the frames if absent.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub end: Option<crate::optim::problem::BoundaryState>,
-    /// The seed that made them, if any.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub seed: Option<u64>,
-}
-
-impl FramesFile {
-    /// Frames with positions only.
-    pub fn new(dt: f64, positions: Vec<[f64; 3]>) -> FramesFile {
-        FramesFile {
-            format: "aerodm.frames".into(),
-            dt,
-            positions,
-            r6: None,
-            primitive: None,
-            maneuvers: None,
-            scene: None,
-            start: None,
-            end: None,
-            seed: None,
-        }
     }
 }
 

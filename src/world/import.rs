@@ -6,7 +6,8 @@ use nalgebra::Vector3;
 
 use super::geometry::World;
 use super::mesh::load_mesh;
-use super::scene::{Aabb, Obstacle, SCENE_FORMAT, SCENE_VERSION, Scene, SceneError, Shape, StartPose};
+use super::scene::{Obstacle, SCENE_FORMAT, SCENE_VERSION, Scene, SceneError, Shape, StartPose};
+use crate::base::Aabb;
 
 /// A scene whose bounds are the mesh's bounding box (extended to at least 3 m tall above its
 /// floor), with the start at the freest point 1.5 m above the floor and the target region the

@@ -15,7 +15,7 @@ pub struct SceneInfo {
     /// Scene name.
     pub name: String,
     /// Flyable box.
-    pub bounds: super::scene::Aabb,
+    pub bounds: crate::base::Aabb,
     /// Its volume (m³).
     pub volume_m3: f64,
     /// Obstacles by shape type.

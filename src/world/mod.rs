@@ -6,16 +6,16 @@
 //! its success rate needs a precise check on every frame and on the interpolated path between
 //! frames. [`World`] holds the exact geometry (parry3d), [`SdfGrid`] the sampled field.
 
-pub mod generate;
 pub mod geometry;
 pub mod import;
 pub mod info;
 pub mod mesh;
-pub mod plot;
 pub mod scene;
 pub mod sdf;
+pub mod sdf_figure;
 pub mod tessellate;
+pub mod venues;
 
-pub use geometry::{Body, CheckReport, Collision, FramesFile, World};
-pub use scene::{Aabb, Obstacle, Scene, SceneError, Shape, StartPose};
+pub use geometry::{Body, CheckReport, Collision, World};
+pub use scene::{Obstacle, Scene, SceneError, Shape, StartPose};
 pub use sdf::{SdfError, SdfGrid};

@@ -5,41 +5,13 @@ use std::path::{Path, PathBuf};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::base::Aabb;
 use crate::io::{FileError, read_json};
 
 /// Format tag of scene files.
 pub const SCENE_FORMAT: &str = "aerodm.scene";
 /// Current scene file version.
 pub const SCENE_VERSION: u32 = 1;
-
-/// An axis-aligned box.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Aabb {
-    /// Lower corner (m).
-    pub min: [f64; 3],
-    /// Upper corner (m).
-    pub max: [f64; 3],
-}
-
-impl Aabb {
-    /// Lower corner.
-    pub fn lo(&self) -> Vector3<f64> {
-        Vector3::from(self.min)
-    }
-    /// Upper corner.
-    pub fn hi(&self) -> Vector3<f64> {
-        Vector3::from(self.max)
-    }
-    /// Whether `p` lies inside (boundary included).
-    pub fn contains(&self, p: &Vector3<f64>) -> bool {
-        (0..3).all(|k| p[k] >= self.min[k] && p[k] <= self.max[k])
-    }
-    /// Volume (m³).
-    pub fn volume(&self) -> f64 {
-        (0..3).map(|k| self.max[k] - self.min[k]).product()
-    }
-}
 
 /// A suggested start pose.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -291,14 +291,16 @@ pub fn cache_key(scene_text: &[u8], meshes: &[Vec<u8>], resolution: f64, padding
     h.finalize().into()
 }
 
-/// The folder of cached fields: `$XDG_CACHE_HOME/aerodm/sdf` or `~/.cache/aerodm/sdf`.
+impl crate::base::DistanceField for SdfGrid {
+    fn value_grad(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+        SdfGrid::value_grad(self, p)
+    }
+}
+
+/// The folder of cached fields: `sdf` in [`crate::io::user_dir`]'s cache folder
+/// (`~/.cache/aerodm/sdf` on Linux), else `.cache/aerodm/sdf` here.
 pub fn cache_dir() -> PathBuf {
-    std::env::var_os("XDG_CACHE_HOME")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
-        .unwrap_or_else(|| PathBuf::from(".cache"))
-        .join("aerodm")
-        .join("sdf")
+    crate::io::user_dir(crate::io::UserDir::Cache).unwrap_or_else(|| PathBuf::from(".cache/aerodm")).join("sdf")
 }
 
 /// Loads a scene's field from the cache or builds and caches it. Returns the field and whether

@@ -15,8 +15,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::mesh::{RenderPart, TriangleMesh};
-use super::scene::{Aabb, Obstacle, SCENE_FORMAT, SCENE_VERSION, Scene, Shape, StartPose};
+use super::scene::{Obstacle, SCENE_FORMAT, SCENE_VERSION, Scene, Shape, StartPose};
 use super::tessellate::tessellate;
+use crate::base::Aabb;
 
 /// The venues the generator knows.
 pub const VENUES: [&str; 4] = ["forest", "factory", "workshop", "room"];

@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
 
-use super::stats::Dataset;
-use super::{NO_ACTION, Primitive, frame_pos, frame_rot};
+use super::manifest::Dataset;
+use super::{NO_ACTION, Primitive};
+use crate::base::{frame_pos, frame_rot};
 use crate::io::FileError;
 use crate::maneuver::classify::Classifier;
 use crate::plot::{Canvas, View, colors};
@@ -96,7 +97,7 @@ pub fn plot(ds: &Dataset, classifier: &Classifier, out: &Path) -> Result<Vec<Pat
                 t[1],
                 t[2],
                 p.length,
-                classifier.classify_primitive(&p)
+                classifier.classify(&p.flown_frames())
             );
             draw_primitive(&mut cv, (cx, cy, pw, ph), &p, &title, 3);
         }

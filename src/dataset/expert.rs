@@ -19,7 +19,8 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use super::store::{ChunkInfo, Records, StoreError, TrajectoryRecord, read_chunk, read_chunk_info, write_chunk};
-use super::{DT, HISTORY, HORIZON, NO_ACTION, Primitive, Sampled};
+use super::{HISTORY, HORIZON, NO_ACTION, Primitive};
+use crate::base::{DT, Frames};
 use crate::flight::Quadrotor;
 use crate::io::{FileError, read_json, write_json};
 use crate::maneuver::design::{Design, DesignRules, Placement3, design, design_transit};
@@ -352,7 +353,7 @@ pub fn demonstrate(
         return Demonstration { primitives: Vec::new(), record, trajectory: None };
     }
     let placed = d.place.place(&sol.trajectory);
-    let Some(sampled) = Sampled::from_trajectory(&placed, &problem.vehicle) else {
+    let Some(sampled) = Frames::from_trajectory(&placed, &problem.vehicle) else {
         record.passed = false;
         record.failed.push("singular attitude at a frame".into());
         return Demonstration { primitives: Vec::new(), record, trajectory: None };
@@ -414,7 +415,7 @@ pub fn chunk_name(c: usize) -> String {
 }
 
 /// Generates (or resumes) the dataset in `dir`; returns the manifest written at the end.
-pub fn generate(dir: &Path, cfg: &GenerateConfig) -> Result<super::stats::Manifest, GenerateError> {
+pub fn generate(dir: &Path, cfg: &GenerateConfig) -> Result<super::manifest::Manifest, GenerateError> {
     std::fs::create_dir_all(dir).map_err(|e| FileError::Write { path: dir.to_path_buf(), source: e })?;
     let gen_path = dir.join("generator.json");
     let hash = cfg.hash();
@@ -516,7 +517,7 @@ pub fn generate(dir: &Path, cfg: &GenerateConfig) -> Result<super::stats::Manife
             ),
         );
     }
-    let manifest = super::stats::build_manifest(dir, cfg)?;
+    let manifest = super::manifest::build_manifest(dir, cfg)?;
     write_json(&dir.join("manifest.json"), &manifest, true)?;
     Ok(manifest)
 }

@@ -17,12 +17,11 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::sampler::{Conditions, Model, SampleError, truncate};
+use crate::base::{DT, ErrorStats, Frame, frame_body_z, frame_pos, stats};
+use crate::dataset::Primitive;
 use crate::dataset::store::Records;
-use crate::dataset::{DT, Frame, Primitive, frame_body_z, frame_pos};
 use crate::flight::rotation::r6_to_matrix;
 use crate::maneuver::classify::{Classifier, Features};
-
-pub use crate::eval::{ErrorStats, stats};
 
 /// Transition metrics.
 #[derive(Debug, Clone, Serialize)]
@@ -182,10 +181,9 @@ pub fn transitions(prims: &[Primitive], samples: &[Vec<Frame>]) -> Transition {
         let h3 = frame_pos(&p.history[3]);
         let predicted = h4 + (h4 - h3);
         dp.push((frame_pos(&s[0]) - predicted).norm());
-        let r0 = crate::dataset::frame_rot(&p.history[4]);
-        let r1 = crate::dataset::frame_rot(&s[0]);
-        let c = (((r0.transpose() * r1).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
-        da.push(c.acos());
+        let r0 = crate::base::frame_rot(&p.history[4]);
+        let r1 = crate::base::frame_rot(&s[0]);
+        da.push(crate::flight::rotation::rotation_angle(&r0, &r1));
     }
     let share = |v: &[f64], t: f64| v.iter().filter(|x| **x <= t).count() as f64 / v.len().max(1) as f64;
     Transition {
@@ -207,7 +205,7 @@ pub fn thrust_angles(frames: &[Frame]) -> Vec<f64> {
             continue;
         }
         let z = frame_body_z(&w[1]);
-        out.push(acc.normalize().dot(&z).clamp(-1.0, 1.0).acos().to_degrees());
+        out.push(crate::flight::rotation::angle_between(&acc.normalize(), &z).to_degrees());
     }
     out
 }
@@ -400,7 +398,7 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::FRAME_DIM;
+    use crate::base::FRAME_DIM;
 
     #[test]
     fn percentiles_and_thrust_angles() {

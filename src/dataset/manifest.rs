@@ -5,9 +5,10 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::generate::{DATASET_FORMAT, GENERATOR_VERSION, GenerateConfig, GenerateError, GeneratorFile, chunk_name};
+use super::expert::{DATASET_FORMAT, GENERATOR_VERSION, GenerateConfig, GenerateError, GeneratorFile, chunk_name};
 use super::store::{ChunkInfo, Records, read_chunk};
-use super::{FRAME_DIM, HISTORY, HORIZON, NO_ACTION};
+use super::{HISTORY, HORIZON, NO_ACTION};
+use crate::base::FRAME_DIM;
 use crate::flight::Quadrotor;
 use crate::io::{FileError, read_json};
 use crate::maneuver::classify::{Classifier, NONE};
@@ -255,7 +256,7 @@ impl Dataset {
                 what: "manifest and generator.json describe different configurations".into(),
             });
         }
-        let (records, chunks) = super::generate::read_all(dir, &generator.config)?;
+        let (records, chunks) = super::expert::read_all(dir, &generator.config)?;
         for (c, i) in chunks.iter().enumerate() {
             if i.config_hash != manifest.config_hash {
                 return Err(GenerateError::Store(super::store::StoreError::Corrupt {
@@ -327,7 +328,7 @@ pub fn stats(ds: &Dataset, classifier: &Classifier) -> Stats {
     };
     let r = &ds.records;
     let predicted: Vec<String> =
-        (0..r.len()).into_par_iter().map(|i| classifier.classify_primitive(&r.get(i)).to_string()).collect();
+        (0..r.len()).into_par_iter().map(|i| classifier.classify(&r.get(i).flown_frames()).to_string()).collect();
     let mut confusion: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
     let mut lengths: BTreeMap<String, Vec<u32>> = BTreeMap::new();
     for i in 0..r.len() {
