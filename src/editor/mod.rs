@@ -43,8 +43,9 @@ use crate::routine::Routine;
 use crate::world::World;
 
 /// The order of the editor's work within a frame's `Update`: input becomes edits, files are
-/// read and written, the planner hears the panels and is asked for what changed, the camera
-/// follows, and the scene is drawn from the result. The panels run in egui's pass after
+/// read and written, the camera takes a requested view (framing what the document holds at the
+/// start of the frame) and follows the drone, the planner hears the panels and is asked for what
+/// changed, and the scene is drawn from the result. The panels run in egui's pass after
 /// `Update`; what they send is applied by the next frame's [`EditorSet::Plan`].
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum EditorSet {
@@ -52,10 +53,10 @@ pub enum EditorSet {
     Input,
     /// File dialogs, autosave, the window title.
     Files,
-    /// Planner commands, plan requests and their results.
-    Plan,
     /// The viewport camera.
     Camera,
+    /// Planner commands, plan requests and their results.
+    Plan,
     /// The venue, the routine and the drone.
     Draw,
 }
@@ -73,7 +74,7 @@ impl Plugin for CorePlugin {
             .init_resource::<ViewRequest>()
             .configure_sets(
                 Update,
-                (EditorSet::Input, EditorSet::Files, EditorSet::Plan, EditorSet::Camera, EditorSet::Draw).chain(),
+                (EditorSet::Input, EditorSet::Files, EditorSet::Camera, EditorSet::Plan, EditorSet::Draw).chain(),
             );
     }
 }
