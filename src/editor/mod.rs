@@ -211,8 +211,8 @@ pub struct Launch {
     pub routine: Option<PathBuf>,
     /// The venue of a new routine (a name in `scenes/` or a path).
     pub scene: String,
-    /// Start with the flights proposed by the model in this directory (else the optimizer,
-    /// with the shipped model one click away).
+    /// The model that proposes the flights (else the shipped one; the optimizer's layouts when
+    /// neither loads).
     pub model: Option<PathBuf>,
 }
 
@@ -241,7 +241,7 @@ fn initial_doc(routine: Option<&Path>, scene: &str, quad: Quadrotor) -> Result<D
 
 /// Opens the editor window (blocks until it is closed).
 pub fn run(launch: Launch) -> Result<()> {
-    let doc = initial_doc(launch.routine.as_deref(), &launch.scene, Quadrotor::default())?;
+    let mut doc = initial_doc(launch.routine.as_deref(), &launch.scene, Quadrotor::default())?;
     let planner = match &launch.model {
         Some(dir) => {
             let mut p = Planner::default();
@@ -254,6 +254,11 @@ pub fn run(launch: Launch) -> Result<()> {
         }
         None => Planner::with_shipped_model(),
     };
+    if let Err(why) = &planner.model {
+        // Said once where the user looks; the proposer menu keeps the reason on the disabled entry.
+        doc.message
+            .get_or_insert_with(|| format!("The model did not load, so the optimizer lays out the flights: {why}"));
+    }
     let mut app = App::new();
     app.add_plugins(DefaultPlugins.set(WindowPlugin {
         primary_window: Some(Window {

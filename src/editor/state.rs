@@ -315,10 +315,13 @@ impl Default for Planner {
 }
 
 impl Planner {
-    /// A planner with the shipped model (`weights/`) loaded, or the reason it is not.
+    /// A planner with the shipped model (`weights/`) loaded and proposing the flights, or the
+    /// optimizer's layouts proposing with the reason the model did not load.
     pub fn with_shipped_model() -> Planner {
         let dir = crate::io::shipped("weights");
-        Planner { model: Model::load(&dir).map(Arc::new).map_err(|e| e.to_string()), ..Planner::default() }
+        let model = Model::load(&dir).map(Arc::new).map_err(|e| e.to_string());
+        let proposer = if model.is_ok() { Proposer::Model } else { Proposer::Optimizer };
+        Planner { model, proposer, ..Planner::default() }
     }
 }
 

@@ -16,7 +16,8 @@ pub struct EditArgs {
     /// The venue of a new routine (a name in `scenes/`, or a scene file).
     #[arg(long, default_value = "factory")]
     scene: String,
-    /// Start with the flights proposed by the model in this directory.
+    /// The model that proposes the flights (default: the shipped `weights/`; the optimizer lays
+    /// them out when no model loads).
     #[arg(long)]
     model: Option<PathBuf>,
 }
