@@ -19,7 +19,7 @@
 //! * a routine end to end — [`plan`] (primitives from the model or the layouts, chained, then
 //!   keyframes, corridors and hierarchical MINCO post-processing);
 //! * on top — [`eval`] (the paper's experiments), `editor` (the Bevy + egui app; feature
-//!   `editor`), [`bench`] (what `aerodm bench` times).
+//!   `editor`), [`mod@bench`] (what `aerodm bench` times).
 //!
 //! Everything but `editor` builds without Bevy.
 

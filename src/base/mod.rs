@@ -1,7 +1,7 @@
 //! The plain data every stage shares, below all of them: frames and their files
 //! ([`frames`]), a trajectory end's state ([`boundary`]), boxes ([`aabb`]) and convex polytopes
 //! ([`polytope`]), the z-up ↔ y-up axes map ([`axes`]), the distance field the optimizer and the guidance see ([`field`]) and the one
-//! distribution summary of the reports ([`stats`]). It depends on [`crate::flight`] and
+//! distribution summary of the reports ([`mod@stats`]). It depends on [`crate::flight`] and
 //! [`crate::minco`] only (to sample a trajectory into frames).
 
 pub mod aabb;

@@ -2,7 +2,7 @@
 //! surface point is from its nearest sample, so a polytope kept `inflate` away from every
 //! sample is provably `inflate − cover` away from the exact geometry.
 //!
-//! Every obstacle's surface is triangulated (primitive shapes by [`tessellate`], meshes as they
+//! Every obstacle's surface is triangulated (primitive shapes by [`crate::world::tessellate`], meshes as they
 //! are) and each triangle is sampled in rows parallel to its longest edge at most `spacing`
 //! apart, with samples at most `spacing` apart along each row (so thin, tall triangles such as
 //! a trunk's sides cost what their area needs). `cover` adds the tessellation's sagitta: how

@@ -1,11 +1,11 @@
 //! Safe flight corridors: convex polytopes of free space covering a path, from FIRI.
 //!
 //! - [`lp`]: Seidel's LP for the small programs (Chebyshev centers, intersections).
-//! - [`polytope`]: H-polytope operations on the shared [`Polytope`] type.
+//! - [`polytope`]: H-polytope operations on the shared [`crate::base::Polytope`] type.
 //! - [`cloud`]: the venue's obstacle surfaces as samples with a proven cover distance.
-//! - [`firi`]: one polytope around a seed segment, and the MVIE.
+//! - [`mod@firi`]: one polytope around a seed segment, and the MVIE.
 //!
-//! [`Corridor::along`] walks a path (the frames of a primitive) as Aerobatic-Planner does
+//! [`CorridorBuilder::along`] walks a path (the frames of a primitive) as Aerobatic-Planner does
 //! (`docs/reference/algorithms.md` §3.4): the first polytope is seeded at the first segment; when a frame
 //! leaves the current polytope, the next is seeded at the segment from the last frame inside
 //! to that frame, so consecutive polytopes share a frame and always intersect. A polytope is

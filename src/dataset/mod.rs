@@ -1,6 +1,6 @@
 //! The expert dataset of aerobatic primitives (paper Sec. III-B, V-A).
 //!
-//! **Frames.** A frame is `x = [s, p, r] ∈ R¹⁰` every [`DT`] = 0.1 s: the padding flag `s`
+//! **Frames.** A frame is `x = [s, p, r] ∈ R¹⁰` every [`crate::base::DT`] = 0.1 s: the padding flag `s`
 //! (0 real, 1 padding), the position `p` and the continuous 6-D rotation `r` (the first two
 //! columns of `R_wb`, [`crate::flight::rotation::matrix_to_r6`]).
 //!

@@ -1,5 +1,5 @@
 //! The fast path of the denoiser: each transformer block, and the final layer norm, as one
-//! candle custom op with a hand-written backward pass over the [`kernels`](super::kernels).
+//! candle custom op with a hand-written backward pass over the [`super::kernels`].
 //!
 //! Why a whole block: candle's CPU backend runs every elementwise op as a separate pass
 //! through memory with its own thread hand-off, its composite layer norm and softmax take

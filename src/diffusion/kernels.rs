@@ -11,7 +11,7 @@ use rayon::prelude::*;
 
 /// Which compilation of the elementwise kernels runs. Only [`Kernels::detect`] can select a
 /// SIMD level, after checking that the CPU has it, so holding a value is the proof that its
-/// instructions are available (what makes the `unsafe` calls in [`multiversion!`] sound).
+/// instructions are available (what makes the `unsafe` calls in `multiversion!` sound).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Kernels(Level);
 
@@ -302,7 +302,7 @@ fn ln_bwd_rows(
 
 multiversion!(
     #[allow(clippy::too_many_arguments)]
-    /// See [`ln_bwd_rows`].
+    /// See `ln_bwd_rows`.
     ln_bwd_slice => ln_bwd_rows(gy: &[f32], x: &[f32], d: usize, mean: &[f32], rstd: &[f32], w: &[f32], gx: &mut [f32], accumulate: bool, gw: &mut [f32], gb: &mut [f32], tmp: &mut [f32])
 );
 

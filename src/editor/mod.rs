@@ -5,7 +5,7 @@
 //! [`ViewportPlugin`] (cameras), [`InputPlugin`] (mouse and keys), [`PanelsPlugin`] (egui),
 //! [`PlanningPlugin`] (the background planner), [`FilesPlugin`] (open, save, autosave, title),
 //! [`venue::VenuePlugin`] and [`routine_view::RoutineViewPlugin`] (drawing) and
-//! [`HeadlessCapturePlugin`] (the offscreen screenshot) — whose systems run in the
+//! `HeadlessCapturePlugin` (the offscreen screenshot) — whose systems run in the
 //! [`EditorSet`]s, in that set order. The document is plain data ([`crate::routine`]); input and
 //! panels turn into edits on it (and [`state::PlannerCommand`]s to the planner), and the scene
 //! is drawn from it.

@@ -2,7 +2,7 @@
 //! and reports render. [`collision`]: the paper's Table I (guided, checked generation and its
 //! ablations in cluttered venues) and its report. [`guidance`]: the sweep behind the guidance
 //! defaults. [`postprocess`]: noisy expert primitives through post-processing and simulated
-//! flight. [`stats`]: the one distribution summary the reports and benchmarks use.
+//! flight. [`crate::base::stats()`]: the one distribution summary the reports and benchmarks use.
 
 pub mod collision;
 pub mod guidance;
