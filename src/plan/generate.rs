@@ -124,6 +124,12 @@ impl FrameChain {
         self.starts.len()
     }
 
+    /// The chain of its first `k` primitives (all of it when it has no more).
+    pub fn first(&self, k: usize) -> FrameChain {
+        let Some(&end) = self.starts.get(k) else { return self.clone() };
+        FrameChain { pos: self.pos[..end].to_vec(), r6: self.r6[..end].to_vec(), starts: self.starts[..k].to_vec() }
+    }
+
     /// Frames `from..` with their times (the start frame, `HISTORY − 1`, at t = 0).
     pub fn timed(&self, from: usize) -> Vec<(f64, Vector3<f64>)> {
         (from..self.pos.len()).map(|i| ((i as f64 - (HISTORY - 1) as f64) * DT, self.pos[i])).collect()
@@ -288,6 +294,9 @@ pub struct Generated {
     pub outcomes: Vec<PrimitiveOutcome>,
     /// The frames file.
     pub frames: FramesFile,
+    /// The seed generator's state at the start of each primitive and after the last: what
+    /// [`generate_from`] resumes from.
+    rng_before: Vec<ChaCha8Rng>,
 }
 
 /// Progress of a generation.
@@ -416,6 +425,27 @@ pub fn generate(
     settings: &GenerateSettings,
     library: &Library,
     classifier: &Classifier,
+    on_event: impl FnMut(Event<'_>) -> ControlFlow<()>,
+) -> Result<Generated, GenerateError> {
+    generate_from(model, world, routine, settings, library, classifier, None, on_event)
+}
+
+/// [`generate`], resuming from the first `k` primitives of an earlier generation `(earlier, k)`:
+/// they are kept as they are (their frames, outcomes and the seed generator's state after them)
+/// and primitives `k..` are generated. The result is bit-identical to a fresh [`generate`] of
+/// `routine` when the earlier generation was made by the same model, venue and settings from a
+/// routine whose start, seed and first `k` primitives are those of `routine` — the caller's
+/// promise (the editor knows the first primitive an edit changed). A `k` beyond what the earlier
+/// generation holds resumes from all of it.
+#[allow(clippy::too_many_arguments)]
+pub fn generate_from(
+    model: &Model,
+    world: &World,
+    routine: &Routine,
+    settings: &GenerateSettings,
+    library: &Library,
+    classifier: &Classifier,
+    resume: Option<(&Generated, usize)>,
     mut on_event: impl FnMut(Event<'_>) -> ControlFlow<()>,
 ) -> Result<Generated, GenerateError> {
     validate(routine, world, model, settings)?;
@@ -423,7 +453,20 @@ pub fn generate(
     let mut track = FrameChain::hover(Vector3::from(routine.start.pos), routine.start.yaw);
     let mut outcomes = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(routine.seed);
-    for (i, p) in routine.primitives.iter().enumerate() {
+    let mut rng_before = Vec::new();
+    let mut from = 0;
+    if let Some((g, k)) = resume {
+        let k = k.min(g.outcomes.len()).min(routine.primitives.len());
+        if k > 0 {
+            track = g.track.first(k);
+            outcomes = g.outcomes[..k].to_vec();
+            rng_before = g.rng_before[..k].to_vec();
+            rng = g.rng_before[k].clone();
+            from = k;
+        }
+    }
+    for (i, p) in routine.primitives.iter().enumerate().skip(from) {
+        rng_before.push(rng.clone());
         let action = if settings.action && p.maneuver != ANY { model.action_id(&p.maneuver) } else { None };
         let ask = Ask { target: Vector3::from(p.target), action };
         // The side asked of a mirrored maneuver, and the maneuver's local y axis in the world
@@ -541,5 +584,6 @@ pub fn generate(
     let names =
         outcomes.iter().map(|o| if o.requested == ANY { o.classified.clone() } else { o.requested.clone() }).collect();
     let frames = track.frames_file(&world.scene.name, names, routine.seed);
-    Ok(Generated { track, outcomes, frames })
+    rng_before.push(rng);
+    Ok(Generated { track, outcomes, frames, rng_before })
 }

@@ -13,7 +13,7 @@ use aerodm::diffusion::train::Normalizer;
 use aerodm::eval::collision::{Seams, seams};
 use aerodm::maneuver::Library;
 use aerodm::maneuver::classify::Classifier;
-use aerodm::plan::generate::{Event, FrameChain, GenerateError, GenerateSettings, generate};
+use aerodm::plan::generate::{Event, FrameChain, GenerateError, GenerateSettings, Generated, generate, generate_from};
 use aerodm::routine::{Primitive, Routine};
 use aerodm::world::{Scene, World};
 use nalgebra::Vector3;
@@ -667,4 +667,47 @@ fn the_shipped_model_flies_the_wall_ride_on_the_side_asked() {
         let d = lean(&g.frames.positions).expect("the kept wall ride leans sideways");
         assert_eq!(d < 0.0, mirrored, "mirrored {mirrored}: first sideways lean {d:.2} (left of travel > 0)");
     }
+}
+
+#[test]
+fn resuming_after_an_edit_keeps_the_prefix_and_equals_a_fresh_generation() {
+    let dir = tempfile::tempdir().unwrap();
+    let (m, w, mut r) = tiny_setup(dir.path());
+    r.primitives.push(Primitive { target: [14.0, 2.0, 2.0], maneuver: "any".into(), mirrored: None });
+    let lib = Library::builtin().unwrap();
+    let c = Classifier::new(&lib);
+    let s = GenerateSettings { batch: 6, ..Default::default() };
+    let go = |r: &Routine, resume: Option<(&Generated, usize)>| {
+        let mut sampled = Vec::new();
+        let g = generate_from(&m, &w, r, &s, &lib, &c, resume, |e| {
+            if let Event::Step { primitive, .. } = e
+                && !sampled.contains(&primitive)
+            {
+                sampled.push(primitive);
+            }
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        (g, sampled)
+    };
+    let (a, _) = go(&r, None);
+    // The second primitive's target moves: the first is kept, the second and third regenerate.
+    let mut edited = r.clone();
+    edited.primitives[1].target = [11.0, -1.5, 2.5];
+    let (fresh, _) = go(&edited, None);
+    let (resumed, sampled) = go(&edited, Some((&a, 1)));
+    assert_eq!(sampled, vec![1, 2], "only the edited primitive and those after it are sampled");
+    assert_eq!(resumed.frames, fresh.frames, "resumed = a fresh generation of the edited routine");
+    assert_eq!(resumed.outcomes, fresh.outcomes);
+    let first = a.track.starts[1];
+    assert_eq!(resumed.track.pos[..first], a.track.pos[..first], "the first primitive bit-identical");
+    assert_ne!(resumed.track.pos[first..], a.track.pos[first..], "the edited ones regenerated");
+    // Resuming from everything of an unchanged routine samples nothing and changes nothing.
+    let (same, sampled) = go(&r, Some((&a, 99)));
+    assert!(sampled.is_empty(), "{sampled:?}");
+    assert_eq!(same.frames, a.frames);
+    // Undo: the original routine resumed from the edited generation's first primitive is the
+    // original generation again.
+    let (undone, _) = go(&r, Some((&resumed, 1)));
+    assert_eq!(undone.frames, a.frames);
 }
