@@ -295,6 +295,44 @@ pub struct Planner {
     pub model: Result<Arc<Model>, String>,
     /// How the model generates.
     pub generate: GenerateSettings,
+    /// The last routine the model generated in full, with what it was made from; shared with the
+    /// worker that writes it.
+    last: Arc<Mutex<Option<LastGeneration>>>,
+}
+
+/// A finished generation and everything that determined it: a later request resumes from the
+/// primitives it still shares with the document ([`LastGeneration::shared`]).
+#[derive(Clone)]
+struct LastGeneration {
+    routine: Routine,
+    world: Arc<World>,
+    model: Arc<Model>,
+    settings: GenerateSettings,
+    generated: Arc<crate::plan::generate::Generated>,
+}
+
+impl LastGeneration {
+    /// How many leading primitives of `routine` this generation made exactly as a fresh one
+    /// would: all the primitives they share in order, when the venue, the model, the settings,
+    /// the start and the seed are the same (else 0).
+    fn shared(&self, routine: &Routine, world: &Arc<World>, model: &Arc<Model>, settings: &GenerateSettings) -> usize {
+        let same = Arc::ptr_eq(&self.world, world)
+            && Arc::ptr_eq(&self.model, model)
+            && self.settings == *settings
+            && self.routine.start == routine.start
+            && self.routine.seed == routine.seed;
+        if !same {
+            return 0;
+        }
+        self.routine.primitives.iter().zip(&routine.primitives).take_while(|(a, b)| a == b).count()
+    }
+}
+
+/// The frames of each primitive of a chain (world positions, from the frame it starts at).
+fn per_primitive(track: &crate::plan::generate::FrameChain) -> Vec<Vec<nalgebra::Vector3<f64>>> {
+    (0..track.primitives())
+        .map(|i| track.pos[track.starts[i] - 1..track.starts.get(i + 1).copied().unwrap_or(track.pos.len())].to_vec())
+        .collect()
 }
 
 impl Default for Planner {
@@ -310,6 +348,7 @@ impl Default for Planner {
             proposer: Proposer::Optimizer,
             model: Err("no model loaded".into()),
             generate: GenerateSettings::default(),
+            last: Arc::new(Mutex::new(None)),
         }
     }
 }
@@ -331,45 +370,65 @@ fn run_generate(
     tx: &Sender<PlanMsg>,
     revision: u64,
     routine: &Routine,
-    world: &World,
+    world: &Arc<World>,
     library: &Library,
     quad: &Quadrotor,
-    model: &Model,
+    model: &Arc<Model>,
     settings: &PreviewSettings,
     generate: &GenerateSettings,
     cancel: &AtomicBool,
+    last: &Mutex<Option<LastGeneration>>,
 ) {
     if routine.primitives.is_empty() {
         return;
     }
-    let _ = tx.send(PlanMsg::Started(revision, Some(0)));
+    // Resume from what the last generation shares with this routine: those primitives are kept
+    // bit-identical and drawn at once; the first one that differs and all after it regenerate.
+    let earlier = last.lock().ok().and_then(|l| l.clone());
+    let keep = earlier.as_ref().map_or(0, |l| l.shared(routine, world, model, generate));
+    let resume = earlier.as_ref().filter(|_| keep > 0).map(|l| (&*l.generated, keep));
+    if let Some((g, k)) = resume {
+        let _ = tx.send(PlanMsg::Generated(revision, per_primitive(&g.track.first(k))));
+    }
+    let _ = tx.send(PlanMsg::Started(revision, (keep < routine.primitives.len()).then_some(keep)));
     let classifier = crate::maneuver::classify::Classifier::new(library);
-    let result = crate::plan::generate::generate(model, world, routine, generate, library, &classifier, |e| {
-        if cancel.load(Ordering::Relaxed) {
-            return std::ops::ControlFlow::Break(());
-        }
-        match e {
-            Event::Step { primitive, k, .. } => {
-                let _ = tx.send(PlanMsg::Step(revision, primitive, k));
+    let result =
+        crate::plan::generate::generate_from(model, world, routine, generate, library, &classifier, resume, |e| {
+            if cancel.load(Ordering::Relaxed) {
+                return std::ops::ControlFlow::Break(());
             }
-            Event::Primitive { primitive, track } => {
-                let per: Vec<Vec<nalgebra::Vector3<f64>>> = (0..track.primitives())
-                    .map(|i| {
-                        track.pos[track.starts[i] - 1..track.starts.get(i + 1).copied().unwrap_or(track.pos.len())]
-                            .to_vec()
-                    })
-                    .collect();
-                let _ = tx.send(PlanMsg::Generated(revision, per));
-                let _ = tx.send(PlanMsg::Started(
-                    revision,
-                    (primitive + 1 < routine.primitives.len()).then_some(primitive + 1),
-                ));
+            match e {
+                Event::Step { primitive, k, .. } => {
+                    let _ = tx.send(PlanMsg::Step(revision, primitive, k));
+                }
+                Event::Primitive { primitive, track } => {
+                    let _ = tx.send(PlanMsg::Generated(revision, per_primitive(track)));
+                    let _ = tx.send(PlanMsg::Started(
+                        revision,
+                        (primitive + 1 < routine.primitives.len()).then_some(primitive + 1),
+                    ));
+                }
             }
-        }
-        std::ops::ControlFlow::Continue(())
-    });
+            std::ops::ControlFlow::Continue(())
+        });
     let g = match result {
-        Ok(g) => g,
+        Ok(g) => {
+            if keep == routine.primitives.len() {
+                // Nothing was sampled: the kept chain is the whole routine.
+                let _ = tx.send(PlanMsg::Generated(revision, per_primitive(&g.track)));
+            }
+            let g = Arc::new(g);
+            if let Ok(mut l) = last.lock() {
+                *l = Some(LastGeneration {
+                    routine: routine.clone(),
+                    world: world.clone(),
+                    model: model.clone(),
+                    settings: *generate,
+                    generated: g.clone(),
+                });
+            }
+            g
+        }
         Err(crate::plan::generate::GenerateError::Cancelled) => return,
         Err(e) => {
             let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
@@ -437,8 +496,8 @@ pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner
     if let Some(c) = planner.cancel.take() {
         c.store(true, Ordering::Relaxed);
     }
-    // The model regenerates the whole routine (seeded per primitive in order, so an unchanged
-    // prefix comes out the same).
+    // The model resumes from the primitives its last generation shares with the document
+    // (run_generate); its frames are not per-primitive plans, so none are kept here.
     let model = match (planner.proposer, &planner.model) {
         (Proposer::Model, Ok(m)) => Some(m.clone()),
         _ => None,
@@ -468,9 +527,10 @@ pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner
         doc.revision,
     );
     if let Some(m) = model {
-        let generate = planner.generate;
-        let run =
-            move || run_generate(&tx, revision, &routine, &world, &library, &quad, &m, &settings, &generate, &cancel);
+        let (generate, last) = (planner.generate, planner.last.clone());
+        let run = move || {
+            run_generate(&tx, revision, &routine, &world, &library, &quad, &m, &settings, &generate, &cancel, &last)
+        };
         if planner.blocking {
             run();
         } else {
@@ -579,4 +639,61 @@ pub struct ViewOptions {
     pub help: bool,
     /// Height (m) of the working plane clicks land on when they miss the venue.
     pub plane_height: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::routine::{ANY, Primitive};
+
+    /// The planner's two systems over a document in the factory, with the shipped model proposing
+    /// (blocking, small batches).
+    fn app(targets: &[[f64; 3]]) -> App {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let world = World::load(&root.join("scenes/factory.json")).unwrap();
+        let library = Library::builtin().unwrap();
+        let mut routine = Routine::new("factory", &world);
+        routine.start.pos = [2.0, 6.5, 1.5];
+        routine.primitives =
+            targets.iter().map(|t| Primitive { target: *t, maneuver: ANY.into(), mirrored: None }).collect();
+        let doc = Doc::new(routine, None, Arc::new(world), Arc::new(library), Quadrotor::default());
+        let mut planner = Planner::with_shipped_model();
+        assert!(planner.model.is_ok(), "the shipped model loads");
+        assert_eq!(planner.proposer, Proposer::Model, "the model proposes by default");
+        planner.blocking = true;
+        planner.generate.batch = 4;
+        let mut app = App::new();
+        app.insert_resource(doc)
+            .insert_resource(planner)
+            .init_resource::<Plans>()
+            .init_resource::<Time>()
+            .add_systems(Update, (request_plans, receive_plans).chain());
+        app
+    }
+
+    #[test]
+    fn an_edit_regenerates_from_the_primitive_it_changed_and_keeps_the_ones_before() {
+        let mut app = app(&[[6.0, 6.5, 2.0], [10.0, 6.0, 2.5], [14.0, 6.5, 2.0]]);
+        app.update();
+        let before = app.world().resource::<Plans>().generated.clone();
+        assert_eq!(before.len(), 3, "every primitive generated");
+        // Move the third target 1 m: the first two primitives stay bit-identical.
+        {
+            let mut doc = app.world_mut().resource_mut::<Doc>();
+            let from = doc.routine.primitives[2].target;
+            doc.edit(Edit::SetTarget { index: 2, from, to: [from[0], from[1] + 1.0, from[2]] }, None);
+        }
+        app.update();
+        let after = app.world().resource::<Plans>().generated.clone();
+        assert_eq!(after.len(), 3);
+        assert_eq!(after[..2], before[..2], "the primitives before the edit are kept as they were");
+        assert_ne!(after[2], before[2], "the edited one regenerated");
+        // Undo: the routine as it was, and the flight as it was.
+        {
+            let mut doc = app.world_mut().resource_mut::<Doc>();
+            doc.undo();
+        }
+        app.update();
+        assert_eq!(app.world().resource::<Plans>().generated, before, "undo gives the earlier flight back");
+    }
 }
