@@ -295,10 +295,16 @@ pub struct Planner {
     pub model: Result<Arc<Model>, String>,
     /// How the model generates.
     pub generate: GenerateSettings,
-    /// The last routine the model generated in full, with what it was made from; shared with the
-    /// worker that writes it.
-    last: Arc<Mutex<Option<LastGeneration>>>,
+    /// The routines the model generated lately, with what they were made from and their
+    /// post-processed flights; shared with the workers that fill it.
+    cache: Arc<Mutex<Vec<LastGeneration>>>,
+    /// Primitives the model has sampled since the planner was made (each kept or resumed one is
+    /// not counted): what an edit recomputed.
+    pub sampled_primitives: Arc<std::sync::atomic::AtomicUsize>,
 }
+
+/// Generations kept for undo, redo and states seen before.
+const CACHED_GENERATIONS: usize = 16;
 
 /// A finished generation and everything that determined it: a later request resumes from the
 /// primitives it still shares with the document ([`LastGeneration::shared`]).
@@ -309,6 +315,8 @@ struct LastGeneration {
     model: Arc<Model>,
     settings: GenerateSettings,
     generated: Arc<crate::plan::generate::Generated>,
+    /// Its post-processed flight, with the vehicle and preview settings it was made with.
+    post: Option<(Quadrotor, PreviewSettings, Arc<(PostResult, Vec<FlownSample>)>)>,
 }
 
 impl LastGeneration {
@@ -348,7 +356,8 @@ impl Default for Planner {
             proposer: Proposer::Optimizer,
             model: Err("no model loaded".into()),
             generate: GenerateSettings::default(),
-            last: Arc::new(Mutex::new(None)),
+            cache: Arc::new(Mutex::new(Vec::new())),
+            sampled_primitives: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
         }
     }
 }
@@ -377,15 +386,28 @@ fn run_generate(
     settings: &PreviewSettings,
     generate: &GenerateSettings,
     cancel: &AtomicBool,
-    last: &Mutex<Option<LastGeneration>>,
+    cache: &Mutex<Vec<LastGeneration>>,
+    sampled: &std::sync::atomic::AtomicUsize,
 ) {
     if routine.primitives.is_empty() {
         return;
     }
-    // Resume from what the last generation shares with this routine: those primitives are kept
-    // bit-identical and drawn at once; the first one that differs and all after it regenerate.
-    let earlier = last.lock().ok().and_then(|l| l.clone());
-    let keep = earlier.as_ref().map_or(0, |l| l.shared(routine, world, model, generate));
+    // Resume from the cached generation that shares the most primitives with this routine:
+    // those are kept bit-identical and drawn at once; the first one that differs and all after
+    // it regenerate. The same routine again (undo, redo, a state seen before) is served whole,
+    // its post-processed flight too when the vehicle and settings are the same.
+    let (earlier, keep) = cache
+        .lock()
+        .ok()
+        .and_then(|c| c.iter().map(|l| (l.clone(), l.shared(routine, world, model, generate))).max_by_key(|(_, k)| *k))
+        .map_or((None, 0), |(l, k)| (Some(l), k));
+    if let Some(l) = earlier.as_ref().filter(|l| keep == routine.primitives.len() && l.routine == *routine)
+        && let Some((_, _, post)) = l.post.as_ref().filter(|(q, s, _)| q == quad && s == settings)
+    {
+        let _ = tx.send(PlanMsg::Generated(revision, per_primitive(&l.generated.track)));
+        let _ = tx.send(PlanMsg::Post(revision, Box::new(post.0.clone()), post.1.clone()));
+        return;
+    }
     let resume = earlier.as_ref().filter(|_| keep > 0).map(|l| (&*l.generated, keep));
     if let Some((g, k)) = resume {
         let _ = tx.send(PlanMsg::Generated(revision, per_primitive(&g.track.first(k))));
@@ -402,6 +424,7 @@ fn run_generate(
                     let _ = tx.send(PlanMsg::Step(revision, primitive, k));
                 }
                 Event::Primitive { primitive, track } => {
+                    sampled.fetch_add(1, Ordering::Relaxed);
                     let _ = tx.send(PlanMsg::Generated(revision, per_primitive(track)));
                     let _ = tx.send(PlanMsg::Started(
                         revision,
@@ -418,14 +441,20 @@ fn run_generate(
                 let _ = tx.send(PlanMsg::Generated(revision, per_primitive(&g.track)));
             }
             let g = Arc::new(g);
-            if let Ok(mut l) = last.lock() {
-                *l = Some(LastGeneration {
-                    routine: routine.clone(),
-                    world: world.clone(),
-                    model: model.clone(),
-                    settings: *generate,
-                    generated: g.clone(),
-                });
+            if let Ok(mut c) = cache.lock() {
+                c.retain(|l| l.routine != *routine);
+                c.insert(
+                    0,
+                    LastGeneration {
+                        routine: routine.clone(),
+                        world: world.clone(),
+                        model: model.clone(),
+                        settings: *generate,
+                        generated: g.clone(),
+                        post: None,
+                    },
+                );
+                c.truncate(CACHED_GENERATIONS);
             }
             g
         }
@@ -439,6 +468,11 @@ fn run_generate(
     match preview::post_process_frames(&g.frames, world, quad, settings, &routine.scene) {
         Ok(post) => {
             let flown = sample_flown(&post, world);
+            if let Ok(mut c) = cache.lock()
+                && let Some(l) = c.iter_mut().find(|l| Arc::ptr_eq(&l.generated, &g))
+            {
+                l.post = Some((*quad, *settings, Arc::new((post.clone(), flown.clone()))));
+            }
             let _ = tx.send(PlanMsg::Post(revision, Box::new(post), flown));
         }
         Err(e) => {
@@ -496,7 +530,7 @@ pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner
     if let Some(c) = planner.cancel.take() {
         c.store(true, Ordering::Relaxed);
     }
-    // The model resumes from the primitives its last generation shares with the document
+    // The model resumes from the cached generation that shares the most with the document
     // (run_generate); its frames are not per-primitive plans, so none are kept here.
     let model = match (planner.proposer, &planner.model) {
         (Proposer::Model, Ok(m)) => Some(m.clone()),
@@ -527,9 +561,11 @@ pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner
         doc.revision,
     );
     if let Some(m) = model {
-        let (generate, last) = (planner.generate, planner.last.clone());
+        let (generate, cache, sampled) = (planner.generate, planner.cache.clone(), planner.sampled_primitives.clone());
         let run = move || {
-            run_generate(&tx, revision, &routine, &world, &library, &quad, &m, &settings, &generate, &cancel, &last)
+            run_generate(
+                &tx, revision, &routine, &world, &library, &quad, &m, &settings, &generate, &cancel, &cache, &sampled,
+            )
         };
         if planner.blocking {
             run();
@@ -675,8 +711,12 @@ mod tests {
     fn an_edit_regenerates_from_the_primitive_it_changed_and_keeps_the_ones_before() {
         let mut app = app(&[[6.0, 6.5, 2.0], [10.0, 6.0, 2.5], [14.0, 6.5, 2.0]]);
         app.update();
+        let sampled = app.world().resource::<Planner>().sampled_primitives.clone();
+        let count = || sampled.load(Ordering::Relaxed);
         let before = app.world().resource::<Plans>().generated.clone();
+        let post_before = app.world().resource::<Plans>().post.as_ref().map(|p| p.trajectory.clone());
         assert_eq!(before.len(), 3, "every primitive generated");
+        assert_eq!(count(), 3);
         // Move the third target 1 m: the first two primitives stay bit-identical.
         {
             let mut doc = app.world_mut().resource_mut::<Doc>();
@@ -688,12 +728,18 @@ mod tests {
         assert_eq!(after.len(), 3);
         assert_eq!(after[..2], before[..2], "the primitives before the edit are kept as they were");
         assert_ne!(after[2], before[2], "the edited one regenerated");
+        assert_eq!(count(), 4, "only the edited primitive was sampled");
         // Undo: the routine as it was, and the flight as it was.
-        {
-            let mut doc = app.world_mut().resource_mut::<Doc>();
-            doc.undo();
-        }
+        app.world_mut().resource_mut::<Doc>().undo();
         app.update();
         assert_eq!(app.world().resource::<Plans>().generated, before, "undo gives the earlier flight back");
+        assert_eq!(count(), 4, "…from the cache, with nothing sampled");
+        let post_undone = app.world().resource::<Plans>().post.as_ref().map(|p| p.trajectory.clone());
+        assert!(post_before.is_some() && post_undone == post_before, "and its post-processed flight");
+        // Redo: the edited state, again from the cache.
+        app.world_mut().resource_mut::<Doc>().redo();
+        app.update();
+        assert_eq!(app.world().resource::<Plans>().generated, after);
+        assert_eq!(count(), 4);
     }
 }
