@@ -221,6 +221,8 @@ pub enum PlanStatus {
     },
     /// Failed, with the reason.
     Failed(String),
+    /// Cancelled by the user; the next edit (or "Plan again") plans anew.
+    Cancelled,
 }
 
 /// A message from the planning thread.
@@ -251,6 +253,10 @@ pub enum PlannerCommand {
     Proposer(Proposer),
     /// Samples per primitive of the model.
     Batch(usize),
+    /// Stop the planning under way (within one denoising step or optimizer stage).
+    Cancel,
+    /// Plan the whole routine again.
+    Replan,
 }
 
 /// Applies the panels' [`PlannerCommand`]s: the whole routine is planned again after any that
@@ -258,10 +264,23 @@ pub enum PlannerCommand {
 pub fn apply_planner_commands(
     mut doc: ResMut<Doc>,
     mut planner: ResMut<Planner>,
+    mut plans: ResMut<Plans>,
     mut commands: MessageReader<PlannerCommand>,
 ) {
     for c in commands.read() {
         let changed = match *c {
+            PlannerCommand::Cancel => {
+                if let Some(flag) = planner.cancel.take() {
+                    flag.store(true, Ordering::Relaxed);
+                }
+                if matches!(plans.status, PlanStatus::Running { .. }) {
+                    plans.status = PlanStatus::Cancelled;
+                    // What the stopped worker had sent, or still sends, is for no revision shown.
+                    plans.revision = u64::MAX;
+                }
+                false
+            }
+            PlannerCommand::Replan => true,
             PlannerCommand::Proposer(p) if p != planner.proposer => {
                 planner.proposer = p;
                 true
@@ -741,5 +760,35 @@ mod tests {
         app.update();
         assert_eq!(app.world().resource::<Plans>().generated, after);
         assert_eq!(count(), 4);
+    }
+    #[test]
+    fn a_cancelled_plan_stops_ignores_what_the_worker_still_sends_and_plans_again_when_asked() {
+        let mut app = app(&[[6.0, 6.5, 2.0]]);
+        app.add_message::<PlannerCommand>();
+        app.add_systems(Update, apply_planner_commands.before(request_plans));
+        app.update();
+        assert!(matches!(app.world().resource::<Plans>().status, PlanStatus::Done { .. }));
+        // A plan under way (as the non-blocking worker leaves it), cancelled by the panels.
+        let flag = Arc::new(AtomicBool::new(false));
+        app.world_mut().resource_mut::<Planner>().cancel = Some(flag.clone());
+        let revision = {
+            let mut plans = app.world_mut().resource_mut::<Plans>();
+            plans.status = PlanStatus::Running { primitive: Some(0), since: 0.0, step: Some(3) };
+            plans.revision
+        };
+        app.world_mut().write_message(PlannerCommand::Cancel);
+        app.update();
+        assert!(flag.load(Ordering::Relaxed), "the worker is told to stop");
+        assert_eq!(app.world().resource::<Plans>().status, PlanStatus::Cancelled);
+        // A step the worker sent before it stopped changes nothing.
+        let tx = app.world().resource::<Planner>().tx.clone();
+        tx.send(PlanMsg::Step(revision, 0, 2)).unwrap();
+        app.update();
+        assert_eq!(app.world().resource::<Plans>().status, PlanStatus::Cancelled);
+        // "Plan again" plans the routine anew.
+        app.world_mut().write_message(PlannerCommand::Replan);
+        app.update();
+        assert!(matches!(app.world().resource::<Plans>().status, PlanStatus::Done { .. }));
+        assert_eq!(app.world().resource::<Plans>().generated.len(), 1);
     }
 }

@@ -119,9 +119,11 @@ pub fn panels(
         }
     }
     files.show_dialogs(&mut root, &mut doc);
-    egui::Panel::bottom("status")
-        .exact_size(22.0)
-        .show(&mut root, |ui| status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }));
+    egui::Panel::bottom("status").exact_size(22.0).show(&mut root, |ui| {
+        let mut asks = Vec::new();
+        status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }, &mut asks);
+        to_planner.write_batch(asks);
+    });
     egui::Panel::bottom("timeline")
         .exact_size(240.0)
         .show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback));
@@ -556,6 +558,7 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
         ui.label(match &plans.status {
             PlanStatus::Running { .. } => "planning…",
             PlanStatus::Failed(_) => "no flight: planning failed (see the status bar)",
+            PlanStatus::Cancelled => "no flight: planning was cancelled (see the status bar)",
             _ => "add targets to plan a flight",
         });
         return;
@@ -627,7 +630,19 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
 }
 
 /// `fps`: `None` in headless renders, which show nothing that depends on the clock.
-fn status_bar(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, fps: Option<f64>) {
+fn status_bar(
+    ui: &mut egui::Ui,
+    doc: &Doc,
+    plans: &Plans,
+    fps: Option<f64>,
+    asks: &mut Vec<super::state::PlannerCommand>,
+) {
+    use super::state::PlannerCommand;
+    let cancel = |ui: &mut egui::Ui, asks: &mut Vec<PlannerCommand>| {
+        if ui.small_button("Cancel").on_hover_text("Stop planning; the next edit plans again").clicked() {
+            asks.push(PlannerCommand::Cancel);
+        }
+    };
     ui.horizontal(|ui| {
         let n = doc.issues.len();
         if n == 0 {
@@ -652,14 +667,23 @@ fn status_bar(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, fps: Option<f64>) {
                     doc.routine.primitives.len(),
                     k
                 ));
+                cancel(ui, asks);
             }
             PlanStatus::Running { primitive: Some(i), .. } => {
                 ui.spinner();
                 ui.label(format!("optimizing primitive {} of {}", i + 1, doc.routine.primitives.len()));
+                cancel(ui, asks);
             }
             PlanStatus::Running { primitive: None, .. } => {
                 ui.spinner();
                 ui.label("post-processing (corridor, hierarchical MINCO)");
+                cancel(ui, asks);
+            }
+            PlanStatus::Cancelled => {
+                ui.label("planning cancelled");
+                if ui.small_button("Plan again").clicked() {
+                    asks.push(PlannerCommand::Replan);
+                }
             }
             PlanStatus::Done { seconds } => {
                 if let Some(post) = &plans.post {
@@ -914,7 +938,7 @@ mod tests {
         let mut playback = Playback::default();
         let mut h = Harness::builder().with_size(egui::vec2(900.0, 400.0)).build_ui_state(
             move |ui, st: &mut State| {
-                egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, &st.doc, &st.plans, None));
+                egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, &st.doc, &st.plans, None, &mut st.asks));
                 bottom_panel(ui, &st.doc, &st.plans, &mut st.sel, &mut playback);
             },
             st,
@@ -924,6 +948,32 @@ mod tests {
         h.get_by_label_contains(
             "planning failed: frame 48 (primitive 0) is 0.030 m from obstacle \"partition 1 left\"",
         );
+    }
+
+    #[test]
+    fn planning_under_way_can_be_cancelled_and_started_again() {
+        use super::super::state::PlannerCommand;
+        let mut st = state(&[[4.0, 0.0, 2.0]]);
+        st.plans.status = PlanStatus::Running { primitive: Some(0), since: 0.0, step: Some(12) };
+        let mut h = Harness::builder().with_size(egui::vec2(900.0, 100.0)).build_ui_state(
+            |ui, st: &mut State| {
+                egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, &st.doc, &st.plans, None, &mut st.asks));
+            },
+            st,
+        );
+        // The spinner repaints every frame: step instead of running to rest.
+        h.run_steps(2);
+        h.get_by_label_contains("sampling primitive 1 of 1 (denoising step 12)");
+        h.get_by_label("Cancel").click();
+        h.run_steps(2);
+        assert_eq!(h.state().asks, [PlannerCommand::Cancel]);
+        h.state_mut().asks.clear();
+        h.state_mut().plans.status = PlanStatus::Cancelled;
+        h.run();
+        h.get_by_label("planning cancelled");
+        h.get_by_label("Plan again").click();
+        h.run();
+        assert_eq!(h.state().asks, [PlannerCommand::Replan]);
     }
 
     #[test]
