@@ -514,12 +514,6 @@ impl History {
         Some(edit)
     }
 
-    /// The id of the current state: equal ids are equal documents (as far as this history's
-    /// edits go), whichever way the state was reached.
-    pub fn state(&self) -> u64 {
-        self.state
-    }
-
     /// Whether there is something to undo / redo.
     pub fn can_undo(&self) -> bool {
         !self.undo.is_empty()

@@ -418,7 +418,10 @@ fn run_generate(
     let (earlier, keep) = cache
         .lock()
         .ok()
-        .and_then(|c| c.iter().map(|l| (l.clone(), l.shared(routine, world, model, generate))).max_by_key(|(_, k)| *k))
+        .and_then(|c| {
+            let (l, k) = c.iter().map(|l| (l, l.shared(routine, world, model, generate))).max_by_key(|(_, k)| *k)?;
+            Some((l.clone(), k))
+        })
         .map_or((None, 0), |(l, k)| (Some(l), k));
     if let Some(l) = earlier.as_ref().filter(|l| keep == routine.primitives.len() && l.routine == *routine)
         && let Some((_, _, post)) = l.post.as_ref().filter(|(q, s, _)| q == quad && s == settings)
@@ -455,10 +458,6 @@ fn run_generate(
         });
     let g = match result {
         Ok(g) => {
-            if keep == routine.primitives.len() {
-                // Nothing was sampled: the kept chain is the whole routine.
-                let _ = tx.send(PlanMsg::Generated(revision, per_primitive(&g.track)));
-            }
             let g = Arc::new(g);
             if let Ok(mut c) = cache.lock() {
                 c.retain(|l| l.routine != *routine);

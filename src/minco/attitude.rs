@@ -107,7 +107,7 @@ impl<'a> AttitudeTrack<'a> {
         let traj = self.traj;
         sample_times(traj.duration(), dt).map(move |t| {
             let (piece, local) = traj.locate(t);
-            Sample { piece, local, state: traj.state(t), flat: self.flat_output(t) }
+            Sample { piece, local, state: traj.state_in_piece(piece, local, t), flat: self.flat_output(t) }
         })
     }
 

@@ -171,6 +171,12 @@ impl Trajectory {
             return State { t, pos: z, vel: z, acc: z, jerk: z, snap: z };
         }
         let (i, tl) = self.locate(t);
+        self.state_in_piece(i, tl, t)
+    }
+
+    /// The state at local time `tl` of piece `i` (at global time `t`): [`Trajectory::state`]
+    /// for a caller that has located the piece already.
+    pub fn state_in_piece(&self, i: usize, tl: f64, t: f64) -> State {
         let p = &self.pieces[i];
         State {
             t,

@@ -435,7 +435,7 @@ pub fn generate(
 /// and primitives `k..` are generated. The result is bit-identical to a fresh [`generate`] of
 /// `routine` when the earlier generation was made by the same model, venue and settings from a
 /// routine whose start, seed and first `k` primitives are those of `routine` — the caller's
-/// promise (the editor knows the first primitive an edit changed). A `k` beyond what the earlier
+/// promise (the editor's planner compares all of them before it resumes). A `k` beyond what the earlier
 /// generation holds resumes from all of it.
 #[allow(clippy::too_many_arguments)]
 pub fn generate_from(

@@ -576,27 +576,21 @@ impl SpatialTemporal {
             if tau.norm() < 1e-9 {
                 continue;
             }
-            if !limits_on {
+            let ga = if limits_on {
+                let Some((f, ga)) =
+                    constraints::keyframe_attitude(&tau, &zr, cos_funnel, st.weight_attitude, mu, st.chi_attitude)
+                else {
+                    continue;
+                };
+                cost += f[0];
+                cost += f[1];
+                ga
+            } else {
                 let f_ref = 0.5 * (self.quad.thrust_min + self.quad.thrust_max);
                 let (f, ga) = constraints::keyframe_seed(&tau, &zr, f_ref, st.weight_seed);
                 cost += f;
-                add_basis(
-                    &mut self.gc[m * i..m * (i + 1)],
-                    &self.ff,
-                    ti,
-                    &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros()],
-                    1.0,
-                );
-                self.gt[i] += ga.dot(&jr);
-                continue;
-            }
-            let Some((f, ga)) =
-                constraints::keyframe_attitude(&tau, &zr, cos_funnel, st.weight_attitude, mu, st.chi_attitude)
-            else {
-                continue;
+                ga
             };
-            cost += f[0];
-            cost += f[1];
             add_basis(
                 &mut self.gc[m * i..m * (i + 1)],
                 &self.ff,
