@@ -46,6 +46,21 @@ pub struct Primitive {
     /// that switching the maneuver back keeps the choice.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mirrored: Option<bool>,
+    /// The primitive's own seed: with the routine's seed and its place, it seeds the model's
+    /// samples for this primitive alone (*Reroll* changes it; 0 when absent).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub seed: u64,
+}
+
+impl Primitive {
+    /// Fly `maneuver` to `target`, on the maneuver's own side, with seed 0.
+    pub fn new(target: [f64; 3], maneuver: &str) -> Primitive {
+        Primitive { target, maneuver: maneuver.into(), mirrored: None, seed: 0 }
+    }
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 fn any() -> String {
@@ -345,6 +360,15 @@ pub enum Edit {
         /// After.
         to: Option<bool>,
     },
+    /// Change a primitive's own seed ([`Primitive::seed`]: *Reroll*).
+    SetSeed {
+        /// Which primitive.
+        index: usize,
+        /// Before.
+        from: u64,
+        /// After.
+        to: u64,
+    },
     /// Change the start.
     SetStart {
         /// Before.
@@ -381,6 +405,7 @@ impl Edit {
             Edit::SetTarget { index, from, to } => Edit::SetTarget { index, from: to, to: from },
             Edit::SetManeuver { index, from, to } => Edit::SetManeuver { index, from: to, to: from },
             Edit::SetMirrored { index, from, to } => Edit::SetMirrored { index, from: to, to: from },
+            Edit::SetSeed { index, from, to } => Edit::SetSeed { index, from: to, to: from },
             Edit::SetStart { from, to } => Edit::SetStart { from: to, to: from },
             Edit::Rename { from, to } => Edit::Rename { from: to, to: from },
         }
@@ -393,7 +418,8 @@ impl Edit {
             | Edit::Remove { index, .. }
             | Edit::SetTarget { index, .. }
             | Edit::SetManeuver { index, .. }
-            | Edit::SetMirrored { index, .. } => *index,
+            | Edit::SetMirrored { index, .. }
+            | Edit::SetSeed { index, .. } => *index,
             Edit::Move { from, to } => *from.min(to),
             Edit::SetStart { .. } => 0,
             Edit::Rename { .. } => usize::MAX,
@@ -434,6 +460,10 @@ impl Edit {
             },
             Edit::SetMirrored { index, to, .. } => match r.primitives.get_mut(*index) {
                 Some(p) => p.mirrored = *to,
+                None => return fail(format!("index {index} ≥ {n} primitives")),
+            },
+            Edit::SetSeed { index, to, .. } => match r.primitives.get_mut(*index) {
+                Some(p) => p.seed = *to,
                 None => return fail(format!("index {index} ≥ {n} primitives")),
             },
             Edit::SetStart { to, .. } => r.start = *to,
@@ -559,7 +589,12 @@ mod tests {
             scene: "factory".into(),
             start: Start { pos: [1.0, 0.0, 1.5], yaw: 0.0 },
             primitives: (0..3)
-                .map(|i| Primitive { target: [3.0 * (i + 1) as f64, 0.0, 2.0], maneuver: ANY.into(), mirrored: None })
+                .map(|i| Primitive {
+                    target: [3.0 * (i + 1) as f64, 0.0, 2.0],
+                    maneuver: ANY.into(),
+                    mirrored: None,
+                    seed: 0,
+                })
                 .collect(),
             seed: 0,
         }
@@ -571,7 +606,12 @@ mod tests {
         let edits = vec![
             Edit::Insert {
                 index: 1,
-                primitive: Primitive { target: [0.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None },
+                primitive: Primitive {
+                    target: [0.0, 1.0, 2.0],
+                    maneuver: "power_loop".into(),
+                    mirrored: None,
+                    seed: 0,
+                },
             },
             Edit::Remove { index: 2, primitive: base.primitives[2].clone() },
             Edit::Move { from: 0, to: 2 },

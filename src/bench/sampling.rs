@@ -29,7 +29,7 @@ pub fn run(m: &Model, dir: &Path, scene: &str, world: &World, batches: &[usize])
         let ask = Ask { target: tg[0], action: None };
         let time = |guided: bool| -> anyhow::Result<f64> {
             let t = std::time::Instant::now();
-            step(m, &venue, &copies, ask, guided.then_some(&g), 1, |_| ControlFlow::Continue(()))?;
+            step(m, &venue, &copies, ask, guided.then_some(&g), 1, |_, _| ControlFlow::Continue(()))?;
             Ok(t.elapsed().as_secs_f64())
         };
         let guided = time(true)?;
@@ -45,14 +45,8 @@ pub fn run(m: &Model, dir: &Path, scene: &str, world: &World, batches: &[usize])
     let lib = Library::builtin()?;
     let classifier = Classifier::new(&lib);
     let mut routine = Routine::new(scene, world);
-    routine.primitives = tg
-        .iter()
-        .map(|p| crate::routine::Primitive {
-            target: [p.x, p.y, p.z],
-            maneuver: crate::routine::ANY.into(),
-            mirrored: None,
-        })
-        .collect();
+    routine.primitives =
+        tg.iter().map(|p| crate::routine::Primitive::new([p.x, p.y, p.z], crate::routine::ANY)).collect();
     let settings = GenerateSettings::default();
     let t = std::time::Instant::now();
     let r = generate_routine(m, world, &routine, &settings, &lib, &classifier, |_| ControlFlow::Continue(()));

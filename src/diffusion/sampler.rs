@@ -406,6 +406,22 @@ impl Model {
     }
 }
 
+impl Model {
+    /// A denoising step's estimate x̂⁰ (what `sample_guided`'s `on_step` sees: normalized,
+    /// `[b, HORIZON, FRAME_DIM]`) as each sample's real frames ([`truncate`]d), relative to its
+    /// origin: what a live view draws while the samples denoise.
+    pub fn frames_of(&self, x0: &Tensor) -> Result<Vec<Vec<Frame>>, SampleError> {
+        let mut v = x0.flatten_all()?.to_vec1::<f32>()?;
+        self.file.normalizer.frames_from_unit(&mut v);
+        Ok(v.chunks(HORIZON * FRAME_DIM)
+            .map(|s| {
+                let f: Vec<Frame> = s.chunks(FRAME_DIM).map(|f| std::array::from_fn(|j| f[j])).collect();
+                truncate(&f).to_vec()
+            })
+            .collect())
+    }
+}
+
 /// The DDPM chain for x⁰-prediction, generic over the network (`predict(x_k, k) → x̂⁰`, all
 /// in normalized space, `[b, HORIZON, FRAME_DIM]`): from `x_{T−1} ~ N(0, I)`, each step clamps
 /// `x̂⁰` to the data's box, takes the posterior mean `μ`, guides it if the step is guided, and

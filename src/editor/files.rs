@@ -412,11 +412,7 @@ mod tests {
         let library = Library::load(&root.join("assets/maneuvers")).unwrap();
         let mut r = Routine::new("room", &world);
         r.name = "mine".into();
-        r.primitives.push(crate::routine::Primitive {
-            target: [5.0, 0.0, 1.5],
-            maneuver: "barrel_roll".into(),
-            mirrored: None,
-        });
+        r.primitives.push(crate::routine::Primitive::new([5.0, 0.0, 1.5], "barrel_roll"));
         Doc::new(r, None, Arc::new(world), Arc::new(library), Quadrotor::default())
     }
 

@@ -143,10 +143,7 @@ fn add_at_cursor(
         target.z.clamp(b.min[2], b.max[2]),
     );
     let index = sel.primitive.map_or(doc.routine.primitives.len(), |i| i + 1).min(doc.routine.primitives.len());
-    doc.edit(
-        Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into(), mirrored: None } },
-        None,
-    );
+    doc.edit(Edit::Insert { index, primitive: Primitive::new(target.into(), ANY) }, None);
     sel.primitive = Some(index);
 }
 
@@ -193,6 +190,11 @@ pub fn shortcuts(
     }
     if keys.just_pressed(KeyCode::Delete) || keys.just_pressed(KeyCode::Backspace) {
         delete_selected(&mut doc, &mut sel);
+    }
+    if keys.just_pressed(KeyCode::KeyR)
+        && let Some(i) = sel.primitive
+    {
+        super::ui::reroll(&mut doc, i);
     }
     if keys.just_pressed(KeyCode::KeyM)
         && let Some(i) = sel.primitive

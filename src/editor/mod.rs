@@ -403,8 +403,10 @@ pub fn render(opts: &RenderOptions) -> Result<image::RgbaImage> {
     .add_plugins(EguiPlugin::default());
     let image = Image::new_target_texture(w, h, TextureFormat::Rgba8UnormSrgb, None);
     let handle = app.world_mut().resource_mut::<Assets<Image>>().add(image);
+    // Blocking and without the preview pass: one deterministic full-quality result per render.
     let mut planner = Planner::default();
     planner.blocking = true;
+    planner.preview_batch = 0;
     if let Some(dir) = &opts.model {
         planner.model = Ok(Arc::new(
             crate::diffusion::sampler::Model::load(dir)

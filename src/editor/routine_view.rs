@@ -134,8 +134,21 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
             .collect();
         gizmos.linestrip_gradient(pts);
     } else {
-        for g in &plans.generated {
-            gizmos.linestrip(g.iter().map(to_bevy).collect::<Vec<Vec3>>(), Color::srgba(0.55, 0.8, 1.0, 0.7));
+        // The model's frames: final ones bold, previews faint (their full-quality ones follow).
+        for (g, preview) in plans.generated.iter().zip(plans.generated_preview.iter().chain(std::iter::repeat(&false)))
+        {
+            let c = if *preview { Color::srgba(0.55, 0.8, 1.0, 0.35) } else { Color::srgba(0.55, 0.85, 1.0, 0.95) };
+            gizmos.linestrip(g.iter().map(to_bevy).collect::<Vec<Vec3>>(), c);
+        }
+        // The samples denoising now: each one's current estimate, faint; those the coarse
+        // check rejects in red.
+        if let Some(step) = &plans.step {
+            let alpha = if step.preview { 0.25 } else { 0.35 };
+            for (pts, rejected) in step.samples.iter().zip(&step.rejected).take(MAX_STREAMED) {
+                let c =
+                    if *rejected { Color::srgba(1.0, 0.3, 0.25, alpha) } else { Color::srgba(0.85, 0.9, 1.0, alpha) };
+                gizmos.linestrip(pts.iter().map(to_bevy).collect::<Vec<Vec3>>(), c);
+            }
         }
         for p in &plans.primitives {
             let pts: Vec<Vec3> = p.trajectory.sample(0.05).iter().map(|s| to_bevy(&s.pos)).collect();
@@ -146,6 +159,10 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
         }
     }
 }
+
+/// Samples of a streamed denoising step drawn at most (the rest change the picture little and
+/// cost the software rasterizer).
+const MAX_STREAMED: usize = 64;
 
 fn move_drone(
     plans: Res<Plans>,

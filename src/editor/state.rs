@@ -3,9 +3,8 @@
 //! [`Doc::edit`], [`Doc::undo`] and [`Doc::redo`] change the routine.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, Sender, channel};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use bevy::prelude::*;
@@ -14,8 +13,9 @@ use crate::diffusion::sampler::Model;
 use crate::flight::Quadrotor;
 use crate::maneuver::Library;
 use crate::plan::PostResult;
-use crate::plan::generate::{Event, GenerateSettings};
-use crate::plan::preview::{self, PreviewSettings, PrimitivePlan};
+use crate::plan::generate::GenerateSettings;
+use crate::plan::live::{Job, News, Update, Worker};
+use crate::plan::preview::{PreviewSettings, PrimitivePlan};
 use crate::routine::{Edit, History, Issue, Reach, Routine};
 use crate::world::World;
 
@@ -136,51 +136,7 @@ impl Doc {
     }
 }
 
-/// One instant of the flown trajectory (a [`crate::minco::Sample`] with its clearance), sampled
-/// once when it arrives (playback and plots read these instead of integrating the heading every
-/// frame).
-#[derive(Debug, Clone, Copy)]
-pub struct FlownSample {
-    /// Time (s).
-    pub t: f64,
-    /// Position (m).
-    pub pos: nalgebra::Vector3<f64>,
-    /// Speed (m/s).
-    pub speed: f64,
-    /// Attitude (body to world).
-    pub rot: nalgebra::Matrix3<f64>,
-    /// Mass-normalized collective thrust (m/s²).
-    pub thrust: f64,
-    /// Body rates (rad/s).
-    pub omega: nalgebra::Vector3<f64>,
-    /// Signed distance (m) to the nearest obstacle.
-    pub clearance: f64,
-}
-
-/// Period (s) of [`FlownSample`]s.
-pub const FLOWN_DT: f64 = 0.01;
-
-/// Samples the flown attitude and the clearance of a post-processed routine every
-/// [`FLOWN_DT`] (on the planning thread, so drawing never queries the venue).
-pub fn sample_flown(post: &PostResult, world: &World) -> Vec<FlownSample> {
-    let traj = &post.trajectory;
-    let mut track = crate::minco::AttitudeTrack::new(traj, &post.vehicle);
-    track
-        .samples(FLOWN_DT)
-        .filter_map(|s| {
-            let o = s.flat?;
-            Some(FlownSample {
-                t: s.state.t,
-                pos: s.state.pos,
-                speed: s.state.vel.norm(),
-                rot: o.rotation,
-                thrust: o.thrust,
-                omega: o.omega,
-                clearance: world.signed_distance(&s.state.pos),
-            })
-        })
-        .collect()
-}
+pub use crate::plan::live::{FLOWN_DT, FlownSample, Proposer, Stage, StepView, sample_flown};
 
 /// What the background planner has made for the document.
 #[derive(Resource, Default)]
@@ -193,6 +149,12 @@ pub struct Plans {
     pub flown: Vec<FlownSample>,
     /// The model's frames so far (world positions), per generated primitive.
     pub generated: Vec<Vec<nalgebra::Vector3<f64>>>,
+    /// Per generated primitive, whether its frames are a preview (the full-quality ones follow).
+    pub generated_preview: Vec<bool>,
+    /// Per primitive of the routine, where planning is.
+    pub stages: Vec<Stage>,
+    /// The last denoising step streamed (every sample's current estimate), while sampling.
+    pub step: Option<StepView>,
     /// The revision the plans belong to.
     pub revision: u64,
     /// Planning status for the status bar.
@@ -225,26 +187,6 @@ pub enum PlanStatus {
     Cancelled,
 }
 
-/// A message from the planning thread.
-enum PlanMsg {
-    Primitive(u64, usize, Box<PrimitivePlan>),
-    Post(u64, Box<PostResult>, Vec<FlownSample>),
-    Failed(u64, String),
-    Started(u64, Option<usize>),
-    Step(u64, usize, usize),
-    Generated(u64, Vec<Vec<nalgebra::Vector3<f64>>>),
-}
-
-/// What proposes each primitive's flight.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Proposer {
-    /// The maneuver layouts, optimized one by one (no model; quick, deterministic).
-    #[default]
-    Optimizer,
-    /// The AeroDM model: batched, guided, collision-checked sampling chained by histories.
-    Model,
-}
-
 /// What the panels ask of the planner; [`apply_planner_commands`] carries it out (and re-plans
 /// the routine when it changes anything) before the plans are requested.
 #[derive(Message, Debug, Clone, Copy, PartialEq, Eq)]
@@ -270,9 +212,7 @@ pub fn apply_planner_commands(
     for c in commands.read() {
         let changed = match *c {
             PlannerCommand::Cancel => {
-                if let Some(flag) = planner.cancel.take() {
-                    flag.store(true, Ordering::Relaxed);
-                }
+                planner.worker.cancel();
                 if matches!(plans.status, PlanStatus::Running { .. }) {
                     plans.status = PlanStatus::Cancelled;
                     // What the stopped worker had sent, or still sends, is for no revision shown.
@@ -297,12 +237,12 @@ pub fn apply_planner_commands(
     }
 }
 
-/// The background planner: one thread per request, superseded (cancelled) by the next.
+/// The background planner: the editor's handle on the long-lived planning worker
+/// ([`crate::plan::live::Worker`]) and the settings jobs are made with.
 #[derive(Resource)]
 pub struct Planner {
-    tx: Sender<PlanMsg>,
-    rx: Mutex<Receiver<PlanMsg>>,
-    cancel: Option<Arc<AtomicBool>>,
+    /// The worker (its thread starts with the first job).
+    pub worker: Worker,
     started: Option<Instant>,
     /// Run planning on the calling thread (headless rendering: deterministic, no frame skew).
     pub blocking: bool,
@@ -312,71 +252,27 @@ pub struct Planner {
     pub proposer: Proposer,
     /// The model, if one loaded (else why not).
     pub model: Result<Arc<Model>, String>,
-    /// How the model generates.
+    /// How the model generates (full quality).
     pub generate: GenerateSettings,
-    /// The routines the model generated lately, with what they were made from and their
-    /// post-processed flights; shared with the workers that fill it.
-    cache: Arc<Mutex<Vec<LastGeneration>>>,
-    /// Primitives the model has sampled since the planner was made (each kept or resumed one is
-    /// not counted): what an edit recomputed.
-    pub sampled_primitives: Arc<std::sync::atomic::AtomicUsize>,
+    /// Samples per primitive of the fast preview drawn before the full-quality result (0: none).
+    pub preview_batch: usize,
 }
 
-/// Generations kept for undo, redo and states seen before.
-const CACHED_GENERATIONS: usize = 16;
-
-/// A finished generation and everything that determined it: a later request resumes from the
-/// primitives it still shares with the document ([`LastGeneration::shared`]).
-#[derive(Clone)]
-struct LastGeneration {
-    routine: Routine,
-    world: Arc<World>,
-    model: Arc<Model>,
-    settings: GenerateSettings,
-    generated: Arc<crate::plan::generate::Generated>,
-    /// Its post-processed flight, with the vehicle and preview settings it was made with.
-    post: Option<(Quadrotor, PreviewSettings, Arc<(PostResult, Vec<FlownSample>)>)>,
-}
-
-impl LastGeneration {
-    /// How many leading primitives of `routine` this generation made exactly as a fresh one
-    /// would: all the primitives they share in order, when the venue, the model, the settings,
-    /// the start and the seed are the same (else 0).
-    fn shared(&self, routine: &Routine, world: &Arc<World>, model: &Arc<Model>, settings: &GenerateSettings) -> usize {
-        let same = Arc::ptr_eq(&self.world, world)
-            && Arc::ptr_eq(&self.model, model)
-            && self.settings == *settings
-            && self.routine.start == routine.start
-            && self.routine.seed == routine.seed;
-        if !same {
-            return 0;
-        }
-        self.routine.primitives.iter().zip(&routine.primitives).take_while(|(a, b)| a == b).count()
-    }
-}
-
-/// The frames of each primitive of a chain (world positions, from the frame it starts at).
-fn per_primitive(track: &crate::plan::generate::FrameChain) -> Vec<Vec<nalgebra::Vector3<f64>>> {
-    (0..track.primitives())
-        .map(|i| track.pos[track.starts[i] - 1..track.starts.get(i + 1).copied().unwrap_or(track.pos.len())].to_vec())
-        .collect()
-}
+/// Samples per primitive of the editor's fast preview pass (see `BENCHMARKS.md`, "Editing
+/// through the model").
+pub const PREVIEW_BATCH: usize = 8;
 
 impl Default for Planner {
     fn default() -> Self {
-        let (tx, rx) = channel();
         Planner {
-            tx,
-            rx: Mutex::new(rx),
-            cancel: None,
+            worker: Worker::default(),
             started: None,
             blocking: false,
             settings: PreviewSettings::default(),
             proposer: Proposer::Optimizer,
             model: Err("no model loaded".into()),
             generate: GenerateSettings::default(),
-            cache: Arc::new(Mutex::new(Vec::new())),
-            sampled_primitives: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
+            preview_batch: PREVIEW_BATCH,
         }
     }
 }
@@ -390,244 +286,128 @@ impl Planner {
         let proposer = if model.is_ok() { Proposer::Model } else { Proposer::Optimizer };
         Planner { model, proposer, ..Planner::default() }
     }
-}
 
-/// Generates the routine with the model, then post-processes its frames.
-#[allow(clippy::too_many_arguments)]
-fn run_generate(
-    tx: &Sender<PlanMsg>,
-    revision: u64,
-    routine: &Routine,
-    world: &Arc<World>,
-    library: &Library,
-    quad: &Quadrotor,
-    model: &Arc<Model>,
-    settings: &PreviewSettings,
-    generate: &GenerateSettings,
-    cancel: &AtomicBool,
-    cache: &Mutex<Vec<LastGeneration>>,
-    sampled: &std::sync::atomic::AtomicUsize,
-) {
-    if routine.primitives.is_empty() {
-        return;
-    }
-    // Resume from the cached generation that shares the most primitives with this routine:
-    // those are kept bit-identical and drawn at once; the first one that differs and all after
-    // it regenerate. The same routine again (undo, redo, a state seen before) is served whole,
-    // its post-processed flight too when the vehicle and settings are the same.
-    let (earlier, keep) = cache
-        .lock()
-        .ok()
-        .and_then(|c| {
-            let (l, k) = c.iter().map(|l| (l, l.shared(routine, world, model, generate))).max_by_key(|(_, k)| *k)?;
-            Some((l.clone(), k))
-        })
-        .map_or((None, 0), |(l, k)| (Some(l), k));
-    if let Some(l) = earlier.as_ref().filter(|l| keep == routine.primitives.len() && l.routine == *routine)
-        && let Some((_, _, post)) = l.post.as_ref().filter(|(q, s, _)| q == quad && s == settings)
-    {
-        let _ = tx.send(PlanMsg::Generated(revision, per_primitive(&l.generated.track)));
-        let _ = tx.send(PlanMsg::Post(revision, Box::new(post.0.clone()), post.1.clone()));
-        return;
-    }
-    let resume = earlier.as_ref().filter(|_| keep > 0).map(|l| (&*l.generated, keep));
-    if let Some((g, k)) = resume {
-        let _ = tx.send(PlanMsg::Generated(revision, per_primitive(&g.track.first(k))));
-    }
-    let _ = tx.send(PlanMsg::Started(revision, (keep < routine.primitives.len()).then_some(keep)));
-    let classifier = crate::maneuver::classify::Classifier::new(library);
-    let result =
-        crate::plan::generate::generate_from(model, world, routine, generate, library, &classifier, resume, |e| {
-            if cancel.load(Ordering::Relaxed) {
-                return std::ops::ControlFlow::Break(());
-            }
-            match e {
-                Event::Step { primitive, k, .. } => {
-                    let _ = tx.send(PlanMsg::Step(revision, primitive, k));
-                }
-                Event::Primitive { primitive, track } => {
-                    sampled.fetch_add(1, Ordering::Relaxed);
-                    let _ = tx.send(PlanMsg::Generated(revision, per_primitive(track)));
-                    let _ = tx.send(PlanMsg::Started(
-                        revision,
-                        (primitive + 1 < routine.primitives.len()).then_some(primitive + 1),
-                    ));
-                }
-            }
-            std::ops::ControlFlow::Continue(())
-        });
-    let g = match result {
-        Ok(g) => {
-            let g = Arc::new(g);
-            if let Ok(mut c) = cache.lock() {
-                c.retain(|l| l.routine != *routine);
-                c.insert(
-                    0,
-                    LastGeneration {
-                        routine: routine.clone(),
-                        world: world.clone(),
-                        model: model.clone(),
-                        settings: *generate,
-                        generated: g.clone(),
-                        post: None,
-                    },
-                );
-                c.truncate(CACHED_GENERATIONS);
-            }
-            g
-        }
-        Err(crate::plan::generate::GenerateError::Cancelled) => return,
-        Err(e) => {
-            let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
-            return;
-        }
-    };
-    let _ = tx.send(PlanMsg::Started(revision, None));
-    match preview::post_process_frames(&g.frames, world, quad, settings, &routine.scene) {
-        Ok(post) => {
-            let flown = sample_flown(&post, world);
-            if let Ok(mut c) = cache.lock()
-                && let Some(l) = c.iter_mut().find(|l| Arc::ptr_eq(&l.generated, &g))
-            {
-                l.post = Some((*quad, *settings, Arc::new((post.clone(), flown.clone()))));
-            }
-            let _ = tx.send(PlanMsg::Post(revision, Box::new(post), flown));
-        }
-        Err(e) => {
-            let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
-        }
+    /// Primitives the model has sampled at full quality since the planner was made (kept,
+    /// resumed and served ones are not counted): what edits recomputed.
+    pub fn sampled_primitives(&self) -> usize {
+        self.worker.sampled.load(Ordering::Relaxed)
     }
 }
 
-fn run_plan(
-    tx: &Sender<PlanMsg>,
-    revision: u64,
-    routine: &Routine,
-    keep: Vec<PrimitivePlan>,
-    world: &World,
-    library: &Library,
-    quad: &Quadrotor,
-    settings: &PreviewSettings,
-    cancel: &AtomicBool,
-) {
-    if routine.primitives.is_empty() {
-        return;
-    }
-    let _ = tx.send(PlanMsg::Started(revision, Some(keep.len())));
-    let plans = preview::plan_primitives(routine, keep, library, world, quad, settings, cancel, &mut |i, p| {
-        let _ = tx.send(PlanMsg::Primitive(revision, i, Box::new(p.clone())));
-        let _ = tx.send(PlanMsg::Started(revision, (i + 1 < routine.primitives.len()).then_some(i + 1)));
-    });
-    let plans = match plans {
-        Ok(p) => p,
-        Err(preview::PreviewError::Cancelled) => return,
-        Err(e) => {
-            let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
-            return;
-        }
-    };
-    if cancel.load(Ordering::Relaxed) {
-        return;
-    }
-    let _ = tx.send(PlanMsg::Started(revision, None));
-    match preview::post_process(&plans, world, quad, settings, &routine.scene) {
-        Ok(post) => {
-            let flown = sample_flown(&post, world);
-            let _ = tx.send(PlanMsg::Post(revision, Box::new(post), flown));
-        }
-        Err(e) => {
-            let _ = tx.send(PlanMsg::Failed(revision, e.to_string()));
-        }
-    }
-}
-
-/// Starts planning when the document changed: primitives before the first changed one keep
-/// their plans, the rest are re-planned on a background thread that a newer change cancels.
+/// Starts planning when the document changed: the worker gets a job for the new revision
+/// (superseding the one under way); with the layouts, primitives before the first changed one
+/// keep their plans.
 pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner: ResMut<Planner>, time: Res<Time>) {
     let Some(from) = doc.dirty_from.take() else { return };
-    if let Some(c) = planner.cancel.take() {
-        c.store(true, Ordering::Relaxed);
-    }
-    // The model resumes from the cached generation that shares the most with the document
-    // (run_generate); its frames are not per-primitive plans, so none are kept here.
     let model = match (planner.proposer, &planner.model) {
         (Proposer::Model, Ok(m)) => Some(m.clone()),
         _ => None,
     };
+    // The model resumes from the worker's cached generations (frames, not per-primitive plans,
+    // so none are kept here); the layouts keep the plans before the first change.
     let keep_n = if model.is_some() { 0 } else { from.min(doc.routine.primitives.len()) };
     let keep: Vec<PrimitivePlan> = plans.primitives.iter().take(keep_n).cloned().collect();
     plans.primitives.truncate(keep.len());
     plans.post = None;
     plans.flown.clear();
-    plans.generated.clear();
+    plans.step = None;
     plans.revision = doc.revision;
+    plans.stages = vec![Stage::Waiting; doc.routine.primitives.len()];
+    if model.is_some() {
+        // Kept frames arrive with the job's first updates; until then the old ones stay drawn
+        // only where they are still right.
+        let n = from.min(plans.generated.len());
+        plans.generated.truncate(n);
+        plans.generated_preview.truncate(n);
+    } else {
+        plans.generated.clear();
+        plans.generated_preview.clear();
+    }
     if doc.routine.primitives.is_empty() {
+        planner.worker.cancel();
         plans.status = PlanStatus::Idle;
         return;
     }
     plans.status = PlanStatus::Running { primitive: Some(keep.len()), since: time.elapsed_secs_f64(), step: None };
-    let cancel = Arc::new(AtomicBool::new(false));
-    planner.cancel = Some(cancel.clone());
     planner.started = Some(Instant::now());
-    let (tx, routine, world, library, quad, settings, revision) = (
-        planner.tx.clone(),
-        doc.routine.clone(),
-        doc.world.clone(),
-        doc.library.clone(),
-        doc.quad,
-        planner.settings,
-        doc.revision,
-    );
-    if let Some(m) = model {
-        let (generate, cache, sampled) = (planner.generate, planner.cache.clone(), planner.sampled_primitives.clone());
-        let run = move || {
-            run_generate(
-                &tx, revision, &routine, &world, &library, &quad, &m, &settings, &generate, &cancel, &cache, &sampled,
-            )
-        };
-        if planner.blocking {
-            run();
-        } else {
-            std::thread::Builder::new().name("aerodm-generate".into()).spawn(run).expect("spawn the generation thread");
-        }
+    let job = Job {
+        revision: doc.revision,
+        routine: doc.routine.clone(),
+        world: doc.world.clone(),
+        library: doc.library.clone(),
+        quad: doc.quad,
+        preview: planner.settings,
+        generate: planner.generate,
+        model,
+        preview_batch: planner.preview_batch,
+        keep,
+    };
+    planner.worker.blocking = planner.blocking;
+    planner.worker.submit(job);
+}
+
+/// Applies one update of the worker to the plans (those of other revisions are dropped).
+pub fn apply_update(plans: &mut Plans, update: Update, now: f64, started: Option<Instant>) {
+    if update.revision != plans.revision {
         return;
     }
-    if planner.blocking {
-        run_plan(&tx, revision, &routine, keep, &world, &library, &quad, &settings, &cancel);
-    } else {
-        std::thread::Builder::new()
-            .name("aerodm-plan".into())
-            .spawn(move || run_plan(&tx, revision, &routine, keep, &world, &library, &quad, &settings, &cancel))
-            .expect("spawn the planning thread");
+    let since = |p: &Plans| if let PlanStatus::Running { since, .. } = p.status { since } else { now };
+    match update.news {
+        News::Started { kept } => {
+            plans.status = PlanStatus::Running { primitive: Some(kept), since: since(plans), step: None }
+        }
+        News::Kept(frames) => {
+            plans.generated_preview = vec![false; frames.len()];
+            plans.generated = frames;
+        }
+        News::Stage(i, stage) => {
+            if let Some(s) = plans.stages.get_mut(i) {
+                *s = stage;
+            }
+        }
+        News::Step(view) => {
+            plans.status =
+                PlanStatus::Running { primitive: Some(view.primitive), since: since(plans), step: Some(view.k) };
+            plans.step = Some(*view);
+        }
+        News::Frames { index, pos, preview } => {
+            if index < plans.generated.len() {
+                plans.generated[index] = pos;
+                plans.generated_preview[index] = preview;
+            } else if index == plans.generated.len() {
+                plans.generated.push(pos);
+                plans.generated_preview.push(preview);
+            }
+            plans.step = None;
+            plans.status = PlanStatus::Running { primitive: Some(index + 1), since: since(plans), step: None };
+        }
+        News::Planned(i, p) => {
+            plans.primitives.truncate(i);
+            plans.primitives.push(*p);
+            plans.status = PlanStatus::Running { primitive: Some(i + 1), since: since(plans), step: None };
+        }
+        News::PostProcessing => {
+            plans.step = None;
+            plans.status = PlanStatus::Running { primitive: None, since: since(plans), step: None };
+        }
+        News::Flight(f) => {
+            plans.post = Some(f.post.clone());
+            plans.flown = f.flown.clone();
+            plans.step = None;
+            plans.status = PlanStatus::Done { seconds: started.map_or(0.0, |s| s.elapsed().as_secs_f64()) };
+        }
+        News::Failed { reason, .. } => {
+            plans.step = None;
+            plans.status = PlanStatus::Failed(reason);
+        }
     }
 }
 
 /// Takes what the planner has sent (never blocks); drops results of superseded revisions.
 pub fn receive_plans(mut plans: ResMut<Plans>, planner: Res<Planner>, time: Res<Time>) {
-    let Ok(rx) = planner.rx.lock() else { return };
-    while let Ok(msg) = rx.try_recv() {
-        match msg {
-            PlanMsg::Started(r, primitive) if r == plans.revision => {
-                plans.status = PlanStatus::Running { primitive, since: time.elapsed_secs_f64(), step: None }
-            }
-            PlanMsg::Step(r, primitive, k) if r == plans.revision => {
-                let since =
-                    if let PlanStatus::Running { since, .. } = plans.status { since } else { time.elapsed_secs_f64() };
-                plans.status = PlanStatus::Running { primitive: Some(primitive), since, step: Some(k) };
-            }
-            PlanMsg::Generated(r, g) if r == plans.revision => plans.generated = g,
-            PlanMsg::Primitive(r, i, p) if r == plans.revision => {
-                plans.primitives.truncate(i);
-                plans.primitives.push(*p);
-            }
-            PlanMsg::Post(r, p, flown) if r == plans.revision => {
-                plans.post = Some(*p);
-                plans.flown = flown;
-                plans.status = PlanStatus::Done { seconds: planner.started.map_or(0.0, |s| s.elapsed().as_secs_f64()) };
-            }
-            PlanMsg::Failed(r, e) if r == plans.revision => plans.status = PlanStatus::Failed(e),
-            _ => {}
-        }
+    let now = time.elapsed_secs_f64();
+    for u in planner.worker.drain() {
+        apply_update(&mut plans, u, now, planner.started);
     }
 }
 
@@ -708,8 +488,7 @@ mod tests {
         let library = Library::builtin().unwrap();
         let mut routine = Routine::new("factory", &world);
         routine.start.pos = [2.0, 6.5, 1.5];
-        routine.primitives =
-            targets.iter().map(|t| Primitive { target: *t, maneuver: ANY.into(), mirrored: None }).collect();
+        routine.primitives = targets.iter().map(|t| Primitive::new(*t, ANY)).collect();
         let doc = Doc::new(routine, None, Arc::new(world), Arc::new(library), Quadrotor::default());
         let mut planner = Planner::with_shipped_model();
         assert!(planner.model.is_ok(), "the shipped model loads");
@@ -729,7 +508,7 @@ mod tests {
     fn an_edit_regenerates_from_the_primitive_it_changed_and_keeps_the_ones_before() {
         let mut app = app(&[[6.0, 6.5, 2.0], [10.0, 6.0, 2.5], [14.0, 6.5, 2.0]]);
         app.update();
-        let sampled = app.world().resource::<Planner>().sampled_primitives.clone();
+        let sampled = app.world().resource::<Planner>().worker.sampled.clone();
         let count = || sampled.load(Ordering::Relaxed);
         let before = app.world().resource::<Plans>().generated.clone();
         let post_before = app.world().resource::<Plans>().post.as_ref().map(|p| p.trajectory.clone());
@@ -768,8 +547,6 @@ mod tests {
         app.update();
         assert!(matches!(app.world().resource::<Plans>().status, PlanStatus::Done { .. }));
         // A plan under way (as the non-blocking worker leaves it), cancelled by the panels.
-        let flag = Arc::new(AtomicBool::new(false));
-        app.world_mut().resource_mut::<Planner>().cancel = Some(flag.clone());
         let revision = {
             let mut plans = app.world_mut().resource_mut::<Plans>();
             plans.status = PlanStatus::Running { primitive: Some(0), since: 0.0, step: Some(3) };
@@ -777,13 +554,14 @@ mod tests {
         };
         app.world_mut().write_message(PlannerCommand::Cancel);
         app.update();
-        assert!(flag.load(Ordering::Relaxed), "the worker is told to stop");
+        assert!(!app.world().resource::<Planner>().worker.wanted(revision), "the worker is told to stop");
         assert_eq!(app.world().resource::<Plans>().status, PlanStatus::Cancelled);
         // A step the worker sent before it stopped changes nothing.
-        let tx = app.world().resource::<Planner>().tx.clone();
-        tx.send(PlanMsg::Step(revision, 0, 2)).unwrap();
-        app.update();
-        assert_eq!(app.world().resource::<Plans>().status, PlanStatus::Cancelled);
+        let mut plans = Plans { revision: u64::MAX, status: PlanStatus::Cancelled, ..Plans::default() };
+        let late = Update { revision, news: News::Started { kept: 0 } };
+        apply_update(&mut plans, late, 0.0, None);
+        assert_eq!(plans.status, PlanStatus::Cancelled);
+        assert_eq!(app.world().resource::<Plans>().revision, u64::MAX, "the plans wait for no revision");
         // "Plan again" plans the routine anew.
         app.world_mut().write_message(PlannerCommand::Replan);
         app.update();

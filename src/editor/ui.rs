@@ -14,7 +14,7 @@ use nalgebra::Vector3;
 use super::camera::{Preset, ViewRequest};
 use super::files::FileRequest;
 use super::routine_view::maneuver_color;
-use super::state::{ColorBy, Doc, PlanStatus, Plans, Playback, Selection, ViewOptions};
+use super::state::{ColorBy, Doc, PlanStatus, Plans, Playback, Selection, Stage, ViewOptions};
 use crate::routine::{ANY, Edit, Primitive};
 
 /// Whether egui wants the pointer / keyboard this frame (the viewport ignores them then).
@@ -246,11 +246,17 @@ pub fn add_primitive(doc: &mut Doc, sel: &mut Selection, after: Option<usize>) {
     let index = after.map_or(doc.routine.primitives.len(), |i| i + 1);
     let from = doc.routine.start_of(index);
     let target = from + Vector3::new(4.0, 0.0, 0.0);
-    doc.edit(
-        Edit::Insert { index, primitive: Primitive { target: target.into(), maneuver: ANY.into(), mirrored: None } },
-        None,
-    );
+    doc.edit(Edit::Insert { index, primitive: Primitive::new(target.into(), ANY) }, None);
     sel.primitive = Some(index);
+}
+
+/// Rerolls primitive `i`: a new seed of its own, so the model samples it (and, their histories
+/// changing, those after it) anew; the primitives before it stay as they are. One undo step.
+pub fn reroll(doc: &mut Doc, i: usize) {
+    if let Some(p) = doc.routine.primitives.get(i) {
+        let from = p.seed;
+        doc.edit(Edit::SetSeed { index: i, from, to: from.wrapping_add(1) }, None);
+    }
 }
 
 /// Deletes the selected primitive.
@@ -368,6 +374,24 @@ fn side_panel(
     let mut target = p.target;
     if xyz(ui, "target", &mut target, drag_id) {
         doc.edit(Edit::SetTarget { index: i, from: p.target, to: target }, Some(*drag_id));
+    }
+    ui.horizontal(|ui| {
+        ui.label(format!("seed {}", p.seed));
+        if ui
+            .button("Reroll")
+            .on_hover_text("R: sample this primitive again with a new seed (the ones before it stay; those after it follow from it)")
+            .clicked()
+        {
+            reroll(doc, i);
+        }
+        if let Some(stage) = plans.stages.get(i) {
+            ui.label(stage_text(*stage));
+        }
+    });
+    if plans.stages.get(i) == Some(&Stage::Failed)
+        && let PlanStatus::Failed(why) = &plans.status
+    {
+        ui.colored_label(egui::Color32::from_rgb(255, 110, 100), format!("! {why}"));
     }
     ui.horizontal(|ui| {
         if ui.button("Insert after").clicked() {
@@ -492,60 +516,48 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
             },
         );
     });
-    // Timeline: one box per primitive, coloured by maneuver, width by duration.
+    // Timeline: one box per primitive, coloured by maneuver, width by duration (as flown once
+    // post-processed, else as planned or sampled so far; primitives still to come get a
+    // nominal width), labelled with where its planning is.
     let (rect, resp) = ui.allocate_exact_size(egui::vec2(ui.available_width(), 26.0), egui::Sense::click_and_drag());
     let painter = ui.painter_at(rect);
     painter.rect_filled(rect, 3.0, egui::Color32::from_gray(35));
-    let starts: Vec<f64> = plans
-        .primitives
-        .iter()
-        .scan(0.0, |t, p| {
-            let s = *t;
-            *t += p.trajectory.duration();
-            Some(s)
-        })
-        .collect();
-    let span = if plans.post.is_some() {
-        total
-    } else {
-        plans.primitives.iter().map(|p| p.trajectory.duration()).sum::<f64>()
-    }
-    .max(1e-6);
+    let spans = primitive_spans(plans, doc.routine.primitives.len());
+    let span = spans.last().map_or(total, |s| s.1).max(total).max(1e-6);
     let x_of = |t: f64| rect.left() + (t / span) as f32 * rect.width();
-    for (i, (p, s)) in plans.primitives.iter().zip(&starts).enumerate() {
+    for (i, &(t0, t1, known)) in spans.iter().enumerate() {
         let name = doc.routine.primitives.get(i).map_or(ANY, |p| p.maneuver.as_str());
-        // Post-processing may retime the flight: scale the planned boxes onto its duration.
-        let scale = if plans.post.is_some() {
-            total / plans.primitives.iter().map(|q| q.trajectory.duration()).sum::<f64>().max(1e-6)
-        } else {
-            1.0
-        };
         let r = egui::Rect::from_min_max(
-            egui::pos2(x_of(s * scale), rect.top() + 2.0),
-            egui::pos2(x_of((s + p.trajectory.duration()) * scale) - 1.0, rect.bottom() - 2.0),
+            egui::pos2(x_of(t0), rect.top() + 2.0),
+            egui::pos2(x_of(t1) - 1.0, rect.bottom() - 2.0),
         );
-        let mut c = to_egui(maneuver_color(name));
+        let stage = plans.stages.get(i).copied();
+        let mut c = match stage {
+            Some(Stage::Failed) => egui::Color32::from_rgb(200, 60, 50),
+            _ if !known => egui::Color32::from_gray(70),
+            _ => to_egui(maneuver_color(name)),
+        };
         if sel.primitive != Some(i) {
             c = c.gamma_multiply(0.7);
         }
         painter.rect_filled(r, 2.0, c);
+        let label = match stage {
+            Some(st) if st != Stage::Flyable => format!("{} {}", i + 1, stage_text(st)),
+            _ => format!("{} {:.1} s", i + 1, t1 - t0),
+        };
         painter.text(
             r.left_center() + egui::vec2(4.0, 0.0),
             egui::Align2::LEFT_CENTER,
-            format!("{} {:.1} s", i + 1, p.trajectory.duration() * scale),
+            label,
             egui::FontId::proportional(11.0),
-            egui::Color32::BLACK,
+            if known { egui::Color32::BLACK } else { egui::Color32::from_gray(200) },
         );
     }
     if let Some(pos) = resp.interact_pointer_pos() {
-        playback.t = (((pos.x - rect.left()) / rect.width()) as f64 * span).clamp(0.0, total);
+        let t = ((pos.x - rect.left()) / rect.width()) as f64 * span;
+        playback.t = t.clamp(0.0, total);
         if resp.clicked() {
-            let scale = if plans.post.is_some() {
-                total / plans.primitives.iter().map(|q| q.trajectory.duration()).sum::<f64>().max(1e-6)
-            } else {
-                1.0
-            };
-            sel.primitive = starts.iter().rposition(|&s| s * scale <= playback.t);
+            sel.primitive = spans.iter().rposition(|s| s.0 <= t);
         }
     }
     let cursor = x_of(playback.t);
@@ -629,6 +641,66 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
     }
 }
 
+/// Each primitive's time span on the timeline `(start, end, known)`: as flown once
+/// post-processed (the report's per-primitive times), else as optimized (layouts) or sampled
+/// (the model's frames, 0.1 s apart) so far; primitives not planned yet follow with a nominal
+/// 2 s (`known` false).
+pub fn primitive_spans(plans: &Plans, n: usize) -> Vec<(f64, f64, bool)> {
+    let mut spans: Vec<(f64, f64, bool)> = Vec::with_capacity(n);
+    if let Some(post) = &plans.post {
+        let mut by: Vec<Option<[f64; 2]>> = vec![None; n];
+        for s in &post.report.primitives {
+            if let Some(p) = s.primitive.map(|p| p as usize).filter(|p| *p < n) {
+                by[p] = Some(s.t);
+            }
+        }
+        if by.iter().all(Option::is_some) {
+            // Each primitive from where the one before it ends, so the boxes tile the flight.
+            let mut t = 0.0;
+            for (i, b) in by.iter().flatten().enumerate() {
+                let end = if i + 1 == n { post.trajectory.duration() } else { b[1] };
+                spans.push((t, end.max(t), true));
+                t = end.max(t);
+            }
+            return spans;
+        }
+    }
+    let mut t = 0.0;
+    let durations: Vec<f64> = if plans.primitives.is_empty() {
+        plans.generated.iter().map(|g| g.len().saturating_sub(1) as f64 * crate::base::DT).collect()
+    } else {
+        plans.primitives.iter().map(|p| p.trajectory.duration()).collect()
+    };
+    for i in 0..n {
+        let (d, known) = durations.get(i).map_or((2.0, false), |d| (*d, true));
+        spans.push((t, t + d, known));
+        t += d;
+    }
+    spans
+}
+
+/// A primitive's stage, as the timeline and the panel say it.
+fn stage_text(s: Stage) -> &'static str {
+    match s {
+        Stage::Waiting => "waiting",
+        Stage::Previewing => "previewing…",
+        Stage::Previewed => "preview",
+        Stage::Sampling => "sampling…",
+        Stage::Sampled => "sampled",
+        Stage::Flyable => "flyable",
+        Stage::Failed => "failed",
+    }
+}
+
+/// How far the job under way is (0–1): primitives done, the one denoising by its step, and
+/// post-processing as one more primitive's worth.
+fn progress(plans: &Plans) -> f32 {
+    let n = plans.stages.len().max(1) as f32 + 1.0;
+    let done = plans.stages.iter().filter(|s| matches!(s, Stage::Sampled | Stage::Flyable)).count() as f32;
+    let step = plans.step.as_ref().filter(|v| !v.preview).map_or(0.0, |v| 1.0 - v.k as f32 / v.steps.max(1) as f32);
+    ((done + step) / n).clamp(0.0, 1.0)
+}
+
 /// `fps`: `None` in headless renders, which show nothing that depends on the clock.
 fn status_bar(
     ui: &mut egui::Ui,
@@ -661,8 +733,11 @@ fn status_bar(
             }
             PlanStatus::Running { primitive: Some(i), step: Some(k), .. } => {
                 ui.spinner();
+                ui.add(egui::ProgressBar::new(progress(plans)).desired_width(90.0));
+                let preview = plans.step.as_ref().is_some_and(|v| v.preview);
                 ui.label(format!(
-                    "sampling primitive {} of {} (denoising step {})",
+                    "{} primitive {} of {} (denoising step {})",
+                    if preview { "previewing" } else { "sampling" },
                     i + 1,
                     doc.routine.primitives.len(),
                     k
@@ -671,7 +746,8 @@ fn status_bar(
             }
             PlanStatus::Running { primitive: Some(i), .. } => {
                 ui.spinner();
-                ui.label(format!("optimizing primitive {} of {}", i + 1, doc.routine.primitives.len()));
+                ui.add(egui::ProgressBar::new(progress(plans)).desired_width(90.0));
+                ui.label(format!("planning primitive {} of {}", i + 1, doc.routine.primitives.len()));
                 cancel(ui, asks);
             }
             PlanStatus::Running { primitive: None, .. } => {
@@ -741,6 +817,7 @@ fn help(ui: &mut egui::Ui, open: &mut bool) {
             ("Del", "delete the selected primitive"),
             ("] / [", "select the next / previous primitive"),
             ("M / Shift+M", "next / previous maneuver for the selected primitive"),
+            ("R", "reroll the selected primitive (a new seed; the ones before it stay)"),
             ("Ctrl+Z / Ctrl+Shift+Z", "undo / redo"),
             ("Ctrl+S / Ctrl+Shift+S / Ctrl+O", "save / save as / open"),
             ("F1", "this help"),
@@ -795,7 +872,7 @@ mod tests {
         let library = Library::load(&root.join("assets/maneuvers")).unwrap();
         let mut routine = Routine::new("factory", &world);
         for t in targets {
-            routine.primitives.push(Primitive { target: *t, maneuver: ANY.into(), mirrored: None });
+            routine.primitives.push(Primitive::new(*t, ANY));
         }
         State {
             doc: Doc::new(routine, None, Arc::new(world), Arc::new(library), Quadrotor::default()),

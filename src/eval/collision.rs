@@ -336,7 +336,7 @@ pub fn run_with(
     let mut hits = BTreeMap::new();
     for (i, target) in targets.iter().enumerate() {
         let refs: Vec<&FrameChain> = tracks.iter().collect();
-        let out = step(model, venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k| {
+        let out = step(model, venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k, _| {
             on_step(i, k)
         })?;
         target_error.push(

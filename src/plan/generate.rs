@@ -46,6 +46,7 @@ use crate::maneuver::Library;
 use crate::maneuver::classify::Classifier;
 use crate::routine::{ANY, IssueKind, Reach, Routine};
 use crate::world::{SdfGrid, World};
+use candle_core::Tensor;
 
 /// How a routine is generated.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -235,7 +236,8 @@ impl<'a> Venue<'a> {
 
 /// Samples one primitive for each track (each from its own history) in one batch; the
 /// result is each sample's real frames (truncated by the flag), relative to its track's
-/// origin. `on_step(k)` runs after every denoising step.
+/// origin. `on_step(k, x̂⁰)` runs after every denoising step ([`Model::frames_of`] reads the
+/// estimate).
 pub fn step(
     model: &Model,
     venue: &Venue<'_>,
@@ -243,7 +245,7 @@ pub fn step(
     ask: Ask,
     guidance: Option<&GuidanceConfig>,
     seed: u64,
-    mut on_step: impl FnMut(usize) -> ControlFlow<()>,
+    mut on_step: impl FnMut(usize, &Tensor) -> ControlFlow<()>,
 ) -> Result<Vec<Vec<Frame>>, SampleError> {
     let conds: Vec<Conditions> = tracks
         .iter()
@@ -258,7 +260,7 @@ pub fn step(
         histories: tracks.iter().map(|t| t.history_world()).collect(),
         targets: vec![Some(ask.target); tracks.len()],
     };
-    let out = model.sample_guided(&conds, seed, guide.as_ref().map(|g| (g, &at)), |k, _| on_step(k))?;
+    let out = model.sample_guided(&conds, seed, guide.as_ref().map(|g| (g, &at)), |k, x0| on_step(k, x0))?;
     Ok(out.iter().map(|s| truncate(s).to_vec()).collect())
 }
 
@@ -294,13 +296,25 @@ pub struct Generated {
     pub outcomes: Vec<PrimitiveOutcome>,
     /// The frames file.
     pub frames: FramesFile,
-    /// The seed generator's state at the start of each primitive and after the last: what
-    /// [`generate_from`] resumes from.
-    rng_before: Vec<ChaCha8Rng>,
+}
+
+/// The seed generator of primitive `index`: one ChaCha8 stream per primitive, from the
+/// routine's seed, the primitive's place and its own seed ([`crate::routine::Primitive::seed`],
+/// what *Reroll* changes). A primitive's samples so depend only on what comes before it and on
+/// itself: editing or rerolling primitive k leaves the draws of 0..k−1 as they were.
+pub fn primitive_rng(routine_seed: u64, index: usize, own: u64) -> ChaCha8Rng {
+    // SplitMix64's finalizer mixes each input in, so near seeds give unrelated streams.
+    let mix = |mut z: u64| {
+        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    ChaCha8Rng::seed_from_u64(mix(mix(mix(routine_seed) ^ index as u64) ^ own))
 }
 
 /// Progress of a generation.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum Event<'a> {
     /// Denoising step `k` (counting down) of primitive `primitive` (0-based), try `attempt`.
     Step {
@@ -310,6 +324,10 @@ pub enum Event<'a> {
         attempt: usize,
         /// Denoising step.
         k: usize,
+        /// The batch's estimate x̂⁰ after this step ([`Model::frames_of`] reads it).
+        x0: &'a Tensor,
+        /// Where the samples start (world): the frames of [`Model::frames_of`] are relative to it.
+        origin: Vector3<f64>,
     },
     /// Primitive `primitive` is done: the flight so far.
     Primitive {
@@ -431,8 +449,8 @@ pub fn generate(
 }
 
 /// [`generate`], resuming from the first `k` primitives of an earlier generation `(earlier, k)`:
-/// they are kept as they are (their frames, outcomes and the seed generator's state after them)
-/// and primitives `k..` are generated. The result is bit-identical to a fresh [`generate`] of
+/// they are kept as they are (their frames and outcomes) and primitives `k..` are generated
+/// (each from its own seed stream, [`primitive_rng`]). The result is bit-identical to a fresh [`generate`] of
 /// `routine` when the earlier generation was made by the same model, venue and settings from a
 /// routine whose start, seed and first `k` primitives are those of `routine` — the caller's
 /// promise (the editor's planner compares all of them before it resumes). A `k` beyond what the earlier
@@ -452,21 +470,17 @@ pub fn generate_from(
     let venue = Venue::new(world)?;
     let mut track = FrameChain::hover(Vector3::from(routine.start.pos), routine.start.yaw);
     let mut outcomes = Vec::new();
-    let mut rng = ChaCha8Rng::seed_from_u64(routine.seed);
-    let mut rng_before = Vec::new();
     let mut from = 0;
     if let Some((g, k)) = resume {
         let k = k.min(g.outcomes.len()).min(routine.primitives.len());
         if k > 0 {
             track = g.track.first(k);
             outcomes = g.outcomes[..k].to_vec();
-            rng_before = g.rng_before[..k].to_vec();
-            rng = g.rng_before[k].clone();
             from = k;
         }
     }
     for (i, p) in routine.primitives.iter().enumerate().skip(from) {
-        rng_before.push(rng.clone());
+        let mut rng = primitive_rng(routine.seed, i, p.seed);
         let action = if settings.action && p.maneuver != ANY { model.action_id(&p.maneuver) } else { None };
         let ask = Ask { target: Vector3::from(p.target), action };
         // The side asked of a mirrored maneuver, and the maneuver's local y axis in the world
@@ -487,8 +501,9 @@ pub fn generate_from(
             let b = settings.batch << attempt;
             let seed = rng.random::<u64>();
             let copies = vec![&track; b];
-            let out = step(model, &venue, &copies, ask, settings.guidance.as_ref(), seed, |k| {
-                on_event(Event::Step { primitive: i, attempt, k })
+            let origin = track.origin();
+            let out = step(model, &venue, &copies, ask, settings.guidance.as_ref(), seed, |k, x0| {
+                on_event(Event::Step { primitive: i, attempt, k, x0, origin })
             })?;
             samples += b;
             let history = track.history();
@@ -584,6 +599,5 @@ pub fn generate_from(
     let names =
         outcomes.iter().map(|o| if o.requested == ANY { o.classified.clone() } else { o.requested.clone() }).collect();
     let frames = track.frames_file(&world.scene.name, names, routine.seed);
-    rng_before.push(rng);
-    Ok(Generated { track, outcomes, frames, rng_before })
+    Ok(Generated { track, outcomes, frames })
 }

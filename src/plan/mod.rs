@@ -2,6 +2,7 @@
 //! optimization → a checked trajectory.
 
 pub mod generate;
+pub mod live;
 pub mod postprocess;
 pub mod preview;
 

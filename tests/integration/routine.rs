@@ -28,7 +28,7 @@ fn targets_in_obstacles_out_of_bounds_or_out_of_reach_are_flagged_with_the_reaso
     let outside = [6.0, -1.5, 40.0];
     let far = [30.0, -1.5, 2.0];
     for t in [good, in_tank, outside, far] {
-        r.primitives.push(Primitive { target: t, maneuver: "any".into(), mirrored: None });
+        r.primitives.push(Primitive::new(t, "any"));
     }
     let issues = r.issues(&world, &Reach::default());
     assert!(!issues.iter().any(|i| i.primitive == Some(0)), "{issues:?}");
@@ -137,7 +137,12 @@ fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
     let library = Library::builtin().unwrap();
     let mut routine = Routine::load(&root().join("tests/data/routines/factory5.json"), &library).unwrap();
     routine.primitives.truncate(2); // a power loop, then a barrel roll
-    routine.primitives.push(Primitive { target: [27.0, 6.5, 2.0], maneuver: "wall_ride".into(), mirrored: None });
+    routine.primitives.push(Primitive {
+        target: [27.0, 6.5, 2.0],
+        maneuver: "wall_ride".into(),
+        mirrored: None,
+        seed: 0,
+    });
     let (quad, settings, stop) = (Quadrotor::default(), PreviewSettings::default(), AtomicBool::new(false));
     // The lateral thrust (towards the left of travel) where the flight first leans sideways.
     let lean = |t: &aerodm::minco::Trajectory| -> f64 {
