@@ -13,6 +13,7 @@ use crate::minco::Minco;
 use crate::optim::{Problem, solve};
 
 pub mod corridor;
+pub mod edit;
 pub mod model;
 pub mod sampling;
 

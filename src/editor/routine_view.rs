@@ -140,6 +140,11 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
             let c = if *preview { Color::srgba(0.55, 0.8, 1.0, 0.35) } else { Color::srgba(0.55, 0.85, 1.0, 0.95) };
             gizmos.linestrip(g.iter().map(to_bevy).collect::<Vec<Vec3>>(), c);
         }
+        // Post-processed segments so far, primitive by primitive.
+        for (pts, passed) in &plans.segments {
+            let c = if *passed { Color::srgba(0.5, 1.0, 0.6, 0.9) } else { Color::srgba(1.0, 0.6, 0.3, 0.9) };
+            gizmos.linestrip(pts.iter().map(to_bevy).collect::<Vec<Vec3>>(), c);
+        }
         // The samples denoising now: each one's current estimate, faint; those the coarse
         // check rejects in red.
         if let Some(step) = &plans.step {

@@ -14,7 +14,7 @@ use crate::flight::Quadrotor;
 use crate::maneuver::Library;
 use crate::plan::PostResult;
 use crate::plan::generate::GenerateSettings;
-use crate::plan::live::{Job, News, Update, Worker};
+use crate::plan::live::{Job, News, PREVIEW_BATCH, Update, Worker};
 use crate::plan::preview::{PreviewSettings, PrimitivePlan};
 use crate::routine::{Edit, History, Issue, Reach, Routine};
 use crate::world::World;
@@ -153,6 +153,9 @@ pub struct Plans {
     pub generated_preview: Vec<bool>,
     /// Per primitive of the routine, where planning is.
     pub stages: Vec<Stage>,
+    /// Per primitive, its post-processed segment so far (positions, whether it passed its own
+    /// check), until the whole flight is assembled.
+    pub segments: Vec<(Vec<nalgebra::Vector3<f64>>, bool)>,
     /// The last denoising step streamed (every sample's current estimate), while sampling.
     pub step: Option<StepView>,
     /// The revision the plans belong to.
@@ -258,10 +261,6 @@ pub struct Planner {
     pub preview_batch: usize,
 }
 
-/// Samples per primitive of the editor's fast preview pass (see `BENCHMARKS.md`, "Editing
-/// through the model").
-pub const PREVIEW_BATCH: usize = 8;
-
 impl Default for Planner {
     fn default() -> Self {
         Planner {
@@ -311,6 +310,7 @@ pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner
     plans.post = None;
     plans.flown.clear();
     plans.step = None;
+    plans.segments.clear();
     plans.revision = doc.revision;
     plans.stages = vec![Stage::Waiting; doc.routine.primitives.len()];
     if model.is_some() {
@@ -385,6 +385,10 @@ pub fn apply_update(plans: &mut Plans, update: Update, now: f64, started: Option
             plans.primitives.truncate(i);
             plans.primitives.push(*p);
             plans.status = PlanStatus::Running { primitive: Some(i + 1), since: since(plans), step: None };
+        }
+        News::Segment { index, pos, passed } => {
+            plans.segments.truncate(index);
+            plans.segments.push((pos, passed));
         }
         News::PostProcessing => {
             plans.step = None;

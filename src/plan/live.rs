@@ -31,8 +31,9 @@ use std::sync::{Arc, Mutex};
 use nalgebra::Vector3;
 
 use super::generate::{Event, FrameChain, GenerateError, GenerateSettings, Generated, Venue, generate_from};
-use super::postprocess::PostResult;
+use super::postprocess::{LabeledFrames, PostProcessor, PostResult, Segment};
 use super::preview::{self, PreviewSettings, PrimitivePlan};
+use crate::corridor::CorridorBuilder;
 use crate::diffusion::sampler::Model;
 use crate::flight::Quadrotor;
 use crate::maneuver::Library;
@@ -104,6 +105,10 @@ pub struct Flight {
     /// Its attitude, thrust, rates and clearance every [`FLOWN_DT`].
     pub flown: Vec<FlownSample>,
 }
+
+/// Samples per primitive of the editor's fast preview pass (see `BENCHMARKS.md`, "Editing
+/// through the model").
+pub const PREVIEW_BATCH: usize = 8;
 
 /// A document revision to plan.
 #[derive(Clone)]
@@ -196,6 +201,16 @@ pub enum News {
     Planned(usize, Box<PrimitivePlan>),
     /// The whole routine is being post-processed.
     PostProcessing,
+    /// Primitive `index`'s post-processed segment (positions every [`SEGMENT_DT`]), before
+    /// the whole flight is assembled and checked.
+    Segment {
+        /// Primitive.
+        index: usize,
+        /// Positions.
+        pos: Vec<Vector3<f64>>,
+        /// Whether the segment passed its own check.
+        passed: bool,
+    },
     /// The post-processed flight: the job is done.
     Flight(Arc<Flight>),
     /// The job failed (at a primitive, when generation failed there).
@@ -227,8 +242,9 @@ struct Cached {
     model: Arc<Model>,
     settings: GenerateSettings,
     generated: Arc<Generated>,
-    /// Its post-processed flight, with the vehicle and preview settings it was made with.
-    flight: Option<(Quadrotor, PreviewSettings, Arc<Flight>)>,
+    /// Its post-processed flight and per-primitive segments, with the vehicle and preview
+    /// settings they were made with.
+    flight: Option<(Quadrotor, PreviewSettings, Arc<Flight>, Arc<Vec<Segment>>)>,
 }
 
 impl Cached {
@@ -293,8 +309,9 @@ impl Engine {
         let (earlier, keep) = best.map_or((None, 0), |(c, k)| (Some(c), k));
         // The same routine again: served whole, with its flight when it was made for this
         // vehicle and these settings.
+        let same_post = |c: &&Cached| c.flight.as_ref().is_some_and(|(q, s, ..)| *q == job.quad && *s == job.preview);
         if let Some(c) = earlier.as_ref().filter(|c| keep == n && c.routine == *routine)
-            && let Some((_, _, flight)) = c.flight.as_ref().filter(|(q, s, _)| *q == job.quad && *s == job.preview)
+            && let Some((_, _, flight, _)) = c.flight.as_ref().filter(|_| same_post(&c))
         {
             send(News::Started { kept: n });
             send(News::Kept(per_primitive(&c.generated.track)));
@@ -369,19 +386,52 @@ impl Engine {
         if !alive() {
             return;
         }
+        // Post-processing primitive by primitive: the segments of the kept primitives (made
+        // from the same frames, for the same vehicle and settings) are kept, the rest solved in
+        // order, each from where the one before it ends; then the whole flight is checked.
         send(News::PostProcessing);
-        match preview::post_process_frames(&g.frames, world, &job.quad, &job.preview, &routine.scene) {
-            Ok(post) => {
+        let kept_segments: Vec<Segment> = earlier
+            .as_ref()
+            .filter(same_post)
+            .and_then(|c| c.flight.as_ref())
+            .map(|(.., segs)| segs.iter().take(keep).cloned().collect())
+            .unwrap_or_default();
+        let result = LabeledFrames::from_file(&g.frames, &routine.scene).and_then(|frames| {
+            let corridors = CorridorBuilder::new(world, job.preview.post.corridor);
+            let pp = PostProcessor::new(&corridors, job.quad, job.preview.post);
+            pp.run_incremental(&frames, &kept_segments, &mut |seg| {
+                if !alive() {
+                    return false;
+                }
+                send(News::Segment {
+                    index: seg.primitive,
+                    pos: segment_points(seg),
+                    passed: seg.result.report.passed,
+                });
+                send(News::Stage(seg.primitive, Stage::Flyable));
+                true
+            })
+        });
+        match result {
+            Ok(Some((segments, post))) => {
                 let flight = Arc::new(Flight { flown: sample_flown(&post, world), post });
                 if let Some(c) = self.cache.iter_mut().find(|c| Arc::ptr_eq(&c.generated, &g)) {
-                    c.flight = Some((job.quad, job.preview, flight.clone()));
+                    c.flight = Some((job.quad, job.preview, flight.clone(), Arc::new(segments)));
                 }
                 (0..n).for_each(|i| send(News::Stage(i, Stage::Flyable)));
                 send(News::Flight(flight));
             }
+            Ok(None) => {}
             Err(e) => send(News::Failed { primitive: None, reason: e.to_string() }),
         }
     }
+}
+
+/// Period (s) of the positions of a [`News::Segment`].
+pub const SEGMENT_DT: f64 = 0.05;
+
+fn segment_points(seg: &Segment) -> Vec<Vector3<f64>> {
+    seg.result.trajectory.sample(SEGMENT_DT).iter().map(|s| s.pos).collect()
 }
 
 /// Reports one generation event: a step's estimates (world positions, with the coarse check's

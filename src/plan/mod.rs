@@ -7,5 +7,5 @@ pub mod postprocess;
 pub mod preview;
 
 pub use postprocess::{
-    FeasibilityReport, LabeledFrames, PostError, PostProcessor, PostResult, PostSettings, keyframes,
+    FeasibilityReport, LabeledFrames, PostError, PostProcessor, PostResult, PostSettings, Segment, keyframes,
 };

@@ -19,6 +19,8 @@
 
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -255,6 +257,53 @@ impl LabeledFrames {
     fn body_z(&self, k: usize) -> Vector3<f64> {
         self.rot[k].column(2).into_owned()
     }
+}
+
+/// One primitive's piece of a routine's post-processed flight ([`PostProcessor::run_segment`]).
+#[derive(Debug, Clone)]
+pub struct Segment {
+    /// The primitive (0-based).
+    pub primitive: usize,
+    /// Index in the routine's frames of the segment's first frame (the seam it starts at).
+    pub first_frame: usize,
+    /// Its flight, corridor, problem and report (waypoint frames relative to `first_frame`).
+    pub result: PostResult,
+}
+
+impl Segment {
+    /// Velocity, acceleration and jerk where the segment ends: where the next one starts.
+    pub fn end_state(&self) -> BoundaryState {
+        let t = &self.result.trajectory;
+        let d = t.duration();
+        BoundaryState { vel: t.eval(d, 1).into(), acc: t.eval(d, 2).into(), jerk: t.eval(d, 3).into() }
+    }
+}
+
+/// The state (velocity, acceleration, jerk) at the seam after primitive `i`: the end estimate
+/// of [`PostProcessor::problem`] made from primitive `i`'s segment frames alone, held exactly
+/// by both segments it joins.
+fn seam_state(frames: &LabeledFrames, i: usize, vehicle: &Quadrotor) -> Result<BoundaryState, PostError> {
+    let (first, last) = segment_range(frames, i).ok_or_else(|| PostError::Input {
+        field: "primitive".into(),
+        message: format!("no frames of primitive {i}"),
+    })?;
+    let sub = LabeledFrames {
+        dt: frames.dt,
+        pos: frames.pos[first..=last].to_vec(),
+        rot: frames.rot[first..=last].to_vec(),
+        primitive: vec![i as u32; last + 1 - first],
+        start: None,
+        end: None,
+    };
+    Ok(estimate_end(&sub, vehicle, true))
+}
+
+/// Frames `(first, last)` of primitive `i`'s segment: from the last frame of primitive `i − 1`
+/// (the first frame for primitive 0) to its own last.
+fn segment_range(frames: &LabeledFrames, i: usize) -> Option<(usize, usize)> {
+    let a = frames.primitive.iter().position(|&p| p as usize == i)?;
+    let b = frames.primitive.iter().rposition(|&p| p as usize == i)?;
+    Some((if i == 0 { 0 } else { a.saturating_sub(1) }, b))
 }
 
 /// Key frames: the first, every frame whose body z has turned more than `alpha_deg` from the
@@ -630,6 +679,129 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         result.report.attempts = attempts;
         result.report.optimize_seconds = optimize_seconds;
         Ok(result)
+    }
+
+    /// Post-processes primitive `i` of `frames` alone: its frames from the seam frame it starts
+    /// at (the last of primitive `i − 1`; the first frame for primitive 0) to its last. Each
+    /// seam between two primitives is held exactly at the state the frames give there
+    /// ([`seam_state`]: the earlier primitive's frames alone decide it), so segment `i` depends
+    /// on the frames of primitives `i − 1` and `i` only and the segments of a routine can be
+    /// solved in any order; the routine's own start and end are as [`Self::run`] has them.
+    pub fn run_segment(&self, frames: &LabeledFrames, i: usize) -> Result<Segment, PostError> {
+        let (first, last) = segment_range(frames, i).ok_or_else(|| PostError::Input {
+            field: "primitive".into(),
+            message: format!("no frames of primitive {i}"),
+        })?;
+        let is_last = last + 1 == frames.pos.len();
+        let vehicle = self.planning_vehicle();
+        let start = if first == 0 { frames.start } else { Some(seam_state(frames, i - 1, &vehicle)?) };
+        let end = if is_last { frames.end } else { Some(seam_state(frames, i, &vehicle)?) };
+        let sub = LabeledFrames {
+            dt: frames.dt,
+            pos: frames.pos[first..=last].to_vec(),
+            rot: frames.rot[first..=last].to_vec(),
+            primitive: vec![i as u32; last + 1 - first],
+            start,
+            end,
+        };
+        let result = self.run(&sub)?;
+        Ok(Segment { primitive: i, first_frame: first, result })
+    }
+
+    /// The routine's flight from its primitives' segments, in order (segment `i` starting where
+    /// segment `i − 1` ends, as [`Self::run_segment`] makes them): pieces, waypoints, corridor
+    /// and key attitudes joined, and every check of [`Self::run`] made again over the whole
+    /// flight (every limit, the corridor, the key attitudes, the clearance along all of it).
+    pub fn assemble(&self, frames: &LabeledFrames, segments: &[Segment]) -> Result<PostResult, PostError> {
+        let Some(head) = segments.first() else {
+            return Err(PostError::Input { field: "segments".into(), message: "expected at least one".into() });
+        };
+        let mut traj = Trajectory { pieces: Vec::new(), yaw: Vec::new() };
+        let mut problem = head.result.problem.clone();
+        problem.waypoints.clear();
+        problem.polytopes.clear();
+        problem.description = Some("post-processed frames, primitive by primitive".into());
+        let mut corridor = Corridor { polytopes: Vec::new(), spans: Vec::new() };
+        let mut cuts: Vec<usize> = Vec::new();
+        let mut attempts = Vec::new();
+        let (mut corridor_seconds, mut optimize_seconds) = (0.0, 0.0);
+        for (j, seg) in segments.iter().enumerate() {
+            let r = &seg.result;
+            let skip = usize::from(j > 0);
+            traj.pieces.extend(r.trajectory.pieces.iter().cloned());
+            // Yaw knots (one per piece boundary) shifted to meet the previous segment's last.
+            if !r.trajectory.yaw.is_empty() {
+                let shift = traj.yaw.last().map_or(0.0, |y| y - r.trajectory.yaw[0]);
+                traj.yaw.extend(r.trajectory.yaw.iter().skip(skip).map(|y| y + shift));
+            }
+            problem.waypoints.extend(r.problem.waypoints.iter().skip(skip).cloned());
+            problem.polytopes.extend(r.problem.polytopes.iter().cloned());
+            cuts.extend(r.waypoint_frames.iter().skip(skip).map(|k| k + seg.first_frame));
+            corridor.polytopes.extend(r.corridor.polytopes.iter().cloned());
+            corridor.spans.extend(r.corridor.spans.iter().map(|(a, b)| (a + seg.first_frame, b + seg.first_frame)));
+            attempts.extend(r.report.attempts.iter().cloned().map(|mut a| {
+                a.what = format!("primitive {}: {}", seg.primitive + 1, a.what);
+                a
+            }));
+            corridor_seconds += r.report.corridor_seconds;
+            optimize_seconds += r.report.optimize_seconds;
+        }
+        let tail = &segments[segments.len() - 1].result.problem;
+        (problem.end, problem.soft_end) = (tail.end, tail.soft_end);
+        if traj.yaw.len() != traj.pieces.len() + 1 {
+            traj.yaw.clear();
+        }
+        let report = crate::optim::report::post_check(&problem, &traj);
+        let (failures, whole, primitives) = self.check(frames, &problem, &cuts, &traj, &report);
+        let passed = failures.is_empty();
+        Ok(PostResult {
+            trajectory: traj,
+            corridor,
+            problem,
+            waypoint_frames: cuts,
+            vehicle: self.quad,
+            report: FeasibilityReport {
+                passed,
+                limits: self.limits(),
+                whole,
+                primitives,
+                failures,
+                attempts,
+                optimizer: report,
+                corridor_seconds,
+                optimize_seconds,
+            },
+        })
+    }
+
+    /// Post-processes `frames` primitive by primitive, keeping the segments of `kept` (those of
+    /// its leading primitives, made from the same frames) and making the rest in order;
+    /// `on_segment` sees each new one and may stop the run (`false`: `Ok(None)`). Returns the
+    /// segments and the assembled, whole-checked flight.
+    pub fn run_incremental(
+        &self,
+        frames: &LabeledFrames,
+        kept: &[Segment],
+        on_segment: &mut dyn FnMut(&Segment) -> bool,
+    ) -> Result<Option<(Vec<Segment>, PostResult)>, PostError> {
+        let n = frames.primitive.last().map_or(0, |&p| p as usize + 1);
+        let mut segments: Vec<Segment> = kept.iter().take(n).cloned().collect();
+        // Independent segments: as many at a time as there are cores, reported in order.
+        let width = rayon::current_num_threads().max(1);
+        let todo: Vec<usize> = (segments.len()..n).collect();
+        for group in todo.chunks(width) {
+            let made: Vec<Result<Segment, PostError>> =
+                group.par_iter().map(|&i| self.run_segment(frames, i)).collect();
+            for seg in made {
+                let seg = seg?;
+                if !on_segment(&seg) {
+                    return Ok(None);
+                }
+                segments.push(seg);
+            }
+        }
+        let post = self.assemble(frames, &segments)?;
+        Ok(Some((segments, post)))
     }
 
     fn limits(&self) -> Limits {

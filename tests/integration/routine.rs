@@ -218,3 +218,89 @@ fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
     routine.primitives[2].mirrored = None;
     assert!(!serde_json::to_string(&routine).unwrap().contains("mirrored"));
 }
+
+/// Post-processing primitive by primitive (what the editor does after an edit): the flight is
+/// continuous in position, velocity, acceleration and jerk across every seam (evaluated on
+/// either side of it), its whole-flight report agrees with an independent sampling of the
+/// flatness map and the exact geometry, and resuming after an edit of the last primitive from
+/// the segments before it gives bit for bit what a fresh run gives.
+#[test]
+fn post_processing_primitive_by_primitive_is_continuous_checked_whole_and_resumable() {
+    use aerodm::corridor::CorridorBuilder;
+    use aerodm::plan::{LabeledFrames, PostProcessor, PostSettings};
+    let world = factory();
+    let library = Library::builtin().unwrap();
+    let mut routine = Routine::load(&root().join("tests/data/routines/factory5.json"), &library).unwrap();
+    routine.primitives.truncate(4);
+    let (quad, settings, stop) = (Quadrotor::default(), PreviewSettings::default(), AtomicBool::new(false));
+    let plans =
+        plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
+    let labeled = |plans: &[aerodm::plan::preview::PrimitivePlan]| {
+        LabeledFrames::from_file(&frames(plans, &quad, "factory").unwrap(), "factory").unwrap()
+    };
+    let f = labeled(&plans);
+    let corridors = CorridorBuilder::new(&world, PostSettings::default().corridor);
+    let pp = PostProcessor::new(&corridors, quad, settings.post);
+    let mut made = Vec::new();
+    let (segments, post) = pp
+        .run_incremental(&f, &[], &mut |s| {
+            made.push(s.primitive);
+            true
+        })
+        .unwrap()
+        .unwrap();
+    assert_eq!(made, vec![0, 1, 2, 3]);
+    let traj = &post.trajectory;
+    let pieces: usize = segments.iter().map(|s| s.result.trajectory.pieces.len()).sum();
+    assert_eq!(traj.pieces.len(), pieces);
+    assert!((traj.eval(0.0, 0) - f.pos[0]).norm() < 1e-9);
+    assert!((traj.eval(traj.duration(), 0) - f.pos[f.pos.len() - 1]).norm() < 1e-9);
+    // Continuity at each seam, from either side.
+    let mut t = 0.0;
+    for s in &segments[..segments.len() - 1] {
+        t += s.result.trajectory.duration();
+        for d in 0..4 {
+            let (a, b) = (traj.eval(t - 1e-7, d), traj.eval(t + 1e-7, d));
+            let scale = 1.0 + a.norm();
+            assert!((a - b).norm() < 1e-3 * scale, "derivative {d} jumps at the seam t = {t:.3}: {a:?} vs {b:?}");
+        }
+    }
+    // The report, checked independently: speed and collective thrust (|a + g|) from the
+    // derivatives every 10 ms, the clearance by the exact geometry.
+    assert!(post.report.passed, "{:?}", post.report.failures);
+    let (mut worst_v, mut worst_f) = (0.0f64, (f64::INFINITY, 0.0f64));
+    let n = (traj.duration() / 0.01) as usize;
+    for k in 0..=n {
+        let s = (k as f64 * 0.01).min(traj.duration());
+        worst_v = worst_v.max(traj.eval(s, 1).norm());
+        let thrust = (traj.eval(s, 2) + nalgebra::Vector3::new(0.0, 0.0, quad.gravity)).norm();
+        worst_f = (worst_f.0.min(thrust), worst_f.1.max(thrust));
+    }
+    let tol = 1.0 + post.report.limits.tolerance;
+    assert!(worst_v <= quad.v_max * tol, "speed {worst_v}");
+    assert!(worst_f.0 >= quad.thrust_min / tol && worst_f.1 <= quad.thrust_max * tol, "thrust {worst_f:?}");
+    let check = world.check_trajectory(traj, 0.005, world.scene.drone_radius);
+    assert!(check.collision.is_none(), "{:?}", check.collision);
+    // An edit of the last primitive: its layout is planned again, the frames before it stay.
+    routine.primitives[3].target[2] += 0.5;
+    let again =
+        plan_primitives(&routine, plans[..3].to_vec(), &library, &world, &quad, &settings, &stop, &mut |_, _| {})
+            .unwrap();
+    let g = labeled(&again);
+    let mut resumed_made = Vec::new();
+    let (resumed, resumed_post) = pp
+        .run_incremental(&g, &segments[..3], &mut |s| {
+            resumed_made.push(s.primitive);
+            true
+        })
+        .unwrap()
+        .unwrap();
+    assert_eq!(resumed_made, vec![3], "only the edited primitive is optimized again");
+    let (fresh, fresh_post) = pp.run_incremental(&g, &[], &mut |_| true).unwrap().unwrap();
+    for (a, b) in resumed.iter().zip(&fresh) {
+        assert_eq!(a.result.trajectory, b.result.trajectory, "segment {} differs from a fresh run", a.primitive);
+    }
+    assert_eq!(resumed_post.trajectory, fresh_post.trajectory);
+    assert_eq!(resumed_post.report.passed, fresh_post.report.passed);
+    assert_ne!(resumed[3].result.trajectory, segments[3].result.trajectory);
+}

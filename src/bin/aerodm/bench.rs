@@ -26,6 +26,33 @@ pub enum BenchCommand {
         #[arg(long, value_delimiter = ',', default_value = "1,64,500")]
         batches: Vec<usize>,
     },
+    /// Live editing through the model: the editor's planning worker without a window, on the
+    /// shipped routines — a cold generation, then moves, maneuver changes, rerolls and undos of
+    /// the first, middle and last primitive, each timed to its first streamed step, previews,
+    /// final frames and flyable flight.
+    Edit {
+        /// Model directory (default: the shipped `weights/`).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Routines (default: `assets/routines/` factory and forest, 5 and 10 primitives).
+        #[arg(long, value_delimiter = ',')]
+        routines: Vec<PathBuf>,
+        /// Samples per primitive at full quality.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Samples per primitive of the preview pass (0: none).
+        #[arg(long, default_value_t = aerodm::plan::live::PREVIEW_BATCH)]
+        preview_batch: usize,
+        /// Edits to time, in order, at each of the three places.
+        #[arg(long, value_delimiter = ',', default_value = "move,maneuver,reroll,undo")]
+        edits: Vec<String>,
+        /// Longest wait (s) for one revision's flight.
+        #[arg(long, default_value_t = 300.0)]
+        timeout: f64,
+        /// Where the JSON also goes.
+        #[arg(short, long, default_value = "reports/bench_edit.json")]
+        output: PathBuf,
+    },
     /// FIRI per polytope (random points as GCOPTER measures it, and in each venue) and the
     /// corridor of each example maneuver placed in each venue.
     Corridor {
@@ -104,6 +131,46 @@ pub fn run(what: BenchCommand) -> Result<ExitCode> {
             let m = load_model(&dir, false, &SamplerFlags::default())?;
             let world = World::load(&aerodm::routine::resolve_scene(&scene, Path::new(".")))?;
             aerodm::bench::sampling::run(&m, &dir, &scene, &world, &batches)?
+        }
+        BenchCommand::Edit { model, routines, batch, preview_batch, edits, timeout, output } => {
+            if batch == 0 {
+                bail!("--batch: expected at least 1");
+            }
+            if !(timeout.is_finite() && timeout > 0.0) {
+                bail!("--timeout: expected a number of seconds > 0, got {timeout}");
+            }
+            let dir = model_dir(&model, false);
+            let m = std::sync::Arc::new(load_model(&dir, false, &SamplerFlags::default())?);
+            let routines = if routines.is_empty() {
+                aerodm::bench::edit::ROUTINES.iter().map(|r| aerodm::io::shipped(r)).collect()
+            } else {
+                routines
+            };
+            let o = aerodm::bench::edit::EditBenchOptions {
+                routines,
+                generate: aerodm::plan::generate::GenerateSettings { batch, ..Default::default() },
+                preview_batch,
+                edits,
+                timeout: std::time::Duration::from_secs_f64(timeout),
+            };
+            let rows = aerodm::bench::edit::run(m, &o)?;
+            let budgets = aerodm::bench::edit::budgets(&rows);
+            for (what, median, budget, n) in &budgets {
+                eprintln!(
+                    "{what}: median {} (budget {budget} s, {n} runs)",
+                    median.map_or("—".into(), |m| format!("{m:.3} s"))
+                );
+            }
+            let json = serde_json::json!({
+                "model": dir,
+                "batch": batch,
+                "preview_batch": preview_batch,
+                "cpu": aerodm::bench::edit::cpu_name(),
+                "budgets": budgets.iter().map(|(w, m, b, n)| serde_json::json!({"what": w, "median_s": m, "budget_s": b, "runs": n})).collect::<Vec<_>>(),
+                "rows": rows,
+            });
+            write_json(&output, &json, true)?;
+            json
         }
         BenchCommand::Optimize { quick } => {
             let (sizes, secs, runs): (&[usize], f64, usize) =
