@@ -66,6 +66,10 @@ pub struct EditTiming {
     pub all_previewed: Option<f64>,
     /// … to the final frames of every primitive.
     pub all_final: Option<f64>,
+    /// … to the post-processed flight of the previews (`None`: no preview pass).
+    pub preview_flight: Option<f64>,
+    /// Whether that flight's report passed.
+    pub preview_flyable: bool,
     /// … to the post-processed flight.
     pub flight: Option<f64>,
     /// Whether the flight's feasibility report passed.
@@ -121,6 +125,8 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                 edited_preview: None,
                 all_previewed: None,
                 all_final: None,
+                preview_flight: None,
+                preview_flyable: false,
                 flight: None,
                 flyable: false,
                 recomputed: 0,
@@ -153,6 +159,10 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                             t.edited_preview.get_or_insert(s);
                         }
                     }
+                    News::Flight(f) if f.preview => {
+                        t.preview_flight.get_or_insert(s);
+                        t.preview_flyable = f.post.report.passed;
+                    }
                     News::Flight(f) => {
                         t.flight = Some(s);
                         t.flyable = f.post.report.passed;
@@ -182,11 +192,13 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
             t.all_final.get_or_insert(s);
             t.recomputed = worker.sampled.load(std::sync::atomic::Ordering::Relaxed) - before;
             eprintln!(
-                "{name}: {edit} {place} (primitive {}): first step {}, edited preview {}, all previewed {}, all final {}, flight {} ({}), {} recomputed, {} kept{}",
+                "{name}: {edit} {place} (primitive {}): first step {}, edited preview {}, all previewed {}, preview flight {} ({}), all final {}, flight {} ({}), {} recomputed, {} kept{}",
                 primitive + 1,
                 secs(t.first_step),
                 secs(t.edited_preview),
                 secs(t.all_previewed),
+                secs(t.preview_flight),
+                if t.preview_flyable { "flyable" } else { "not flyable" },
                 secs(t.all_final),
                 secs(t.flight),
                 if t.flyable { "flyable" } else { "NOT flyable" },
@@ -276,9 +288,17 @@ pub fn budgets(rows: &[EditTiming]) -> Vec<(String, Option<f64>, f64, usize)> {
         pick(&|r| r.all_previewed, &mid10),
         2.0,
     );
-    row("middle edit of a 10-primitive routine → whole routine flyable", pick(&|r| r.flight, &mid10), 5.0);
+    // Flyable: the preview flight when its report passed, else the final one.
+    let flyable = |r: &EditTiming| if r.preview_flyable { r.preview_flight } else { r.flight.filter(|_| r.flyable) };
+    row("middle edit of a 10-primitive routine → whole routine flyable", pick(&flyable, &mid10), 5.0);
+    row("middle edit of a 10-primitive routine → full-quality flight", pick(&|r| r.flight, &mid10), f64::NAN);
     row("undo / redo → the earlier result", pick(&|r| r.flight, &|r| r.edit == "undo"), 0.1);
-    row("cold 10-primitive routine → flyable", pick(&|r| r.flight, &|r| r.edit == "cold" && r.primitives >= 10), 15.0);
+    row("cold 10-primitive routine → flyable", pick(&flyable, &|r| r.edit == "cold" && r.primitives >= 10), 15.0);
+    row(
+        "cold 10-primitive routine → full-quality flight",
+        pick(&|r| r.flight, &|r| r.edit == "cold" && r.primitives >= 10),
+        f64::NAN,
+    );
     out
 }
 

@@ -133,7 +133,9 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
             })
             .collect();
         gizmos.linestrip_gradient(pts);
-    } else {
+    }
+    // Until the final flight: what the planner has made so far (over a preview flight too).
+    if plans.post.is_none() || plans.post_preview {
         // The model's frames: final ones bold, previews faint (their full-quality ones follow).
         for (g, preview) in plans.generated.iter().zip(plans.generated_preview.iter().chain(std::iter::repeat(&false)))
         {

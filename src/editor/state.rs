@@ -145,6 +145,8 @@ pub struct Plans {
     pub primitives: Vec<PrimitivePlan>,
     /// The post-processed routine, when planning has finished.
     pub post: Option<PostResult>,
+    /// Whether it is the flight of the preview samples (the full-quality one is on its way).
+    pub post_preview: bool,
     /// Its flown attitude, thrust and rates every [`FLOWN_DT`].
     pub flown: Vec<FlownSample>,
     /// The model's frames so far (world positions), per generated primitive.
@@ -308,6 +310,7 @@ pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner
     let keep: Vec<PrimitivePlan> = plans.primitives.iter().take(keep_n).cloned().collect();
     plans.primitives.truncate(keep.len());
     plans.post = None;
+    plans.post_preview = false;
     plans.flown.clear();
     plans.step = None;
     plans.segments.clear();
@@ -397,8 +400,12 @@ pub fn apply_update(plans: &mut Plans, update: Update, now: f64, started: Option
         News::Flight(f) => {
             plans.post = Some(f.post.clone());
             plans.flown = f.flown.clone();
+            plans.post_preview = f.preview;
             plans.step = None;
-            plans.status = PlanStatus::Done { seconds: started.map_or(0.0, |s| s.elapsed().as_secs_f64()) };
+            plans.segments.clear();
+            if !f.preview {
+                plans.status = PlanStatus::Done { seconds: started.map_or(0.0, |s| s.elapsed().as_secs_f64()) };
+            }
         }
         News::Failed { reason, .. } => {
             plans.step = None;

@@ -736,11 +736,16 @@ fn status_bar(
                 ui.add(egui::ProgressBar::new(progress(plans)).desired_width(90.0));
                 let preview = plans.step.as_ref().is_some_and(|v| v.preview);
                 ui.label(format!(
-                    "{} primitive {} of {} (denoising step {})",
+                    "{} primitive {} of {} (denoising step {}){}",
                     if preview { "previewing" } else { "sampling" },
                     i + 1,
                     doc.routine.primitives.len(),
-                    k
+                    k,
+                    match &plans.post {
+                        Some(p) if plans.post_preview && p.report.passed => "; the preview flight shown is flyable",
+                        Some(_) if plans.post_preview => "; the preview flight shown is NOT flyable",
+                        _ => "",
+                    }
                 ));
                 cancel(ui, asks);
             }

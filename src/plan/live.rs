@@ -104,6 +104,8 @@ pub struct Flight {
     pub post: PostResult,
     /// Its attitude, thrust, rates and clearance every [`FLOWN_DT`].
     pub flown: Vec<FlownSample>,
+    /// Made from the preview samples (the full-quality flight follows).
+    pub preview: bool,
 }
 
 /// Samples per primitive of the editor's fast preview pass (see `BENCHMARKS.md`, "Editing
@@ -211,7 +213,8 @@ pub enum News {
         /// Whether the segment passed its own check.
         passed: bool,
     },
-    /// The post-processed flight: the job is done.
+    /// A post-processed flight: of the previews (the job goes on), or the final one (the job
+    /// is done).
     Flight(Arc<Flight>),
     /// The job failed (at a primitive, when generation failed there).
     Failed {
@@ -328,6 +331,14 @@ impl Engine {
         }
         (0..keep.min(n)).for_each(|i| send(News::Stage(i, Stage::Sampled)));
         (keep..n).for_each(|i| send(News::Stage(i, Stage::Waiting)));
+        // The post-processed segments of the kept primitives (made from the same frames, for
+        // the same vehicle and settings).
+        let kept_segments: Vec<Segment> = earlier
+            .as_ref()
+            .filter(same_post)
+            .and_then(|c| c.flight.as_ref())
+            .map(|(.., segs)| segs.iter().take(keep).cloned().collect())
+            .unwrap_or_default();
         let classifier = Classifier::new(&job.library);
         let venue = Venue::new(world).ok();
         let steps = model.schedule.steps();
@@ -346,6 +357,16 @@ impl Engine {
             let r = generate_from(model, world, routine, &fast, library, &classifier, resume, &mut on);
             if matches!(r, Err(GenerateError::Cancelled)) || !alive() {
                 return;
+            }
+            // The previewed routine post-processed: a flyable flight within seconds, shown
+            // until the full-quality one replaces it.
+            if let Ok(p) = r {
+                send(News::PostProcessing);
+                match post_segments(job, &p, &kept_segments, true, alive, send) {
+                    Some(Ok((_, flight))) => send(News::Flight(Arc::new(flight))),
+                    Some(Err(_)) => {}
+                    None => return,
+                }
             }
         }
         let mut on = |e: Event<'_>| {
@@ -386,44 +407,52 @@ impl Engine {
         if !alive() {
             return;
         }
-        // Post-processing primitive by primitive: the segments of the kept primitives (made
-        // from the same frames, for the same vehicle and settings) are kept, the rest solved in
-        // order, each from where the one before it ends; then the whole flight is checked.
         send(News::PostProcessing);
-        let kept_segments: Vec<Segment> = earlier
-            .as_ref()
-            .filter(same_post)
-            .and_then(|c| c.flight.as_ref())
-            .map(|(.., segs)| segs.iter().take(keep).cloned().collect())
-            .unwrap_or_default();
-        let result = LabeledFrames::from_file(&g.frames, &routine.scene).and_then(|frames| {
-            let corridors = CorridorBuilder::new(world, job.preview.post.corridor);
-            let pp = PostProcessor::new(&corridors, job.quad, job.preview.post);
-            pp.run_incremental(&frames, &kept_segments, &mut |seg| {
-                if !alive() {
-                    return false;
-                }
-                send(News::Segment {
-                    index: seg.primitive,
-                    pos: segment_points(seg),
-                    passed: seg.result.report.passed,
-                });
-                send(News::Stage(seg.primitive, Stage::Flyable));
-                true
-            })
-        });
-        match result {
-            Ok(Some((segments, post))) => {
-                let flight = Arc::new(Flight { flown: sample_flown(&post, world), post });
+        match post_segments(job, &g, &kept_segments, false, alive, send) {
+            Some(Ok((segments, flight))) => {
+                let flight = Arc::new(flight);
                 if let Some(c) = self.cache.iter_mut().find(|c| Arc::ptr_eq(&c.generated, &g)) {
                     c.flight = Some((job.quad, job.preview, flight.clone(), Arc::new(segments)));
                 }
                 (0..n).for_each(|i| send(News::Stage(i, Stage::Flyable)));
                 send(News::Flight(flight));
             }
-            Ok(None) => {}
-            Err(e) => send(News::Failed { primitive: None, reason: e.to_string() }),
+            Some(Err(e)) => send(News::Failed { primitive: None, reason: e.to_string() }),
+            None => {}
         }
+    }
+}
+
+/// Post-processes a generation primitive by primitive ([`PostProcessor::run_incremental`]):
+/// `kept` segments are reused, the others solved (each one streamed), the whole flight checked.
+/// `None` when the job was superseded meanwhile.
+fn post_segments(
+    job: &Job,
+    g: &Generated,
+    kept: &[Segment],
+    preview: bool,
+    alive: &dyn Fn() -> bool,
+    send: &mut dyn FnMut(News),
+) -> Option<Result<(Vec<Segment>, Flight), crate::plan::PostError>> {
+    let world = &*job.world;
+    let result = LabeledFrames::from_file(&g.frames, &job.routine.scene).and_then(|frames| {
+        let corridors = CorridorBuilder::new(world, job.preview.post.corridor);
+        let pp = PostProcessor::new(&corridors, job.quad, job.preview.post);
+        pp.run_incremental(&frames, kept, &mut |seg| {
+            if !alive() {
+                return false;
+            }
+            send(News::Segment { index: seg.primitive, pos: segment_points(seg), passed: seg.result.report.passed });
+            if !preview {
+                send(News::Stage(seg.primitive, Stage::Flyable));
+            }
+            true
+        })
+    });
+    match result {
+        Ok(Some((segments, post))) => Some(Ok((segments, Flight { flown: sample_flown(&post, world), post, preview }))),
+        Ok(None) => None,
+        Err(e) => Some(Err(e)),
     }
 }
 
@@ -516,7 +545,7 @@ fn plan_layouts(job: &Job, alive: &dyn Fn() -> bool, send: &mut dyn FnMut(News))
         Ok(post) => {
             let flown = sample_flown(&post, world);
             (0..n).for_each(|i| send(News::Stage(i, Stage::Flyable)));
-            send(News::Flight(Arc::new(Flight { post, flown })));
+            send(News::Flight(Arc::new(Flight { post, flown, preview: false })));
         }
         Err(e) => send(News::Failed { primitive: None, reason: e.to_string() }),
     }
@@ -536,7 +565,7 @@ pub struct Worker {
     running: Arc<AtomicU64>,
     /// Run jobs on the calling thread (headless rendering and tests: deterministic).
     pub blocking: bool,
-    /// Primitives sampled at full quality so far (a copy of [`Engine::sampled`], kept current).
+    /// Primitives sampled at full quality so far (counted as their frames are sent).
     pub sampled: Arc<AtomicUsize>,
 }
 
@@ -648,9 +677,12 @@ fn run_job(e: &mut Engine, job: &Job, wanted: &AtomicU64, tx: &Sender<Update>, s
     let revision = job.revision;
     let alive = || wanted.load(Ordering::Relaxed) == revision;
     e.run(job, &alive, &mut |news| {
+        // Counted as it happens, so a reader sees what this job has recomputed so far.
+        if matches!(news, News::Frames { preview: false, .. }) {
+            sampled.fetch_add(1, Ordering::Relaxed);
+        }
         let _ = tx.send(Update { revision, news });
     });
-    sampled.store(e.sampled, Ordering::Relaxed);
 }
 
 /// Lowers the calling thread's scheduling priority (nice 10), so the window's threads win the

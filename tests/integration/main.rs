@@ -9,6 +9,9 @@ mod dataset;
 mod examples;
 mod exports;
 mod generate;
+// The editor's planner systems: only with the editor built in.
+#[cfg(feature = "editor")]
+mod live;
 mod postprocess;
 mod routine;
 mod scene_cli;

@@ -38,6 +38,10 @@ pub struct PostprocessArgs {
     /// Solve in one stage instead of hierarchically.
     #[arg(long)]
     single_stage: bool,
+    /// Solve primitive by primitive, seams held at the frames' own state, then check the whole
+    /// flight (what the editor does while editing) instead of one problem over the routine.
+    #[arg(long)]
+    per_primitive: bool,
     /// Write the trajectory even if a check failed (the report says what).
     #[arg(long)]
     keep_failed: bool,
@@ -76,9 +80,14 @@ pub fn run(a: &PostprocessArgs) -> Result<ExitCode> {
     let quad = a.vehicle.apply(Quadrotor::default())?;
     let settings = settings_from(&a.settings, a.alpha, a.single_stage)?;
     let corridors = CorridorBuilder::new(&world, settings.corridor);
-    let res = PostProcessor::new(&corridors, quad, settings)
-        .run(&frames)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", a.frames.display()))?;
+    let pp = PostProcessor::new(&corridors, quad, settings);
+    let res = if a.per_primitive {
+        pp.run_incremental(&frames, &[], &mut |_| true).map(|r| r.map(|(_, post)| post))
+    } else {
+        pp.run(&frames).map(Some)
+    }
+    .map_err(|e| anyhow::anyhow!("{}: {e}", a.frames.display()))?
+    .ok_or_else(|| anyhow::anyhow!("post-processing stopped"))?;
     if let Some(p) = &a.report {
         write_json(p, &res.report, a.overwrite)?;
     }
