@@ -109,7 +109,7 @@ impl Plugin for PanelsPlugin {
         app.init_resource::<ui::UiCapture>()
             .init_resource::<ui::FrameRate>()
             .add_message::<state::PlannerCommand>()
-            .add_systems(Update, ui::measure_fps.in_set(EditorSet::Input))
+            .add_systems(Update, (ui::measure_fps, ui::log_frame, ui::capture_while_planning).in_set(EditorSet::Input))
             .add_systems(EguiPrimaryContextPass, ui::panels);
     }
 }

@@ -837,8 +837,54 @@ fn help(ui: &mut egui::Ui, open: &mut bool) {
     }
 }
 
-/// Smooths the frame rate for the status bar.
-pub fn measure_fps(time: Res<Time>, mut fps: ResMut<FrameRate>) {
+/// With `AERODM_FRAME_LOG=FILE` set, every frame appends `seconds,frame_ms,planning` to FILE
+/// (`planning` 1 while the planner works): how `BENCHMARKS.md` measures the frame time during
+/// generation against idle.
+pub fn log_frame(
+    time: Res<Time<Real>>,
+    plans: Res<Plans>,
+    mut log: Local<Option<Option<std::io::BufWriter<std::fs::File>>>>,
+) {
+    use std::io::Write;
+    let file = log.get_or_insert_with(|| {
+        let path = std::env::var_os("AERODM_FRAME_LOG")?;
+        let f = std::fs::File::create(&path)
+            .map_err(|e| eprintln!("AERODM_FRAME_LOG: {}: {e}", std::path::Path::new(&path).display()))
+            .ok()?;
+        Some(std::io::BufWriter::new(f))
+    });
+    if let Some(w) = file {
+        let planning = matches!(plans.status, PlanStatus::Running { .. });
+        let _ = writeln!(w, "{:.4},{:.2},{}", time.elapsed_secs_f64(), time.delta_secs_f64() * 1e3, u8::from(planning));
+        let _ = w.flush();
+    }
+}
+
+/// With `AERODM_CAPTURE=DIR` set, a screenshot of the window every `AERODM_CAPTURE_EVERY`
+/// seconds (default 1) while the planner works, as `DIR/capture_NNN.png` (at most 60): how the
+/// README's sequence of the streamed denoising was taken under Xvfb.
+pub fn capture_while_planning(
+    mut commands: Commands,
+    time: Res<Time<Real>>,
+    plans: Res<Plans>,
+    mut next: Local<(f64, usize)>,
+) {
+    use bevy::render::view::screenshot::{Screenshot, save_to_disk};
+    let Some(dir) = std::env::var_os("AERODM_CAPTURE").map(std::path::PathBuf::from) else { return };
+    let every = std::env::var("AERODM_CAPTURE_EVERY").ok().and_then(|v| v.parse::<f64>().ok()).unwrap_or(1.0);
+    let now = time.elapsed_secs_f64();
+    if !matches!(plans.status, PlanStatus::Running { .. }) || now < next.0 || next.1 >= 60 {
+        return;
+    }
+    let _ = std::fs::create_dir_all(&dir);
+    let path = dir.join(format!("capture_{:03}.png", next.1));
+    commands.spawn(Screenshot::primary_window()).observe(save_to_disk(path));
+    *next = (now + every, next.1 + 1);
+}
+
+/// Smooths the frame rate the status bar shows (wall-clock frame times: the virtual clock's
+/// steps are capped at 250 ms).
+pub fn measure_fps(time: Res<Time<Real>>, mut fps: ResMut<FrameRate>) {
     let dt = time.delta_secs_f64();
     if dt > 0.0 {
         fps.0 = if fps.0 == 0.0 { 1.0 / dt } else { fps.0 * 0.95 + 0.05 / dt };
