@@ -601,3 +601,20 @@ pub fn generate_from(
     let frames = track.frames_file(&world.scene.name, names, routine.seed);
     Ok(Generated { track, outcomes, frames })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each primitive draws from its own stream: another own seed (a reroll) or another routine
+    /// seed changes its draws, and never those of another place.
+    #[test]
+    fn each_primitive_has_its_own_seed_stream() {
+        let draw = |seed: u64, i: usize, own: u64| primitive_rng(seed, i, own).random::<u64>();
+        assert_eq!(draw(0, 3, 0), draw(0, 3, 0));
+        assert_ne!(draw(0, 3, 0), draw(0, 3, 1), "a reroll changes the primitive's draws");
+        assert_ne!(draw(0, 3, 0), draw(1, 3, 0), "the routine's seed too");
+        let firsts: std::collections::HashSet<u64> = (0..100).map(|i| draw(0, i, 0)).collect();
+        assert_eq!(firsts.len(), 100, "every place its own stream");
+    }
+}

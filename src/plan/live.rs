@@ -696,3 +696,63 @@ fn lower_priority() {
         libc::setpriority(libc::PRIO_PROCESS, 0, 10);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::routine::Primitive;
+
+    fn job(revision: u64, model: &Arc<Model>, world: &Arc<World>, library: &Arc<Library>) -> Job {
+        let mut routine = Routine::new("factory", world);
+        routine.start.pos = [2.0, 6.5, 1.5];
+        routine.primitives = vec![Primitive::new([7.0, 6.5, 1.5], "any"), Primitive::new([12.0, 6.5, 2.0], "any")];
+        routine.primitives[1].seed = revision;
+        Job {
+            revision,
+            routine,
+            world: world.clone(),
+            library: library.clone(),
+            quad: Quadrotor::default(),
+            preview: PreviewSettings::default(),
+            generate: GenerateSettings { batch: 4, ..Default::default() },
+            model: Some(model.clone()),
+            preview_batch: 2,
+            keep: Vec::new(),
+        }
+    }
+
+    /// A job submitted while another runs supersedes it: once anything of the new revision has
+    /// arrived, nothing of the old one does (the worker stopped it within a step), and the new
+    /// one runs to its flight.
+    #[test]
+    fn a_newer_job_supersedes_the_one_under_way() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let model = Arc::new(Model::load(&root.join("weights")).unwrap());
+        let world = Arc::new(World::load(&root.join("scenes/factory.json")).unwrap());
+        let library = Arc::new(Library::builtin().unwrap());
+        let mut worker = Worker::default();
+        worker.submit(job(1, &model, &world, &library));
+        // Wait for the first job's third denoising step, then supersede it.
+        let wait = std::time::Duration::from_secs(120);
+        let mut steps = 0;
+        while steps < 3 {
+            let u = worker.recv_timeout(wait).expect("the first job reports");
+            steps += usize::from(matches!(u.news, News::Step(_)));
+        }
+        worker.submit(job(2, &model, &world, &library));
+        let mut seen_new = false;
+        loop {
+            let u = worker.recv_timeout(wait).expect("the second job reports");
+            if u.revision == 2 {
+                seen_new = true;
+                match &u.news {
+                    News::Flight(f) if !f.preview => break,
+                    News::Failed { .. } => break,
+                    _ => {}
+                }
+            } else {
+                assert!(!seen_new, "an update of the superseded job after the new one's: {:?}", u.news);
+            }
+        }
+    }
+}
