@@ -633,11 +633,23 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             let keys = keyframes(frames, alpha);
             let (problem, cuts) = self.problem(frames, &keys, &corridor, factor);
             let Solution { trajectory, report } = solve(&problem).map_err(|e| PostError::Problem(e.to_string()))?;
-            let (failures, whole, primitives) = self.check(frames, &problem, &cuts, &trajectory, &report);
+            let pieces = problem.pieces();
+            let max_omega = [report.max_omega_xy, report.max_omega_z];
+            let result = self.checked(
+                frames,
+                trajectory,
+                corridor.clone(),
+                problem,
+                cuts,
+                report,
+                Vec::new(),
+                corridor_seconds,
+                0.0,
+            );
             let seconds = ta.elapsed().as_secs_f64();
             optimize_seconds += seconds;
-            let passed = failures.is_empty();
-            let mut failed: Vec<String> = failures.iter().map(|f| f.constraint.clone()).collect();
+            let passed = result.report.passed;
+            let mut failed: Vec<String> = result.report.failures.iter().map(|f| f.constraint.clone()).collect();
             failed.dedup();
             attempts.push(Attempt {
                 what,
@@ -645,29 +657,11 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
                 failed,
                 keyframes: keys.len(),
                 polytopes: corridor.polytopes.len(),
-                pieces: problem.pieces(),
-                max_omega: [report.max_omega_xy, report.max_omega_z],
+                pieces,
+                max_omega,
                 seconds,
             });
-            let score = failures.len();
-            let result = PostResult {
-                trajectory,
-                corridor: corridor.clone(),
-                problem,
-                waypoint_frames: cuts,
-                vehicle: self.quad,
-                report: FeasibilityReport {
-                    passed,
-                    limits: self.limits(),
-                    whole,
-                    primitives,
-                    failures,
-                    attempts: Vec::new(),
-                    optimizer: report,
-                    corridor_seconds,
-                    optimize_seconds: 0.0,
-                },
-            };
+            let score = result.report.failures.len();
             if best.as_ref().is_none_or(|(s, _)| score < *s) {
                 best = Some((score, result));
             }
@@ -752,16 +746,32 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             traj.yaw.clear();
         }
         let report = crate::optim::report::post_check(&problem, &traj);
-        let (failures, whole, primitives) = self.check(frames, &problem, &cuts, &traj, &report);
-        let passed = failures.is_empty();
-        Ok(PostResult {
-            trajectory: traj,
+        Ok(self.checked(frames, traj, corridor, problem, cuts, report, attempts, corridor_seconds, optimize_seconds))
+    }
+
+    /// A trajectory with every check of [`Self::check`] made on it, as a result.
+    #[allow(clippy::too_many_arguments)]
+    fn checked(
+        &self,
+        frames: &LabeledFrames,
+        trajectory: Trajectory,
+        corridor: Corridor,
+        problem: Problem,
+        cuts: Vec<usize>,
+        report: Report,
+        attempts: Vec<Attempt>,
+        corridor_seconds: f64,
+        optimize_seconds: f64,
+    ) -> PostResult {
+        let (failures, whole, primitives) = self.check(frames, &problem, &cuts, &trajectory, &report);
+        PostResult {
+            trajectory,
             corridor,
             problem,
             waypoint_frames: cuts,
             vehicle: self.quad,
             report: FeasibilityReport {
-                passed,
+                passed: failures.is_empty(),
                 limits: self.limits(),
                 whole,
                 primitives,
@@ -771,7 +781,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
                 corridor_seconds,
                 optimize_seconds,
             },
-        })
+        }
     }
 
     /// Post-processes `frames` primitive by primitive, keeping the segments of `kept` (those of
