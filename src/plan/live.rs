@@ -331,13 +331,14 @@ impl Engine {
         }
         (0..keep.min(n)).for_each(|i| send(News::Stage(i, Stage::Sampled)));
         (keep..n).for_each(|i| send(News::Stage(i, Stage::Waiting)));
-        // The post-processed segments of the kept primitives (made from the same frames, for
-        // the same vehicle and settings).
+        // The post-processed segments that still hold (for the same vehicle and settings): of
+        // the kept primitives but the last, whose seam state reads the first frames of the
+        // primitive after it.
         let kept_segments: Vec<Segment> = earlier
             .as_ref()
             .filter(same_post)
             .and_then(|c| c.flight.as_ref())
-            .map(|(.., segs)| segs.iter().take(keep).cloned().collect())
+            .map(|(.., segs)| segs.iter().take(keep.saturating_sub(1)).cloned().collect())
             .unwrap_or_default();
         let classifier = Classifier::new(&job.library);
         let venue = Venue::new(world).ok();

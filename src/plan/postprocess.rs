@@ -279,24 +279,52 @@ impl Segment {
     }
 }
 
-/// The state (velocity, acceleration, jerk) at the seam after primitive `i`: the end estimate
-/// of [`PostProcessor::problem`] made from primitive `i`'s segment frames alone, held exactly
-/// by both segments it joins.
-fn seam_state(frames: &LabeledFrames, i: usize, vehicle: &Quadrotor) -> Result<BoundaryState, PostError> {
-    let (first, last) = segment_range(frames, i).ok_or_else(|| PostError::Input {
+/// The state (velocity, acceleration, jerk) at the seam after primitive `i` (its last frame
+/// `k`), held exactly by both segments it joins: a cubic fitted to the frames `k − 3 ..= k + 3`
+/// (centred, so the derivatives are two-sided: the end estimate of one side alone flew the
+/// room3 routine 20.8 s against 17.0 s, factory10 68.3 s against 58.4 s), its velocity within
+/// the speed limit, its acceleration as fitted with the thrust magnitude brought into the
+/// vehicle's range, and no jerk (a fitted jerk, ±20 m/s³ from 5 cm frame noise, flew no better).
+/// Because it reads three frames of primitive `i + 1`, a change of primitive `i + 1` re-solves
+/// segment `i` too.
+fn seam_state(frames: &LabeledFrames, i: usize, quad: &Quadrotor) -> Result<BoundaryState, PostError> {
+    let (_, k) = segment_range(frames, i).ok_or_else(|| PostError::Input {
         field: "primitive".into(),
         message: format!("no frames of primitive {i}"),
     })?;
-    let sub = LabeledFrames {
-        dt: frames.dt,
-        pos: frames.pos[first..=last].to_vec(),
-        rot: frames.rot[first..=last].to_vec(),
-        primitive: vec![i as u32; last + 1 - first],
-        start: None,
-        end: None,
-    };
-    Ok(estimate_end(&sub, vehicle, true))
+    let n = frames.pos.len();
+    let (lo, hi) = (k.saturating_sub(SEAM_FIT), (k + SEAM_FIT).min(n - 1));
+    let cols = 4;
+    let mut ata = nalgebra::DMatrix::<f64>::zeros(cols, cols);
+    let mut atb = nalgebra::DMatrix::<f64>::zeros(cols, 3);
+    for j in lo..=hi {
+        let t = j as f64 - k as f64;
+        let pw: Vec<f64> = (0..cols).map(|e| t.powi(e as i32)).collect();
+        for r in 0..cols {
+            for c in 0..cols {
+                ata[(r, c)] += pw[r] * pw[c];
+            }
+            for ax in 0..3 {
+                atb[(r, ax)] += pw[r] * (frames.pos[j][ax] - frames.pos[k][ax]);
+            }
+        }
+    }
+    let coef = ata.lu().solve(&atb).unwrap_or_else(|| nalgebra::DMatrix::zeros(cols, 3));
+    let dt = frames.dt;
+    let mut vel = Vector3::from_fn(|ax, _| coef[(1, ax)] / dt);
+    if vel.norm() > quad.v_max {
+        vel *= quad.v_max / vel.norm();
+    }
+    let g = Vector3::new(0.0, 0.0, quad.gravity);
+    let tau = Vector3::from_fn(|ax, _| 2.0 * coef[(2, ax)] / (dt * dt)) + g;
+    let inset = 0.01 * (quad.thrust_max - quad.thrust_min);
+    let f = tau.norm().clamp(quad.thrust_min + inset, quad.thrust_max - inset);
+    let acc = tau.try_normalize(1e-9).unwrap_or_else(|| frames.body_z(k)) * f - g;
+    Ok(BoundaryState { vel: vel.into(), acc: acc.into(), jerk: [0.0; 3] })
 }
+
+/// Frames each side of a seam its state is fitted to ([`seam_state`]).
+pub const SEAM_FIT: usize = 3;
 
 /// Frames `(first, last)` of primitive `i`'s segment: from the last frame of primitive `i − 1`
 /// (the first frame for primitive 0) to its own last.
@@ -678,9 +706,10 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     /// Post-processes primitive `i` of `frames` alone: its frames from the seam frame it starts
     /// at (the last of primitive `i − 1`; the first frame for primitive 0) to its last. Each
     /// seam between two primitives is held exactly at the state the frames give there
-    /// ([`seam_state`]: the earlier primitive's frames alone decide it), so segment `i` depends
-    /// on the frames of primitives `i − 1` and `i` only and the segments of a routine can be
-    /// solved in any order; the routine's own start and end are as [`Self::run`] has them.
+    /// ([`seam_state`], fitted to [`SEAM_FIT`] frames either side), so segment `i` depends on
+    /// the frames of primitive `i` and those within [`SEAM_FIT`] of its seams only, and the
+    /// segments of a routine can be solved in any order; the routine's own start and end are as
+    /// [`Self::run`] has them.
     pub fn run_segment(&self, frames: &LabeledFrames, i: usize) -> Result<Segment, PostError> {
         let (first, last) = segment_range(frames, i).ok_or_else(|| PostError::Input {
             field: "primitive".into(),
@@ -785,7 +814,9 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     }
 
     /// Post-processes `frames` primitive by primitive, keeping the segments of `kept` (those of
-    /// its leading primitives, made from the same frames) and making the rest in order;
+    /// its leading primitives, made from frames that agree with these up to [`SEAM_FIT`] frames
+    /// past the last kept segment's end: after an edit of primitive k, segments 0..k−1 at most)
+    /// and making the rest;
     /// `on_segment` sees each new one and may stop the run (`false`: `Ok(None)`). Returns the
     /// segments and the assembled, whole-checked flight.
     pub fn run_incremental(

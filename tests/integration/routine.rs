@@ -287,15 +287,16 @@ fn post_processing_primitive_by_primitive_is_continuous_checked_whole_and_resuma
         plan_primitives(&routine, plans[..3].to_vec(), &library, &world, &quad, &settings, &stop, &mut |_, _| {})
             .unwrap();
     let g = labeled(&again);
+    // The seam before the edited primitive reads three of its frames: segments 0..=1 still hold.
     let mut resumed_made = Vec::new();
     let (resumed, resumed_post) = pp
-        .run_incremental(&g, &segments[..3], &mut |s| {
+        .run_incremental(&g, &segments[..2], &mut |s| {
             resumed_made.push(s.primitive);
             true
         })
         .unwrap()
         .unwrap();
-    assert_eq!(resumed_made, vec![3], "only the edited primitive is optimized again");
+    assert_eq!(resumed_made, vec![2, 3], "only the edited primitive and the one before it are optimized again");
     let (fresh, fresh_post) = pp.run_incremental(&g, &[], &mut |_| true).unwrap().unwrap();
     for (a, b) in resumed.iter().zip(&fresh) {
         assert_eq!(a.result.trajectory, b.result.trajectory, "segment {} differs from a fresh run", a.primitive);
