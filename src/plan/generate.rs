@@ -335,6 +335,8 @@ pub enum Event<'a> {
         primitive: usize,
         /// The track with it.
         track: &'a FrameChain,
+        /// The outcome of each primitive so far.
+        outcomes: &'a [PrimitiveOutcome],
     },
 }
 
@@ -592,14 +594,24 @@ pub fn generate_from(
             min_clearance,
         });
         track = t;
-        if on_event(Event::Primitive { primitive: i, track: &track }).is_break() {
+        if on_event(Event::Primitive { primitive: i, track: &track, outcomes: &outcomes }).is_break() {
             return Err(GenerateError::Cancelled);
         }
     }
-    let names =
-        outcomes.iter().map(|o| if o.requested == ANY { o.classified.clone() } else { o.requested.clone() }).collect();
-    let frames = track.frames_file(&world.scene.name, names, routine.seed);
-    Ok(Generated { track, outcomes, frames })
+    Ok(Generated::new(track, outcomes, &world.scene.name, routine.seed))
+}
+
+impl Generated {
+    /// A generation of the primitives `track` holds (each with its outcome): its frames file
+    /// names each primitive's maneuver (as asked, or as classified where "any" was asked).
+    pub fn new(track: FrameChain, outcomes: Vec<PrimitiveOutcome>, scene: &str, seed: u64) -> Generated {
+        let names = outcomes
+            .iter()
+            .map(|o| if o.requested == ANY { o.classified.clone() } else { o.requested.clone() })
+            .collect();
+        let frames = track.frames_file(scene, names, seed);
+        Generated { track, outcomes, frames }
+    }
 }
 
 #[cfg(test)]

@@ -6,7 +6,8 @@
 //! carries its revision, so the receiver drops it.
 //!
 //! **What is recomputed.** The engine keeps the routines it generated lately
-//! ([`CACHED_GENERATIONS`]), each with everything that determined it: the routine (start,
+//! ([`CACHED_GENERATIONS`]; of a job stopped before its end, the primitives it finished), each
+//! with everything that determined it: the routine (start,
 //! seed, every primitive's target, maneuver, side and own seed), the venue's and the model's
 //! identity and the generation settings. Primitive k's samples depend on exactly those of
 //! primitives 0..=k (its history is the flight before it, its seeds come from
@@ -110,7 +111,7 @@ pub struct Flight {
 
 /// Samples per primitive of the editor's fast preview pass (see `BENCHMARKS.md`, "Editing
 /// through the model").
-pub const PREVIEW_BATCH: usize = 8;
+pub const PREVIEW_BATCH: usize = 4;
 
 /// A document revision to plan.
 #[derive(Clone)]
@@ -263,7 +264,9 @@ impl Cached {
         if !same {
             return 0;
         }
-        self.routine.primitives.iter().zip(&routine.primitives).take_while(|(a, b)| a == b).count()
+        // A stopped job's generation holds only the primitives it finished.
+        let made = self.generated.outcomes.len();
+        self.routine.primitives.iter().zip(&routine.primitives).take_while(|(a, b)| a == b).count().min(made)
     }
 }
 
@@ -370,14 +373,27 @@ impl Engine {
                 }
             }
         }
+        // The primitives finished so far: kept in the cache if the job stops before the end, so
+        // the next job resumes after them.
+        let mut partial: Option<(FrameChain, Vec<super::generate::PrimitiveOutcome>)> = None;
         let mut on = |e: Event<'_>| {
             if !alive() {
                 return ControlFlow::Break(());
             }
+            if let Event::Primitive { track, outcomes, .. } = &e {
+                partial = Some(((*track).clone(), outcomes.to_vec()));
+            }
             report(e, false, steps, model, venue.as_ref(), send, &mut self.sampled);
             ControlFlow::Continue(())
         };
-        let g = match generate_from(model, world, routine, &job.generate, library, &classifier, resume, &mut on) {
+        let result = generate_from(model, world, routine, &job.generate, library, &classifier, resume, &mut on);
+        if result.is_err()
+            && let Some((track, outcomes)) = partial.filter(|(_, o)| o.len() > keep)
+        {
+            let g = Generated::new(track, outcomes, &world.scene.name, routine.seed);
+            self.remember(job, model, Arc::new(g));
+        }
+        let g = match result {
             Ok(g) => Arc::new(g),
             Err(GenerateError::Cancelled) => return,
             Err(e) => {
@@ -392,19 +408,7 @@ impl Engine {
                 return;
             }
         };
-        self.cache.retain(|c| c.routine != *routine);
-        self.cache.insert(
-            0,
-            Cached {
-                routine: routine.clone(),
-                world: world.clone(),
-                model: model.clone(),
-                settings: job.generate,
-                generated: g.clone(),
-                flight: None,
-            },
-        );
-        self.cache.truncate(CACHED_GENERATIONS);
+        self.remember(job, model, g.clone());
         if !alive() {
             return;
         }
@@ -421,6 +425,26 @@ impl Engine {
             Some(Err(e)) => send(News::Failed { primitive: None, reason: e.to_string() }),
             None => {}
         }
+    }
+}
+
+impl Engine {
+    /// Caches a generation (whole, or the primitives a stopped job finished) of `job`'s routine,
+    /// in place of an earlier one of the same routine.
+    fn remember(&mut self, job: &Job, model: &Arc<Model>, generated: Arc<Generated>) {
+        self.cache.retain(|c| c.routine != job.routine);
+        self.cache.insert(
+            0,
+            Cached {
+                routine: job.routine.clone(),
+                world: job.world.clone(),
+                model: model.clone(),
+                settings: job.generate,
+                generated,
+                flight: None,
+            },
+        );
+        self.cache.truncate(CACHED_GENERATIONS);
     }
 }
 
@@ -488,7 +512,7 @@ fn report(
                 .collect();
             send(News::Step(Box::new(StepView { primitive, k, steps, preview, samples, rejected })));
         }
-        Event::Primitive { primitive, track } => {
+        Event::Primitive { primitive, track, .. } => {
             *count += 1;
             send(News::Frames { index: primitive, pos: primitive_frames(track, primitive), preview });
             send(News::Stage(primitive, if preview { Stage::Previewed } else { Stage::Sampled }));
@@ -719,6 +743,41 @@ mod tests {
             model: Some(model.clone()),
             preview_batch: 2,
             keep: Vec::new(),
+        }
+    }
+
+    /// The primitives a superseded job finished are kept: the same routine submitted again
+    /// resumes after them.
+    #[test]
+    fn a_superseded_jobs_finished_primitives_are_kept() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let model = Arc::new(Model::load(&root.join("weights")).unwrap());
+        let world = Arc::new(World::load(&root.join("scenes/factory.json")).unwrap());
+        let library = Arc::new(Library::builtin().unwrap());
+        let mut worker = Worker::default();
+        let mut first = job(1, &model, &world, &library);
+        first.preview_batch = 0;
+        first.routine.primitives.push(Primitive::new([16.0, 6.5, 2.0], "any"));
+        let wait = std::time::Duration::from_secs(120);
+        worker.submit(first.clone());
+        // Stop it once its first primitive is final.
+        loop {
+            let u = worker.recv_timeout(wait).expect("the first job reports");
+            if matches!(u.news, News::Frames { index: 0, preview: false, .. }) {
+                break;
+            }
+        }
+        worker.cancel();
+        let again = Job { revision: 2, ..first };
+        worker.submit(again);
+        loop {
+            let u = worker.recv_timeout(wait).expect("the second job reports");
+            if u.revision == 2
+                && let News::Started { kept } = u.news
+            {
+                assert!(kept >= 1, "the finished primitive was not kept");
+                break;
+            }
         }
     }
 

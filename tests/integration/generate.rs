@@ -448,7 +448,7 @@ fn generation_is_seeded_and_cancels_within_one_denoising_step() {
     let a = generate(&m, &w, &r, &s, &lib, &c, |e| {
         match e {
             Event::Step { .. } => steps_seen += 1,
-            Event::Primitive { primitive, track } => done.push((primitive, track.primitives())),
+            Event::Primitive { primitive, track, .. } => done.push((primitive, track.primitives())),
         }
         ControlFlow::Continue(())
     })
