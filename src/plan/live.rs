@@ -279,16 +279,11 @@ fn primitive_frames(track: &FrameChain, i: usize) -> Vec<Vector3<f64>> {
     track.pos[track.starts[i] - 1..track.starts.get(i + 1).copied().unwrap_or(track.pos.len())].to_vec()
 }
 
-/// What plans: the cache and the counters. The worker thread owns one; a blocking caller runs
-/// jobs on it directly.
+/// What plans, with its cache. The worker thread owns one; a blocking caller runs jobs on it
+/// directly.
 #[derive(Default)]
 pub struct Engine {
     cache: Vec<Cached>,
-    /// Primitives sampled at full quality since the engine was made (kept or served ones are
-    /// not counted): what edits recomputed.
-    pub sampled: usize,
-    /// Primitives sampled in preview passes.
-    pub previewed: usize,
 }
 
 impl Engine {
@@ -355,7 +350,7 @@ impl Engine {
                 if !alive() {
                     return ControlFlow::Break(());
                 }
-                report(e, true, steps, model, venue.as_ref(), send, &mut self.previewed);
+                report(e, true, steps, model, venue.as_ref(), send);
                 ControlFlow::Continue(())
             };
             let r = generate_from(model, world, routine, &fast, library, &classifier, resume, &mut on);
@@ -383,7 +378,7 @@ impl Engine {
             if let Event::Primitive { track, outcomes, .. } = &e {
                 partial = Some(((*track).clone(), outcomes.to_vec()));
             }
-            report(e, false, steps, model, venue.as_ref(), send, &mut self.sampled);
+            report(e, false, steps, model, venue.as_ref(), send);
             ControlFlow::Continue(())
         };
         let result = generate_from(model, world, routine, &job.generate, library, &classifier, resume, &mut on);
@@ -497,7 +492,6 @@ fn report(
     model: &Model,
     venue: Option<&Venue<'_>>,
     send: &mut dyn FnMut(News),
-    count: &mut usize,
 ) {
     match e {
         Event::Step { primitive, attempt, k, x0, origin } => {
@@ -513,7 +507,6 @@ fn report(
             send(News::Step(Box::new(StepView { primitive, k, steps, preview, samples, rejected })));
         }
         Event::Primitive { primitive, track, .. } => {
-            *count += 1;
             send(News::Frames { index: primitive, pos: primitive_frames(track, primitive), preview });
             send(News::Stage(primitive, if preview { Stage::Previewed } else { Stage::Sampled }));
         }
@@ -587,7 +580,6 @@ pub struct Worker {
     tx: Sender<Update>,
     rx: Mutex<Receiver<Update>>,
     wanted: Arc<AtomicU64>,
-    running: Arc<AtomicU64>,
     /// Run jobs on the calling thread (headless rendering and tests: deterministic).
     pub blocking: bool,
     /// Primitives sampled at full quality so far (counted as their frames are sent).
@@ -603,7 +595,6 @@ impl Default for Worker {
             tx,
             rx: Mutex::new(rx),
             wanted: Arc::new(AtomicU64::new(NONE_WANTED)),
-            running: Arc::new(AtomicU64::new(NONE_WANTED)),
             blocking: false,
             sampled: Arc::default(),
         }
@@ -646,11 +637,6 @@ impl Worker {
         self.wanted.load(Ordering::Relaxed) == revision
     }
 
-    /// Whether a job is being worked on.
-    pub fn busy(&self) -> bool {
-        self.running.load(Ordering::Relaxed) != NONE_WANTED
-    }
-
     /// The updates sent since the last call (never blocks).
     pub fn drain(&self) -> Vec<Update> {
         self.rx.lock().map(|rx| rx.try_iter().collect()).unwrap_or_default()
@@ -663,8 +649,8 @@ impl Worker {
 
     fn spawn(&self) -> Option<Sender<Job>> {
         let (jobs, queue) = channel::<Job>();
-        let (engine, tx, wanted, running, sampled) =
-            (self.engine.clone(), self.tx.clone(), self.wanted.clone(), self.running.clone(), self.sampled.clone());
+        let (engine, tx, wanted, sampled) =
+            (self.engine.clone(), self.tx.clone(), self.wanted.clone(), self.sampled.clone());
         let thread = std::thread::Builder::new().name("aerodm-planner".into()).spawn(move || {
             lower_priority();
             let pool = rayon::ThreadPoolBuilder::new()
@@ -681,7 +667,6 @@ impl Worker {
                 if wanted.load(Ordering::Relaxed) != job.revision {
                     continue;
                 }
-                running.store(job.revision, Ordering::Relaxed);
                 let work = || {
                     if let Ok(mut e) = engine.lock() {
                         run_job(&mut e, &job, &wanted, &tx, &sampled);
@@ -691,7 +676,6 @@ impl Worker {
                     Some(p) => p.install(work),
                     None => work(),
                 }
-                running.store(NONE_WANTED, Ordering::Relaxed);
             }
         });
         thread.ok().map(|_| jobs)
@@ -727,6 +711,14 @@ mod tests {
     use super::*;
     use crate::routine::Primitive;
 
+    /// The shipped model, the factory and the maneuvers.
+    fn shipped() -> (Arc<Model>, Arc<World>, Arc<Library>) {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let model = Arc::new(Model::load(&root.join("weights")).unwrap());
+        let world = Arc::new(World::load(&root.join("scenes/factory.json")).unwrap());
+        (model, world, Arc::new(Library::builtin().unwrap()))
+    }
+
     fn job(revision: u64, model: &Arc<Model>, world: &Arc<World>, library: &Arc<Library>) -> Job {
         let mut routine = Routine::new("factory", world);
         routine.start.pos = [2.0, 6.5, 1.5];
@@ -750,10 +742,7 @@ mod tests {
     /// resumes after them.
     #[test]
     fn a_superseded_jobs_finished_primitives_are_kept() {
-        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-        let model = Arc::new(Model::load(&root.join("weights")).unwrap());
-        let world = Arc::new(World::load(&root.join("scenes/factory.json")).unwrap());
-        let library = Arc::new(Library::builtin().unwrap());
+        let (model, world, library) = shipped();
         let mut worker = Worker::default();
         let mut first = job(1, &model, &world, &library);
         first.preview_batch = 0;
@@ -786,10 +775,7 @@ mod tests {
     /// one runs to its flight.
     #[test]
     fn a_newer_job_supersedes_the_one_under_way() {
-        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-        let model = Arc::new(Model::load(&root.join("weights")).unwrap());
-        let world = Arc::new(World::load(&root.join("scenes/factory.json")).unwrap());
-        let library = Arc::new(Library::builtin().unwrap());
+        let (model, world, library) = shipped();
         let mut worker = Worker::default();
         worker.submit(job(1, &model, &world, &library));
         // Wait for the first job's third denoising step, then supersede it.

@@ -270,15 +270,6 @@ pub struct Segment {
     pub result: PostResult,
 }
 
-impl Segment {
-    /// Velocity, acceleration and jerk where the segment ends: where the next one starts.
-    pub fn end_state(&self) -> BoundaryState {
-        let t = &self.result.trajectory;
-        let d = t.duration();
-        BoundaryState { vel: t.eval(d, 1).into(), acc: t.eval(d, 2).into(), jerk: t.eval(d, 3).into() }
-    }
-}
-
 /// The state (velocity, acceleration, jerk) at the seam after primitive `i` (its last frame
 /// `k`), held exactly by both segments it joins: a cubic fitted to the frames `k − 3 ..= k + 3`
 /// (centred, so the derivatives are two-sided: the end estimate of one side alone flew the
