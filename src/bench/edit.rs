@@ -80,6 +80,22 @@ pub struct EditTiming {
     pub kept: usize,
     /// Why the revision failed, if it did.
     pub failed: Option<String>,
+    /// What the preview flight's report failed (`constraint in primitive p: value/limit`).
+    pub preview_failures: Vec<String>,
+    /// What the final flight's report failed.
+    pub failures: Vec<String>,
+}
+
+/// The failed checks of a report, one line per constraint and primitive (its worst).
+fn failures(report: &crate::plan::FeasibilityReport) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    for f in &report.failures {
+        let line = format!("{} in primitive {}", f.constraint, f.primitive + 1);
+        if !out.iter().any(|o| o.starts_with(&line)) {
+            out.push(format!("{line}: {:.3}/{:.3} at t = {:.2} s", f.value, f.limit, f.t));
+        }
+    }
+    out
 }
 
 /// Runs the benchmark.
@@ -98,9 +114,16 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
         if n == 0 {
             bail!("{name}: the routine has no primitives");
         }
-        let mut submit = |routine: &Routine, edit: &str, primitive: usize, place: &str| -> EditTiming {
+        // `then`: a second document submitted while the first one's preview flight is being
+        // post-processed (an edit that supersedes a solve under way); the row times that one.
+        let mut submit = |routine: &Routine,
+                          edit: &str,
+                          primitive: usize,
+                          place: &str,
+                          then: Option<Routine>|
+         -> EditTiming {
             revision += 1;
-            let job = Job {
+            let job = |revision: u64, routine: &Routine| Job {
                 revision,
                 routine: routine.clone(),
                 world: world.clone(),
@@ -112,9 +135,10 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                 preview_batch: o.preview_batch,
                 keep: Vec::new(),
             };
-            let before = worker.sampled.load(std::sync::atomic::Ordering::Relaxed);
-            let t0 = Instant::now();
-            worker.submit(job);
+            let mut then = then;
+            let mut before = worker.sampled.load(std::sync::atomic::Ordering::Relaxed);
+            let mut t0 = Instant::now();
+            worker.submit(job(revision, routine));
             let mut t = EditTiming {
                 routine: name.clone(),
                 primitives: routine.primitives.len(),
@@ -132,6 +156,8 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                 recomputed: 0,
                 kept: 0,
                 failed: None,
+                preview_failures: Vec::new(),
+                failures: Vec::new(),
             };
             let m = routine.primitives.len();
             let (mut seen, mut fin) = (vec![false; m], vec![false; m]);
@@ -142,6 +168,14 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                 }
                 let s = t0.elapsed().as_secs_f64();
                 match u.news {
+                    News::PostProcessing if then.is_some() => {
+                        std::thread::sleep(Duration::from_millis(200));
+                        let next = then.take().expect("checked");
+                        revision += 1;
+                        (before, t0) = (worker.sampled.load(std::sync::atomic::Ordering::Relaxed), Instant::now());
+                        worker.submit(job(revision, &next));
+                        (seen, fin) = (vec![false; m], vec![false; m]);
+                    }
                     News::Started { kept } => t.kept = kept,
                     News::Kept(frames) => {
                         for i in 0..frames.len().min(m) {
@@ -162,10 +196,12 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                     News::Flight(f) if f.preview => {
                         t.preview_flight.get_or_insert(s);
                         t.preview_flyable = f.post.report.passed;
+                        t.preview_failures = failures(&f.post.report);
                     }
                     News::Flight(f) => {
                         t.flight = Some(s);
                         t.flyable = f.post.report.passed;
+                        t.failures = failures(&f.post.report);
                         break;
                     }
                     News::Failed { reason, .. } => {
@@ -206,9 +242,14 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                 t.kept,
                 t.failed.as_ref().map_or(String::new(), |f| format!(", failed: {f}"))
             );
+            for (which, f) in [("preview flight", &t.preview_failures), ("flight", &t.failures)] {
+                if !f.is_empty() {
+                    eprintln!("    {which} failed: {}", f.join("; "));
+                }
+            }
             t
         };
-        out.push(submit(&routine, "cold", 0, "all"));
+        out.push(submit(&routine, "cold", 0, "all", None));
         let mut history = History::default();
         let names = library.names();
         for (k, place) in [(0, "first"), (n / 2, "middle"), (n - 1, "last")] {
@@ -235,13 +276,28 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                         if history.undo(&mut routine).is_none() {
                             continue;
                         }
-                        out.push(submit(&routine, "undo", k, place));
+                        out.push(submit(&routine, "undo", k, place, None));
                         continue;
                     }
-                    other => bail!("--edits: unknown edit {other:?}; expected move, maneuver, reroll or undo"),
+                    "interrupt" => {
+                        // Reroll, then reroll again while the first reroll's preview flight is
+                        // being post-processed: how soon the second one starts.
+                        let seed = routine.primitives[k].seed;
+                        let reroll = |from: u64| Edit::SetSeed { index: k, from, to: from.wrapping_add(1) };
+                        history.apply(&mut routine, reroll(seed), None).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                        let first = routine.clone();
+                        history
+                            .apply(&mut routine, reroll(seed.wrapping_add(1)), None)
+                            .map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                        out.push(submit(&first, e, k, place, Some(routine.clone())));
+                        continue;
+                    }
+                    other => {
+                        bail!("--edits: unknown edit {other:?}; expected move, maneuver, reroll, undo or interrupt")
+                    }
                 };
                 history.apply(&mut routine, edit, None).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-                out.push(submit(&routine, e, k, place));
+                out.push(submit(&routine, e, k, place, None));
             }
         }
     }
@@ -282,6 +338,11 @@ pub fn budgets(rows: &[EditTiming]) -> Vec<(String, Option<f64>, f64, usize)> {
     let mut out = Vec::new();
     let mut row = |what: &str, (m, n): (Option<f64>, usize), budget: f64| out.push((what.to_string(), m, budget, n));
     row("edit → first streamed denoising step of the edited primitive", pick(&|r| r.first_step, &|r| edits(&r)), 0.1);
+    row(
+        "edit while a flight is being post-processed → first streamed step",
+        pick(&|r| r.first_step, &|r| r.edit == "interrupt"),
+        0.1,
+    );
     row("edit → the edited primitive's preview", pick(&|r| r.edited_preview, &|r| edits(&r)), 0.5);
     row(
         "middle edit of a 10-primitive routine → every regenerated primitive previewed",

@@ -73,6 +73,8 @@ pub enum LbfgsStatus {
     NotDescent,
     /// The cost or gradient at the starting point was not finite.
     InvalidStart,
+    /// The caller's stop test asked to stop ([`minimize_until`]); `x` is the last accepted point.
+    Stopped,
 }
 
 /// Outcome of [`minimize`].
@@ -97,7 +99,16 @@ fn inf_norm(a: &[f64]) -> f64 {
 }
 
 /// Minimizes `cost(x, grad) -> f` from the given `x`, which holds the result on return.
-pub fn minimize<F>(x: &mut [f64], mut cost: F, params: &LbfgsParams) -> LbfgsResult
+pub fn minimize<F>(x: &mut [f64], cost: F, params: &LbfgsParams) -> LbfgsResult
+where
+    F: FnMut(&[f64], &mut [f64]) -> f64,
+{
+    minimize_until(x, cost, params, &|| false)
+}
+
+/// [`minimize`] that asks `stop` before every iteration and ends with
+/// [`LbfgsStatus::Stopped`] when it says so (an interactive caller whose input changed).
+pub fn minimize_until<F>(x: &mut [f64], mut cost: F, params: &LbfgsParams, stop: &dyn Fn() -> bool) -> LbfgsResult
 where
     F: FnMut(&[f64], &mut [f64]) -> f64,
 {
@@ -124,6 +135,9 @@ where
     let mut step = 1.0 / dot(&d, &d).sqrt().max(f64::MIN_POSITIVE);
     let (mut k, mut end, mut bound) = (1usize, 0usize, 0usize);
     loop {
+        if stop() {
+            return LbfgsResult { cost: fx, iterations: k - 1, evaluations, status: LbfgsStatus::Stopped };
+        }
         xp.copy_from_slice(x);
         gp.copy_from_slice(&g);
         let fp = fx;
@@ -300,6 +314,26 @@ mod tests {
         let r = minimize(&mut x, cost, &LbfgsParams::default());
         assert!(r.status != LbfgsStatus::InvalidStart && r.status != LbfgsStatus::NotDescent, "{r:?}");
         assert!((x[0] - 1.0).abs() < 1e-2 && (x[1] - 2.9).abs() < 1e-3, "{x:?} {r:?}");
+    }
+
+    #[test]
+    fn a_stop_test_ends_it_at_an_accepted_point_it_can_resume_from() {
+        let start: Vec<f64> = (0..20).map(|i| if i % 2 == 0 { -1.2 } else { 1.0 }).collect();
+        let params = LbfgsParams { g_epsilon: 1e-8, past: 0, ..Default::default() };
+        let asked = std::cell::Cell::new(0);
+        let mut x = start.clone();
+        let stopped = minimize_until(&mut x, rosenbrock, &params, &|| {
+            asked.set(asked.get() + 1);
+            asked.get() > 5
+        });
+        assert_eq!(stopped.status, LbfgsStatus::Stopped, "{stopped:?}");
+        assert_eq!(stopped.iterations, 5);
+        let mut g = vec![0.0; x.len()];
+        assert_eq!(rosenbrock(&x, &mut g), stopped.cost, "x is the point whose cost is reported");
+        assert!(stopped.cost < rosenbrock(&start, &mut g));
+        let r = minimize(&mut x, rosenbrock, &params);
+        assert_eq!(r.status, LbfgsStatus::Converged, "{r:?}");
+        assert!(x.iter().all(|v| (v - 1.0).abs() < 1e-5));
     }
 
     #[test]

@@ -16,4 +16,6 @@ pub use file::{TRAJECTORY_FORMAT, TrajectoryFile};
 pub use lbfgs::{LbfgsParams, LbfgsResult, LbfgsStatus};
 pub use problem::{Problem, ProblemError, Settings, Waypoint};
 pub use report::{Report, Violation};
-pub use spatial_temporal::{Clearance, Solution, SpatialTemporal, StageKind, StageReport, solve, solve_with};
+pub use spatial_temporal::{
+    Clearance, Solution, SpatialTemporal, StageKind, StageReport, solve, solve_until, solve_with,
+};

@@ -289,7 +289,7 @@ pub struct Engine {
 impl Engine {
     /// Plans `job`, sending what it makes; stops (sending nothing more) as soon as `alive`
     /// says the job is superseded.
-    pub fn run(&mut self, job: &Job, alive: &dyn Fn() -> bool, send: &mut dyn FnMut(News)) {
+    pub fn run(&mut self, job: &Job, alive: &(dyn Fn() -> bool + Sync), send: &mut dyn FnMut(News)) {
         if job.routine.primitives.is_empty() {
             return;
         }
@@ -299,7 +299,13 @@ impl Engine {
         }
     }
 
-    fn generate(&mut self, job: &Job, model: &Arc<Model>, alive: &dyn Fn() -> bool, send: &mut dyn FnMut(News)) {
+    fn generate(
+        &mut self,
+        job: &Job,
+        model: &Arc<Model>,
+        alive: &(dyn Fn() -> bool + Sync),
+        send: &mut dyn FnMut(News),
+    ) {
         let (routine, world, n) = (&job.routine, &job.world, job.routine.primitives.len());
         let best = self
             .cache
@@ -451,13 +457,14 @@ fn post_segments(
     g: &Generated,
     kept: &[Segment],
     preview: bool,
-    alive: &dyn Fn() -> bool,
+    alive: &(dyn Fn() -> bool + Sync),
     send: &mut dyn FnMut(News),
 ) -> Option<Result<(Vec<Segment>, Flight), crate::plan::PostError>> {
     let world = &*job.world;
     let result = LabeledFrames::from_file(&g.frames, &job.routine.scene).and_then(|frames| {
         let corridors = CorridorBuilder::new(world, job.preview.post.corridor);
-        let pp = PostProcessor::new(&corridors, job.quad, job.preview.post);
+        let stop = || !alive();
+        let pp = PostProcessor::new(&corridors, job.quad, job.preview.post).with_stop(&stop);
         pp.run_incremental(&frames, kept, &mut |seg| {
             if !alive() {
                 return false;
@@ -515,7 +522,7 @@ fn report(
 
 /// The layouts' path: primitives from `job.keep.len()` on optimized one after the other, then
 /// the chained flight post-processed.
-fn plan_layouts(job: &Job, alive: &dyn Fn() -> bool, send: &mut dyn FnMut(News)) {
+fn plan_layouts(job: &Job, alive: &(dyn Fn() -> bool + Sync), send: &mut dyn FnMut(News)) {
     let (routine, world, n) = (&job.routine, &*job.world, job.routine.primitives.len());
     let kept = job.keep.len().min(n);
     send(News::Started { kept });

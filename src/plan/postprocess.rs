@@ -17,9 +17,9 @@
 //!   squared; the best attempt is returned
 //!   with `passed: false` and what failed, never as if it passed.
 
-use std::time::Instant;
-
-use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
+use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -31,7 +31,7 @@ use crate::flight::{Heading, Quadrotor};
 use crate::minco::Trajectory;
 use crate::optim::problem::{Problem, Settings, SoftEnd, Waypoint};
 use crate::optim::report::{Report, Violation};
-use crate::optim::spatial_temporal::{Solution, solve};
+use crate::optim::spatial_temporal::{Solution, solve_until};
 use crate::world::World;
 
 /// Post-processing settings.
@@ -163,6 +163,10 @@ pub enum PostError {
     /// The optimization problem was invalid (a bug if it happens: the frames were validated).
     #[error("optimization problem: {0}")]
     Problem(String),
+    /// [`PostProcessor::stop`] asked to stop (the frames being post-processed are no longer
+    /// wanted).
+    #[error("stopped: the frames are no longer wanted")]
+    Stopped,
 }
 
 impl LabeledFrames {
@@ -515,12 +519,26 @@ pub struct PostProcessor<'a, 'w> {
     pub quad: Quadrotor,
     /// The settings.
     pub settings: PostSettings,
+    /// Asked before every optimizer iteration; once it says stop, the run ends with
+    /// [`PostError::Stopped`] ([`Self::run_incremental`]: `Ok(None)`). The editor's worker
+    /// passes "is this revision still wanted", so an edit never waits for a solve of frames it
+    /// replaced.
+    pub stop: Option<&'a (dyn Fn() -> bool + Sync)>,
 }
 
 impl<'a, 'w> PostProcessor<'a, 'w> {
     /// Sets up post-processing with a venue's corridor builder.
     pub fn new(corridors: &'a CorridorBuilder<'w>, quad: Quadrotor, settings: PostSettings) -> PostProcessor<'a, 'w> {
-        PostProcessor { corridors, quad: Quadrotor { heading: settings.heading, ..quad }, settings }
+        PostProcessor { corridors, quad: Quadrotor { heading: settings.heading, ..quad }, settings, stop: None }
+    }
+
+    /// The same, stopping when `stop` says so ([`Self::stop`]).
+    pub fn with_stop(self, stop: &'a (dyn Fn() -> bool + Sync)) -> PostProcessor<'a, 'w> {
+        PostProcessor { stop: Some(stop), ..self }
+    }
+
+    fn stopped(&self) -> bool {
+        self.stop.is_some_and(|s| s())
     }
 
     fn world(&self) -> &World {
@@ -651,7 +669,11 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             let ta = Instant::now();
             let keys = keyframes(frames, alpha);
             let (problem, cuts) = self.problem(frames, &keys, &corridor, factor);
-            let Solution { trajectory, report } = solve(&problem).map_err(|e| PostError::Problem(e.to_string()))?;
+            let solved =
+                solve_until(&problem, None, &|| self.stopped()).map_err(|e| PostError::Problem(e.to_string()))?;
+            let Some(Solution { trajectory, report }) = solved else {
+                return Err(PostError::Stopped);
+            };
             let pieces = problem.pieces();
             let max_omega = [report.max_omega_xy, report.max_omega_z];
             let result = self.checked(
@@ -818,19 +840,61 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     ) -> Result<Option<(Vec<Segment>, PostResult)>, PostError> {
         let n = frames.primitive.last().map_or(0, |&p| p as usize + 1);
         let mut segments: Vec<Segment> = kept.iter().take(n).cloned().collect();
-        // Independent segments: as many at a time as there are cores, reported in order.
-        let width = rayon::current_num_threads().max(1);
-        let todo: Vec<usize> = (segments.len()..n).collect();
-        for group in todo.chunks(width) {
-            let made: Vec<Result<Segment, PostError>> =
-                group.par_iter().map(|&i| self.run_segment(frames, i)).collect();
-            for seg in made {
-                let seg = seg?;
-                if !on_segment(&seg) {
-                    return Ok(None);
-                }
-                segments.push(seg);
+        // The segments are independent: each core takes the next one as it becomes free (their
+        // costs differ by 5×, so pairs solved in lockstep would idle a core), and this thread
+        // reports them in order as they come, solving too while none has come.
+        let next = AtomicUsize::new(segments.len());
+        let halt = AtomicBool::new(false);
+        let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<Segment, PostError>)>();
+        let mut outcome: Result<(), Option<PostError>> = Ok(());
+        rayon::in_place_scope(|scope| {
+            for _ in segments.len()..n {
+                let (tx, next, halt) = (tx.clone(), &next, &halt);
+                scope.spawn(move |_| {
+                    if !halt.load(Ordering::Relaxed) {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let _ = tx.send((i, self.run_segment(frames, i)));
+                    }
+                });
             }
+            drop(tx);
+            let mut ready = std::collections::BTreeMap::new();
+            while segments.len() < n {
+                let got = match rx.try_recv() {
+                    Ok(m) => Some(m),
+                    Err(TryRecvError::Disconnected) => break,
+                    Err(TryRecvError::Empty) => match rayon::yield_now() {
+                        Some(rayon::Yield::Executed) => None,
+                        _ => match rx.recv_timeout(Duration::from_millis(5)) {
+                            Ok(m) => Some(m),
+                            Err(RecvTimeoutError::Timeout) => None,
+                            Err(RecvTimeoutError::Disconnected) => break,
+                        },
+                    },
+                };
+                if let Some((i, r)) = got {
+                    ready.insert(i, r);
+                }
+                while let Some(r) = ready.remove(&segments.len()) {
+                    let done = match r {
+                        Ok(seg) if on_segment(&seg) => {
+                            segments.push(seg);
+                            continue;
+                        }
+                        Ok(_) | Err(PostError::Stopped) => Err(None),
+                        Err(e) => Err(Some(e)),
+                    };
+                    outcome = done;
+                    halt.store(true, Ordering::Relaxed);
+                    return;
+                }
+            }
+        });
+        match outcome {
+            Err(None) => return Ok(None),
+            Err(Some(e)) => return Err(e),
+            Ok(()) if segments.len() < n => return Ok(None),
+            Ok(()) => {}
         }
         let post = self.assemble(frames, &segments)?;
         Ok(Some((segments, post)))

@@ -304,4 +304,23 @@ fn post_processing_primitive_by_primitive_is_continuous_checked_whole_and_resuma
     assert_eq!(resumed_post.trajectory, fresh_post.trajectory);
     assert_eq!(resumed_post.report.passed, fresh_post.report.passed);
     assert_ne!(resumed[3].result.trajectory, segments[3].result.trajectory);
+    // Stopped part-way, as the editor's worker stops when an edit supersedes the frames: no
+    // flight, and no optimizer iteration once the stop test has said so (each solve under way
+    // asks once more, then ends).
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let asked = AtomicUsize::new(0);
+    let stop = || asked.fetch_add(1, Ordering::Relaxed) >= 300;
+    let stopping = PostProcessor::new(&corridors, quad, settings.post).with_stop(&stop);
+    let mut reported = Vec::new();
+    let stopped = stopping
+        .run_incremental(&g, &[], &mut |s| {
+            reported.push(s.primitive);
+            true
+        })
+        .unwrap();
+    assert!(stopped.is_none(), "a stopped run gives no flight");
+    assert!(reported.len() < 4, "segments reported after the stop: {reported:?}");
+    let n = asked.load(Ordering::Relaxed);
+    assert!(n <= 300 + 8, "the stop test was asked {n} times: solves went on after it said stop");
+    assert!(matches!(stopping.run(&g), Err(aerodm::plan::PostError::Stopped)));
 }

@@ -44,7 +44,7 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = aerodm::plan::live::PREVIEW_BATCH)]
         preview_batch: usize,
         /// Edits to time, in order, at each of the three places.
-        #[arg(long, value_delimiter = ',', default_value = "move,maneuver,reroll,undo")]
+        #[arg(long, value_delimiter = ',', default_value = "move,maneuver,reroll,undo,interrupt")]
         edits: Vec<String>,
         /// Longest wait (s) for one revision's flight.
         #[arg(long, default_value_t = 300.0)]

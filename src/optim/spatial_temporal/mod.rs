@@ -635,7 +635,7 @@ impl SpatialTemporal {
     }
 
     /// Runs one L-BFGS stage of the given kind from `x` (updated in place).
-    pub fn run_stage(&mut self, kind: StageKind, name: &str, x: &mut [f64]) -> StageReport {
+    pub fn run_stage(&mut self, kind: StageKind, name: &str, x: &mut [f64], stop: &dyn Fn() -> bool) -> StageReport {
         self.stage = kind;
         self.update_quadrature(x);
         let max_iterations =
@@ -651,7 +651,7 @@ impl SpatialTemporal {
             ..LbfgsParams::default()
         };
         let start = Instant::now();
-        let r = lbfgs::minimize(x, |x, g| self.cost(x, g), &params);
+        let r = lbfgs::minimize_until(x, |x, g| self.cost(x, g), &params, stop);
         StageReport {
             name: name.to_string(),
             iterations: r.iterations,
@@ -671,6 +671,7 @@ fn status_name(s: LbfgsStatus) -> &'static str {
         LbfgsStatus::LineSearchFailed => "line search ended at a kink",
         LbfgsStatus::NotDescent => "not a descent direction",
         LbfgsStatus::InvalidStart => "invalid start (non-finite cost)",
+        LbfgsStatus::Stopped => "stopped by the caller",
     }
 }
 
@@ -687,6 +688,17 @@ const CLEARANCE_CHECK_DT: f64 = 0.02;
 /// [`solve`] with a keep-away from obstacles: penalized in every stage, post-checked every
 /// 20 ms on the field (within 1 cm), and raised on a retry like any failed limit.
 pub fn solve_with(problem: &Problem, clearance: Option<&Clearance>) -> Result<Solution, ProblemError> {
+    Ok(solve_until(problem, clearance, &|| false)?.expect("never asked to stop"))
+}
+
+/// [`solve_with`] that asks `stop` before every L-BFGS iteration and gives up (`Ok(None)`) as
+/// soon as it says so: for a caller whose input has changed meanwhile (the editor's worker).
+/// `stop` is expected to keep saying so once it has.
+pub fn solve_until(
+    problem: &Problem,
+    clearance: Option<&Clearance>,
+    stop: &dyn Fn() -> bool,
+) -> Result<Option<Solution>, ProblemError> {
     let start = Instant::now();
     let mut opt = SpatialTemporal::new(problem)?;
     opt.clearance = clearance.cloned();
@@ -709,16 +721,24 @@ pub fn solve_with(problem: &Problem, clearance: Option<&Clearance>) -> Result<So
     };
     let mut x = opt.initial(problem);
     let mut stages = Vec::new();
+    let mut plan: Vec<(StageKind, &str)> = Vec::new();
     if problem.settings.seed_iterations > 0 && opt.keyframes.iter().any(Option::is_some) {
-        stages.push(opt.run_stage(StageKind::Seed, "seed: thrust vectors towards the keys", &mut x));
-        opt.refresh_yaw(&x);
+        plan.push((StageKind::Seed, "seed: thrust vectors towards the keys"));
     }
     if problem.settings.hierarchical {
-        stages.push(opt.run_stage(StageKind::Relaxed, "stage 1: all limits but the yaw rate", &mut x));
-        opt.refresh_yaw(&x);
-        stages.push(opt.run_stage(StageKind::Full, "stage 2: every limit", &mut x));
+        plan.push((StageKind::Relaxed, "stage 1: all limits but the yaw rate"));
+        plan.push((StageKind::Full, "stage 2: every limit"));
     } else {
-        stages.push(opt.run_stage(StageKind::Full, "single stage: every limit", &mut x));
+        plan.push((StageKind::Full, "single stage: every limit"));
+    }
+    for (j, &(kind, name)) in plan.iter().enumerate() {
+        stages.push(opt.run_stage(kind, name, &mut x, stop));
+        if stop() {
+            return Ok(None);
+        }
+        if j + 1 < plan.len() {
+            opt.refresh_yaw(&x);
+        }
     }
     let invalid = || ProblemError {
         field: "waypoints".into(),
@@ -753,14 +773,22 @@ pub fn solve_with(problem: &Problem, clearance: Option<&Clearance>) -> Result<So
         if report.violations.iter().any(|v| v.constraint == "attitude jump" || v.constraint == "singular attitude") {
             opt.refresh_yaw(&x);
         }
-        stages.push(opt.run_stage(StageKind::Full, &format!("retry {retries}: raised weights of what failed"), &mut x));
+        stages.push(opt.run_stage(
+            StageKind::Full,
+            &format!("retry {retries}: raised weights of what failed"),
+            &mut x,
+            stop,
+        ));
+        if stop() {
+            return Ok(None);
+        }
         traj = opt.trajectory(&x).ok_or_else(invalid)?;
         report = check(&opt, &traj);
     }
     report.stages = stages;
     report.retries = retries;
     report.total_seconds = start.elapsed().as_secs_f64();
-    Ok(Solution { trajectory: traj, report })
+    Ok(Some(Solution { trajectory: traj, report }))
 }
 
 #[cfg(test)]
