@@ -716,7 +716,7 @@ fn lower_priority() {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::routine::Primitive;
+    use crate::routine::{Edit, Primitive};
 
     /// The shipped model, the factory and the maneuvers.
     fn shipped() -> (Arc<Model>, Arc<World>, Arc<Library>) {
@@ -807,5 +807,69 @@ mod tests {
                 assert!(!seen_new, "an update of the superseded job after the new one's: {:?}", u.news);
             }
         }
+    }
+    /// The acceptance walk on the shipped five-maneuver factory routine, through the
+    /// worker: dragging the third target keeps primitives 1–2 bit-identical and samples 3–5;
+    /// rerolling the fourth samples only 4–5; undo serves the earlier flight from the cache
+    /// with nothing sampled.
+    #[test]
+    fn drag_the_third_reroll_the_fourth_undo() {
+        let (model, world, library) = shipped();
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let routine = Routine::load(&root.join("assets/routines/factory5.json"), &library).unwrap();
+        let mut worker = Worker::default();
+        struct Seen {
+            kept: usize,
+            frames: Vec<Option<Vec<Vector3<f64>>>>,
+            sampled: Vec<usize>,
+            flight: Arc<Flight>,
+        }
+        let mut run = |revision: u64, routine: &Routine| -> Seen {
+            let mut job = job(revision, &model, &world, &library);
+            job.routine = routine.clone();
+            job.preview_batch = 0;
+            worker.submit(job);
+            let n = routine.primitives.len();
+            let (mut kept, mut frames, mut sampled) = (None, vec![None; n], Vec::new());
+            loop {
+                let u = worker.recv_timeout(std::time::Duration::from_secs(300)).expect("the job reports");
+                assert_eq!(u.revision, revision, "only the current revision reports here");
+                match u.news {
+                    News::Started { kept: k } => kept = Some(k),
+                    News::Kept(f) => f.into_iter().enumerate().for_each(|(i, p)| frames[i] = Some(p)),
+                    News::Step(v) if !sampled.contains(&v.primitive) => sampled.push(v.primitive),
+                    News::Frames { index, pos, preview: false } => frames[index] = Some(pos),
+                    News::Flight(flight) if !flight.preview => {
+                        return Seen { kept: kept.expect("Started comes first"), frames, sampled, flight };
+                    }
+                    News::Failed { reason, .. } => panic!("revision {revision} failed: {reason}"),
+                    _ => {}
+                }
+            }
+        };
+        let a = run(1, &routine);
+        assert_eq!((a.kept, a.sampled.clone()), (0, vec![0, 1, 2, 3, 4]));
+        let mut history = crate::routine::History::default();
+        let mut doc = routine.clone();
+        let t = doc.primitives[2].target;
+        let to = [t[0], t[1] + 1.0, t[2]];
+        history.apply(&mut doc, Edit::SetTarget { index: 2, from: t, to }, None).unwrap();
+        let dragged = run(2, &doc);
+        assert_eq!((dragged.kept, dragged.sampled.clone()), (2, vec![2, 3, 4]));
+        assert_eq!(dragged.frames[..2], a.frames[..2], "primitives 1–2 bit-identical");
+        for i in 2..5 {
+            assert_ne!(dragged.frames[i], a.frames[i], "primitive {} regenerated", i + 1);
+        }
+        let seed = doc.primitives[3].seed;
+        history.apply(&mut doc, Edit::SetSeed { index: 3, from: seed, to: seed + 1 }, None).unwrap();
+        let rerolled = run(3, &doc);
+        assert_eq!((rerolled.kept, rerolled.sampled.clone()), (3, vec![3, 4]));
+        assert_eq!(rerolled.frames[..3], dragged.frames[..3], "primitives 1–3 bit-identical");
+        assert_ne!(rerolled.frames[3], dragged.frames[3], "primitive 4 rerolled");
+        history.undo(&mut doc).unwrap();
+        let undone = run(4, &doc);
+        assert_eq!((undone.kept, undone.sampled.clone()), (5, vec![]), "undo samples nothing");
+        assert!(Arc::ptr_eq(&undone.flight, &dragged.flight), "undo shows the dragged routine's flight itself");
+        assert_eq!(undone.frames, dragged.frames);
     }
 }
