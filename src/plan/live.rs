@@ -113,6 +113,13 @@ pub struct Flight {
 /// through the model").
 pub const PREVIEW_BATCH: usize = 4;
 
+/// L-BFGS iterations per stage when post-processing the previews (the final flight has the
+/// settings' own, 3,000 by default). Nearly every stage of a segment runs to its cap; at 1,000
+/// the segments of the shipped 10-primitive routines solve 1.5–3× faster and pass as often
+/// (each cap fails a different segment: the outcome is chaotic in the cap, not better with
+/// more), see `BENCHMARKS.md`.
+pub const PREVIEW_ITERATIONS: usize = 1000;
+
 /// A document revision to plan.
 #[derive(Clone)]
 pub struct Job {
@@ -462,9 +469,13 @@ fn post_segments(
 ) -> Option<Result<(Vec<Segment>, Flight), crate::plan::PostError>> {
     let world = &*job.world;
     let result = LabeledFrames::from_file(&g.frames, &job.routine.scene).and_then(|frames| {
-        let corridors = CorridorBuilder::new(world, job.preview.post.corridor);
+        let mut settings = job.preview.post;
+        if preview {
+            settings.optim.max_iterations = settings.optim.max_iterations.min(PREVIEW_ITERATIONS);
+        }
+        let corridors = CorridorBuilder::new(world, settings.corridor);
         let stop = || !alive();
-        let pp = PostProcessor::new(&corridors, job.quad, job.preview.post).with_stop(&stop);
+        let pp = PostProcessor::new(&corridors, job.quad, settings).with_stop(&stop);
         pp.run_incremental(&frames, kept, &mut |seg| {
             if !alive() {
                 return false;

@@ -787,7 +787,17 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         if traj.yaw.len() != traj.pieces.len() + 1 {
             traj.yaw.clear();
         }
-        let report = crate::optim::report::post_check(&problem, &traj);
+        let mut report = crate::optim::report::post_check(&problem, &traj);
+        // The optimizer's stages of every segment (of the attempt each kept), named by primitive.
+        for seg in segments {
+            let r = &seg.result.report.optimizer;
+            report.stages.extend(r.stages.iter().cloned().map(|mut s| {
+                s.name = format!("primitive {}: {}", seg.primitive + 1, s.name);
+                s
+            }));
+            report.retries += r.retries;
+            report.total_seconds += r.total_seconds;
+        }
         Ok(self.checked(frames, traj, corridor, problem, cuts, report, attempts, corridor_seconds, optimize_seconds))
     }
 
@@ -805,7 +815,10 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         corridor_seconds: f64,
         optimize_seconds: f64,
     ) -> PostResult {
-        let (failures, whole, primitives) = self.check(frames, &problem, &cuts, &trajectory, &report);
+        // The optimizer's own check judges the planning vehicle (its thrust floor raised, a
+        // margin of the plan); the report judges what the vehicle can do.
+        let vehicle = crate::optim::report::post_check(&Problem { vehicle: self.quad, ..problem.clone() }, &trajectory);
+        let (failures, whole, primitives) = self.check(frames, &problem, &cuts, &trajectory, &vehicle);
         PostResult {
             trajectory,
             corridor,

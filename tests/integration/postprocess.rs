@@ -154,6 +154,43 @@ fn noisy_maneuvers_post_process_into_flyable_collision_free_trajectories() {
     assert!(passed >= 4, "{passed} of {} noisy maneuvers post-processed", names.len());
 }
 
+/// The thrust floor is a margin the plan keeps where it can, not a limit: a result that dips
+/// under the floor but stays within what the vehicle can do passes, and a thrust failure is
+/// judged against the vehicle's own limits (the report's `limits`).
+#[test]
+fn the_report_judges_the_vehicles_thrust_not_the_planning_floor() {
+    let world = venue("factory");
+    let floor = 9.0;
+    // Stopped early, the plan has not yet lifted its thrust above the floor everywhere.
+    let mut settings = PostSettings { thrust_floor: floor, fallbacks: false, ..PostSettings::default() };
+    (settings.optim.max_iterations, settings.optim.max_retries) = (40, 0);
+    let corridors = CorridorBuilder::new(&world, settings.corridor);
+    let quad = Quadrotor::default();
+    let pp = PostProcessor::new(&corridors, quad, settings);
+    assert_eq!(pp.planning_vehicle().thrust_min, floor);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let src = example_source("power_loop");
+    let (pos, rot) =
+        place(&world, &src, world.scene.drone_radius + world.scene.safety_margin, 3000, &mut rng).expect("fits");
+    let res = pp.run(&noisy(&pos, &rot, &mut rng)).unwrap();
+    let r = &res.report;
+    assert_eq!(r.limits.thrust, [quad.thrust_min, quad.thrust_max]);
+    // The least thrust flown, by the flatness map every 5 ms.
+    let mut map = FlatnessMap::new(&quad);
+    let traj = &res.trajectory;
+    let low = (0..=(traj.duration() / 0.005) as usize)
+        .map(|k| traj.flat_output_with(&mut map, (k as f64 * 0.005).min(traj.duration())).unwrap().thrust)
+        .fold(f64::INFINITY, f64::min);
+    let tol = settings.optim.limit_tolerance;
+    assert!(low < floor * (1.0 - tol), "the loop undercuts its floor somewhere (else this tests nothing): {low}");
+    assert!(low > quad.thrust_min, "and stays within the vehicle's limit (else this tests nothing): {low}");
+    let under = r.failures.iter().filter(|f| f.constraint == "thrust" && f.value < quad.thrust_max).collect::<Vec<_>>();
+    assert_eq!(!under.is_empty(), low < quad.thrust_min * (1.0 - tol), "least thrust {low}: {under:?}");
+    for f in &under {
+        assert!((f.limit - quad.thrust_min * (1.0 - tol)).abs() < 1e-9, "judged against {} m/s²", f.limit);
+    }
+}
+
 #[test]
 fn bad_frames_get_errors_that_name_the_problem() {
     let world = venue("factory");
