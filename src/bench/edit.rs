@@ -282,13 +282,16 @@ pub fn run(model: Arc<Model>, o: &EditBenchOptions) -> Result<Vec<EditTiming>> {
                     "interrupt" => {
                         // Reroll, then reroll again while the first reroll's preview flight is
                         // being post-processed: how soon the second one starts.
+                        // Seeds far from those `reroll` (and its undo) visited, so neither
+                        // document is in the cache.
                         let seed = routine.primitives[k].seed;
-                        let reroll = |from: u64| Edit::SetSeed { index: k, from, to: from.wrapping_add(1) };
-                        history.apply(&mut routine, reroll(seed), None).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-                        let first = routine.clone();
+                        let (a, b) = (seed.wrapping_add(1000), seed.wrapping_add(1001));
+                        let reroll = |from: u64, to: u64| Edit::SetSeed { index: k, from, to };
                         history
-                            .apply(&mut routine, reroll(seed.wrapping_add(1)), None)
+                            .apply(&mut routine, reroll(seed, a), None)
                             .map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                        let first = routine.clone();
+                        history.apply(&mut routine, reroll(a, b), None).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
                         out.push(submit(&first, e, k, place, Some(routine.clone())));
                         continue;
                     }
