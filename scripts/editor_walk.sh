@@ -9,7 +9,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT="${OUT:-/tmp/aerodm-walk}"
 BIN="${BIN:-${CARGO_TARGET_DIR:-$HOME/.cache/aerodm-target}/release/aerodm}"
-mkdir -p "$OUT/cap"
+mkdir -p "$OUT/cap" "$OUT/config"
+# A settings folder of its own: no recovery offer or recent files from earlier runs (they move
+# the panels, and the clicks with them).
+export XDG_CONFIG_HOME="$OUT/config"
 export DISPLAY="${DISPLAY_NUM:-:77}"
 Xvfb "$DISPLAY" -screen 0 1280x800x24 >"$OUT/xvfb.log" 2>&1 &
 XVFB=$!
