@@ -88,6 +88,27 @@ pub struct Routine {
     /// Seed of everything random made from this routine.
     #[serde(default)]
     pub seed: u64,
+    /// How the flight ends: in a hover after its last target (the default: a drone cannot be
+    /// asked to stop instantly), or still moving (`"moving"`, as the last primitive leaves it).
+    #[serde(default, skip_serializing_if = "End::is_hover")]
+    pub end: End,
+}
+
+/// How a routine's flight ends ([`Routine::end`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum End {
+    /// Brakes after the last target to a hover (planned, optimized and checked like any piece).
+    #[default]
+    Hover,
+    /// Ends as the last primitive leaves it, moving.
+    Moving,
+}
+
+impl End {
+    fn is_hover(&self) -> bool {
+        *self == End::Hover
+    }
 }
 
 /// A routine file that cannot be used.
@@ -122,6 +143,7 @@ impl Routine {
             start: Start { pos: s.pos, yaw: s.yaw },
             primitives: Vec::new(),
             seed: 0,
+            end: End::Hover,
         }
     }
 
@@ -597,6 +619,7 @@ mod tests {
                 })
                 .collect(),
             seed: 0,
+            end: End::Hover,
         }
     }
 

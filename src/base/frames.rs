@@ -141,6 +141,10 @@ pub struct FramesFile {
     /// The seed that made them, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+    /// The flight ends in a hover: post-processing adds the braking after the last frame, to
+    /// rest (a routine's default; frames of one primitive end moving).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub hover: bool,
 }
 
 impl FramesFile {
@@ -157,6 +161,7 @@ impl FramesFile {
             start: None,
             end: None,
             seed: None,
+            hover: false,
         }
     }
 }

@@ -207,7 +207,15 @@ pub fn noisy_frames(
     let na = Normal::new(0.0, ex.sigma_att_deg.to_radians()).expect("finite σ");
     let pos_n: Vec<Vector3<f64>> = pos.iter().map(|p| p + Vector3::from_fn(|_, _| np.sample(rng))).collect();
     let rot_n = rot.iter().map(|r| r * Rotation3::new(Vector3::from_fn(|_, _| na.sample(rng))).into_inner()).collect();
-    LabeledFrames { dt: ex.dt, pos: pos_n, rot: rot_n, primitive: vec![0; pos.len()], start: None, end: None }
+    LabeledFrames {
+        dt: ex.dt,
+        pos: pos_n,
+        rot: rot_n,
+        primitive: vec![0; pos.len()],
+        start: None,
+        end: None,
+        hover: false,
+    }
 }
 
 /// Puts a source in the venue: a turn about z and an offset of its first frame anywhere in

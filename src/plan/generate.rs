@@ -598,7 +598,12 @@ pub fn generate_from(
             return Err(GenerateError::Cancelled);
         }
     }
-    Ok(Generated::new(track, outcomes, &world.scene.name, routine.seed))
+    let mut g = Generated::new(track, outcomes, &world.scene.name, routine.seed);
+    // A routine starts from hover (the history's frames are at rest) and, by default, ends in
+    // one: post-processing holds the start at rest and adds the braking after the last target.
+    g.frames.start = Some(crate::base::BoundaryState::default());
+    g.frames.hover = routine.end == crate::routine::End::Hover;
+    Ok(g)
 }
 
 impl Generated {

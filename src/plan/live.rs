@@ -577,7 +577,7 @@ fn plan_layouts(job: &Job, alive: &(dyn Fn() -> bool + Sync), send: &mut dyn FnM
         return;
     }
     send(News::PostProcessing);
-    match preview::post_process(&plans, world, &job.quad, &job.preview, &routine.scene) {
+    match preview::post_process(&plans, world, &job.quad, &job.preview, routine) {
         Ok(post) => {
             let flown = sample_flown(&post, world);
             (0..n).for_each(|i| send(News::Stage(i, Stage::Flyable)));

@@ -126,6 +126,9 @@ pub struct LabeledFrames {
     pub start: Option<BoundaryState>,
     /// Boundary derivatives, if known.
     pub end: Option<BoundaryState>,
+    /// End in a hover: braking frames to rest are added after the last one
+    /// ([`PostProcessor::braked`]) before anything else.
+    pub hover: bool,
 }
 
 /// Why post-processing could not run at all (a failed check is a report, not an error).
@@ -250,6 +253,7 @@ impl LabeledFrames {
             primitive,
             start: f.start,
             end: f.end,
+            hover: f.hover,
         })
     }
 
@@ -578,6 +582,88 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         Ok(())
     }
 
+    /// `frames` as post-processed: when they end in a hover ([`LabeledFrames::hover`]), with
+    /// braking frames to rest added after the last frame (of its primitive) and the end held
+    /// at rest; else as given. The braking runs straight on along the last velocity at the
+    /// least constant deceleration of 3, 5, 8, 12 m/s² whose path stays in the venue and clear
+    /// of its obstacles by the drone radius and the safety margin, then holds level for 0.3 s;
+    /// the optimizer plans it like any piece (its frames are references, the rest is exact).
+    pub fn braked<'f>(&self, frames: &'f LabeledFrames) -> Result<std::borrow::Cow<'f, LabeledFrames>, PostError> {
+        use std::borrow::Cow;
+        if !frames.hover {
+            return Ok(Cow::Borrowed(frames));
+        }
+        let Some(&p0) = frames.pos.last() else { return Ok(Cow::Borrowed(frames)) };
+        let vehicle = self.planning_vehicle();
+        let end = frames.end.unwrap_or_else(|| estimate_end(frames, &vehicle, true));
+        let v = Vector3::from(end.vel);
+        let speed = v.norm();
+        let world = self.world();
+        let need = world.scene.drone_radius + world.scene.safety_margin;
+        let g = Vector3::new(0.0, 0.0, vehicle.gravity);
+        let last = *frames.rot.last().expect("as many attitudes as frames");
+        let prim = *frames.primitive.last().expect("as many labels as frames");
+        // An attitude with body z along `z` and the last frame's nose as near as it goes.
+        let attitude = |z: Vector3<f64>| {
+            let x0 = last.column(0).into_owned();
+            let x = (x0 - z * z.dot(&x0)).try_normalize(1e-6).unwrap_or_else(|| z.cross(&Vector3::y()).normalize());
+            Matrix3::from_columns(&[x, z.cross(&x), z])
+        };
+        let mut out = frames.clone();
+        out.hover = false;
+        out.end = Some(BoundaryState::default());
+        let dt = frames.dt;
+        let hold = |out: &mut LabeledFrames, p: Vector3<f64>| {
+            for _ in 0..3 {
+                out.pos.push(p);
+                out.rot.push(attitude(Vector3::z()));
+                out.primitive.push(prim);
+            }
+        };
+        if speed < 0.1 {
+            hold(&mut out, p0);
+            return Ok(Cow::Owned(out));
+        }
+        let u = v / speed;
+        for decel in [3.0, 5.0, 8.0, 12.0] {
+            let acc = -u * decel;
+            let f = (acc + g).norm();
+            if f > 0.8 * vehicle.thrust_max || f < vehicle.thrust_min {
+                continue;
+            }
+            let stop = speed / decel;
+            let steps = (stop / dt).ceil() as usize;
+            let path: Vec<Vector3<f64>> = (1..=steps)
+                .map(|k| {
+                    let t = (k as f64 * dt).min(stop);
+                    p0 + v * t + acc * (0.5 * t * t)
+                })
+                .collect();
+            let clear = path
+                .iter()
+                .zip(std::iter::once(&p0).chain(path.iter()))
+                .all(|(b, a)| world.signed_distance(b) >= need && world.sweep(a, b, need).is_none());
+            if !clear {
+                continue;
+            }
+            let z = (acc + g) / f;
+            for p in &path {
+                out.pos.push(*p);
+                out.rot.push(attitude(z));
+                out.primitive.push(prim);
+            }
+            hold(&mut out, *path.last().expect("at least one step"));
+            return Ok(Cow::Owned(out));
+        }
+        Err(PostError::Input {
+            field: "end".into(),
+            message: format!(
+                "expected room to brake to a hover after the last frame ({:.1} m/s towards ({:.2}, {:.2}, {:.2}) at ({:.2}, {:.2}, {:.2})): the straight braking at up to 12 m/s² leaves the venue or meets an obstacle; move the last target or let the routine end moving",
+                speed, u.x, u.y, u.z, p0.x, p0.y, p0.z
+            ),
+        })
+    }
+
     /// The optimization problem for frames with the given key frames and corridor.
     pub fn problem(
         &self,
@@ -645,6 +731,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
 
     /// Post-processes frames into a checked trajectory.
     pub fn run(&self, frames: &LabeledFrames) -> Result<PostResult, PostError> {
+        let frames = &*self.braked(frames)?;
         self.check_frames(frames)?;
         let t0 = Instant::now();
         let corridor = self.corridors.along(&frames.pos)?;
@@ -724,6 +811,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     /// segments of a routine can be solved in any order; the routine's own start and end are as
     /// [`Self::run`] has them.
     pub fn run_segment(&self, frames: &LabeledFrames, i: usize) -> Result<Segment, PostError> {
+        let frames = &*self.braked(frames)?;
         let (first, last) = segment_range(frames, i).ok_or_else(|| PostError::Input {
             field: "primitive".into(),
             message: format!("no frames of primitive {i}"),
@@ -739,6 +827,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             primitive: vec![i as u32; last + 1 - first],
             start,
             end,
+            hover: false,
         };
         let result = self.run(&sub)?;
         Ok(Segment { primitive: i, first_frame: first, result })
@@ -749,6 +838,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     /// and key attitudes joined, and every check of [`Self::run`] made again over the whole
     /// flight (every limit, the corridor, the key attitudes, the clearance along all of it).
     pub fn assemble(&self, frames: &LabeledFrames, segments: &[Segment]) -> Result<PostResult, PostError> {
+        let frames = &*self.braked(frames)?;
         let Some(head) = segments.first() else {
             return Err(PostError::Input { field: "segments".into(), message: "expected at least one".into() });
         };
@@ -851,6 +941,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         kept: &[Segment],
         on_segment: &mut dyn FnMut(&Segment) -> bool,
     ) -> Result<Option<(Vec<Segment>, PostResult)>, PostError> {
+        let frames = &*self.braked(frames)?;
         let n = frames.primitive.last().map_or(0, |&p| p as usize + 1);
         let mut segments: Vec<Segment> = kept.iter().take(n).cloned().collect();
         // The segments are independent: each core takes the next one as it becomes free (their

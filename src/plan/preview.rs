@@ -245,12 +245,14 @@ pub fn post_process(
     world: &World,
     quad: &Quadrotor,
     settings: &PreviewSettings,
-    scene: &str,
+    routine: &Routine,
 ) -> Result<PostResult, PreviewError> {
-    let file = frames(plans, quad, scene).ok_or(PreviewError::Problem {
+    let mut file = frames(plans, quad, &routine.scene).ok_or(PreviewError::Problem {
         primitive: plans.len(),
         message: "singular attitude in the chained flight".into(),
     })?;
+    file.hover = routine.end == crate::routine::End::Hover;
+    let scene = &routine.scene;
     post_process_frames(&file, world, quad, settings, scene)
 }
 

@@ -89,10 +89,24 @@ fn a_routine_plans_into_a_flyable_collision_free_trajectory() {
     let tags = f.primitive.as_ref().unwrap();
     assert_eq!(*tags.last().unwrap() as usize, routine.primitives.len() - 1);
     assert!(tags.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
-    let post = post_process(&plans, &world, &quad, &settings, "factory").unwrap();
+    let post = post_process(&plans, &world, &quad, &settings, &routine).unwrap();
     assert!(post.report.passed, "{:?}", post.report.failures);
     let check = world.check_trajectory(&post.trajectory, 0.005, world.scene.drone_radius);
     assert!(check.collision.is_none(), "{:?}", check.collision);
+    // Rest to rest: from a hover at the start to a hover after the last target (the braking
+    // planned with the rest: the clearance and limits above cover it).
+    let traj = &post.trajectory;
+    let end = traj.duration();
+    for d in 1..=3 {
+        assert!(traj.eval(0.0, d).norm() < 1e-6, "derivative {d} at the start: {:?}", traj.eval(0.0, d));
+        assert!(traj.eval(end, d).norm() < 1e-6, "derivative {d} at the end: {:?}", traj.eval(end, d));
+    }
+    let last = nalgebra::Vector3::from(*f.positions.last().unwrap());
+    let v_last = plans.last().unwrap().trajectory.eval(plans.last().unwrap().trajectory.duration(), 1);
+    assert!(
+        (traj.eval(end, 0) - last).dot(&v_last) > 0.0,
+        "the hover is beyond the last target, where the flight was heading"
+    );
 }
 
 #[test]

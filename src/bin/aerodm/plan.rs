@@ -72,7 +72,8 @@ pub fn run(a: &PlanArgs) -> Result<ExitCode> {
     if plans.is_empty() {
         bail!("{}: `primitives`: expected at least one primitive, got none", a.routine.display());
     }
-    let file = preview::frames(&plans, &quad, &routine.scene).context("singular attitude in the chained flight")?;
+    let mut file = preview::frames(&plans, &quad, &routine.scene).context("singular attitude in the chained flight")?;
+    file.hover = routine.end == aerodm::routine::End::Hover;
     if let Some(p) = &a.frames {
         write_json(p, &file, a.overwrite)?;
     }
