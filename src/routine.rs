@@ -405,7 +405,18 @@ pub enum Edit {
         /// After.
         to: String,
     },
+    /// Change how the flight ends.
+    SetEnd {
+        /// Before.
+        from: End,
+        /// After.
+        to: End,
+    },
 }
+
+/// [`Edit::first_affected`] of an edit that changes no primitive's frames, only how the flight
+/// ends after the last one (post-processing is redone, the primitives are kept).
+pub const ONLY_THE_END: usize = usize::MAX - 1;
 
 /// An edit that does not fit the routine (an index past its end).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -430,6 +441,7 @@ impl Edit {
             Edit::SetSeed { index, from, to } => Edit::SetSeed { index, from: to, to: from },
             Edit::SetStart { from, to } => Edit::SetStart { from: to, to: from },
             Edit::Rename { from, to } => Edit::Rename { from: to, to: from },
+            Edit::SetEnd { from, to } => Edit::SetEnd { from: to, to: from },
         }
     }
 
@@ -445,6 +457,7 @@ impl Edit {
             Edit::Move { from, to } => *from.min(to),
             Edit::SetStart { .. } => 0,
             Edit::Rename { .. } => usize::MAX,
+            Edit::SetEnd { .. } => ONLY_THE_END,
         }
     }
 
@@ -490,6 +503,7 @@ impl Edit {
             },
             Edit::SetStart { to, .. } => r.start = *to,
             Edit::Rename { to, .. } => r.name = to.clone(),
+            Edit::SetEnd { to, .. } => r.end = *to,
         }
         Ok(())
     }
@@ -624,6 +638,21 @@ mod tests {
     }
 
     #[test]
+    fn the_end_is_a_hover_unless_the_file_says_moving() {
+        let mut r = routine();
+        let json = serde_json::to_string(&r).unwrap();
+        assert!(!json.contains("\"end\""), "the default is not written: {json}");
+        assert_eq!(serde_json::from_str::<Routine>(&json).unwrap().end, End::Hover);
+        r.end = End::Moving;
+        let json = serde_json::to_string(&r).unwrap();
+        assert!(json.contains("\"end\":\"moving\""), "{json}");
+        assert_eq!(serde_json::from_str::<Routine>(&json).unwrap(), r);
+        let bad = json.replace("\"moving\"", "\"stop\"");
+        let e = serde_json::from_str::<Routine>(&bad).unwrap_err().to_string();
+        assert!(e.contains("hover") && e.contains("moving"), "the error lists what is accepted: {e}");
+    }
+
+    #[test]
     fn every_edit_undoes_and_redoes_exactly() {
         let base = routine();
         let edits = vec![
@@ -643,6 +672,7 @@ mod tests {
             Edit::SetMirrored { index: 0, from: None, to: Some(true) },
             Edit::SetStart { from: base.start, to: Start { pos: [2.0, 2.0, 2.0], yaw: 1.0 } },
             Edit::Rename { from: "t".into(), to: "u".into() },
+            Edit::SetEnd { from: End::Hover, to: End::Moving },
         ];
         let (mut r, mut h) = (base.clone(), History::default());
         let mut states = vec![r.clone()];

@@ -15,7 +15,7 @@ use super::camera::{Preset, ViewRequest};
 use super::files::FileRequest;
 use super::routine_view::maneuver_color;
 use super::state::{ColorBy, Doc, PlanStatus, Plans, Playback, Selection, Stage, ViewOptions};
-use crate::routine::{ANY, Edit, Primitive};
+use crate::routine::{ANY, Edit, End, Primitive};
 
 /// Whether egui wants the pointer / keyboard this frame (the viewport ignores them then).
 #[derive(Resource, Default)]
@@ -292,6 +292,18 @@ fn side_panel(
     if xyz(ui, "start", &mut start.pos, drag_id) {
         let from = doc.routine.start;
         doc.edit(Edit::SetStart { from, to: start }, Some(*drag_id));
+    }
+    let mut hover = doc.routine.end == End::Hover;
+    if ui
+        .checkbox(&mut hover, "End in a hover")
+        .on_hover_text(
+            "Brake to a hover after the last target (planned and checked like the rest); off: the flight ends \
+             moving, as the last primitive leaves it, and a drone flying the files must be stopped by other means",
+        )
+        .changed()
+    {
+        let from = doc.routine.end;
+        doc.edit(Edit::SetEnd { from, to: if hover { End::Hover } else { End::Moving } }, None);
     }
     ui.separator();
     ui.horizontal(|ui| {
