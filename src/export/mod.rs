@@ -153,8 +153,16 @@ pub fn export(
     if !overwrite && out.exists() {
         return Err(FileError::Exists { path: out.to_path_buf() }.into());
     }
+    let sidecar = state_csv::sidecar_path(out);
+    if format == Format::Csv && !overwrite && sidecar.exists() {
+        return Err(FileError::Exists { path: sidecar }.into());
+    }
     let (bytes, summary) = match format {
-        Format::Csv => state_csv::write(file, options.rate_hz),
+        Format::Csv => {
+            let (csv, meta, summary) = state_csv::write(file, options.rate_hz);
+            write_atomic(&sidecar, &meta, overwrite)?;
+            (csv, summary)
+        }
         Format::Crazyflie => crazyflie::write(file, options.max_piece_duration),
         Format::Skyc => skyc::write(file, options.tolerance)?,
         Format::Json => {

@@ -28,29 +28,46 @@ pub fn rotor_thrusts(q: &Quadrotor, f: f64, tau: &Vector3<f64>) -> Vector4<f64> 
     m.try_inverse().map_or(Vector4::repeat(f64::NAN), |mi| mi * Vector4::new(f, tau.x, tau.y, tau.z))
 }
 
-/// Writes the CSV at `rate_hz`.
-pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Summary) {
+/// Speed (m/s) below which the end of a trajectory counts as a hover.
+const AT_REST: f64 = 1e-6;
+
+/// Where the sidecar of a CSV at `out` goes: the same folder and stem, `.meta.json`
+/// (`show.csv` → `show.meta.json`).
+pub fn sidecar_path(out: &std::path::Path) -> std::path::PathBuf {
+    out.with_extension("meta.json")
+}
+
+/// Writes the CSV at `rate_hz`, and its sidecar (frames, units, rate, how it ends: JSON). The CSV
+/// starts with its header row, and its rows lie on the grid `k / rate_hz` from 0: when the
+/// trajectory ends in a hover the last row is the first grid time at or after its end, the
+/// hover held there; when it ends moving, the last grid time at or before its end (the sidecar
+/// says so, with the end's speed).
+pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Vec<u8>, Summary) {
     let traj = &file.trajectory;
     let q = &file.vehicle;
     let mut track = AttitudeTrack::new(traj, q);
     let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "# aerodm {} full-state trajectory at {rate_hz} Hz. World frame ENU (z up), body FLU; quaternion q_w,q_x,q_y,q_z (Hamilton, body to world). units: s, m, m/s, m/s^2, m/s^3, m/s^4, rad, rad/s, rad/s^2; thrust and u_1..u_4 in N (mass {} kg; X frame, rotors 1-4 at 45/135/225/315 deg, CCW/CW/CCW/CW); yaw = heading reference; segment = piece index",
-        env!("CARGO_PKG_VERSION"),
-        q.mass
-    );
     let _ = writeln!(out, "{HEADER}");
     let total = traj.duration();
+    let end = traj.state(total);
+    let end_speed = end.vel.norm();
+    let hover = end_speed < AT_REST;
+    let steps = total * rate_hz;
+    let last = if hover { (steps - 1e-9).ceil().max(0.0) } else { (steps + 1e-9).floor() } as usize;
     let j = Vector3::from(q.inertia);
     let mut rows = 0;
     let omega_at = |track: &mut AttitudeTrack, t: f64| track.flat_output(t.clamp(0.0, total)).map(|o| o.omega);
     let mut prev_q: Option<nalgebra::Quaternion<f64>> = None;
-    for s in traj.sample(1.0 / rate_hz) {
-        let t = s.t;
-        let (piece, _) = traj.locate(t);
-        let (yaw, yaw_rate) = traj.yaw_at(t);
-        let Some(o) = track.flat_output(t) else { continue };
+    let pieces = traj.pieces.len().saturating_sub(1);
+    for k in 0..=last {
+        let t = k as f64 / rate_hz;
+        // At and past the end of a hover: the end's position and attitude, at rest.
+        let held = hover && t >= total - 1e-9;
+        let te = t.min(total);
+        let mut s = traj.state(te);
+        let (piece, _) = if held { (pieces, 0.0) } else { traj.locate(te) };
+        let (yaw, mut yaw_rate) = traj.yaw_at(te);
+        let Some(o) = track.flat_output(te) else { continue };
         // Keep the quaternion on one hemisphere from row to row.
         let mut quat = o.quat;
         if let Some(p) = prev_q
@@ -61,14 +78,19 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Summary) {
         prev_q = Some(quat);
         // Angular acceleration: central difference of the body rates over ±0.1 ms.
         let h = 1e-4;
-        let (ta, tb) = ((t - h).max(0.0), (t + h).min(total));
-        let alpha = match (omega_at(&mut track, ta), omega_at(&mut track, tb)) {
+        let (ta, tb) = ((te - h).max(0.0), (te + h).min(total));
+        let mut alpha = match (omega_at(&mut track, ta), omega_at(&mut track, tb)) {
             (Some(a), Some(b)) if tb > ta => (b - a) / (tb - ta),
             _ => Vector3::zeros(),
         };
-        let w = o.omega;
+        let mut w = o.omega;
+        let mut f = q.mass * o.thrust;
+        if held {
+            (s.vel, s.acc, s.jerk, s.snap) = (Vector3::zeros(), Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
+            (w, alpha, yaw_rate) = (Vector3::zeros(), Vector3::zeros(), 0.0);
+            f = q.mass * q.gravity;
+        }
         let tau = j.component_mul(&alpha) + w.cross(&j.component_mul(&w));
-        let f = q.mass * o.thrust;
         let u = rotor_thrusts(q, f, &tau);
         let vals = [
             t, s.pos.x, s.pos.y, s.pos.z, quat.w, quat.i, quat.j, quat.k, s.vel.x, s.vel.y, s.vel.z, w.x, w.y, w.z,
@@ -79,7 +101,36 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Summary) {
         let _ = writeln!(out, "{},{piece}", line.join(","));
         rows += 1;
     }
-    (out.into_bytes(), Summary { items: rows, max_error: 0.0, notes: vec![] })
+    let mut notes = Vec::new();
+    if !hover {
+        notes.push(format!(
+            "the trajectory ends moving at {end_speed:.2} m/s: a drone flying the file must be stopped by other means; the rows stop at the last grid time before its end"
+        ));
+    }
+    let meta = serde_json::json!({
+        "format": "aerodm.state_csv",
+        "version": 1,
+        "aerodm": env!("CARGO_PKG_VERSION"),
+        "rate_hz": rate_hz,
+        "dt": 1.0 / rate_hz,
+        "rows": rows,
+        "duration": total,
+        "ends": if hover { serde_json::json!("hover") } else { serde_json::json!({ "moving": end_speed }) },
+        "frames": "world ENU (z up), body FLU",
+        "quaternion": "q_w, q_x, q_y, q_z: Hamilton, body to world",
+        "units": {
+            "t": "s", "p": "m", "v": "m/s", "a_lin": "m/s^2", "jerk": "m/s^3", "snap": "m/s^4",
+            "q": "unit quaternion", "w": "rad/s (body)", "a_rot": "rad/s^2 (body)",
+            "thrust": "N", "u": "N", "yaw": "rad", "yaw_rate": "rad/s", "segment": "piece index",
+        },
+        "vehicle": {
+            "mass_kg": q.mass,
+            "rotors": "X frame, rotors 1-4 at 45/135/225/315 deg from body x, spinning CCW/CW/CCW/CW",
+        },
+        "columns": HEADER.split(',').collect::<Vec<_>>(),
+    });
+    let meta = serde_json::to_string_pretty(&meta).unwrap_or_default().into_bytes();
+    (out.into_bytes(), meta, Summary { items: rows, max_error: 0.0, notes })
 }
 
 #[cfg(test)]

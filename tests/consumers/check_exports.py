@@ -54,8 +54,19 @@ def duration(pieces):
 
 
 def check_state_csv(pieces, path):
-    lines = [l for l in open(path) if not l.startswith("#")]
-    rows = list(csv.DictReader(lines))
+    # As common readers do: the first line is the header (csv.DictReader, pandas.read_csv).
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        fail(f"{path}: no rows")
+    meta_path = path[: -len(".csv")] + ".meta.json" if path.endswith(".csv") else path + ".meta.json"
+    try:
+        meta = json.load(open(meta_path))
+    except OSError as e:
+        fail(f"{path}: no sidecar {meta_path}: {e}")
+    dt = float(meta["dt"])
+    if meta.get("rows") != len(rows):
+        fail(f"{path}: the sidecar says {meta.get('rows')} rows, the file has {len(rows)}")
     need = "t,p_x,p_y,p_z,q_w,q_x,q_y,q_z,v_x,v_y,v_z,w_x,w_y,w_z,a_lin_x,a_lin_y,a_lin_z,a_rot_x,a_rot_y,a_rot_z,u_1,u_2,u_3,u_4,jerk_x,jerk_y,jerk_z,snap_x,snap_y,snap_z".split(",")
     missing = [c for c in need if c not in rows[0]]
     if missing:
@@ -73,10 +84,26 @@ def check_state_csv(pieces, path):
         if abs(u - float(r["thrust"])) > 1e-6 * max(1.0, abs(u)):
             fail(f"{path}: rotor thrusts sum to {u}, not {r['thrust']}")
     ts = [float(r["t"]) for r in rows]
-    if any(b <= a for a, b in zip(ts, ts[1:])):
-        fail(f"{path}: times not increasing")
-    if abs(ts[-1] - duration(pieces)) > 1e-6:
-        fail(f"{path}: ends at {ts[-1]}, trajectory at {duration(pieces)}")
+    # A fixed step from 0, every row on the grid.
+    for k, t in enumerate(ts):
+        if abs(t - k * dt) > 1e-9:
+            fail(f"{path}: row {k} at t = {t}, not on the {dt} s grid")
+    total = duration(pieces)
+    speed = lambda r: math.sqrt(sum(float(r[f"v_{a}"]) ** 2 for a in "xyz"))
+    if meta["ends"] == "hover":
+        # The last row is the first grid time at or after the end, at rest there.
+        if not (ts[-1] >= total - 1e-9 and ts[-1] < total + dt):
+            fail(f"{path}: ends at {ts[-1]}, the trajectory at {total} (step {dt})")
+        end = rows[-1]
+        if speed(end) > 1e-6 or any(abs(float(end[f"w_{a}"])) > 1e-6 for a in "xyz"):
+            fail(f"{path}: says it ends in a hover, but its last row moves")
+        if abs(float(end["thrust"]) - sum(float(end[f"u_{i}"]) for i in range(1, 5))) > 1e-6:
+            fail(f"{path}: the last row's rotor thrusts do not sum to its thrust")
+    else:
+        if not (ts[-1] <= total + 1e-9 and ts[-1] > total - dt):
+            fail(f"{path}: ends at {ts[-1]}, the trajectory at {total} (step {dt})")
+    if speed(rows[0]) > 1e-6:
+        fail(f"{path}: starts moving ({speed(rows[0])} m/s)")
     if worst > TOL:
         fail(f"{path}: position error {worst} m")
     return f"full-state CSV: {len(rows)} rows, max position error {worst:.2e} m"

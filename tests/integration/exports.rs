@@ -59,6 +59,49 @@ fn every_export_of_every_example_loads_in_the_consumer_checks() {
     }
 }
 
+/// The full-state CSV as common readers take it: its first line the header, rows on a fixed
+/// grid, the sidecar saying how the flight ends — a hover held to the grid, or moving (a
+/// trajectory cut before its last pieces) with the rows stopping before the end.
+#[test]
+fn the_state_csv_reads_with_its_header_first_on_a_fixed_grid_and_says_how_it_ends() {
+    let dir = tempfile::tempdir().unwrap();
+    let rest = solved("split_s");
+    let mut moving = rest.clone();
+    let n = moving.trajectory.pieces.len();
+    moving.trajectory.pieces.truncate(n - 2);
+    moving.trajectory.yaw.truncate(n - 1);
+    for (name, file, hover) in [("rest", &rest, true), ("moving", &moving, false)] {
+        let out = dir.path().join(format!("{name}.csv"));
+        let summary =
+            export(file, name, Format::Csv, &out, &Options { rate_hz: 30.0, ..Options::default() }, false).unwrap();
+        let text = std::fs::read_to_string(&out).unwrap();
+        assert!(text.starts_with("t,p_x,p_y,p_z,"), "{name}: the header is the first line");
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join(format!("{name}.meta.json"))).unwrap())
+                .unwrap();
+        assert_eq!(meta["ends"] == "hover", hover, "{name}: {}", meta["ends"]);
+        assert_eq!(meta["rows"].as_u64().unwrap() as usize, text.lines().count() - 1);
+        assert_eq!(summary.notes.is_empty(), hover, "{name}: {:?}", summary.notes);
+        let traj = dir.path().join(format!("{name}.json"));
+        aerodm::io::write_json(&traj, file, true).unwrap();
+        let cf = dir.path().join(format!("{name}.cf.csv"));
+        let skyc = dir.path().join(format!("{name}.skyc"));
+        export(file, name, Format::Crazyflie, &cf, &Options::default(), false).unwrap();
+        export(file, name, Format::Skyc, &skyc, &Options::default(), false).unwrap();
+        let py = Command::new("python3")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/consumers/check_exports.py"))
+            .args([s(&traj), s(&out), s(&cf), s(&skyc)])
+            .output()
+            .unwrap();
+        assert!(py.status.success(), "{name}: {}", String::from_utf8_lossy(&py.stdout));
+        // The sidecar is not replaced without --overwrite either (the CSV itself gone).
+        std::fs::remove_file(&out).unwrap();
+        let again = export(file, name, Format::Csv, &out, &Options::default(), false).unwrap_err().to_string();
+        assert!(again.contains(&format!("{name}.meta.json")), "{again}");
+        assert!(!out.exists());
+    }
+}
+
 #[test]
 fn skyc_fit_error_is_reported_and_within_tolerance() {
     let file = solved("barrel_roll");
