@@ -585,15 +585,59 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     /// `frames` as post-processed: when they end in a hover ([`LabeledFrames::hover`]), with
     /// braking frames to rest added after the last frame (of its primitive) and the end held
     /// at rest; else as given. The braking runs straight on along the last velocity at the
-    /// least constant deceleration of 3, 5, 8, 12 m/s² whose path stays in the venue and clear
-    /// of its obstacles by the drone radius and the safety margin, then holds level for 0.3 s;
-    /// the optimizer plans it like any piece (its frames are references, the rest is exact).
+    /// least constant deceleration of 3, 5, 8, 12, 16, 20 m/s² whose path stays in the venue and
+    /// clear of its obstacles by the drone radius and the safety margin, then holds level for
+    /// 0.3 s; where none fits after the last frame (a last primitive that runs at a wall), from
+    /// one of the 10 frames before it, the later ones dropped (the hover is then at the target,
+    /// not beyond it). The optimizer plans it like any piece (its frames are references, the
+    /// rest is exact).
     pub fn braked<'f>(&self, frames: &'f LabeledFrames) -> Result<std::borrow::Cow<'f, LabeledFrames>, PostError> {
         use std::borrow::Cow;
         if !frames.hover {
             return Ok(Cow::Borrowed(frames));
         }
-        let Some(&p0) = frames.pos.last() else { return Ok(Cow::Borrowed(frames)) };
+        if frames.pos.is_empty() {
+            return Ok(Cow::Borrowed(frames));
+        }
+        if let Some(out) = self.brake_after(frames) {
+            return Ok(Cow::Owned(out));
+        }
+        // No room beyond the last frame (a last primitive that runs at a wall): brake from up
+        // to 1 s before it instead, stopping at the target rather than beyond it.
+        let prim = *frames.primitive.last().expect("as many labels as frames");
+        let own = frames.primitive.iter().rev().take_while(|&&p| p == prim).count();
+        let n = frames.pos.len();
+        for back in 1..=10.min(own.saturating_sub(SEAM_FIT + 2)) {
+            let cut = LabeledFrames {
+                pos: frames.pos[..n - back].to_vec(),
+                rot: frames.rot[..n - back].to_vec(),
+                primitive: frames.primitive[..n - back].to_vec(),
+                end: None,
+                ..frames.clone()
+            };
+            if let Some(out) = self.brake_after(&cut) {
+                return Ok(Cow::Owned(out));
+            }
+        }
+        let vehicle = self.planning_vehicle();
+        let end = frames.end.unwrap_or_else(|| estimate_end(frames, &vehicle, true));
+        let v = Vector3::from(end.vel);
+        let speed = v.norm();
+        let u = v / speed.max(1e-9);
+        let p0 = frames.pos[n - 1];
+        Err(PostError::Input {
+            field: "end".into(),
+            message: format!(
+                "expected room to brake to a hover after the last frame ({:.1} m/s towards ({:.2}, {:.2}, {:.2}) at ({:.2}, {:.2}, {:.2})): the straight braking at up to 20 m/s², from the last frame or up to 1 s before it, leaves the venue or meets an obstacle; move the last target or let the routine end moving",
+                speed, u.x, u.y, u.z, p0.x, p0.y, p0.z
+            ),
+        })
+    }
+
+    /// Braking frames after the last of `frames` (see [`Self::braked`]), `None` when no
+    /// deceleration finds room.
+    fn brake_after(&self, frames: &LabeledFrames) -> Option<LabeledFrames> {
+        let &p0 = frames.pos.last()?;
         let vehicle = self.planning_vehicle();
         let end = frames.end.unwrap_or_else(|| estimate_end(frames, &vehicle, true));
         let v = Vector3::from(end.vel);
@@ -622,10 +666,10 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         };
         if speed < 0.1 {
             hold(&mut out, p0);
-            return Ok(Cow::Owned(out));
+            return Some(out);
         }
         let u = v / speed;
-        for decel in [3.0, 5.0, 8.0, 12.0] {
+        for decel in [3.0, 5.0, 8.0, 12.0, 16.0, 20.0] {
             let acc = -u * decel;
             let f = (acc + g).norm();
             if f > 0.8 * vehicle.thrust_max || f < vehicle.thrust_min {
@@ -653,15 +697,9 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
                 out.primitive.push(prim);
             }
             hold(&mut out, *path.last().expect("at least one step"));
-            return Ok(Cow::Owned(out));
+            return Some(out);
         }
-        Err(PostError::Input {
-            field: "end".into(),
-            message: format!(
-                "expected room to brake to a hover after the last frame ({:.1} m/s towards ({:.2}, {:.2}, {:.2}) at ({:.2}, {:.2}, {:.2})): the straight braking at up to 12 m/s² leaves the venue or meets an obstacle; move the last target or let the routine end moving",
-                speed, u.x, u.y, u.z, p0.x, p0.y, p0.z
-            ),
-        })
+        None
     }
 
     /// The optimization problem for frames with the given key frames and corridor.
