@@ -171,5 +171,13 @@ pub fn export(
         }
     };
     write_atomic(out, &bytes, overwrite)?;
+    let mut summary = summary;
+    let traj = &file.trajectory;
+    let end_speed = traj.eval(traj.duration(), 1).norm();
+    if end_speed >= state_csv::AT_REST && format != Format::Csv {
+        summary.notes.push(format!(
+            "the trajectory ends moving at {end_speed:.2} m/s: a drone flying the file must be stopped by other means"
+        ));
+    }
     Ok(summary)
 }

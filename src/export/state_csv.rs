@@ -29,7 +29,7 @@ pub fn rotor_thrusts(q: &Quadrotor, f: f64, tau: &Vector3<f64>) -> Vector4<f64> 
 }
 
 /// Speed (m/s) below which the end of a trajectory counts as a hover.
-const AT_REST: f64 = 1e-6;
+pub const AT_REST: f64 = 1e-6;
 
 /// Where the sidecar of a CSV at `out` goes: the same folder and stem, `.meta.json`
 /// (`show.csv` → `show.meta.json`).

@@ -86,8 +86,11 @@ fn the_state_csv_reads_with_its_header_first_on_a_fixed_grid_and_says_how_it_end
         aerodm::io::write_json(&traj, file, true).unwrap();
         let cf = dir.path().join(format!("{name}.cf.csv"));
         let skyc = dir.path().join(format!("{name}.skyc"));
-        export(file, name, Format::Crazyflie, &cf, &Options::default(), false).unwrap();
-        export(file, name, Format::Skyc, &skyc, &Options::default(), false).unwrap();
+        for (format, path) in [(Format::Crazyflie, &cf), (Format::Skyc, &skyc)] {
+            let summary = export(file, name, format, path, &Options::default(), false).unwrap();
+            let says = summary.notes.iter().any(|n| n.contains("ends moving"));
+            assert_eq!(says, !hover, "{name} {format:?}: {:?}", summary.notes);
+        }
         let py = Command::new("python3")
             .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/consumers/check_exports.py"))
             .args([s(&traj), s(&out), s(&cf), s(&skyc)])
