@@ -2,14 +2,16 @@
 //! one row per piece — `Duration`, then 8 ascending-power coefficients each for x, y, z and yaw
 //! in local piece time. Pieces of degree ≤ 7 (MINCO s = 3 and 4 give 5 and 7) are written
 //! exactly; a higher-degree piece is refitted by least squares on 64 Chebyshev nodes and the
-//! error reported. The yaw row is the trajectory's yaw reference, a cubic per piece.
+//! error reported. The yaw row is the flown heading in the Crazyflie's convention, a degree-7
+//! fit per row, C¹ across rows (see [`write`]).
 
 use std::fmt::Write;
 
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
 use super::Summary;
-use crate::minco::Piece;
+use crate::flight::rotation::{crazyflie_yaw, rotation_angle};
+use crate::minco::{AttitudeTrack, Piece, Trajectory};
 use crate::optim::TrajectoryFile;
 
 /// Uncompressed pieces the firmware's trajectory memory holds (4 KB / 132 B).
@@ -24,21 +26,6 @@ pub fn header() -> String {
         }
     }
     h
-}
-
-/// Coefficients of `q(s) = p(tau + s)` for a 1-D polynomial (ascending).
-fn shift_1d(c: &[f64], tau: f64) -> Vec<f64> {
-    let n = c.len();
-    (0..n)
-        .map(|k| {
-            (k..n)
-                .map(|j| {
-                    let binom = (0..k).fold(1.0, |b, i| b * (j - i) as f64 / (i + 1) as f64);
-                    binom * c[j] * tau.powi((j - k) as i32)
-                })
-                .sum()
-        })
-        .collect()
 }
 
 /// Eight coefficients per axis for a piece: exact when its degree is ≤ 7, else a
@@ -71,37 +58,247 @@ fn eight(piece: &Piece) -> ([[f64; 8]; 3], f64) {
     (out, err)
 }
 
+/// Where the Crazyflie's yaw convention carries the heading well enough to be held to it: the
+/// thrust axis at least this far (`|z₂|`, the sine of its elevation) from horizontal.
+pub const YAW_REGULAR: f64 = 0.25;
+
+/// Largest attitude error (deg) of the frame the Crazyflie builds from the written yaw, where
+/// the convention is regular; a row whose fit misses it is split in two (exactly in time).
+pub const YAW_TOLERANCE_DEG: f64 = 0.5;
+
+/// Largest body yaw-rate error (rad/s, beyond 5 % of the rate) of the Crazyflie's frame where
+/// the convention is regular; a row that misses it is split too.
+pub const YAW_RATE_TOLERANCE: f64 = 0.03;
+
+/// Shortest row a split makes (s).
+const MIN_ROW: f64 = 0.02;
+
+/// Nodes per row at which the heading is fitted and checked.
+const NODES: usize = 40;
+
+/// One node of a row's yaw fit: the flown attitude in the Crazyflie's convention.
+struct Node {
+    /// Local time in the row (s).
+    tl: f64,
+    /// Yaw ψ (rad, unwrapped along the row) and its rate.
+    psi: f64,
+    dpsi: f64,
+    /// `|z₂|`: how well the convention carries the heading.
+    weight: f64,
+    /// The flown attitude and body yaw rate.
+    rot: Matrix3<f64>,
+    wz: f64,
+}
+
+/// Central-difference step (s) of the yaw rates.
+const H: f64 = 1e-5;
+
+/// The flown heading in the Crazyflie's convention at the `NODES` Chebyshev nodes of `[t0, t0 +
+/// h]` (global time), unwrapped from `start`.
+fn heading_nodes(track: &mut AttitudeTrack, t0: f64, h: f64, start: f64) -> Vec<Node> {
+    let mut prev = start;
+    let wrap = |a: f64| (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    (0..=NODES)
+        .filter_map(|i| {
+            let s = 0.5 * (1.0 - (std::f64::consts::PI * i as f64 / NODES as f64).cos());
+            let t = t0 + s * h;
+            let o = track.flat_output(t)?;
+            let (psi, weight) = crazyflie_yaw(&o.rotation);
+            let psi = psi + std::f64::consts::TAU * ((prev - psi) / std::f64::consts::TAU).round();
+            prev = psi;
+            let (a, b) = (track.flat_output(t - H)?, track.flat_output(t + H)?);
+            let dpsi = wrap(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
+            Some(Node { tl: s * h, psi, dpsi, weight, rot: o.rotation, wz: o.omega.z })
+        })
+        .collect()
+}
+
+/// The frame `uav_trajectory.py` builds from thrust axis `z` and yaw `psi`.
+fn crazyflie_frame(z: &Vector3<f64>, psi: f64) -> Option<Matrix3<f64>> {
+    let y = z.cross(&Vector3::new(psi.cos(), psi.sin(), 0.0)).try_normalize(1e-12)?;
+    Some(Matrix3::from_columns(&[y.cross(z), y, *z]))
+}
+
+/// A degree-7 yaw for a row of length `h` that starts at `(value, slope)` (the previous row's
+/// end, so the yaw is C¹ across rows) and follows the flown heading and its rate by weighted
+/// least squares. The weights are the attitude's sensitivity to ψ (about `1/|z₂|`) where the
+/// convention is regular, fading to 0 at `|z₂| = 0.1`; a small ridge keeps a row with little
+/// regular heading tame. Returns the coefficients (ascending, local time) and, where regular,
+/// the largest attitude error (deg) and body yaw-rate error (rad/s, beyond 5 % of the rate)
+/// of the frame the Crazyflie builds.
+#[allow(clippy::too_many_arguments)]
+fn fit_yaw(
+    traj: &Trajectory,
+    gravity: f64,
+    t0: f64,
+    nodes: &[Node],
+    h: f64,
+    value: f64,
+    slope: f64,
+) -> ([f64; 8], f64, f64) {
+    let free = 6;
+    let rate_scale = 0.05;
+    let mut a = DMatrix::zeros(2 * nodes.len() + free, free);
+    let mut b = DVector::zeros(2 * nodes.len() + free);
+    for (r, n) in nodes.iter().enumerate() {
+        let w = ((n.weight - 0.1) / (YAW_REGULAR - 0.1)).clamp(0.0, 1.0) / n.weight.max(0.1);
+        let s = n.tl / h;
+        for k in 0..free {
+            let p = k as i32 + 2;
+            a[(2 * r, k)] = w * s.powi(p);
+            a[(2 * r + 1, k)] = w * rate_scale * p as f64 * s.powi(p - 1) / h;
+        }
+        b[2 * r] = w * (n.psi - value - slope * n.tl);
+        b[2 * r + 1] = w * rate_scale * (n.dpsi - slope);
+    }
+    for k in 0..free {
+        a[(2 * nodes.len() + k, k)] = 1e-3;
+    }
+    let x = a.svd(true, true).solve(&b, 1e-14).unwrap_or_else(|_| DVector::zeros(free));
+    let mut c = [0.0; 8];
+    c[0] = value;
+    c[1] = slope;
+    for k in 0..free {
+        c[k + 2] = x[k] / h.powi(k as i32 + 2);
+    }
+    let frame_at = |tl: f64| {
+        let tau = traj.eval(t0 + tl, 2) + Vector3::new(0.0, 0.0, gravity);
+        crazyflie_frame(&(tau / tau.norm()), value_slope(&c, tl).0)
+    };
+    let (mut att, mut rate) = (0.0_f64, 0.0_f64);
+    for n in nodes {
+        if n.weight < YAW_REGULAR {
+            continue;
+        }
+        let z: Vector3<f64> = n.rot.column(2).into_owned();
+        let err =
+            crazyflie_frame(&z, value_slope(&c, n.tl).0).map_or(180.0, |f| rotation_angle(&f, &n.rot).to_degrees());
+        att = att.max(err);
+        // ω_z = y · ẋ of the Crazyflie's frame.
+        if let (Some(f0), Some(fa), Some(fb)) = (frame_at(n.tl), frame_at(n.tl - H), frame_at(n.tl + H)) {
+            let xd = (fb.column(0) - fa.column(0)) / (2.0 * H);
+            let wz = f0.column(1).dot(&xd);
+            rate = rate.max((wz - n.wz).abs() - 0.05 * n.wz.abs());
+        }
+    }
+    (c, att, rate)
+}
+
+/// The first time in `(tau, tau + len)` (local to piece `p`) where its thrust passes
+/// horizontal (`a_z + g` changes sign), to 1e-9 s; `None` if it does not inside.
+fn thrust_crossing(p: &Piece, tau: f64, len: f64, gravity: f64) -> Option<f64> {
+    let up = |t: f64| p.eval(t, 2).z + gravity;
+    let n = 64;
+    let mut prev = (tau, up(tau));
+    for i in 1..=n {
+        let t = tau + len * i as f64 / n as f64;
+        let v = up(t);
+        if prev.1 != 0.0 && v != 0.0 && (prev.1 < 0.0) != (v < 0.0) {
+            let (mut a, mut b) = (prev.0, t);
+            while b - a > 1e-9 {
+                let m = 0.5 * (a + b);
+                if (up(m) < 0.0) == (prev.1 < 0.0) { a = m } else { b = m }
+            }
+            let tc = 0.5 * (a + b);
+            return (tc > tau + 1e-6 && tc < tau + len - 1e-6).then_some(tc);
+        }
+        prev = (t, v);
+    }
+    None
+}
+
+/// Value and slope of an ascending polynomial at `t`.
+fn value_slope(c: &[f64; 8], t: f64) -> (f64, f64) {
+    let v = c.iter().rev().fold(0.0, |acc, &x| acc * t + x);
+    let d = c.iter().enumerate().skip(1).rev().fold(0.0, |acc, (k, &x)| acc * t + k as f64 * x);
+    (v, d)
+}
+
 /// Writes the CSV, splitting pieces longer than `max_piece` (and a lone piece, which one
-/// reader cannot load) exactly in time.
+/// reader cannot load) exactly in time. The yaw row of each piece is the flown heading (the
+/// attitude post-processing gives the vehicle, [`AttitudeTrack`]) in the Crazyflie's own
+/// convention ([`crazyflie_yaw`]), fitted per row; a row whose fit misses
+/// [`YAW_TOLERANCE_DEG`] is split in two until it fits or is [`MIN_ROW`] long.
 pub fn write(file: &TrajectoryFile, max_piece: f64) -> (Vec<u8>, Summary) {
     let traj = &file.trajectory;
+    let mut track = AttitudeTrack::new(traj, &file.vehicle);
     let mut notes = Vec::new();
     // (piece, yaw coefficients in its local time)
     let mut rows: Vec<(Piece, Vec<f64>)> = Vec::new();
     let single = traj.pieces.len() == 1;
+    let mut t_start = 0.0;
+    let start = track.flat_output(0.0).map_or(0.0, |o| crazyflie_yaw(&o.rotation).0);
+    let (mut value, mut slope) = (start, 0.0);
+    let (mut worst_yaw, mut worst_rate, mut yaw_splits, mut irregular) = (0.0_f64, 0.0_f64, 0usize, 0.0_f64);
+    let gravity = file.vehicle.gravity;
+    let mut jumps = 0usize;
     for (i, p) in traj.pieces.iter().enumerate() {
-        let (a, b) = (
-            traj.yaw.get(i).copied().unwrap_or(0.0),
-            traj.yaw.get(i + 1).copied().unwrap_or(traj.yaw.get(i).copied().unwrap_or(0.0)),
-        );
-        let d = b - a;
         let t = p.duration;
-        let yaw = vec![a, 0.0, 3.0 * d / (t * t), -2.0 * d / (t * t * t)];
         let parts = ((t / max_piece).ceil() as usize).max(if single { 2 } else { 1 });
         if parts > 1 {
             notes.push(format!("piece {i} ({t:.3} s) split into {parts} exact parts"));
         }
         let h = t / parts as f64;
-        for k in 0..parts {
-            let tau = k as f64 * h;
+        // Intervals of the piece still to write, in order: (local start, length).
+        // Intervals of the piece still to write, in order: (local start, length, whether the yaw
+        // restarts there because the thrust passed horizontal).
+        let mut todo: Vec<(f64, f64, bool)> = (0..parts).rev().map(|k| (k as f64 * h, h, false)).collect();
+        while let Some((tau, len, restart)) = todo.pop() {
+            if restart {
+                // The convention's yaw jumps by π where the thrust passes horizontal (y_b keeps
+                // its direction while sign(z₂) flips): start again from the flown heading just past.
+                let tr = t_start + tau + 1e-4;
+                if let (Some(o), Some(a), Some(b)) =
+                    (track.flat_output(tr), track.flat_output(tr - H), track.flat_output(tr + H))
+                {
+                    let psi = crazyflie_yaw(&o.rotation).0;
+                    let wrap =
+                        |x: f64| (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+                    slope = wrap(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
+                    value =
+                        psi + std::f64::consts::TAU * ((value - psi) / std::f64::consts::TAU).round() - slope * 1e-4;
+                    jumps += 1;
+                }
+            }
+            if let Some(tc) = thrust_crossing(p, tau, len, gravity) {
+                todo.push((tc, tau + len - tc, true));
+                todo.push((tau, tc - tau, false));
+                continue;
+            }
+            let nodes = heading_nodes(&mut track, t_start + tau, len, value);
+            let (c, err, rate_err) = fit_yaw(traj, gravity, t_start + tau, &nodes, len, value, slope);
+            if (err > YAW_TOLERANCE_DEG || rate_err > YAW_RATE_TOLERANCE) && len >= 2.0 * MIN_ROW {
+                todo.push((tau + 0.5 * len, 0.5 * len, false));
+                todo.push((tau, 0.5 * len, false));
+                yaw_splits += 1;
+                continue;
+            }
+            worst_yaw = worst_yaw.max(err);
+            worst_rate = worst_rate.max(rate_err);
+            let regular = nodes.iter().filter(|n| n.weight >= YAW_REGULAR).count();
+            irregular += len * (1.0 - regular as f64 / nodes.len().max(1) as f64);
+            (value, slope) = value_slope(&c, len);
             let mut q = p.shifted(tau);
-            q.duration = h;
-            rows.push((q, shift_1d(&yaw, tau)));
+            q.duration = len;
+            rows.push((q, c.to_vec()));
         }
+        t_start += t;
     }
-    if rows.len() > FIRMWARE_PIECES {
-        notes.push(format!("{} pieces exceed the firmware's ~{FIRMWARE_PIECES}-piece (4 KB) trajectory memory: upload in parts or use the compressed format", rows.len()));
+    if jumps > 0 {
+        notes.push(format!(
+            "the yaw jumps at {jumps} piece joints where the thrust passes horizontal (the Crazyflie's convention flips by π there; the flown attitude does not)"
+        ));
     }
+    if yaw_splits > 0 {
+        notes.push(format!(
+            "{yaw_splits} splits so the yaw follows the flown heading within {YAW_TOLERANCE_DEG}° and its rate within {YAW_RATE_TOLERANCE} rad/s (+5 %)"
+        ));
+    }
+    notes.push(format!(
+        "yaw: the flown heading in the Crazyflie's convention (y_b = z_b × (cos ψ, sin ψ, 0)), within {worst_yaw:.2}° of the attitude and {:.3} rad/s (+5 %) of its yaw rate where the thrust is at least 14.5° from horizontal; about {irregular:.2} s of {:.2} s fly with the thrust nearer horizontal, where that convention cannot carry the heading",
+        worst_rate.max(0.0),
+        traj.duration()
+    ));
     let mut out = header();
     out.push('\n');
     let mut max_fit = 0.0_f64;
@@ -161,8 +358,5 @@ mod tests {
             worst = worst.max((w - high.eval(t, 0)).amax());
         }
         assert!(worst <= 2.0 * err + 1e-12, "{worst} vs reported {err}");
-        let shifted = shift_1d(&[1.0, 2.0, 3.0], 0.5);
-        let p = |t: f64| 1.0 + 2.0 * t + 3.0 * t * t;
-        assert!((shifted[0] + shifted[1] * 0.25 + shifted[2] * 0.0625 - p(0.75)).abs() < 1e-12);
     }
 }

@@ -1,32 +1,18 @@
 //! Full-state CSV: one row per sample, the RPG/agilicious column names (`docs/reference/formats.md` §2.5) plus
-//! collective thrust, yaw reference and the piece index.
+//! collective thrust, the heading (`yaw`, `yaw_rate`: of the row's own attitude) and the piece
+//! index; the sidecar `<stem>.meta.json` gives the frames, units, rate, vehicle and how it ends.
 
 use std::fmt::Write;
 
-use nalgebra::{Matrix4, Vector3, Vector4};
+use nalgebra::Vector3;
 
 use super::Summary;
-use crate::flight::Quadrotor;
+use crate::flight::rotation::heading;
 use crate::minco::AttitudeTrack;
 use crate::optim::TrajectoryFile;
 
 /// The header line (column names; read by name, not position).
 pub const HEADER: &str = "t,p_x,p_y,p_z,q_w,q_x,q_y,q_z,v_x,v_y,v_z,w_x,w_y,w_z,a_lin_x,a_lin_y,a_lin_z,a_rot_x,a_rot_y,a_rot_z,u_1,u_2,u_3,u_4,jerk_x,jerk_y,jerk_z,snap_x,snap_y,snap_z,thrust,yaw,yaw_rate,segment";
-
-/// Single-rotor thrusts (N) of an X quadrotor for collective thrust `f` (N) and body torque
-/// `tau` (N m). Rotors 1–4 at 45°, 135°, 225°, 315° from body x, spinning CCW, CW, CCW, CW.
-pub fn rotor_thrusts(q: &Quadrotor, f: f64, tau: &Vector3<f64>) -> Vector4<f64> {
-    let l = q.arm_length * std::f64::consts::FRAC_1_SQRT_2;
-    let k = q.torque_ratio;
-    // [f, τx, τy, τz] = M u, with τ = Σ r_i × (0, 0, u_i) + Σ s_i κ u_i e_z.
-    let m = Matrix4::new(
-        1.0, 1.0, 1.0, 1.0, //
-        l, l, -l, -l, //
-        -l, l, l, -l, //
-        k, -k, k, -k,
-    );
-    m.try_inverse().map_or(Vector4::repeat(f64::NAN), |mi| mi * Vector4::new(f, tau.x, tau.y, tau.z))
-}
 
 /// Speed (m/s) below which the end of a trajectory counts as a hover.
 pub const AT_REST: f64 = 1e-6;
@@ -54,11 +40,10 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Vec<u8>, Summary)
     let hover = end_speed < AT_REST;
     let steps = total * rate_hz;
     let last = if hover { (steps - 1e-9).ceil().max(0.0) } else { (steps + 1e-9).floor() } as usize;
-    let j = Vector3::from(q.inertia);
     let mut rows = 0;
-    let omega_at = |track: &mut AttitudeTrack, t: f64| track.flat_output(t.clamp(0.0, total)).map(|o| o.omega);
     let mut prev_q: Option<nalgebra::Quaternion<f64>> = None;
     let pieces = traj.pieces.len().saturating_sub(1);
+    let (mut u_min, mut u_max) = (f64::INFINITY, f64::NEG_INFINITY);
     for k in 0..=last {
         let t = k as f64 / rate_hz;
         // At and past the end of a hover: the end's position and attitude, at rest.
@@ -66,7 +51,6 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Vec<u8>, Summary)
         let te = t.min(total);
         let mut s = traj.state(te);
         let (piece, _) = if held { (pieces, 0.0) } else { traj.locate(te) };
-        let (yaw, mut yaw_rate) = traj.yaw_at(te);
         let Some(o) = track.flat_output(te) else { continue };
         // Keep the quaternion on one hemisphere from row to row.
         let mut quat = o.quat;
@@ -76,22 +60,20 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Vec<u8>, Summary)
             quat = -quat;
         }
         prev_q = Some(quat);
-        // Angular acceleration: central difference of the body rates over ±0.1 ms.
-        let h = 1e-4;
-        let (ta, tb) = ((te - h).max(0.0), (te + h).min(total));
-        let mut alpha = match (omega_at(&mut track, ta), omega_at(&mut track, tb)) {
-            (Some(a), Some(b)) if tb > ta => (b - a) / (tb - ta),
-            _ => Vector3::zeros(),
-        };
+        let mut alpha = track.angular_acceleration(te, &o);
         let mut w = o.omega;
-        let mut f = q.mass * o.thrust;
+        let mut thrust = o.thrust;
         if held {
             (s.vel, s.acc, s.jerk, s.snap) = (Vector3::zeros(), Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
-            (w, alpha, yaw_rate) = (Vector3::zeros(), Vector3::zeros(), 0.0);
-            f = q.mass * q.gravity;
+            (w, alpha) = (Vector3::zeros(), Vector3::zeros());
+            thrust = q.gravity;
         }
-        let tau = j.component_mul(&alpha) + w.cross(&j.component_mul(&w));
-        let u = rotor_thrusts(q, f, &tau);
+        // The heading of the row's own attitude (one source: the flown attitude).
+        let (yaw, yaw_rate) = heading(&o.rotation, &w);
+        let f = q.mass * thrust;
+        let u = q.rotor_thrusts_for(thrust, &w, &alpha);
+        u_min = u_min.min(u.min());
+        u_max = u_max.max(u.max());
         let vals = [
             t, s.pos.x, s.pos.y, s.pos.z, quat.w, quat.i, quat.j, quat.k, s.vel.x, s.vel.y, s.vel.z, w.x, w.y, w.z,
             s.acc.x, s.acc.y, s.acc.z, alpha.x, alpha.y, alpha.z, u[0], u[1], u[2], u[3], s.jerk.x, s.jerk.y, s.jerk.z,
@@ -102,6 +84,12 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Vec<u8>, Summary)
         rows += 1;
     }
     let mut notes = Vec::new();
+    if u_min < -1e-9 || u_max > q.rotor_thrust_max * (1.0 + 1e-9) {
+        notes.push(format!(
+            "rotor thrusts from {u_min:.2} to {u_max:.2} N: outside the rotors' 0 to {:.2} N (the flight asks more than the vehicle gives)",
+            q.rotor_thrust_max
+        ));
+    }
     if !hover {
         notes.push(format!(
             "the trajectory ends moving at {end_speed:.2} m/s: a drone flying the file must be stopped by other means; the rows stop at the last grid time before its end"
@@ -123,36 +111,20 @@ pub fn write(file: &TrajectoryFile, rate_hz: f64) -> (Vec<u8>, Vec<u8>, Summary)
             "q": "unit quaternion", "w": "rad/s (body)", "a_rot": "rad/s^2 (body)",
             "thrust": "N", "u": "N", "yaw": "rad", "yaw_rate": "rad/s", "segment": "piece index",
         },
+        "yaw": "the heading of the row's quaternion: its intrinsic Z-Y-X Euler yaw, atan2(R10, R00); yaw_rate its time derivative (undefined where the body x-axis is vertical)",
+        "a_rot": "d/dt of w (body frame), exact for roll and pitch (from snap)",
+        "u": "rotor thrusts from Euler's equation tau = J a_rot + w x J w and the X frame's allocation",
         "vehicle": {
             "mass_kg": q.mass,
             "rotors": "X frame, rotors 1-4 at 45/135/225/315 deg from body x, spinning CCW/CW/CCW/CW",
+            "arm_length_m": q.arm_length,
+            "inertia_kg_m2": q.inertia,
+            "torque_ratio_m": q.torque_ratio,
+            "rotor_thrust_max_n": q.rotor_thrust_max,
         },
+        "rotor_thrust_range_n": [u_min, u_max],
         "columns": HEADER.split(',').collect::<Vec<_>>(),
     });
     let meta = serde_json::to_string_pretty(&meta).unwrap_or_default().into_bytes();
     (out.into_bytes(), meta, Summary { items: rows, max_error: 0.0, notes })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn rotor_thrusts_reproduce_force_and_torques() {
-        let q = Quadrotor::default();
-        let u = rotor_thrusts(&q, 12.0, &Vector3::new(0.1, -0.05, 0.02));
-        let l = q.arm_length * std::f64::consts::FRAC_1_SQRT_2;
-        let pos = [(l, l), (-l, l), (-l, -l), (l, -l)];
-        let spin = [1.0, -1.0, 1.0, -1.0];
-        let f: f64 = u.iter().sum();
-        let tx: f64 = (0..4).map(|i| pos[i].1 * u[i]).sum();
-        let ty: f64 = (0..4).map(|i| -pos[i].0 * u[i]).sum();
-        let tz: f64 = (0..4).map(|i| spin[i] * q.torque_ratio * u[i]).sum();
-        assert!(
-            (f - 12.0).abs() < 1e-12
-                && (tx - 0.1).abs() < 1e-12
-                && (ty + 0.05).abs() < 1e-12
-                && (tz - 0.02).abs() < 1e-12
-        );
-    }
 }

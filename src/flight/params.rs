@@ -1,5 +1,6 @@
 //! Quadrotor parameters and kinodynamic limits.
 
+use nalgebra::{Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
 /// How the heading (rotation about the thrust axis) is chosen; the thrust axis itself is fixed
@@ -28,8 +29,9 @@ pub enum Heading {
     Yaw,
     /// The nose is carried along with the thrust axis without turning about it (body x
     /// parallel-transported, `ω_z = 0`), and turns towards the [`Heading::Velocity`] frame at
-    /// no more than `follow_rate` rad/s (a smooth saturation, `ω_z = follow_rate · tanh(e / 0.5
-    /// rad)` of the heading error `e`). The heading is then a property of the whole path, not
+    /// no more than `follow_rate` rad/s (a smooth saturation, `ω_z = follow_rate · tanh(sin e /
+    /// 0.5) · |v|² / (|v|² + 0.25 m²/s²)` of the heading error `e`, faded out at rest so a
+    /// flight from rest to rest has `ω_z = 0` at both ends). The heading is then a property of the whole path, not
     /// of the instant: `minco::AttitudeTrack` integrates it from the start. Yaw is a
     /// quadrotor's weakest axis (its torque is rotor drag, κ · thrust, least while inverted), so
     /// a heading that needs almost no yaw rate is what lets an airframe track the attitude
@@ -76,8 +78,10 @@ impl Default for Heading {
 /// rates up to 8 rad/s (well inside a racing quad's 15+ rad/s, leaving the controller margin to
 /// track), and a yaw rate up to 3 rad/s (yaw torque comes from rotor drag and is the weakest
 /// axis; Aerobatic-Planner limits it to π rad/s). The rotor geometry and inertia (a 250 mm X
-/// frame, J = diag(4.5, 4.5, 8)·10⁻³ kg m², κ = 0.016 m) only serve to report single-rotor
-/// thrusts in exports.
+/// frame, J = diag(4.5, 4.5, 8)·10⁻³ kg m², κ = 0.016 m) and the rotors' range (0 to 10 N
+/// each: 40 N together, a thrust-to-weight ratio of about 4, so that at the planning limit of
+/// 3 g a quarter is left for attitude control) give the single-rotor thrusts that the
+/// feasibility report checks and the exports write.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Quadrotor {
@@ -103,6 +107,8 @@ pub struct Quadrotor {
     pub inertia: [f64; 3],
     /// Rotor drag torque per unit thrust (m): yaw torque = κ · thrust, alternating sign.
     pub torque_ratio: f64,
+    /// Largest thrust one rotor gives (N); the smallest is 0 (fixed-pitch rotors do not push).
+    pub rotor_thrust_max: f64,
 }
 
 impl Default for Quadrotor {
@@ -119,6 +125,7 @@ impl Default for Quadrotor {
             arm_length: 0.12,
             inertia: [0.0045, 0.0045, 0.008],
             torque_ratio: 0.016,
+            rotor_thrust_max: 10.0,
         }
     }
 }
@@ -136,6 +143,26 @@ pub struct InvalidParameter {
 }
 
 impl Quadrotor {
+    /// Single-rotor thrusts (N) for collective thrust `f` (N) and body torque `tau` (N m): the
+    /// inverse of the X frame's allocation, rotors 1–4 at 45°, 135°, 225°, 315° from body x,
+    /// spinning CCW, CW, CCW, CW (`[f, τ_x, τ_y, τ_z] = M u`, `τ = Σ r_i × (0, 0, u_i) + Σ s_i κ
+    /// u_i e_z`).
+    pub fn rotor_thrusts(&self, f: f64, tau: &Vector3<f64>) -> Vector4<f64> {
+        let l = self.arm_length * std::f64::consts::FRAC_1_SQRT_2;
+        let (a, b, c) = (f / 4.0, tau.x / (4.0 * l), tau.y / (4.0 * l));
+        let d = tau.z / (4.0 * self.torque_ratio);
+        Vector4::new(a + b - c + d, a + b + c - d, a - b + c + d, a - b - c - d)
+    }
+
+    /// The rotor thrusts (N) that fly mass-normalized collective thrust `thrust` (m/s²) at body
+    /// rates `omega` and angular acceleration `alpha` (rad/s, rad/s², body frame): Euler's
+    /// equation `τ = J α + ω × J ω`, then [`rotor_thrusts`](Self::rotor_thrusts).
+    pub fn rotor_thrusts_for(&self, thrust: f64, omega: &Vector3<f64>, alpha: &Vector3<f64>) -> Vector4<f64> {
+        let j = Vector3::from(self.inertia);
+        let tau = j.component_mul(alpha) + omega.cross(&j.component_mul(omega));
+        self.rotor_thrusts(self.mass * thrust, &tau)
+    }
+
     /// Checks every field; the first invalid one is reported by name.
     pub fn validate(&self) -> Result<(), InvalidParameter> {
         let positive = |field, value: f64| {
@@ -181,6 +208,14 @@ impl Quadrotor {
         }
         positive("arm_length", self.arm_length)?;
         positive("torque_ratio", self.torque_ratio)?;
+        positive("rotor_thrust_max", self.rotor_thrust_max)?;
+        if 4.0 * self.rotor_thrust_max < self.mass * self.thrust_max {
+            return Err(InvalidParameter {
+                field: "rotor_thrust_max",
+                expected: "at least mass · thrust_max / 4 (N: the four rotors must give the collective limit)",
+                value: self.rotor_thrust_max,
+            });
+        }
         for (k, j) in self.inertia.iter().enumerate() {
             positive(["inertia[0]", "inertia[1]", "inertia[2]"][k], *j)?;
         }
@@ -198,5 +233,36 @@ impl Quadrotor {
             _ => {}
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotor_thrusts_reproduce_force_and_torques() {
+        let q = Quadrotor::default();
+        let u = q.rotor_thrusts(12.0, &Vector3::new(0.1, -0.05, 0.02));
+        let l = q.arm_length * std::f64::consts::FRAC_1_SQRT_2;
+        let pos = [(l, l), (-l, l), (-l, -l), (l, -l)];
+        let spin = [1.0, -1.0, 1.0, -1.0];
+        let f: f64 = u.iter().sum();
+        let tx: f64 = (0..4).map(|i| pos[i].1 * u[i]).sum();
+        let ty: f64 = (0..4).map(|i| -pos[i].0 * u[i]).sum();
+        let tz: f64 = (0..4).map(|i| spin[i] * q.torque_ratio * u[i]).sum();
+        assert!(
+            (f - 12.0).abs() < 1e-12
+                && (tx - 0.1).abs() < 1e-12
+                && (ty + 0.05).abs() < 1e-12
+                && (tz - 0.02).abs() < 1e-12
+        );
+    }
+
+    #[test]
+    fn the_rotors_must_give_the_collective_limit() {
+        let q = Quadrotor { rotor_thrust_max: 7.0, ..Quadrotor::default() };
+        assert_eq!(q.validate().unwrap_err().field, "rotor_thrust_max");
+        assert!(Quadrotor::default().validate().is_ok());
     }
 }

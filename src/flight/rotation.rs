@@ -144,6 +144,33 @@ pub fn matrix_to_euler(r: &Matrix3<f64>) -> (f64, f64, f64) {
     (roll, pitch, yaw)
 }
 
+/// The heading of an attitude: the yaw of its intrinsic Z-Y-X Euler angles, `atan2(R₁₀, R₀₀)`,
+/// the direction of the body x-axis projected on the ground (what `scipy`'s `as_euler("ZYX")`
+/// and ROS's `getYaw` give), with its time derivative at body rates `omega`:
+/// `ψ̇ = (R₀₀ Ṙ₁₀ − R₁₀ Ṙ₀₀) / (R₀₀² + R₁₀²)`, `Ṙ e₁ = ω_z y − ω_y z`. Undefined where the body x-axis
+/// is vertical (the nose straight up or down, as mid-loop): there the angle jumps and the
+/// rate is large; exactly there it is reported as 0.
+pub fn heading(r: &Matrix3<f64>, omega: &Vector3<f64>) -> (f64, f64) {
+    let (c, s) = (r[(0, 0)], r[(1, 0)]);
+    let (dc, ds) = (omega.z * r[(0, 1)] - omega.y * r[(0, 2)], omega.z * r[(1, 1)] - omega.y * r[(1, 2)]);
+    let n = c * c + s * s;
+    let rate = if n > 1e-24 { (c * ds - s * dc) / n } else { 0.0 };
+    (if n > 0.0 { s.atan2(c) } else { matrix_to_euler(r).2 }, rate)
+}
+
+/// The yaw that the Crazyflie's trajectory reader and controller (`uav_trajectory.py`,
+/// Mellinger's controller) turn into this attitude: they build `y_b = z_b × (cos ψ, sin ψ, 0)`,
+/// so `(cos ψ, sin ψ, 0) = sign(z₂) · (y × e₃) / |y × e₃|`. Returns `(ψ, |z₂|)`; the second is how
+/// well the convention carries the heading (the attitude moves by about `1 / |z₂|` per radian
+/// of ψ; at `z₂ = 0`, thrust horizontal, it cannot: every ψ gives a vertical `y_b`).
+pub fn crazyflie_yaw(r: &Matrix3<f64>) -> (f64, f64) {
+    let (y, z) = (r.column(1), r.column(2));
+    let sign = if z.z < 0.0 { -1.0 } else { 1.0 };
+    // y × e3 = (y_y, −y_x, 0).
+    let (cx, cy) = (sign * y.y, -sign * y.x);
+    (cy.atan2(cx), z.z.abs())
+}
+
 /// The continuous 6-D representation: the first two columns of `R`, `[x_b; y_b]`.
 pub fn matrix_to_r6(r: &Matrix3<f64>) -> [f64; 6] {
     [r[(0, 0)], r[(1, 0)], r[(2, 0)], r[(0, 1)], r[(1, 1)], r[(2, 1)]]
@@ -255,6 +282,45 @@ mod tests {
         // Positive pitch tilts the nose down (body x gets a negative z component).
         let r = euler_to_matrix(0.0, 0.2, 0.0);
         assert!((r * Vector3::x()).z < 0.0);
+    }
+
+    #[test]
+    fn heading_is_the_euler_yaw_and_its_rate_the_derivative() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for _ in 0..300 {
+            let r = random_rotation(&mut rng);
+            let w = Vector3::new(rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
+            let (psi, rate) = heading(&r, &w);
+            assert!((psi - matrix_to_euler(&r).2).abs() < 1e-9);
+            // R(t + h) = R exp([ω]× h).
+            let h = 1e-6;
+            let step = |s: f64| {
+                let a = w * (s * h);
+                r * nalgebra::Rotation3::new(a).into_inner()
+            };
+            let (p1, p0) = (heading(&step(1.0), &w).0, heading(&step(-1.0), &w).0);
+            let d = (p1 - p0 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            let fd = d / (2.0 * h);
+            assert!((fd - rate).abs() < 1e-4 * (1.0 + rate.abs()), "{fd} vs {rate}");
+        }
+    }
+
+    #[test]
+    fn the_crazyflie_yaw_rebuilds_the_attitude_as_its_reader_does() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..300 {
+            let r = random_rotation(&mut rng);
+            let (psi, weight) = crazyflie_yaw(&r);
+            let z: Vector3<f64> = r.column(2).into_owned();
+            if weight < 0.05 {
+                continue;
+            }
+            // uav_trajectory.py: y_body = normalize(z × x_world), x_body = y_body × z.
+            let xw = Vector3::new(psi.cos(), psi.sin(), 0.0);
+            let y = z.cross(&xw).normalize();
+            let x = y.cross(&z);
+            assert!((Matrix3::from_columns(&[x, y, z]) - r).norm() < 1e-9);
+        }
     }
 
     #[test]

@@ -5,11 +5,14 @@
 //! flatness map at the instant. For [`Heading::Transported`] the body y-axis is integrated
 //! along the whole path from the start: with `R = [x y z]` and body rates `ω`,
 //!
-//! `ẏ = −ω_z x + ω_x z`, `ω_x = −ż·y`, `ω_z = follow_rate · tanh(e / θ₀)`,
+//! `ẏ = −ω_z x + ω_x z`, `ω_x = −ż·y`, `ω_z = follow_rate · tanh(sin e / θ₀) · |v|² / (|v|² + v₀²)`,
 //!
-//! where `e` is the signed angle about `z` from `x` to the velocity frame's x-axis and
-//! `θ₀ = 0.5 rad`. With `follow_rate = 0` this is parallel transport: `y` only tilts with the
-//! thrust axis and never turns about it. The state and its rate are stored every [`STEP`]
+//! where `e` is the signed angle about `z` from `x` to the velocity frame's x-axis,
+//! `θ₀ = 0.5 rad` and `v₀ = 0.5 m/s` (`sin e`, not `e`, so that the rate is continuous where the
+//! error passes ±π, the nose straight backwards): the nose turns towards the travel only while the vehicle
+//! travels, so a flight that starts or ends at rest starts and ends with `ω_z = 0` (and a hover
+//! held after it continues its rates). With `follow_rate = 0` this is parallel transport: `y`
+//! only tilts with the thrust axis and never turns about it. The state and its rate are stored every [`STEP`]
 //! seconds (classical Runge–Kutta, re-orthogonalized each step); an instant in between is the cubic
 //! Hermite interpolant of the two stored states around it, whose derivative gives the rates, so
 //! evaluation is O(1) and the reported rates are exactly those of the reported attitude.
@@ -37,8 +40,11 @@ pub struct Sample {
 /// Integration step (s) of the transported heading.
 pub const STEP: f64 = 0.002;
 
-/// Heading error (rad) at which the follow rate is `tanh(1) ≈ 76 %` of its limit.
+/// Heading error (rad, through its sine) at which the follow rate is `tanh(1) ≈ 76 %` of its limit.
 const FOLLOW_ANGLE: f64 = 0.5;
+
+/// Speed (m/s) at which the nose turns at half its follow rate (it holds still at rest).
+const FOLLOW_SPEED: f64 = 0.5;
 
 /// Thrust, attitude and body rates along one trajectory (see the module docs).
 #[derive(Debug, Clone)]
@@ -102,6 +108,34 @@ impl<'a> AttitudeTrack<'a> {
         self.map.forward_lateral(&st.acc, &st.jerk, &m, &md)
     }
 
+    /// Body angular acceleration (rad/s², body frame) at `t`, where `out` is
+    /// [`flat_output`](Self::flat_output) at `t`. Roll and pitch are exact, from the thrust
+    /// axis' second derivative (the trajectory's snap): with `ω_x = −ż·y`, `ω_y = ż·x` and
+    /// `ẏ = −ω_z x + ω_x z`, `α_x = −z̈·y + ω_z ω_y`, `α_y = z̈·x − ω_z ω_x`, where
+    /// `z̈ = (P s − z (ż·j)) / f − 2 ż (z·j) / f` (`P = I − z zᵀ`). Yaw is the central difference
+    /// of `ω_z` over ±0.1 ms (one-sided at the ends).
+    pub fn angular_acceleration(&mut self, t: f64, out: &FlatOutput) -> Vector3<f64> {
+        let total = self.traj.duration();
+        let t = t.clamp(0.0, total);
+        let st = self.traj.state(t);
+        let tau = st.acc + Vector3::new(0.0, 0.0, self.map.gravity());
+        let f = tau.norm();
+        let z = tau / f;
+        let zj = z.dot(&st.jerk);
+        let zd = (st.jerk - z * zj) / f;
+        let ps = st.snap - z * z.dot(&st.snap);
+        let zdd = (ps - z * zd.dot(&st.jerk)) / f - zd * (2.0 * zj / f);
+        let (x, y) = (out.rotation.column(0).into_owned(), out.rotation.column(1).into_owned());
+        let w = out.omega;
+        let h = 1e-4;
+        let (ta, tb) = ((t - h).max(0.0), (t + h).min(total));
+        let az = match (self.flat_output(ta), self.flat_output(tb)) {
+            (Some(a), Some(b)) if tb > ta => (b.omega.z - a.omega.z) / (tb - ta),
+            _ => 0.0,
+        };
+        Vector3::new(-zdd.dot(&y) + w.z * w.y, zdd.dot(&x) - w.z * w.x, az)
+    }
+
     /// The trajectory sampled every `dt` from its start to its end (see [`sample_times`]).
     pub fn samples(&mut self, dt: f64) -> impl Iterator<Item = Sample> + '_ {
         let traj = self.traj;
@@ -130,7 +164,8 @@ impl<'a> AttitudeTrack<'a> {
             Some(o) if follow > 0.0 => {
                 let xv: Vector3<f64> = o.rotation.column(0).into_owned();
                 let e = x.cross(&xv).dot(&z).atan2(x.dot(&xv));
-                follow * (e / FOLLOW_ANGLE).tanh()
+                let v2 = s.vel.norm_squared();
+                follow * (e.sin() / FOLLOW_ANGLE).tanh() * v2 / (v2 + FOLLOW_SPEED * FOLLOW_SPEED)
             }
             _ => 0.0,
         };
@@ -255,6 +290,29 @@ mod tests {
             wz_vel = wz_vel.max(oa.omega.z.abs());
         }
         assert!(wz_vel > 1.0, "the velocity heading should need a real yaw rate here ({wz_vel})");
+    }
+
+    #[test]
+    fn angular_acceleration_is_the_derivative_of_the_body_rates() {
+        // Against the central difference of ω, for an instantaneous heading and the transported
+        // one, at instants off the integration knots.
+        let traj = corkscrew();
+        for heading in [Heading::Velocity { blend_speed: 1.0 }, Heading::FLOWN] {
+            let q = Quadrotor { heading, ..Quadrotor::default() };
+            let mut tr = AttitudeTrack::new(&traj, &q);
+            let mut worst: f64 = 0.0;
+            for k in 1..120 {
+                let t = 0.025 * k as f64 + 0.0007;
+                let h = 2e-4;
+                let (w0, w1) = (tr.flat_output(t - h).unwrap().omega, tr.flat_output(t + h).unwrap().omega);
+                let o = tr.flat_output(t).unwrap();
+                let fd = (w1 - w0) / (2.0 * h);
+                let a = tr.angular_acceleration(t, &o);
+                worst = worst.max(a.norm());
+                assert!((fd - a).norm() < 1e-2 * (1.0 + fd.norm()), "{heading:?} t = {t}: fd {fd:?} vs {a:?}");
+            }
+            assert!(worst > 1.0, "a real angular acceleration ({worst})");
+        }
     }
 
     #[test]

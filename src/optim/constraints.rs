@@ -114,6 +114,65 @@ pub fn yaw_acc(w0: f64, f0: f64, w1: f64, f1: f64, h: f64, gain: f64, mu: f64, c
     })
 }
 
+/// The roll/pitch angular acceleration the thrust axis needs, `h = |P z̈|` (`z = τ/|τ|`, `P = I −
+/// z zᵀ`, `z̈` from `(τ, j, s)` = (thrust vector, jerk, snap)), and its gradients `∂h/∂τ`,
+/// `∂h/∂j`, `∂h/∂s`. Every heading gives `|α_xy| = h` up to the yaw-rate terms `ω_z ω`
+/// (`minco::AttitudeTrack::angular_acceleration`). `None` at zero thrust or `h = 0`.
+pub fn tilt_acceleration(tau: &Vector3<f64>, j: &Vector3<f64>, s: &Vector3<f64>) -> Option<(f64, [Vector3<f64>; 3])> {
+    let f = tau.norm();
+    if f < 1e-9 {
+        return None;
+    }
+    let z = tau / f;
+    let (zj, zs) = (z.dot(j), z.dot(s));
+    let zd = (j - z * zj) / f;
+    // r = P z̈ = (P s − 2 ż (z·j)) / f.
+    let r = (s - z * zs - zd * (2.0 * zj)) / f;
+    let h = r.norm();
+    if h < 1e-12 {
+        return None;
+    }
+    let gr = r / h;
+    let grzd = gr.dot(&zd);
+    let g_s = gr / f;
+    let g_j = (gr * (zj / f) + z * grzd) * (-2.0 / f);
+    let g_tau = (gr * (2.0 * zj * zj / f - zs) + z * (2.0 * zj * grzd) - zd * (2.0 * f * grzd)) / (f * f) - z * (h / f);
+    Some((h, [g_tau, g_j, g_s]))
+}
+
+/// Rotor authority: the roll/pitch torque the thrust axis needs, as the thrust difference it
+/// asks of the rotors, `c · h` with `h` the [`tilt_acceleration`] and `c = √2 J_xy / (4 l/√2)`
+/// (the worst body direction of the torque), beyond `share` of what the rotors leave at
+/// collective thrust `m |τ|`: `min(m|τ|/4, u_max − m|τ|/4)` (each rotor within `[0, u_max]`).
+/// The rest of the margin is left to the yaw and gyroscopic torques and to feedback. Returns
+/// the penalty `χ L1(excess)` (N) and `∂/∂(τ, j, s)`; `None` where the rotors suffice.
+#[allow(clippy::too_many_arguments)]
+pub fn rotor_authority(
+    tau: &Vector3<f64>,
+    j: &Vector3<f64>,
+    s: &Vector3<f64>,
+    c: f64,
+    mass: f64,
+    u_max: f64,
+    share: f64,
+    mu: f64,
+    chi: f64,
+) -> Option<(f64, [Vector3<f64>; 3])> {
+    let (h, [gt, gj, gs]) = tilt_acceleration(tau, j, s)?;
+    let f = tau.norm();
+    let quarter = 0.25 * mass * f;
+    let (room, d_room) =
+        if quarter <= u_max - quarter { (quarter, 0.25 * mass) } else { (u_max - quarter, -0.25 * mass) };
+    let viol = c * h - share * room;
+    if viol <= 0.0 {
+        return None;
+    }
+    let (p, dp) = smoothed_l1(viol, mu);
+    let k = chi * dp;
+    let z = tau / f;
+    Some((chi * p, [(gt * c - z * (share * d_room)) * k, gj * (c * k), gs * (c * k)]))
+}
+
 /// The keyframe pull of the seed stage: `w |τ − f_ref z_ref|²` between the thrust vector
 /// `τ = a + g e₃` and the key body z scaled to the mean thrust; the cost and `∂/∂τ`.
 pub fn keyframe_seed(tau: &Vector3<f64>, z_ref: &Vector3<f64>, f_ref: f64, w: f64) -> (f64, Vector3<f64>) {
@@ -224,6 +283,47 @@ mod tests {
         assert_eq!(speed(&inside, 1.0, MU, 4.0).0, 0.0);
         assert_eq!(waypoint_radius(&inside, 1.0, MU, 5.0).0, 0.0);
         assert_eq!(clearance(2.0, &Vector3::x(), 1.5, MU, 2.0).0, 0.0);
+    }
+
+    #[test]
+    fn tilt_acceleration_is_the_thrust_axis_acceleration_and_its_gradients_match() {
+        // h = |P z̈| against the second difference of z(t) = τ(t)/|τ(t)| along a polynomial
+        // τ(t) = τ + j t + s t²/2, then ∂h/∂(τ, j, s) against finite differences.
+        let cases = [
+            (Vector3::new(0.3, -0.2, 9.81), Vector3::new(2.0, 1.0, -0.5), Vector3::new(-3.0, 4.0, 1.0)),
+            (Vector3::new(-4.0, 1.0, -2.0), Vector3::new(-1.0, 6.0, 2.0), Vector3::new(20.0, -5.0, 8.0)),
+            (Vector3::new(0.0, 7.0, 0.5), Vector3::new(0.5, 0.0, -3.0), Vector3::new(1.0, 1.0, -40.0)),
+        ];
+        for (tau, j, s) in cases {
+            let z = |t: f64| {
+                let v = tau + j * t + s * (0.5 * t * t);
+                v / v.norm()
+            };
+            let dt = 1e-4;
+            let zdd = (z(dt) - z(0.0) * 2.0 + z(-dt)) / (dt * dt);
+            let z0 = z(0.0);
+            let want = (zdd - z0 * z0.dot(&zdd)).norm();
+            let (h, [gt, gj, gs]) = tilt_acceleration(&tau, &j, &s).unwrap();
+            assert!((h - want).abs() < 1e-4 * (1.0 + want), "{h} vs {want}");
+            let hv = |t: &Vector3<f64>, jj: &Vector3<f64>, ss: &Vector3<f64>| tilt_acceleration(t, jj, ss).unwrap().0;
+            close3(&gt, &fd3(&|x| hv(x, &j, &s), &tau), "∂h/∂τ");
+            close3(&gj, &fd3(&|x| hv(&tau, x, &s), &j), "∂h/∂j");
+            close3(&gs, &fd3(&|x| hv(&tau, &j, x), &s), "∂h/∂s");
+            // The rotor penalty, active (a small share) on both sides of the authority's kink
+            // (low and high collective thrust).
+            for (mass, share) in [(1.0, 0.05), (1.0, 0.001), (3.0, 0.02)] {
+                let pen = |t: &Vector3<f64>, jj: &Vector3<f64>, ss: &Vector3<f64>| {
+                    rotor_authority(t, jj, ss, 0.02, mass, 10.0, share, MU, 3.0).map_or(0.0, |r| r.0)
+                };
+                let Some((_, [gt, gj, gs])) = rotor_authority(&tau, &j, &s, 0.02, mass, 10.0, share, MU, 3.0) else {
+                    panic!("active at share {share}");
+                };
+                close3(&gt, &fd3(&|x| pen(x, &j, &s), &tau), "rotor ∂/∂τ");
+                close3(&gj, &fd3(&|x| pen(&tau, x, &s), &j), "rotor ∂/∂j");
+                close3(&gs, &fd3(&|x| pen(&tau, &j, x), &s), "rotor ∂/∂s");
+            }
+            assert!(rotor_authority(&tau, &j, &s, 0.02, 1.0, 10.0, 1e3, MU, 3.0).is_none(), "inside: nothing");
+        }
     }
 
     #[test]

@@ -81,6 +81,12 @@ pub struct Settings {
     pub chi_yaw_acc: f64,
     /// Share of the yaw torque authority the plan may use (the rest is left to feedback).
     pub yaw_acc_share: f64,
+    /// Penalty weight of roll/pitch torque beyond what the rotors leave
+    /// (`constraints::rotor_authority`; the post-check checks every rotor within `[0, max]`).
+    pub chi_rotor: f64,
+    /// Share of the rotors' room (`min(m f/4, u_max − m f/4)` per rotor) the roll/pitch torque
+    /// may use; the rest is left to the yaw and gyroscopic torques and to feedback.
+    pub rotor_share: f64,
     /// Smoothing width μ of the smoothed-L1 penalties.
     pub smoothing: f64,
     /// Target spacing (s) of quadrature nodes; each piece gets at least `min_quadrature`.
@@ -140,6 +146,8 @@ impl Default for Settings {
             chi_waypoint: 1e5,
             chi_yaw_acc: 0.0,
             yaw_acc_share: 0.5,
+            chi_rotor: 1e4,
+            rotor_share: 0.8,
             smoothing: 1e-2,
             quadrature_dt: 0.02,
             min_quadrature: 8,
@@ -269,6 +277,12 @@ impl Problem {
         }
         if !(st.chi_yaw_acc.is_finite() && st.chi_yaw_acc >= 0.0) {
             return Err(err("settings.chi_yaw_acc", "a finite number >= 0", st.chi_yaw_acc));
+        }
+        if !(st.chi_rotor.is_finite() && st.chi_rotor >= 0.0) {
+            return Err(err("settings.chi_rotor", "a finite number >= 0", st.chi_rotor));
+        }
+        if !(st.rotor_share.is_finite() && st.rotor_share > 0.0 && st.rotor_share <= 1.0) {
+            return Err(err("settings.rotor_share", "a number in (0, 1]", st.rotor_share));
         }
         if !(st.yaw_acc_share.is_finite() && st.yaw_acc_share > 0.0) {
             return Err(err("settings.yaw_acc_share", "a finite number > 0", st.yaw_acc_share));

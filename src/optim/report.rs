@@ -11,7 +11,7 @@ use crate::minco::{AttitudeTrack, Trajectory};
 /// The worst violation of one constraint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Violation {
-    /// Which constraint: `speed`, `thrust`, `omega_xy`, `omega_z`, `corridor`, `bounds`,
+    /// Which constraint: `speed`, `thrust`, `rotor thrust`, `omega_xy`, `omega_z`, `corridor`, `bounds`,
     /// `waypoint radius`, `keyframe attitude`, `singular attitude`, `attitude jump` or (with a
     /// venue field) `clearance`.
     pub constraint: String,
@@ -67,6 +67,13 @@ pub struct Report {
     pub singular_samples: usize,
     /// Largest attitude change between consecutive samples (rad).
     pub max_attitude_step: f64,
+    /// Smallest single-rotor thrust (N) the flight asks for (Euler's equation with the body
+    /// rates and angular acceleration of the flown attitude, the X frame's allocation).
+    #[serde(default)]
+    pub rotor_thrust_min: f64,
+    /// Largest single-rotor thrust (N).
+    #[serde(default)]
+    pub rotor_thrust_max: f64,
     /// Largest yaw acceleration as a share of what the rotors' drag torque gives at that
     /// thrust (`κ f m / J_z`); checked against `yaw_acc_share` only when `chi_yaw_acc > 0`.
     #[serde(default)]
@@ -116,13 +123,20 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         singular_samples: 0,
         max_attitude_step: 0.0,
         max_yaw_acc_share: 0.0,
+        rotor_thrust_min: f64::INFINITY,
+        rotor_thrust_max: f64::NEG_INFINITY,
         violations: Vec::new(),
     };
+    // Rotors: within [0, max], with no tolerance (a rotor cannot pull, and at low collective
+    // thrust the whole range of a rotor is a fraction of a newton); the optimizer keeps a
+    // margin (`Settings::rotor_share`).
+    let (rotor_lo, rotor_hi) = (0.0, q.rotor_thrust_max);
     let yaw_authority = q.torque_ratio * q.mass / q.inertia[2];
     let mut prev_wz: Option<(f64, f64)> = None;
     let mut vs = Vec::new();
     let mut prev_att: Option<(nalgebra::Matrix3<f64>, f64)> = None;
-    for sample in track.samples(st.check_dt) {
+    let samples: Vec<_> = track.samples(st.check_dt).collect();
+    for sample in samples {
         let (t, piece, tl) = (sample.state.t, sample.piece, sample.local);
         let p = &traj.pieces[piece];
         let (pos, vel) = (sample.state.pos, sample.state.vel);
@@ -188,6 +202,23 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
             keep_worst(
                 &mut vs,
                 Violation { constraint: "omega_z".into(), value: wz, limit: q.omega_z_max * tol, t, piece },
+            );
+        }
+        let alpha = track.angular_acceleration(t, &out);
+        let u = q.rotor_thrusts_for(out.thrust, &out.omega, &alpha);
+        let (u_lo, u_hi) = (u.min(), u.max());
+        r.rotor_thrust_min = r.rotor_thrust_min.min(u_lo);
+        r.rotor_thrust_max = r.rotor_thrust_max.max(u_hi);
+        if u_lo < rotor_lo {
+            keep_worst(
+                &mut vs,
+                Violation { constraint: "rotor thrust".into(), value: u_lo, limit: rotor_lo, t, piece },
+            );
+        }
+        if u_hi > rotor_hi {
+            keep_worst(
+                &mut vs,
+                Violation { constraint: "rotor thrust".into(), value: u_hi, limit: rotor_hi, t, piece },
             );
         }
         r.min_body_z = r.min_body_z.min(out.body_z().z);
@@ -269,6 +300,9 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
     }
     if !r.thrust_min.is_finite() {
         r.thrust_min = 0.0;
+    }
+    if !r.rotor_thrust_min.is_finite() {
+        (r.rotor_thrust_min, r.rotor_thrust_max) = (0.0, 0.0);
     }
     r.passed = vs.is_empty();
     r.violations = vs;

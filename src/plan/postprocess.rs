@@ -406,6 +406,9 @@ pub struct Summary {
     pub max_omega_xy: f64,
     /// Highest |ω_z| (rad/s).
     pub max_omega_z: f64,
+    /// Single-rotor thrust range (N).
+    #[serde(default)]
+    pub rotor_thrust: [f64; 2],
     /// Smallest distance from the drone's center to any surface (m).
     pub min_clearance: f64,
     /// Largest corridor violation (m; ≤ 0 inside).
@@ -425,7 +428,10 @@ pub struct Limits {
     pub omega_xy: f64,
     /// |ω_z| (rad/s).
     pub omega_z: f64,
-    /// Relative tolerance on the four above.
+    /// Single-rotor thrust range (N): 0 to the vehicle's `rotor_thrust_max`, no tolerance.
+    #[serde(default)]
+    pub rotor_thrust: [f64; 2],
+    /// Relative tolerance on the four above (the rotors' range has none).
     pub tolerance: f64,
     /// Least clearance: the drone radius (m).
     pub clearance: f64,
@@ -1050,6 +1056,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             thrust: [q.thrust_min, q.thrust_max],
             omega_xy: q.omega_xy_max,
             omega_z: q.omega_z_max,
+            rotor_thrust: [0.0, q.rotor_thrust_max],
             tolerance: s.limit_tolerance,
             clearance: self.world().scene.drone_radius,
             corridor: s.corridor_tolerance,
@@ -1109,13 +1116,19 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             thrust: [f64::INFINITY, 0.0],
             max_omega_xy: 0.0,
             max_omega_z: 0.0,
+            rotor_thrust: [f64::INFINITY, f64::NEG_INFINITY],
             min_clearance: f64::INFINITY,
             corridor_violation: f64::NEG_INFINITY,
             max_key_error_deg: 0.0,
         };
         let mut whole = blank(None, 0.0);
-        for sample in track.samples(problem.settings.check_dt) {
+        let samples: Vec<_> = track.samples(problem.settings.check_dt).collect();
+        for sample in samples {
             let (s, fo) = (sample.state, sample.flat);
+            let rotors = fo.as_ref().map(|o| {
+                let u = self.quad.rotor_thrusts_for(o.thrust, &o.omega, &track.angular_acceleration(s.t, o));
+                (u.min(), u.max())
+            });
             let t = s.t;
             let prim = primitive_at(t);
             let clearance = world.signed_distance(&s.pos);
@@ -1129,6 +1142,9 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
                     sum.thrust = [sum.thrust[0].min(fo.thrust), sum.thrust[1].max(fo.thrust)];
                     sum.max_omega_xy = sum.max_omega_xy.max(fo.omega.xy().norm());
                     sum.max_omega_z = sum.max_omega_z.max(fo.omega.z.abs());
+                }
+                if let Some((lo, hi)) = rotors {
+                    sum.rotor_thrust = [sum.rotor_thrust[0].min(lo), sum.rotor_thrust[1].max(hi)];
                 }
             }
         }

@@ -5,10 +5,15 @@ Usage: check_exports.py TRAJ.json STATE.csv CRAZYFLIE.csv SHOW.skyc
 
 Each export is parsed the way its consumer parses it (formats.md) and compared with the aerodm
 trajectory, evaluated here from its JSON polynomials:
-  * full-state CSV: the standard csv module, columns read by name;
+  * full-state CSV: the standard csv module, columns read by name, the sidecar <stem>.meta.json;
+    every column against the others: yaw = the heading of the quaternion, the attitude's change
+    against w, w's against a_rot, yaw's against yaw_rate, the rotor thrusts against thrust, w and
+    a_rot through the sidecar's vehicle and within [0, max]; rest at the start and, for a hover,
+    at the end; a fixed step;
   * Crazyflie CSV: the semantics of uav_trajectories' uav_trajectory.py (skip line 1, at least
     33 numbers per row: duration, then 8 ascending coefficients per axis x, y, z, yaw in local
-    piece time);
+    piece time); its attitude (built as uav_trajectory.py builds it from acceleration and yaw)
+    and yaw rate against the full-state file where the Crazyflie's yaw convention is regular;
   * Skybrush .skyc: a ZIP with show.json and the $ref'd trajectory JSON, the structure of
     Skybrush's test fixtures; Bezier segments evaluated by de Casteljau.
 Exits non-zero with a message on the first failure.
@@ -47,6 +52,12 @@ def traj_pos(pieces, t):
             t = min(max(t, 0.0), dur)
             return [poly([c[a] for c in coeffs], t) for a in range(3)]
         t -= dur
+
+
+def derivative(c, t, order):
+    for _ in range(order):
+        c = [k * x for k, x in enumerate(c)][1:]
+    return poly(c, t)
 
 
 def duration(pieces):
@@ -106,10 +117,125 @@ def check_state_csv(pieces, path):
         fail(f"{path}: starts moving ({speed(rows[0])} m/s)")
     if worst > TOL:
         fail(f"{path}: position error {worst} m")
-    return f"full-state CSV: {len(rows)} rows, max position error {worst:.2e} m"
+    if any(abs(float(rows[0][f"w_{a}"])) > 1e-6 for a in "xyz"):
+        fail(f"{path}: starts turning")
+    heading = check_heading(path, rows)
+    consistency = check_rates(path, rows, dt)
+    rotors = check_rotors(path, rows, meta)
+    summary = f"full-state CSV: {len(rows)} rows, max position error {worst:.2e} m; {heading}; {consistency}; {rotors}"
+    return summary, rows
 
 
-def check_crazyflie(pieces, path):
+def quat(r):
+    return [float(r[k]) for k in ("q_w", "q_x", "q_y", "q_z")]
+
+
+def rotation(q):
+    w, x, y, z = q
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+
+
+def wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def check_heading(path, rows):
+    # `yaw` is the heading of the row's quaternion (Z-Y-X Euler yaw): compared as the ground
+    # projection of body x, (R00, R10), which is well defined even near a vertical nose.
+    worst = 0.0
+    for r in rows:
+        R = rotation(quat(r))
+        c, s = R[0][0], R[1][0]
+        n = math.hypot(c, s)
+        yaw = float(r["yaw"])
+        err = math.hypot(n * math.cos(yaw) - c, n * math.sin(yaw) - s)
+        worst = max(worst, err)
+        if err > 1e-6:
+            fail(f"{path}: at t = {r['t']} the yaw column {yaw} is not the heading of the quaternion ({math.atan2(s, c)})")
+    return f"yaw = heading of the quaternion at every row (to {worst:.1e})"
+
+
+def check_rates(path, rows, dt):
+    # Between neighbouring rows, the change of each quantity must be what its rate column says
+    # (trapezoidal rule): the attitude against w, w against a_rot, the yaw against yaw_rate
+    # where the nose is not near vertical.
+    worst = {"w": 0.0, "a_rot": 0.0, "yaw_rate": 0.0}
+    for a, b in zip(rows, rows[1:]):
+        t = float(a["t"])
+        qa, qb = quat(a), quat(b)
+        # Relative rotation qa^-1 qb as a rotation vector in the body frame.
+        w0, x0, y0, z0 = qa[0], -qa[1], -qa[2], -qa[3]
+        w1, x1, y1, z1 = qb
+        rw = w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1
+        rx = w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1
+        ry = w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1
+        rz = w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1
+        if rw < 0:
+            rw, rx, ry, rz = -rw, -rx, -ry, -rz
+        vn = math.sqrt(rx * rx + ry * ry + rz * rz)
+        ang = 2 * math.atan2(vn, rw)
+        rv = [ang * v / vn if vn > 0 else 0.0 for v in (rx, ry, rz)]
+        wa = [float(a[f"w_{k}"]) for k in "xyz"]
+        wb = [float(b[f"w_{k}"]) for k in "xyz"]
+        pred = [0.5 * dt * (p + q) for p, q in zip(wa, wb)]
+        err = math.dist(rv, pred)
+        worst["w"] = max(worst["w"], err)
+        if err > 2e-3 + 0.05 * math.hypot(*rv):
+            fail(f"{path}: from t = {t} the attitude turns by {rv} rad, the body rates say {pred}")
+        aa = [float(a[f"a_rot_{k}"]) for k in "xyz"]
+        ab = [float(b[f"a_rot_{k}"]) for k in "xyz"]
+        dw = [q - p for p, q in zip(wa, wb)]
+        pred = [0.5 * dt * (p + q) for p, q in zip(aa, ab)]
+        err = math.dist(dw, pred)
+        worst["a_rot"] = max(worst["a_rot"], err)
+        if err > 1e-2 + 0.05 * math.hypot(*dw):
+            fail(f"{path}: from t = {t} the body rates change by {dw} rad/s, a_rot says {pred}")
+        Ra, Rb = rotation(qa), rotation(qb)
+        if min(math.hypot(Ra[0][0], Ra[1][0]), math.hypot(Rb[0][0], Rb[1][0])) > 0.5:
+            dy = wrap(float(b["yaw"]) - float(a["yaw"]))
+            pred = 0.5 * dt * (float(a["yaw_rate"]) + float(b["yaw_rate"]))
+            err = abs(dy - pred)
+            worst["yaw_rate"] = max(worst["yaw_rate"], err)
+            if err > 2e-3 + 0.05 * abs(dy):
+                fail(f"{path}: from t = {t} the yaw changes by {dy} rad, yaw_rate says {pred}")
+    return "rates agree with their quantities (worst step: " + ", ".join(f"{k} {v:.1e}" for k, v in worst.items()) + ")"
+
+
+def check_rotors(path, rows, meta):
+    # Each rotor within [0, max], and the rotor thrusts are what Euler's equation and the X
+    # frame's allocation give for thrust, w and a_rot (the sidecar's vehicle).
+    veh = meta["vehicle"]
+    J = veh["inertia_kg_m2"]
+    l = veh["arm_length_m"] / math.sqrt(2)
+    k = veh["torque_ratio_m"]
+    umax = veh["rotor_thrust_max_n"]
+    lo, hi = math.inf, -math.inf
+    for r in rows:
+        w = [float(r[f"w_{a}"]) for a in "xyz"]
+        al = [float(r[f"a_rot_{a}"]) for a in "xyz"]
+        jw = [J[i] * w[i] for i in range(3)]
+        tau = [
+            J[0] * al[0] + w[1] * jw[2] - w[2] * jw[1],
+            J[1] * al[1] + w[2] * jw[0] - w[0] * jw[2],
+            J[2] * al[2] + w[0] * jw[1] - w[1] * jw[0],
+        ]
+        f = float(r["thrust"])
+        a, bx, by, bz = f / 4, tau[0] / (4 * l), tau[1] / (4 * l), tau[2] / (4 * k)
+        want = [a + bx - by + bz, a + bx + by - bz, a - bx + by + bz, a - bx - by - bz]
+        got = [float(r[f"u_{i}"]) for i in range(1, 5)]
+        if max(abs(x - y) for x, y in zip(want, got)) > 1e-6 * max(1.0, f):
+            fail(f"{path}: at t = {r['t']} the rotor thrusts {got} are not those of thrust, w and a_rot ({want})")
+        lo, hi = min(lo, *got), max(hi, *got)
+        if min(got) < -1e-6 or max(got) > umax + 1e-6:
+            fail(f"{path}: at t = {r['t']} the rotor thrusts {got} N leave [0, {umax}] N")
+    return f"rotor thrusts {lo:.2f} to {hi:.2f} N within [0, {umax}]"
+
+
+def check_crazyflie(pieces, path, rows):
     # uav_trajectory.loadcsv: skiprows=1, usecols=range(33)
     with open(path) as f:
         lines = f.read().splitlines()[1:]
@@ -139,7 +265,76 @@ def check_crazyflie(pieces, path):
         worst = max(worst, math.dist(evaluate(t), traj_pos(pieces, t)))
     if worst > TOL:
         fail(f"{path}: position error {worst} m")
-    return f"Crazyflie CSV: {len(polys)} pieces, max position error {worst:.2e} m"
+    # The yaw is continuous from piece to piece, but where the thrust passes horizontal: there
+    # the Crazyflie's convention (y_body = z_body x (cos yaw, sin yaw, 0)) flips by pi, and at
+    # that instant no yaw gives the attitude.
+    jumps = 0
+    for (d, px, py, pz, ya), (_, *_, yb) in zip(polys, polys[1:]):
+        gap = poly(ya, d) - yb[0]
+        if abs(gap) > 1e-6:
+            acc = [derivative(c, d, 2) for c in (px, py, pz)]
+            up = (acc[2] + 9.81) / math.sqrt(acc[0] ** 2 + acc[1] ** 2 + (acc[2] + 9.81) ** 2)
+            if abs(up) > 1e-3:
+                fail(f"{path}: the yaw jumps from {poly(ya, d)} to {yb[0]} between pieces (thrust {up:.3f} from horizontal)")
+            jumps += 1
+
+    def frame(t):
+        # uav_trajectory.Trajectory4D.eval: thrust = acc + g e3, z_body = thrust / |thrust|,
+        # y_body = normalize(z_body x (cos yaw, sin yaw, 0)), x_body = y_body x z_body;
+        # omega_z = z_body[2] * dyaw.
+        for k, (dur, px, py, pz, pyaw) in enumerate(polys):
+            if t <= dur or k == len(polys) - 1:
+                acc = [derivative(c, t, 2) for c in (px, py, pz)]
+                acc[2] += 9.81
+                n = math.sqrt(sum(a * a for a in acc))
+                z = [a / n for a in acc]
+                yaw, dyaw = poly(pyaw, t), derivative(pyaw, t, 1)
+                xw = [math.cos(yaw), math.sin(yaw), 0.0]
+                y = cross(z, xw)
+                ny = math.sqrt(sum(a * a for a in y))
+                y = [a / ny for a in y]
+                return [cross(y, z), y, z], z[2] * dyaw
+            t -= dur
+
+    # Against the full-state file, where the Crazyflie's convention carries the heading (thrust
+    # at least 14.5 degrees from horizontal): the frame it builds is the flown attitude, and its
+    # body yaw rate (from the frame's change) is w_z.
+    worst_att, worst_wz, worst_uav, checked = 0.0, 0.0, 0.0, 0
+    h = 1e-4
+    for r in rows:
+        t = float(r["t"])
+        if t > total:
+            continue
+        R = rotation(quat(r))
+        if abs(R[2][2]) < 0.25:
+            continue
+        (x, y, z), wz_uav = frame(t)
+        # Angle between the frames: acos((tr(A^T B) - 1) / 2).
+        tr = sum(x[i] * R[i][0] + y[i] * R[i][1] + z[i] * R[i][2] for i in range(3))
+        att = math.degrees(math.acos(max(-1.0, min(1.0, (tr - 1) / 2))))
+        worst_att = max(worst_att, att)
+        if att > 1.0:
+            fail(f"{path}: at t = {t} the Crazyflie's attitude is {att:.2f} deg from the full-state file's")
+        ta, tb = max(t - h, 0.0), min(t + h, total)
+        (xa, ya, _), _ = frame(ta)
+        (xb, _, _), _ = frame(tb)
+        # omega_z = y . dx/dt (R^T dR/dt = [w]x).
+        wz = sum(y[i] * (xb[i] - xa[i]) for i in range(3)) / (tb - ta)
+        err = abs(wz - float(r["w_z"]))
+        worst_wz = max(worst_wz, err)
+        if err > 0.05 + 0.05 * abs(float(r["w_z"])):
+            fail(f"{path}: at t = {t} the Crazyflie's yaw rate is {wz:.3f} rad/s, the full-state file's w_z {r['w_z']}")
+        worst_uav = max(worst_uav, abs(wz_uav - float(r["w_z"])))
+        checked += 1
+    return (
+        f"Crazyflie CSV: {len(polys)} pieces, max position error {worst:.2e} m; at {checked} of {len(rows)} rows "
+        f"its attitude within {worst_att:.2f} deg and its yaw rate within {worst_wz:.3f} rad/s of the full-state "
+        f"file (uav_trajectory's own omega_z = z_2 dyaw: within {worst_uav:.3f}); the yaw jumps at {jumps} joints where the thrust passes horizontal"
+    )
+
+
+def cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 def check_skyc(pieces, path):
@@ -210,7 +405,8 @@ def main():
     if len(sys.argv) != 5:
         fail(__doc__)
     pieces = load_trajectory(sys.argv[1])
-    for msg in (check_state_csv(pieces, sys.argv[2]), check_crazyflie(pieces, sys.argv[3]), check_skyc(pieces, sys.argv[4])):
+    state, rows = check_state_csv(pieces, sys.argv[2])
+    for msg in (state, check_crazyflie(pieces, sys.argv[3], rows), check_skyc(pieces, sys.argv[4])):
         print(msg)
     print("consumers: 3 passed, 0 failed")
 

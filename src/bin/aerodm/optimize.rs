@@ -52,13 +52,15 @@ pub fn run(args: &OptimizeArgs) -> Result<ExitCode> {
         write_json(&args.output, &file, args.overwrite)?;
     }
     eprintln!(
-        "{}: {} pieces, {:.2} s flight, max speed {:.2} m/s, thrust {:.2}..{:.2} m/s², |ω_xy| {:.2}, |ω_z| {:.2} rad/s, solved in {:.3} s",
+        "{}: {} pieces, {:.2} s flight, max speed {:.2} m/s, thrust {:.2}..{:.2} m/s², rotors {:.2}..{:.2} N, |ω_xy| {:.2}, |ω_z| {:.2} rad/s, solved in {:.3} s",
         args.problem.display(),
         report.pieces,
         report.duration,
         report.max_speed,
         report.thrust_min,
         report.thrust_max,
+        report.rotor_thrust_min,
+        report.rotor_thrust_max,
         report.max_omega_xy,
         report.max_omega_z,
         report.total_seconds

@@ -109,13 +109,17 @@ pub fn print_post(res: &aerodm::plan::PostResult, n_frames: usize) {
         r.optimize_seconds
     );
     eprintln!(
-        "speed {:.2}/{:.2} m/s, thrust {:.2}–{:.2}/{:.1}–{:.1} m/s², |ω_xy| {:.2}/{:.2}, |ω_z| {:.2}/{:.2} rad/s, clearance {:.3}/{:.3} m, key attitude ≤ {:.1}/{:.0}°",
+        "speed {:.2}/{:.2} m/s, thrust {:.2}–{:.2}/{:.1}–{:.1} m/s², rotors {:.2}–{:.2}/{:.0}–{:.1} N, |ω_xy| {:.2}/{:.2}, |ω_z| {:.2}/{:.2} rad/s, clearance {:.3}/{:.3} m, key attitude ≤ {:.1}/{:.0}°",
         r.whole.max_speed,
         r.limits.v_max,
         r.whole.thrust[0],
         r.whole.thrust[1],
         r.limits.thrust[0],
         r.limits.thrust[1],
+        r.whole.rotor_thrust[0],
+        r.whole.rotor_thrust[1],
+        r.limits.rotor_thrust[0],
+        r.limits.rotor_thrust[1],
         r.whole.max_omega_xy,
         r.limits.omega_xy,
         r.whole.max_omega_z,

@@ -30,6 +30,9 @@ pub struct VehicleArgs {
     /// Maximum yaw rate (rad/s).
     #[arg(long)]
     omega_z_max: Option<f64>,
+    /// Largest single-rotor thrust (N).
+    #[arg(long)]
+    rotor_thrust_max: Option<f64>,
 }
 
 impl VehicleArgs {
@@ -48,6 +51,7 @@ impl VehicleArgs {
             (self.thrust_max, &mut q.thrust_max),
             (self.omega_xy_max, &mut q.omega_xy_max),
             (self.omega_z_max, &mut q.omega_z_max),
+            (self.rotor_thrust_max, &mut q.rotor_thrust_max),
         ] {
             if let Some(v) = flag {
                 *field = v;

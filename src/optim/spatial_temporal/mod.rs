@@ -128,7 +128,7 @@ pub struct SpatialTemporal {
     gt: Vec<f64>,
     q: Vec<Vector3<f64>>,
     t: Vec<f64>,
-    ff: [[f64; 8]; 5],
+    ff: [[f64; 8]; 6],
     /// Per-node yaw-acceleration gradients `[∂/∂ω_z, ∂/∂f]` of the current piece (reused).
     yaw_grad: Vec<[f64; 2]>,
     /// Keep-away from obstacles, if any.
@@ -136,13 +136,13 @@ pub struct SpatialTemporal {
 }
 
 /// Time derivatives 0..=4 of a piece with coefficients `c` at local time `t`.
-fn derivs(c: &[Vector3<f64>], ff: &[[f64; 8]; 5], t: f64) -> [Vector3<f64>; 5] {
+fn derivs(c: &[Vector3<f64>], ff: &[[f64; 8]; 6], t: f64) -> [Vector3<f64>; 6] {
     let m = c.len();
     let mut tp = [1.0; 8];
     for k in 1..m {
         tp[k] = tp[k - 1] * t;
     }
-    let mut out = [Vector3::zeros(); 5];
+    let mut out = [Vector3::zeros(); 6];
     for (d, o) in out.iter_mut().enumerate() {
         for k in d..m {
             *o += c[k] * (ff[d][k] * tp[k - d]);
@@ -152,7 +152,7 @@ fn derivs(c: &[Vector3<f64>], ff: &[[f64; 8]; 5], t: f64) -> [Vector3<f64>; 5] {
 }
 
 /// Adds `scale · Σ_d g_d β_d(t)` to the coefficient gradient of one piece.
-fn add_basis(gc: &mut [Vector3<f64>], ff: &[[f64; 8]; 5], t: f64, g: &[Vector3<f64>; 4], scale: f64) {
+fn add_basis(gc: &mut [Vector3<f64>], ff: &[[f64; 8]; 6], t: f64, g: &[Vector3<f64>; 5], scale: f64) {
     let m = gc.len();
     let mut tp = [1.0; 8];
     for k in 1..m {
@@ -160,7 +160,7 @@ fn add_basis(gc: &mut [Vector3<f64>], ff: &[[f64; 8]; 5], t: f64, g: &[Vector3<f
     }
     for k in 0..m {
         let mut acc = g[0] * tp[k];
-        for d in 1..4.min(k + 1) {
+        for d in 1..5.min(k + 1) {
             acc += g[d] * (ff[d][k] * tp[k - d]);
         }
         gc[k] += acc * scale;
@@ -249,7 +249,7 @@ impl SpatialTemporal {
             got: e.to_string(),
         })?;
         let yaw = yaw_knots(problem);
-        let mut ff = [[0.0; 8]; 5];
+        let mut ff = [[0.0; 8]; 6];
         for (d, row) in ff.iter_mut().enumerate() {
             for (k, v) in row.iter_mut().enumerate() {
                 *v = crate::minco::falling_factorial(k, d);
@@ -463,6 +463,10 @@ impl SpatialTemporal {
         // that limit the yaw rate. Needs both nodes of a pair, so a first pass collects ω_z and
         // thrust; its gradients enter the node loop below as extra densities.
         let yaw_acc_on = omega_z_on && st.chi_yaw_acc > 0.0;
+        // Rotor thrust difference per unit roll/pitch angular acceleration, worst body direction:
+        // √2 J_xy / (4 l/√2) (`constraints::rotor_authority`).
+        let rotor_c = std::f64::consts::SQRT_2 * self.quad.inertia[0].max(self.quad.inertia[1])
+            / (4.0 * self.quad.arm_length * std::f64::consts::FRAC_1_SQRT_2);
         let yaw_gain = st.yaw_acc_share * self.quad.torque_ratio * self.quad.mass / self.quad.inertia[2];
         let mut yaw_g = std::mem::take(&mut self.yaw_grad);
         for i in 0..self.n {
@@ -478,7 +482,7 @@ impl SpatialTemporal {
                 let nodes: Vec<Option<(f64, f64)>> = (0..=k)
                     .map(|j| {
                         let alpha = j as f64 / k as f64;
-                        let [_, v, a, jr, _] = derivs(c, &self.ff, alpha * ti);
+                        let [_, v, a, jr, _, _] = derivs(c, &self.ff, alpha * ti);
                         let (sm, dsm) = smoothstep(alpha);
                         self.flat
                             .forward_rates(&v, &a, &jr, self.yaw[i] + dyaw * sm, dyaw * dsm / ti)
@@ -502,7 +506,7 @@ impl SpatialTemporal {
                 let alpha = j as f64 / k as f64;
                 let tl = alpha * ti;
                 let w = if j == 0 || j == k { 0.5 } else { 1.0 };
-                let [p, v, a, jr, sn] = derivs(c, &self.ff, tl);
+                let [p, v, a, jr, sn, cr] = derivs(c, &self.ff, tl);
                 let (mut pen, mut gp) = constraints::corridor(&self.faces[i], &p, mu, st.chi_corridor);
                 let mut gv = Vector3::zeros();
                 if let Some(c) = &self.clearance {
@@ -520,7 +524,26 @@ impl SpatialTemporal {
                     pen += f;
                     gv += g;
                 }
-                let (mut ga, mut gj) = (Vector3::zeros(), Vector3::zeros());
+                let (mut ga, mut gj, mut gs) = (Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
+                if limits_on
+                    && st.chi_rotor > 0.0
+                    && let Some((f, [g_tau, g_j, g_s])) = constraints::rotor_authority(
+                        &(a + Vector3::new(0.0, 0.0, g)),
+                        &jr,
+                        &sn,
+                        rotor_c,
+                        self.quad.mass,
+                        self.quad.rotor_thrust_max,
+                        st.rotor_share,
+                        mu,
+                        st.chi_rotor,
+                    )
+                {
+                    pen += f;
+                    ga += g_tau;
+                    gj += g_j;
+                    gs += g_s;
+                }
                 let (sm, dsm) = smoothstep(alpha);
                 let dyaw = self.yaw[i + 1] - self.yaw[i];
                 let (psi, dpsi) = (self.yaw[i] + dyaw * sm, dyaw * dsm / ti);
@@ -554,9 +577,10 @@ impl SpatialTemporal {
                 if pen > 0.0 || extra {
                     let ws = w * step;
                     cost += ws * pen;
-                    add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, tl, &[gp, gv, ga, gj], ws);
+                    add_basis(&mut self.gc[m * i..m * (i + 1)], &self.ff, tl, &[gp, gv, ga, gj, gs], ws);
                     // ψ̇ = Δψ·S′(α)/T_i at a fixed node α, so ∂ψ̇/∂T_i = −ψ̇/T_i.
-                    g_t += (gp.dot(&v) + gv.dot(&a) + ga.dot(&jr) + gj.dot(&sn)) * alpha * ws + w * pen / k as f64
+                    g_t += (gp.dot(&v) + gv.dot(&a) + ga.dot(&jr) + gj.dot(&sn) + gs.dot(&cr)) * alpha * ws
+                        + w * pen / k as f64
                         - g_dpsi * dpsi / ti * ws;
                 }
             }
@@ -571,7 +595,7 @@ impl SpatialTemporal {
             let i = kf - 1;
             let c = &coeffs[m * i..m * (i + 1)];
             let ti = self.t[i];
-            let [_, _, a, jr, _] = derivs(c, &self.ff, ti);
+            let [_, _, a, jr, _, _] = derivs(c, &self.ff, ti);
             let tau = a + Vector3::new(0.0, 0.0, g);
             if tau.norm() < 1e-9 {
                 continue;
@@ -595,7 +619,7 @@ impl SpatialTemporal {
                 &mut self.gc[m * i..m * (i + 1)],
                 &self.ff,
                 ti,
-                &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros()],
+                &[Vector3::zeros(), Vector3::zeros(), ga, Vector3::zeros(), Vector3::zeros()],
                 1.0,
             );
             self.gt[i] += ga.dot(&jr);
@@ -762,6 +786,7 @@ pub fn solve_until(
                 "attitude jump" | "singular attitude" => {}
                 "waypoint radius" => s.chi_waypoint *= 10.0,
                 "yaw acceleration" => s.chi_yaw_acc *= 10.0,
+                "rotor thrust" => s.chi_rotor *= 10.0,
                 _ => {}
             }
         }

@@ -133,6 +133,13 @@ fn each_penalty_term_alone_matches_finite_differences() {
         ("waypoint radius", only(&|s| s.chi_waypoint = 1.0)),
         ("yaw acceleration", only(&|s| s.chi_yaw_acc = 1.0)),
         (
+            "rotor authority",
+            only(&|s| {
+                s.chi_rotor = 1.0;
+                s.rotor_share = 0.05;
+            }),
+        ),
+        (
             "yaw acceleration, tight",
             only(&|s| {
                 s.chi_yaw_acc = 1.0;
@@ -162,6 +169,7 @@ fn only(f: &dyn Fn(&mut Settings)) -> Problem {
     s.chi_omega_xy = tiny;
     s.chi_omega_z = tiny;
     s.chi_waypoint = tiny;
+    s.chi_rotor = tiny;
     f(s);
     p
 }
