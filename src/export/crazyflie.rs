@@ -119,13 +119,28 @@ fn crazyflie_frame(z: &Vector3<f64>, psi: f64) -> Option<Matrix3<f64>> {
     Some(Matrix3::from_columns(&[y.cross(z), y, *z]))
 }
 
-/// A degree-7 yaw for a row of length `h` that starts at `(value, slope)` (the previous row's
-/// end, so the yaw is C¹ across rows) and follows the flown heading and its rate by weighted
-/// least squares. The weights are the attitude's sensitivity to ψ (about `1/|z₂|`) where the
-/// convention is regular, fading to 0 at `|z₂| = 0.1`; a small ridge keeps a row with little
-/// regular heading tame. Returns the coefficients (ascending, local time) and, where regular,
-/// the largest attitude error (deg) and body yaw-rate error (rad/s, beyond 5 % of the rate)
-/// of the frame the Crazyflie builds.
+/// The flown heading in the Crazyflie's convention and its rate at `t`, approached from `side`
+/// (±1) by 0.1 ms and extrapolated back (at a time where the thrust passes horizontal the
+/// convention jumps, and each row takes its own side's limit; elsewhere `side = 0`).
+fn endpoint(track: &mut AttitudeTrack, t: f64, side: f64) -> Option<(f64, f64)> {
+    let d = side * 1e-4;
+    let te = t + d;
+    let (a, b) = (track.flat_output(te - H)?, track.flat_output(te + H)?);
+    let o = track.flat_output(te)?;
+    let wrap = |x: f64| (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    let rate = wrap(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
+    Some((crazyflie_yaw(&o.rotation).0 - rate * d, rate))
+}
+
+/// A degree-7 yaw for a row of length `h` from `(v0, d0)` to `(v1, d1)` (value and rate at its
+/// ends, the flown heading's: so consecutive rows join C¹ and no row's miss carries into the
+/// next), between them following the flown heading and its rate by weighted least squares:
+/// `p(s) = Hermite(v0, d0, v1, d1) + s²(1 − s)² (c₀ + c₁ s + c₂ s² + c₃ s³)`, `s = t/h`. The
+/// weights are the attitude's sensitivity to ψ (about `1/|z₂|`) where the convention is regular,
+/// fading to 0 at `|z₂| = 0.1`, residuals in units of their tolerances; a small ridge keeps a row
+/// with little regular heading tame. Returns the coefficients (ascending, local time) and, where
+/// regular, the largest attitude error (deg) and body yaw-rate error (rad/s, beyond 5 % of the
+/// rate) of the frame the Crazyflie builds.
 #[allow(clippy::too_many_arguments)]
 fn fit_yaw(
     traj: &Trajectory,
@@ -133,33 +148,54 @@ fn fit_yaw(
     t0: f64,
     nodes: &[Node],
     h: f64,
-    value: f64,
-    slope: f64,
+    (v0, d0): (f64, f64),
+    (v1, d1): (f64, f64),
 ) -> ([f64; 8], f64, f64) {
-    let free = 6;
-    let rate_scale = 0.05;
+    // Monomial coefficients in s of the Hermite part and of the free basis.
+    let mut herm = [0.0; 8];
+    let (m0, m1) = (d0 * h, d1 * h);
+    herm[0] = v0;
+    herm[1] = m0;
+    herm[2] = -3.0 * v0 - 2.0 * m0 + 3.0 * v1 - m1;
+    herm[3] = 2.0 * v0 + m0 - 2.0 * v1 + m1;
+    let basis = |k: usize| {
+        let mut c = [0.0; 8];
+        c[2 + k] = 1.0;
+        c[3 + k] = -2.0;
+        c[4 + k] = 1.0;
+        c
+    };
+    let eval = |c: &[f64; 8], s: f64| value_slope(c, s);
+    let free = 4;
+    let rate_scale = 0.3;
     let mut a = DMatrix::zeros(2 * nodes.len() + free, free);
     let mut b = DVector::zeros(2 * nodes.len() + free);
     for (r, n) in nodes.iter().enumerate() {
         let w = ((n.weight - 0.1) / (YAW_REGULAR - 0.1)).clamp(0.0, 1.0) / n.weight.max(0.1);
         let s = n.tl / h;
         for k in 0..free {
-            let p = k as i32 + 2;
-            a[(2 * r, k)] = w * s.powi(p);
-            a[(2 * r + 1, k)] = w * rate_scale * p as f64 * s.powi(p - 1) / h;
+            let (v, d) = eval(&basis(k), s);
+            a[(2 * r, k)] = w * v;
+            a[(2 * r + 1, k)] = w * rate_scale * d / h;
         }
-        b[2 * r] = w * (n.psi - value - slope * n.tl);
-        b[2 * r + 1] = w * rate_scale * (n.dpsi - slope);
+        let (hv, hd) = eval(&herm, s);
+        b[2 * r] = w * (n.psi - hv);
+        b[2 * r + 1] = w * rate_scale * (n.dpsi - hd / h);
     }
     for k in 0..free {
         a[(2 * nodes.len() + k, k)] = 1e-3;
     }
     let x = a.svd(true, true).solve(&b, 1e-14).unwrap_or_else(|_| DVector::zeros(free));
-    let mut c = [0.0; 8];
-    c[0] = value;
-    c[1] = slope;
+    let mut cs = herm;
     for k in 0..free {
-        c[k + 2] = x[k] / h.powi(k as i32 + 2);
+        let bk = basis(k);
+        for i in 0..8 {
+            cs[i] += x[k] * bk[i];
+        }
+    }
+    let mut c = [0.0; 8];
+    for i in 0..8 {
+        c[i] = cs[i] / h.powi(i as i32);
     }
     let frame_at = |tl: f64| {
         let tau = traj.eval(t0 + tl, 2) + Vector3::new(0.0, 0.0, gravity);
@@ -227,8 +263,10 @@ pub fn write(file: &TrajectoryFile, max_piece: f64) -> (Vec<u8>, Summary) {
     let mut rows: Vec<(Piece, Vec<f64>)> = Vec::new();
     let single = traj.pieces.len() == 1;
     let mut t_start = 0.0;
-    let start = track.flat_output(0.0).map_or(0.0, |o| crazyflie_yaw(&o.rotation).0);
-    let (mut value, mut slope) = (start, 0.0);
+    let tau_pi = std::f64::consts::TAU;
+    let unwrap_to = |x: f64, near: f64| x + tau_pi * ((near - x) / tau_pi).round();
+    // The yaw and rate at the start of the next row (the end of the last one written).
+    let mut start = endpoint(&mut track, 0.0, 0.0).unwrap_or((0.0, 0.0));
     let (mut worst_yaw, mut worst_rate, mut yaw_splits, mut irregular) = (0.0_f64, 0.0_f64, 0usize, 0.0_f64);
     let gravity = file.vehicle.gravity;
     let mut jumps = 0usize;
@@ -239,37 +277,32 @@ pub fn write(file: &TrajectoryFile, max_piece: f64) -> (Vec<u8>, Summary) {
             notes.push(format!("piece {i} ({t:.3} s) split into {parts} exact parts"));
         }
         let h = t / parts as f64;
-        // Intervals of the piece still to write, in order: (local start, length).
-        // Intervals of the piece still to write, in order: (local start, length, whether the yaw
-        // restarts there because the thrust passed horizontal).
-        let mut todo: Vec<(f64, f64, bool)> = (0..parts).rev().map(|k| (k as f64 * h, h, false)).collect();
-        while let Some((tau, len, restart)) = todo.pop() {
-            if restart {
-                // The convention's yaw jumps by π where the thrust passes horizontal (y_b keeps
-                // its direction while sign(z₂) flips): start again from the flown heading just past.
-                let tr = t_start + tau + 1e-4;
-                if let (Some(o), Some(a), Some(b)) =
-                    (track.flat_output(tr), track.flat_output(tr - H), track.flat_output(tr + H))
-                {
-                    let psi = crazyflie_yaw(&o.rotation).0;
-                    let wrap =
-                        |x: f64| (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-                    slope = wrap(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
-                    value =
-                        psi + std::f64::consts::TAU * ((value - psi) / std::f64::consts::TAU).round() - slope * 1e-4;
+        // Intervals of the piece still to write, in order: (local start, length, whether the
+        // thrust passes horizontal at its start, and so at its end).
+        let mut todo: Vec<(f64, f64, bool, bool)> = (0..parts).rev().map(|k| (k as f64 * h, h, false, false)).collect();
+        while let Some((tau, len, cross_start, cross_end)) = todo.pop() {
+            if let Some(tc) = thrust_crossing(p, tau, len, gravity) {
+                todo.push((tc, tau + len - tc, true, cross_end));
+                todo.push((tau, tc - tau, cross_start, true));
+                continue;
+            }
+            let (t0, t1) = (t_start + tau, t_start + tau + len);
+            if cross_start {
+                // The convention's yaw jumps where the thrust passes horizontal (y_b keeps its
+                // direction while sign(z₂) flips): start again from the flown heading past it.
+                if let Some((v, d)) = endpoint(&mut track, t0, 1.0) {
+                    start = (unwrap_to(v, start.0), d);
                     jumps += 1;
                 }
             }
-            if let Some(tc) = thrust_crossing(p, tau, len, gravity) {
-                todo.push((tc, tau + len - tc, true));
-                todo.push((tau, tc - tau, false));
-                continue;
-            }
-            let nodes = heading_nodes(&mut track, t_start + tau, len, value);
-            let (c, err, rate_err) = fit_yaw(traj, gravity, t_start + tau, &nodes, len, value, slope);
+            let nodes = heading_nodes(&mut track, t0, len, start.0);
+            let last = nodes.last().map_or(start.0, |n| n.psi);
+            let end = endpoint(&mut track, t1, if cross_end { -1.0 } else { 0.0 })
+                .map_or((last, start.1), |(v, d)| (unwrap_to(v, last), d));
+            let (c, err, rate_err) = fit_yaw(traj, gravity, t0, &nodes, len, start, end);
             if (err > YAW_TOLERANCE_DEG || rate_err > YAW_RATE_TOLERANCE) && len >= 2.0 * MIN_ROW {
-                todo.push((tau + 0.5 * len, 0.5 * len, false));
-                todo.push((tau, 0.5 * len, false));
+                todo.push((tau + 0.5 * len, 0.5 * len, false, cross_end));
+                todo.push((tau, 0.5 * len, cross_start, false));
                 yaw_splits += 1;
                 continue;
             }
@@ -277,7 +310,7 @@ pub fn write(file: &TrajectoryFile, max_piece: f64) -> (Vec<u8>, Summary) {
             worst_rate = worst_rate.max(rate_err);
             let regular = nodes.iter().filter(|n| n.weight >= YAW_REGULAR).count();
             irregular += len * (1.0 - regular as f64 / nodes.len().max(1) as f64);
-            (value, slope) = value_slope(&c, len);
+            start = value_slope(&c, len);
             let mut q = p.shifted(tau);
             q.duration = len;
             rows.push((q, c.to_vec()));
