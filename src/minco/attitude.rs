@@ -5,10 +5,14 @@
 //! flatness map at the instant. For [`Heading::Transported`] the body y-axis is integrated
 //! along the whole path from the start: with `R = [x y z]` and body rates `ω`,
 //!
-//! `ẏ = −ω_z x + ω_x z`, `ω_x = −ż·y`, `ω_z = follow_rate · tanh(sin e / θ₀) · |v|² / (|v|² + v₀²)`,
+//! `ẏ = −ω_z x + ω_x z`, `ω_x = −ż·y`, `ω̇_z = a · tanh((ω* − ω_z) / (τ a))` with
+//! `ω* = follow_rate · tanh(sin e / θ₀) · |v|² / (|v|² + v₀²)`,
 //!
 //! where `e` is the signed angle about `z` from `x` to the velocity frame's x-axis,
-//! `θ₀ = 0.5 rad` and `v₀ = 0.5 m/s` (`sin e`, not `e`, so that the rate is continuous where the
+//! `θ₀ = 0.5 rad`, `v₀ = 0.5 m/s`, `τ = 0.1 s` and `a` a fifth of the yaw acceleration the
+//! rotors' drag torque gives at the instant's thrust (`κ f m / J_z`: the yaw is the weakest
+//! axis, least at low thrust; the rest of each rotor's room is roll's and pitch's)
+//! (`sin e`, not `e`, so that the rate is continuous where the
 //! error passes ±π, the nose straight backwards): the nose turns towards the travel only while the vehicle
 //! travels, so a flight that starts or ends at rest starts and ends with `ω_z = 0` (and a hover
 //! held after it continues its rates). With `follow_rate = 0` this is parallel transport: `y`
@@ -46,12 +50,21 @@ const FOLLOW_ANGLE: f64 = 0.5;
 /// Speed (m/s) at which the nose turns at half its follow rate (it holds still at rest).
 const FOLLOW_SPEED: f64 = 0.5;
 
+/// Time constant (s) with which the yaw rate approaches what the follow law wants.
+const FOLLOW_TIME: f64 = 0.1;
+
+/// Share of the rotors' yaw authority (`κ f m / J_z`) the heading's yaw acceleration may use:
+/// the rest of each rotor's room goes to roll and pitch (`optim::Settings::rotor_share`, 0.8).
+pub const YAW_SHARE: f64 = 0.2;
+
 /// Thrust, attitude and body rates along one trajectory (see the module docs).
 #[derive(Debug, Clone)]
 pub struct AttitudeTrack<'a> {
     traj: &'a Trajectory,
     map: FlatnessMap,
     transport: Option<Transport>,
+    /// `κ m / J_z`: yaw acceleration per unit mass-normalized thrust with all rotor drag torque.
+    yaw_authority: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -66,7 +79,8 @@ struct Transport {
 impl<'a> AttitudeTrack<'a> {
     /// The track of `traj` flown by `quad` (integrates the heading when it is transported).
     pub fn new(traj: &'a Trajectory, quad: &Quadrotor) -> Self {
-        let mut track = AttitudeTrack { traj, map: FlatnessMap::new(quad), transport: None };
+        let yaw_authority = quad.torque_ratio * quad.mass / quad.inertia[2];
+        let mut track = AttitudeTrack { traj, map: FlatnessMap::new(quad), transport: None, yaw_authority };
         if let Heading::Transported { follow_rate } = quad.heading {
             track.transport = Some(Transport { follow_rate, y: Vec::new(), ydot: Vec::new() });
             track.integrate();
@@ -145,8 +159,8 @@ impl<'a> AttitudeTrack<'a> {
         })
     }
 
-    /// Thrust axis and `ẏ` at `t` for body y-axis `y`, or `None` at zero thrust.
-    fn rate(&mut self, follow: f64, t: f64, y: &Vector3<f64>) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    /// `ẏ` and `ω̇_z` at `t` for body y-axis `y` and yaw rate `w`, or `None` at zero thrust.
+    fn rate(&mut self, follow: f64, t: f64, y: &Vector3<f64>, w: f64) -> Option<(Vector3<f64>, f64)> {
         let s = self.traj.state(t);
         let (psi, dpsi) = self.traj.yaw_at(t);
         let target = self.map.forward(&s.vel, &s.acc, &s.jerk, psi, dpsi);
@@ -160,7 +174,7 @@ impl<'a> AttitudeTrack<'a> {
         let y = reorthogonalize(y, &z);
         let x = y.cross(&z);
         let wx = -zd.dot(&y);
-        let wz = match target {
+        let want = match target {
             Some(o) if follow > 0.0 => {
                 let xv: Vector3<f64> = o.rotation.column(0).into_owned();
                 let e = x.cross(&xv).dot(&z).atan2(x.dot(&xv));
@@ -169,23 +183,29 @@ impl<'a> AttitudeTrack<'a> {
             }
             _ => 0.0,
         };
-        Some((z, -x * wz + z * wx))
+        // The yaw rate approaches what the follow law wants with time constant FOLLOW_TIME, its
+        // acceleration smoothly saturated at a share of the rotors' drag-torque authority at
+        // this thrust (`κ f m / J_z`).
+        let a_max = (YAW_SHARE * self.yaw_authority * f).max(1e-9);
+        let wd = a_max * ((want - w) / (FOLLOW_TIME * a_max)).tanh();
+        Some((-x * w + z * wx, wd))
     }
 
-    /// One classical Runge–Kutta step of length `h` from `y` at `t` (fourth order, so the
+    /// One classical Runge–Kutta step of length `h` from `(y, w)` at `t` (fourth order, so the
     /// Hermite interpolant's derivative matches the ODE's rate to ~h⁴).
-    fn step(&mut self, follow: f64, t: f64, y: &Vector3<f64>, h: f64) -> Vector3<f64> {
-        let mut k = [Vector3::zeros(); 4];
+    fn step(&mut self, follow: f64, t: f64, y: &Vector3<f64>, w: f64, h: f64) -> (Vector3<f64>, f64) {
+        let mut k = [(Vector3::zeros(), 0.0); 4];
         for (i, c) in [0.0, 0.5, 0.5, 1.0].into_iter().enumerate() {
-            let yi = if i == 0 { *y } else { y + k[i - 1] * (c * h) };
-            match self.rate(follow, t + c * h, &yi) {
-                Some((_, d)) => k[i] = d,
-                None => return *y,
+            let (yi, wi) = if i == 0 { (*y, w) } else { (y + k[i - 1].0 * (c * h), w + k[i - 1].1 * (c * h)) };
+            match self.rate(follow, t + c * h, &yi, wi) {
+                Some(d) => k[i] = d,
+                None => return (*y, w),
             }
         }
-        let next = y + (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * (h / 6.0);
+        let next = y + (k[0].0 + k[1].0 * 2.0 + k[2].0 * 2.0 + k[3].0) * (h / 6.0);
+        let wn = w + (k[0].1 + k[1].1 * 2.0 + k[2].1 * 2.0 + k[3].1) * (h / 6.0);
         let tau = self.traj.eval(t + h, 2) + Vector3::new(0.0, 0.0, self.map.gravity());
-        if tau.norm() > 1e-9 { reorthogonalize(&next, &(tau / tau.norm())) } else { next / next.norm() }
+        (if tau.norm() > 1e-9 { reorthogonalize(&next, &(tau / tau.norm())) } else { next / next.norm() }, wn)
     }
 
     fn integrate(&mut self) {
@@ -193,7 +213,7 @@ impl<'a> AttitudeTrack<'a> {
         let total = self.traj.duration();
         let n = (total / STEP).ceil() as usize + 1;
         // The start: the velocity frame's y at the first instant it is defined (else world y
-        // tilted onto the thrust axis).
+        // tilted onto the thrust axis), not turning.
         let mut y = (0..n)
             .find_map(|k| {
                 self.traj.flat_output_with(&mut self.map, k as f64 * STEP).map(|o| o.rotation.column(1).into_owned())
@@ -203,12 +223,13 @@ impl<'a> AttitudeTrack<'a> {
         if tau0.norm() > 1e-9 {
             y = reorthogonalize(&y, &(tau0 / tau0.norm()));
         }
+        let mut w = 0.0;
         let (mut ys, mut ds) = (Vec::with_capacity(n), Vec::with_capacity(n));
         for k in 0..n {
             let t = k as f64 * STEP;
             ys.push(y);
-            ds.push(self.rate(follow, t, &y).map(|(_, d)| d).unwrap_or_else(Vector3::zeros));
-            y = self.step(follow, t, &y, STEP);
+            ds.push(self.rate(follow, t, &y, w).map(|(d, _)| d).unwrap_or_else(Vector3::zeros));
+            (y, w) = self.step(follow, t, &y, w, STEP);
         }
         if let Some(tr) = &mut self.transport {
             tr.y = ys;

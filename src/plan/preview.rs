@@ -119,8 +119,12 @@ pub fn plan_primitive(
         // Only the thrust axes of these flights reach post-processing, so they are solved with
         // the flown (transported) heading, which has no yaw-rate limit to fail.
         problem.vehicle = Quadrotor { heading: crate::flight::Heading::FLOWN, ..*quad };
+        // For the same reason the rotors are post-processing's to keep (as they are for the
+        // model's frames): a layout is judged on everything else.
+        problem.settings.chi_rotor = 0.0;
         let sol = crate::optim::solve_with(&problem, clearance.as_ref())
             .map_err(|e| PreviewError::Problem { primitive: i + 1, message: e.to_string() })?;
+        let judged = |r: &Report| r.violations.iter().filter(|v| v.constraint != "rotor thrust").count();
         let t = sol.trajectory.duration();
         let end_pos = sol.trajectory.eval(t, 0);
         let end = BoundaryState {
@@ -129,10 +133,10 @@ pub fn plan_primitive(
             jerk: sol.trajectory.eval(t, 3).into(),
         };
         let plan = PrimitivePlan { problem, trajectory: sol.trajectory, report: sol.report, end_pos, end };
-        if plan.report.passed {
+        if judged(&plan.report) == 0 {
             return Ok(plan);
         }
-        if best.as_ref().is_none_or(|b| plan.report.violations.len() < b.report.violations.len()) {
+        if best.as_ref().is_none_or(|b| judged(&plan.report) < judged(&b.report)) {
             best = Some(plan);
         }
     }
