@@ -120,7 +120,7 @@ def check_state_csv(pieces, path):
     if any(abs(float(rows[0][f"w_{a}"])) > 1e-6 for a in "xyz"):
         fail(f"{path}: starts turning")
     heading = check_heading(path, rows)
-    consistency = check_rates(path, rows, dt)
+    consistency = check_rates(path, rows, dt, total if meta["ends"] == "hover" else None)
     rotors = check_rotors(path, rows, meta)
     summary = f"full-state CSV: {len(rows)} rows, max position error {worst:.2e} m; {heading}; {consistency}; {rotors}"
     return summary, rows
@@ -159,7 +159,7 @@ def check_heading(path, rows):
     return f"yaw = heading of the quaternion at every row (to {worst:.1e})"
 
 
-def check_rates(path, rows, dt):
+def check_rates(path, rows, dt, end):
     # Between neighbouring rows, the change of each quantity must be what its rate column says
     # (trapezoidal rule): the attitude against w, w against a_rot, the yaw against yaw_rate
     # where the nose is not near vertical.
@@ -189,6 +189,13 @@ def check_rates(path, rows, dt):
         aa = [float(a[f"a_rot_{k}"]) for k in "xyz"]
         ab = [float(b[f"a_rot_{k}"]) for k in "xyz"]
         dw = [q - p for p, q in zip(wa, wb)]
+        if end is not None and float(b["t"]) >= end - 1e-9:
+            # Into the held hover: the flight stops within this step, so its rates must reach
+            # the hover's (zero) within it; the hover's a_rot is zero, the flight's last need not be.
+            reach = 1.5 * dt * math.hypot(*aa) + 2e-2
+            if math.hypot(*wa) > reach:
+                fail(f"{path}: at t = {t}, just before the hover, the body rates {wa} cannot stop within a step")
+            continue
         pred = [0.5 * dt * (p + q) for p, q in zip(aa, ab)]
         err = math.dist(dw, pred)
         worst["a_rot"] = max(worst["a_rot"], err)
