@@ -134,7 +134,10 @@ impl GenerateConfig {
             rules: DesignRules::default(),
             vehicle: Quadrotor::default(),
             design_margin: 0.05,
-            settings: Settings::default(),
+            // Demonstrations are proposals (their frames' thrust axes and attitudes are what the
+            // model learns); post-processing keeps the rotors, so neither the penalty nor the
+            // check of the rotors decides a demonstration (and the dataset stays what it was).
+            settings: Settings { chi_rotor: 0.0, ..Settings::default() },
             maneuvers: library.maneuvers.iter().map(|m| Maneuver { signature: None, ..m.clone() }).collect(),
         }
     }
@@ -341,15 +344,20 @@ pub fn demonstrate(
         }
     };
     let r = &sol.report;
-    record.passed = r.passed;
-    record.failed = r.violations.iter().map(|v| v.constraint.clone()).collect();
+    record.passed = r.passed_but_rotors();
+    record.failed = r
+        .violations
+        .iter()
+        .filter(|v| v.constraint != crate::optim::report::ROTOR_THRUST)
+        .map(|v| v.constraint.clone())
+        .collect();
     record.duration = r.duration;
     record.max_speed = r.max_speed;
     record.thrust = [r.thrust_min, r.thrust_max];
     record.max_omega_xy = r.max_omega_xy;
     record.max_omega_z = r.max_omega_z;
     record.seconds = r.total_seconds;
-    if !r.passed {
+    if !record.passed {
         return Demonstration { primitives: Vec::new(), record, trajectory: None };
     }
     let placed = d.place.place(&sol.trajectory);

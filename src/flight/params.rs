@@ -29,9 +29,10 @@ pub enum Heading {
     Yaw,
     /// The nose is carried along with the thrust axis without turning about it (body x
     /// parallel-transported, `ω_z = 0`), and turns towards the [`Heading::Velocity`] frame at
-    /// no more than `follow_rate` rad/s (a smooth saturation, `ω_z = follow_rate · tanh(sin e /
+    /// no more than `follow_rate` rad/s (a smooth saturation, `ω* = follow_rate · tanh(sin e /
     /// 0.5) · |v|² / (|v|² + 0.25 m²/s²)` of the heading error `e`, faded out at rest so a
-    /// flight from rest to rest has `ω_z = 0` at both ends). The heading is then a property of the whole path, not
+    /// flight from rest to rest has `ω_z ≈ 0` at both ends; the yaw rate approaches `ω*` with
+    /// its acceleration held to a fifth of the rotors' drag-torque authority). The heading is then a property of the whole path, not
     /// of the instant: `minco::AttitudeTrack` integrates it from the start. Yaw is a
     /// quadrotor's weakest axis (its torque is rotor drag, κ · thrust, least while inverted), so
     /// a heading that needs almost no yaw rate is what lets an airframe track the attitude

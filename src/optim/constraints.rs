@@ -313,16 +313,16 @@ mod tests {
             // (low and high collective thrust).
             for (mass, share) in [(1.0, 0.05), (1.0, 0.001), (3.0, 0.02)] {
                 let pen = |t: &Vector3<f64>, jj: &Vector3<f64>, ss: &Vector3<f64>| {
-                    rotor_authority(t, jj, ss, 0.02, mass, 10.0, share, MU, 3.0).map_or(0.0, |r| r.0)
+                    rotor_authority(t, jj, ss, 1.0, mass, 10.0, share, MU, 3.0).map_or(0.0, |r| r.0)
                 };
-                let Some((_, [gt, gj, gs])) = rotor_authority(&tau, &j, &s, 0.02, mass, 10.0, share, MU, 3.0) else {
+                let Some((_, [gt, gj, gs])) = rotor_authority(&tau, &j, &s, 1.0, mass, 10.0, share, MU, 3.0) else {
                     panic!("active at share {share}");
                 };
                 close3(&gt, &fd3(&|x| pen(x, &j, &s), &tau), "rotor ∂/∂τ");
                 close3(&gj, &fd3(&|x| pen(&tau, x, &s), &j), "rotor ∂/∂j");
                 close3(&gs, &fd3(&|x| pen(&tau, &j, x), &s), "rotor ∂/∂s");
             }
-            assert!(rotor_authority(&tau, &j, &s, 0.02, 1.0, 10.0, 1e3, MU, 3.0).is_none(), "inside: nothing");
+            assert!(rotor_authority(&tau, &j, &s, 1.0, 1.0, 10.0, 1e3, MU, 3.0).is_none(), "inside: nothing");
         }
     }
 

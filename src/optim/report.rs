@@ -82,6 +82,18 @@ pub struct Report {
     pub violations: Vec<Violation>,
 }
 
+/// The constraint name of the rotors' check.
+pub const ROTOR_THRUST: &str = "rotor thrust";
+
+impl Report {
+    /// Whether every check but the rotors' passed: how proposals are judged (the optimizer's
+    /// layouts, the expert demonstrations), whose thrust axes alone reach post-processing,
+    /// which keeps the rotors.
+    pub fn passed_but_rotors(&self) -> bool {
+        self.violations.iter().all(|v| v.constraint == ROTOR_THRUST)
+    }
+}
+
 /// Keeps, per constraint, the violation farthest from its limit (either side: thrust has a
 /// lower and an upper limit).
 fn keep_worst(vs: &mut Vec<Violation>, v: Violation) {
@@ -210,16 +222,10 @@ pub fn post_check(problem: &Problem, traj: &Trajectory) -> Report {
         r.rotor_thrust_min = r.rotor_thrust_min.min(u_lo);
         r.rotor_thrust_max = r.rotor_thrust_max.max(u_hi);
         if u_lo < rotor_lo {
-            keep_worst(
-                &mut vs,
-                Violation { constraint: "rotor thrust".into(), value: u_lo, limit: rotor_lo, t, piece },
-            );
+            keep_worst(&mut vs, Violation { constraint: ROTOR_THRUST.into(), value: u_lo, limit: rotor_lo, t, piece });
         }
         if u_hi > rotor_hi {
-            keep_worst(
-                &mut vs,
-                Violation { constraint: "rotor thrust".into(), value: u_hi, limit: rotor_hi, t, piece },
-            );
+            keep_worst(&mut vs, Violation { constraint: ROTOR_THRUST.into(), value: u_hi, limit: rotor_hi, t, piece });
         }
         r.min_body_z = r.min_body_z.min(out.body_z().z);
         if let Some((w0, f0)) = prev_wz {

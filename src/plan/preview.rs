@@ -124,7 +124,8 @@ pub fn plan_primitive(
         problem.settings.chi_rotor = 0.0;
         let sol = crate::optim::solve_with(&problem, clearance.as_ref())
             .map_err(|e| PreviewError::Problem { primitive: i + 1, message: e.to_string() })?;
-        let judged = |r: &Report| r.violations.iter().filter(|v| v.constraint != "rotor thrust").count();
+        let judged =
+            |r: &Report| r.violations.iter().filter(|v| v.constraint != crate::optim::report::ROTOR_THRUST).count();
         let t = sol.trajectory.duration();
         let end_pos = sol.trajectory.eval(t, 0);
         let end = BoundaryState {

@@ -56,7 +56,9 @@ fn generate_info_check_plot_and_import_work_end_to_end() {
     // A trajectory file from the optimizer: a hop in the free corner by the start, then one
     // straight through the room's first column.
     let problem = dir.path().join("hop.json");
-    std::fs::write(&problem, r#"{ "waypoints": [ { "pos": [0.8, 0.0, 1.2] }, { "pos": [1.4, 0.3, 1.6], "time": 0.8 }, { "pos": [1.8, 0.0, 1.2] } ] }"#).unwrap();
+    // (Flown with the post-processing heading: the default velocity heading swings the nose as
+    // the hop stops, more yaw torque than the rotors give, which the report rightly fails.)
+    std::fs::write(&problem, r#"{ "vehicle": { "heading": { "mode": "transported", "follow_rate": 0.5 } }, "waypoints": [ { "pos": [0.8, 0.0, 1.2] }, { "pos": [1.4, 0.3, 1.6], "time": 0.8 }, { "pos": [1.8, 0.0, 1.2] } ] }"#).unwrap();
     let traj = dir.path().join("hop.traj.json");
     let (code, _, err) = aerodm(&["optimize", s(&problem), "-o", s(&traj)]);
     assert_eq!(code, 0, "{err}");
