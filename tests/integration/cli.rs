@@ -191,3 +191,15 @@ fn unmeetable_problem_is_reported_not_written() {
     assert!(err.contains("post-check failed"), "{err}");
     assert!(!dir.path().join("unmeetable.out.json").exists());
 }
+
+/// An experiment with nothing to measure is refused with the reason, not reported as 0 of 0.
+#[test]
+fn the_postprocess_experiment_refuses_a_dataset_without_validation_primitives() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report.md");
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/dataset_sample");
+    let (code, err) = aerodm(&["eval", "postprocess", "--data", data, "--per", "2", "-o", out.to_str().unwrap()]);
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("dataset_sample") && err.contains("validation"), "{err}");
+    assert!(!out.exists(), "no report written");
+}

@@ -100,6 +100,12 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
     let t = std::time::Instant::now();
     // A pool of 20 per case wanted: long maneuvers often fit nowhere in a cluttered venue.
     let src = sources(&a.data, 20 * a.per)?;
+    if src.is_empty() {
+        anyhow::bail!(
+            "{}: no held-out (validation) primitives: the experiment's sources are the dataset's validation split (a `--limit` sample may have none; the README's `dataset generate` makes the full one)",
+            a.data.display()
+        );
+    }
     let settings = settings_from(&a.settings, a.alpha, false)?;
     let worlds: Vec<(String, World)> =
         a.scenes.iter().map(|p| World::load(p).map(|w| (w.scene.name.clone(), w))).collect::<Result<_, _>>()?;
@@ -112,6 +118,9 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
     let ex = ExperimentSettings { seed: a.seed, compare: !a.no_compare, sim, ..ExperimentSettings::default() };
     let quad = a.vehicle.apply(Quadrotor::default())?;
     let (placed, skipped) = place_all(&worlds.iter().map(|(_, w)| w).collect::<Vec<_>>(), &src, a.per, a.seed);
+    if placed.is_empty() {
+        anyhow::bail!("`--scenes`: none of the {} sources fits anywhere free in these venues", src.len());
+    }
     let bar = std::sync::Mutex::new(aerodm::progress::Progress::new("post-processing cases", placed.len() as u64, 0));
     let cases = run(&venues, &quad, &src, &placed, &settings, &ex, &|_, _| {
         if let Ok(mut b) = bar.lock() {
