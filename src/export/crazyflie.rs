@@ -10,6 +10,7 @@ use std::fmt::Write;
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
 use super::Summary;
+use crate::flight::FlatOutput;
 use crate::flight::rotation::{crazyflie_yaw, rotation_angle};
 use crate::minco::{AttitudeTrack, Piece, Trajectory};
 use crate::optim::TrajectoryFile;
@@ -93,21 +94,32 @@ struct Node {
 /// Central-difference step (s) of the yaw rates.
 const H: f64 = 1e-5;
 
+/// The angle `x` plus the multiple of 2π that brings it nearest `near`.
+fn unwrap_near(x: f64, near: f64) -> f64 {
+    x + std::f64::consts::TAU * ((near - x) / std::f64::consts::TAU).round()
+}
+
+/// The flown heading in the Crazyflie's convention at `t`, its rate (central difference over
+/// ±`H`) and the flown attitude there.
+fn flown_yaw(track: &mut AttitudeTrack, t: f64) -> Option<(f64, f64, FlatOutput)> {
+    let (a, b) = (track.flat_output(t - H)?, track.flat_output(t + H)?);
+    let o = track.flat_output(t)?;
+    let wrap = |x: f64| (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    let rate = wrap(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
+    Some((crazyflie_yaw(&o.rotation).0, rate, o))
+}
+
 /// The flown heading in the Crazyflie's convention at the `NODES` Chebyshev nodes of `[t0, t0 +
 /// h]` (global time), unwrapped from `start`.
 fn heading_nodes(track: &mut AttitudeTrack, t0: f64, h: f64, start: f64) -> Vec<Node> {
     let mut prev = start;
-    let wrap = |a: f64| (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
     (0..=NODES)
         .filter_map(|i| {
             let s = 0.5 * (1.0 - (std::f64::consts::PI * i as f64 / NODES as f64).cos());
-            let t = t0 + s * h;
-            let o = track.flat_output(t)?;
-            let (psi, weight) = crazyflie_yaw(&o.rotation);
-            let psi = psi + std::f64::consts::TAU * ((prev - psi) / std::f64::consts::TAU).round();
+            let (psi, dpsi, o) = flown_yaw(track, t0 + s * h)?;
+            let psi = unwrap_near(psi, prev);
             prev = psi;
-            let (a, b) = (track.flat_output(t - H)?, track.flat_output(t + H)?);
-            let dpsi = wrap(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
+            let weight = o.body_z().z.abs();
             Some(Node { tl: s * h, psi, dpsi, weight, rot: o.rotation, wz: o.omega.z })
         })
         .collect()
@@ -124,12 +136,8 @@ fn crazyflie_frame(z: &Vector3<f64>, psi: f64) -> Option<Matrix3<f64>> {
 /// convention jumps, and each row takes its own side's limit; elsewhere `side = 0`).
 fn endpoint(track: &mut AttitudeTrack, t: f64, side: f64) -> Option<(f64, f64)> {
     let d = side * 1e-4;
-    let te = t + d;
-    let (a, b) = (track.flat_output(te - H)?, track.flat_output(te + H)?);
-    let o = track.flat_output(te)?;
-    let wrap = |x: f64| (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    let rate = wrap(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
-    Some((crazyflie_yaw(&o.rotation).0 - rate * d, rate))
+    let (psi, rate, _) = flown_yaw(track, t + d)?;
+    Some((psi - rate * d, rate))
 }
 
 /// A degree-7 yaw for a row of length `h` from `(v0, d0)` to `(v1, d1)` (value and rate at its
@@ -263,8 +271,6 @@ pub fn write(file: &TrajectoryFile, max_piece: f64) -> (Vec<u8>, Summary) {
     let mut rows: Vec<(Piece, Vec<f64>)> = Vec::new();
     let single = traj.pieces.len() == 1;
     let mut t_start = 0.0;
-    let tau_pi = std::f64::consts::TAU;
-    let unwrap_to = |x: f64, near: f64| x + tau_pi * ((near - x) / tau_pi).round();
     // The yaw and rate at the start of the next row (the end of the last one written).
     let mut start = endpoint(&mut track, 0.0, 0.0).unwrap_or((0.0, 0.0));
     let (mut worst_yaw, mut worst_rate, mut yaw_splits, mut irregular) = (0.0_f64, 0.0_f64, 0usize, 0.0_f64);
@@ -291,14 +297,14 @@ pub fn write(file: &TrajectoryFile, max_piece: f64) -> (Vec<u8>, Summary) {
                 // The convention's yaw jumps where the thrust passes horizontal (y_b keeps its
                 // direction while sign(z₂) flips): start again from the flown heading past it.
                 if let Some((v, d)) = endpoint(&mut track, t0, 1.0) {
-                    start = (unwrap_to(v, start.0), d);
+                    start = (unwrap_near(v, start.0), d);
                     jumps += 1;
                 }
             }
             let nodes = heading_nodes(&mut track, t0, len, start.0);
             let last = nodes.last().map_or(start.0, |n| n.psi);
             let end = endpoint(&mut track, t1, if cross_end { -1.0 } else { 0.0 })
-                .map_or((last, start.1), |(v, d)| (unwrap_to(v, last), d));
+                .map_or((last, start.1), |(v, d)| (unwrap_near(v, last), d));
             let (c, err, rate_err) = fit_yaw(traj, gravity, t0, &nodes, len, start, end);
             if (err > YAW_TOLERANCE_DEG || rate_err > YAW_RATE_TOLERANCE) && len >= 2.0 * MIN_ROW {
                 todo.push((tau + 0.5 * len, 0.5 * len, false, cross_end));
