@@ -149,14 +149,7 @@ pub fn update_camera(
         o.focus = p;
         if v.xy().norm() > 0.5 {
             let target_yaw = v.y.atan2(v.x);
-            let mut dy = target_yaw - o.yaw;
-            while dy > std::f64::consts::PI {
-                dy -= std::f64::consts::TAU;
-            }
-            while dy < -std::f64::consts::PI {
-                dy += std::f64::consts::TAU;
-            }
-            o.yaw += dy * 0.05;
+            o.yaw += crate::flight::rotation::wrap_angle(target_yaw - o.yaw) * 0.05;
         }
         o.distance = o.distance.min(12.0);
     }

@@ -11,7 +11,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
 use super::Summary;
 use crate::flight::FlatOutput;
-use crate::flight::rotation::{crazyflie_yaw, rotation_angle};
+use crate::flight::rotation::{crazyflie_yaw, rotation_angle, unwrap_near, wrap_angle};
 use crate::minco::{AttitudeTrack, Piece, Trajectory};
 use crate::optim::TrajectoryFile;
 
@@ -94,18 +94,12 @@ struct Node {
 /// Central-difference step (s) of the yaw rates.
 const H: f64 = 1e-5;
 
-/// The angle `x` plus the multiple of 2π that brings it nearest `near`.
-fn unwrap_near(x: f64, near: f64) -> f64 {
-    x + std::f64::consts::TAU * ((near - x) / std::f64::consts::TAU).round()
-}
-
 /// The flown heading in the Crazyflie's convention at `t`, its rate (central difference over
 /// ±`H`) and the flown attitude there.
 fn flown_yaw(track: &mut AttitudeTrack, t: f64) -> Option<(f64, f64, FlatOutput)> {
     let (a, b) = (track.flat_output(t - H)?, track.flat_output(t + H)?);
     let o = track.flat_output(t)?;
-    let wrap = |x: f64| (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    let rate = wrap(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
+    let rate = wrap_angle(crazyflie_yaw(&b.rotation).0 - crazyflie_yaw(&a.rotation).0) / (2.0 * H);
     Some((crazyflie_yaw(&o.rotation).0, rate, o))
 }
 

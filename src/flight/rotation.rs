@@ -9,6 +9,16 @@
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
+/// The angle `a` wrapped into `[−π, π)`: the one wrap of every angle difference.
+pub fn wrap_angle(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// The angle `x` plus the multiple of 2π that brings it nearest `near` (unwrapping a sequence).
+pub fn unwrap_near(x: f64, near: f64) -> f64 {
+    x + std::f64::consts::TAU * ((near - x) / std::f64::consts::TAU).round()
+}
+
 /// Rotation matrix from a quaternion (normalized first; a zero quaternion gives the identity).
 pub fn quat_to_matrix(q: &Quaternion<f64>) -> Matrix3<f64> {
     let n = q.norm();
@@ -299,7 +309,7 @@ mod tests {
                 r * nalgebra::Rotation3::new(a).into_inner()
             };
             let (p1, p0) = (heading(&step(1.0), &w).0, heading(&step(-1.0), &w).0);
-            let d = (p1 - p0 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            let d = wrap_angle(p1 - p0);
             let fd = d / (2.0 * h);
             assert!((fd - rate).abs() < 1e-4 * (1.0 + rate.abs()), "{fd} vs {rate}");
         }

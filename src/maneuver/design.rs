@@ -22,8 +22,6 @@
 //! with a start turned by 90° about z is the same flight turned (the round trip the
 //! augmentation relies on).
 
-use std::f64::consts::PI;
-
 use nalgebra::{Rotation3, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -450,17 +448,6 @@ pub fn design_transit(g: Vector3<f64>, rules: &DesignRules, place: &Placement3, 
         params: ParamValues::new(),
         mirrored: false,
     }
-}
-
-/// Angle wrapped into `(−π, π]`.
-pub fn wrap_angle(a: f64) -> f64 {
-    let mut a = a % (2.0 * PI);
-    if a > PI {
-        a -= 2.0 * PI;
-    } else if a <= -PI {
-        a += 2.0 * PI;
-    }
-    a
 }
 
 #[cfg(test)]
