@@ -7,9 +7,13 @@
 //! * aerodm JSON: the [`TrajectoryFile`] itself (trajectory, the problem it came from, vehicle,
 //!   report, version).
 //!
+//! [`gate`] says whether a trajectory may go to a drone: every limit re-checked and its simulated
+//! flight tracked.
+//!
 //! [`Trajectory`]: crate::minco::Trajectory
 
 pub mod crazyflie;
+pub mod gate;
 pub mod skyc;
 pub mod state_csv;
 

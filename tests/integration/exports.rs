@@ -179,3 +179,113 @@ fn bad_input_is_refused_and_leaves_the_previous_file_intact() {
     assert!(err.contains("'mp4'") && err.contains("--format") && err.contains("csv, crazyflie, skyc, json"), "{err}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "previous");
 }
+
+/// The export gate: a trajectory that breaks a limit of the vehicle its file names is not
+/// written (exit 2, what fails and when on stderr, an existing file untouched) unless
+/// `--force`; one that passes is written without a word about the gate failing.
+#[test]
+fn the_export_gate_refuses_what_fails_unless_forced_and_says_what_and_when() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut file = solved("power_loop");
+    let top = file.report.max_speed;
+    file.vehicle.v_max = top / 2.0;
+    let traj = dir.path().join("slow.json");
+    aerodm::io::write_json(&traj, &file, true).unwrap();
+    let out = dir.path().join("show.skyc");
+    std::fs::write(&out, "previous").unwrap();
+    let (code, err) = aerodm(&["export", s(&traj), "--format", "skyc", "-o", s(&out), "--overwrite"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("GATE speed") && err.contains("at t = ") && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "previous");
+    let (code, err) = aerodm(&["export", s(&traj), "--format", "skyc", "-o", s(&out), "--overwrite", "--force"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(std::fs::read(&out).unwrap().starts_with(b"PK"), "a .skyc (zip) archive");
+    // The same trajectory for the vehicle it was made for passes.
+    file.vehicle.v_max = top * 2.0;
+    aerodm::io::write_json(&traj, &file, true).unwrap();
+    let (code, err) = aerodm(&["export", s(&traj), "--format", "skyc", "-o", s(&out), "--overwrite"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(!err.contains("GATE") && err.contains("simulated flight"), "{err}");
+}
+
+/// The gate's simulated flight: a vehicle whose motors lag far behind (0.3 s) cannot track an
+/// aerobatic trajectory, and the gate says so with the attitude error and its time; the
+/// default simulation tracks every example within the gate's 10° and 0.10 m.
+#[test]
+fn the_export_gate_flies_the_trajectory_in_the_simulator() {
+    use aerodm::export::gate::{TRACK_ATTITUDE_DEG, TRACK_POSITION_M, check};
+    use aerodm::sim::SimSettings;
+    for (name, _) in EXAMPLE_PROBLEMS {
+        let file = solved(name);
+        let g = check(&file, &SimSettings::default());
+        assert!(g.passed(), "{name}: {}", g.describe());
+        let r = g.flight.as_ref().unwrap();
+        assert!(r.max_att_error_deg < TRACK_ATTITUDE_DEG && r.max_pos_error < TRACK_POSITION_M);
+        assert!(g.with_problem, "the file's own problem is checked");
+    }
+    let file = solved("power_loop");
+    let laggy = SimSettings { motor_tau: 0.3, ..SimSettings::default() };
+    let g = check(&file, &laggy);
+    assert!(!g.passed());
+    let f = g.failures.iter().find(|f| f.what.starts_with("simulated")).expect("a tracking failure");
+    let r = g.flight.as_ref();
+    assert!(r.is_none() || f.value > f.limit, "{f:?}");
+    assert!(f.t >= 0.0 && f.t <= file.trajectory.duration());
+}
+
+/// `aerodm export ROUTINE` plans the routine as `aerodm plan` does and exports it: the same
+/// bytes as the two commands one after the other.
+#[test]
+fn the_one_step_export_of_a_routine_equals_plan_then_export() {
+    let dir = tempfile::tempdir().unwrap();
+    let routine = dir.path().join("hop.json");
+    std::fs::write(
+        &routine,
+        serde_json::json!({
+            "format": "aerodm.routine", "version": 1, "name": "one loop", "scene": "room",
+            "start": { "pos": [1.0, 0.0, 1.2], "yaw": 0.0 },
+            "primitives": [ { "target": [6.0, 0.3, 1.2], "maneuver": "power_loop" } ],
+            "seed": 3
+        })
+        .to_string(),
+    )
+    .unwrap();
+    let traj = dir.path().join("hop.traj.json");
+    let (code, err) = aerodm(&["plan", s(&routine), "-o", s(&traj)]);
+    assert_eq!(code, 0, "{err}");
+    for (format, ext) in [("csv", "csv"), ("crazyflie", "cf.csv"), ("skyc", "skyc"), ("json", "json")] {
+        let (a, b) = (dir.path().join(format!("a.{ext}")), dir.path().join(format!("b.{ext}")));
+        let (code, err) = aerodm(&["export", s(&traj), "--format", format, "-o", s(&a)]);
+        assert_eq!(code, 0, "{format}: {err}");
+        let (code, err) = aerodm(&["export", s(&routine), "--format", format, "-o", s(&b)]);
+        assert_eq!(code, 0, "{format}: {err}");
+        if format == "json" {
+            // The report records the optimizer's wall times, which differ between any two runs.
+            let (a, b): (serde_json::Value, serde_json::Value) =
+                (aerodm::io::read_json(&a).unwrap(), aerodm::io::read_json(&b).unwrap());
+            assert_eq!(without_timings(a), without_timings(b), "json: the one-step export differs");
+        } else {
+            assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "{format}: the one-step export differs");
+        }
+    }
+    // Not a trajectory nor a routine: the field and both accepted values are named.
+    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/room.json");
+    let (code, err) = aerodm(&["export", scene, "--format", "csv", "-o", s(&dir.path().join("x.csv"))]);
+    assert_ne!(code, 0);
+    assert!(err.contains("`format`") && err.contains("aerodm.routine") && err.contains("aerodm.scene"), "{err}");
+}
+
+/// A JSON value without its wall-time fields (`seconds`, `*_seconds`).
+fn without_timings(v: serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    match v {
+        Value::Object(m) => Value::Object(
+            m.into_iter()
+                .filter(|(k, _)| !(k == "seconds" || k.ends_with("_seconds")))
+                .map(|(k, v)| (k, without_timings(v)))
+                .collect(),
+        ),
+        Value::Array(a) => Value::Array(a.into_iter().map(without_timings).collect()),
+        other => other,
+    }
+}

@@ -21,57 +21,70 @@ use crate::sampler::{SamplerFlags, guidance_from, load_model, model_dir};
 pub struct GenerateArgs {
     /// The routine (start, targets, maneuvers).
     routine: PathBuf,
-    /// The venue (a scene name or file); default: the routine's own.
-    #[arg(long)]
-    scene: Option<String>,
     /// Where the frames go (`aerodm.frames`, for `aerodm postprocess`).
     #[arg(short, long)]
     output: PathBuf,
-    /// Seed (default: the routine's).
-    #[arg(long)]
-    seed: Option<u64>,
-    /// Model directory (default: the shipped `weights/`).
-    #[arg(long)]
-    model: Option<PathBuf>,
-    /// Samples per primitive.
-    #[arg(long, default_value_t = 64)]
-    batch: usize,
-    /// Guidance settings (JSON, fields of `GuidanceConfig`).
-    #[arg(long)]
-    guidance: Option<PathBuf>,
-    /// No cost guidance (the UnGuided ablation).
-    #[arg(long)]
-    no_guidance: bool,
-    /// No coarse collision check (the UnCheck ablation): the best-scored sample is kept
-    /// whatever it hits.
-    #[arg(long)]
-    no_check: bool,
-    /// Use the model trained without history (the transition ablation).
-    #[arg(long)]
-    no_history: bool,
-    /// Ignore the routine's maneuvers (target-only conditioning).
-    #[arg(long)]
-    no_action: bool,
-    /// Retries (new seed, twice the batch) when no sample is collision-free.
-    #[arg(long, default_value_t = 2)]
-    retries: usize,
     #[command(flatten)]
-    sampler: SamplerFlags,
+    options: GenerateOptions,
     /// Replace an existing output.
     #[arg(long)]
     overwrite: bool,
 }
 
-pub fn run(a: &GenerateArgs) -> Result<ExitCode> {
-    if a.output.exists() && !a.overwrite {
-        bail!("{}: exists; pass --overwrite to replace it", a.output.display());
-    }
+/// How a routine's primitives are generated (shared by `aerodm generate` and the one-step
+/// `aerodm export ROUTINE --model`).
+#[derive(Args)]
+pub struct GenerateOptions {
+    /// The venue (a scene name or file); default: the routine's own.
+    #[arg(long)]
+    pub scene: Option<String>,
+    /// Seed (default: the routine's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Model directory (default: the shipped `weights/`).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Samples per primitive.
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    /// Guidance settings (JSON, fields of `GuidanceConfig`).
+    #[arg(long)]
+    pub guidance: Option<PathBuf>,
+    /// No cost guidance (the UnGuided ablation).
+    #[arg(long)]
+    pub no_guidance: bool,
+    /// No coarse collision check (the UnCheck ablation): the best-scored sample is kept
+    /// whatever it hits.
+    #[arg(long)]
+    pub no_check: bool,
+    /// Use the model trained without history (the transition ablation).
+    #[arg(long)]
+    pub no_history: bool,
+    /// Ignore the routine's maneuvers (target-only conditioning).
+    #[arg(long)]
+    pub no_action: bool,
+    /// Retries (new seed, twice the batch) when no sample is collision-free.
+    #[arg(long, default_value_t = 2)]
+    pub retries: usize,
+    #[command(flatten)]
+    pub sampler: SamplerFlags,
+}
+
+/// A routine's generated frames (with the seed used) and its venue.
+pub struct Generated {
+    pub world: World,
+    pub frames: aerodm::base::FramesFile,
+}
+
+/// Generates the primitives of the routine in `path` with the model, printing each one's
+/// outcome and the progress on stderr.
+pub fn generate_frames(path: &Path, a: &GenerateOptions) -> Result<Generated> {
     let lib = Library::builtin()?;
-    let mut routine = Routine::load(&a.routine, &lib)?;
+    let mut routine = Routine::load(path, &lib)?;
     if let Some(s) = a.seed {
         routine.seed = s;
     }
-    let base = a.routine.parent().unwrap_or(Path::new("."));
+    let base = path.parent().unwrap_or(Path::new("."));
     let scene_path = match &a.scene {
         Some(s) => aerodm::routine::resolve_scene(s, Path::new(".")),
         None => routine.scene_path(base),
@@ -86,7 +99,7 @@ pub fn run(a: &GenerateArgs) -> Result<ExitCode> {
     };
     let model = load_model(&model_dir(&a.model, a.no_history), a.no_history, &a.sampler)?;
     aerodm::plan::generate::validate(&routine, &world, &model, &settings)
-        .with_context(|| format!("{}", a.routine.display()))?;
+        .with_context(|| format!("{}", path.display()))?;
     let classifier = Classifier::new(&lib);
     let n = routine.primitives.len();
     let mut p = Progress::new("denoising steps", (n * model.network_passes(settings.guidance.as_ref())) as u64, 0);
@@ -97,8 +110,7 @@ pub fn run(a: &GenerateArgs) -> Result<ExitCode> {
         }
         ControlFlow::Continue(())
     })
-    .with_context(|| format!("{}", a.routine.display()))?;
-    write_json(&a.output, &g.frames, true)?;
+    .with_context(|| format!("{}", path.display()))?;
     for (i, o) in g.outcomes.iter().enumerate() {
         eprintln!(
             "primitive {}: {} (classified {}), {} frames, target error {:.2} m, seam {:.3} m, clearance {:.2} m, {}/{} samples coarse-free, {} tr{}",
@@ -116,11 +128,20 @@ pub fn run(a: &GenerateArgs) -> Result<ExitCode> {
         );
     }
     eprintln!(
-        "{} frames ({:.1} s of flight) in {:.1} s → {}",
+        "{} frames ({:.1} s of flight) generated in {:.1} s",
         g.frames.positions.len(),
         g.frames.positions.len() as f64 * g.frames.dt,
         t.elapsed().as_secs_f64(),
-        a.output.display()
     );
+    Ok(Generated { world, frames: g.frames })
+}
+
+pub fn run(a: &GenerateArgs) -> Result<ExitCode> {
+    if a.output.exists() && !a.overwrite {
+        bail!("{}: exists; pass --overwrite to replace it", a.output.display());
+    }
+    let g = generate_frames(&a.routine, &a.options)?;
+    write_json(&a.output, &g.frames, true)?;
+    eprintln!("→ {}", a.output.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -39,13 +39,39 @@ pub struct PlanArgs {
 /// `aerodm plan`: a routine previewed without the model (each primitive laid out from its
 /// target and maneuver and optimized, the chain post-processed).
 pub fn run(a: &PlanArgs) -> Result<ExitCode> {
+    // The frames are written before post-processing, so that they are there to look at if it fails.
+    let p = plan_routine(&a.routine, &a.vehicle, |frames| match &a.frames {
+        Some(path) => Ok(write_json(path, frames, a.overwrite)?),
+        None => Ok(()),
+    })?;
+    if let Some(path) = &a.report {
+        write_json(path, &p.result.report, a.overwrite)?;
+    }
+    print_post(&p.result, p.frames.positions.len());
+    write_post(&p.result, &a.output, Some(p.routine.seed), a.keep_failed, a.overwrite)
+}
+
+/// A routine planned and post-processed: the routine, the chained frames and the result.
+pub struct Planned {
+    pub routine: aerodm::routine::Routine,
+    pub frames: aerodm::base::FramesFile,
+    pub result: aerodm::plan::PostResult,
+}
+
+/// Plans the routine in `path` without the model (what `aerodm plan` writes), each primitive's
+/// outcome on stderr; `chained` sees the chained frames before they are post-processed.
+pub fn plan_routine(
+    path: &Path,
+    vehicle: &VehicleArgs,
+    chained: impl FnOnce(&aerodm::base::FramesFile) -> Result<()>,
+) -> Result<Planned> {
     use aerodm::plan::preview;
     let library = aerodm::maneuver::Library::builtin()?;
-    let routine = aerodm::routine::Routine::load(&a.routine, &library)?;
-    let dir = a.routine.parent().unwrap_or(Path::new("."));
+    let routine = aerodm::routine::Routine::load(path, &library)?;
+    let dir = path.parent().unwrap_or(Path::new("."));
     let scene = routine.scene_path(dir);
-    let world = World::load(&scene).with_context(|| format!("{}: `scene`", a.routine.display()))?;
-    let quad = a.vehicle.apply(Quadrotor::default())?;
+    let world = World::load(&scene).with_context(|| format!("{}: `scene`", path.display()))?;
+    let quad = vehicle.apply(Quadrotor::default())?;
     for issue in routine.issues(&world, &Default::default()) {
         eprintln!("warning: {issue}");
     }
@@ -68,20 +94,15 @@ pub fn run(a: &PlanArgs) -> Result<ExitCode> {
                 }
             )
         })
-        .map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     if plans.is_empty() {
-        bail!("{}: `primitives`: expected at least one primitive, got none", a.routine.display());
+        bail!("{}: `primitives`: expected at least one primitive, got none", path.display());
     }
-    let mut file = preview::frames(&plans, &quad, &routine.scene).context("singular attitude in the chained flight")?;
-    file.hover = routine.end == aerodm::routine::End::Hover;
-    if let Some(p) = &a.frames {
-        write_json(p, &file, a.overwrite)?;
-    }
-    let res = preview::post_process_frames(&file, &world, &quad, &settings, &routine.scene)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", a.routine.display()))?;
-    if let Some(p) = &a.report {
-        write_json(p, &res.report, a.overwrite)?;
-    }
-    print_post(&res, file.positions.len());
-    write_post(&res, &a.output, Some(routine.seed), a.keep_failed, a.overwrite)
+    let mut frames =
+        preview::frames(&plans, &quad, &routine.scene).context("singular attitude in the chained flight")?;
+    frames.hover = routine.end == aerodm::routine::End::Hover;
+    chained(&frames)?;
+    let result = preview::post_process_frames(&frames, &world, &quad, &settings, &routine.scene)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(Planned { routine, frames, result })
 }

@@ -72,6 +72,24 @@ pub fn settings_from(path: &Option<PathBuf>, alpha: Option<f64>, single_stage: b
     Ok(s)
 }
 
+/// Post-processes generated frames in their venue as `aerodm postprocess` does by default
+/// (hierarchically, over the whole routine); `origin` names the input in errors.
+pub fn post_process(
+    file: &FramesFile,
+    world: &World,
+    vehicle: &VehicleArgs,
+    origin: &Path,
+) -> Result<aerodm::plan::PostResult> {
+    let frames =
+        LabeledFrames::from_file(file, &world.scene.name).map_err(|e| anyhow::anyhow!("{}: {e}", origin.display()))?;
+    let quad = vehicle.apply(Quadrotor::default())?;
+    let settings = PostSettings::default();
+    let corridors = CorridorBuilder::new(world, settings.corridor);
+    PostProcessor::new(&corridors, quad, settings)
+        .run(&frames)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", origin.display()))
+}
+
 pub fn run(a: &PostprocessArgs) -> Result<ExitCode> {
     let world = World::load(&a.scene)?;
     let file: FramesFile = read_json(&a.frames)?;
@@ -137,6 +155,15 @@ pub fn print_post(res: &aerodm::plan::PostResult, n_frames: usize) {
     }
 }
 
+/// The trajectory file of a post-processing result: its trajectory, the vehicle it was judged
+/// for, the optimizer's report and the problem, and the seed.
+pub fn trajectory_file(res: &aerodm::plan::PostResult, seed: Option<u64>) -> TrajectoryFile {
+    let mut tf = TrajectoryFile::new(res.vehicle, res.trajectory.clone(), res.report.optimizer.clone())
+        .with_problem(res.problem.clone());
+    tf.seed = seed;
+    tf
+}
+
 /// Writes the trajectory if it passed (or `keep_failed`); exit code 2 if it did not pass.
 pub fn write_post(
     res: &aerodm::plan::PostResult,
@@ -147,10 +174,7 @@ pub fn write_post(
 ) -> Result<ExitCode> {
     let r = &res.report;
     if r.passed || keep_failed {
-        let mut tf = TrajectoryFile::new(res.vehicle, res.trajectory.clone(), r.optimizer.clone())
-            .with_problem(res.problem.clone());
-        tf.seed = seed;
-        write_json(output, &tf, overwrite)?;
+        write_json(output, &trajectory_file(res, seed), overwrite)?;
     }
     if r.passed {
         eprintln!("passed every check; wrote {}", output.display());

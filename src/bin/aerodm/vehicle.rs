@@ -36,6 +36,21 @@ pub struct VehicleArgs {
 }
 
 impl VehicleArgs {
+    /// Whether any vehicle flag or file was given.
+    pub fn is_set(&self) -> bool {
+        self.vehicle.is_some()
+            || [
+                self.v_max,
+                self.thrust_min,
+                self.thrust_max,
+                self.omega_xy_max,
+                self.omega_z_max,
+                self.rotor_thrust_max,
+            ]
+            .iter()
+            .any(Option::is_some)
+    }
+
     pub fn apply(&self, base: Quadrotor) -> Result<Quadrotor> {
         let mut q = match &self.vehicle {
             Some(path) => {
