@@ -92,6 +92,19 @@ pub struct Routine {
     /// asked to stop instantly), or still moving (`"moving"`, as the last primitive leaves it).
     #[serde(default, skip_serializing_if = "End::is_hover")]
     pub end: End,
+    /// The last export made from this routine (the editor's export bar starts from it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub export: Option<ExportTarget>,
+}
+
+/// Where and how a routine was last exported ([`Routine::export`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExportTarget {
+    /// The format.
+    pub format: crate::export::Format,
+    /// The file written.
+    pub path: PathBuf,
 }
 
 /// How a routine's flight ends ([`Routine::end`]).
@@ -144,6 +157,7 @@ impl Routine {
             primitives: Vec::new(),
             seed: 0,
             end: End::Hover,
+            export: None,
         }
     }
 
@@ -634,6 +648,7 @@ mod tests {
                 .collect(),
             seed: 0,
             end: End::Hover,
+            export: None,
         }
     }
 

@@ -1,6 +1,6 @@
 //! New / open / save / save as through an in-app path window (a path field and the folder's
 //! routine files) with the native dialog behind its "Browse…" (rfd's async dialogs on the IO
-//! task pool, polled each frame: nothing blocks the frame), recent files, an unsaved-changes guard on
+//! task pool, polled each frame: nothing blocks the frame), File → Export… ([`super::export`]), recent files, an unsaved-changes guard on
 //! new, open and quit, and an autosave to a recovery file that is offered back after a crash.
 
 use std::path::{Path, PathBuf};
@@ -28,6 +28,8 @@ pub enum FileAction {
     Save,
     /// Pick where to save.
     SaveAs,
+    /// Open the export bar.
+    Export,
     /// Leave.
     Quit,
 }
@@ -55,6 +57,8 @@ pub struct FileRequest {
     prompt: Option<(FileAction, String)>,
     /// The routine files of the folder the prompt last showed, and that folder.
     listing: Option<(PathBuf, Vec<PathBuf>)>,
+    /// File → Export….
+    pub export: super::export::ExportBar,
 }
 
 /// Where aerodm keeps its own files ([`crate::io::user_dir`]: `~/.config/aerodm` on Linux).
@@ -196,8 +200,9 @@ impl FileRequest {
     /// The questions to the designer, each a bar under the menu (the open / save-as path, the
     /// unsaved-changes guard, the recovery offer): bars, not floating windows, so they take
     /// the pointer whatever the frame rate.
-    pub fn show_dialogs(&mut self, root: &mut egui::Ui, doc: &mut Doc) {
+    pub fn show_dialogs(&mut self, root: &mut egui::Ui, doc: &mut Doc, plans: &super::state::Plans) {
         self.show_prompt(root, doc);
+        self.export.show(root, doc, plans);
         if let Some(action) = self.guard.clone() {
             banner(root, "Unsaved changes", |ui| {
                 ui.label(format!("{} has changes that are not saved.", doc.title()));
@@ -263,6 +268,7 @@ impl FileRequest {
             FileAction::Save => {
                 save(doc, self);
             }
+            FileAction::Export => self.export.open(doc),
             FileAction::Quit => {
                 if let Some(p) = recovery_path() {
                     let _ = std::fs::remove_file(p);

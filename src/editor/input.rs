@@ -178,6 +178,8 @@ pub fn shortcuts(
         doc.redo();
     } else if ctrl && keys.just_pressed(KeyCode::KeyS) {
         files.request(if shift { FileAction::SaveAs } else { FileAction::Save });
+    } else if ctrl && keys.just_pressed(KeyCode::KeyE) {
+        files.request(FileAction::Export);
     } else if ctrl && keys.just_pressed(KeyCode::KeyO) {
         files.request(FileAction::Open);
     } else if ctrl && keys.just_pressed(KeyCode::KeyN) {

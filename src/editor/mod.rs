@@ -12,6 +12,7 @@
 
 pub mod camera;
 pub mod convert;
+pub mod export;
 pub mod files;
 pub mod input;
 pub mod routine_view;

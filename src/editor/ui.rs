@@ -118,7 +118,7 @@ pub fn panels(
             doc.message = None;
         }
     }
-    files.show_dialogs(&mut root, &mut doc);
+    files.show_dialogs(&mut root, &mut doc, &plans);
     egui::Panel::bottom("status").exact_size(22.0).show(&mut root, |ui| {
         let mut asks = Vec::new();
         status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }, &mut asks);
@@ -181,6 +181,9 @@ fn menu_bar(
             if ui.button("Save as…  (Ctrl+Shift+S)").clicked() {
                 files.request(super::files::FileAction::SaveAs);
             }
+            if ui.button("Export…  (Ctrl+E)").clicked() {
+                files.request(super::files::FileAction::Export);
+            }
             ui.menu_button("Open recent", |ui| {
                 let recent = files.recent.clone();
                 if recent.is_empty() {
@@ -238,6 +241,10 @@ fn menu_bar(
         ui.separator();
         ui.label(egui::RichText::new(doc.title()).strong());
         ui.label(format!("— {}", doc.world.scene.name));
+        if let Some(done) = &files.export.done {
+            ui.separator();
+            ui.colored_label(egui::Color32::from_rgb(120, 220, 120), done);
+        }
     });
 }
 
@@ -837,6 +844,7 @@ fn help(ui: &mut egui::Ui, open: &mut bool) {
             ("R", "reroll the selected primitive (a new seed; the ones before it stay)"),
             ("Ctrl+Z / Ctrl+Shift+Z", "undo / redo"),
             ("Ctrl+S / Ctrl+Shift+S / Ctrl+O", "save / save as / open"),
+            ("Ctrl+E", "export the flight (CSV, Crazyflie, Skybrush, JSON)"),
             ("F1", "this help"),
         ] {
             ui.label(egui::RichText::new(k).strong());

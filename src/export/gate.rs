@@ -30,6 +30,8 @@ pub struct GateFailure {
     pub limit: f64,
     /// Where (s from the start).
     pub t: f64,
+    /// In which primitive of the routine (0-based), where the caller knows the primitives.
+    pub primitive: Option<u32>,
 }
 
 /// The gate's verdict on one trajectory.
@@ -63,7 +65,10 @@ impl Gate {
     pub fn describe(&self) -> String {
         self.failures
             .iter()
-            .map(|f| format!("{}: {:.3} against {:.3} at t = {:.2} s", f.what, f.value, f.limit, f.t))
+            .map(|f| {
+                let place = f.primitive.map_or(String::new(), |p| format!(" (primitive {})", p + 1));
+                format!("{}: {:.3} against {:.3} at t = {:.2} s{place}", f.what, f.value, f.limit, f.t)
+            })
             .collect::<Vec<_>>()
             .join("\n")
     }
@@ -104,7 +109,7 @@ pub fn check(file: &TrajectoryFile, sim: &SimSettings) -> Gate {
     let mut failures: Vec<GateFailure> = report
         .violations
         .iter()
-        .map(|v| GateFailure { what: v.constraint.clone(), value: v.value, limit: v.limit, t: v.t })
+        .map(|v| GateFailure { what: v.constraint.clone(), value: v.value, limit: v.limit, t: v.t, primitive: None })
         .collect();
     let flight = fly_trajectory(&file.vehicle, &file.trajectory, sim);
     match &flight {
@@ -113,6 +118,7 @@ pub fn check(file: &TrajectoryFile, sim: &SimSettings) -> Gate {
             value: f64::INFINITY,
             limit: TRACK_POSITION_M,
             t: 0.0,
+            primitive: None,
         }),
         Some(r) => {
             let worst = |f: &dyn Fn(&crate::sim::SimSample) -> f64| {
@@ -128,6 +134,7 @@ pub fn check(file: &TrajectoryFile, sim: &SimSettings) -> Gate {
                     value: r.max_att_error_deg.max(att),
                     limit: TRACK_ATTITUDE_DEG,
                     t: t_att,
+                    primitive: None,
                 });
             }
             let (pos, t_pos) = worst(&|s| s.pos_error);
@@ -137,6 +144,7 @@ pub fn check(file: &TrajectoryFile, sim: &SimSettings) -> Gate {
                     value: r.max_pos_error.max(pos),
                     limit: TRACK_POSITION_M,
                     t: t_pos,
+                    primitive: None,
                 });
             }
         }

@@ -22,8 +22,9 @@ use std::path::Path;
 use crate::io::{FileError, write_atomic};
 use crate::optim::{TRAJECTORY_FORMAT, TrajectoryFile};
 
-/// Export formats (`aerodm export --format`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+/// Export formats (`aerodm export --format`; a routine's last export names one in lowercase).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Format {
     /// Full-state CSV.
     Csv,
@@ -33,6 +34,50 @@ pub enum Format {
     Skyc,
     /// aerodm JSON.
     Json,
+}
+
+impl Format {
+    /// Every format, in menu order.
+    pub const ALL: [Format; 4] = [Format::Csv, Format::Crazyflie, Format::Skyc, Format::Json];
+
+    /// The file-name ending of the format (after the dot).
+    pub fn extension(self) -> &'static str {
+        match self {
+            Format::Csv => "csv",
+            Format::Crazyflie => "cf.csv",
+            Format::Skyc => "skyc",
+            Format::Json => "traj.json",
+        }
+    }
+
+    /// What a person calls it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Format::Csv => "Full-state CSV",
+            Format::Crazyflie => "Crazyflie polynomial CSV",
+            Format::Skyc => "Skybrush show (.skyc)",
+            Format::Json => "aerodm trajectory JSON",
+        }
+    }
+
+    /// `name` with the format's ending in place of any export ending it has (`show.cf.csv` →
+    /// `show.skyc`); a name with no ending gets one.
+    pub fn file_name(self, name: &str) -> String {
+        let mut stem = name;
+        // The longest known ending first (`cf.csv` before `csv`).
+        let mut ends: Vec<&str> = Format::ALL.iter().map(|f| f.extension()).collect();
+        ends.push("json");
+        ends.sort_by_key(|e| std::cmp::Reverse(e.len()));
+        for e in ends {
+            if let Some(s) = stem.strip_suffix(e).and_then(|s| s.strip_suffix('.'))
+                && !s.is_empty()
+            {
+                stem = s;
+                break;
+            }
+        }
+        format!("{stem}.{}", self.extension())
+    }
 }
 
 /// Options of the writers.

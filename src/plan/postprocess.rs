@@ -520,6 +520,49 @@ pub struct PostResult {
     pub vehicle: Quadrotor,
 }
 
+impl PostResult {
+    /// The trajectory file of the result (what `aerodm postprocess` and `aerodm plan` write): its
+    /// trajectory, the vehicle it was judged for, the optimizer's report, the problem and `seed`.
+    pub fn trajectory_file(&self, seed: Option<u64>) -> crate::optim::TrajectoryFile {
+        let mut tf =
+            crate::optim::TrajectoryFile::new(self.vehicle, self.trajectory.clone(), self.report.optimizer.clone())
+                .with_problem(self.problem.clone());
+        tf.seed = seed;
+        tf
+    }
+
+    /// Its trajectory file ([`Self::trajectory_file`]) and the export gate's verdict on it
+    /// ([`crate::export::gate::check`]: the limits re-checked, the flight simulated with `sim`),
+    /// with what the gate cannot see alone (the clearance to the venue's exact geometry) from
+    /// this report, and each failure's primitive.
+    pub fn gate(
+        &self,
+        seed: Option<u64>,
+        sim: &crate::sim::SimSettings,
+    ) -> (crate::optim::TrajectoryFile, crate::export::gate::Gate) {
+        use crate::export::gate::GateFailure;
+        let file = self.trajectory_file(seed);
+        let mut g = crate::export::gate::check(&file, sim);
+        for f in &self.report.failures {
+            if !g.failures.iter().any(|h| h.what == f.constraint) {
+                g.push(GateFailure {
+                    what: f.constraint.clone(),
+                    value: f.value,
+                    limit: f.limit,
+                    t: f.t,
+                    primitive: None,
+                });
+            }
+        }
+        // The primitive of a time: the last whose span starts at or before it.
+        let spans = &self.report.primitives;
+        for f in &mut g.failures {
+            f.primitive = spans.iter().rev().find(|s| s.t[0] <= f.t + 1e-9).or(spans.first()).and_then(|s| s.primitive);
+        }
+        (file, g)
+    }
+}
+
 /// Post-processing in one venue. The corridor builder holds the venue's obstacle samples
 /// (built once per venue with [`CorridorBuilder::new`] and `settings.corridor`).
 pub struct PostProcessor<'a, 'w> {

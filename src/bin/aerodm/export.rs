@@ -101,6 +101,7 @@ fn prepare(a: &ExportArgs) -> Result<(TrajectoryFile, Gate)> {
                         value: c.min_clearance,
                         limit: radius,
                         t: hit.t,
+                        primitive: None,
                     });
                 }
             }
@@ -120,15 +121,7 @@ fn prepare(a: &ExportArgs) -> Result<(TrajectoryFile, Gate)> {
                 crate::postprocess::print_post(&p.result, p.frames.positions.len());
                 (p.result, Some(p.routine.seed))
             };
-            let file = crate::postprocess::trajectory_file(&result, seed);
-            let mut g = gate::check(&file, &sim);
-            // The venue's verdicts the gate cannot make alone (the clearance to the exact
-            // geometry); the limits it re-checked itself.
-            for f in &result.report.failures {
-                if !g.failures.iter().any(|h| h.what == f.constraint) {
-                    g.push(GateFailure { what: f.constraint.clone(), value: f.value, limit: f.limit, t: f.t });
-                }
-            }
+            let (file, g) = result.gate(seed, &sim);
             Ok((file, g))
         }
     }

@@ -10,7 +10,6 @@ use aerodm::base::FramesFile;
 use aerodm::corridor::CorridorBuilder;
 use aerodm::flight::Quadrotor;
 use aerodm::io::{read_json, write_json};
-use aerodm::optim::TrajectoryFile;
 use aerodm::plan::{LabeledFrames, PostProcessor, PostSettings};
 use aerodm::world::World;
 
@@ -155,15 +154,6 @@ pub fn print_post(res: &aerodm::plan::PostResult, n_frames: usize) {
     }
 }
 
-/// The trajectory file of a post-processing result: its trajectory, the vehicle it was judged
-/// for, the optimizer's report and the problem, and the seed.
-pub fn trajectory_file(res: &aerodm::plan::PostResult, seed: Option<u64>) -> TrajectoryFile {
-    let mut tf = TrajectoryFile::new(res.vehicle, res.trajectory.clone(), res.report.optimizer.clone())
-        .with_problem(res.problem.clone());
-    tf.seed = seed;
-    tf
-}
-
 /// Writes the trajectory if it passed (or `keep_failed`); exit code 2 if it did not pass.
 pub fn write_post(
     res: &aerodm::plan::PostResult,
@@ -174,7 +164,7 @@ pub fn write_post(
 ) -> Result<ExitCode> {
     let r = &res.report;
     if r.passed || keep_failed {
-        write_json(output, &trajectory_file(res, seed), overwrite)?;
+        write_json(output, &res.trajectory_file(seed), overwrite)?;
     }
     if r.passed {
         eprintln!("passed every check; wrote {}", output.display());
