@@ -811,5 +811,15 @@ mod tests {
         let p = dir.path().join("ok.json");
         std::fs::write(&p, &good).unwrap();
         assert_eq!(Routine::load(&p, &lib).unwrap(), routine());
+        // The last export travels with the routine; a format no writer has is named.
+        let mut r = routine();
+        r.export = Some(ExportTarget { format: crate::export::Format::Crazyflie, path: "out/show.cf.csv".into() });
+        let text = serde_json::to_string_pretty(&r).unwrap();
+        assert!(text.contains("\"format\": \"crazyflie\""), "{text}");
+        std::fs::write(&p, &text).unwrap();
+        assert_eq!(Routine::load(&p, &lib).unwrap(), r);
+        std::fs::write(&p, text.replace("\"crazyflie\"", "\"mp4\"")).unwrap();
+        let e = Routine::load(&p, &lib).unwrap_err().to_string();
+        assert!(e.contains("ok.json") && e.contains("mp4") && e.contains("skyc"), "{e}");
     }
 }

@@ -68,21 +68,26 @@ pub struct SimSettings {
 
 impl Default for SimSettings {
     fn default() -> Self {
-        SimSettings {
-            dt: 5e-4,
-            k_p: 16.0,
-            k_v: 8.0,
-            k_r: 12.0,
-            k_omega: 60.0,
-            motor_tau: 0.02,
-            rate_limit_factor: 2.0,
-            thrust_headroom: 1.25,
-            record_every: 20,
-            yaw_weight: Some(0.4),
-            angular_acc_feedforward: true,
-            feedforward_lead: true,
-        }
+        SimSettings::DEFAULT
     }
+}
+
+impl SimSettings {
+    /// The default settings (a `const`, for settings made from them at compile time).
+    pub const DEFAULT: SimSettings = SimSettings {
+        dt: 5e-4,
+        k_p: 16.0,
+        k_v: 8.0,
+        k_r: 12.0,
+        k_omega: 60.0,
+        motor_tau: 0.02,
+        rate_limit_factor: 2.0,
+        thrust_headroom: 1.25,
+        record_every: 20,
+        yaw_weight: Some(0.4),
+        angular_acc_feedforward: true,
+        feedforward_lead: true,
+    };
 }
 
 /// One recorded instant.

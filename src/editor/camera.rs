@@ -134,11 +134,18 @@ pub fn update_camera(
     doc: Res<Doc>,
     plans: Res<Plans>,
     playback: Res<Playback>,
+    mut check: ResMut<super::check::FlightCheck>,
 ) {
     let Ok((mut o, mut tf)) = cams.single_mut() else { return };
     if let Some(p) = req.0.take() {
         let (lo, hi) = routine_box(&doc, &plans);
         *o = Orbit::framing(lo, hi, p);
+    }
+    // A violation clicked in the flight check: look at it from close by.
+    if let Some(f) = check.focus.take() {
+        o.focus = f;
+        o.follow = false;
+        o.distance = o.distance.min(8.0);
     }
     if o.follow
         && let Some(post) = &plans.post

@@ -375,7 +375,7 @@ impl ExportBar {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     //! The export bar driven as a designer would (egui_kittest: widgets found by their labels),
     //! on a real planned flight; the files checked after.
     use std::sync::{Arc, OnceLock};
@@ -410,7 +410,7 @@ mod tests {
 
     /// One power loop in the room, planned as the editor's optimizer layouts plan it (once per
     /// test run).
-    fn planned() -> &'static (Arc<World>, PostResult) {
+    pub(crate) fn planned() -> &'static (Arc<World>, PostResult) {
         static PLANNED: OnceLock<(Arc<World>, PostResult)> = OnceLock::new();
         PLANNED.get_or_init(|| {
             use crate::plan::preview::{PreviewSettings, frames, plan_primitives, post_process_frames};

@@ -158,6 +158,7 @@ pub fn shortcuts(
     mut view: ResMut<ViewOptions>,
     mut view_req: ResMut<ViewRequest>,
     mut files: ResMut<FileRequest>,
+    mut check: ResMut<super::check::FlightCheck>,
     mut close: MessageReader<WindowCloseRequested>,
 ) {
     if close.read().count() > 0 {
@@ -189,6 +190,9 @@ pub fn shortcuts(
     }
     if ctrl {
         return;
+    }
+    if keys.just_pressed(KeyCode::KeyC) {
+        check.open = !check.open;
     }
     if keys.just_pressed(KeyCode::Delete) || keys.just_pressed(KeyCode::Backspace) {
         delete_selected(&mut doc, &mut sel);

@@ -11,6 +11,7 @@
 //! is drawn from it.
 
 pub mod camera;
+pub mod check;
 pub mod convert;
 pub mod export;
 pub mod files;
@@ -73,6 +74,7 @@ impl Plugin for CorePlugin {
             .init_resource::<Playback>()
             .init_resource::<ViewOptions>()
             .init_resource::<ViewRequest>()
+            .init_resource::<check::FlightCheck>()
             .configure_sets(
                 Update,
                 (EditorSet::Input, EditorSet::Files, EditorSet::Camera, EditorSet::Plan, EditorSet::Draw).chain(),
@@ -123,7 +125,9 @@ impl Plugin for PlanningPlugin {
     fn build(&self, app: &mut App) {
         app.add_systems(
             Update,
-            (state::apply_planner_commands, state::request_plans, state::receive_plans).chain().in_set(EditorSet::Plan),
+            (state::apply_planner_commands, state::request_plans, state::receive_plans, check::update_check)
+                .chain()
+                .in_set(EditorSet::Plan),
         );
     }
 }

@@ -38,7 +38,7 @@ pub struct RoutineViewPlugin;
 impl Plugin for RoutineViewPlugin {
     fn build(&self, app: &mut App) {
         app.add_systems(Startup, spawn_drone)
-            .add_systems(Update, (draw_routine, move_drone).in_set(super::EditorSet::Draw));
+            .add_systems(Update, (draw_routine, move_drone, super::check::draw_ghost).in_set(super::EditorSet::Draw));
     }
 }
 

@@ -82,6 +82,7 @@ pub fn panels(
     mut cams: Query<&mut Camera, With<ViewportCamera>>,
     windows: Query<&Window, With<PrimaryWindow>>,
     mut drag_id: Local<u64>,
+    mut check: ResMut<super::check::FlightCheck>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?.clone();
     let mut root = egui::Ui::new(
@@ -106,8 +107,10 @@ pub fn panels(
     } else {
         root.painter().rect_filled(full, 0.0, fill);
     }
-    egui::Panel::top("menu")
-        .show(&mut root, |ui| menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files));
+    egui::Panel::top("menu").show(&mut root, |ui| {
+        menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files);
+        check_toggle(ui, &mut check);
+    });
     if let Some(msg) = doc.message.clone() {
         let mut dismiss = false;
         super::files::banner(&mut root, "Problem", |ui| {
@@ -126,7 +129,13 @@ pub fn panels(
     });
     egui::Panel::bottom("timeline")
         .exact_size(240.0)
-        .show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback));
+        .show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback, check.current(&plans)));
+    if check.open {
+        egui::Panel::right("flight check")
+            .resizable(true)
+            .default_size(380.0)
+            .show(&mut root, |ui| super::check::panel(ui, &mut check, &plans, &mut playback));
+    }
     egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| {
         let mut asks = Vec::new();
         side_panel(ui, &mut doc, &plans, (&planner, &mut asks), &mut sel, &mut drag_id);
@@ -512,7 +521,21 @@ fn xyz(ui: &mut egui::Ui, id: &str, v: &mut [f64; 3], drag_id: &mut u64) -> bool
     changed
 }
 
-fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection, playback: &mut Playback) {
+/// The flight check's switch, at the right end of the menu bar (also View → Flight check, C).
+fn check_toggle(ui: &mut egui::Ui, check: &mut super::check::FlightCheck) {
+    ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+        ui.toggle_value(&mut check.open, "Flight check  (C)");
+    });
+}
+
+fn bottom_panel(
+    ui: &mut egui::Ui,
+    doc: &Doc,
+    plans: &Plans,
+    sel: &mut Selection,
+    playback: &mut Playback,
+    sim: Option<&crate::sim::SimResult>,
+) {
     let total = plans.duration();
     // Playback controls.
     ui.horizontal(|ui| {
@@ -601,7 +624,8 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
     };
     let band = egui::Color32::from_rgba_unmultiplied(255, 90, 80, 150);
     let h = (ui.available_height() - 8.0).max(60.0);
-    let w = (ui.available_width() / 3.0 - 8.0).max(100.0);
+    let n_plots = if sim.is_some() { 4.0 } else { 3.0 };
+    let w = (ui.available_width() / n_plots - 8.0).max(100.0);
     let mut set_t: Option<f64> = None;
     ui.horizontal(|ui| {
         let plot = |id: &str, label: &str| {
@@ -653,6 +677,35 @@ fn bottom_panel(ui: &mut egui::Ui, doc: &Doc, plans: &Plans, sel: &mut Selection
             });
         if r.response.clicked() || r.response.dragged() {
             set_t = r.inner.map(|c| c.x);
+        }
+        // The simulated flight's tracking error against the export gate's limits.
+        if let Some(sim) = sim {
+            use crate::export::gate::{TRACK_ATTITUDE_DEG, TRACK_POSITION_M};
+            let pts = |f: &dyn Fn(&crate::sim::SimSample) -> f64| -> PlotPoints<'static> {
+                // Every step is recorded; a point every 10 ms draws it.
+                sim.samples.iter().step_by(20).map(|s| [s.t, f(s)]).collect::<Vec<_>>().into()
+            };
+            let r = plot("tracking", "tracking error (° / cm)")
+                .include_y(0.0)
+                .include_y(TRACK_ATTITUDE_DEG * 1.1)
+                .legend(egui_plot::Legend::default().position(egui_plot::Corner::LeftTop))
+                .show(ui, |p| {
+                    p.line(
+                        Line::new("attitude (°)", pts(&|s| s.att_error_deg))
+                            .color(egui::Color32::from_rgb(255, 140, 240)),
+                    );
+                    p.line(
+                        Line::new("position (cm)", pts(&|s| s.pos_error * 100.0))
+                            .color(egui::Color32::from_rgb(140, 240, 200)),
+                    );
+                    p.hline(HLine::new("", TRACK_ATTITUDE_DEG).color(band));
+                    p.hline(HLine::new("", TRACK_POSITION_M * 100.0).color(band));
+                    p.vline(VLine::new("", playback.t).color(egui::Color32::WHITE));
+                    p.pointer_coordinate()
+                });
+            if r.response.clicked() || r.response.dragged() {
+                set_t = r.inner.map(|c| c.x);
+            }
         }
     });
     if let Some(t) = set_t {
@@ -845,6 +898,7 @@ fn help(ui: &mut egui::Ui, open: &mut bool) {
             ("Ctrl+Z / Ctrl+Shift+Z", "undo / redo"),
             ("Ctrl+S / Ctrl+Shift+S / Ctrl+O", "save / save as / open"),
             ("Ctrl+E", "export the flight (CSV, Crazyflie, Skybrush, JSON)"),
+            ("C", "the flight check: every limit, the simulated flight, the violations"),
             ("F1", "this help"),
         ] {
             ui.label(egui::RichText::new(k).strong());
@@ -1087,7 +1141,7 @@ mod tests {
         let mut h = Harness::builder().with_size(egui::vec2(900.0, 400.0)).build_ui_state(
             move |ui, st: &mut State| {
                 egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, &st.doc, &st.plans, None, &mut st.asks));
-                bottom_panel(ui, &st.doc, &st.plans, &mut st.sel, &mut playback);
+                bottom_panel(ui, &st.doc, &st.plans, &mut st.sel, &mut playback, None);
             },
             st,
         );
