@@ -170,6 +170,9 @@ pub struct CaseResult {
     pub max_key_error_deg: f64,
     /// Smallest clearance (m).
     pub min_clearance: f64,
+    /// Smallest and largest single-rotor thrust (N) the flight asks for.
+    #[serde(default)]
+    pub rotor_thrust: [f64; 2],
     /// Fidelity to the clean frames: the trajectory at each frame's time (mapped through the
     /// optimized piece times) against the frame — largest and median position deviation (m)
     /// and thrust-axis deviation (deg).
@@ -343,6 +346,7 @@ pub fn run_case(
         attempts: 0,
         max_key_error_deg: 0.0,
         min_clearance: 0.0,
+        rotor_thrust: [0.0, 0.0],
         fidelity: None,
         keyframes: 0,
         polytopes: 0,
@@ -380,6 +384,7 @@ pub fn run_case(
             out.attempts = r.attempts.len();
             out.max_key_error_deg = r.whole.max_key_error_deg;
             out.min_clearance = r.whole.min_clearance;
+            out.rotor_thrust = r.whole.rotor_thrust;
             out.keyframes = r.attempts.last().map_or(0, |a| a.keyframes);
             out.polytopes = res.corridor.polytopes.len();
             out.fidelity = Some(fidelity(&res.trajectory, &res.waypoint_frames, &pos, &rot, quad.gravity));
@@ -457,6 +462,7 @@ pub fn render(
     skipped: &[(String, String, usize)],
     settings: &PostSettings,
     ex: &ExperimentSettings,
+    quad: &Quadrotor,
     seconds: f64,
 ) -> String {
     use std::fmt::Write;
@@ -477,6 +483,18 @@ pub fn render(
         settings.thrust_floor,
         cases.len(),
         seconds
+    );
+    let _ = writeln!(
+        s,
+        "Checked on every case, at every check sample of the flight and against the vehicle's own limits: speed ≤ {} m/s, collective thrust {}–{} m/s², |ω_xy| ≤ {} and |ω_z| ≤ {} rad/s (each +{:.0} %), every single-rotor thrust within [0, {}] N (no tolerance: Euler's equation with the flown attitude's rates and angular acceleration, the X frame's allocation, arm {} m), the clearance to the exact geometry ≥ the drone radius, the corridor, the key attitudes and the attitude's continuity.\n",
+        quad.v_max,
+        quad.thrust_min,
+        quad.thrust_max,
+        quad.omega_xy_max,
+        quad.omega_z_max,
+        settings.optim.limit_tolerance * 100.0,
+        quad.rotor_thrust_max,
+        quad.arm_length,
     );
     let errors: Vec<&CaseResult> = cases.iter().filter(|c| c.error.is_some()).collect();
     let _ = writeln!(
@@ -538,6 +556,20 @@ pub fn render(
         keys.iter().copied().fold(0.0, f64::max),
         stats(clear.clone()).median,
         clear.iter().copied().fold(f64::INFINITY, f64::min),
+    );
+    // The rotors, over every case that ran (passed or not).
+    let rotor_max = quad.rotor_thrust_max;
+    let in_range = ran.iter().filter(|c| c.rotor_thrust[0] >= 0.0 && c.rotor_thrust[1] <= rotor_max).count();
+    let rotor_failed =
+        ran.iter().filter(|c| c.post.failed.iter().any(|f| f == crate::optim::report::ROTOR_THRUST)).count();
+    let _ = writeln!(
+        s,
+        "Rotors: every single-rotor thrust within [0, {rotor_max}] N at every check sample in {in_range} of {} cases ({}); over all cases the rotors ran {:.2}–{:.2} N; {rotor_failed} case{} failed on the rotors.\n",
+        ran.len(),
+        pct(in_range, ran.len()),
+        ran.iter().map(|c| c.rotor_thrust[0]).fold(f64::INFINITY, f64::min),
+        ran.iter().map(|c| c.rotor_thrust[1]).fold(f64::NEG_INFINITY, f64::max),
+        if rotor_failed == 1 { "" } else { "s" },
     );
     let fp: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_pos)).collect();
     let fa: Vec<f64> = ran.iter().filter(|c| c.post.passed).filter_map(|c| c.fidelity.map(|f| f.max_att_deg)).collect();

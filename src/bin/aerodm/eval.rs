@@ -129,7 +129,7 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
     });
     let skipped: Vec<(String, String, usize)> =
         skipped.into_iter().map(|(v, m, k)| (worlds[v].0.clone(), m, k)).collect();
-    let md = render(&cases, &skipped, &settings, &ex, t.elapsed().as_secs_f64());
+    let md = render(&cases, &skipped, &settings, &ex, &quad, t.elapsed().as_secs_f64());
     aerodm::io::write_atomic(&a.output, md.as_bytes(), true)?;
     if let Some(j) = &a.json {
         write_json(j, &cases, true)?;
