@@ -1,4 +1,4 @@
-//! The flight check (the "Flight check" switch at the right of the menu bar, or C): the
+//! The flight check (the "Flight check" switch at the right of the menu bar, View, or C): the
 //! current flight's feasibility report whole and per primitive — speed, thrust, body rates, rotor thrust, clearance, key attitudes,
 //! each against its limit — and its simulated flight ([`crate::sim::fly_trajectory`] with the
 //! default controller, run on its own thread whenever the flight changes), with the tracking

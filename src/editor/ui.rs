@@ -107,10 +107,8 @@ pub fn panels(
     } else {
         root.painter().rect_filled(full, 0.0, fill);
     }
-    egui::Panel::top("menu").show(&mut root, |ui| {
-        menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files);
-        check_toggle(ui, &mut check);
-    });
+    egui::Panel::top("menu")
+        .show(&mut root, |ui| menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files, &mut check));
     if let Some(msg) = doc.message.clone() {
         let mut dismiss = false;
         super::files::banner(&mut root, "Problem", |ui| {
@@ -175,6 +173,7 @@ fn menu_bar(
     view: &mut ViewOptions,
     view_req: &mut ViewRequest,
     files: &mut FileRequest,
+    check: &mut super::check::FlightCheck,
 ) {
     egui::MenuBar::new().ui(ui, |ui| {
         ui.menu_button("File", |ui| {
@@ -238,6 +237,8 @@ fn menu_bar(
             if ui.button("Frame the routine  (F)").clicked() {
                 view_req.0 = Some(Preset::Perspective);
             }
+            ui.checkbox(&mut check.open, "Flight check  (C)");
+            ui.checkbox(&mut check.ghost, "Simulated ghost");
             ui.separator();
             ui.radio_value(&mut view.color_by, ColorBy::Speed, "Colour path by speed");
             ui.radio_value(&mut view.color_by, ColorBy::Clearance, "Colour path by clearance");
@@ -254,6 +255,10 @@ fn menu_bar(
             ui.separator();
             ui.colored_label(egui::Color32::from_rgb(120, 220, 120), done);
         }
+        // The flight check's switch at the right end.
+        ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+            ui.toggle_value(&mut check.open, "Flight check  (C)");
+        });
     });
 }
 
@@ -519,13 +524,6 @@ fn xyz(ui: &mut egui::Ui, id: &str, v: &mut [f64; 3], drag_id: &mut u64) -> bool
         }
     });
     changed
-}
-
-/// The flight check's switch, at the right end of the menu bar (also View → Flight check, C).
-fn check_toggle(ui: &mut egui::Ui, check: &mut super::check::FlightCheck) {
-    ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
-        ui.toggle_value(&mut check.open, "Flight check  (C)");
-    });
 }
 
 fn bottom_panel(
@@ -986,6 +984,7 @@ mod tests {
         view: ViewOptions,
         view_req: ViewRequest,
         files: FileRequest,
+        check: super::super::check::FlightCheck,
         planner: super::super::state::Planner,
         /// What the panels asked of the planner.
         asks: Vec<super::super::state::PlannerCommand>,
@@ -1007,6 +1006,7 @@ mod tests {
             view: ViewOptions::default(),
             view_req: ViewRequest::default(),
             files: FileRequest::default(),
+            check: Default::default(),
             planner: super::super::state::Planner::default(),
             asks: Vec::new(),
         }
@@ -1016,7 +1016,7 @@ mod tests {
         Harness::builder().with_size(egui::vec2(900.0, 900.0)).build_ui_state(
             |ui, st: &mut State| {
                 egui::Panel::top("menu").show(ui, |ui| {
-                    menu_bar(ui, &mut st.doc, &mut st.sel, &mut st.view, &mut st.view_req, &mut st.files)
+                    menu_bar(ui, &mut st.doc, &mut st.sel, &mut st.view, &mut st.view_req, &mut st.files, &mut st.check)
                 });
                 side_panel(ui, &mut st.doc, &st.plans, (&st.planner, &mut st.asks), &mut st.sel, &mut st.drag_id);
             },
