@@ -350,9 +350,12 @@ pub fn panel(ui: &mut egui::Ui, check: &mut FlightCheck, plans: &Plans, playback
     });
 }
 
-/// Simulates each new flight (its own thread) and takes the answers.
+/// Simulates each new flight (its own thread) and takes the answers, while the check or its
+/// ghost is shown.
 pub fn update_check(mut check: ResMut<FlightCheck>, plans: Res<Plans>) {
-    check.update(&plans);
+    if check.open || check.ghost {
+        check.update(&plans);
+    }
 }
 
 /// The simulated drone at the playback time, beside the planned one: a ring and a line to

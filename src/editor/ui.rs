@@ -127,7 +127,11 @@ pub fn panels(
     });
     egui::Panel::bottom("timeline")
         .exact_size(240.0)
-        .show(&mut root, |ui| bottom_panel(ui, &doc, &plans, &mut sel, &mut playback, check.current(&plans)));
+        .show(&mut root, |ui| {
+            // The tracking plot while the flight check (or its ghost) is on.
+            let sim = if check.open || check.ghost { check.current(&plans) } else { None };
+            bottom_panel(ui, &doc, &plans, &mut sel, &mut playback, sim)
+        });
     if check.open {
         egui::Panel::right("flight check")
             .resizable(true)
