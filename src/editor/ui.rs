@@ -125,13 +125,11 @@ pub fn panels(
         status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }, &mut asks);
         to_planner.write_batch(asks);
     });
-    egui::Panel::bottom("timeline")
-        .exact_size(240.0)
-        .show(&mut root, |ui| {
-            // The tracking plot while the flight check (or its ghost) is on.
-            let sim = if check.open || check.ghost { check.current(&plans) } else { None };
-            bottom_panel(ui, &doc, &plans, &mut sel, &mut playback, sim)
-        });
+    egui::Panel::bottom("timeline").exact_size(240.0).show(&mut root, |ui| {
+        // The tracking plot while the flight check (or its ghost) is on.
+        let sim = if check.open || check.ghost { check.current(&plans) } else { None };
+        bottom_panel(ui, &doc, &plans, &mut sel, &mut playback, sim)
+    });
     if check.open {
         egui::Panel::right("flight check")
             .resizable(true)
