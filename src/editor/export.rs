@@ -97,7 +97,8 @@ impl ExportBar {
         if let Some(last) = &doc.routine.export {
             self.format = Some(last.format);
             self.path = last.path.display().to_string();
-        } else if self.path.is_empty() {
+        } else {
+            // This document's own default (not a path typed for another one).
             let format = self.format.unwrap_or(Format::Skyc);
             self.format = Some(format);
             let stem = doc.path.as_ref().and_then(|p| p.file_stem()).map_or_else(
