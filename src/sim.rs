@@ -124,6 +124,33 @@ pub struct SimResult {
     pub samples: Vec<SimSample>,
 }
 
+/// The largest recorded tracking errors over a time span, each with when it occurs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tracking {
+    /// Largest attitude error (deg) and its time (s).
+    pub attitude: (f64, f64),
+    /// Largest position error (m) and its time (s).
+    pub position: (f64, f64),
+}
+
+impl SimResult {
+    /// The largest attitude and position errors among the samples recorded within `[t0, t1]`
+    /// (`None` if none was).
+    pub fn tracking_between(&self, t0: f64, t1: f64) -> Option<Tracking> {
+        let mut out: Option<Tracking> = None;
+        for s in self.samples.iter().filter(|s| s.t >= t0 - 1e-9 && s.t <= t1 + 1e-9) {
+            let o = out.get_or_insert(Tracking { attitude: (s.att_error_deg, s.t), position: (s.pos_error, s.t) });
+            if s.att_error_deg > o.attitude.0 {
+                o.attitude = (s.att_error_deg, s.t);
+            }
+            if s.pos_error > o.position.0 {
+                o.position = (s.pos_error, s.t);
+            }
+        }
+        out
+    }
+}
+
 fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
     Vector3::new(m[(2, 1)], m[(0, 2)], m[(1, 0)])
 }

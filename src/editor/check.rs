@@ -17,7 +17,7 @@ use nalgebra::Vector3;
 use super::state::{Plans, Playback};
 use crate::export::gate::{TRACK_ATTITUDE_DEG, TRACK_POSITION_M};
 use crate::plan::{FeasibilityReport, PostResult};
-use crate::sim::{SimResult, SimSettings};
+use crate::sim::{SimResult, SimSettings, Tracking};
 
 /// The simulation of the check: the default controller ([`SimSettings::default`], what `aerodm
 /// simulate` and the export gate fly), every step recorded.
@@ -94,31 +94,6 @@ impl FlightCheck {
             self.job = Some((want, Mutex::new(rx)));
         }
     }
-}
-
-/// Tracking error of the simulated flight over a time span: the largest attitude error (deg)
-/// and position error (m), and when each occurs.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Tracking {
-    /// Largest attitude error (deg) and its time (s).
-    pub attitude: (f64, f64),
-    /// Largest position error (m) and its time (s).
-    pub position: (f64, f64),
-}
-
-/// The tracking error of `sim` within `[t0, t1]`.
-pub fn tracking(sim: &SimResult, t0: f64, t1: f64) -> Option<Tracking> {
-    let mut out: Option<Tracking> = None;
-    for s in sim.samples.iter().filter(|s| s.t >= t0 - 1e-9 && s.t <= t1 + 1e-9) {
-        let o = out.get_or_insert(Tracking { attitude: (s.att_error_deg, s.t), position: (s.pos_error, s.t) });
-        if s.att_error_deg > o.attitude.0 {
-            o.attitude = (s.att_error_deg, s.t);
-        }
-        if s.pos_error > o.position.0 {
-            o.position = (s.pos_error, s.t);
-        }
-    }
-    out
 }
 
 /// One line of the limits table: what, the value, the limit, whether it holds.
@@ -234,7 +209,7 @@ pub fn violations(post: &PostResult, sim: Option<&SimResult>) -> Vec<Violation> 
         .collect();
     if let Some(sim) = sim {
         for p in &r.primitives {
-            let Some(tr) = tracking(sim, p.t[0], p.t[1]) else { continue };
+            let Some(tr) = sim.tracking_between(p.t[0], p.t[1]) else { continue };
             let prim = p.primitive.unwrap_or(0);
             if tr.attitude.0 > TRACK_ATTITUDE_DEG {
                 out.push(Violation {
@@ -328,12 +303,12 @@ pub fn panel(ui: &mut egui::Ui, check: &mut FlightCheck, plans: &Plans, playback
             }
             ui.separator();
         }
-        let whole_track = sim.as_ref().and_then(|s| tracking(s, 0.0, post.trajectory.duration()));
+        let whole_track = sim.as_ref().and_then(|s| s.tracking_between(0.0, post.trajectory.duration()));
         ui.label(egui::RichText::new(format!("Whole flight, {:.1} s", post.trajectory.duration())).strong());
         table(ui, "check whole", &rows(&r.whole, &r.limits, whole_track.as_ref()));
         for p in &r.primitives {
             let i = p.primitive.unwrap_or(0);
-            let track = sim.as_ref().and_then(|s| tracking(s, p.t[0], p.t[1]));
+            let track = sim.as_ref().and_then(|s| s.tracking_between(p.t[0], p.t[1]));
             let rs = rows(p, &r.limits, track.as_ref());
             let bad = rs.iter().filter(|r| !r.ok).count();
             let title = format!(
@@ -416,7 +391,7 @@ mod tests {
         assert!(mine.samples.len() > direct.samples.len() * 19, "every step recorded");
         // The rows are the report's figures, judged as the report judges them.
         let r = &post.report;
-        let whole = tracking(mine, 0.0, post.trajectory.duration()).unwrap();
+        let whole = mine.tracking_between(0.0, post.trajectory.duration()).unwrap();
         assert_eq!((whole.attitude.0, whole.position.0), (direct.max_att_error_deg, direct.max_pos_error));
         let rows_whole = rows(&r.whole, &r.limits, Some(&whole));
         assert_eq!(rows_whole[0].value, format!("{:.2} m/s", r.whole.max_speed));

@@ -121,13 +121,9 @@ pub fn check(file: &TrajectoryFile, sim: &SimSettings) -> Gate {
             primitive: None,
         }),
         Some(r) => {
-            let worst = |f: &dyn Fn(&crate::sim::SimSample) -> f64| {
-                r.samples
-                    .iter()
-                    .map(|s| (f(s), s.t))
-                    .fold((f64::NEG_INFINITY, 0.0), |a, b| if b.0 > a.0 { b } else { a })
-            };
-            let (att, t_att) = worst(&|s| s.att_error_deg);
+            // When: the worst recorded sample (the maxima are over every step).
+            let worst = r.tracking_between(f64::NEG_INFINITY, f64::INFINITY);
+            let (att, t_att) = worst.map_or((f64::NEG_INFINITY, 0.0), |w| w.attitude);
             if r.max_att_error_deg > TRACK_ATTITUDE_DEG {
                 failures.push(GateFailure {
                     what: "simulated attitude error (deg)".into(),
@@ -137,7 +133,7 @@ pub fn check(file: &TrajectoryFile, sim: &SimSettings) -> Gate {
                     primitive: None,
                 });
             }
-            let (pos, t_pos) = worst(&|s| s.pos_error);
+            let (pos, t_pos) = worst.map_or((f64::NEG_INFINITY, 0.0), |w| w.position);
             if r.max_pos_error > TRACK_POSITION_M {
                 failures.push(GateFailure {
                     what: "simulated position error (m)".into(),
