@@ -28,6 +28,23 @@ pub struct Start {
     /// Heading (rad, from +x towards +y).
     #[serde(default)]
     pub yaw: f64,
+    /// Seconds to hover at the start before the first primitive (0 when absent): part of the
+    /// flight in every export, so a show can begin on its music's cue.
+    #[serde(default, skip_serializing_if = "is_zero_f")]
+    pub delay: f64,
+}
+
+impl Start {
+    /// At `pos` heading `yaw`, with no delay.
+    pub fn at(pos: [f64; 3], yaw: f64) -> Start {
+        Start { pos, yaw, delay: 0.0 }
+    }
+
+    /// The same place and heading (what the flight's frames depend on; the delay only adds a
+    /// hover before them).
+    pub fn same_place(&self, other: &Start) -> bool {
+        self.pos == other.pos && self.yaw == other.yaw
+    }
 }
 
 /// One primitive of a routine: fly a maneuver and arrive at a target.
@@ -50,17 +67,42 @@ pub struct Primitive {
     /// samples for this primitive alone (*Reroll* changes it; 0 when absent).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub seed: u64,
+    /// Seconds to hover after this primitive before the next one (0 when absent): the drone
+    /// comes to rest after its target (the layouts stop at the target, the model's frames brake
+    /// straight on beyond it), holds exactly still for this long, and the next primitive starts
+    /// from rest there. After the last primitive it lengthens the final hover.
+    #[serde(default, skip_serializing_if = "is_zero_f")]
+    pub hold: f64,
 }
 
 impl Primitive {
-    /// Fly `maneuver` to `target`, on the maneuver's own side, with seed 0.
+    /// Fly `maneuver` to `target`, on the maneuver's own side, with seed 0 and no hold.
     pub fn new(target: [f64; 3], maneuver: &str) -> Primitive {
-        Primitive { target, maneuver: maneuver.into(), mirrored: None, seed: 0 }
+        Primitive { target, maneuver: maneuver.into(), mirrored: None, seed: 0, hold: 0.0 }
+    }
+
+    /// Whether the flight comes to rest after this primitive (it has a hold).
+    pub fn rests(&self) -> bool {
+        self.hold > 0.0
+    }
+
+    /// The same flight up to its end: equal but for the hold's length (whether it holds at all
+    /// changes how the primitive ends; how long only moves what follows in time).
+    pub fn same_flight(&self, other: &Primitive) -> bool {
+        Primitive { hold: 0.0, ..self.clone() } == Primitive { hold: 0.0, ..other.clone() }
+            && self.rests() == other.rests()
     }
 }
 
+/// The longest hold or start delay (s) a routine may have.
+pub const MAX_HOLD: f64 = 600.0;
+
 fn is_zero(v: &u64) -> bool {
     *v == 0
+}
+
+fn is_zero_f(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn any() -> String {
@@ -153,7 +195,7 @@ impl Routine {
             version: 1,
             name: String::new(),
             scene: scene.into(),
-            start: Start { pos: s.pos, yaw: s.yaw },
+            start: Start::at(s.pos, s.yaw),
             primitives: Vec::new(),
             seed: 0,
             end: End::Hover,
@@ -192,6 +234,11 @@ impl Routine {
         if !self.start.yaw.is_finite() {
             return Err(bad("start.yaw".into(), "a finite angle (rad)", self.start.yaw.to_string()));
         }
+        let hold_ok = |t: f64| t.is_finite() && (0.0..=MAX_HOLD).contains(&t);
+        let hold_expected = format!("a time from 0 to {MAX_HOLD} s");
+        if !hold_ok(self.start.delay) {
+            return Err(bad("start.delay".into(), &hold_expected, self.start.delay.to_string()));
+        }
         let names = library.names();
         for (i, p) in self.primitives.iter().enumerate() {
             if !p.target.iter().all(|c| c.is_finite()) {
@@ -207,6 +254,9 @@ impl Routine {
                     &format!("one of {}, {ANY}", names.join(", ")),
                     format!("{:?}", p.maneuver),
                 ));
+            }
+            if !hold_ok(p.hold) {
+                return Err(bad(format!("primitives[{i}].hold"), &hold_expected, p.hold.to_string()));
             }
         }
         Ok(())
@@ -426,6 +476,22 @@ pub enum Edit {
         /// After.
         to: End,
     },
+    /// Change the hover after a primitive ([`Primitive::hold`], s).
+    SetHold {
+        /// Which primitive.
+        index: usize,
+        /// Before.
+        from: f64,
+        /// After.
+        to: f64,
+    },
+    /// Change the hover before the first primitive ([`Start::delay`], s).
+    SetDelay {
+        /// Before.
+        from: f64,
+        /// After.
+        to: f64,
+    },
 }
 
 /// [`Edit::first_affected`] of an edit that changes no primitive's frames, only how the flight
@@ -456,6 +522,8 @@ impl Edit {
             Edit::SetStart { from, to } => Edit::SetStart { from: to, to: from },
             Edit::Rename { from, to } => Edit::Rename { from: to, to: from },
             Edit::SetEnd { from, to } => Edit::SetEnd { from: to, to: from },
+            Edit::SetHold { index, from, to } => Edit::SetHold { index, from: to, to: from },
+            Edit::SetDelay { from, to } => Edit::SetDelay { from: to, to: from },
         }
     }
 
@@ -472,6 +540,10 @@ impl Edit {
             Edit::SetStart { .. } => 0,
             Edit::Rename { .. } => usize::MAX,
             Edit::SetEnd { .. } => ONLY_THE_END,
+            // Starting or ending a hold changes how the primitive ends (at rest or moving);
+            // lengthening one, or the start's delay, only moves what follows in time.
+            Edit::SetHold { index, from, to } if (*from > 0.0) != (*to > 0.0) => *index,
+            Edit::SetHold { .. } | Edit::SetDelay { .. } => ONLY_THE_END,
         }
     }
 
@@ -518,6 +590,21 @@ impl Edit {
             Edit::SetStart { to, .. } => r.start = *to,
             Edit::Rename { to, .. } => r.name = to.clone(),
             Edit::SetEnd { to, .. } => r.end = *to,
+            Edit::SetHold { index, to, .. } => {
+                if !(to.is_finite() && (0.0..=MAX_HOLD).contains(to)) {
+                    return fail(format!("a hold of {to} s (expected 0 to {MAX_HOLD} s)"));
+                }
+                match r.primitives.get_mut(*index) {
+                    Some(p) => p.hold = *to,
+                    None => return fail(format!("index {index} ≥ {n} primitives")),
+                }
+            }
+            Edit::SetDelay { to, .. } => {
+                if !(to.is_finite() && (0.0..=MAX_HOLD).contains(to)) {
+                    return fail(format!("a start delay of {to} s (expected 0 to {MAX_HOLD} s)"));
+                }
+                r.start.delay = *to;
+            }
         }
         Ok(())
     }
@@ -546,7 +633,7 @@ pub struct History {
 
 impl History {
     /// Applies `edit` to `r` and records it. A `merge` key equal to the last edit's merges the
-    /// two into one step (only for a target moved again, or the start moved again).
+    /// two into one step (only for a target, the start, a hold or the start's delay changed again).
     pub fn apply(&mut self, r: &mut Routine, edit: Edit, merge: Option<u64>) -> Result<(), EditError> {
         edit.apply(r)?;
         self.redo.clear();
@@ -562,6 +649,14 @@ impl History {
                     return Ok(());
                 }
                 (Edit::SetStart { to, .. }, Edit::SetStart { to: new, .. }) => {
+                    *to = *new;
+                    return Ok(());
+                }
+                (Edit::SetHold { index: a, to, .. }, Edit::SetHold { index: b, to: new, .. }) if a == b => {
+                    *to = *new;
+                    return Ok(());
+                }
+                (Edit::SetDelay { to, .. }, Edit::SetDelay { to: new, .. }) => {
                     *to = *new;
                     return Ok(());
                 }
@@ -637,13 +732,14 @@ mod tests {
             version: 1,
             name: "t".into(),
             scene: "factory".into(),
-            start: Start { pos: [1.0, 0.0, 1.5], yaw: 0.0 },
+            start: Start::at([1.0, 0.0, 1.5], 0.0),
             primitives: (0..3)
                 .map(|i| Primitive {
                     target: [3.0 * (i + 1) as f64, 0.0, 2.0],
                     maneuver: ANY.into(),
                     mirrored: None,
                     seed: 0,
+                    hold: 0.0,
                 })
                 .collect(),
             seed: 0,
@@ -678,6 +774,7 @@ mod tests {
                     maneuver: "power_loop".into(),
                     mirrored: None,
                     seed: 0,
+                    hold: 1.5,
                 },
             },
             Edit::Remove { index: 2, primitive: base.primitives[2].clone() },
@@ -685,9 +782,11 @@ mod tests {
             Edit::SetTarget { index: 1, from: base.primitives[1].target, to: [9.0, 9.0, 9.0] },
             Edit::SetManeuver { index: 0, from: ANY.into(), to: "split_s".into() },
             Edit::SetMirrored { index: 0, from: None, to: Some(true) },
-            Edit::SetStart { from: base.start, to: Start { pos: [2.0, 2.0, 2.0], yaw: 1.0 } },
+            Edit::SetStart { from: base.start, to: Start { pos: [2.0, 2.0, 2.0], yaw: 1.0, delay: 0.0 } },
             Edit::Rename { from: "t".into(), to: "u".into() },
             Edit::SetEnd { from: End::Hover, to: End::Moving },
+            Edit::SetHold { index: 1, from: 0.0, to: 2.0 },
+            Edit::SetDelay { from: 0.0, to: 3.5 },
         ];
         let (mut r, mut h) = (base.clone(), History::default());
         let mut states = vec![r.clone()];
@@ -702,6 +801,7 @@ mod tests {
                 Edit::SetMirrored { index, to, .. } => {
                     Edit::SetMirrored { index, from: r.primitives[index].mirrored, to }
                 }
+                Edit::SetHold { index, to, .. } => Edit::SetHold { index, from: r.primitives[index].hold, to },
                 e => e,
             };
             h.apply(&mut r, e, None).unwrap();
@@ -821,5 +921,42 @@ mod tests {
         std::fs::write(&p, text.replace("\"crazyflie\"", "\"mp4\"")).unwrap();
         let e = Routine::load(&p, &lib).unwrap_err().to_string();
         assert!(e.contains("ok.json") && e.contains("mp4") && e.contains("skyc"), "{e}");
+        // Holds and the start's delay: written only when set (old files load as before), read
+        // back exactly, and a bad one names its field and the range.
+        let mut r = routine();
+        assert!(!good.contains("hold") && !good.contains("delay"), "{good}");
+        r.primitives[1].hold = 2.0;
+        r.start.delay = 1.25;
+        let text = serde_json::to_string_pretty(&r).unwrap();
+        assert!(text.contains("\"hold\": 2.0") && text.contains("\"delay\": 1.25"), "{text}");
+        std::fs::write(&p, &text).unwrap();
+        assert_eq!(Routine::load(&p, &lib).unwrap(), r);
+        for (bad, field) in [("\"hold\": -1.0", "primitives[1].hold"), ("\"hold\": 1e9", "primitives[1].hold")] {
+            std::fs::write(&p, text.replace("\"hold\": 2.0", bad)).unwrap();
+            let e = Routine::load(&p, &lib).unwrap_err().to_string();
+            assert!(e.contains("ok.json") && e.contains(field) && e.contains("600"), "{e}");
+        }
+        std::fs::write(&p, text.replace("\"delay\": 1.25", "\"delay\": -2.0")).unwrap();
+        let e = Routine::load(&p, &lib).unwrap_err().to_string();
+        assert!(e.contains("start.delay"), "{e}");
+    }
+
+    #[test]
+    fn lengthening_a_hold_keeps_the_primitives_starting_or_ending_one_does_not() {
+        let set = |from: f64, to: f64| Edit::SetHold { index: 2, from, to }.first_affected();
+        assert_eq!(set(0.0, 1.0), 2);
+        assert_eq!(set(1.0, 0.0), 2);
+        assert_eq!(set(1.0, 3.0), ONLY_THE_END);
+        assert_eq!(Edit::SetDelay { from: 0.0, to: 2.0 }.first_affected(), ONLY_THE_END);
+        let mut r = routine();
+        let err = Edit::SetHold { index: 0, from: 0.0, to: f64::NAN }.apply(&mut r).unwrap_err();
+        assert!(err.reason.contains("600"), "{err}");
+        assert_eq!(r, routine());
+        let (a, mut b) = (r.primitives[0].clone(), r.primitives[0].clone());
+        b.hold = 1.0;
+        assert!(!a.same_flight(&b));
+        let mut c = b.clone();
+        c.hold = 4.0;
+        assert!(b.same_flight(&c));
     }
 }

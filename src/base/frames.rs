@@ -145,6 +145,22 @@ pub struct FramesFile {
     /// rest (a routine's default; frames of one primitive end moving).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub hover: bool,
+    /// Where the flight holds still: at each of these frames the drone is at rest and hovers
+    /// there for `seconds` before going on (a routine's start delay at frame 0, a primitive's
+    /// hold at its last frame). The hover's time is not in the frames; post-processing flies
+    /// it exactly.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub holds: Vec<Hold>,
+}
+
+/// A hover within a flight ([`FramesFile::holds`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hold {
+    /// The frame (index into the positions) the drone is at rest at.
+    pub frame: usize,
+    /// How long it stays (s).
+    pub seconds: f64,
 }
 
 impl FramesFile {
@@ -162,6 +178,7 @@ impl FramesFile {
             end: None,
             seed: None,
             hover: false,
+            holds: Vec::new(),
         }
     }
 }

@@ -15,7 +15,7 @@ use super::camera::{Preset, ViewRequest};
 use super::files::FileRequest;
 use super::routine_view::maneuver_color;
 use super::state::{ColorBy, Doc, PlanStatus, Plans, Playback, Selection, Stage, ViewOptions};
-use crate::routine::{ANY, Edit, End, Primitive};
+use crate::routine::{ANY, Edit, End, MAX_HOLD, Primitive, Routine};
 
 /// Whether egui wants the pointer / keyboard this frame (the viewport ignores them then).
 #[derive(Resource, Default)]
@@ -316,6 +316,11 @@ fn side_panel(
         let from = doc.routine.start;
         doc.edit(Edit::SetStart { from, to: start }, Some(*drag_id));
     }
+    let from = doc.routine.start.delay;
+    let hint = "Hover at the start this long before the first primitive (part of the flight in every export)";
+    if let Some(to) = seconds(ui, "Delay", from, hint, drag_id) {
+        doc.edit(Edit::SetDelay { from, to }, Some(*drag_id));
+    }
     let mut hover = doc.routine.end == End::Hover;
     if ui
         .checkbox(&mut hover, "End in a hover")
@@ -345,8 +350,9 @@ fn side_panel(
                 let (rect, _) = ui.allocate_exact_size(egui::vec2(10.0, 10.0), egui::Sense::hover());
                 ui.painter().rect_filled(rect, 2.0, to_egui(maneuver_color(&p.maneuver)));
                 let dur = durations[i].map_or("…".into(), |d| format!("{d:.1} s"));
+                let hold = if p.rests() { format!(" + hold {:.1} s", p.hold) } else { String::new() };
                 let text = format!(
-                    "{}. {}  ({:.1}, {:.1}, {:.1})  {dur}{}",
+                    "{}. {}  ({:.1}, {:.1}, {:.1})  {dur}{hold}{}",
                     i + 1,
                     title(doc, &p.maneuver),
                     p.target[0],
@@ -409,6 +415,12 @@ fn side_panel(
     let mut target = p.target;
     if xyz(ui, "target", &mut target, drag_id) {
         doc.edit(Edit::SetTarget { index: i, from: p.target, to: target }, Some(*drag_id));
+    }
+    let hint = "Hover this long after the target before the next primitive: the drone comes to rest (the layouts \
+                at the target, the model's flight braking straight on), holds still, and goes on from rest. Part \
+                of the flight in every export.";
+    if let Some(to) = seconds(ui, "Hold after", p.hold, hint, drag_id) {
+        doc.edit(Edit::SetHold { index: i, from: p.hold, to }, Some(*drag_id));
     }
     ui.horizontal(|ui| {
         ui.label(format!("seed {}", p.seed));
@@ -511,6 +523,23 @@ fn proposer(ui: &mut egui::Ui, planner: &super::state::Planner, asks: &mut Vec<s
     }
 }
 
+/// A time in seconds (a hold, the start's delay: 0 to [`MAX_HOLD`]) as a labelled drag value;
+/// the new value when it changed. A drag of it is one merge key.
+fn seconds(ui: &mut egui::Ui, label: &str, value: f64, hint: &str, drag_id: &mut u64) -> Option<f64> {
+    let mut v = value;
+    let r = ui
+        .horizontal(|ui| {
+            ui.label(label);
+            ui.add(egui::DragValue::new(&mut v).speed(0.05).fixed_decimals(2).suffix(" s").range(0.0..=MAX_HOLD))
+                .on_hover_text(hint)
+        })
+        .inner;
+    if r.drag_started() || r.gained_focus() {
+        *drag_id += 1;
+    }
+    (r.changed() && v != value && v.is_finite()).then_some(v)
+}
+
 fn xyz(ui: &mut egui::Ui, id: &str, v: &mut [f64; 3], drag_id: &mut u64) -> bool {
     let mut changed = false;
     ui.horizontal(|ui| {
@@ -549,6 +578,8 @@ fn bottom_panel(
             playback.t = 0.0;
         }
         ui.add(egui::Slider::new(&mut playback.t, 0.0..=total.max(0.01)).text("s").fixed_decimals(2));
+        ui.label(format!("total {total:.1} s"))
+            .on_hover_text("The whole flight: the start's delay, every primitive, its hold, and the final braking");
         egui::ComboBox::from_id_salt("speed").selected_text(format!("×{}", playback.speed)).width(60.0).show_ui(
             ui,
             |ui| {
@@ -564,9 +595,35 @@ fn bottom_panel(
     let (rect, resp) = ui.allocate_exact_size(egui::vec2(ui.available_width(), 26.0), egui::Sense::click_and_drag());
     let painter = ui.painter_at(rect);
     painter.rect_filled(rect, 3.0, egui::Color32::from_gray(35));
-    let spans = primitive_spans(plans, doc.routine.primitives.len());
-    let span = spans.last().map_or(total, |s| s.1).max(total).max(1e-6);
+    let spans = primitive_spans(plans, &doc.routine);
+    let holds_end = spans.last().map_or(0.0, |s| s.1 + doc.routine.primitives.last().map_or(0.0, |p| p.hold));
+    let span = holds_end.max(total).max(1e-6);
     let x_of = |t: f64| rect.left() + (t / span) as f32 * rect.width();
+    // The hovers: the start's delay and each hold, grey, between the primitives' boxes.
+    let mut hovers: Vec<(f64, f64, String)> = Vec::new();
+    if let Some(first) = spans.first().filter(|s| s.0 > 1e-9) {
+        hovers.push((0.0, first.0, format!("delay {:.1} s", doc.routine.start.delay)));
+    }
+    for (i, p) in doc.routine.primitives.iter().enumerate().filter(|(_, p)| p.rests()) {
+        if let Some(s) = spans.get(i) {
+            let next = spans.get(i + 1).map_or(s.1 + p.hold, |n| n.0);
+            hovers.push((s.1, next, format!("hold {:.1} s", p.hold)));
+        }
+    }
+    for (t0, t1, text) in &hovers {
+        let r = egui::Rect::from_min_max(
+            egui::pos2(x_of(*t0), rect.top() + 6.0),
+            egui::pos2(x_of(*t1) - 1.0, rect.bottom() - 6.0),
+        );
+        painter.rect_filled(r, 2.0, egui::Color32::from_gray(95));
+        painter.text(
+            r.left_center() + egui::vec2(3.0, 0.0),
+            egui::Align2::LEFT_CENTER,
+            text,
+            egui::FontId::proportional(10.0),
+            egui::Color32::from_gray(225),
+        );
+    }
     for (i, &(t0, t1, known)) in spans.iter().enumerate() {
         let name = doc.routine.primitives.get(i).map_or(ANY, |p| p.maneuver.as_str());
         let r = egui::Rect::from_min_max(
@@ -583,9 +640,10 @@ fn bottom_panel(
             c = c.gamma_multiply(0.7);
         }
         painter.rect_filled(r, 2.0, c);
+        // Its start time (and length), or where its planning is.
         let label = match stage {
             Some(st) if st != Stage::Flyable => format!("{} {}", i + 1, stage_text(st)),
-            _ => format!("{} {:.1} s", i + 1, t1 - t0),
+            _ => format!("{} @ {:.1} s  ({:.1} s)", i + 1, t0, t1 - t0),
         };
         painter.text(
             r.left_center() + egui::vec2(4.0, 0.0),
@@ -713,11 +771,15 @@ fn bottom_panel(
     }
 }
 
-/// Each primitive's time span on the timeline `(start, end, known)`: as flown once
-/// post-processed (the report's per-primitive times), else as optimized (layouts) or sampled
-/// (the model's frames, 0.1 s apart) so far; primitives not planned yet follow with a nominal
-/// 2 s (`known` false).
-pub fn primitive_spans(plans: &Plans, n: usize) -> Vec<(f64, f64, bool)> {
+/// Each primitive's time span on the timeline `(start, end, known)`, its own flight only: the
+/// start's delay before the first and each primitive's hold after it are the gaps between them
+/// (and after the last, up to the end). As flown once post-processed (the report's
+/// per-primitive times, which count a primitive's hold, and the first's the delay), else as
+/// optimized (layouts) or sampled (the model's frames, 0.1 s apart) so far, with the holds
+/// added; primitives not planned yet follow with a nominal 2 s (`known` false).
+pub fn primitive_spans(plans: &Plans, routine: &Routine) -> Vec<(f64, f64, bool)> {
+    let n = routine.primitives.len();
+    let hold = |i: usize| routine.primitives.get(i).filter(|p| p.rests()).map_or(0.0, |p| p.hold);
     let mut spans: Vec<(f64, f64, bool)> = Vec::with_capacity(n);
     if let Some(post) = &plans.post {
         let mut by: Vec<Option<[f64; 2]>> = vec![None; n];
@@ -727,17 +789,20 @@ pub fn primitive_spans(plans: &Plans, n: usize) -> Vec<(f64, f64, bool)> {
             }
         }
         if by.iter().all(Option::is_some) {
-            // Each primitive from where the one before it ends, so the boxes tile the flight.
+            // Each primitive from where the one before it (and its hold) ends, so the boxes and
+            // the holds tile the flight.
             let mut t = 0.0;
             for (i, b) in by.iter().flatten().enumerate() {
                 let end = if i + 1 == n { post.trajectory.duration() } else { b[1] };
-                spans.push((t, end.max(t), true));
-                t = end.max(t);
+                let start = if i == 0 { t + routine.start.delay } else { t };
+                let own_end = (end - hold(i)).max(start);
+                spans.push((start, own_end, true));
+                t = end.max(own_end);
             }
             return spans;
         }
     }
-    let mut t = 0.0;
+    let mut t = routine.start.delay;
     let durations: Vec<f64> = if plans.primitives.is_empty() {
         plans.generated.iter().map(|g| g.len().saturating_sub(1) as f64 * crate::base::DT).collect()
     } else {
@@ -746,7 +811,7 @@ pub fn primitive_spans(plans: &Plans, n: usize) -> Vec<(f64, f64, bool)> {
     for i in 0..n {
         let (d, known) = durations.get(i).map_or((2.0, false), |d| (*d, true));
         spans.push((t, t + d, known));
-        t += d;
+        t += d + hold(i);
     }
     spans
 }

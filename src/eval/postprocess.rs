@@ -218,6 +218,7 @@ pub fn noisy_frames(
         start: None,
         end: None,
         hover: false,
+        holds: Vec::new(),
     }
 }
 

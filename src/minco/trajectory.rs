@@ -25,6 +25,14 @@ pub struct Piece {
 }
 
 impl Piece {
+    /// Holding still at `pos` for `duration` s: a constant, as a piece of `len` coefficients
+    /// (the degree of the pieces beside it).
+    pub fn hover(pos: Vector3<f64>, duration: f64, len: usize) -> Piece {
+        let mut coeffs = vec![Vector3::zeros(); len.max(1)];
+        coeffs[0] = pos;
+        Piece { duration, coeffs }
+    }
+
     /// Polynomial degree.
     pub fn degree(&self) -> usize {
         self.coeffs.len().saturating_sub(1)

@@ -37,10 +37,11 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::base::{DT, Frame, FramesFile, frame_pos, make_frame};
+use crate::base::{DT, Frame, FramesFile, Hold, frame_pos, make_frame};
 use crate::dataset::HISTORY;
 use crate::diffusion::guidance::{GuidanceConfig, Guide, Placement};
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
+use crate::flight::Quadrotor;
 use crate::flight::rotation::r6_to_matrix;
 use crate::maneuver::Library;
 use crate::maneuver::classify::Classifier;
@@ -80,6 +81,8 @@ pub struct FrameChain {
     pub r6: Vec<[f64; 6]>,
     /// First frame of each primitive.
     pub starts: Vec<usize>,
+    /// Whether each primitive ends at rest (it holds: [`Self::rest`] braked it).
+    pub rested: Vec<bool>,
 }
 
 impl FrameChain {
@@ -87,7 +90,12 @@ impl FrameChain {
     pub fn hover(pos: Vector3<f64>, yaw: f64) -> FrameChain {
         let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner();
         let r6 = crate::flight::rotation::matrix_to_r6(&r);
-        FrameChain { pos: vec![pos; HISTORY], r6: vec![r6; HISTORY], starts: Vec::new() }
+        FrameChain { pos: vec![pos; HISTORY], r6: vec![r6; HISTORY], starts: Vec::new(), rested: Vec::new() }
+    }
+
+    /// Whether the flight so far ends at rest: at the start, or after a primitive that holds.
+    fn at_rest(&self) -> bool {
+        self.rested.last().is_none_or(|&r| r)
     }
 
     /// Where the next primitive starts.
@@ -95,25 +103,78 @@ impl FrameChain {
         *self.pos.last().expect("a track has its history")
     }
 
+    /// The frame the `i`-th of the last [`HISTORY`] is: after a hold, the drone has hovered
+    /// there long enough that all of them are the last one (as at the start).
+    fn history_index(&self, i: usize) -> usize {
+        let n = self.pos.len();
+        if self.at_rest() { n - 1 } else { n - HISTORY + i }
+    }
+
     /// The last [`HISTORY`] frames in the model's convention (relative to the last one).
     pub fn history(&self) -> [Frame; HISTORY] {
         let o = self.origin();
-        let n = self.pos.len();
         std::array::from_fn(|i| {
-            make_frame(false, &(self.pos[n - HISTORY + i] - o), &r6_to_matrix(&self.r6[n - HISTORY + i]))
+            let j = self.history_index(i);
+            make_frame(false, &(self.pos[j] - o), &r6_to_matrix(&self.r6[j]))
         })
     }
 
     /// The world positions of the last [`HISTORY`] frames.
     pub fn history_world(&self) -> [Vector3<f64>; HISTORY] {
-        let n = self.pos.len();
-        std::array::from_fn(|i| self.pos[n - HISTORY + i])
+        std::array::from_fn(|i| self.pos[self.history_index(i)])
+    }
+
+    /// Brings the last primitive to rest ([`crate::plan::postprocess::brake`]: straight on, at
+    /// the least deceleration with room in `world`, or from up to 1 s before its end), for the
+    /// hold that follows it.
+    pub fn rest(&mut self, world: &World, vehicle: &Quadrotor) -> Result<(), crate::plan::PostError> {
+        let Some(&start) = self.starts.last() else { return Ok(()) };
+        let from = start - 1;
+        let i = self.starts.len() - 1;
+        let frames = crate::plan::LabeledFrames {
+            dt: DT,
+            pos: self.pos[from..].to_vec(),
+            rot: self.r6[from..].iter().map(r6_to_matrix).collect(),
+            primitive: vec![i as u32; self.pos.len() - from],
+            start: None,
+            end: None,
+            hover: true,
+            holds: Vec::new(),
+        };
+        let braked = crate::plan::postprocess::brake(&frames, world, vehicle)?;
+        self.pos.truncate(from);
+        self.r6.truncate(from);
+        self.pos.extend(braked.pos);
+        self.r6.extend(braked.rot.iter().map(crate::flight::rotation::matrix_to_r6));
+        if let Some(r) = self.rested.last_mut() {
+            *r = true;
+        }
+        Ok(())
+    }
+
+    /// The holds of `routine` in this chain's frames file ([`Self::frames_file`]): its start
+    /// delay at frame 0, and the hold of each primitive that rests at that primitive's last
+    /// frame.
+    pub fn holds(&self, routine: &Routine) -> Vec<Hold> {
+        let from = HISTORY - 1;
+        let mut holds = Vec::new();
+        if routine.start.delay > 0.0 {
+            holds.push(Hold { frame: 0, seconds: routine.start.delay });
+        }
+        for (i, p) in routine.primitives.iter().enumerate().take(self.starts.len()) {
+            if p.rests() && self.rested[i] {
+                let last = self.starts.get(i + 1).map_or(self.pos.len(), |&s| s) - 1;
+                holds.push(Hold { frame: last - from, seconds: p.hold });
+            }
+        }
+        holds
     }
 
     /// Appends a sampled primitive's real frames (relative to this track's origin).
     pub fn push(&mut self, frames: &[Frame]) {
         let o = self.origin();
         self.starts.push(self.pos.len());
+        self.rested.push(false);
         for f in frames {
             self.pos.push(o + frame_pos(f));
             self.r6.push(std::array::from_fn(|k| f[4 + k] as f64));
@@ -128,7 +189,12 @@ impl FrameChain {
     /// The chain of its first `k` primitives (all of it when it has no more).
     pub fn first(&self, k: usize) -> FrameChain {
         let Some(&end) = self.starts.get(k) else { return self.clone() };
-        FrameChain { pos: self.pos[..end].to_vec(), r6: self.r6[..end].to_vec(), starts: self.starts[..k].to_vec() }
+        FrameChain {
+            pos: self.pos[..end].to_vec(),
+            r6: self.r6[..end].to_vec(),
+            starts: self.starts[..k].to_vec(),
+            rested: self.rested[..k].to_vec(),
+        }
     }
 
     /// Frames `from..` with their times (the start frame, `HISTORY − 1`, at t = 0).
@@ -371,6 +437,16 @@ pub enum GenerateError {
         /// The drone radius.
         radius: f64,
     },
+    /// A primitive followed by a hold has no room to stop after its target.
+    #[error("primitive {primitive} (target ({:.2}, {:.2}, {:.2})) holds, but cannot come to rest: {reason}", .target[0], .target[1], .target[2])]
+    Hold {
+        /// 1-based primitive.
+        primitive: usize,
+        /// Its target.
+        target: [f64; 3],
+        /// Why (the braking's reason).
+        reason: String,
+    },
     /// Cancelled by the caller.
     #[error("cancelled")]
     Cancelled,
@@ -594,6 +670,15 @@ pub fn generate_from(
             min_clearance,
         });
         track = t;
+        if p.rests() {
+            // A hold follows: brake to rest after the target (with the vehicle the model
+            // learned from), and the next primitive starts from that hover.
+            track.rest(world, &Quadrotor::default()).map_err(|e| GenerateError::Hold {
+                primitive: i + 1,
+                target: p.target,
+                reason: e.to_string(),
+            })?;
+        }
         if on_event(Event::Primitive { primitive: i, track: &track, outcomes: &outcomes }).is_break() {
             return Err(GenerateError::Cancelled);
         }
@@ -603,6 +688,7 @@ pub fn generate_from(
     // one: post-processing holds the start at rest and adds the braking after the last target.
     g.frames.start = Some(crate::base::BoundaryState::default());
     g.frames.hover = routine.end == crate::routine::End::Hover;
+    g.frames.holds = g.track.holds(routine);
     Ok(g)
 }
 

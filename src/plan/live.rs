@@ -260,20 +260,23 @@ struct Cached {
 
 impl Cached {
     /// How many leading primitives of `routine` this generation made exactly as a fresh one
-    /// would: all the primitives they share in order, when the venue, the model, the settings,
-    /// the start and the routine's seed are the same (else 0).
+    /// would: all the primitives they share in order ([`crate::routine::Primitive::same_flight`]),
+    /// when the venue, the model, the settings, the start's place and the routine's seed are the
+    /// same (else 0).
     fn shared(&self, routine: &Routine, world: &Arc<World>, model: &Arc<Model>, settings: &GenerateSettings) -> usize {
         let same = Arc::ptr_eq(&self.world, world)
             && Arc::ptr_eq(&self.model, model)
             && self.settings == *settings
-            && self.routine.start == routine.start
+            && self.routine.start.same_place(&routine.start)
             && self.routine.seed == routine.seed;
         if !same {
             return 0;
         }
         // A stopped job's generation holds only the primitives it finished.
         let made = self.generated.outcomes.len();
-        self.routine.primitives.iter().zip(&routine.primitives).take_while(|(a, b)| a == b).count().min(made)
+        // A hold's length (and the start's delay) only moves what follows in time: the frames
+        // are the same.
+        self.routine.primitives.iter().zip(&routine.primitives).take_while(|(a, b)| a.same_flight(b)).count().min(made)
     }
 }
 
@@ -406,7 +409,9 @@ impl Engine {
             Err(GenerateError::Cancelled) => return,
             Err(e) => {
                 let primitive = match &e {
-                    GenerateError::NoFreeSample { primitive, .. } => Some(primitive - 1),
+                    GenerateError::NoFreeSample { primitive, .. } | GenerateError::Hold { primitive, .. } => {
+                        Some(primitive - 1)
+                    }
                     _ => None,
                 };
                 if let Some(i) = primitive {
@@ -468,7 +473,11 @@ fn post_segments(
     send: &mut dyn FnMut(News),
 ) -> Option<Result<(Vec<Segment>, Flight), crate::plan::PostError>> {
     let world = &*job.world;
-    let result = LabeledFrames::from_file(&g.frames, &job.routine.scene).and_then(|frames| {
+    // The holds as this revision has them (a generation served for another length of a hold
+    // has the same frames).
+    let mut file = g.frames.clone();
+    file.holds = g.track.holds(&job.routine);
+    let result = LabeledFrames::from_file(&file, &job.routine.scene).and_then(|frames| {
         let mut settings = job.preview.post;
         if preview {
             settings.optim.max_iterations = settings.optim.max_iterations.min(PREVIEW_ITERATIONS);

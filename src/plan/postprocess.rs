@@ -16,6 +16,10 @@
 //!   frames at half the threshold (denser references), then both, then the time factor
 //!   squared; the best attempt is returned
 //!   with `passed: false` and what failed, never as if it passed.
+//! - **Holds** ([`LabeledFrames::holds`]): a hover within the flight is not left to the
+//!   time-optimal solve (which would shrink it to nothing): the frames are cut at each hold into
+//!   rest-to-rest flights, each post-processed alone, joined by exact constant pieces of the
+//!   hold's length.
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
@@ -24,10 +28,11 @@ use std::time::{Duration, Instant};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::base::{BoundaryState, FRAMES_FORMAT, FramesFile};
+use crate::base::{BoundaryState, FRAMES_FORMAT, FramesFile, Hold};
 use crate::corridor::{Corridor, CorridorBuilder, CorridorError};
 use crate::flight::rotation::r6_to_matrix;
 use crate::flight::{Heading, Quadrotor};
+use crate::minco::Piece;
 use crate::minco::Trajectory;
 use crate::optim::problem::{Problem, Settings, SoftEnd, Waypoint};
 use crate::optim::report::{Report, Violation};
@@ -129,6 +134,9 @@ pub struct LabeledFrames {
     /// End in a hover: braking frames to rest are added after the last one
     /// ([`PostProcessor::braked`]) before anything else.
     pub hover: bool,
+    /// Hovers within the flight ([`FramesFile::holds`]): at frame 0 (a start delay) or at a
+    /// primitive's last frame, in frame order.
+    pub holds: Vec<Hold>,
 }
 
 /// Why post-processing could not run at all (a failed check is a report, not an error).
@@ -239,6 +247,27 @@ impl LabeledFrames {
             }
             None => vec![0; n],
         };
+        let mut last_hold: Option<usize> = None;
+        for (j, h) in f.holds.iter().enumerate() {
+            let field = format!("holds[{j}]");
+            if !(h.seconds.is_finite() && h.seconds > 0.0 && h.seconds <= crate::routine::MAX_HOLD) {
+                return Err(input(
+                    &format!("{field}.seconds"),
+                    format!("expected a time > 0 and up to {} s, found {}", crate::routine::MAX_HOLD, h.seconds),
+                ));
+            }
+            let at_seam = h.frame == 0 || h.frame + 1 == n || primitive.get(h.frame + 1) > primitive.get(h.frame);
+            if h.frame >= n || !at_seam {
+                return Err(input(
+                    &format!("{field}.frame"),
+                    format!("expected frame 0 or the last frame of a primitive (of {n} frames), found {}", h.frame),
+                ));
+            }
+            if last_hold.is_some_and(|l| h.frame <= l) {
+                return Err(input(&format!("{field}.frame"), "expected holds in increasing frame order".into()));
+            }
+            last_hold = Some(h.frame);
+        }
         for (name, b) in [("start", &f.start), ("end", &f.end)] {
             if let Some(b) = b
                 && !b.vel.iter().chain(&b.acc).chain(&b.jerk).all(|v| v.is_finite())
@@ -254,12 +283,18 @@ impl LabeledFrames {
             start: f.start,
             end: f.end,
             hover: f.hover,
+            holds: f.holds.clone(),
         })
     }
 
-    /// Time of frame `k` (s).
+    /// Time of frame `k` in the flight (s): its frames' time and the holds before it.
     pub fn time(&self, k: usize) -> f64 {
-        k as f64 * self.dt
+        k as f64 * self.dt + self.holds.iter().filter(|h| h.frame < k).map(|h| h.seconds).sum::<f64>()
+    }
+
+    /// The hold at frame `k`, if there is one.
+    pub fn hold_at(&self, k: usize) -> Option<&Hold> {
+        self.holds.iter().find(|h| h.frame == k)
     }
 
     fn body_z(&self, k: usize) -> Vector3<f64> {
@@ -291,6 +326,10 @@ fn seam_state(frames: &LabeledFrames, i: usize, quad: &Quadrotor) -> Result<Boun
         field: "primitive".into(),
         message: format!("no frames of primitive {i}"),
     })?;
+    if frames.hold_at(k).is_some() {
+        // The flight holds still here: both segments meet at rest.
+        return Ok(BoundaryState::default());
+    }
     let n = frames.pos.len();
     let (lo, hi) = (k.saturating_sub(SEAM_FIT), (k + SEAM_FIT).min(n - 1));
     let cols = 4;
@@ -320,6 +359,118 @@ fn seam_state(frames: &LabeledFrames, i: usize, quad: &Quadrotor) -> Result<Boun
     let f = tau.norm().clamp(quad.thrust_min + inset, quad.thrust_max - inset);
     let acc = tau.try_normalize(1e-9).unwrap_or_else(|| frames.body_z(k)) * f - g;
     Ok(BoundaryState { vel: vel.into(), acc: acc.into(), jerk: [0.0; 3] })
+}
+
+/// `frames` with braking frames to rest added after the last frame (of its primitive) and the
+/// end held at rest (`hover` off, `end` at rest): what a flight that ends in a hover, or holds
+/// still after a primitive, flies after its last target. The braking runs straight on along the last velocity at the
+/// least constant deceleration of 3, 5, 8, 12, 16, 20 m/s² whose path stays in the venue and
+/// clear of its obstacles by the drone radius and the safety margin, then holds level for
+/// 0.3 s; where none fits after the last frame (a last primitive that runs at a wall), from
+/// one of the 10 frames before it, the later ones dropped (the hover is then at the target,
+/// not beyond it). The optimizer plans it like any piece (its frames are references, the
+/// rest is exact).
+pub fn brake(frames: &LabeledFrames, world: &World, vehicle: &Quadrotor) -> Result<LabeledFrames, PostError> {
+    let Some(&p0) = frames.pos.last() else {
+        return Err(PostError::Input { field: "positions".into(), message: "expected frames to brake after".into() });
+    };
+    if let Some(out) = brake_after(frames, world, vehicle) {
+        return Ok(out);
+    }
+    // No room beyond the last frame (a last primitive that runs at a wall): brake from up
+    // to 1 s before it instead, stopping at the target rather than beyond it.
+    let prim = *frames.primitive.last().expect("as many labels as frames");
+    let own = frames.primitive.iter().rev().take_while(|&&p| p == prim).count();
+    let n = frames.pos.len();
+    for back in 1..=10.min(own.saturating_sub(SEAM_FIT + 2)) {
+        let cut = LabeledFrames {
+            pos: frames.pos[..n - back].to_vec(),
+            rot: frames.rot[..n - back].to_vec(),
+            primitive: frames.primitive[..n - back].to_vec(),
+            end: None,
+            ..frames.clone()
+        };
+        if let Some(out) = brake_after(&cut, world, vehicle) {
+            return Ok(out);
+        }
+    }
+    let end = frames.end.unwrap_or_else(|| estimate_end(frames, vehicle, true));
+    let v = Vector3::from(end.vel);
+    let speed = v.norm();
+    let u = v / speed.max(1e-9);
+    Err(PostError::Input {
+        field: "end".into(),
+        message: format!(
+            "expected room to brake to a hover after the last frame ({:.1} m/s towards ({:.2}, {:.2}, {:.2}) at ({:.2}, {:.2}, {:.2})): the straight braking at up to 20 m/s², from the last frame or up to 1 s before it, leaves the venue or meets an obstacle; move the last target or let the routine end moving",
+            speed, u.x, u.y, u.z, p0.x, p0.y, p0.z
+        ),
+    })
+}
+
+/// Braking frames after the last of `frames` (see [`Self::braked`]), `None` when no
+/// deceleration finds room.
+fn brake_after(frames: &LabeledFrames, world: &World, vehicle: &Quadrotor) -> Option<LabeledFrames> {
+    let &p0 = frames.pos.last()?;
+    let end = frames.end.unwrap_or_else(|| estimate_end(frames, vehicle, true));
+    let v = Vector3::from(end.vel);
+    let speed = v.norm();
+    let need = world.scene.drone_radius + world.scene.safety_margin;
+    let g = Vector3::new(0.0, 0.0, vehicle.gravity);
+    let last = *frames.rot.last().expect("as many attitudes as frames");
+    let prim = *frames.primitive.last().expect("as many labels as frames");
+    // An attitude with body z along `z` and the last frame's nose as near as it goes.
+    let attitude = |z: Vector3<f64>| {
+        let x0 = last.column(0).into_owned();
+        let x = (x0 - z * z.dot(&x0)).try_normalize(1e-6).unwrap_or_else(|| z.cross(&Vector3::y()).normalize());
+        Matrix3::from_columns(&[x, z.cross(&x), z])
+    };
+    let mut out = frames.clone();
+    out.hover = false;
+    out.end = Some(BoundaryState::default());
+    let dt = frames.dt;
+    let hold = |out: &mut LabeledFrames, p: Vector3<f64>| {
+        for _ in 0..3 {
+            out.pos.push(p);
+            out.rot.push(attitude(Vector3::z()));
+            out.primitive.push(prim);
+        }
+    };
+    if speed < 0.1 {
+        hold(&mut out, p0);
+        return Some(out);
+    }
+    let u = v / speed;
+    for decel in [3.0, 5.0, 8.0, 12.0, 16.0, 20.0] {
+        let acc = -u * decel;
+        let f = (acc + g).norm();
+        if f > 0.8 * vehicle.thrust_max || f < vehicle.thrust_min {
+            continue;
+        }
+        let stop = speed / decel;
+        let steps = (stop / dt).ceil() as usize;
+        let path: Vec<Vector3<f64>> = (1..=steps)
+            .map(|k| {
+                let t = (k as f64 * dt).min(stop);
+                p0 + v * t + acc * (0.5 * t * t)
+            })
+            .collect();
+        let clear = path
+            .iter()
+            .zip(std::iter::once(&p0).chain(path.iter()))
+            .all(|(b, a)| world.signed_distance(b) >= need && world.sweep(a, b, need).is_none());
+        if !clear {
+            continue;
+        }
+        let z = (acc + g) / f;
+        for p in &path {
+            out.pos.push(*p);
+            out.rot.push(attitude(z));
+            out.primitive.push(prim);
+        }
+        hold(&mut out, *path.last().expect("at least one step"));
+        return Some(out);
+    }
+    None
 }
 
 /// Frames each side of a seam its state is fitted to ([`seam_state`]).
@@ -631,124 +782,16 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         Ok(())
     }
 
-    /// `frames` as post-processed: when they end in a hover ([`LabeledFrames::hover`]), with
-    /// braking frames to rest added after the last frame (of its primitive) and the end held
-    /// at rest; else as given. The braking runs straight on along the last velocity at the
-    /// least constant deceleration of 3, 5, 8, 12, 16, 20 m/s² whose path stays in the venue and
-    /// clear of its obstacles by the drone radius and the safety margin, then holds level for
-    /// 0.3 s; where none fits after the last frame (a last primitive that runs at a wall), from
-    /// one of the 10 frames before it, the later ones dropped (the hover is then at the target,
-    /// not beyond it). The optimizer plans it like any piece (its frames are references, the
-    /// rest is exact).
+    /// `frames` as post-processed: when they end in a hover ([`LabeledFrames::hover`]) and not
+    /// already at rest in a hold, with [`brake`]'s frames to rest added after the last; else as
+    /// given.
     pub fn braked<'f>(&self, frames: &'f LabeledFrames) -> Result<std::borrow::Cow<'f, LabeledFrames>, PostError> {
         use std::borrow::Cow;
-        if !frames.hover {
-            return Ok(Cow::Borrowed(frames));
-        }
-        if frames.pos.is_empty() {
-            return Ok(Cow::Borrowed(frames));
-        }
-        if let Some(out) = self.brake_after(frames) {
-            return Ok(Cow::Owned(out));
-        }
-        // No room beyond the last frame (a last primitive that runs at a wall): brake from up
-        // to 1 s before it instead, stopping at the target rather than beyond it.
-        let prim = *frames.primitive.last().expect("as many labels as frames");
-        let own = frames.primitive.iter().rev().take_while(|&&p| p == prim).count();
         let n = frames.pos.len();
-        for back in 1..=10.min(own.saturating_sub(SEAM_FIT + 2)) {
-            let cut = LabeledFrames {
-                pos: frames.pos[..n - back].to_vec(),
-                rot: frames.rot[..n - back].to_vec(),
-                primitive: frames.primitive[..n - back].to_vec(),
-                end: None,
-                ..frames.clone()
-            };
-            if let Some(out) = self.brake_after(&cut) {
-                return Ok(Cow::Owned(out));
-            }
+        if !frames.hover || n == 0 || frames.hold_at(n - 1).is_some() {
+            return Ok(Cow::Borrowed(frames));
         }
-        let vehicle = self.planning_vehicle();
-        let end = frames.end.unwrap_or_else(|| estimate_end(frames, &vehicle, true));
-        let v = Vector3::from(end.vel);
-        let speed = v.norm();
-        let u = v / speed.max(1e-9);
-        let p0 = frames.pos[n - 1];
-        Err(PostError::Input {
-            field: "end".into(),
-            message: format!(
-                "expected room to brake to a hover after the last frame ({:.1} m/s towards ({:.2}, {:.2}, {:.2}) at ({:.2}, {:.2}, {:.2})): the straight braking at up to 20 m/s², from the last frame or up to 1 s before it, leaves the venue or meets an obstacle; move the last target or let the routine end moving",
-                speed, u.x, u.y, u.z, p0.x, p0.y, p0.z
-            ),
-        })
-    }
-
-    /// Braking frames after the last of `frames` (see [`Self::braked`]), `None` when no
-    /// deceleration finds room.
-    fn brake_after(&self, frames: &LabeledFrames) -> Option<LabeledFrames> {
-        let &p0 = frames.pos.last()?;
-        let vehicle = self.planning_vehicle();
-        let end = frames.end.unwrap_or_else(|| estimate_end(frames, &vehicle, true));
-        let v = Vector3::from(end.vel);
-        let speed = v.norm();
-        let world = self.world();
-        let need = world.scene.drone_radius + world.scene.safety_margin;
-        let g = Vector3::new(0.0, 0.0, vehicle.gravity);
-        let last = *frames.rot.last().expect("as many attitudes as frames");
-        let prim = *frames.primitive.last().expect("as many labels as frames");
-        // An attitude with body z along `z` and the last frame's nose as near as it goes.
-        let attitude = |z: Vector3<f64>| {
-            let x0 = last.column(0).into_owned();
-            let x = (x0 - z * z.dot(&x0)).try_normalize(1e-6).unwrap_or_else(|| z.cross(&Vector3::y()).normalize());
-            Matrix3::from_columns(&[x, z.cross(&x), z])
-        };
-        let mut out = frames.clone();
-        out.hover = false;
-        out.end = Some(BoundaryState::default());
-        let dt = frames.dt;
-        let hold = |out: &mut LabeledFrames, p: Vector3<f64>| {
-            for _ in 0..3 {
-                out.pos.push(p);
-                out.rot.push(attitude(Vector3::z()));
-                out.primitive.push(prim);
-            }
-        };
-        if speed < 0.1 {
-            hold(&mut out, p0);
-            return Some(out);
-        }
-        let u = v / speed;
-        for decel in [3.0, 5.0, 8.0, 12.0, 16.0, 20.0] {
-            let acc = -u * decel;
-            let f = (acc + g).norm();
-            if f > 0.8 * vehicle.thrust_max || f < vehicle.thrust_min {
-                continue;
-            }
-            let stop = speed / decel;
-            let steps = (stop / dt).ceil() as usize;
-            let path: Vec<Vector3<f64>> = (1..=steps)
-                .map(|k| {
-                    let t = (k as f64 * dt).min(stop);
-                    p0 + v * t + acc * (0.5 * t * t)
-                })
-                .collect();
-            let clear = path
-                .iter()
-                .zip(std::iter::once(&p0).chain(path.iter()))
-                .all(|(b, a)| world.signed_distance(b) >= need && world.sweep(a, b, need).is_none());
-            if !clear {
-                continue;
-            }
-            let z = (acc + g) / f;
-            for p in &path {
-                out.pos.push(*p);
-                out.rot.push(attitude(z));
-                out.primitive.push(prim);
-            }
-            hold(&mut out, *path.last().expect("at least one step"));
-            return Some(out);
-        }
-        None
+        Ok(Cow::Owned(brake(frames, self.world(), &self.planning_vehicle())?))
     }
 
     /// The optimization problem for frames with the given key frames and corridor.
@@ -820,6 +863,9 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     pub fn run(&self, frames: &LabeledFrames) -> Result<PostResult, PostError> {
         let frames = &*self.braked(frames)?;
         self.check_frames(frames)?;
+        if !frames.holds.is_empty() {
+            return self.run_held(frames);
+        }
         let t0 = Instant::now();
         let corridor = self.corridors.along(&frames.pos)?;
         let corridor_seconds = t0.elapsed().as_secs_f64();
@@ -905,8 +951,17 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         })?;
         let is_last = last + 1 == frames.pos.len();
         let vehicle = self.planning_vehicle();
-        let start = if first == 0 { frames.start } else { Some(seam_state(frames, i - 1, &vehicle)?) };
-        let end = if is_last { frames.end } else { Some(seam_state(frames, i, &vehicle)?) };
+        let rest = Some(BoundaryState::default());
+        let start = match first {
+            0 if frames.hold_at(0).is_some() => rest,
+            0 => frames.start,
+            _ => Some(seam_state(frames, i - 1, &vehicle)?),
+        };
+        let end = match is_last {
+            true if frames.hold_at(last).is_some() => rest,
+            true => frames.end,
+            false => Some(seam_state(frames, i, &vehicle)?),
+        };
         let sub = LabeledFrames {
             dt: frames.dt,
             pos: frames.pos[first..=last].to_vec(),
@@ -915,61 +970,133 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
             start,
             end,
             hover: false,
+            holds: Vec::new(),
         };
         let result = self.run(&sub)?;
         Ok(Segment { primitive: i, first_frame: first, result })
     }
 
     /// The routine's flight from its primitives' segments, in order (segment `i` starting where
-    /// segment `i − 1` ends, as [`Self::run_segment`] makes them): pieces, waypoints, corridor
-    /// and key attitudes joined, and every check of [`Self::run`] made again over the whole
-    /// flight (every limit, the corridor, the key attitudes, the clearance along all of it).
+    /// segment `i − 1` ends, as [`Self::run_segment`] makes them), with the holds between them:
+    /// pieces, waypoints, corridor and key attitudes joined ([`Self::join`]), and every check of
+    /// [`Self::run`] made again over the whole flight (every limit, the corridor, the key
+    /// attitudes, the clearance along all of it).
     pub fn assemble(&self, frames: &LabeledFrames, segments: &[Segment]) -> Result<PostResult, PostError> {
         let frames = &*self.braked(frames)?;
-        let Some(head) = segments.first() else {
+        let parts: Vec<(usize, String, &PostResult)> =
+            segments.iter().map(|s| (s.first_frame, format!("primitive {}", s.primitive + 1), &s.result)).collect();
+        self.join(frames, &parts, "post-processed frames, primitive by primitive")
+    }
+
+    /// Frames with holds ([`LabeledFrames::holds`]; braked already): cut at each hold into
+    /// flights from rest to rest, each post-processed alone ([`Self::run`]), joined with the
+    /// holds' exact hovers between them.
+    fn run_held(&self, frames: &LabeledFrames) -> Result<PostResult, PostError> {
+        let n = frames.pos.len();
+        let mut bounds = vec![0];
+        bounds.extend(frames.holds.iter().map(|h| h.frame).filter(|&k| k > 0 && k + 1 < n));
+        bounds.push(n - 1);
+        let rest = Some(BoundaryState::default());
+        let mut parts = Vec::new();
+        for w in bounds.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let sub = LabeledFrames {
+                dt: frames.dt,
+                pos: frames.pos[a..=b].to_vec(),
+                rot: frames.rot[a..=b].to_vec(),
+                primitive: frames.primitive[a..=b].to_vec(),
+                start: if frames.hold_at(a).is_some() { rest } else { frames.start },
+                end: if frames.hold_at(b).is_some() { rest } else { frames.end },
+                hover: false,
+                holds: Vec::new(),
+            };
+            let label = format!("frames {a}–{b}");
+            parts.push((a, label, self.run(&sub)?));
+        }
+        let parts: Vec<(usize, String, &PostResult)> = parts.iter().map(|(a, l, r)| (*a, l.clone(), r)).collect();
+        self.join(frames, &parts, "post-processed frames, rest to rest between the holds")
+    }
+
+    /// One flight from consecutive parts (each `(first frame, label, result)`, its waypoint
+    /// frames relative to its first frame, each starting where the one before ends) and the
+    /// holds of `frames` at their ends (and at frame 0): the pieces in order, each hold an exact
+    /// constant piece of its length; waypoints, polytopes, corridor, yaw knots and the
+    /// optimizer's stages and attempts (named by the part's label) joined; then every check
+    /// made on the whole.
+    fn join(
+        &self,
+        frames: &LabeledFrames,
+        parts: &[(usize, String, &PostResult)],
+        description: &str,
+    ) -> Result<PostResult, PostError> {
+        let Some(&(_, _, head)) = parts.first() else {
             return Err(PostError::Input { field: "segments".into(), message: "expected at least one".into() });
         };
         let mut traj = Trajectory { pieces: Vec::new(), yaw: Vec::new() };
-        let mut problem = head.result.problem.clone();
+        let mut problem = head.problem.clone();
         problem.waypoints.clear();
         problem.polytopes.clear();
-        problem.description = Some("post-processed frames, primitive by primitive".into());
+        problem.description = Some(description.into());
         let mut corridor = Corridor { polytopes: Vec::new(), spans: Vec::new() };
         let mut cuts: Vec<usize> = Vec::new();
         let mut attempts = Vec::new();
         let (mut corridor_seconds, mut optimize_seconds) = (0.0, 0.0);
-        for (j, seg) in segments.iter().enumerate() {
-            let r = &seg.result;
-            let skip = usize::from(j > 0);
+        let coeffs = head.trajectory.pieces.first().map_or(8, |p| p.coeffs.len());
+        // A hold at frame `k`: the drone still where the flight so far ends, for its length.
+        let hover = |traj: &mut Trajectory, problem: &mut Problem, cuts: &mut Vec<usize>, k: usize, next: &Problem| {
+            let Some(h) = frames.hold_at(k) else { return };
+            let pos = if traj.pieces.is_empty() { frames.pos[k] } else { traj.eval(traj.duration(), 0) };
+            let still = Waypoint { pos: pos.into(), body_z: None, time: None, radius: None, yaw: None };
+            if cuts.is_empty() {
+                problem.waypoints.push(still.clone());
+                cuts.push(k);
+                traj.yaw.extend(head.trajectory.yaw.first().copied());
+            }
+            let polytope = problem.polytopes.last().or(next.polytopes.first()).cloned();
+            problem.polytopes.extend(polytope);
+            problem.waypoints.push(Waypoint { time: Some(h.seconds), ..still });
+            cuts.push(k);
+            traj.pieces.push(Piece::hover(pos, h.seconds, coeffs));
+            if let Some(&y) = traj.yaw.last() {
+                traj.yaw.push(y);
+            }
+        };
+        hover(&mut traj, &mut problem, &mut cuts, 0, &head.problem);
+        for &(first, ref label, r) in parts {
+            let skip = usize::from(!cuts.is_empty());
             traj.pieces.extend(r.trajectory.pieces.iter().cloned());
-            // Yaw knots (one per piece boundary) shifted to meet the previous segment's last.
+            // Yaw knots (one per piece boundary) shifted to meet the previous part's last.
             if !r.trajectory.yaw.is_empty() {
                 let shift = traj.yaw.last().map_or(0.0, |y| y - r.trajectory.yaw[0]);
                 traj.yaw.extend(r.trajectory.yaw.iter().skip(skip).map(|y| y + shift));
             }
             problem.waypoints.extend(r.problem.waypoints.iter().skip(skip).cloned());
             problem.polytopes.extend(r.problem.polytopes.iter().cloned());
-            cuts.extend(r.waypoint_frames.iter().skip(skip).map(|k| k + seg.first_frame));
+            cuts.extend(r.waypoint_frames.iter().skip(skip).map(|k| k + first));
             corridor.polytopes.extend(r.corridor.polytopes.iter().cloned());
-            corridor.spans.extend(r.corridor.spans.iter().map(|(a, b)| (a + seg.first_frame, b + seg.first_frame)));
+            corridor.spans.extend(r.corridor.spans.iter().map(|(a, b)| (a + first, b + first)));
             attempts.extend(r.report.attempts.iter().cloned().map(|mut a| {
-                a.what = format!("primitive {}: {}", seg.primitive + 1, a.what);
+                a.what = format!("{label}: {}", a.what);
                 a
             }));
             corridor_seconds += r.report.corridor_seconds;
             optimize_seconds += r.report.optimize_seconds;
+            let last = first + r.waypoint_frames.last().copied().unwrap_or(0);
+            if last > 0 {
+                hover(&mut traj, &mut problem, &mut cuts, last, &r.problem);
+            }
         }
-        let tail = &segments[segments.len() - 1].result.problem;
+        let tail = &parts[parts.len() - 1].2.problem;
         (problem.end, problem.soft_end) = (tail.end, tail.soft_end);
         if traj.yaw.len() != traj.pieces.len() + 1 {
             traj.yaw.clear();
         }
         let mut report = crate::optim::report::post_check(&problem, &traj);
-        // The optimizer's stages of every segment (of the attempt each kept), named by primitive.
-        for seg in segments {
-            let r = &seg.result.report.optimizer;
+        // The optimizer's stages of every part (of the attempt each kept), named by its label.
+        for (_, label, r) in parts {
+            let r = &r.report.optimizer;
             report.stages.extend(r.stages.iter().cloned().map(|mut s| {
-                s.name = format!("primitive {}: {}", seg.primitive + 1, s.name);
+                s.name = format!("{label}: {}", s.name);
                 s
             }));
             report.retries += r.retries;

@@ -10,7 +10,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use super::postprocess::{LabeledFrames, PostError, PostProcessor, PostResult, PostSettings};
-use crate::base::{Aabb, BoundaryState, DT, Frames, FramesFile};
+use crate::base::{Aabb, BoundaryState, DT, Frames, FramesFile, Hold};
 use crate::corridor::CorridorBuilder;
 use crate::flight::Quadrotor;
 use crate::flight::rotation::matrix_to_r6;
@@ -116,6 +116,10 @@ pub fn plan_primitive(
         problem.bounds =
             Some(layout_box(&problem, maneuver.and_then(|m| m.vertical_room).unwrap_or(1.0), flyable_bounds(world)));
         problem.start = start;
+        if p.rests() {
+            // A hold follows: the primitive stops at its target.
+            (problem.end, problem.soft_end) = (BoundaryState::default(), None);
+        }
         // Only the thrust axes of these flights reach post-processing, so they are solved with
         // the flown (transported) heading, which has no yaw-rate limit to fail.
         problem.vehicle = Quadrotor { heading: crate::flight::Heading::FLOWN, ..*quad };
@@ -229,18 +233,34 @@ pub fn chain(plans: &[PrimitivePlan]) -> (Trajectory, Vec<f64>) {
 }
 
 /// The chained flight sampled into frames every [`DT`] (attitudes of `quad`'s dataset heading,
-/// as the model's frames carry: [`Frames::from_trajectory`]), tagged with their primitive.
-pub fn frames(plans: &[PrimitivePlan], quad: &Quadrotor, scene: &str) -> Option<FramesFile> {
+/// as the model's frames carry: [`Frames::from_trajectory`]), tagged with their primitive, with
+/// the routine's holds: its start delay at frame 0, and each hold at the frame nearest where its
+/// primitive comes to rest (that primitive's last).
+pub fn frames(plans: &[PrimitivePlan], quad: &Quadrotor, routine: &Routine) -> Option<FramesFile> {
     let (traj, starts) = chain(plans);
     let sampled = Frames::from_trajectory(&traj, quad)?;
-    let prim = (0..sampled.len())
-        .map(|k| starts.iter().rposition(|&s| s <= k as f64 * DT + 1e-9).unwrap_or(0) as u32)
-        .collect();
+    let n = sampled.len();
+    let mut prim: Vec<u32> =
+        (0..n).map(|k| starts.iter().rposition(|&s| s <= k as f64 * DT + 1e-9).unwrap_or(0) as u32).collect();
+    let mut holds = Vec::new();
+    if routine.start.delay > 0.0 {
+        holds.push(Hold { frame: 0, seconds: routine.start.delay });
+    }
+    for (i, p) in plans.iter().enumerate() {
+        let Some(rp) = routine.primitives.get(i).filter(|rp| rp.rests()) else { continue };
+        let k = (((starts[i] + p.trajectory.duration()) / DT).round() as usize).min(n - 1);
+        if holds.last().is_some_and(|h: &Hold| h.frame >= k) {
+            continue;
+        }
+        prim[k] = i as u32;
+        holds.push(Hold { frame: k, seconds: rp.hold });
+    }
     let mut f = FramesFile::new(DT, sampled.pos.iter().map(|&p| p.into()).collect());
     f.r6 = Some(sampled.rot.iter().map(matrix_to_r6).collect());
     f.primitive = Some(prim);
-    f.scene = Some(scene.to_string());
+    f.scene = Some(routine.scene.clone());
     f.start = Some(BoundaryState::default());
+    f.holds = holds;
     Some(f)
 }
 
@@ -252,7 +272,7 @@ pub fn post_process(
     settings: &PreviewSettings,
     routine: &Routine,
 ) -> Result<PostResult, PreviewError> {
-    let mut file = frames(plans, quad, &routine.scene).ok_or(PreviewError::Problem {
+    let mut file = frames(plans, quad, routine).ok_or(PreviewError::Problem {
         primitive: plans.len(),
         message: "singular attitude in the chained flight".into(),
     })?;

@@ -430,8 +430,8 @@ fn tiny_setup(dir: &Path) -> (Model, World, Routine) {
     let w = ball_world([30.0, 20.0, 5.0], 1.0, [-60.0, -60.0, -30.0], [60.0, 60.0, 30.0]);
     let mut r = Routine::new("ball", &w);
     r.primitives = vec![
-        Primitive { target: [5.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None, seed: 0 },
-        Primitive { target: [10.0, -1.0, 2.5], maneuver: "any".into(), mirrored: None, seed: 0 },
+        Primitive { target: [5.0, 1.0, 2.0], maneuver: "power_loop".into(), mirrored: None, seed: 0, hold: 0.0 },
+        Primitive { target: [10.0, -1.0, 2.5], maneuver: "any".into(), mirrored: None, seed: 0, hold: 0.0 },
     ];
     r.seed = 4;
     (m, w, r)
@@ -664,6 +664,7 @@ fn the_shipped_model_flies_the_wall_ride_on_the_side_asked() {
             maneuver: "wall_ride".into(),
             mirrored: Some(mirrored),
             seed: 0,
+            hold: 0.0,
         }];
         r.seed = 2;
         let g = generate(&m, &w, &r, &s, &lib, &c, |_| ControlFlow::Continue(())).unwrap();
@@ -677,7 +678,13 @@ fn the_shipped_model_flies_the_wall_ride_on_the_side_asked() {
 fn resuming_after_an_edit_keeps_the_prefix_and_equals_a_fresh_generation() {
     let dir = tempfile::tempdir().unwrap();
     let (m, w, mut r) = tiny_setup(dir.path());
-    r.primitives.push(Primitive { target: [14.0, 2.0, 2.0], maneuver: "any".into(), mirrored: None, seed: 0 });
+    r.primitives.push(Primitive {
+        target: [14.0, 2.0, 2.0],
+        maneuver: "any".into(),
+        mirrored: None,
+        seed: 0,
+        hold: 0.0,
+    });
     let lib = Library::builtin().unwrap();
     let c = Classifier::new(&lib);
     let s = GenerateSettings { batch: 6, ..Default::default() };

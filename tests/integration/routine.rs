@@ -85,7 +85,7 @@ fn a_routine_plans_into_a_flyable_collision_free_trajectory() {
             assert!((p.trajectory.eval(0.0, 0) - plans[i - 1].end_pos).norm() < 1e-9);
         }
     }
-    let f = frames(&plans, &quad, "factory").unwrap();
+    let f = frames(&plans, &quad, &routine).unwrap();
     let tags = f.primitive.as_ref().unwrap();
     assert_eq!(*tags.last().unwrap() as usize, routine.primitives.len() - 1);
     assert!(tags.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
@@ -156,6 +156,7 @@ fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
         maneuver: "wall_ride".into(),
         mirrored: None,
         seed: 0,
+        hold: 0.0,
     });
     let (quad, settings, stop) = (Quadrotor::default(), PreviewSettings::default(), AtomicBool::new(false));
     // The lateral thrust (towards the left of travel) where the flight first leans sideways.
@@ -180,7 +181,7 @@ fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
         }
         let plans =
             plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
-        let f = frames(&plans, &quad, "factory").unwrap();
+        let f = frames(&plans, &quad, &routine).unwrap();
         let tags = f.primitive.as_ref().unwrap();
         let mut side = Vec::new();
         for i in [1, 2] {
@@ -249,10 +250,10 @@ fn post_processing_primitive_by_primitive_is_continuous_checked_whole_and_resuma
     let (quad, settings, stop) = (Quadrotor::default(), PreviewSettings::default(), AtomicBool::new(false));
     let plans =
         plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
-    let labeled = |plans: &[aerodm::plan::preview::PrimitivePlan]| {
-        LabeledFrames::from_file(&frames(plans, &quad, "factory").unwrap(), "factory").unwrap()
+    let labeled = |plans: &[aerodm::plan::preview::PrimitivePlan], routine: &Routine| {
+        LabeledFrames::from_file(&frames(plans, &quad, routine).unwrap(), "factory").unwrap()
     };
-    let f = labeled(&plans);
+    let f = labeled(&plans, &routine);
     let corridors = CorridorBuilder::new(&world, PostSettings::default().corridor);
     let pp = PostProcessor::new(&corridors, quad, settings.post);
     let mut made = Vec::new();
@@ -300,7 +301,7 @@ fn post_processing_primitive_by_primitive_is_continuous_checked_whole_and_resuma
     let again =
         plan_primitives(&routine, plans[..3].to_vec(), &library, &world, &quad, &settings, &stop, &mut |_, _| {})
             .unwrap();
-    let g = labeled(&again);
+    let g = labeled(&again, &routine);
     // The seam before the edited primitive reads three of its frames: segments 0..=1 still hold.
     let mut resumed_made = Vec::new();
     let (resumed, resumed_post) = pp

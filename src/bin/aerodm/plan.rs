@@ -98,8 +98,7 @@ pub fn plan_routine(
     if plans.is_empty() {
         bail!("{}: `primitives`: expected at least one primitive, got none", path.display());
     }
-    let mut frames =
-        preview::frames(&plans, &quad, &routine.scene).context("singular attitude in the chained flight")?;
+    let mut frames = preview::frames(&plans, &quad, &routine).context("singular attitude in the chained flight")?;
     frames.hover = routine.end == aerodm::routine::End::Hover;
     chained(&frames)?;
     let result = preview::post_process_frames(&frames, &world, &quad, &settings, &routine.scene)
