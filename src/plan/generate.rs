@@ -124,9 +124,9 @@ impl FrameChain {
         std::array::from_fn(|i| self.pos[self.history_index(i)])
     }
 
-    /// Brings the last primitive to rest ([`crate::plan::postprocess::brake`]: straight on, at
-    /// the least deceleration with room in `world`, or from up to 1 s before its end), for the
-    /// hold that follows it.
+    /// Brings the last primitive to rest ([`crate::plan::postprocess::brake`]: straight on, a
+    /// short stop where `world` has room for it, or from up to 1 s before its end), for the hold
+    /// that follows it.
     pub fn rest(&mut self, world: &World, vehicle: &Quadrotor) -> Result<(), crate::plan::PostError> {
         let Some(&start) = self.starts.last() else { return Ok(()) };
         let from = start - 1;
@@ -141,7 +141,7 @@ impl FrameChain {
             hover: true,
             holds: Vec::new(),
         };
-        let braked = crate::plan::postprocess::brake(&frames, world, vehicle)?;
+        let braked = crate::plan::postprocess::brake(&frames, world, vehicle, &crate::plan::postprocess::BRAKE_SHORT)?;
         self.pos.truncate(from);
         self.r6.truncate(from);
         self.pos.extend(braked.pos);

@@ -361,20 +361,33 @@ fn seam_state(frames: &LabeledFrames, i: usize, quad: &Quadrotor) -> Result<Boun
     Ok(BoundaryState { vel: vel.into(), acc: acc.into(), jerk: [0.0; 3] })
 }
 
+/// Constant decelerations (m/s²) the braking to a routine's final hover tries, in order: the
+/// gentlest with room.
+pub const BRAKE_GENTLE: [f64; 6] = [3.0, 5.0, 8.0, 12.0, 16.0, 20.0];
+
+/// Those the braking before a hold tries, in order: a short stop (4 m/s stops in 1 m), so the
+/// hold is near its target, gentler or harder only where that has no room.
+pub const BRAKE_SHORT: [f64; 6] = [8.0, 12.0, 5.0, 16.0, 3.0, 20.0];
+
 /// `frames` with braking frames to rest added after the last frame (of its primitive) and the
 /// end held at rest (`hover` off, `end` at rest): what a flight that ends in a hover, or holds
-/// still after a primitive, flies after its last target. The braking runs straight on along the last velocity at the
-/// least constant deceleration of 3, 5, 8, 12, 16, 20 m/s² whose path stays in the venue and
-/// clear of its obstacles by the drone radius and the safety margin, then holds level for
-/// 0.3 s; where none fits after the last frame (a last primitive that runs at a wall), from
-/// one of the 10 frames before it, the later ones dropped (the hover is then at the target,
-/// not beyond it). The optimizer plans it like any piece (its frames are references, the
-/// rest is exact).
-pub fn brake(frames: &LabeledFrames, world: &World, vehicle: &Quadrotor) -> Result<LabeledFrames, PostError> {
+/// still after a primitive, flies after its last target. The braking runs straight on along
+/// the last velocity at the first constant deceleration of `decelerations` (m/s²,
+/// [`BRAKE_GENTLE`] or [`BRAKE_SHORT`]) whose path stays in the venue and clear of its
+/// obstacles by the drone radius and the safety margin, then holds level for 0.3 s; where none
+/// fits after the last frame (a last primitive that runs at a wall), from one of the 10 frames
+/// before it, the later ones dropped (the hover is then at the target, not beyond it). The
+/// optimizer plans it like any piece (its frames are references, the rest is exact).
+pub fn brake(
+    frames: &LabeledFrames,
+    world: &World,
+    vehicle: &Quadrotor,
+    decelerations: &[f64],
+) -> Result<LabeledFrames, PostError> {
     let Some(&p0) = frames.pos.last() else {
         return Err(PostError::Input { field: "positions".into(), message: "expected frames to brake after".into() });
     };
-    if let Some(out) = brake_after(frames, world, vehicle) {
+    if let Some(out) = brake_after(frames, world, vehicle, decelerations) {
         return Ok(out);
     }
     // No room beyond the last frame (a last primitive that runs at a wall): brake from up
@@ -390,7 +403,7 @@ pub fn brake(frames: &LabeledFrames, world: &World, vehicle: &Quadrotor) -> Resu
             end: None,
             ..frames.clone()
         };
-        if let Some(out) = brake_after(&cut, world, vehicle) {
+        if let Some(out) = brake_after(&cut, world, vehicle, decelerations) {
             return Ok(out);
         }
     }
@@ -409,7 +422,12 @@ pub fn brake(frames: &LabeledFrames, world: &World, vehicle: &Quadrotor) -> Resu
 
 /// Braking frames after the last of `frames` (see [`Self::braked`]), `None` when no
 /// deceleration finds room.
-fn brake_after(frames: &LabeledFrames, world: &World, vehicle: &Quadrotor) -> Option<LabeledFrames> {
+fn brake_after(
+    frames: &LabeledFrames,
+    world: &World,
+    vehicle: &Quadrotor,
+    decelerations: &[f64],
+) -> Option<LabeledFrames> {
     let &p0 = frames.pos.last()?;
     let end = frames.end.unwrap_or_else(|| estimate_end(frames, vehicle, true));
     let v = Vector3::from(end.vel);
@@ -440,7 +458,7 @@ fn brake_after(frames: &LabeledFrames, world: &World, vehicle: &Quadrotor) -> Op
         return Some(out);
     }
     let u = v / speed;
-    for decel in [3.0, 5.0, 8.0, 12.0, 16.0, 20.0] {
+    for &decel in decelerations {
         let acc = -u * decel;
         let f = (acc + g).norm();
         if f > 0.8 * vehicle.thrust_max || f < vehicle.thrust_min {
@@ -791,7 +809,7 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
         if !frames.hover || n == 0 || frames.hold_at(n - 1).is_some() {
             return Ok(Cow::Borrowed(frames));
         }
-        Ok(Cow::Owned(brake(frames, self.world(), &self.planning_vehicle())?))
+        Ok(Cow::Owned(brake(frames, self.world(), &self.planning_vehicle(), &BRAKE_GENTLE)?))
     }
 
     /// The optimization problem for frames with the given key frames and corridor.
