@@ -79,6 +79,13 @@ pub fn parse_json<T: DeserializeOwned>(path: &Path, text: &str) -> Result<T, Fil
     })
 }
 
+#[cfg(test)]
+thread_local! {
+    /// Tests only: the bytes [`write_atomic`] finds room for on this thread (`None`: as the
+    /// disk has), so that a full disk (ENOSPC part-way through a write) can be met on purpose.
+    pub(crate) static DISK_ROOM: std::cell::Cell<Option<usize>> = const { std::cell::Cell::new(None) };
+}
+
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, flushed, then
 /// persisted over the target. Refuses to replace an existing file unless `overwrite` — also one
 /// that appears while the file is written (the final step is a no-clobber rename).
@@ -92,6 +99,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: bool) -> Result<(), Fi
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
     let mut tmp =
         tempfile::Builder::new().prefix(&format!(".{name}.")).suffix(".tmp").tempfile_in(dir).map_err(werr)?;
+    #[cfg(test)]
+    if let Some(room) = DISK_ROOM.get().filter(|&r| r < bytes.len()) {
+        // A disk with `room` bytes left: what fits is written, then the device is full (ENOSPC).
+        tmp.write_all(&bytes[..room]).map_err(werr)?;
+        return Err(werr(std::io::Error::from_raw_os_error(28)));
+    }
     tmp.write_all(bytes).and_then(|_| tmp.as_file().sync_all()).map_err(werr)?;
     let persisted = if overwrite { tmp.persist(path) } else { tmp.persist_noclobber(path) };
     match persisted {

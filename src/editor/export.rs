@@ -594,6 +594,28 @@ pub(crate) mod tests {
         }
         assert_eq!(std::fs::read_to_string(&existing).unwrap(), "previous");
         assert_eq!(h.state().doc.routine.export, None);
+        // A full disk part-way through the write: the bar says so, the file being replaced is
+        // as it was, no partial or temporary file is left, and the document is unchanged.
+        let names = || {
+            let mut v: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+            v.sort();
+            v
+        };
+        let before = names();
+        let routine = h.state().doc.routine.clone();
+        crate::io::DISK_ROOM.set(Some(1000));
+        h.state_mut().bar.path = existing.display().to_string();
+        h.get_by_label("Export").click();
+        settle(&mut h);
+        h.get_by_label("Replace").click();
+        settle(&mut h);
+        crate::io::DISK_ROOM.set(None);
+        h.get_by_label_contains("No space left on device");
+        h.get_by_label_contains("keep.skyc");
+        assert_eq!(std::fs::read_to_string(&existing).unwrap(), "previous");
+        assert_eq!(before, names(), "nothing left behind");
+        assert_eq!(h.state().doc.routine, routine);
+        assert!(h.state().bar.open && h.state().bar.done.is_none());
     }
 
     #[test]

@@ -1162,6 +1162,47 @@ mod tests {
         assert_eq!(targets(&h)[1], [7.25, 0.0, 2.0]);
     }
 
+    /// Types `text` into the drag value showing `value` (a click opens its text entry).
+    fn type_into(h: &mut Harness<'_, State>, value: &str, text: &str) {
+        let fields: Vec<_> = h.get_all_by_value(value).collect();
+        assert_eq!(fields.len(), 1, "one field shows {value}");
+        fields[0].click();
+        h.run();
+        h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+        h.run();
+        let bare = value.trim_end_matches(" s");
+        h.get_all_by_value(bare).find(|n| n.is_focused()).expect("a focused text entry").type_text(text);
+        h.run();
+        h.key_press(egui::Key::Enter);
+        h.run();
+    }
+
+    #[test]
+    fn a_hold_and_the_start_delay_are_typed_in_the_panel_and_undone_like_any_edit() {
+        let mut st = state(&[[4.0, 0.0, 2.0], [8.0, 0.0, 2.0]]);
+        st.doc.routine.start.delay = 0.5;
+        st.sel.primitive = Some(0);
+        let mut h = harness(st);
+        h.run();
+        // The selected primitive's "Hold after" (the start's delay shows 0.50 s).
+        type_into(&mut h, "0.00 s", "2");
+        assert_eq!(h.state().doc.routine.primitives[0].hold, 2.0);
+        assert_eq!(h.state().doc.routine.primitives[1].hold, 0.0);
+        h.get_by_label_contains("+ hold 2.0 s");
+        type_into(&mut h, "0.50 s", "1.25");
+        assert_eq!(h.state().doc.routine.start.delay, 1.25);
+        // Saved as the file's fields, and each an undo step of its own.
+        let json = serde_json::to_string(&h.state().doc.routine).unwrap();
+        assert!(json.contains("\"hold\":2.0") && json.contains("\"delay\":1.25"), "{json}");
+        h.state_mut().doc.undo();
+        h.run();
+        assert_eq!(h.state().doc.routine.start.delay, 0.5);
+        h.state_mut().doc.undo();
+        h.run();
+        assert_eq!(h.state().doc.routine.primitives[0].hold, 0.0);
+        assert!(!h.state().doc.history.can_undo());
+    }
+
     #[test]
     fn the_maneuver_menu_sets_the_selected_primitives_maneuver_in_one_undo_step() {
         let mut st = state(&[[4.0, 0.0, 2.0]]);

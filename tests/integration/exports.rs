@@ -289,3 +289,93 @@ fn without_timings(v: serde_json::Value) -> serde_json::Value {
         other => other,
     }
 }
+
+/// A routine's start delay and a hold between its primitives are part of the flight: exact
+/// constant pieces of their length in the trajectory (at the start, and at the held target,
+/// where the layouts stop), and in every export — the full-state CSV still with zero velocity
+/// for their whole length, the Crazyflie and Skybrush files matching that trajectory as their
+/// consumers read them.
+#[test]
+fn a_hold_and_a_start_delay_are_in_every_export_as_an_exact_hover() {
+    let dir = tempfile::tempdir().unwrap();
+    let routine = dir.path().join("held.json");
+    let (delay, hold) = (1.5, 2.0);
+    std::fs::write(
+        &routine,
+        serde_json::json!({
+            "format": "aerodm.routine", "version": 1, "name": "loop, hold, on", "scene": "room",
+            "start": { "pos": [1.0, 0.0, 1.2], "yaw": 0.0, "delay": delay },
+            "primitives": [
+                { "target": [6.0, 0.3, 1.2], "maneuver": "power_loop", "hold": hold },
+                { "target": [10.0, -0.6, 2.7], "maneuver": "any" }
+            ]
+        })
+        .to_string(),
+    )
+    .unwrap();
+    let traj = dir.path().join("held.traj.json");
+    let (code, err) = aerodm(&["plan", s(&routine), "-o", s(&traj)]);
+    assert_eq!(code, 0, "{err}");
+    let file: TrajectoryFile = aerodm::io::read_json(&traj).unwrap();
+    let t = &file.trajectory;
+    // The hovers: constant pieces of exactly their length, at the start and at the target.
+    let still: Vec<(f64, f64, nalgebra::Vector3<f64>)> = {
+        let mut at = 0.0;
+        let mut out = Vec::new();
+        for p in &t.pieces {
+            if p.coeffs.iter().skip(1).all(|c| c.norm() == 0.0) {
+                out.push((at, p.duration, p.coeffs[0]));
+            }
+            at += p.duration;
+        }
+        out
+    };
+    assert_eq!(still.len(), 2, "two constant pieces: {still:?}");
+    assert_eq!((still[0].0, still[0].1), (0.0, delay));
+    assert!((still[0].2 - nalgebra::Vector3::new(1.0, 0.0, 1.2)).norm() < 1e-12);
+    let (h0, h_len, h_pos) = still[1];
+    assert_eq!(h_len, hold);
+    assert!((h_pos - nalgebra::Vector3::new(6.0, 0.3, 1.2)).norm() < 0.06, "the layouts stop at the target: {h_pos}");
+    // Continuous into and out of the hold: at rest at both of its ends.
+    for tt in [h0, h0 + hold] {
+        for d in 1..=3 {
+            assert!(t.eval(tt - 1e-9, d).norm() < 1e-5 && t.eval(tt + 1e-9, d).norm() < 1e-5, "d{d} at {tt}");
+        }
+        assert!((t.eval(tt - 1e-9, 0) - h_pos).norm() < 1e-6 && (t.eval(tt + 1e-9, 0) - h_pos).norm() < 1e-6);
+    }
+    assert!(file.report.passed, "{:?}", file.report.violations);
+    let mut outs = Vec::new();
+    for (format, ext) in [("csv", "csv"), ("crazyflie", "cf.csv"), ("skyc", "skyc")] {
+        let out = dir.path().join(format!("held.{ext}"));
+        let (code, err) = aerodm(&["export", s(&traj), "--format", format, "-o", s(&out)]);
+        assert_eq!(code, 0, "{format}: {err}");
+        outs.push(out);
+    }
+    // Every row of the full-state CSV in a hover: the same position, zero velocity.
+    let text = std::fs::read_to_string(&outs[0]).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (ct, cp, cv) = (col("t"), col("p_x"), col("v_x"));
+    let mut in_hold = [0usize; 2];
+    for line in lines {
+        let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        for (j, (a, len, pos)) in still.iter().enumerate() {
+            if v[ct] >= *a && v[ct] <= a + len {
+                in_hold[j] += 1;
+                let p = nalgebra::Vector3::new(v[cp], v[cp + 1], v[cp + 2]);
+                assert!((p - pos).norm() < 1e-8, "t = {}: {p} in the hover at {pos}", v[ct]);
+                assert!((0..3).all(|k| v[cv + k] == 0.0), "t = {}: moving in the hover", v[ct]);
+            }
+        }
+    }
+    assert!(in_hold[0] >= 150 && in_hold[1] >= 200, "rows in the hovers: {in_hold:?}");
+    let py = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/consumers/check_exports.py"))
+        .args([s(&traj), s(&outs[0]), s(&outs[1]), s(&outs[2])])
+        .output()
+        .expect("python3 is installed (.ci/run installs it)");
+    let stdout = String::from_utf8_lossy(&py.stdout);
+    assert!(py.status.success(), "consumer checks failed:\n{stdout}\n{}", String::from_utf8_lossy(&py.stderr));
+    assert!(stdout.contains("consumers: 3 passed, 0 failed"), "{stdout}");
+}

@@ -2,7 +2,8 @@
 //! `receive_plans`) over the long-lived worker thread, without a window, with the shipped model,
 //! driven by 1,000 random edits at random intervals. Nothing may panic or hang, nothing stale
 //! may ever be shown, and what is shown at the end must be what a fresh generation and
-//! post-processing of the final document give, bit for bit.
+//! post-processing of the final document give, bit for bit. Holds and the start's delay are
+//! among the edits; lengthening one re-assembles the flight without sampling anything again.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -67,7 +68,7 @@ fn stays_valid(doc: &Doc, edit: &Edit) -> bool {
 fn random_edit(doc: &mut Doc, rng: &mut ChaCha8Rng, drag: &mut u64) {
     let n = doc.routine.primitives.len();
     let names: Vec<String> = doc.library.names().into_iter().chain([ANY.to_string()]).collect();
-    match rng.random_range(0..9) {
+    match rng.random_range(0..11) {
         0 if n < 5 => {
             let index = rng.random_range(0..=n);
             if let Some(t) = valid_target(doc, rng, |r, t| r.primitives.insert(index, Primitive::new(t, ANY))) {
@@ -117,6 +118,13 @@ fn random_edit(doc: &mut Doc, rng: &mut ChaCha8Rng, drag: &mut u64) {
         }
         7 => doc.undo(),
         8 => doc.redo(),
+        9 if n > 0 => {
+            // A hold started, lengthened or ended (the last primitive's too).
+            let index = rng.random_range(0..n);
+            let to = [0.0, 0.5, 2.0][rng.random_range(0..3)];
+            doc.edit(Edit::SetHold { index, from: doc.routine.primitives[index].hold, to }, None);
+        }
+        10 => doc.edit(Edit::SetDelay { from: doc.routine.start.delay, to: rng.random_range(0.0..2.0) }, None),
         _ => {}
     }
 }
@@ -208,5 +216,84 @@ fn a_thousand_random_edits_never_show_a_stale_result_and_end_as_a_fresh_generati
     let pp = PostProcessor::new(&corridors, doc.quad, planner.settings.post);
     let (_, post) = pp.run_incremental(&frames, &[], &mut |_| true).unwrap().unwrap();
     let shown = plans.post.as_ref().expect("a flight is shown");
+    assert_eq!(shown.trajectory, post.trajectory, "the shown flight is not a fresh post-processing's");
+}
+
+/// Runs the app until the plan under way is done (or failed), at most 10 minutes.
+fn settle(app: &mut App) {
+    let since = Instant::now();
+    loop {
+        app.update();
+        check_shown(app);
+        let plans = app.world().resource::<Plans>();
+        if matches!(plans.status, PlanStatus::Done { .. } | PlanStatus::Failed(_) | PlanStatus::Idle) {
+            return;
+        }
+        assert!(since.elapsed() < Duration::from_secs(600), "no plan in 10 minutes");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The constant pieces of the shown flight: `(start, length, position)`.
+fn hovers(app: &App) -> Vec<(f64, f64, Vector3<f64>)> {
+    let plans = app.world().resource::<Plans>();
+    assert!(matches!(plans.status, PlanStatus::Done { .. }), "{:?}", plans.status);
+    let traj = &plans.post.as_ref().expect("a flight").trajectory;
+    let mut at = 0.0;
+    let mut out = Vec::new();
+    for p in &traj.pieces {
+        if p.coeffs.iter().skip(1).all(|c| c.norm() == 0.0) {
+            out.push((at, p.duration, p.coeffs[0]));
+        }
+        at += p.duration;
+    }
+    out
+}
+
+#[test]
+fn a_hold_flies_as_an_exact_hover_and_lengthening_it_samples_nothing_again() {
+    let mut app = app();
+    {
+        let mut doc = app.world_mut().resource_mut::<Doc>();
+        doc.edit(Edit::SetHold { index: 0, from: 0.0, to: 1.0 }, None);
+    }
+    settle(&mut app);
+    let first = hovers(&app);
+    assert_eq!(first.len(), 1, "{first:?}");
+    assert_eq!(first[0].1, 1.0);
+    let sampled = app.world().resource::<Planner>().sampled_primitives();
+    // Lengthen the hold, then delay the start: the frames are the same, only the flight's
+    // timing changes.
+    for edit in [Edit::SetHold { index: 0, from: 1.0, to: 2.5 }, Edit::SetDelay { from: 0.0, to: 0.75 }] {
+        app.world_mut().resource_mut::<Doc>().edit(edit, None);
+        settle(&mut app);
+    }
+    let now = hovers(&app);
+    assert_eq!(app.world().resource::<Planner>().sampled_primitives(), sampled, "nothing sampled again");
+    assert_eq!(now.len(), 2, "{now:?}");
+    assert_eq!((now[0].0, now[0].1), (0.0, 0.75));
+    let start = Vector3::from(app.world().resource::<Doc>().routine.start.pos);
+    assert!((now[0].2 - start).norm() < 1e-9);
+    assert_eq!(now[1].1, 2.5);
+    assert!((now[1].2 - first[0].2).norm() < 1e-9, "the same place: {} and {}", now[1].2, first[0].2);
+    // As a fresh generation and post-processing of the document make it.
+    let doc = app.world().resource::<Doc>();
+    let planner = app.world().resource::<Planner>();
+    let classifier = Classifier::new(&doc.library);
+    let fresh = generate(
+        planner.model.as_ref().unwrap(),
+        &doc.world,
+        &doc.routine,
+        &planner.generate,
+        &doc.library,
+        &classifier,
+        |_| std::ops::ControlFlow::Continue(()),
+    )
+    .unwrap();
+    let frames = LabeledFrames::from_file(&fresh.frames, &doc.routine.scene).unwrap();
+    let corridors = CorridorBuilder::new(&doc.world, planner.settings.post.corridor);
+    let pp = PostProcessor::new(&corridors, doc.quad, planner.settings.post);
+    let (_, post) = pp.run_incremental(&frames, &[], &mut |_| true).unwrap().unwrap();
+    let shown = app.world().resource::<Plans>().post.as_ref().unwrap();
     assert_eq!(shown.trajectory, post.trajectory, "the shown flight is not a fresh post-processing's");
 }

@@ -222,6 +222,21 @@ fn bad_frames_get_errors_that_name_the_problem() {
     let mut f = good();
     f.dt = 0.0;
     assert!(err(&f).contains("dt"), "{}", err(&f));
+    // Holds: only at frame 0 or a primitive's last frame, in order, each for a time > 0.
+    use aerodm::base::Hold;
+    let two = |mut f: FramesFile| {
+        f.primitive = Some((0..10).map(|k| u32::from(k >= 5)).collect());
+        f
+    };
+    let mut f = two(good());
+    f.holds = vec![Hold { frame: 0, seconds: 1.0 }, Hold { frame: 4, seconds: 2.0 }, Hold { frame: 9, seconds: 1.0 }];
+    assert!(LabeledFrames::from_file(&f, "factory").is_ok());
+    f.holds[1].frame = 3;
+    assert!(err(&f).contains("holds[1].frame") && err(&f).contains("last frame of a primitive"), "{}", err(&f));
+    f.holds[1] = Hold { frame: 4, seconds: -1.0 };
+    assert!(err(&f).contains("holds[1].seconds"), "{}", err(&f));
+    f.holds = vec![Hold { frame: 4, seconds: 1.0 }, Hold { frame: 0, seconds: 1.0 }];
+    assert!(err(&f).contains("holds[1].frame") && err(&f).contains("increasing"), "{}", err(&f));
     // A frame inside an obstacle: named with its index, time and the obstacle.
     let body = &world.bodies[0];
     let inside = 0.5 * (body.aabb.0 + body.aabb.1);
