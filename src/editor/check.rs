@@ -14,7 +14,7 @@ use bevy::prelude::*;
 use bevy_egui::egui;
 use nalgebra::Vector3;
 
-use super::state::{Plans, Playback};
+use super::state::{FlownSample, Plans, Playback};
 use crate::export::gate::{TRACK_ATTITUDE_DEG, TRACK_POSITION_M};
 use crate::plan::{FeasibilityReport, PostResult};
 use crate::sim::{SimResult, SimSettings, Tracking};
@@ -233,7 +233,29 @@ pub fn violations(post: &PostResult, sim: Option<&SimResult>) -> Vec<Violation> 
     out
 }
 
-fn table(ui: &mut egui::Ui, id: &str, rows: &[Row]) {
+/// When, within `[t0, t1]`, the figure of the row `what` is at its worst (nearest its limit):
+/// the flown samples' fastest, hardest-thrusting, fastest-turning or closest moment, or the
+/// simulated flight's worst tracking; `None` for the figures without samples of their own
+/// (rotor thrust, key attitude).
+pub fn worst_at(what: &str, flown: &[FlownSample], t0: f64, t1: f64, track: Option<&Tracking>) -> Option<f64> {
+    let span = flown.iter().filter(|s| s.t >= t0 - 1e-9 && s.t <= t1 + 1e-9);
+    let arg = |key: &dyn Fn(&FlownSample) -> f64| span.clone().max_by(|a, b| key(a).total_cmp(&key(b))).map(|s| s.t);
+    match what {
+        "speed" => arg(&|s| s.speed),
+        "thrust" => arg(&|s| s.thrust),
+        "roll/pitch rate" => arg(&|s| s.omega.xy().norm()),
+        "yaw rate" => arg(&|s| s.omega.z.abs()),
+        "clearance" => arg(&|s| -s.clearance),
+        "tracking attitude" => track.map(|t| t.attitude.1),
+        "tracking position" => track.map(|t| t.position.1),
+        _ => None,
+    }
+}
+
+/// The table of `rows`; each figure with a worst moment (`at`) is a link there. Returns the
+/// time of the one clicked.
+fn table(ui: &mut egui::Ui, id: &str, rows: &[Row], at: &dyn Fn(&str) -> Option<f64>) -> Option<f64> {
+    let mut go = None;
     egui::Grid::new(id).num_columns(4).striped(true).show(ui, |ui| {
         for r in rows {
             let (mark, color) = if r.ok {
@@ -242,12 +264,22 @@ fn table(ui: &mut egui::Ui, id: &str, rows: &[Row]) {
                 ("✖", egui::Color32::from_rgb(255, 110, 100))
             };
             ui.colored_label(color, mark);
-            ui.label(r.what);
+            match at(r.what) {
+                Some(t) => {
+                    if ui.link(r.what).on_hover_text(format!("go to its worst, t = {t:.2} s")).clicked() {
+                        go = Some(t);
+                    }
+                }
+                None => {
+                    ui.label(r.what);
+                }
+            }
             ui.label(&r.value);
             ui.label(&r.limit);
             ui.end_row();
         }
     });
+    go
 }
 
 /// The panel's content.
@@ -303,9 +335,12 @@ pub fn panel(ui: &mut egui::Ui, check: &mut FlightCheck, plans: &Plans, playback
             }
             ui.separator();
         }
-        let whole_track = sim.as_ref().and_then(|s| s.tracking_between(0.0, post.trajectory.duration()));
-        ui.label(egui::RichText::new(format!("Whole flight, {:.1} s", post.trajectory.duration())).strong());
-        table(ui, "check whole", &rows(&r.whole, &r.limits, whole_track.as_ref()));
+        let end = post.trajectory.duration();
+        let whole_track = sim.as_ref().and_then(|s| s.tracking_between(0.0, end));
+        ui.label(egui::RichText::new(format!("Whole flight, {end:.1} s (click a figure to go to its worst)")).strong());
+        let mut go = table(ui, "check whole", &rows(&r.whole, &r.limits, whole_track.as_ref()), &|w| {
+            worst_at(w, &plans.flown, 0.0, end, whole_track.as_ref())
+        });
         for p in &r.primitives {
             let i = p.primitive.unwrap_or(0);
             let track = sim.as_ref().and_then(|s| s.tracking_between(p.t[0], p.t[1]));
@@ -318,9 +353,17 @@ pub fn panel(ui: &mut egui::Ui, check: &mut FlightCheck, plans: &Plans, playback
                 p.t[1],
                 if bad == 0 { String::new() } else { format!(" — {bad} failing") }
             );
-            egui::CollapsingHeader::new(title).id_salt(("check primitive", i)).default_open(bad > 0).show(ui, |ui| {
-                table(ui, &format!("check primitive {i}"), &rs);
-            });
+            let at = |w: &str| worst_at(w, &plans.flown, p.t[0], p.t[1], track.as_ref());
+            let clicked = egui::CollapsingHeader::new(title)
+                .id_salt(("check primitive", i))
+                .default_open(bad > 0)
+                .show(ui, |ui| table(ui, &format!("check primitive {i}"), &rs, &at));
+            go = go.or(clicked.body_returned.flatten());
+        }
+        if let Some(t) = go {
+            playback.t = t;
+            playback.playing = false;
+            check.focus = Some(post.trajectory.eval(t.clamp(0.0, end), 0));
         }
     });
 }
@@ -444,5 +487,46 @@ mod tests {
         assert_eq!(st.playback.t, t1);
         assert!(!st.playback.playing);
         assert_eq!(st.check.focus, Some(p1));
+    }
+
+    /// On a flight that passes, each figure still leads to its worst moment: the time the flown
+    /// samples are at the figure the report gives, a click there moves the cursor and the camera.
+    #[test]
+    fn a_figure_goes_to_its_worst_moment() {
+        let (world, post) = super::super::export::tests::planned();
+        let mut plans = plans_of(post.clone());
+        plans.flown = crate::plan::live::sample_flown(post, world);
+        let end = post.trajectory.duration();
+        let w = &post.report.whole;
+        let flown = plans.flown.clone();
+        let at = |what: &str| worst_at(what, &flown, 0.0, end, None).unwrap();
+        let sample = |t: f64| flown.iter().find(|s| s.t == t).unwrap();
+        // The flown samples (every 10 ms) meet the report's figures (its own sampling) closely.
+        assert!((sample(at("speed")).speed - w.max_speed).abs() < 0.01 * w.max_speed, "speed");
+        assert!((sample(at("thrust")).thrust - w.thrust[1]).abs() < 0.01 * w.thrust[1], "thrust");
+        assert!((sample(at("roll/pitch rate")).omega.xy().norm() - w.max_omega_xy).abs() < 0.02 * w.max_omega_xy);
+        assert!((sample(at("clearance")).clearance - w.min_clearance).abs() < 0.005, "clearance");
+        assert!(worst_at("rotor thrust", &flown, 0.0, end, None).is_none());
+        // Within a primitive's span only.
+        let p = &post.report.primitives[0];
+        let t = worst_at("speed", &flown, p.t[0], p.t[1], None).unwrap();
+        assert!(t >= p.t[0] - 1e-9 && t <= p.t[1] + 1e-9);
+        struct St {
+            check: FlightCheck,
+            plans: Plans,
+            playback: Playback,
+        }
+        let st =
+            St { check: FlightCheck::default(), plans, playback: Playback { playing: true, ..Playback::default() } };
+        let mut h = Harness::builder()
+            .with_size(egui::vec2(500.0, 700.0))
+            .build_ui_state(|ui, st: &mut St| panel(ui, &mut st.check, &st.plans, &mut st.playback), st);
+        h.run_steps(3);
+        h.get_all_by_label("clearance").next().expect("the whole flight's clearance").click();
+        h.run_steps(2);
+        let t = at("clearance");
+        assert_eq!(h.state().playback.t, t);
+        assert!(!h.state().playback.playing);
+        assert_eq!(h.state().check.focus, Some(post.trajectory.eval(t, 0)));
     }
 }

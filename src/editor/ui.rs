@@ -340,8 +340,9 @@ fn side_panel(
             add_primitive(doc, sel, None);
         }
     });
+    // Each primitive's own flight time, as the timeline has it (flown, optimized or sampled).
     let durations: Vec<Option<f64>> =
-        (0..doc.routine.primitives.len()).map(|i| plans.primitives.get(i).map(|p| p.trajectory.duration())).collect();
+        primitive_spans(plans, &doc.routine).iter().map(|&(t0, t1, known)| known.then_some(t1 - t0)).collect();
     egui::ScrollArea::vertical().max_height(ui.available_height() * 0.5).id_salt("list").show(ui, |ui| {
         for i in 0..doc.routine.primitives.len() {
             let p = doc.routine.primitives[i].clone();
