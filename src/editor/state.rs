@@ -443,7 +443,8 @@ impl Plans {
     pub fn duration(&self) -> f64 {
         match &self.post {
             Some(p) => p.trajectory.duration(),
-            None => self.primitives.iter().map(|p| p.trajectory.duration()).sum(),
+            // (`0.0 +`: an empty sum is −0.0, which would show as "-0.0 s")
+            None => 0.0 + self.primitives.iter().map(|p| p.trajectory.duration()).sum::<f64>(),
         }
     }
 }

@@ -131,10 +131,12 @@ pub fn panels(
         bottom_panel(ui, &doc, &plans, &mut sel, &mut playback, sim)
     });
     if check.open {
-        egui::Panel::right("flight check")
-            .resizable(true)
-            .default_size(380.0)
-            .show(&mut root, |ui| super::check::panel(ui, &mut check, &plans, &mut playback));
+        egui::Panel::right("flight check").resizable(true).default_size(380.0).show(&mut root, |ui| {
+            // The content takes the panel's whole width: a narrower one would leave a strip
+            // the panel fills over the 3-D view while the view stops at the panel's edge.
+            ui.set_min_width(ui.available_width());
+            super::check::panel(ui, &mut check, &plans, &mut playback)
+        });
     }
     egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| {
         let mut asks = Vec::new();
