@@ -106,6 +106,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: bool) -> Result<(), Fi
         return Err(werr(std::io::Error::from_raw_os_error(28)));
     }
     tmp.write_all(bytes).and_then(|_| tmp.as_file().sync_all()).map_err(werr)?;
+    // A temporary file is private (0600); the file written is not: it keeps the permissions of
+    // the one it replaces, or gets a new file's usual 0644 (another user's uploader must read a
+    // show file).
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = fs::metadata(path).map_or(0o644, |m| m.permissions().mode() & 0o7777);
+        tmp.as_file().set_permissions(fs::Permissions::from_mode(mode)).map_err(werr)?;
+    }
     let persisted = if overwrite { tmp.persist(path) } else { tmp.persist_noclobber(path) };
     match persisted {
         Ok(_) => Ok(()),
@@ -175,6 +184,15 @@ mod tests {
         assert_eq!(fs::read(&p).unwrap(), b"two");
         // No temporary file left behind.
         assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
+        // Readable by others as a new file is, and a replaced one keeps its permissions.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            assert_eq!(fs::metadata(&p).unwrap().permissions().mode() & 0o777, 0o644);
+            fs::set_permissions(&p, fs::Permissions::from_mode(0o640)).unwrap();
+            write_atomic(&p, b"three", true).unwrap();
+            assert_eq!(fs::metadata(&p).unwrap().permissions().mode() & 0o777, 0o640);
+        }
     }
 
     #[test]

@@ -1265,10 +1265,12 @@ impl<'a, 'w> PostProcessor<'a, 'w> {
     ) -> (Vec<Failure>, Summary, Vec<Summary>) {
         let world = self.world();
         let radius = world.scene.drone_radius;
-        // Primitive of a trajectory time: that of the piece's first frame.
+        // Primitive of a trajectory time: that of the piece's last frame (a piece from a seam —
+        // the last frame of the primitive before — flies the next primitive; a hold's hover is
+        // the held primitive's).
         let primitive_at = |t: f64| {
             let (piece, _) = traj.locate(t);
-            frames.primitive[cuts[piece.min(cuts.len() - 2)]]
+            frames.primitive[cuts[(piece + 1).min(cuts.len() - 1)]]
         };
         let mut failures: Vec<Failure> = report
             .violations

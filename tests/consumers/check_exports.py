@@ -20,6 +20,8 @@ Exits non-zero with a message on the first failure.
 """
 import csv
 import json
+import bisect
+import itertools
 import math
 import sys
 import zipfile
@@ -120,7 +122,8 @@ def check_state_csv(pieces, path):
     if any(abs(float(rows[0][f"w_{a}"])) > 1e-6 for a in "xyz"):
         fail(f"{path}: starts turning")
     heading = check_heading(path, rows)
-    consistency = check_rates(path, rows, dt, total if meta["ends"] == "hover" else None)
+    joints = list(itertools.accumulate(d for d, _ in pieces))[:-1]
+    consistency = check_rates(path, rows, dt, total if meta["ends"] == "hover" else None, joints)
     rotors = check_rotors(path, rows, meta)
     summary = f"full-state CSV: {len(rows)} rows, max position error {worst:.2e} m; {heading}; {consistency}; {rotors}"
     return summary, rows
@@ -159,10 +162,14 @@ def check_heading(path, rows):
     return f"yaw = heading of the quaternion at every row (to {worst:.1e})"
 
 
-def check_rates(path, rows, dt, end):
+def check_rates(path, rows, dt, end, joints):
     # Between neighbouring rows, the change of each quantity must be what its rate column says
     # (trapezoidal rule): the attitude against w, w against a_rot, the yaw against yaw_rate
-    # where the nose is not near vertical.
+    # where the nose is not near vertical. Where a joint of the trajectory's pieces falls
+    # within the step, w may instead change by each row's a_rot over its side of the joint: a
+    # joint may join pieces whose snap differs (where flights solved apart meet, or a hover
+    # begins), and a_rot, which follows the snap, jumps there (where the snap is continuous the
+    # trapezoid holds).
     worst = {"w": 0.0, "a_rot": 0.0, "yaw_rate": 0.0}
     for a, b in zip(rows, rows[1:]):
         t = float(a["t"])
@@ -198,6 +205,13 @@ def check_rates(path, rows, dt, end):
             continue
         pred = [0.5 * dt * (p + q) for p, q in zip(aa, ab)]
         err = math.dist(dw, pred)
+        tb = float(b["t"])
+        k = bisect.bisect_right(joints, t)
+        if k < len(joints) and joints[k] < tb:
+            tj = joints[k]
+            split = [p * (tj - t) + q * (tb - tj) for p, q in zip(aa, ab)]
+            if math.dist(dw, split) < err:
+                pred, err = split, math.dist(dw, split)
         worst["a_rot"] = max(worst["a_rot"], err)
         if err > 1e-2 + 0.05 * math.hypot(*dw):
             fail(f"{path}: from t = {t} the body rates change by {dw} rad/s, a_rot says {pred}")

@@ -314,7 +314,8 @@ fn a_hold_and_a_start_delay_are_in_every_export_as_an_exact_hover() {
     )
     .unwrap();
     let traj = dir.path().join("held.traj.json");
-    let (code, err) = aerodm(&["plan", s(&routine), "-o", s(&traj)]);
+    let report = dir.path().join("held.report.json");
+    let (code, err) = aerodm(&["plan", s(&routine), "-o", s(&traj), "--report", s(&report)]);
     assert_eq!(code, 0, "{err}");
     let file: TrajectoryFile = aerodm::io::read_json(&traj).unwrap();
     let t = &file.trajectory;
@@ -344,6 +345,13 @@ fn a_hold_and_a_start_delay_are_in_every_export_as_an_exact_hover() {
         assert!((t.eval(tt - 1e-9, 0) - h_pos).norm() < 1e-6 && (t.eval(tt + 1e-9, 0) - h_pos).norm() < 1e-6);
     }
     assert!(file.report.passed, "{:?}", file.report.violations);
+    // The report's per-primitive times (the timeline's): the delay and the hold are the first
+    // primitive's, the second starts when the hold ends.
+    let report: serde_json::Value = aerodm::io::read_json(&report).unwrap();
+    let span = |i: usize| -> [f64; 2] { serde_json::from_value(report["primitives"][i]["t"].clone()).unwrap() };
+    let dt = 0.011;
+    assert!(span(0)[0] == 0.0 && (span(0)[1] - (h0 + hold)).abs() < dt, "{:?} {h0}", span(0));
+    assert!((span(1)[0] - (h0 + hold)).abs() < dt, "{:?}", span(1));
     let mut outs = Vec::new();
     for (format, ext) in [("csv", "csv"), ("crazyflie", "cf.csv"), ("skyc", "skyc")] {
         let out = dir.path().join(format!("held.{ext}"));
