@@ -243,8 +243,8 @@ fn the_one_step_export_of_a_routine_equals_plan_then_export() {
         &routine,
         serde_json::json!({
             "format": "aerodm.routine", "version": 1, "name": "one loop", "scene": "room",
-            "start": { "pos": [1.0, 0.0, 1.2], "yaw": 0.0 },
-            "primitives": [ { "target": [6.0, 0.3, 1.2], "maneuver": "power_loop" } ],
+            "start": { "pos": [1.0, 0.0, 1.2], "yaw": 0.0, "delay": 0.5 },
+            "primitives": [ { "target": [6.0, 0.3, 1.2], "maneuver": "power_loop", "hold": 1.5 } ],
             "seed": 3
         })
         .to_string(),
