@@ -19,6 +19,19 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// `tests/consumers/check_exports.py` on a trajectory and its full-state CSV, Crazyflie CSV and
+/// .skyc (`outs`, in that order): all three pass.
+fn consumers_pass(what: &str, traj: &Path, outs: &[std::path::PathBuf]) {
+    let py = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/consumers/check_exports.py"))
+        .args([s(traj), s(&outs[0]), s(&outs[1]), s(&outs[2])])
+        .output()
+        .expect("python3 is installed (.ci/run installs it)");
+    let stdout = String::from_utf8_lossy(&py.stdout);
+    assert!(py.status.success(), "{what}: consumer checks failed:\n{stdout}\n{}", String::from_utf8_lossy(&py.stderr));
+    assert!(stdout.contains("consumers: 3 passed, 0 failed"), "{what}: {stdout}");
+}
+
 fn solved(name: &str) -> TrajectoryFile {
     let problem = example_problem(name).unwrap();
     let sol = solve(&problem).unwrap();
@@ -44,18 +57,7 @@ fn every_export_of_every_example_loads_in_the_consumer_checks() {
         let orig: TrajectoryFile = aerodm::io::read_json(&traj).unwrap();
         assert_eq!(back, orig);
         assert!(back.problem.is_some(), "the source problem travels with the trajectory");
-        let py = Command::new("python3")
-            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/consumers/check_exports.py"))
-            .args([s(&traj), s(&outs[0]), s(&outs[1]), s(&outs[2])])
-            .output()
-            .expect("python3 is installed (.ci/run installs it)");
-        let stdout = String::from_utf8_lossy(&py.stdout);
-        assert!(
-            py.status.success(),
-            "{name}: consumer checks failed:\n{stdout}\n{}",
-            String::from_utf8_lossy(&py.stderr)
-        );
-        assert!(stdout.contains("consumers: 3 passed, 0 failed"), "{stdout}");
+        consumers_pass(name, &traj, &outs);
     }
 }
 
@@ -378,12 +380,5 @@ fn a_hold_and_a_start_delay_are_in_every_export_as_an_exact_hover() {
         }
     }
     assert!(in_hold[0] >= 150 && in_hold[1] >= 200, "rows in the hovers: {in_hold:?}");
-    let py = Command::new("python3")
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/consumers/check_exports.py"))
-        .args([s(&traj), s(&outs[0]), s(&outs[1]), s(&outs[2])])
-        .output()
-        .expect("python3 is installed (.ci/run installs it)");
-    let stdout = String::from_utf8_lossy(&py.stdout);
-    assert!(py.status.success(), "consumer checks failed:\n{stdout}\n{}", String::from_utf8_lossy(&py.stderr));
-    assert!(stdout.contains("consumers: 3 passed, 0 failed"), "{stdout}");
+    consumers_pass("held", &traj, &outs);
 }
