@@ -97,6 +97,11 @@ impl Primitive {
 /// The longest hold or start delay (s) a routine may have.
 pub const MAX_HOLD: f64 = 600.0;
 
+/// Whether `t` is a hold or start delay a routine may have: finite, 0 to [`MAX_HOLD`] s.
+pub fn valid_hold(t: f64) -> bool {
+    t.is_finite() && (0.0..=MAX_HOLD).contains(&t)
+}
+
 fn is_zero(v: &u64) -> bool {
     *v == 0
 }
@@ -234,9 +239,8 @@ impl Routine {
         if !self.start.yaw.is_finite() {
             return Err(bad("start.yaw".into(), "a finite angle (rad)", self.start.yaw.to_string()));
         }
-        let hold_ok = |t: f64| t.is_finite() && (0.0..=MAX_HOLD).contains(&t);
         let hold_expected = format!("a time from 0 to {MAX_HOLD} s");
-        if !hold_ok(self.start.delay) {
+        if !valid_hold(self.start.delay) {
             return Err(bad("start.delay".into(), &hold_expected, self.start.delay.to_string()));
         }
         let names = library.names();
@@ -255,7 +259,7 @@ impl Routine {
                     format!("{:?}", p.maneuver),
                 ));
             }
-            if !hold_ok(p.hold) {
+            if !valid_hold(p.hold) {
                 return Err(bad(format!("primitives[{i}].hold"), &hold_expected, p.hold.to_string()));
             }
         }
@@ -591,7 +595,7 @@ impl Edit {
             Edit::Rename { to, .. } => r.name = to.clone(),
             Edit::SetEnd { to, .. } => r.end = *to,
             Edit::SetHold { index, to, .. } => {
-                if !(to.is_finite() && (0.0..=MAX_HOLD).contains(to)) {
+                if !valid_hold(*to) {
                     return fail(format!("a hold of {to} s (expected 0 to {MAX_HOLD} s)"));
                 }
                 match r.primitives.get_mut(*index) {
@@ -600,7 +604,7 @@ impl Edit {
                 }
             }
             Edit::SetDelay { to, .. } => {
-                if !(to.is_finite() && (0.0..=MAX_HOLD).contains(to)) {
+                if !valid_hold(*to) {
                     return fail(format!("a start delay of {to} s (expected 0 to {MAX_HOLD} s)"));
                 }
                 r.start.delay = *to;
