@@ -346,6 +346,114 @@ pub fn line_chart(
     }
 }
 
+/// One box of a [`box_plot`].
+pub struct BoxGroup<'a> {
+    /// Label under the box.
+    pub label: &'a str,
+    /// The values.
+    pub values: &'a [f64],
+    /// Colour.
+    pub color: Rgb<u8>,
+}
+
+/// Quartiles, whiskers and outliers of `v` (in the plotted units): the box from the first to
+/// the third quartile with the median, the whiskers at the most extreme values within 1.5 box
+/// lengths of it (Tukey's rule), the values beyond them.
+pub fn box_stats(v: &[f64]) -> Option<([f64; 5], Vec<f64>)> {
+    let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    let (q1, med, q3) = (q(0.25), q(0.5), q(0.75));
+    let iqr = q3 - q1;
+    let lo = v.iter().copied().find(|x| *x >= q1 - 1.5 * iqr).unwrap_or(q1);
+    let hi = v.iter().rev().copied().find(|x| *x <= q3 + 1.5 * iqr).unwrap_or(q3);
+    let out = v.iter().copied().filter(|x| *x < lo || *x > hi).collect();
+    Some(([lo, q1, med, q3, hi], out))
+}
+
+/// Box plots of `groups` side by side in the rectangle `(x, y, w, h)`, with title, y axis
+/// (`log_y`: log10 of the values, non-positive ones dropped) and horizontal reference lines
+/// `(value, label)`; up to 150 outliers per box drawn as dots (evenly among them).
+pub fn box_plot(
+    cv: &mut Canvas,
+    rect: (i64, i64, i64, i64),
+    title: &str,
+    y_label: &str,
+    groups: &[BoxGroup<'_>],
+    log_y: bool,
+    references: &[(f64, &str)],
+) {
+    let (x, y, w, h) = rect;
+    let (left, bottom, top, right) = (70, 40, 44, 12);
+    let (px0, py0, pw, ph) = (x + left, y + top, w - left - right, h - top - bottom);
+    let fy = |v: f64| if log_y { if v > 0.0 { v.log10() } else { f64::NAN } } else { v };
+    let plotted: Vec<Vec<f64>> = groups.iter().map(|g| g.values.iter().map(|v| fy(*v)).collect()).collect();
+    let (mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in plotted.iter().flatten().chain(references.iter().map(|r| fy(r.0)).collect::<Vec<_>>().iter()) {
+        if v.is_finite() {
+            y0 = y0.min(*v);
+            y1 = y1.max(*v);
+        }
+    }
+    if !y0.is_finite() {
+        (y0, y1) = (0.0, 1.0);
+    }
+    if y1 <= y0 {
+        y1 = y0 + 1.0;
+        y0 -= 1.0;
+    }
+    let pad = 0.05 * (y1 - y0);
+    let (y0, y1) = (y0 - pad, y1 + pad);
+    let to_py = |v: f64| (py0 + ph) as f64 - (v - y0) / (y1 - y0) * ph as f64;
+    cv.text(x + left, y + 6, title, 2, colors::BLACK);
+    let yticks = if log_y { log_ticks(y0, y1) } else { ticks(y0, y1, 5) };
+    for t in yticks {
+        let ty = to_py(t);
+        cv.line((px0 as f64, ty), ((px0 + pw) as f64, ty), colors::GRID, 1);
+        let l = if log_y { tick_label(round_sig(10f64.powf(t), 3)) } else { tick_label(t) };
+        cv.text(px0 - 6 - Canvas::text_width(&l, 1), ty as i64 - 3, &l, 1, colors::BLACK);
+    }
+    cv.line((px0 as f64, (py0 + ph) as f64), ((px0 + pw) as f64, (py0 + ph) as f64), colors::BLACK, 1);
+    cv.line((px0 as f64, py0 as f64), (px0 as f64, (py0 + ph) as f64), colors::BLACK, 1);
+    cv.text(x + left, y + 28, y_label, 1, colors::BLACK);
+    for (value, label) in references {
+        let ty = to_py(fy(*value));
+        let mut sx = px0 as f64;
+        while sx < (px0 + pw) as f64 {
+            cv.line((sx, ty), ((sx + 6.0).min((px0 + pw) as f64), ty), colors::GREY, 1);
+            sx += 12.0;
+        }
+        cv.text(px0 + pw - 4 - Canvas::text_width(label, 1), ty as i64 - 10, label, 1, colors::GREY);
+    }
+    let n = groups.len().max(1) as f64;
+    let slot = pw as f64 / n;
+    for (i, (g, v)) in groups.iter().zip(&plotted).enumerate() {
+        let cx = px0 as f64 + slot * (i as f64 + 0.5);
+        let half = (slot * 0.25).min(40.0);
+        let l = g.label;
+        cv.text(cx as i64 - Canvas::text_width(l, 1) / 2, py0 + ph + 8, l, 1, colors::BLACK);
+        let Some(([lo, q1, med, q3, hi], out)) = box_stats(v) else { continue };
+        let (ylo, yq1, ymed, yq3, yhi) = (to_py(lo), to_py(q1), to_py(med), to_py(q3), to_py(hi));
+        cv.line((cx, yhi), (cx, yq3), g.color, 1);
+        cv.line((cx, yq1), (cx, ylo), g.color, 1);
+        cv.line((cx - half / 2.0, yhi), (cx + half / 2.0, yhi), g.color, 1);
+        cv.line((cx - half / 2.0, ylo), (cx + half / 2.0, ylo), g.color, 1);
+        for (a, b) in
+            [((-1.0, yq1), (1.0, yq1)), ((-1.0, yq3), (1.0, yq3)), ((-1.0, yq1), (-1.0, yq3)), ((1.0, yq1), (1.0, yq3))]
+        {
+            cv.line((cx + a.0 * half, a.1), (cx + b.0 * half, b.1), g.color, 2);
+        }
+        cv.line((cx - half, ymed), (cx + half, ymed), colors::BLACK, 2);
+        let step = (out.len() / 150).max(1);
+        for o in out.iter().step_by(step) {
+            cv.dot((cx, to_py(*o)), 1.5, g.color);
+        }
+    }
+}
+
 /// An oblique view for 3-D drawings: azimuth and elevation (rad), pixels per metre and the
 /// pixel position of a world point.
 #[derive(Debug, Clone, Copy)]
@@ -421,6 +529,19 @@ mod tests {
         assert_eq!(round_sig(0.630957, 3), 0.631);
         // A span without two 1-2-5 values falls back to even ticks.
         assert!(log_ticks(0.3f64.log10(), 0.45f64.log10()).len() >= 2);
+    }
+
+    #[test]
+    fn box_whiskers_follow_tukey_and_outliers_lie_beyond() {
+        let mut v: Vec<f64> = (1..=9).map(f64::from).collect();
+        v.push(100.0);
+        v.push(f64::NAN);
+        let ([lo, q1, med, q3, hi], out) = box_stats(&v).expect("values");
+        // Ten finite values, nearest rank: q1 = v[2], median = v[5] (round(4.5)), q3 = v[7].
+        assert_eq!((q1, med, q3), (3.0, 6.0, 8.0));
+        assert_eq!((lo, hi), (1.0, 9.0), "100 is past q3 + 1.5 IQR = 15.5");
+        assert_eq!(out, vec![100.0]);
+        assert!(box_stats(&[f64::NAN]).is_none());
     }
 
     #[test]

@@ -6,4 +6,5 @@
 
 pub mod collision;
 pub mod guidance;
+pub mod paper;
 pub mod postprocess;

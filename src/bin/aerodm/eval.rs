@@ -29,6 +29,9 @@ pub enum EvalCommand {
     Collision(EvalCollisionArgs),
     /// The sweep behind the guidance defaults (each knob alone, no coarse check).
     Guidance(EvalGuidanceArgs),
+    /// The paper's experiments (Sec. V) in one report with figures: target and action
+    /// conditioning, maneuver fidelity in routines, transitions, Table I, the room flight, cost.
+    Paper(crate::eval_paper::EvalPaperArgs),
 }
 
 #[derive(Args)]
@@ -72,6 +75,7 @@ pub fn run(c: &EvalCommand) -> Result<ExitCode> {
         EvalCommand::Postprocess(a) => eval_post(a),
         EvalCommand::Collision(a) => eval_collision(a),
         EvalCommand::Guidance(a) => eval_guidance(a),
+        EvalCommand::Paper(a) => crate::eval_paper::run(a),
     }
 }
 
@@ -175,73 +179,118 @@ pub struct EvalCollisionArgs {
     output: PathBuf,
 }
 
-pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
-    let variants: Vec<Variant> = a
-        .variants
-        .iter()
-        .map(|v| {
-            Variant::parse(v)
-                .ok_or_else(|| anyhow::anyhow!("--variants: unknown {v:?}; expected ours, unguided, uncheck"))
-        })
-        .collect::<Result<_>>()?;
-    if a.n_aero.is_empty() || a.n_aero.contains(&0) {
-        bail!("--n-aero: expected primitive counts >= 1, got {:?}", a.n_aero);
-    }
-    if a.batch == 0 {
-        bail!("--batch: expected at least 1");
-    }
-    if !(a.coarse_threshold.is_finite() && a.coarse_threshold >= 0.0) {
-        bail!("--coarse-threshold: expected a distance >= 0 m, got {}", a.coarse_threshold);
-    }
-    let n_max = *a.n_aero.iter().max().expect("checked non-empty");
-    let guidance = guidance_from(&a.guidance, false)?.expect("guidance is on");
-    let dir = model_dir(&a.model, false);
-    let model = load_model(&dir, false, &SamplerFlags::default())?;
-    let runs_path = a.output.with_extension("runs.json");
-    let mut runs: Vec<Run> = if runs_path.exists() { read_json(&runs_path)? } else { Vec::new() };
-    let worlds: Vec<World> = a
-        .scene
-        .iter()
-        .map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new("."))))
-        .collect::<Result<_, _>>()?;
-    let total = worlds.len() as u64 * variants.len() as u64 * a.seeds * n_max as u64;
-    let venues: Vec<aerodm::plan::generate::Venue<'_>> = worlds
-        .iter()
-        .map(|w| {
-            aerodm::plan::generate::Venue::new(w).map(|v| aerodm::plan::generate::Venue {
-                coarse_interpolate: a.coarse_interpolate,
-                coarse_threshold: a.coarse_threshold,
-                ..v
+/// What a Table I run of `a` is made with, and the runs already kept beside its report.
+struct CollisionSetup {
+    variants: Vec<Variant>,
+    n_max: usize,
+    guidance: aerodm::diffusion::guidance::GuidanceConfig,
+    dir: PathBuf,
+    model: aerodm::diffusion::sampler::Model,
+    runs_path: PathBuf,
+    runs: Vec<Run>,
+    worlds: Vec<World>,
+    /// Per venue: the protocol of UnGuided, then of the guided variants.
+    protocols: Vec<[String; 2]>,
+}
+
+impl CollisionSetup {
+    fn new(a: &EvalCollisionArgs) -> Result<CollisionSetup> {
+        let variants: Vec<Variant> = a
+            .variants
+            .iter()
+            .map(|v| {
+                Variant::parse(v)
+                    .ok_or_else(|| anyhow::anyhow!("--variants: unknown {v:?}; expected ours, unguided, uncheck"))
             })
+            .collect::<Result<_>>()?;
+        if a.n_aero.is_empty() || a.n_aero.contains(&0) {
+            bail!("--n-aero: expected primitive counts >= 1, got {:?}", a.n_aero);
+        }
+        if a.batch == 0 {
+            bail!("--batch: expected at least 1");
+        }
+        if !(a.coarse_threshold.is_finite() && a.coarse_threshold >= 0.0) {
+            bail!("--coarse-threshold: expected a distance >= 0 m, got {}", a.coarse_threshold);
+        }
+        let n_max = *a.n_aero.iter().max().expect("checked non-empty");
+        let guidance = guidance_from(&a.guidance, false)?.expect("guidance is on");
+        let dir = model_dir(&a.model, false);
+        let model = load_model(&dir, false, &SamplerFlags::default())?;
+        let runs_path = a.output.with_extension("runs.json");
+        let runs: Vec<Run> = if runs_path.exists() { read_json(&runs_path)? } else { Vec::new() };
+        let worlds: Vec<World> = a
+            .scene
+            .iter()
+            .map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new("."))))
+            .collect::<Result<_, _>>()?;
+        let mut protocols = Vec::new();
+        for v in Self::venues_of(&worlds, a)? {
+            protocols.push([
+                aerodm::eval::collision::protocol(None, &v),
+                aerodm::eval::collision::protocol(Some(&guidance), &v),
+            ]);
+        }
+        Ok(CollisionSetup { variants, n_max, guidance, dir, model, runs_path, runs, worlds, protocols })
+    }
+
+    fn venues_of<'w>(worlds: &'w [World], a: &EvalCollisionArgs) -> Result<Vec<aerodm::plan::generate::Venue<'w>>> {
+        Ok(worlds
+            .iter()
+            .map(|w| {
+                aerodm::plan::generate::Venue::new(w).map(|v| aerodm::plan::generate::Venue {
+                    coarse_interpolate: a.coarse_interpolate,
+                    coarse_threshold: a.coarse_threshold,
+                    ..v
+                })
+            })
+            .collect::<Result<_, _>>()?)
+    }
+
+    /// A kept run counts only if it was made the same way (venue, batch, guidance, check)
+    /// with the same weights.
+    fn current(&self, r: &Run, batch: usize) -> bool {
+        self.worlds.iter().position(|w| w.scene.name == r.venue).is_some_and(|i| {
+            r.batch == batch
+                && r.weights == self.model.fingerprint
+                && r.protocol == self.protocols[i][usize::from(r.variant != Variant::UnGuided)]
         })
-        .collect::<Result<_, _>>()?;
-    let protocols: Vec<[String; 2]> = venues
-        .iter()
-        .map(|v| [aerodm::eval::collision::protocol(None, v), aerodm::eval::collision::protocol(Some(&guidance), v)])
-        .collect();
-    // A kept run counts only if it was made the same way (venue, batch, guidance, check) with
-    // the same weights.
-    let current = |r: &Run| {
-        worlds.iter().position(|w| w.scene.name == r.venue).is_some_and(|i| {
-            r.batch == a.batch
-                && r.weights == model.fingerprint
-                && r.protocol == protocols[i][usize::from(r.variant != Variant::UnGuided)]
-        })
-    };
-    let done = |runs: &[Run], w: &World, v: Variant, s: u64| {
-        runs.iter().any(|r| {
+    }
+
+    fn done(&self, w: &World, v: Variant, s: u64, batch: usize) -> bool {
+        self.runs.iter().any(|r| {
             r.venue == w.scene.name
                 && r.variant == v
                 && r.seed == s
-                && r.success.len() >= n_max
-                && r.success_centre.len() >= n_max
-                && current(r)
+                && r.success.len() >= self.n_max
+                && r.success_centre.len() >= self.n_max
+                && self.current(r, batch)
         })
-    };
+    }
+
+    /// Runs the whole table has.
+    fn expected(&self, seeds: u64) -> usize {
+        self.worlds.len() * self.variants.len() * seeds as usize
+    }
+}
+
+/// The Table I runs kept beside `a`'s report that a run of `a` would keep (same weights and
+/// protocol), how many the whole table has, and its venues; runs nothing.
+pub fn collision_kept(a: &EvalCollisionArgs) -> Result<(Vec<Run>, usize, Vec<String>, usize)> {
+    let s = CollisionSetup::new(a)?;
+    let kept = s.runs.iter().filter(|r| s.current(r, a.batch)).cloned().collect();
+    Ok((kept, s.expected(a.seeds), s.worlds.iter().map(|w| w.scene.name.clone()).collect(), a.batch))
+}
+
+pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
+    let mut setup = CollisionSetup::new(a)?;
+    let n_max = setup.n_max;
+    let total = setup.expected(a.seeds) as u64 * n_max as u64;
+    let venues = CollisionSetup::venues_of(&setup.worlds, a)?;
+    let worlds = &setup.worlds;
     let resumed: u64 = worlds
         .iter()
-        .flat_map(|w| variants.iter().flat_map(move |&v| (0..a.seeds).map(move |s| (w, v, s))))
-        .filter(|&(w, v, s)| done(&runs, w, v, s))
+        .flat_map(|w| setup.variants.iter().flat_map(move |&v| (0..a.seeds).map(move |s| (w, v, s))))
+        .filter(|&(w, v, s)| setup.done(w, v, s, a.batch))
         .count() as u64
         * n_max as u64;
     let mut p = Progress::new("primitives", total, resumed);
@@ -253,34 +302,36 @@ pub fn eval_collision(a: &EvalCollisionArgs) -> Result<ExitCode> {
             if tg.len() < n_max {
                 bail!("{}: found only {} collision-free targets of {n_max} (seed {seed})", w.scene.name, tg.len());
             }
-            for &v in &variants {
-                if done(&runs, w, v, seed) {
+            for v in setup.variants.clone() {
+                if setup.done(w, v, seed, a.batch) {
                     continue;
                 }
                 let note = format!("{} {} seed {seed}", w.scene.name, v.label());
-                let r = run_table(&model, venue, &tg, v, &guidance, a.batch, seed, |_, _| ControlFlow::Continue(()))?;
+                let r = run_table(&setup.model, venue, &tg, v, &setup.guidance, a.batch, seed, |_, _| {
+                    ControlFlow::Continue(())
+                })?;
                 p.advance(
                     n_max as u64,
                     &format!("{note}: {:.1} % after {n_max}", 100.0 * r.success.last().copied().unwrap_or(0.0)),
                 );
-                runs.retain(|x| !(x.venue == r.venue && x.variant == r.variant && x.seed == r.seed));
-                runs.push(r);
-                write_json(&runs_path, &runs, true)?;
+                setup.runs.retain(|x| !(x.venue == r.venue && x.variant == r.variant && x.seed == r.seed));
+                setup.runs.push(r);
+                write_json(&setup.runs_path, &setup.runs, true)?;
             }
         }
     }
     let names: Vec<String> = worlds.iter().map(|w| w.scene.name.clone()).collect();
-    let mine: Vec<Run> = runs.iter().filter(|r| current(r)).cloned().collect();
+    let mine: Vec<Run> = setup.runs.iter().filter(|r| setup.current(r, a.batch)).cloned().collect();
     std::fs::write(
         &a.output,
         aerodm::eval::collision::report(
             &mine,
             &a.n_aero,
             &names,
-            &model,
-            &dir,
+            &setup.model,
+            &setup.dir,
             a.batch,
-            &guidance,
+            &setup.guidance,
             venues.first().context("--scene: expected at least one venue")?,
         ),
     )

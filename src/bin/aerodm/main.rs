@@ -12,6 +12,7 @@ mod dataset;
 mod editor;
 mod eval;
 mod eval_model;
+mod eval_paper;
 mod export;
 mod export_model;
 mod generate;
