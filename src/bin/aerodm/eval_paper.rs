@@ -413,7 +413,7 @@ pub fn run(a: &EvalPaperArgs) -> Result<ExitCode> {
                 a.room_routine.parent().unwrap_or(Path::new(".")),
             ))?;
             eprintln!("room: generating {} at B = {}", a.room_routine.display(), a.room_batch);
-            let res = run_room(&model, &world, &routine, a.room_batch, &lib, &classifier)
+            let res = run_room(&model, &world, &a.room_routine, &routine, a.room_batch, &lib, &classifier)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", a.room_routine.display()))?;
             let meta =
                 r.meta("room", format!("routine seed {}", routine.seed), &w, protocol, t.elapsed().as_secs_f64(), true);

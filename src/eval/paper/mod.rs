@@ -137,13 +137,12 @@ pub fn verdict(ok: bool) -> &'static str {
 /// The line under a part's heading: how it was made.
 pub fn provenance(m: &Meta) -> String {
     format!(
-        "*{}* `{}` — seeds: {}; weights `{}`; {}; {:.0} s of compute ({}), written {}.\n",
+        "*{}* `{}` — seeds: {}; weights `{}`; {}; {} of compute, written {}.\n",
         if m.complete { "Made by" } else { "Partly made (resumable) by" },
         m.command,
         m.seeds,
         m.weights.chars().take(16).collect::<String>(),
         m.version,
-        m.seconds,
         fmt_duration(m.seconds),
         m.written
     )

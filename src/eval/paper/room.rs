@@ -68,6 +68,9 @@ impl Flown {
 /// The part's result.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RoomResult {
+    /// The routine's file, as given to the command.
+    #[serde(default)]
+    pub path: String,
     /// The routine.
     pub routine: Routine,
     /// Samples per primitive.
@@ -105,6 +108,7 @@ pub enum RoomError {
 pub fn run(
     model: &Model,
     world: &World,
+    path: &Path,
     routine: &Routine,
     batch: usize,
     library: &Library,
@@ -136,6 +140,7 @@ pub fn run(
         t += 0.05;
     }
     Ok(RoomResult {
+        path: path.display().to_string(),
         routine: routine.clone(),
         batch,
         primitives: g
@@ -159,8 +164,8 @@ pub fn render(s: &Saved<RoomResult>, dir: &Path) -> Result<String, FileError> {
     let mut out = "## 6. The real-flight experiment's analogue (the 12 × 6 × 4 m room)\n\n".to_string();
     out += &provenance(&s.meta);
     out += &format!(
-        "\nThe routine `assets/routines/room5.json` ({}) generated at B = {} ({:.0} s), {} frames, post-processed into a {:.2} s flight, and flown in the simulator (`sim`: the cascaded controller with motor lag and rate and thrust limits) twice: the model's frames tracked directly, and the optimized trajectory.\n\n",
-        r.routine.name, r.batch, r.generate_seconds, r.frames, r.duration
+        "\nThe routine `{}` ({}) generated at B = {} ({:.0} s), {} frames, post-processed into a {:.2} s flight, and flown in the simulator (`sim`: the cascaded controller with motor lag and rate and thrust limits) twice: the model's frames tracked directly, and the optimized trajectory.\n\n",
+        r.path, r.routine.name, r.batch, r.generate_seconds, r.frames, r.duration
     );
     out += &table(
         &["primitive", "asked", "named by the classifier", "target error", "least clearance"],
@@ -212,11 +217,28 @@ pub fn render(s: &Saved<RoomResult>, dir: &Path) -> Result<String, FileError> {
         100.0 * l.tolerance,
         if r.report.passed { "**passed every check**" } else { "**failed**" }
     );
+    // Over the nominal limit but inside the check's tolerance is said as such.
+    let strict = [
+        w.max_speed <= l.v_max,
+        w.thrust[0] >= l.thrust[0] && w.thrust[1] <= l.thrust[1],
+        true,
+        w.max_omega_xy <= l.omega_xy,
+        w.max_omega_z <= l.omega_z,
+        true,
+    ];
     out += &table(
         &["quantity", "flown", "limit", ""],
         &within
             .iter()
-            .map(|(q, v, lim, ok)| vec![q.to_string(), v.clone(), lim.clone(), verdict(*ok).to_string()])
+            .zip(strict)
+            .map(|((q, v, lim, ok), st)| {
+                let said = if *ok && !st {
+                    format!("met (over the limit by less than the {:.0} % tolerance)", 100.0 * l.tolerance)
+                } else {
+                    verdict(*ok).to_string()
+                };
+                vec![q.to_string(), v.clone(), lim.clone(), said]
+            })
             .collect::<Vec<_>>(),
     );
     let row = |name: &str, f: &Option<Flown>| match f {
@@ -238,7 +260,7 @@ pub fn render(s: &Saved<RoomResult>, dir: &Path) -> Result<String, FileError> {
             "largest position error",
             "RMS position error",
             "largest thrust",
-            "largest |ω|",
+            "largest body rate",
         ],
         &[row("frames tracked directly (before)", &r.before), row("optimized trajectory (after)", &r.after)],
     );
@@ -281,5 +303,41 @@ pub fn render(s: &Saved<RoomResult>, dir: &Path) -> Result<String, FileError> {
     }
     cv.save(&dir.join("room_flight.png"))?;
     out += "\n![Thrust, body rates and tracking errors before and after post-processing](room_flight.png)\n\n";
+    out += &describe(r);
     Ok(out)
+}
+
+/// The line under the figure: what it shows, read off the flights.
+fn describe(r: &RoomResult) -> String {
+    let first_over = |f: &Flown, c: usize, x: f64| f.samples.iter().find(|s| s[c] > x).map(|s| s[0]);
+    let before = match &r.before {
+        Some(b) => format!(
+            "Red, the model's frames fed to the controller as they are: the attitude error {} and the position error reaches {:.1} m{}; the controller asks for up to {:.1} m/s² and {:.1} rad/s.",
+            first_over(b, 3, 90.0)
+                .map_or(format!("stays under 90° (largest {:.0}°)", b.max_attitude_deg), |t| format!(
+                    "passes 90° at {t:.1} s"
+                )),
+            b.max_position,
+            first_over(b, 4, 1.0).map_or(String::new(), |t| format!(" (over 1 m from {t:.1} s)")),
+            b.max_thrust,
+            b.max_omega
+        ),
+        None => "Red, the model's frames fed to the controller as they are: the simulation diverged.".into(),
+    };
+    let after = match &r.after {
+        Some(a) => {
+            let peak = a.samples.iter().max_by(|x, y| x[3].total_cmp(&y[3])).map_or(0.0, |s| s[0]);
+            format!(
+                " Blue, the optimized trajectory flown: thrust {:.1}–{:.1} m/s² (grey, its reference, under it), body rates up to {:.1} rad/s at the rolls and loops, attitude error at most {:.1}° (at {peak:.1} s) and position error at most {:.3} m over the {:.1} s.",
+                a.samples.iter().map(|s| s[1]).fold(f64::INFINITY, f64::min),
+                a.max_thrust,
+                a.max_omega,
+                a.max_attitude_deg,
+                a.max_position,
+                r.duration
+            )
+        }
+        None => " Blue, the optimized trajectory flown: the simulation diverged.".into(),
+    };
+    format!("*What it shows.* {before}{after}\n\n")
 }
