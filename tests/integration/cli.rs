@@ -203,3 +203,55 @@ fn the_postprocess_experiment_refuses_a_dataset_without_validation_primitives() 
     assert!(err.contains("dataset_sample") && err.contains("validation"), "{err}");
     assert!(!out.exists(), "no report written");
 }
+
+/// `eval paper` refuses a part it does not know, naming the ones it does, and renders the
+/// report from whatever is kept: nothing run yet is said part by part, with its command.
+#[test]
+fn the_paper_report_names_unknown_parts_and_what_is_not_run_yet() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paper");
+    let (code, err) = aerodm(&["eval", "paper", "--parts", "target,bogus", "-o", out.to_str().unwrap()]);
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("--parts") && err.contains("\"bogus\"") && err.contains("transition"), "{err}");
+    let (code, err) = aerodm(&["eval", "paper", "--report-only", "-o", out.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let md = std::fs::read_to_string(out.join("README.md")).unwrap();
+    assert_eq!(md.matches("*Not run yet*").count(), 7, "{md}");
+    for part in ["target", "action", "fidelity", "transition", "collision", "room", "cost"] {
+        assert!(md.contains(&format!("--parts {part}")), "{part}: {md}");
+    }
+    assert!(md.contains("## Against the paper, row by row"), "{md}");
+}
+
+/// One part run for real (the room flight, at a small batch): its result, figure and section
+/// are written; run again it is kept; a kept result made with other settings is set aside
+/// and the part is made again.
+#[test]
+fn a_paper_part_runs_is_kept_and_is_remade_when_its_settings_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paper");
+    let o = out.to_str().unwrap();
+    let routine = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/routines/room5.json");
+    let run = || aerodm(&["eval", "paper", "--parts", "room", "--room-batch", "4", "--room-routine", routine, "-o", o]);
+    let (code, err) = run();
+    assert_eq!(code, 0, "{err}");
+    let md = std::fs::read_to_string(out.join("README.md")).unwrap();
+    assert!(md.contains("## 6. The real-flight experiment's analogue"), "{md}");
+    assert!(md.contains("*What it shows.*") && md.contains("| speed |"), "{md}");
+    assert_eq!(md.matches("*Not run yet*").count(), 6, "the room part done, and Table I's runs absent: {md}");
+    assert!(out.join("room_flight.png").exists());
+    let kept = std::fs::read_to_string(out.join("room.json")).unwrap();
+    let (code, err) = run();
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(std::fs::read_to_string(out.join("room.json")).unwrap(), kept, "kept, not remade");
+    let mut v: serde_json::Value = serde_json::from_str(&kept).unwrap();
+    v["meta"]["protocol"] = serde_json::Value::String("made otherwise".into());
+    std::fs::write(out.join("room.json"), v.to_string()).unwrap();
+    let (code, err) = run();
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("set aside"), "{err}");
+    assert!(out.join("room.old.json").exists());
+    let remade: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("room.json")).unwrap()).unwrap();
+    assert_ne!(remade["meta"]["protocol"], "made otherwise");
+}

@@ -423,7 +423,8 @@ pub fn run(a: &EvalPaperArgs) -> Result<ExitCode> {
 
     if want("cost") {
         use aerodm::eval::paper::cost::{CostResult, batches, growth, machine};
-        let protocol = format!("batches {:?} seed {}", a.cost_batches, a.seed);
+        let protocol =
+            format!("batches {:?} seed {} repeats {}", a.cost_batches, a.seed, aerodm::eval::paper::cost::REPEATS);
         if r.kept::<CostResult>("cost", &w, &protocol)?.is_none() {
             let t = std::time::Instant::now();
             let world = World::load(&aerodm::routine::resolve_scene("factory", Path::new(".")))?;

@@ -241,6 +241,25 @@ pub fn render(s: &Saved<ActionResult>, dir: &Path) -> Result<String, FileError> 
             .collect::<Vec<_>>(),
     );
     out += "\n![Ten samples per maneuver, given and not](action_examples.png)\n\n";
+    {
+        let total: usize = r.examples.iter().map(|e| e.with.len()).sum();
+        let (given, not): (usize, usize) =
+            r.examples.iter().map(|e| (line(e, true), line(e, false))).fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let mut instead: BTreeMap<&str, usize> = BTreeMap::new();
+        for e in &r.examples {
+            for (_, n) in e.without.iter().filter(|(_, n)| *n != e.maneuver) {
+                *instead.entry(n).or_insert(0) += 1;
+            }
+        }
+        let top = instead
+            .iter()
+            .max_by_key(|(_, k)| **k)
+            .map(|(n, k)| format!(" ({n} most often, {k} times)"))
+            .unwrap_or_default();
+        out += &format!(
+            "*What it shows.* Each row one maneuver's conditions: with the maneuver given (left), {given} of the {total} samples in all are named as asked and follow one shape; without it (right), {not} of {total} — the model flies whatever the history and target suit{top}, so the action, not the target, chooses the maneuver.\n\n"
+        );
+    }
     out += &format!(
         "The classifier's names for {} held-out primitives' conditions per maneuver, **with the maneuver given**:\n\n",
         r.per

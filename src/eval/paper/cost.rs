@@ -73,7 +73,11 @@ pub fn machine() -> String {
     format!("{cpu}, {} threads", rayon::current_num_threads())
 }
 
-/// Times the stages of the first Table I primitive of `world` at each batch size.
+/// Runs of each timed stage; the least is kept.
+pub const REPEATS: usize = 3;
+
+/// Times the stages of the first Table I primitive of `world` at each batch size (the least of
+/// [`REPEATS`] runs of each).
 pub fn batches(
     model: &Model,
     world: &World,
@@ -91,12 +95,19 @@ pub fn batches(
     let mut out = Vec::new();
     for &b in sizes {
         let copies = vec![&track; b];
-        let t = Instant::now();
-        step(model, &venue, &copies, ask, None, seed, |_, _| ControlFlow::Continue(()))?;
-        let sample = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let frames = step(model, &venue, &copies, ask, Some(&guidance), seed, |_, _| ControlFlow::Continue(()))?;
-        let guided = t.elapsed().as_secs_f64();
+        // The least of three runs of each: the machine is shared, and what a run can take
+        // is the least it took.
+        let mut sample = f64::INFINITY;
+        let mut guided = f64::INFINITY;
+        let mut frames = Vec::new();
+        for _ in 0..REPEATS {
+            let t = Instant::now();
+            step(model, &venue, &copies, ask, None, seed, |_, _| ControlFlow::Continue(()))?;
+            sample = sample.min(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            frames = step(model, &venue, &copies, ask, Some(&guidance), seed, |_, _| ControlFlow::Continue(()))?;
+            guided = guided.min(t.elapsed().as_secs_f64());
+        }
         let o = track.origin();
         let t = Instant::now();
         let free = frames.par_iter().filter(|f| !venue.coarse_collides(&o, f)).count();
@@ -164,8 +175,8 @@ pub fn render(s: &Saved<CostResult>, dir: &Path) -> Result<String, FileError> {
     let mut out = "## 7. Cost\n\n".to_string();
     out += &provenance(&s.meta);
     out += &format!(
-        "\nOn {} ({}; the timings are one run each on a shared 2-core machine and vary by 10–30 % between runs). One primitive from the start hover to the first Table I target:\n\n",
-        r.machine, r.venue
+        "\nOn {} ({}; sampling and guidance: the least of {} runs each). One primitive from the start hover to the first Table I target:\n\n",
+        r.machine, r.venue, REPEATS
     );
     out += &table(
         &[
@@ -251,5 +262,27 @@ pub fn render(s: &Saved<CostResult>, dir: &Path) -> Result<String, FileError> {
     );
     cv.save(&dir.join("cost.png"))?;
     out += "\n![Cost by batch size and routine length](cost.png)\n\n";
+    if let (Some(lo), Some(hi)) = (r.batches.first(), r.batches.last()) {
+        let share = |b: &BatchCost| 100.0 * (b.guided - b.sample) / b.guided.max(1e-9);
+        out += &format!(
+            "*What it shows.* Left (log scale): one primitive's sampling takes {:.2} s at B = {} and {:.2} s at B = {} ({:.1}× for {:.0}× the samples: a batch shares the transformer's passes), guidance adds {:.0}–{:.0} %, and the checks of every sample stay under {:.2} s. Right: generation grows linearly with the routine's length{}.\n\n",
+            lo.guided,
+            lo.batch,
+            hi.guided,
+            hi.batch,
+            hi.guided / lo.guided.max(1e-9),
+            hi.batch as f64 / lo.batch.max(1) as f64,
+            r.batches.iter().map(share).fold(f64::INFINITY, f64::min),
+            r.batches.iter().map(share).fold(f64::NEG_INFINITY, f64::max),
+            r.batches.iter().map(|b| b.coarse + b.precise).fold(0.0, f64::max),
+            match (r.post.first(), r.post.last()) {
+                (Some(a), Some(b)) => format!(
+                    ", post-processing from {:.2} s for the first {} to {:.2} s for {} primitives",
+                    a.1, a.0, b.1, b.0
+                ),
+                _ => String::new(),
+            }
+        );
+    }
     Ok(out)
 }

@@ -12,7 +12,7 @@ use std::path::Path;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::{Saved, provenance, table};
+use super::{Saved, provenance, quantile as q, table};
 use crate::base::{Frame, make_frame};
 use crate::diffusion::sampler::Model;
 use crate::eval::collision::{TargetRule, targets};
@@ -137,12 +137,6 @@ pub fn run_routine(
         failed: res.err().map(|e| e.to_string()),
         seconds: t0.elapsed().as_secs_f64(),
     }
-}
-
-fn q(v: &[f64], p: f64) -> f64 {
-    let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() { f64::NAN } else { v[((v.len() - 1) as f64 * p).round() as usize] }
 }
 
 /// Every kept primitive's junction jumps at batch `b`: (position, attitude).
@@ -278,5 +272,16 @@ pub fn render(
     );
     cv.save(&dir.join("wall_ride_bank.png"))?;
     out += "\n![Wall ride bank depth](wall_ride_bank.png)\n\n";
+    let said: Vec<String> = groups_data
+        .iter()
+        .filter(|(_, v)| !v.is_empty())
+        .map(|(l, v)| format!("{l} {:.1}° ({:.1}°)", q(v, 0.5), q(v, 0.1)))
+        .collect();
+    if !said.is_empty() {
+        out += &format!(
+            "*What it shows.* The largest bank of each wall ride, median (10th percentile): {}; the lines are the classifier's 65° and the 70.9° of a level turn at the thrust limit.\n\n",
+            said.join(", ")
+        );
+    }
     Ok(out)
 }

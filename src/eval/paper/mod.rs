@@ -129,6 +129,13 @@ pub fn table(header: &[&str], rows: &[Vec<String>]) -> String {
     s
 }
 
+/// The `p` quantile (nearest rank) of the finite values of `v`; NaN for none.
+pub fn quantile<T: Copy + Into<f64>>(v: &[T], p: f64) -> f64 {
+    let mut v: Vec<f64> = v.iter().map(|x| (*x).into()).filter(|x: &f64| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() { f64::NAN } else { v[((v.len() - 1) as f64 * p).round() as usize] }
+}
+
 /// "met" / "**missed**" for a bar.
 pub fn verdict(ok: bool) -> &'static str {
     if ok { "met" } else { "**missed**" }
@@ -252,7 +259,8 @@ pub fn readme(ctx: &Context<'_>) -> Result<String, FileError> {
     let mut out = "# AeroDM's experiments (Sec. V of the paper), reproduced with the shipped weights\n\n".to_string();
     out += &ctx.header;
     out += "\n## Against the paper, row by row\n\n";
-    out += &summary(&tg, &tr, &ctx.collision, &ctx.venues, &rm);
+    let seeds = ctx.collision_expected / (3 * ctx.venues.len()).max(1);
+    out += &summary(&tg, &tr, (&ctx.collision, &ctx.venues, seeds), &rm);
     out += "\n";
     out += &body;
     Ok(out)
@@ -261,16 +269,11 @@ pub fn readme(ctx: &Context<'_>) -> Result<String, FileError> {
 fn summary(
     tg: &Option<Saved<target::TargetResult>>,
     tr: &Option<Saved<transition::TransitionResult>>,
-    runs: &[crate::eval::collision::Run],
-    venues: &[String],
+    (runs, venues, seeds): (&[crate::eval::collision::Run], &[String], usize),
     rm: &Option<Saved<room::RoomResult>>,
 ) -> String {
     let mut rows: Vec<Vec<String>> = Vec::new();
-    let med = |v: &[f32]| {
-        let mut v: Vec<f64> = v.iter().map(|x| *x as f64).collect();
-        v.sort_by(f64::total_cmp);
-        if v.is_empty() { f64::NAN } else { v[(v.len() - 1) / 2] }
-    };
+    let med = |v: &[f32]| quantile(v, 0.5);
     let max = |v: &[f32]| v.iter().map(|x| *x as f64).fold(0.0, f64::max);
     match tg {
         Some(t) => {
@@ -343,7 +346,7 @@ fn summary(
     }
     for v in venues {
         match table1::bar(runs, v) {
-            Some((ok, m)) => rows.push(vec![
+            Some((ok, m, n)) => rows.push(vec![
                 format!("Table I, {v}, Ours"),
                 table1::PAPER
                     .iter()
@@ -351,8 +354,16 @@ fn summary(
                     .map_or("—".into(), |p| {
                         p.3.iter().map(|c| format!("{:.1}", c.0)).collect::<Vec<_>>().join(" / ")
                     }),
-                m.iter().map(|x| format!("{x:.1}")).collect::<Vec<_>>().join(" / "),
-                format!("{} (≥ 99 % at 1–5, ≥ 97 % at 10)", verdict(ok)),
+                format!(
+                    "{}{}",
+                    m.iter().map(|x| format!("{x:.1}")).collect::<Vec<_>>().join(" / "),
+                    if n < seeds { format!(" ({n} of {seeds} seeds so far)") } else { String::new() }
+                ),
+                if n < seeds {
+                    "not complete yet".into()
+                } else {
+                    format!("{} (≥ 99 % at 1–5, ≥ 97 % at 10)", verdict(ok))
+                },
             ]),
             None => rows.push(vec![
                 format!("Table I, {v}, Ours"),

@@ -31,9 +31,9 @@ pub const PAPER: [(&str, &str, Variant, [(f64, f64); 5]); 9] = [
 /// The paper's N_aero columns.
 pub const N_AERO: [usize; 5] = [1, 2, 3, 5, 10];
 
-/// Ours's bar per venue: ≥ 99 % at N_aero 1–5 and ≥ 97 % at 10 (medians over seeds); `None`
-/// where a column has no run yet.
-pub fn bar(runs: &[Run], venue: &str) -> Option<(bool, Vec<f64>)> {
+/// Ours's bar per venue: ≥ 99 % at N_aero 1–5 and ≥ 97 % at 10 (medians over seeds), and how
+/// many seeds are in; `None` where a column has no run yet.
+pub fn bar(runs: &[Run], venue: &str) -> Option<(bool, Vec<f64>, usize)> {
     let ours: Vec<&Run> = runs.iter().filter(|r| r.venue == venue && r.variant == Variant::Ours).collect();
     let mut medians = Vec::new();
     for n in N_AERO {
@@ -44,7 +44,7 @@ pub fn bar(runs: &[Run], venue: &str) -> Option<(bool, Vec<f64>)> {
         medians.push(median_spread(&v).0);
     }
     let ok = medians.iter().zip(N_AERO).all(|(m, n)| *m >= if n == 10 { 97.0 } else { 99.0 });
-    Some((ok, medians))
+    Some((ok, medians, ours.len()))
 }
 
 /// The section. `runs`: the kept runs made with the current weights and protocol; `expected`:
@@ -76,11 +76,16 @@ pub fn render_section(runs: &[Run], venues: &[String], expected: usize, command:
     s += "\nThe paper's order (Ours > UnCheck > UnGuided), on our medians:\n\n";
     s += &ordering(runs, &N_AERO, venues);
     s += "\nThe bar (Ours ≥ 99 % at N_aero 1–5 and ≥ 97 % at 10 in every venue):\n\n";
+    let seeds = expected / (3 * venues.len()).max(1);
     for v in venues {
         s += &match bar(runs, v) {
-            Some((ok, m)) => format!(
+            Some((ok, m, n)) => format!(
                 "- {v}: {} ({})\n",
-                super::verdict(ok),
+                if n < seeds {
+                    format!("not complete yet, {n} of {seeds} seeds so far")
+                } else {
+                    super::verdict(ok).into()
+                },
                 m.iter().zip(N_AERO).map(|(m, n)| format!("{n}: {m:.1} %")).collect::<Vec<_>>().join(", ")
             ),
             None => format!("- {v}: not yet run\n"),

@@ -15,7 +15,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::{Saved, history_heading, provenance, table, turn, verdict};
+use super::{Saved, history_heading, provenance, quantile as q, table, turn, verdict};
 use crate::base::{frame_pos, stats};
 use crate::dataset::Primitive;
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
@@ -161,12 +161,6 @@ pub fn run_region(
     Ok(RegionResult { region: region.clone(), targets, maneuvers, errors, seconds: t0.elapsed().as_secs_f64() })
 }
 
-fn q(v: &[f64], p: f64) -> f64 {
-    let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() { f64::NAN } else { v[((v.len() - 1) as f64 * p).round() as usize] }
-}
-
 /// The bar of a region (the reading of the paper's box plots): IDS median ≤ 0.25 m,
 /// N-OODS ≤ 0.6 m, F-OODS reported, UncondS clearly worse (median ≥ 5× IDS's).
 fn bar(name: &str, median: f64, ids_median: f64) -> (String, Option<bool>) {
@@ -284,5 +278,41 @@ pub fn render(s: &Saved<TargetResult>, dir: &Path) -> Result<String, FileError> 
     );
     cv.save(&dir.join("target_conditioning.png"))?;
     out += "\n![Terminal error by target region](target_conditioning.png)\n\n";
+    out += &describe(r, &errs);
     Ok(out)
+}
+
+/// The line under the figure: what it shows, read off the errors.
+fn describe(r: &TargetResult, errs: &[Vec<f64>]) -> String {
+    let m = |name: &str| {
+        r.regions.iter().zip(errs).find(|(g, _)| g.region.name == name).map(|(_, e)| (q(e, 0.5), q(e, 0.9)))
+    };
+    let mut parts = Vec::new();
+    let ids = m("IDS");
+    if let Some((med, p90)) = ids {
+        parts.push(format!(
+            "the given target pulls the end of the primitive onto it in IDS (median {med:.3} m, p90 {p90:.2} m)"
+        ));
+    }
+    let times = |v: f64| ids.map_or(String::new(), |(i, _)| format!(", {:.0}× IDS", v / i.max(1e-9)));
+    if let Some((med, p90)) = m("N-OODS") {
+        parts.push(format!(
+            "N-OODS, just past the training targets, stays {} its 0.6 m line (median {med:.3} m, p90 {p90:.2} m{})",
+            if med <= 0.6 { "under" } else { "above" },
+            times(med)
+        ));
+    }
+    if let Some((med, p90)) = m("F-OODS") {
+        parts.push(format!("F-OODS degrades as in the paper (median {med:.2} m, p90 {p90:.2} m{})", times(med)));
+    }
+    if let Some((med, p90)) = m("UncondS") {
+        parts.push(format!(
+            "without the target (UncondS) the ends scatter over the maneuvers' own reach (median {med:.2} m, p90 {p90:.2} m{})",
+            times(med)
+        ));
+    }
+    format!(
+        "*What it shows.* One box per region (box from p25 to p75, the line the median, whiskers to 1.5 × the box, dots beyond; log scale): {}.\n\n",
+        parts.join("; ")
+    )
 }

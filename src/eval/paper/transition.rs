@@ -17,7 +17,7 @@ use std::path::Path;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{Saved, provenance, table, verdict};
+use super::{Saved, provenance, quantile as q, table, verdict};
 use crate::base::{Frame, frame_pos, frame_rot};
 use crate::dataset::Primitive;
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
@@ -134,12 +134,6 @@ pub fn sample(model: &Model, label: &str, dir: &str, prims: &[Primitive], seed: 
         }
     }
     Ok(measure(label, Some((dir, &model.fingerprint)), &flights))
-}
-
-fn q(v: &[f32], p: f64) -> f64 {
-    let mut v: Vec<f64> = v.iter().map(|x| *x as f64).filter(|x| x.is_finite()).collect();
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() { f64::NAN } else { v[((v.len() - 1) as f64 * p).round() as usize] }
 }
 
 fn share_over(v: &[f32], t: f64) -> f64 {
@@ -276,6 +270,28 @@ pub fn render(s: &Saved<TransitionResult>, routines: &[InRoutines<'_>], dir: &Pa
     }
     cv.save(&dir.join("transitions.png"))?;
     out += "\n![Junction jumps with and without history](transitions.png)\n\n";
+    let at = |f: &Flights, k: i64, c: usize| {
+        SERIES.clone().position(|x| x == k).and_then(|i| f.series.get(i)).map_or(f64::NAN, |s| s[c])
+    };
+    let said: Vec<String> = r
+        .flights
+        .iter()
+        .map(|f| {
+            format!(
+                "{} {:.3} m and {:.3} rad at the junction (frame 0), {:.3} m and {:.3} rad by frame {}",
+                f.label,
+                at(f, 0, 0),
+                at(f, 0, 1),
+                at(f, *SERIES.end(), 0),
+                at(f, *SERIES.end(), 1),
+                SERIES.end()
+            )
+        })
+        .collect();
+    out += &format!(
+        "*What it shows.* Top: the junction's jumps per flight set (log scale; the lines are the issue's 0.3 and the paper's 0.5 m and 1 rad). Bottom: the median jump frame by frame, two frames inside the history and then the generated ones — {}.\n\n",
+        said.join("; ")
+    );
     Ok(out)
 }
 
