@@ -265,21 +265,21 @@ pub fn render(s: &Saved<CostResult>, dir: &Path) -> Result<String, FileError> {
     if let (Some(lo), Some(hi)) = (r.batches.first(), r.batches.last()) {
         let share = |b: &BatchCost| 100.0 * (b.guided - b.sample) / b.guided.max(1e-9);
         out += &format!(
-            "*What it shows.* Left (log scale): one primitive's sampling takes {:.2} s at B = {} and {:.2} s at B = {} ({:.1}× for {:.0}× the samples: a batch shares the transformer's passes), guidance adds {:.0}–{:.0} %, and the checks of every sample stay under {:.0} ms (the field's coarse check of every frame; the exact one culls what is far from every obstacle). Right: generation grows linearly with the routine's length{}.\n\n",
+            "*What it shows.* Left (log scale): one primitive's sampling takes {:.2} s at B = {} and {:.2} s at B = {} ({:.1}× for {:.0}× the samples, {:.0}–{:.0} ms per sample: the network's passes, which grow with the batch, are nearly all of it), guidance adds {:.0}–{:.0} %, and the checks of every sample stay under {:.0} ms (the field's coarse check of every frame; the exact one culls what is far from every obstacle). Right: generation grows linearly with the routine's length{}.\n\n",
             lo.guided,
             lo.batch,
             hi.guided,
             hi.batch,
             hi.guided / lo.guided.max(1e-9),
             hi.batch as f64 / lo.batch.max(1) as f64,
+            r.batches.iter().map(|b| 1e3 * b.guided / b.batch as f64).fold(f64::INFINITY, f64::min),
+            r.batches.iter().map(|b| 1e3 * b.guided / b.batch as f64).fold(0.0, f64::max),
             r.batches.iter().map(share).fold(f64::INFINITY, f64::min),
             r.batches.iter().map(share).fold(f64::NEG_INFINITY, f64::max),
             (1e3 * r.batches.iter().map(|b| b.coarse + b.precise).fold(0.0, f64::max)).ceil(),
             match (r.post.first(), r.post.last()) {
-                (Some(a), Some(b)) => format!(
-                    ", post-processing from {:.2} s for the first {} to {:.2} s for {} primitives",
-                    a.1, a.0, b.1, b.0
-                ),
+                (Some(a), Some(b)) =>
+                    format!(", post-processing from {:.2} s for {} primitive to {:.2} s for {}", a.1, a.0, b.1, b.0),
                 _ => String::new(),
             }
         );
