@@ -94,18 +94,26 @@ fn expand(p: &str) -> PathBuf {
     }
 }
 
-fn version() -> String {
+/// The aerodm version and commit, and whether the source differs from it (changes inside the
+/// report's own directory `out`, which the run itself writes, do not count).
+fn version(out: &Path) -> String {
     let commit = std::process::Command::new("git")
         .args(["rev-parse", "--short", "HEAD"])
         .output()
         .ok()
         .filter(|o| o.status.success())
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
-    let dirty = std::process::Command::new("git")
-        .args(["status", "--porcelain", "--untracked-files=no"])
-        .output()
-        .ok()
-        .is_some_and(|o| o.status.success() && !o.stdout.is_empty());
+    let status = |paths: &[String]| {
+        std::process::Command::new("git")
+            .args(["status", "--porcelain", "--untracked-files=no", "--"])
+            .args(paths)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| !o.stdout.is_empty())
+    };
+    // A report directory outside the work tree is no pathspec git takes: then every change counts.
+    let dirty = status(&[":/".into(), format!(":(exclude){}", out.display())]).or_else(|| status(&[])).unwrap_or(false);
     format!(
         "aerodm {} ({}{})",
         env!("CARGO_PKG_VERSION"),
@@ -264,7 +272,7 @@ pub fn run(a: &EvalPaperArgs) -> Result<ExitCode> {
         }
     }
     std::fs::create_dir_all(&a.output).with_context(|| format!("{}: cannot create", a.output.display()))?;
-    let r = Runner { a, dir: a.output.clone(), version: version() };
+    let r = Runner { a, dir: a.output.clone(), version: version(&a.output) };
     let dir_m = model_dir(&a.model, false);
     let model = load_model(&dir_m, false, &SamplerFlags::default())?;
     let data = expand(&a.data);
