@@ -103,6 +103,17 @@ pub fn frame_rot(f: &Frame) -> Matrix3<f64> {
     r6_to_matrix(&r6)
 }
 
+/// How far frame `c` departs from where the two frames before it, `a` and `b`, put it going on
+/// as they went: the position's second difference `|c − 2b + a|` (m) and the angle (rad) between
+/// `c`'s attitude and `b`'s turned once more by the turn from `a` to `b`. A seam at a junction
+/// is a large departure; steady flight, even a fast roll, departs little.
+pub fn departure(a: &Frame, b: &Frame, c: &Frame) -> (f64, f64) {
+    let (pa, pb, pc) = (frame_pos(a), frame_pos(b), frame_pos(c));
+    let (ra, rb) = (frame_rot(a), frame_rot(b));
+    let predicted = rb * ra.transpose() * rb;
+    ((pc - 2.0 * pb + pa).norm(), crate::flight::rotation::rotation_angle(&predicted, &frame_rot(c)))
+}
+
 /// Body z-axis of a frame.
 pub fn frame_body_z(f: &Frame) -> Vector3<f64> {
     frame_rot(f).column(2).into_owned()

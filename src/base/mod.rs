@@ -16,7 +16,8 @@ pub use aabb::Aabb;
 pub use boundary::BoundaryState;
 pub use field::DistanceField;
 pub use frames::{
-    DT, FRAME_DIM, FRAMES_FORMAT, Frame, Frames, FramesFile, Hold, frame_body_z, frame_pos, frame_rot, make_frame,
+    DT, FRAME_DIM, FRAMES_FORMAT, Frame, Frames, FramesFile, Hold, departure, frame_body_z, frame_pos, frame_rot,
+    make_frame,
 };
 pub use polytope::Polytope;
 pub use stats::{ErrorStats, stats};

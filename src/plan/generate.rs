@@ -37,7 +37,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::base::{DT, Frame, FramesFile, Hold, frame_pos, make_frame};
+use crate::base::{DT, Frame, FramesFile, Hold, departure, frame_pos, make_frame};
 use crate::dataset::HISTORY;
 use crate::diffusion::guidance::{GuidanceConfig, Guide, Placement};
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
@@ -219,8 +219,7 @@ impl FrameChain {
 
 /// The first sampled frame's jump (m) beyond where the history's last velocity puts it.
 pub fn seam_jump(history: &[Frame; HISTORY], frames: &[Frame]) -> f64 {
-    let (a, b) = (frame_pos(&history[HISTORY - 2]), frame_pos(&history[HISTORY - 1]));
-    frames.first().map_or(0.0, |f| (frame_pos(f) - (b + (b - a))).norm())
+    frames.first().map_or(0.0, |f| departure(&history[HISTORY - 2], &history[HISTORY - 1], f).0)
 }
 
 /// What one primitive of a step is asked for.

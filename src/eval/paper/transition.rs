@@ -18,7 +18,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::{Saved, provenance, quantile as q, table, verdict};
-use crate::base::{Frame, frame_pos, frame_rot};
+use crate::base::{Frame, departure, frame_rot};
 use crate::dataset::Primitive;
 use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
 use crate::flight::rotation::rotation_angle;
@@ -71,18 +71,18 @@ fn wrap(a: f64) -> f64 {
 
 /// The jumps at frame `j` of `frames` (j ≥ 2): position, attitude, Euler.
 pub fn jumps(frames: &[Frame], j: usize) -> [f64; 3] {
-    let (p0, p1, p2) = (frame_pos(&frames[j - 2]), frame_pos(&frames[j - 1]), frame_pos(&frames[j]));
-    let (r0, r1, r2) = (frame_rot(&frames[j - 2]), frame_rot(&frames[j - 1]), frame_rot(&frames[j]));
-    let predicted = r1 * r0.transpose() * r1;
-    let (e0, e1, e2) = (euler_zyx(&r0), euler_zyx(&r1), euler_zyx(&r2));
+    let (position, attitude) = departure(&frames[j - 2], &frames[j - 1], &frames[j]);
+    let (e0, e1, e2) = (
+        euler_zyx(&frame_rot(&frames[j - 2])),
+        euler_zyx(&frame_rot(&frames[j - 1])),
+        euler_zyx(&frame_rot(&frames[j])),
+    );
     let euler = (0..3).map(|k| wrap(wrap(e2[k] - e1[k]) - wrap(e1[k] - e0[k])).abs()).fold(0.0, f64::max);
-    [(p2 - 2.0 * p1 + p0).norm(), rotation_angle(&predicted, &r2), euler]
+    [position, attitude, euler]
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.retain(|x| x.is_finite());
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() { f64::NAN } else { v[(v.len() - 1) / 2] }
+fn median(v: Vec<f64>) -> f64 {
+    q(&v, 0.5)
 }
 
 /// The measures of flights `history + real frames`.
