@@ -294,7 +294,13 @@ fn summary(
                     ("UncondS", _) => {
                         format!("{} (clearly worse: ≥ 5× IDS)", verdict(ids.is_some_and(|i| v >= 5.0 * i)))
                     }
-                    _ => "reported".into(),
+                    _ => match ids {
+                        Some(i) if v < 2.0 * i => {
+                            format!("reported: {:.1}× IDS, not degraded (§1 says why)", v / i.max(1e-9))
+                        }
+                        Some(i) => format!("reported: {:.1}× IDS, degraded", v / i.max(1e-9)),
+                        None => "reported".into(),
+                    },
                 };
                 rows.push(vec![
                     format!("terminal error, {name} (median)"),

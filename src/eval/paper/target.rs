@@ -294,7 +294,8 @@ fn describe(r: &TargetResult, errs: &[Vec<f64>]) -> String {
             "the given target pulls the end of the primitive onto it in IDS (median {med:.3} m, p90 {p90:.2} m)"
         ));
     }
-    let times = |v: f64| ids.map_or(String::new(), |(i, _)| format!(", {:.0}× IDS", v / i.max(1e-9)));
+    let ratio = |v: f64| ids.map_or(f64::NAN, |(i, _)| v / i.max(1e-9));
+    let times = |v: f64| if ratio(v).is_finite() { format!(", {:.1}× IDS", ratio(v)) } else { String::new() };
     if let Some((med, p90)) = m("N-OODS") {
         parts.push(format!(
             "N-OODS, just past the training targets, stays {} its 0.6 m line (median {med:.3} m, p90 {p90:.2} m{})",
@@ -303,7 +304,16 @@ fn describe(r: &TargetResult, errs: &[Vec<f64>]) -> String {
         ));
     }
     if let Some((med, p90)) = m("F-OODS") {
-        parts.push(format!("F-OODS degrades as in the paper (median {med:.2} m, p90 {p90:.2} m{})", times(med)));
+        if ratio(med) >= 2.0 {
+            parts.push(format!("F-OODS degrades as in the paper (median {med:.3} m, p90 {p90:.2} m{})", times(med)));
+        } else {
+            parts.push(format!(
+                "F-OODS does **not** degrade here as it does in the paper (median {med:.3} m, p90 {p90:.2} m{}): this dataset's primitives reach that far — {:.0} % of the held-out targets lie in F-OODS and their median distance is {:.1} m — so F-OODS is not outside this model's distribution",
+                times(med),
+                100.0 * r.reach.inside_oods[1],
+                r.reach.distance[0]
+            ));
+        }
     }
     if let Some((med, p90)) = m("UncondS") {
         parts.push(format!(
