@@ -14,11 +14,13 @@
 //! 1. collision-free first — the coarse check, then the precise check (exact geometry,
 //!    every frame and the swept sphere between frames) on the candidates in score order;
 //! 2. among those, the lowest score `e_target + 1 m·[maneuver ≠ requested] + 1 m·[side ≠
-//!    requested] + 2·j`, where `e_target` is the distance (m) of the last real frame from the
+//!    requested] + 2·j + θ`, where `e_target` is the distance (m) of the last real frame from the
 //!    target, the maneuver is the dataset's classifier on history + frames (only when one is
 //!    requested), the side whether the sample flies the maneuver's mirror image
-//!    ([`crate::maneuver::design::flies_mirrored`], only when the primitive asks for one), and
-//!    `j` the first frame's jump (m) beyond where the history's velocity puts it (a seam).
+//!    ([`crate::maneuver::design::flies_mirrored`], only when the primitive asks for one),
+//!    `j` the first frame's jump (m) beyond where the history's velocity puts it (a seam),
+//!    and, with `+ 1 m/rad·θ`, `θ` its turn (rad) beyond where the history's last turn puts
+//!    it (the attitude's seam: [`crate::base::departure`]).
 //!
 //! When no sample is free, the primitive is sampled again with a new seed and twice the batch,
 //! up to `retries` times; then generation fails naming the primitive, its target, how many
@@ -219,7 +221,13 @@ impl FrameChain {
 
 /// The first sampled frame's jump (m) beyond where the history's last velocity puts it.
 pub fn seam_jump(history: &[Frame; HISTORY], frames: &[Frame]) -> f64 {
-    frames.first().map_or(0.0, |f| departure(&history[HISTORY - 2], &history[HISTORY - 1], f).0)
+    seam(history, frames).0
+}
+
+/// The first sampled frame's departure from the history's last step: position (m), attitude
+/// (rad).
+pub fn seam(history: &[Frame; HISTORY], frames: &[Frame]) -> (f64, f64) {
+    frames.first().map_or((0.0, 0.0), |f| departure(&history[HISTORY - 2], &history[HISTORY - 1], f))
 }
 
 /// What one primitive of a step is asked for.
@@ -591,7 +599,8 @@ pub fn generate_from(
                 .enumerate()
                 .map(|(j, f)| {
                     let e = (o + frame_pos(f.last().expect("truncate keeps a frame")) - ask.target).norm();
-                    let mut score = e + 2.0 * seam_jump(&history, f);
+                    let (jump, turn) = seam(&history, f);
+                    let mut score = e + 2.0 * jump + turn;
                     if let Some(a) = action {
                         let mut flown = history.to_vec();
                         flown.extend_from_slice(f);
