@@ -424,7 +424,9 @@ pub fn run(a: &EvalPaperArgs) -> Result<ExitCode> {
                 eprintln!("transition: {label} ({})", dir.display());
                 flights.push(sample(m_ref, label, &dir.display().to_string(), &prims, a.seed)?);
             }
-            let res = TransitionResult { n: prims.len(), seed: a.seed, flights };
+            let maneuvers =
+                prims.iter().map(|p| model.file.actions.get(p.action as usize).cloned().unwrap_or_default()).collect();
+            let res = TransitionResult { n: prims.len(), seed: a.seed, flights, maneuvers };
             let meta = r.meta("transition", format!("{}", a.seed), &w, protocol, t.elapsed().as_secs_f64(), true);
             paper::save(&r.dir, "transition", &Saved { meta, result: res })?;
         }

@@ -260,15 +260,19 @@ pub fn readme(ctx: &Context<'_>) -> Result<String, FileError> {
     out += &ctx.header;
     out += "\n## Against the paper, row by row\n\n";
     let seeds = ctx.collision_expected / (3 * ctx.venues.len()).max(1);
-    out += &summary(&tg, &tr, (&ctx.collision, &ctx.venues, seeds), &rm);
+    out += &summary(&tg, &tr, &routine_jumps, (&ctx.collision, &ctx.venues, seeds), &rm);
     out += "\n";
     out += &body;
     Ok(out)
 }
 
+/// Junction jumps (position, attitude) of the samples kept in part 3's routines, by batch.
+type RoutineJumps = [(usize, (Vec<f32>, Vec<f32>))];
+
 fn summary(
     tg: &Option<Saved<target::TargetResult>>,
     tr: &Option<Saved<transition::TransitionResult>>,
+    kept: &RoutineJumps,
     (runs, venues, seeds): (&[crate::eval::collision::Run], &[String], usize),
     rm: &Option<Saved<room::RoomResult>>,
 ) -> String {
@@ -324,6 +328,15 @@ fn summary(
                     "smooth".into(),
                     format!("{p:.2} m, {a:.2} rad (median {:.3} m, {:.3} rad)", med(&w.position), med(&w.attitude)),
                     format!("{} (none above 0.3 m or 0.3 rad)", verdict(p <= 0.3 && a <= 0.3)),
+                ]);
+            }
+            for (b, (p, a)) in kept {
+                let (mp, ma) = (max(p), max(a));
+                rows.push(vec![
+                    format!("junction jump of the samples kept in routines, B = {b} (largest)"),
+                    "—".into(),
+                    format!("{mp:.2} m, {ma:.2} rad over {} primitives (part 3)", p.len()),
+                    format!("{} (none above 0.3 m or 0.3 rad)", verdict(mp <= 0.3 && ma <= 0.3)),
                 ]);
             }
             if let Some(n) = f("no history") {

@@ -58,6 +58,49 @@ pub struct TransitionResult {
     pub seed: u64,
     /// The expert's own first frames, then each model's samples.
     pub flights: Vec<Flights>,
+    /// Each previous trajectory's maneuver (the held-out primitive's), in the flights' order.
+    #[serde(default)]
+    pub maneuvers: Vec<String>,
+}
+
+/// Where the shipped model's attitude jumps above 0.3 rad come from: per maneuver, how many,
+/// and how far the expert's own continuation of the same histories departs.
+fn attitude_cause(r: &TransitionResult) -> Option<String> {
+    let find = |needle: &str| r.flights.iter().find(|f| f.label.contains(needle));
+    let (w, e) = (find("shipped")?, find("expert")?);
+    if r.maneuvers.len() != w.attitude.len() || e.attitude.len() != w.attitude.len() {
+        return None;
+    }
+    let over: Vec<usize> = (0..w.attitude.len()).filter(|&i| w.attitude[i] as f64 > 0.3).collect();
+    if over.is_empty() {
+        return None;
+    }
+    let mut names: Vec<&str> = over.iter().map(|&i| r.maneuvers[i].as_str()).collect();
+    names.sort_unstable();
+    names.dedup();
+    let by: Vec<String> = names
+        .iter()
+        .map(|n| {
+            let all: Vec<usize> = (0..r.maneuvers.len()).filter(|&i| r.maneuvers[i] == *n).collect();
+            let k = over.iter().filter(|&&i| r.maneuvers[i] == *n).count();
+            let exp: Vec<f32> = all.iter().map(|&i| e.attitude[i]).collect();
+            let model: Vec<f32> = all.iter().map(|&i| w.attitude[i]).collect();
+            format!(
+                "{k} of {} {n} histories (the model's p90 there {:.2} rad, max {:.2}; the expert's own continuations p90 {:.2} rad, max {:.2}, {:.0} % above 0.3 rad)",
+                all.len(),
+                q(&model, 0.9),
+                q(&model, 1.0),
+                q(&exp, 0.9),
+                q(&exp, 1.0),
+                100.0 * share_over(&exp, 0.3)
+            )
+        })
+        .collect();
+    Some(format!(
+        "
+Where the attitude jumps above 0.3 rad come from: {}. The expert data itself turns that fast at these junctions (the measure is the departure from the last turn, which a fast roll's angular acceleration makes large); the model follows a roll's rate less exactly than the expert. What a user gets is the kept sample of a batch, whose selection weighs the attitude's seam (`plan::generate`): the rows *kept in routines* below.\n",
+        by.join("; ")
+    ))
 }
 
 fn euler_zyx(r: &Matrix3<f64>) -> Vector3<f64> {
@@ -207,6 +250,9 @@ pub fn render(s: &Saved<TransitionResult>, routines: &[InRoutines<'_>], dir: &Pa
             100.0 * share_over(&n.attitude, 1.0),
             if fails { "shows" } else { "**does not show**" }
         );
+        if let Some(c) = attitude_cause(r) {
+            out += &c;
+        }
     }
     let mut cv = Canvas::new(1200, 900);
     let pos: Vec<Vec<f64>> = r.flights.iter().map(|f| f.position.iter().map(|x| *x as f64).collect()).collect();
