@@ -324,7 +324,7 @@ fn summary(
             if let Some(w) = f("shipped") {
                 let (p, a) = (max(&w.position), max(&w.attitude));
                 rows.push(vec![
-                    "junction jump with history (largest)".into(),
+                    "junction jump with history, one sample per history (largest)".into(),
                     "smooth".into(),
                     format!("{p:.2} m, {a:.2} rad (median {:.3} m, {:.3} rad)", med(&w.position), med(&w.attitude)),
                     format!("{} (none above 0.3 m or 0.3 rad)", verdict(p <= 0.3 && a <= 0.3)),

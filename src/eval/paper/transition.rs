@@ -98,7 +98,7 @@ fn attitude_cause(r: &TransitionResult) -> Option<String> {
         .collect();
     Some(format!(
         "
-Where the attitude jumps above 0.3 rad come from: {}. The expert data itself turns that fast at these junctions (the measure is the departure from the last turn, which a fast roll's angular acceleration makes large); the model follows a roll's rate less exactly than the expert. What a user gets is the kept sample of a batch, whose selection weighs the attitude's seam (`plan::generate`): the rows *kept in routines* below.\n",
+Where the attitude jumps above 0.3 rad come from: {}. The expert data itself turns that fast at these junctions (the measure is the departure from the last turn, which a fast roll's angular acceleration makes large); the model follows a roll's rate less exactly than the expert. What a user gets is the kept sample of a batch, whose selection weighs the attitude's seam (`plan::generate`): the table's rows *kept in routines* above.\n",
         by.join("; ")
     ))
 }
