@@ -400,10 +400,12 @@ fn summary(
                 "< 15°, < 0.15 m (real flight)".into(),
                 a.map_or("diverged".into(), |a| {
                     format!(
-                        "{}; {:.1}°, {:.3} m",
+                        "{}; {:.1}°, {:.3} m ({} of {} primitives named as asked)",
                         if r.result.report.passed { "within every limit" } else { "a limit broken" },
                         a.max_attitude_deg,
-                        a.max_position
+                        a.max_position,
+                        r.result.primitives.iter().filter(|p| p.0 == p.1).count(),
+                        r.result.primitives.len()
                     )
                 }),
                 format!(
