@@ -207,11 +207,12 @@ pub fn render(
     out += &table(&header.iter().map(String::as_str).collect::<Vec<_>>(), &rows);
     for x in r.runs.iter().filter(|x| x.failed.is_some()) {
         out += &format!(
-            "\n- {} B = {} seed {}: stopped after {} primitives: {}",
+            "\n- {} B = {} seed {}: stopped after {} primitive{}: {}",
             x.venue,
             x.batch,
             x.seed,
             x.kept.len(),
+            if x.kept.len() == 1 { "" } else { "s" },
             x.failed.as_deref().unwrap_or("")
         );
     }
