@@ -387,7 +387,9 @@ pub fn box_plot(
     references: &[(f64, &str)],
 ) {
     let (x, y, w, h) = rect;
-    let (left, bottom, top, right) = (70, 40, 44, 12);
+    // The reference lines' labels go in the right margin, clear of the boxes.
+    let right = 12 + references.iter().map(|r| Canvas::text_width(r.1, 1) + 8).max().unwrap_or(0);
+    let (left, bottom, top) = (70, 40, 44);
     let (px0, py0, pw, ph) = (x + left, y + top, w - left - right, h - top - bottom);
     let fy = |v: f64| if log_y { if v > 0.0 { v.log10() } else { f64::NAN } } else { v };
     let plotted: Vec<Vec<f64>> = groups.iter().map(|g| g.values.iter().map(|v| fy(*v)).collect()).collect();
@@ -426,7 +428,7 @@ pub fn box_plot(
             cv.line((sx, ty), ((sx + 6.0).min((px0 + pw) as f64), ty), colors::GREY, 1);
             sx += 12.0;
         }
-        cv.text(px0 + pw - 4 - Canvas::text_width(label, 1), ty as i64 - 10, label, 1, colors::GREY);
+        cv.text(px0 + pw + 6, ty as i64 - 3, label, 1, colors::GREY);
     }
     let n = groups.len().max(1) as f64;
     let slot = pw as f64 / n;

@@ -309,7 +309,7 @@ pub fn render(s: &Saved<TransitionResult>, routines: &[InRoutines<'_>], dir: &Pa
             &mut cv,
             (600 * c as i64, 450, 600, 450),
             if c == 0 { "Median position jump by frame (m)" } else { "Median attitude jump by frame (rad)" },
-            "frame (0: the first generated; -2, -1: inside the history)",
+            "frame (0 = the first generated, -2 and -1 inside the history)",
             &ss,
             true,
         );
