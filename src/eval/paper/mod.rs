@@ -129,6 +129,19 @@ pub fn table(header: &[&str], rows: &[Vec<String>]) -> String {
     s
 }
 
+/// A count with thousands separated: `500,732`.
+pub fn thousands(n: u64) -> String {
+    let d = n.to_string();
+    let mut out = String::new();
+    for (i, c) in d.chars().enumerate() {
+        if i > 0 && (d.len() - i) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
 /// The `p` quantile (nearest rank) of the finite values of `v`; NaN for none.
 pub fn quantile<T: Copy + Into<f64>>(v: &[T], p: f64) -> f64 {
     let mut v: Vec<f64> = v.iter().map(|x| (*x).into()).filter(|x: &f64| x.is_finite()).collect();
@@ -436,6 +449,15 @@ mod tests {
         let still: Vec<Frame> = (0..5).map(|_| make_frame(false, &Vector3::zeros(), &yawed)).collect();
         assert!((history_heading(&still) + 2.0).abs() < 1e-6);
         assert!((turn(1.0, Vector3::x()) - Vector3::new(1f64.cos(), 1f64.sin(), 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn counts_group_their_thousands() {
+        assert_eq!(thousands(0), "0");
+        assert_eq!(thousands(999), "999");
+        assert_eq!(thousands(1000), "1,000");
+        assert_eq!(thousands(500_732), "500,732");
+        assert_eq!(thousands(12_345_678), "12,345,678");
     }
 
     #[test]
