@@ -185,7 +185,7 @@ fn held_out(data: &Path, report: &Path, model: &Model, per: usize) -> Result<(Ve
             machine: aerodm::eval::paper::cost::machine(),
             written: paper::now(),
             resumed_chunks,
-            chunks: chunks_in(data),
+            chunks: ds.manifest.chunks.len(),
         };
         let text = serde_json::to_string_pretty(&g)? + "\n";
         aerodm::io::write_atomic(&report.join("dataset.json"), text.as_bytes(), true)?;
