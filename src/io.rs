@@ -162,6 +162,40 @@ pub fn relative_path(target: &Path, dir: &Path) -> String {
     out.display().to_string()
 }
 
+/// Refuses two outputs of one command that name the same file (the second write would silently
+/// replace the first): `outputs` are `(flag, path)` pairs, compared as absolute paths with `.` and
+/// `..` resolved and symbolic links of their folders followed.
+pub fn distinct_outputs(outputs: &[(&str, Option<&Path>)]) -> Result<(), String> {
+    fn key(p: &Path) -> PathBuf {
+        let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+        let mut out = PathBuf::new();
+        for c in abs.components() {
+            match c {
+                std::path::Component::ParentDir => {
+                    out.pop();
+                }
+                std::path::Component::CurDir => {}
+                c => out.push(c),
+            }
+        }
+        match (out.parent().and_then(|d| fs::canonicalize(d).ok()), out.file_name()) {
+            (Some(dir), Some(name)) => dir.join(name),
+            _ => out,
+        }
+    }
+    let given: Vec<(&str, &Path, PathBuf)> =
+        outputs.iter().filter_map(|&(flag, p)| p.map(|p| (flag, p, key(p)))).collect();
+    for (i, (a, pa, ka)) in given.iter().enumerate() {
+        if let Some((b, _, _)) = given[..i].iter().find(|(_, _, kb)| kb == ka) {
+            return Err(format!(
+                "{b} and {a} both name {}: each output needs its own file (the second would replace the first)",
+                pa.display()
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Serializes `value` as pretty JSON and writes it atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T, overwrite: bool) -> Result<(), FileError> {
     let text = serde_json::to_string_pretty(value)
@@ -192,6 +226,24 @@ mod tests {
             fs::set_permissions(&p, fs::Permissions::from_mode(0o640)).unwrap();
             write_atomic(&p, b"three", true).unwrap();
             assert_eq!(fs::metadata(&p).unwrap().permissions().mode() & 0o777, 0o640);
+        }
+    }
+
+    #[test]
+    fn two_outputs_naming_one_file_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = dir.path().join("a.json");
+        let same = dir.path().join("sub/../a.json");
+        fs::create_dir(dir.path().join("sub")).unwrap();
+        let e = distinct_outputs(&[("--output", Some(&a)), ("--frames", None), ("--report", Some(&same))]).unwrap_err();
+        assert!(e.contains("--output and --report") && e.contains("a.json"), "{e}");
+        let b = dir.path().join("b.json");
+        distinct_outputs(&[("--output", Some(&a)), ("--report", Some(&b))]).unwrap();
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink(dir.path(), dir.path().join("link")).unwrap();
+            let linked = dir.path().join("link/a.json");
+            assert!(distinct_outputs(&[("-o", Some(&a)), ("--report", Some(&linked))]).is_err());
         }
     }
 

@@ -97,6 +97,10 @@ impl Primitive {
 /// The longest hold or start delay (s) a routine may have.
 pub const MAX_HOLD: f64 = 600.0;
 
+/// The most primitives a routine may have: about 50 minutes of flight, longer than any
+/// battery lasts (a longer show is several routines).
+pub const MAX_PRIMITIVES: usize = 1000;
+
 /// Whether `t` is a hold or start delay a routine may have: finite, 0 to [`MAX_HOLD`] s.
 pub fn valid_hold(t: f64) -> bool {
     t.is_finite() && (0.0..=MAX_HOLD).contains(&t)
@@ -242,6 +246,15 @@ impl Routine {
         let hold_expected = format!("a time from 0 to {MAX_HOLD} s");
         if !valid_hold(self.start.delay) {
             return Err(bad("start.delay".into(), &hold_expected, self.start.delay.to_string()));
+        }
+        if self.primitives.len() > MAX_PRIMITIVES {
+            return Err(bad(
+                "primitives".into(),
+                &format!(
+                    "at most {MAX_PRIMITIVES} primitives (about 50 minutes of flight; split a longer show into several routines)"
+                ),
+                self.primitives.len().to_string(),
+            ));
         }
         let names = library.names();
         for (i, p) in self.primitives.iter().enumerate() {

@@ -88,6 +88,39 @@ impl SimSettings {
         angular_acc_feedforward: true,
         feedforward_lead: true,
     };
+
+    /// Checks the numbers a settings file can get wrong: the first invalid field, by name, with
+    /// what was expected.
+    pub fn validate(&self) -> Result<(), crate::optim::file::FieldError> {
+        let bad = |field: &str, expected: &str, got: String| {
+            Err(crate::optim::file::FieldError { field: field.into(), expected: expected.into(), got })
+        };
+        if !(self.dt.is_finite() && (1e-5..=0.01).contains(&self.dt)) {
+            return bad("dt", "a step in [1e-5, 0.01] s", self.dt.to_string());
+        }
+        for (field, v) in [("k_p", self.k_p), ("k_v", self.k_v), ("k_r", self.k_r), ("k_omega", self.k_omega)] {
+            if !(v.is_finite() && v > 0.0 && v <= 1e4) {
+                return bad(field, "a gain in (0, 1e4]", v.to_string());
+            }
+        }
+        if !(self.motor_tau.is_finite() && (0.0..=1.0).contains(&self.motor_tau)) {
+            return bad("motor_tau", "a time constant in [0, 1] s", self.motor_tau.to_string());
+        }
+        for (field, v) in [("rate_limit_factor", self.rate_limit_factor), ("thrust_headroom", self.thrust_headroom)] {
+            if !(v.is_finite() && (1.0..=100.0).contains(&v)) {
+                return bad(field, "a factor in [1, 100]", v.to_string());
+            }
+        }
+        if self.record_every == 0 {
+            return bad("record_every", "a number of steps >= 1", "0".into());
+        }
+        if let Some(w) = self.yaw_weight
+            && !(w.is_finite() && (0.0..=1.0).contains(&w))
+        {
+            return bad("yaw_weight", "null or a weight in [0, 1]", w.to_string());
+        }
+        Ok(())
+    }
 }
 
 /// One recorded instant.

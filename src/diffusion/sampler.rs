@@ -251,6 +251,11 @@ pub fn hover_history() -> [Frame; HISTORY] {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Cancelled;
 
+/// The most samples one batch may hold: 8× the paper's B = 500. Memory grows linearly with
+/// the batch (the network's activations for every sample and its classifier-free twin), so the
+/// cap keeps a mistyped `--batch` from asking for gigabytes; larger sets are several batches.
+pub const MAX_BATCH: usize = 4096;
+
 /// Errors of a sampling request.
 #[derive(Debug, thiserror::Error)]
 pub enum SampleError {
@@ -319,6 +324,11 @@ impl Model {
         let b = conds.len();
         if b == 0 {
             return Err(SampleError::Request("batch: expected at least 1".into()));
+        }
+        if b > MAX_BATCH {
+            return Err(SampleError::Request(format!(
+                "batch: expected at most {MAX_BATCH} samples in one batch (run several batches for more), got {b}"
+            )));
         }
         for (i, c) in conds.iter().enumerate() {
             if let Some(t) = c.target

@@ -423,8 +423,8 @@ pub(crate) mod tests {
             let stop = std::sync::atomic::AtomicBool::new(false);
             let plans =
                 plan_primitives(&r, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
-            let f = frames(&plans, &quad, &r).unwrap();
-            let post = post_process_frames(&f, &world, &quad, &settings, "room").unwrap();
+            let f = frames(&plans, &quad, &r, &world.scene.name).unwrap();
+            let post = post_process_frames(&f, &world, &quad, &settings).unwrap();
             assert!(post.report.passed, "{:?}", post.report.failures);
             (Arc::new(world), post)
         })

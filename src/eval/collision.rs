@@ -317,6 +317,12 @@ pub fn run_with(
     seed: u64,
     mut on_step: impl FnMut(usize, usize) -> ControlFlow<()>,
 ) -> Result<Run, SampleError> {
+    if batch == 0 || batch > crate::diffusion::sampler::MAX_BATCH {
+        return Err(SampleError::Request(format!(
+            "batch: expected 1 to {} tracks, got {batch}",
+            crate::diffusion::sampler::MAX_BATCH
+        )));
+    }
     let variant = if !checked {
         Variant::UnCheck
     } else if guidance.is_none() {

@@ -20,7 +20,7 @@ pub mod state_csv;
 use std::path::Path;
 
 use crate::io::{FileError, write_atomic};
-use crate::optim::{TRAJECTORY_FORMAT, TrajectoryFile};
+use crate::optim::TrajectoryFile;
 
 /// Export formats (`aerodm export --format`; a routine's last export names one in lowercase).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
@@ -134,46 +134,14 @@ pub struct Summary {
     pub notes: Vec<String>,
 }
 
-/// Checks that a trajectory file can be exported: its format and version, and that every
-/// number in it is finite.
+/// Checks that a trajectory file can be exported ([`TrajectoryFile::validate`]).
 pub fn validate(file: &TrajectoryFile, origin: &str) -> Result<(), ExportError> {
-    let bad = |field: String, expected: &str, got: String| ExportError::Input {
+    file.validate().map_err(|e| ExportError::Input {
         path: origin.to_string(),
-        field,
-        expected: expected.to_string(),
-        got,
-    };
-    if file.format != TRAJECTORY_FORMAT {
-        return Err(bad("format".into(), &format!("\"{TRAJECTORY_FORMAT}\""), format!("{:?}", file.format)));
-    }
-    if file.version != 1 {
-        return Err(bad("version".into(), "1 (this aerodm writes and reads version 1)", file.version.to_string()));
-    }
-    if file.trajectory.pieces.is_empty() {
-        return Err(bad("trajectory.pieces".into(), "at least one piece", "none".into()));
-    }
-    for (i, p) in file.trajectory.pieces.iter().enumerate() {
-        if !(p.duration.is_finite() && p.duration > 0.0) {
-            return Err(bad(
-                format!("trajectory.pieces[{i}].duration"),
-                "a finite duration > 0",
-                p.duration.to_string(),
-            ));
-        }
-        if p.coeffs.is_empty() {
-            return Err(bad(format!("trajectory.pieces[{i}].coeffs"), "at least one coefficient", "none".into()));
-        }
-        for (k, c) in p.coeffs.iter().enumerate() {
-            if !c.iter().all(|x| x.is_finite()) {
-                return Err(bad(format!("trajectory.pieces[{i}].coeffs[{k}]"), "finite numbers", format!("{c:?}")));
-            }
-        }
-    }
-    if let Some((k, y)) = file.trajectory.yaw.iter().enumerate().find(|(_, y)| !y.is_finite()) {
-        return Err(bad(format!("trajectory.yaw[{k}]"), "a finite angle", y.to_string()));
-    }
-    file.vehicle.validate().map_err(|e| bad(format!("vehicle.{}", e.field), e.expected, e.value.to_string()))?;
-    Ok(())
+        field: e.field,
+        expected: e.expected,
+        got: e.got,
+    })
 }
 
 /// Writes `file` in `format` to `out` atomically (refusing to replace an existing file unless

@@ -42,7 +42,7 @@ use serde::{Deserialize, Serialize};
 use crate::base::{DT, Frame, FramesFile, Hold, departure, frame_pos, make_frame};
 use crate::dataset::HISTORY;
 use crate::diffusion::guidance::{GuidanceConfig, Guide, Placement};
-use crate::diffusion::sampler::{Conditions, Model, SampleError, truncate};
+use crate::diffusion::sampler::{Conditions, MAX_BATCH, Model, SampleError, truncate};
 use crate::flight::Quadrotor;
 use crate::flight::rotation::r6_to_matrix;
 use crate::maneuver::Library;
@@ -66,6 +66,9 @@ pub struct GenerateSettings {
     /// New tries (each with a new seed and twice the batch) when no sample is free.
     pub retries: usize,
 }
+
+/// The most retries a generation may ask for.
+pub const MAX_RETRIES: usize = 8;
 
 impl Default for GenerateSettings {
     fn default() -> Self {
@@ -484,8 +487,17 @@ pub fn validate(
     if routine.primitives.is_empty() {
         return bad("primitives".into(), "the routine has no primitives: add at least one target".into());
     }
-    if settings.batch == 0 {
-        return bad("batch".into(), "expected at least 1 sample per primitive".into());
+    if settings.batch == 0 || settings.batch > MAX_BATCH {
+        return bad("batch".into(), format!("expected 1 to {MAX_BATCH} samples per primitive, got {}", settings.batch));
+    }
+    if settings.retries > MAX_RETRIES {
+        return bad(
+            "retries".into(),
+            format!(
+                "expected at most {MAX_RETRIES} retries (each doubles the batch, up to {MAX_BATCH}), got {}",
+                settings.retries
+            ),
+        );
     }
     if let Some(g) = &settings.guidance
         && let Err(e) = g.validate()
@@ -583,7 +595,7 @@ pub fn generate_from(
         let mut tries = 0;
         for attempt in 0..=settings.retries {
             tries = attempt + 1;
-            let b = settings.batch << attempt;
+            let b = (settings.batch << attempt).min(MAX_BATCH.max(settings.batch));
             let seed = rng.random::<u64>();
             let copies = vec![&track; b];
             let origin = track.origin();

@@ -477,7 +477,7 @@ fn post_segments(
     // has the same frames).
     let mut file = g.frames.clone();
     file.holds = g.track.holds(&job.routine);
-    let result = LabeledFrames::from_file(&file, &job.routine.scene).and_then(|frames| {
+    let result = LabeledFrames::from_file(&file, &world.scene.name).and_then(|frames| {
         let mut settings = job.preview.post;
         if preview {
             settings.optim.max_iterations = settings.optim.max_iterations.min(PREVIEW_ITERATIONS);

@@ -235,8 +235,10 @@ pub fn chain(plans: &[PrimitivePlan]) -> (Trajectory, Vec<f64>) {
 /// The chained flight sampled into frames every [`DT`] (attitudes of `quad`'s dataset heading,
 /// as the model's frames carry: [`Frames::from_trajectory`]), tagged with their primitive, with
 /// the routine's holds: its start delay at frame 0, and each hold at the frame nearest where its
-/// primitive comes to rest (that primitive's last).
-pub fn frames(plans: &[PrimitivePlan], quad: &Quadrotor, routine: &Routine) -> Option<FramesFile> {
+/// primitive comes to rest (that primitive's last). The file names the venue by `venue`, the
+/// scene's own name (what post-processing checks it against), whether the routine refers to
+/// it by name or by path.
+pub fn frames(plans: &[PrimitivePlan], quad: &Quadrotor, routine: &Routine, venue: &str) -> Option<FramesFile> {
     let (traj, starts) = chain(plans);
     let sampled = Frames::from_trajectory(&traj, quad)?;
     let n = sampled.len();
@@ -258,7 +260,7 @@ pub fn frames(plans: &[PrimitivePlan], quad: &Quadrotor, routine: &Routine) -> O
     let mut f = FramesFile::new(DT, sampled.pos.iter().map(|&p| p.into()).collect());
     f.r6 = Some(sampled.rot.iter().map(matrix_to_r6).collect());
     f.primitive = Some(prim);
-    f.scene = Some(routine.scene.clone());
+    f.scene = Some(venue.to_string());
     f.start = Some(BoundaryState::default());
     f.holds = holds;
     Some(f)
@@ -272,13 +274,12 @@ pub fn post_process(
     settings: &PreviewSettings,
     routine: &Routine,
 ) -> Result<PostResult, PreviewError> {
-    let mut file = frames(plans, quad, routine).ok_or(PreviewError::Problem {
+    let mut file = frames(plans, quad, routine, &world.scene.name).ok_or(PreviewError::Problem {
         primitive: plans.len(),
         message: "singular attitude in the chained flight".into(),
     })?;
     file.hover = routine.end == crate::routine::End::Hover;
-    let scene = &routine.scene;
-    post_process_frames(&file, world, quad, settings, scene)
+    post_process_frames(&file, world, quad, settings)
 }
 
 /// Post-processes a frames file of the chained flight (what [`post_process`] does after
@@ -288,9 +289,8 @@ pub fn post_process_frames(
     world: &World,
     quad: &Quadrotor,
     settings: &PreviewSettings,
-    scene: &str,
 ) -> Result<PostResult, PreviewError> {
-    let frames = LabeledFrames::from_file(file, scene)?;
+    let frames = LabeledFrames::from_file(file, &world.scene.name)?;
     let corridors = CorridorBuilder::new(world, settings.post.corridor);
     Ok(PostProcessor::new(&corridors, *quad, settings.post).run(&frames)?)
 }

@@ -159,7 +159,7 @@ impl World {
                     Isometry3::identity(),
                     true,
                 ),
-                Shape::Mesh { path, scale, offset, z_up } => {
+                Shape::Mesh { path, scale, offset, z_up, weld, inside } => {
                     let field = format!("obstacles[{i}].shape.path");
                     let file = base_dir.join(path);
                     let mesh_err = |message: String| SceneError::Mesh {
@@ -168,10 +168,10 @@ impl World {
                         mesh: file.display().to_string(),
                         message,
                     };
-                    let built = load_mesh(&file, *z_up)
-                        .map_err(|e| mesh_err(e.to_string()))
-                        .and_then(|m| mesh_shape(&m, *scale, Vector3::from(*offset)).map_err(&mesh_err));
-                    let (shape, solid) = match built {
+                    let built = load_mesh(&file, *z_up).map_err(|e| mesh_err(e.to_string())).and_then(|m| {
+                        mesh_shape(&m, *scale, Vector3::from(*offset), *weld, *inside).map_err(&mesh_err)
+                    });
+                    let (shape, solid, note) = match built {
                         Ok(b) => b,
                         Err(e) if lenient => {
                             warnings.push(format!("{e}; obstacle {name:?} is left out of this venue"));
@@ -180,11 +180,8 @@ impl World {
                         }
                         Err(e) => return Err(e),
                     };
-                    if !solid {
-                        warnings.push(format!(
-                            "{}: mesh is open or not a consistently oriented manifold; treated as a thin surface (unsigned distance, no inside)",
-                            file.display()
-                        ));
+                    if let Some(note) = note {
+                        warnings.push(format!("{}: {note}", file.display()));
                     }
                     (shape, Isometry3::identity(), solid)
                 }
@@ -387,17 +384,80 @@ impl World {
     }
 }
 
-/// A parry trimesh for a mesh, solid if it is a closed oriented manifold.
-fn mesh_shape(mesh: &TriangleMesh, scale: f64, offset: Vector3<f64>) -> Result<(SharedShape, bool), String> {
-    let verts: Vec<Point3<f64>> = mesh.vertices.iter().map(|v| Point3::from(v * scale + offset)).collect();
-    let closed = mesh.is_closed_manifold();
-    if closed {
-        let flags = TriMeshFlags::ORIENTED | TriMeshFlags::MERGE_DUPLICATE_VERTICES | TriMeshFlags::HALF_EDGE_TOPOLOGY;
-        if let Ok(t) = TriMesh::with_flags(verts.clone(), mesh.triangles.clone(), flags) {
-            return Ok((SharedShape::new(t), true));
+/// A parry trimesh for a mesh placed by `scale` and `offset`, its vertices welded within `weld`
+/// m: solid if it is then a closed oriented manifold; else, by `inside`, a thin surface (with a
+/// note naming the open parts unless `Surface` was asked) or solid with each open part replaced
+/// by its convex hull (a note says so). Returns the shape, whether it is solid, and the note.
+fn mesh_shape(
+    mesh: &TriangleMesh,
+    scale: f64,
+    offset: Vector3<f64>,
+    weld: f64,
+    inside: super::scene::MeshInside,
+) -> Result<(SharedShape, bool, Option<String>), String> {
+    use super::scene::MeshInside;
+    let placed = TriangleMesh {
+        vertices: mesh.vertices.iter().map(|v| v * scale + offset).collect(),
+        triangles: mesh.triangles.clone(),
+    };
+    let mut welded = placed.welded(weld);
+    if welded.triangles.is_empty() {
+        return Err("no triangles left after welding (every triangle is degenerate)".into());
+    }
+    let mut note = None;
+    if !welded.is_closed_manifold() {
+        let parts = welded.components();
+        let open: Vec<&Vec<usize>> = parts.iter().filter(|p| !welded.subset(p).is_closed_manifold()).collect();
+        match inside {
+            MeshInside::Hull => {
+                let mut solid = TriangleMesh::default();
+                let mut flat = 0;
+                for p in &parts {
+                    let part = welded.subset(p);
+                    if part.is_closed_manifold() {
+                        solid.append(&part);
+                        continue;
+                    }
+                    let points: Vec<Point3<f64>> = part.vertices.iter().map(|v| Point3::from(*v)).collect();
+                    match parry3d_f64::transformation::try_convex_hull(&points) {
+                        Ok((v, t)) if t.len() >= 4 => {
+                            solid.append(&TriangleMesh { vertices: v.iter().map(|p| p.coords).collect(), triangles: t })
+                        }
+                        // A flat part (a sheet) has no volume to fill: it stays a surface.
+                        _ => flat += 1,
+                    }
+                }
+                if flat == 0 {
+                    note = Some(format!(
+                        "{} of {} parts of the mesh are open; each is made solid as its convex hull (`inside: hull`)",
+                        open.len(),
+                        parts.len()
+                    ));
+                    welded = solid.welded(0.0);
+                } else {
+                    note = Some(format!(
+                        "{flat} open parts of the mesh are flat (no volume for a hull); the mesh is a thin surface (unsigned distance, no inside)"
+                    ));
+                }
+            }
+            MeshInside::Auto => {
+                note = Some(format!(
+                    "{} of {} parts of the mesh are open or not consistently oriented (after welding vertices within {weld} m), so the mesh is a thin surface: unsigned distance, no inside — a point inside an open part is not inside anything. Close the mesh, raise the obstacle's `weld` if its faces only miss by rounding, or set `\"inside\": \"hull\"` to make each open part solid as its convex hull (`\"surface\"` keeps it a surface without this warning)",
+                    open.len(),
+                    parts.len()
+                ));
+            }
+            MeshInside::Surface => {}
         }
     }
-    let t = TriMesh::with_flags(verts, mesh.triangles.clone(), TriMeshFlags::MERGE_DUPLICATE_VERTICES)
+    let verts: Vec<Point3<f64>> = welded.vertices.iter().map(|v| Point3::from(*v)).collect();
+    if welded.is_closed_manifold() {
+        let flags = TriMeshFlags::ORIENTED | TriMeshFlags::MERGE_DUPLICATE_VERTICES | TriMeshFlags::HALF_EDGE_TOPOLOGY;
+        if let Ok(t) = TriMesh::with_flags(verts.clone(), welded.triangles.clone(), flags) {
+            return Ok((SharedShape::new(t), true, note));
+        }
+    }
+    let t = TriMesh::with_flags(verts, welded.triangles, TriMeshFlags::MERGE_DUPLICATE_VERTICES)
         .map_err(|e| e.to_string())?;
-    Ok((SharedShape::new(t), false))
+    Ok((SharedShape::new(t), false, note))
 }

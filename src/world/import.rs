@@ -18,6 +18,7 @@ pub fn scene_from_mesh(
     scene_path: &Path,
     scale: f64,
     z_up: Option<bool>,
+    inside: super::scene::MeshInside,
 ) -> Result<(Scene, Vec<String>), SceneError> {
     let mesh_err = |message: String| SceneError::Mesh {
         scene: "scene import".to_string(),
@@ -60,7 +61,10 @@ pub fn scene_from_mesh(
         safety_margin: 0.15,
         start: StartPose { pos: ((lo + hi) * 0.5).into(), yaw: 0.0 },
         target_region: target,
-        obstacles: vec![Obstacle { name: Some(name), shape: Shape::Mesh { path: rel, scale, offset: [0.0; 3], z_up } }],
+        obstacles: vec![Obstacle {
+            name: Some(name),
+            shape: Shape::Mesh { path: rel, scale, offset: [0.0; 3], z_up, weld: super::scene::DEFAULT_WELD, inside },
+        }],
         render_mesh: None,
         generator: None,
     };

@@ -27,6 +27,96 @@ impl TriangleMesh {
         self.triangles.extend(other.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
     }
 
+    /// The mesh with every vertex within `tol` (m) of an earlier kept one merged into it, and
+    /// the triangles that collapse (two corners merged) dropped. Meshes exported face by face
+    /// repeat each corner, often with rounding differences (an OBJ's printed digits, glTF's
+    /// `f32`), and are closed only once welded. `tol = 0` merges identical positions only.
+    pub fn welded(&self, tol: f64) -> TriangleMesh {
+        use std::collections::HashMap;
+        let tol = if tol.is_finite() { tol.max(0.0) } else { 0.0 };
+        let cell = |v: &Vector3<f64>| -> [i64; 3] {
+            if tol == 0.0 {
+                [v.x.to_bits() as i64, v.y.to_bits() as i64, v.z.to_bits() as i64]
+            } else {
+                [(v.x / tol).floor() as i64, (v.y / tol).floor() as i64, (v.z / tol).floor() as i64]
+            }
+        };
+        let reach: i64 = if tol == 0.0 { 0 } else { 1 };
+        let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+        let mut vertices: Vec<Vector3<f64>> = Vec::new();
+        let remap: Vec<u32> = self
+            .vertices
+            .iter()
+            .map(|v| {
+                let c = cell(v);
+                for dx in -reach..=reach {
+                    for dy in -reach..=reach {
+                        for dz in -reach..=reach {
+                            let near = [c[0].wrapping_add(dx), c[1].wrapping_add(dy), c[2].wrapping_add(dz)];
+                            if let Some(k) = grid.get(&near).and_then(|list| {
+                                list.iter().copied().find(|&k| (vertices[k as usize] - v).norm() <= tol)
+                            }) {
+                                return k;
+                            }
+                        }
+                    }
+                }
+                let k = vertices.len() as u32;
+                vertices.push(*v);
+                grid.entry(c).or_default().push(k);
+                k
+            })
+            .collect();
+        let triangles = self
+            .triangles
+            .iter()
+            .map(|t| t.map(|i| remap[i as usize]))
+            .filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
+            .collect();
+        TriangleMesh { vertices, triangles }
+    }
+
+    /// The connected parts: the triangles of each, by index (triangles sharing a vertex are
+    /// connected).
+    pub fn components(&self) -> Vec<Vec<usize>> {
+        let mut parent: Vec<u32> = (0..self.vertices.len() as u32).collect();
+        fn root(parent: &mut [u32], mut i: u32) -> u32 {
+            while parent[i as usize] != i {
+                parent[i as usize] = parent[parent[i as usize] as usize];
+                i = parent[i as usize];
+            }
+            i
+        }
+        for t in &self.triangles {
+            let a = root(&mut parent, t[0]);
+            for &v in &t[1..] {
+                let b = root(&mut parent, v);
+                parent[b as usize] = a;
+            }
+        }
+        let mut parts: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
+        for (k, t) in self.triangles.iter().enumerate() {
+            parts.entry(root(&mut parent, t[0])).or_default().push(k);
+        }
+        parts.into_values().collect()
+    }
+
+    /// The mesh of the triangles `tris` (their vertices renumbered).
+    pub fn subset(&self, tris: &[usize]) -> TriangleMesh {
+        let mut index = std::collections::HashMap::new();
+        let mut out = TriangleMesh::default();
+        for &k in tris {
+            let t = self.triangles[k].map(|i| {
+                *index.entry(i).or_insert_with(|| {
+                    out.vertices.push(self.vertices[i as usize]);
+                    out.vertices.len() as u32 - 1
+                })
+            });
+            out.triangles.push(t);
+        }
+        out
+    }
+
     /// Whether every edge is shared by exactly two triangles in opposite directions (a closed,
     /// consistently oriented 2-manifold), after merging vertices at identical positions.
     pub fn is_closed_manifold(&self) -> bool {

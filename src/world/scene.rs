@@ -79,7 +79,46 @@ pub enum Shape {
         /// convention; OBJ files are taken as they are unless this is `false`).
         #[serde(default)]
         z_up: Option<bool>,
+        /// Vertices closer than this (m, after scaling) are merged before the mesh is judged
+        /// closed: a mesh exported face by face repeats every corner, with rounding.
+        #[serde(default = "default_weld", skip_serializing_if = "is_default_weld")]
+        weld: f64,
+        /// What the inside of an open part is (see [`MeshInside`]).
+        #[serde(default, skip_serializing_if = "MeshInside::is_auto")]
+        inside: MeshInside,
     },
+}
+
+/// What the inside of a mesh obstacle is. A closed part (after welding) is always solid.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum MeshInside {
+    /// Solid if the whole mesh is closed, else a thin surface, with a warning on loading that
+    /// names the open parts (a point inside one is not inside anything).
+    #[default]
+    Auto,
+    /// Each open part is made solid as its convex hull (exact for blocks, boxes, pillars).
+    Hull,
+    /// A thin surface (unsigned distance, no inside), with no warning: sheets, nets, walls
+    /// modelled as single faces.
+    Surface,
+}
+
+impl MeshInside {
+    fn is_auto(&self) -> bool {
+        *self == MeshInside::Auto
+    }
+}
+
+/// The default [`Shape::Mesh`] weld tolerance: 0.1 mm.
+pub const DEFAULT_WELD: f64 = 1e-4;
+
+fn default_weld() -> f64 {
+    DEFAULT_WELD
+}
+
+fn is_default_weld(w: &f64) -> bool {
+    *w == DEFAULT_WELD
 }
 
 fn one() -> f64 {
@@ -252,12 +291,15 @@ impl Scene {
                     finite3(f("b"), b)?;
                     positive(f("radius"), *radius)?;
                 }
-                Shape::Mesh { path, scale, offset, .. } => {
+                Shape::Mesh { path, scale, offset, weld, .. } => {
                     if path.is_empty() {
                         return Err(bad(f("path"), "a mesh file", "an empty path".into()));
                     }
                     positive(f("scale"), *scale)?;
                     finite3(f("offset"), offset)?;
+                    if !(weld.is_finite() && (0.0..=0.1).contains(weld)) {
+                        return Err(bad(f("weld"), "a distance in [0, 0.1] m", weld.to_string()));
+                    }
                 }
             }
         }

@@ -85,7 +85,7 @@ fn a_routine_plans_into_a_flyable_collision_free_trajectory() {
             assert!((p.trajectory.eval(0.0, 0) - plans[i - 1].end_pos).norm() < 1e-9);
         }
     }
-    let f = frames(&plans, &quad, &routine).unwrap();
+    let f = frames(&plans, &quad, &routine, &world.scene.name).unwrap();
     let tags = f.primitive.as_ref().unwrap();
     assert_eq!(*tags.last().unwrap() as usize, routine.primitives.len() - 1);
     assert!(tags.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
@@ -181,7 +181,7 @@ fn a_mirrored_primitive_banks_and_rolls_the_other_way() {
         }
         let plans =
             plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
-        let f = frames(&plans, &quad, &routine).unwrap();
+        let f = frames(&plans, &quad, &routine, &world.scene.name).unwrap();
         let tags = f.primitive.as_ref().unwrap();
         let mut side = Vec::new();
         for i in [1, 2] {
@@ -251,7 +251,7 @@ fn post_processing_primitive_by_primitive_is_continuous_checked_whole_and_resuma
     let plans =
         plan_primitives(&routine, Vec::new(), &library, &world, &quad, &settings, &stop, &mut |_, _| {}).unwrap();
     let labeled = |plans: &[aerodm::plan::preview::PrimitivePlan], routine: &Routine| {
-        LabeledFrames::from_file(&frames(plans, &quad, routine).unwrap(), "factory").unwrap()
+        LabeledFrames::from_file(&frames(plans, &quad, routine, "factory").unwrap(), "factory").unwrap()
     };
     let f = labeled(&plans, &routine);
     let corridors = CorridorBuilder::new(&world, PostSettings::default().corridor);

@@ -212,7 +212,14 @@ fn glb_round_trip_gives_a_solid_mesh_with_the_primitive_distance() {
     let mut scene = generate("room", 1).unwrap();
     scene.obstacles = vec![Obstacle {
         name: Some("ball mesh".into()),
-        shape: Shape::Mesh { path: "ball.glb".into(), scale: 1.0, offset: [0.0; 3], z_up: None },
+        shape: Shape::Mesh {
+            path: "ball.glb".into(),
+            scale: 1.0,
+            offset: [0.0; 3],
+            z_up: None,
+            weld: aerodm::world::scene::DEFAULT_WELD,
+            inside: Default::default(),
+        },
     }];
     let world = World::new(scene, dir.path(), "test").unwrap();
     assert!(world.warnings.is_empty(), "{:?}", world.warnings);
@@ -235,7 +242,14 @@ fn open_mesh_is_a_thin_surface_and_obj_loads() {
     let mut scene = generate("room", 1).unwrap();
     scene.obstacles = vec![Obstacle {
         name: None,
-        shape: Shape::Mesh { path: "sheet.obj".into(), scale: 1.0, offset: [5.0, 0.0, 0.5], z_up: None },
+        shape: Shape::Mesh {
+            path: "sheet.obj".into(),
+            scale: 1.0,
+            offset: [5.0, 0.0, 0.5],
+            z_up: None,
+            weld: aerodm::world::scene::DEFAULT_WELD,
+            inside: Default::default(),
+        },
     }];
     let world = World::new(scene, dir.path(), "test").unwrap();
     assert_eq!(world.warnings.len(), 1);
@@ -247,6 +261,90 @@ fn open_mesh_is_a_thin_surface_and_obj_loads() {
     // A sweep through the sheet is caught.
     let hit = world.sweep(&Vector3::new(4.0, 0.0, 1.0), &Vector3::new(6.0, 0.0, 1.0), 0.25).unwrap();
     assert!((hit.0 - (1.0 - 0.25) / 2.0).abs() < 1e-6, "{hit:?}");
+}
+
+/// Two boxes written face by face as an exporter does: every face has its own four corners, each
+/// moved by up to 0.1 µm (printed digits, `f32`); with `open`, the second box has no lid.
+fn blocks_obj(open: bool) -> String {
+    let boxes = [([2.0, 2.0, 0.0], [4.0, 4.0, 3.0]), ([6.0, 1.0, 0.0], [8.0, 3.0, 2.0])];
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (mut v, mut f) = (String::new(), String::new());
+    let mut n = 0;
+    for (b, (lo, hi)) in boxes.iter().enumerate() {
+        let c = |i: usize, j: usize, k: usize| [[lo[0], hi[0]][i], [lo[1], hi[1]][j], [lo[2], hi[2]][k]];
+        // Corners counter-clockwise seen from outside.
+        let faces = [
+            [c(0, 0, 0), c(0, 1, 0), c(1, 1, 0), c(1, 0, 0)],
+            [c(0, 0, 1), c(1, 0, 1), c(1, 1, 1), c(0, 1, 1)],
+            [c(0, 0, 0), c(1, 0, 0), c(1, 0, 1), c(0, 0, 1)],
+            [c(0, 1, 0), c(0, 1, 1), c(1, 1, 1), c(1, 1, 0)],
+            [c(0, 0, 0), c(0, 0, 1), c(0, 1, 1), c(0, 1, 0)],
+            [c(1, 0, 0), c(1, 1, 0), c(1, 1, 1), c(1, 0, 1)],
+        ];
+        for (k, face) in faces.iter().enumerate() {
+            if open && b == 1 && k == 1 {
+                continue;
+            }
+            for p in face {
+                let q: Vec<f64> = p.iter().map(|x| x + rng.random_range(-1e-7..1e-7)).collect();
+                v += &format!("v {:.9} {:.9} {:.9}\n", q[0], q[1], q[2]);
+            }
+            f += &format!("f {} {} {}\nf {} {} {}\n", n + 1, n + 2, n + 3, n + 1, n + 3, n + 4);
+            n += 4;
+        }
+    }
+    v + &f
+}
+
+fn blocks_world(dir: &std::path::Path, open: bool, inside: aerodm::world::scene::MeshInside) -> World {
+    std::fs::write(dir.join("blocks.obj"), blocks_obj(open)).unwrap();
+    let mut scene = generate("room", 1).unwrap();
+    scene.obstacles = vec![Obstacle {
+        name: Some("blocks".into()),
+        shape: Shape::Mesh {
+            path: "blocks.obj".into(),
+            scale: 1.0,
+            offset: [0.0; 3],
+            z_up: None,
+            weld: aerodm::world::scene::DEFAULT_WELD,
+            inside,
+        },
+    }];
+    World::new(scene, dir, "test").unwrap()
+}
+
+#[test]
+fn blocks_exported_face_by_face_are_welded_into_solids() {
+    use aerodm::world::scene::MeshInside;
+    let dir = tempfile::tempdir().unwrap();
+    let world = blocks_world(dir.path(), false, MeshInside::Auto);
+    assert!(world.warnings.is_empty(), "{:?}", world.warnings);
+    // Inside each box the distance is negative, down to the depth of the nearest face.
+    for (p, depth) in [([3.0, 3.0, 1.5], 1.0), ([7.0, 2.0, 1.0], 1.0), ([3.5, 2.5, 2.8], 0.2)] {
+        let d = world.body_distance(0, &Vector3::from(p));
+        assert!((d + depth).abs() < 1e-5, "{p:?}: {d}, expected {}", -depth);
+    }
+    assert!((world.body_distance(0, &Vector3::new(5.0, 3.0, 1.0)) - 1.0).abs() < 1e-5);
+}
+
+#[test]
+fn an_open_block_is_named_on_loading_and_can_be_filled_by_its_hull() {
+    use aerodm::world::scene::MeshInside;
+    let dir = tempfile::tempdir().unwrap();
+    let inside = Vector3::new(7.0, 2.0, 1.0);
+    let auto = blocks_world(dir.path(), true, MeshInside::Auto);
+    assert_eq!(auto.warnings.len(), 1, "{:?}", auto.warnings);
+    let w = &auto.warnings[0];
+    assert!(w.contains("1 of 2 parts") && w.contains("\"inside\": \"hull\"") && w.contains("weld"), "{w}");
+    // A thin surface: the point inside the lidless box is 1 m from its walls, not inside.
+    assert!(auto.body_distance(0, &inside) > 0.9);
+    let hull = blocks_world(dir.path(), true, MeshInside::Hull);
+    assert!(hull.warnings.iter().all(|w| w.contains("convex hull")), "{:?}", hull.warnings);
+    assert!((hull.body_distance(0, &inside) + 1.0).abs() < 1e-5, "{}", hull.body_distance(0, &inside));
+    assert!((hull.body_distance(0, &Vector3::new(3.0, 3.0, 1.5)) + 1.0).abs() < 1e-5);
+    // Asked to be a surface, it is one, without a warning.
+    let surface = blocks_world(dir.path(), true, MeshInside::Surface);
+    assert!(surface.warnings.is_empty() && surface.body_distance(0, &inside) > 0.9);
 }
 
 #[test]

@@ -7,7 +7,6 @@ use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 
 use aerodm::io::write_json;
-use aerodm::world::World;
 
 use crate::sampler::{SamplerFlags, load_model, model_dir};
 
@@ -129,7 +128,7 @@ pub fn run(what: BenchCommand) -> Result<ExitCode> {
         BenchCommand::Generate { model, scene, batches } => {
             let dir = model_dir(&model, false);
             let m = load_model(&dir, false, &SamplerFlags::default())?;
-            let world = World::load(&aerodm::routine::resolve_scene(&scene, Path::new(".")))?;
+            let world = crate::load_world(&aerodm::routine::resolve_scene(&scene, Path::new(".")))?;
             aerodm::bench::sampling::run(&m, &dir, &scene, &world, &batches)?
         }
         BenchCommand::Edit { model, routines, batch, preview_batch, edits, timeout, output } => {

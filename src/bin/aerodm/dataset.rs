@@ -153,6 +153,8 @@ pub fn run(what: DatasetCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         DatasetCommand::Design { maneuver, target, seed, output, maneuvers, plot, weight_time, vertical_room } => {
+            aerodm::io::distinct_outputs(&[("--output", Some(&output)), ("--plot", plot.as_deref())])
+                .map_err(anyhow::Error::msg)?;
             use rand::SeedableRng;
             let lib = library(&maneuvers)?;
             let m = lib.get(&maneuver)?;

@@ -101,6 +101,8 @@ fn sources(dir: &Path, pool: usize) -> Result<Vec<aerodm::eval::postprocess::Sou
 
 fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
     use aerodm::eval::postprocess::{ExperimentSettings, place_all, render, run};
+    aerodm::io::distinct_outputs(&[("--output", Some(&a.output)), ("--json", a.json.as_deref())])
+        .map_err(anyhow::Error::msg)?;
     let t = std::time::Instant::now();
     // A pool of 20 per case wanted: long maneuvers often fit nowhere in a cluttered venue.
     let src = sources(&a.data, 20 * a.per)?;
@@ -112,11 +114,15 @@ fn eval_post(a: &EvalPostArgs) -> Result<ExitCode> {
     }
     let settings = settings_from(&a.settings, a.alpha, false)?;
     let worlds: Vec<(String, World)> =
-        a.scenes.iter().map(|p| World::load(p).map(|w| (w.scene.name.clone(), w))).collect::<Result<_, _>>()?;
+        a.scenes.iter().map(|p| crate::load_world(p).map(|w| (w.scene.name.clone(), w))).collect::<Result<_, _>>()?;
     let venues: Vec<(String, CorridorBuilder)> =
         worlds.iter().map(|(n, w)| (n.clone(), CorridorBuilder::new(w, settings.corridor))).collect();
-    let sim = match &a.sim_settings {
-        Some(p) => read_json(p)?,
+    let sim: SimSettings = match &a.sim_settings {
+        Some(p) => {
+            let s: SimSettings = read_json(p)?;
+            s.validate().map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+            s
+        }
         None => SimSettings::default(),
     };
     let ex = ExperimentSettings { seed: a.seed, compare: !a.no_compare, sim, ..ExperimentSettings::default() };
@@ -221,7 +227,7 @@ impl CollisionSetup {
         let worlds: Vec<World> = a
             .scene
             .iter()
-            .map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new("."))))
+            .map(|s| crate::load_world(&aerodm::routine::resolve_scene(s, Path::new("."))))
             .collect::<Result<_, _>>()?;
         let mut protocols = Vec::new();
         for v in Self::venues_of(&worlds, a)? {
@@ -369,7 +375,7 @@ pub fn eval_guidance(a: &EvalGuidanceArgs) -> Result<ExitCode> {
     let worlds: Vec<World> = a
         .scene
         .iter()
-        .map(|s| World::load(&aerodm::routine::resolve_scene(s, Path::new("."))))
+        .map(|s| crate::load_world(&aerodm::routine::resolve_scene(s, Path::new("."))))
         .collect::<Result<_, _>>()?;
     let sweep = aerodm::eval::guidance::Sweep { seeds: a.seeds, n_aero: a.n_aero, batch: a.batch };
     aerodm::eval::guidance::sweep(&model, &dir, &worlds, sweep, |s| std::fs::write(&a.output, s))

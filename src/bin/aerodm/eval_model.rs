@@ -37,6 +37,8 @@ pub struct EvalModelArgs {
 }
 
 pub fn run(a: &EvalModelArgs) -> Result<()> {
+    aerodm::io::distinct_outputs(&[("--output", a.output.as_deref()), ("--pairs", a.pairs.as_deref())])
+        .map_err(anyhow::Error::msg)?;
     let m = crate::sampler::load_sampler(&a.model, &a.sampler)?;
     let ds = Dataset::open(&a.data).with_context(|| format!("{}: cannot open the dataset", a.data.display()))?;
     if ds.manifest.actions != m.file.actions {

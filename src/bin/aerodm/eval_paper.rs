@@ -369,7 +369,7 @@ pub fn run(a: &EvalPaperArgs) -> Result<ExitCode> {
         let worlds: Vec<World> = a
             .fidelity_scenes
             .iter()
-            .map(|v| World::load(&aerodm::routine::resolve_scene(v, Path::new("."))))
+            .map(|v| crate::load_world(&aerodm::routine::resolve_scene(v, Path::new("."))))
             .collect::<Result<_, _>>()?;
         let jobs: Vec<(usize, usize, u64)> = a
             .fidelity_batches
@@ -443,7 +443,7 @@ pub fn run(a: &EvalPaperArgs) -> Result<ExitCode> {
         let protocol = format!("routine {} batch {}", serde_json::to_string(&routine)?, a.room_batch);
         if r.kept::<RoomResult>("room", &w, &protocol)?.is_none() {
             let t = std::time::Instant::now();
-            let world = World::load(&aerodm::routine::resolve_scene(
+            let world = crate::load_world(&aerodm::routine::resolve_scene(
                 &routine.scene,
                 a.room_routine.parent().unwrap_or(Path::new(".")),
             ))?;
@@ -462,7 +462,7 @@ pub fn run(a: &EvalPaperArgs) -> Result<ExitCode> {
             format!("batches {:?} seed {} repeats {}", a.cost_batches, a.seed, aerodm::eval::paper::cost::REPEATS);
         if r.kept::<CostResult>("cost", &w, &protocol)?.is_none() {
             let t = std::time::Instant::now();
-            let world = World::load(&aerodm::routine::resolve_scene("factory", Path::new(".")))?;
+            let world = crate::load_world(&aerodm::routine::resolve_scene("factory", Path::new(".")))?;
             let mut p = Progress::new("cost: batch sizes", a.cost_batches.len() as u64, 0);
             let bs = batches(&model, &world, &a.cost_batches, a.seed, |b| p.advance(1, &format!("B = {b}")))?;
             eprintln!("cost: a 10-primitive routine at B = 64 and its post-processing");

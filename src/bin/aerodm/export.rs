@@ -10,7 +10,6 @@ use clap::Args;
 use aerodm::export::gate::{self, Gate, GateFailure};
 use aerodm::io::read_json;
 use aerodm::optim::{TRAJECTORY_FORMAT, TrajectoryFile};
-use aerodm::world::World;
 
 use crate::generate::{GenerateOptions, generate_frames};
 use crate::vehicle::VehicleArgs;
@@ -88,7 +87,7 @@ fn prepare(a: &ExportArgs) -> Result<(TrajectoryFile, Gate)> {
             aerodm::export::validate(&file, &a.input.display().to_string())?;
             let mut g = gate::check(&file, &sim);
             if let Some(scene) = &a.generation.scene {
-                let world = World::load(&aerodm::routine::resolve_scene(scene, Path::new(".")))?;
+                let world = crate::load_world(&aerodm::routine::resolve_scene(scene, Path::new(".")))?;
                 let radius = world.scene.drone_radius;
                 let c = world.check_trajectory(
                     &file.trajectory,

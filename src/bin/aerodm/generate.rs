@@ -89,7 +89,7 @@ pub fn generate_frames(path: &Path, a: &GenerateOptions) -> Result<Generated> {
         Some(s) => aerodm::routine::resolve_scene(s, Path::new(".")),
         None => routine.scene_path(base),
     };
-    let world = World::load(&scene_path)?;
+    let world = crate::load_world(&scene_path)?;
     let settings = GenerateSettings {
         batch: a.batch,
         guidance: guidance_from(&a.guidance, a.no_guidance)?,

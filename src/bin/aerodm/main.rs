@@ -134,8 +134,34 @@ fn main() -> ExitCode {
     match run() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", message(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// Loads a venue (its scene file and meshes) and says on stderr what its loader warned of (an
+/// open mesh that has no inside, an obstacle left out).
+pub fn load_world(path: &std::path::Path) -> Result<aerodm::world::World> {
+    let world = aerodm::world::World::load(path)?;
+    for w in &world.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(world)
+}
+
+/// The error and its causes, each cause once: a cause whose text the message already holds
+/// (the file errors say their cause themselves) is not repeated.
+fn message(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            if !out.is_empty() {
+                out += ": ";
+            }
+            out += &text;
+        }
+    }
+    out
 }

@@ -36,6 +36,8 @@ pub struct OptimizeArgs {
 }
 
 pub fn run(args: &OptimizeArgs) -> Result<ExitCode> {
+    aerodm::io::distinct_outputs(&[("--output", Some(&args.output)), ("--report", args.report.as_deref())])
+        .map_err(anyhow::Error::msg)?;
     let mut problem: Problem = read_json(&args.problem)?;
     problem.vehicle = args.vehicle.apply(problem.vehicle)?;
     if args.single_stage {

@@ -8,7 +8,6 @@ use clap::Args;
 
 use aerodm::flight::Quadrotor;
 use aerodm::io::write_json;
-use aerodm::world::World;
 
 use crate::postprocess::{print_post, write_post};
 use crate::vehicle::VehicleArgs;
@@ -39,6 +38,12 @@ pub struct PlanArgs {
 /// `aerodm plan`: a routine previewed without the model (each primitive laid out from its
 /// target and maneuver and optimized, the chain post-processed).
 pub fn run(a: &PlanArgs) -> Result<ExitCode> {
+    aerodm::io::distinct_outputs(&[
+        ("--output", Some(&a.output)),
+        ("--report", a.report.as_deref()),
+        ("--frames", a.frames.as_deref()),
+    ])
+    .map_err(anyhow::Error::msg)?;
     // The frames are written before post-processing, so that they are there to look at if it fails.
     let p = plan_routine(&a.routine, &a.vehicle, |frames| match &a.frames {
         Some(path) => Ok(write_json(path, frames, a.overwrite)?),
@@ -66,12 +71,12 @@ pub fn plan_routine(
     chained: impl FnOnce(&aerodm::base::FramesFile) -> Result<()>,
 ) -> Result<Planned> {
     use aerodm::plan::preview;
+    let quad = vehicle.apply(Quadrotor::default())?;
     let library = aerodm::maneuver::Library::builtin()?;
     let routine = aerodm::routine::Routine::load(path, &library)?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let scene = routine.scene_path(dir);
-    let world = World::load(&scene).with_context(|| format!("{}: `scene`", path.display()))?;
-    let quad = vehicle.apply(Quadrotor::default())?;
+    let world = crate::load_world(&scene).with_context(|| format!("{}: `scene`", path.display()))?;
     for issue in routine.issues(&world, &Default::default()) {
         eprintln!("warning: {issue}");
     }
@@ -98,10 +103,11 @@ pub fn plan_routine(
     if plans.is_empty() {
         bail!("{}: `primitives`: expected at least one primitive, got none", path.display());
     }
-    let mut frames = preview::frames(&plans, &quad, &routine).context("singular attitude in the chained flight")?;
+    let mut frames = preview::frames(&plans, &quad, &routine, &world.scene.name)
+        .context("singular attitude in the chained flight")?;
     frames.hover = routine.end == aerodm::routine::End::Hover;
     chained(&frames)?;
-    let result = preview::post_process_frames(&frames, &world, &quad, &settings, &routine.scene)
+    let result = preview::post_process_frames(&frames, &world, &quad, &settings)
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     Ok(Planned { routine, frames, result })
 }

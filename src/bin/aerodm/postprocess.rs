@@ -90,11 +90,14 @@ pub fn post_process(
 }
 
 pub fn run(a: &PostprocessArgs) -> Result<ExitCode> {
-    let world = World::load(&a.scene)?;
+    aerodm::io::distinct_outputs(&[("--output", Some(&a.output)), ("--report", a.report.as_deref())])
+        .map_err(anyhow::Error::msg)?;
+    // The flags first: a mistyped limit is told before any file is read.
+    let quad = a.vehicle.apply(Quadrotor::default())?;
+    let world = crate::load_world(&a.scene)?;
     let file: FramesFile = read_json(&a.frames)?;
     let frames = LabeledFrames::from_file(&file, &world.scene.name)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.frames.display()))?;
-    let quad = a.vehicle.apply(Quadrotor::default())?;
     let settings = settings_from(&a.settings, a.alpha, a.single_stage)?;
     let corridors = CorridorBuilder::new(&world, settings.corridor);
     let pp = PostProcessor::new(&corridors, quad, settings);

@@ -41,6 +41,10 @@ pub enum SceneCommand {
         /// The file is z-up already (glTF is y-up by its spec; OBJ is read as z-up by default).
         #[arg(long)]
         z_up: Option<bool>,
+        /// What the inside of the mesh's open parts is: `auto` (a thin surface, with a warning),
+        /// `hull` (each open part solid as its convex hull) or `surface` (no warning).
+        #[arg(long, value_enum, default_value = "auto")]
+        inside: aerodm::world::scene::MeshInside,
         /// Replace an existing file.
         #[arg(long)]
         overwrite: bool,
@@ -84,8 +88,12 @@ pub enum SceneCommand {
     },
 }
 
+/// The most samples `scene check` takes of a trajectory (a 1 h flight at 0.4 ms; each sample
+/// is 32 bytes).
+const MAX_CHECK_SAMPLES: f64 = 1e7;
+
 pub fn run(what: SceneCommand) -> Result<ExitCode> {
-    use aerodm::world::{SdfGrid, World, mesh, sdf, venues};
+    use aerodm::world::{SdfGrid, mesh, sdf, venues};
     match what {
         SceneCommand::Generate { venue, seed, output, mesh: mesh_path, overwrite } => {
             let scene = venues::generate(&venue, seed)
@@ -106,8 +114,8 @@ pub fn run(what: SceneCommand) -> Result<ExitCode> {
             eprintln!("{}: {} obstacles; render mesh {}", out.display(), scene.obstacles.len(), mesh_out.display());
             Ok(ExitCode::SUCCESS)
         }
-        SceneCommand::Import { mesh: mesh_path, output, scale, z_up, overwrite } => {
-            let scene = aerodm::world::import::scene_from_mesh(&mesh_path, &output, scale, z_up)?;
+        SceneCommand::Import { mesh: mesh_path, output, scale, z_up, inside, overwrite } => {
+            let scene = aerodm::world::import::scene_from_mesh(&mesh_path, &output, scale, z_up, inside)?;
             write_json(&output, &scene.0, overwrite)?;
             for w in &scene.1 {
                 eprintln!("warning: {w}");
@@ -116,7 +124,7 @@ pub fn run(what: SceneCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         SceneCommand::Info { scene, resolution } => {
-            let world = World::load(&scene)?;
+            let world = crate::load_world(&scene)?;
             let start = std::time::Instant::now();
             let (grid, cached) =
                 sdf::load_or_build(&scene, &world, resolution, aerodm::world::geometry::FIELD_PADDING)?;
@@ -129,10 +137,22 @@ pub fn run(what: SceneCommand) -> Result<ExitCode> {
             if !(dt.is_finite() && dt > 0.0) {
                 bail!("--dt: expected a finite number > 0, got {dt}");
             }
-            let world = World::load(&scene)?;
+            let world = crate::load_world(&scene)?;
             let text = std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
             let radius = world.scene.drone_radius;
-            let report = if let Ok(traj) = aerodm::io::parse_json::<TrajectoryFile>(&path, &text) {
+            let format = serde_json::from_str::<serde_json::Value>(&text)
+                .ok()
+                .and_then(|v| v.get("format").and_then(|f| f.as_str().map(str::to_string)));
+            let report = if format.as_deref() == Some(aerodm::optim::TRAJECTORY_FORMAT) {
+                let traj = TrajectoryFile::parse(&path, &text)?;
+                let samples = traj.trajectory.duration() / dt;
+                if samples > MAX_CHECK_SAMPLES {
+                    bail!(
+                        "--dt: {dt} s makes {samples:.1e} samples of this {:.1} s flight; the most is {MAX_CHECK_SAMPLES:e} (a step of {:.1e} s or more)",
+                        traj.trajectory.duration(),
+                        traj.trajectory.duration() / MAX_CHECK_SAMPLES
+                    );
+                }
                 world.check_trajectory(&traj.trajectory, dt, radius)
             } else {
                 let frames: aerodm::base::FramesFile = aerodm::io::parse_json(&path, &text)
@@ -159,7 +179,7 @@ pub fn run(what: SceneCommand) -> Result<ExitCode> {
             if !(scale.is_finite() && scale > 0.0 && scale <= 400.0) {
                 bail!("--scale: expected pixels per metre in (0, 400], got {scale}");
             }
-            let world = World::load(&scene)?;
+            let world = crate::load_world(&scene)?;
             let (lo, hi) = (world.scene.bounds.lo(), world.scene.bounds.hi());
             let pixels = (hi.x - lo.x) * scale * (2.0 * (hi.y - lo.y) + (hi.z - lo.z)) * scale;
             if pixels > 40e6 {

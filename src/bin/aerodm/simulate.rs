@@ -30,13 +30,15 @@ pub struct SimulateArgs {
 }
 
 pub fn run(a: &SimulateArgs) -> Result<ExitCode> {
-    let tf: TrajectoryFile = read_json(&a.trajectory)?;
+    aerodm::io::distinct_outputs(&[("--output", Some(&a.output)), ("--plot", a.plot.as_deref())])
+        .map_err(anyhow::Error::msg)?;
+    let tf = TrajectoryFile::read(&a.trajectory)?;
     let s: SimSettings = match &a.settings {
         Some(p) => read_json(p)?,
         None => SimSettings::default(),
     };
-    if !(s.dt.is_finite() && s.dt > 0.0 && s.dt <= 0.01) {
-        bail!("settings: dt: expected a step in (0, 0.01] s, got {}", s.dt);
+    if let Err(e) = s.validate() {
+        bail!("{}: {e}", a.settings.as_ref().map_or("--settings".into(), |p| p.display().to_string()));
     }
     let quad = tf.vehicle;
     let r = fly_trajectory(&quad, &tf.trajectory, &s).with_context(|| {

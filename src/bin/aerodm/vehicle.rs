@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::Args;
 
 use aerodm::flight::Quadrotor;
@@ -51,6 +51,9 @@ impl VehicleArgs {
             .any(Option::is_some)
     }
 
+    /// `base` with the file and the flags applied. When any was given the result is checked here
+    /// and an invalid one is refused naming the flags and file it came from (a vehicle from a
+    /// problem file alone is checked with its problem, which names `vehicle.<field>`).
     pub fn apply(&self, base: Quadrotor) -> Result<Quadrotor> {
         let mut q = match &self.vehicle {
             Some(path) => {
@@ -60,19 +63,29 @@ impl VehicleArgs {
             }
             None => base,
         };
-        for (flag, field) in [
-            (self.v_max, &mut q.v_max),
-            (self.thrust_min, &mut q.thrust_min),
-            (self.thrust_max, &mut q.thrust_max),
-            (self.omega_xy_max, &mut q.omega_xy_max),
-            (self.omega_z_max, &mut q.omega_z_max),
-            (self.rotor_thrust_max, &mut q.rotor_thrust_max),
+        let mut given = Vec::new();
+        for (name, flag, field) in [
+            ("--v-max", self.v_max, &mut q.v_max),
+            ("--thrust-min", self.thrust_min, &mut q.thrust_min),
+            ("--thrust-max", self.thrust_max, &mut q.thrust_max),
+            ("--omega-xy-max", self.omega_xy_max, &mut q.omega_xy_max),
+            ("--omega-z-max", self.omega_z_max, &mut q.omega_z_max),
+            ("--rotor-thrust-max", self.rotor_thrust_max, &mut q.rotor_thrust_max),
         ] {
             if let Some(v) = flag {
                 *field = v;
+                given.push(format!("{name} {v}"));
             }
         }
-        // The merged result is validated with the problem, which names `vehicle.<field>`.
+        if !given.is_empty()
+            && let Err(e) = q.validate()
+        {
+            let from = match &self.vehicle {
+                Some(path) => format!("{} with {}", path.display(), given.join(", ")),
+                None => given.join(", "),
+            };
+            bail!("the vehicle limits ({from}) are invalid: {e}");
+        }
         Ok(q)
     }
 }
