@@ -66,17 +66,74 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FileError> {
     parse_json(path, &text)
 }
 
-/// Parses JSON text that came from `path` (for the error message).
+/// Parses JSON text that came from `path` (for the error message). A struct is read from a JSON
+/// object only: serde would also fill one from an array, field by field in order, so that
+/// `[1, 2, 3]` became settings with their first three fields set.
 pub fn parse_json<T: DeserializeOwned>(path: &Path, text: &str) -> Result<T, FileError> {
-    serde_json::from_str(text).map_err(|e| {
+    if text.trim_start().starts_with('[') && is_struct::<T>() {
+        return Err(FileError::Parse {
+            path: path.to_path_buf(),
+            message: "unexpected content: expected a JSON object `{ … }` of the file's fields, found an array".into(),
+        });
+    }
+    let fail = |field: String, e: serde_json::Error| {
         let what = match e.classify() {
             serde_json::error::Category::Eof => "truncated JSON",
             serde_json::error::Category::Syntax => "malformed JSON",
             serde_json::error::Category::Data => "unexpected content",
             serde_json::error::Category::Io => "read error",
         };
-        FileError::Parse { path: path.to_path_buf(), message: format!("{what}: {e}") }
-    })
+        // The path is `.` at the top level (the whole file, or before any field).
+        let at = if field.is_empty() || field == "." { String::new() } else { format!(" in `{field}`") };
+        FileError::Parse { path: path.to_path_buf(), message: format!("{what}{at}: {e}") }
+    };
+    let mut de = serde_json::Deserializer::from_str(text);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| fail(e.path().to_string(), e.into_inner()))?;
+    de.end().map_err(|e| fail(String::new(), e))?;
+    Ok(value)
+}
+
+/// Whether `T` deserializes as a struct (asks its deserializer for a struct first): found by
+/// letting it ask a deserializer that only records the request.
+fn is_struct<T: DeserializeOwned>() -> bool {
+    use serde::de::{Deserializer, Error as _, Visitor};
+    #[derive(Debug)]
+    struct Probe(bool);
+    #[derive(Debug)]
+    struct Stop;
+    impl std::fmt::Display for Stop {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("probe")
+        }
+    }
+    impl std::error::Error for Stop {}
+    impl serde::de::Error for Stop {
+        fn custom<M: std::fmt::Display>(_: M) -> Self {
+            Stop
+        }
+    }
+    impl<'de> Deserializer<'de> for &mut Probe {
+        type Error = Stop;
+        fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, Stop> {
+            Err(Stop::custom(""))
+        }
+        fn deserialize_struct<V: Visitor<'de>>(
+            self,
+            _: &'static str,
+            _: &'static [&'static str],
+            _: V,
+        ) -> Result<V::Value, Stop> {
+            self.0 = true;
+            Err(Stop)
+        }
+        serde::forward_to_deserialize_any! {
+            bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string bytes byte_buf option unit
+            unit_struct newtype_struct seq tuple tuple_struct map enum identifier ignored_any
+        }
+    }
+    let mut probe = Probe(false);
+    let _ = T::deserialize(&mut probe);
+    probe.0
 }
 
 #[cfg(test)]
@@ -120,6 +177,21 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: bool) -> Result<(), Fi
         Ok(_) => Ok(()),
         Err(e) if !overwrite && e.error.kind() == std::io::ErrorKind::AlreadyExists => Err(exists()),
         Err(e) => Err(werr(e.error)),
+    }
+}
+
+/// Moves an unreadable file of aerodm's own (a cache, the recovery copy, the recent list) out
+/// of the way, to `NAME.corrupt` beside it (replacing an older one), so that it is made afresh
+/// and can still be looked at; returns the note to show the user. `why` says what was wrong.
+pub fn set_aside(path: &Path, why: &str) -> String {
+    let mut aside = path.as_os_str().to_owned();
+    aside.push(".corrupt");
+    let aside = PathBuf::from(aside);
+    match fs::rename(path, &aside) {
+        Ok(()) => {
+            format!("{} was unreadable ({why}); set aside as {} and made afresh", path.display(), aside.display())
+        }
+        Err(e) => format!("{} was unreadable ({why}) and could not be set aside ({e}); it is ignored", path.display()),
     }
 }
 
@@ -245,6 +317,40 @@ mod tests {
             let linked = dir.path().join("link/a.json");
             assert!(distinct_outputs(&[("-o", Some(&a)), ("--report", Some(&linked))]).is_err());
         }
+    }
+
+    #[test]
+    fn a_struct_is_not_filled_from_an_array() {
+        #[derive(Debug, serde::Deserialize)]
+        #[serde(default)]
+        #[allow(dead_code)]
+        struct S {
+            a: f64,
+            b: f64,
+        }
+        impl Default for S {
+            fn default() -> Self {
+                S { a: 1.0, b: 2.0 }
+            }
+        }
+        // serde alone fills it field by field.
+        assert!(serde_json::from_str::<S>("[5, 6]").is_ok());
+        let e = parse_json::<S>(Path::new("s.json"), " [5, 6]").unwrap_err().to_string();
+        assert!(e.contains("s.json") && e.contains("expected a JSON object"), "{e}");
+        assert!(parse_json::<S>(Path::new("s.json"), "{\"a\": 3}").is_ok());
+        // Arrays are still read where the file is one.
+        assert_eq!(parse_json::<Vec<[f32; 2]>>(Path::new("h.json"), "[[1, 2]]").unwrap(), vec![[1.0, 2.0]]);
+        assert!(parse_json::<Option<S>>(Path::new("o.json"), "null").unwrap().is_none());
+    }
+
+    #[test]
+    fn a_file_set_aside_is_kept_beside_under_a_new_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("recent.json");
+        fs::write(&p, "{garbage").unwrap();
+        let note = set_aside(&p, "malformed JSON");
+        assert!(!p.exists() && note.contains("recent.json.corrupt") && note.contains("malformed"), "{note}");
+        assert_eq!(fs::read(dir.path().join("recent.json.corrupt")).unwrap(), b"{garbage");
     }
 
     #[test]

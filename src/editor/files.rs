@@ -47,6 +47,8 @@ pub struct FileRequest {
     pub recent: Vec<PathBuf>,
     /// A recovery file found at start, offered back.
     pub recovery: Option<PathBuf>,
+    /// What was set aside at start (an unreadable recent list or recovery file), to tell.
+    pub note: Option<String>,
     /// Quit when this frame's work is done.
     pub quit: bool,
     /// Seconds since the last autosave.
@@ -75,14 +77,40 @@ fn recent_path() -> Option<PathBuf> {
 }
 
 impl FileRequest {
-    /// Loads the recent list and looks for a recovery file.
+    /// Loads the recent list and looks for a recovery file. Either, if unreadable (torn by a
+    /// crash of another program, edited by hand), is set aside with a note and started afresh:
+    /// aerodm's own state never stops it from starting.
     pub fn load() -> Self {
-        let recent = recent_path()
-            .and_then(|p| std::fs::read_to_string(p).ok())
-            .and_then(|s| serde_json::from_str::<Vec<PathBuf>>(&s).ok())
-            .unwrap_or_default();
-        let recovery = recovery_path().filter(|p| p.is_file());
-        FileRequest { recent, recovery, ..default() }
+        Self::load_from(recent_path(), recovery_path())
+    }
+
+    /// [`FileRequest::load`] from these files (the recent list, the recovery copy).
+    fn load_from(recent: Option<PathBuf>, recovery: Option<PathBuf>) -> Self {
+        let mut notes = Vec::new();
+        let recent = match recent.filter(|p| p.exists()) {
+            Some(p) => match crate::io::read_json::<Vec<PathBuf>>(&p) {
+                Ok(r) => r,
+                Err(e) => {
+                    notes.push(crate::io::set_aside(&p, &e.to_string()));
+                    Vec::new()
+                }
+            },
+            None => Vec::new(),
+        };
+        let recovery =
+            recovery.filter(|p| p.exists()).and_then(|p| match crate::io::read_json::<serde_json::Value>(&p) {
+                Ok(v) if v.get("format").and_then(|f| f.as_str()) == Some(crate::routine::ROUTINE_FORMAT) => Some(p),
+                Ok(_) => {
+                    notes.push(crate::io::set_aside(&p, "not a routine"));
+                    None
+                }
+                Err(e) => {
+                    notes.push(crate::io::set_aside(&p, &e.to_string()));
+                    None
+                }
+            });
+        let note = (!notes.is_empty()).then(|| notes.join("\n"));
+        FileRequest { recent, recovery, note, ..default() }
     }
 
     /// Queues an action.
@@ -97,7 +125,7 @@ impl FileRequest {
         self.recent.truncate(10);
         if let (Some(path), Some(dir)) = (recent_path(), config_dir()) {
             let _ = std::fs::create_dir_all(dir);
-            let _ = std::fs::write(path, serde_json::to_string_pretty(&self.recent).unwrap_or_default());
+            let _ = write_json(&path, &self.recent, true);
         }
     }
 
@@ -380,6 +408,9 @@ pub fn file_system(
     time: Res<Time>,
     mut exit: MessageWriter<AppExit>,
 ) {
+    if let Some(note) = files.note.take() {
+        doc.message = Some(note);
+    }
     if let Some(a) = files.pending.take() {
         files.run(a, &mut doc, false);
     }
@@ -420,6 +451,28 @@ mod tests {
         r.name = "mine".into();
         r.primitives.push(crate::routine::Primitive::new([5.0, 0.0, 1.5], "barrel_roll"));
         Doc::new(r, None, Arc::new(world), Arc::new(library), Quadrotor::default())
+    }
+
+    #[test]
+    fn an_unreadable_recent_list_or_recovery_copy_is_set_aside_with_a_note() {
+        let dir = tempfile::tempdir().unwrap();
+        let (recent, recovery) = (dir.path().join("recent.json"), dir.path().join("recovery.aerodm.json"));
+        // Torn mid-write by another program, and a recovery copy that is not a routine.
+        std::fs::write(&recent, "[\"/home/a/show.json\", \"/ho").unwrap();
+        std::fs::write(&recovery, "{\"format\": \"aerodm.scene\"}").unwrap();
+        let f = FileRequest::load_from(Some(recent.clone()), Some(recovery.clone()));
+        assert!(f.recent.is_empty() && f.recovery.is_none());
+        let note = f.note.as_deref().unwrap();
+        assert!(note.contains("recent.json.corrupt") && note.contains("recovery.aerodm.json.corrupt"), "{note}");
+        assert!(!recent.exists() && dir.path().join("recent.json.corrupt").exists());
+        // Good files load as they are, with nothing to tell.
+        let d = doc();
+        write_json(&recent, &vec![PathBuf::from("/home/a/show.json")], true).unwrap();
+        write_json(&recovery, &d.routine, true).unwrap();
+        let f = FileRequest::load_from(Some(recent), Some(recovery.clone()));
+        assert_eq!(f.recent, vec![PathBuf::from("/home/a/show.json")]);
+        assert_eq!(f.recovery, Some(recovery));
+        assert!(f.note.is_none());
     }
 
     #[test]

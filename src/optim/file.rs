@@ -91,7 +91,7 @@ impl TrajectoryFile {
                 if !c.iter().all(|x| x.is_finite()) {
                     return bad(format!("trajectory.pieces[{i}].coeffs[{k}]"), "finite numbers", format!("{c:?}"));
                 }
-                if !(c.amax() * p.duration.powi(k as i32) <= MAX_TERM) {
+                if c.amax() * p.duration.powi(k as i32) > MAX_TERM {
                     return bad(
                         format!("trajectory.pieces[{i}].coeffs[{k}]"),
                         &format!("a term within {MAX_TERM:e} m over the piece (|c| · duration^{k})"),

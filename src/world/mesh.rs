@@ -160,16 +160,30 @@ pub enum MeshError {
     Empty,
 }
 
+/// The largest mesh file (or glTF buffer file) read: 1 GiB.
+pub const MAX_MESH_BYTES: u64 = 1 << 30;
+/// The most vertices (and the most triangles) a mesh may have: 16 M, about 1 GiB once welded
+/// and built into a collision mesh.
+pub const MAX_MESH_ELEMENTS: usize = 1 << 24;
+
 /// Loads every triangle of a mesh file (all meshes of all nodes of a glTF scene, with their
-/// node transforms), in z-up coordinates. `z_up` overrides the file convention.
+/// node transforms), in z-up coordinates. `z_up` overrides the file convention. Sizes are
+/// bounded before they are allocated ([`MAX_MESH_BYTES`], [`MAX_MESH_ELEMENTS`]), and a
+/// triangle that names a vertex the mesh does not have is an error, not dropped.
 pub fn load_mesh(path: &Path, z_up: Option<bool>) -> Result<TriangleMesh, MeshError> {
     let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-    let mut mesh = match ext.as_deref() {
+    let mesh = match ext.as_deref() {
         Some("glb") | Some("gltf") => load_gltf(path, z_up.unwrap_or(false))?,
         Some("obj") => load_obj(path, z_up.unwrap_or(true))?,
         _ => return Err(MeshError::Format),
     };
-    mesh.triangles.retain(|t| t.iter().all(|&i| (i as usize) < mesh.vertices.len()));
+    let n = mesh.vertices.len();
+    if let Some((k, t)) = mesh.triangles.iter().enumerate().find(|(_, t)| t.iter().any(|&i| i as usize >= n)) {
+        return Err(MeshError::Read(format!(
+            "triangle {k} names vertex {}, but the mesh has {n} vertices",
+            t.iter().max().unwrap_or(&0)
+        )));
+    }
     if mesh.triangles.is_empty() {
         return Err(MeshError::Empty);
     }
@@ -179,12 +193,69 @@ pub fn load_mesh(path: &Path, z_up: Option<bool>) -> Result<TriangleMesh, MeshEr
     Ok(mesh)
 }
 
+/// The bytes of a regular file of at most [`MAX_MESH_BYTES`] (a device or a pipe is refused:
+/// it may never end).
+fn read_bounded(path: &Path) -> Result<Vec<u8>, MeshError> {
+    let meta = std::fs::metadata(path).map_err(|e| MeshError::Read(format!("{}: {e}", path.display())))?;
+    if !meta.is_file() {
+        return Err(MeshError::Read(format!("{}: not a regular file", path.display())));
+    }
+    if meta.len() > MAX_MESH_BYTES {
+        return Err(MeshError::Read(format!(
+            "{}: {} bytes; the most a mesh may have is {MAX_MESH_BYTES} (1 GiB)",
+            path.display(),
+            meta.len()
+        )));
+    }
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_MESH_BYTES).read_to_end(&mut bytes))
+        .map_err(|e| MeshError::Read(format!("{}: {e}", path.display())))?;
+    Ok(bytes)
+}
+
+fn too_many(what: &str, n: usize) -> MeshError {
+    MeshError::Read(format!("{n} {what}; the most a mesh may have is {MAX_MESH_ELEMENTS}"))
+}
+
 fn y_up_to_z_up(p: [f32; 3]) -> Vector3<f64> {
     crate::base::axes::y_up_to_z_up(&Vector3::from(p).cast())
 }
 
 fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
-    let (doc, buffers, _) = gltf::import(path).map_err(|e| MeshError::Read(e.to_string()))?;
+    let bytes = read_bounded(path)?;
+    let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| MeshError::Read(e.to_string()))?;
+    // The buffers, each within the byte limit: the embedded one, data URIs, and files beside
+    // this one (regular files only).
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut total = 0u64;
+    for b in gltf.buffers() {
+        total += b.length() as u64;
+        if total > MAX_MESH_BYTES {
+            return Err(MeshError::Read(format!(
+                "buffer {} brings the buffers to {total} bytes; the most a mesh may have is {MAX_MESH_BYTES} (1 GiB)",
+                b.index()
+            )));
+        }
+        if let gltf::buffer::Source::Uri(uri) = b.source()
+            && !uri.starts_with("data:")
+        {
+            let file = dir.join(uri);
+            let meta = std::fs::metadata(&file)
+                .map_err(|e| MeshError::Read(format!("buffer {}: {}: {e}", b.index(), file.display())))?;
+            if !meta.is_file() || meta.len() > MAX_MESH_BYTES {
+                return Err(MeshError::Read(format!(
+                    "buffer {}: {}: expected a regular file of at most {MAX_MESH_BYTES} bytes",
+                    b.index(),
+                    file.display()
+                )));
+            }
+        }
+    }
+    let buffers = gltf::import_buffers(&gltf.document, Some(dir), gltf.blob.clone())
+        .map_err(|e| MeshError::Read(e.to_string()))?;
+    let doc = gltf.document;
     let mut out = TriangleMesh::default();
     let scenes: Vec<gltf::Scene> = doc.scenes().collect();
     let mut stack: Vec<(gltf::Node, nalgebra::Matrix4<f64>)> = Vec::new();
@@ -199,7 +270,18 @@ fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
             }
         }
     }
+    // glTF's nodes form a forest: a node reached twice is a cycle (which would never end) or a
+    // child of two parents, both invalid.
+    let mut seen = vec![0u32; doc.nodes().len()];
     while let Some((node, parent)) = stack.pop() {
+        let visits = &mut seen[node.index()];
+        *visits += 1;
+        if *visits > scenes.len().max(1) as u32 {
+            return Err(MeshError::Read(format!(
+                "node {} is reached more than once: the node hierarchy is not a tree (a cycle or a child of two parents)",
+                node.index()
+            )));
+        }
         let local = node.transform().matrix();
         let m = nalgebra::Matrix4::from_fn(|r, c| local[c][r] as f64);
         let world = parent * m;
@@ -209,7 +291,17 @@ fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
                     continue;
                 }
                 let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
-                let Some(pos) = reader.read_positions() else { continue };
+                let Some(declared) = prim.get(&gltf::Semantic::Positions).map(|a| a.count()) else { continue };
+                let unreadable = |what: &str| {
+                    MeshError::Read(format!(
+                        "mesh {}: its {what} cannot be read (the accessor reaches past its buffer, or has no buffer)",
+                        mesh.index()
+                    ))
+                };
+                let pos = reader.read_positions().ok_or_else(|| unreadable("positions"))?;
+                if out.vertices.len() + declared > MAX_MESH_ELEMENTS {
+                    return Err(too_many("vertices", out.vertices.len() + declared));
+                }
                 let base = out.vertices.len() as u32;
                 for p in pos {
                     let q = world * nalgebra::Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
@@ -217,20 +309,47 @@ fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
                     out.vertices.push(if z_up { Vector3::new(q.x, q.y, q.z) } else { y_up_to_z_up(v) });
                 }
                 let n = out.vertices.len() as u32 - base;
-                match reader.read_indices() {
-                    Some(idx) => {
+                if n as usize != declared {
+                    return Err(MeshError::Read(format!(
+                        "mesh {} declares {declared} positions, its buffer holds {n}",
+                        mesh.index()
+                    )));
+                }
+                match (reader.read_indices(), prim.indices()) {
+                    (None, Some(_)) => return Err(unreadable("indices")),
+                    (Some(idx), Some(acc)) => {
+                        if out.triangles.len() + acc.count() / 3 > MAX_MESH_ELEMENTS {
+                            return Err(too_many("triangles", out.triangles.len() + acc.count() / 3));
+                        }
                         let idx: Vec<u32> = idx.into_u32().collect();
+                        if idx.len() != acc.count() {
+                            return Err(MeshError::Read(format!(
+                                "mesh {} declares {} indices, its buffer holds {}",
+                                mesh.index(),
+                                acc.count(),
+                                idx.len()
+                            )));
+                        }
                         for t in idx.chunks_exact(3) {
+                            if let Some(&i) = t.iter().find(|&&i| i >= n) {
+                                return Err(MeshError::Read(format!(
+                                    "mesh {} names vertex {i}, but it has {n} vertices",
+                                    mesh.index()
+                                )));
+                            }
                             out.triangles.push([t[0] + base, t[1] + base, t[2] + base]);
                         }
                     }
-                    None => {
+                    _ => {
                         for k in (0..n).step_by(3) {
                             if k + 2 < n {
                                 out.triangles.push([base + k, base + k + 1, base + k + 2]);
                             }
                         }
                     }
+                }
+                if out.triangles.len() > MAX_MESH_ELEMENTS {
+                    return Err(too_many("triangles", out.triangles.len()));
                 }
             }
         }
@@ -242,18 +361,29 @@ fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
 }
 
 fn load_obj(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
-    let (models, _) =
-        tobj::load_obj(path, &tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() })
-            .map_err(|e| MeshError::Read(e.to_string()))?;
+    let bytes = read_bounded(path)?;
+    // Materials are not used: their files are not opened (an `mtllib` may name anything).
+    let (models, _) = tobj::load_obj_buf(
+        &mut std::io::Cursor::new(bytes),
+        &tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() },
+        |_| Ok(Default::default()),
+    )
+    .map_err(|e| MeshError::Read(e.to_string()))?;
     let mut out = TriangleMesh::default();
     for m in models {
         let base = out.vertices.len() as u32;
+        if out.vertices.len() + m.mesh.positions.len() / 3 > MAX_MESH_ELEMENTS {
+            return Err(too_many("vertices", out.vertices.len() + m.mesh.positions.len() / 3));
+        }
         for p in m.mesh.positions.chunks_exact(3) {
             let v = [p[0], p[1], p[2]];
             out.vertices.push(if z_up { Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64) } else { y_up_to_z_up(v) });
         }
         for t in m.mesh.indices.chunks_exact(3) {
             out.triangles.push([t[0] + base, t[1] + base, t[2] + base]);
+        }
+        if out.triangles.len() > MAX_MESH_ELEMENTS {
+            return Err(too_many("triangles", out.triangles.len()));
         }
     }
     Ok(out)
@@ -390,4 +520,112 @@ pub fn write_glb(parts: &[RenderPart]) -> Vec<u8> {
         bin: Some(bin.into()),
     };
     glb.to_vec().expect("writing to memory cannot fail")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A binary glTF of one triangle whose position and index accessors declare `positions`
+    /// and `indices` elements, indices `idx`, and node children `children` (node 0 holds
+    /// the mesh).
+    fn glb(positions: u64, indices: u64, idx: [u32; 3], children: &[&[u32]]) -> Vec<u8> {
+        let mut bin: Vec<u8> = [0f32, 0., 0., 1., 0., 0., 0., 1., 0.].iter().flat_map(|v| v.to_le_bytes()).collect();
+        bin.extend(idx.iter().flat_map(|i| i.to_le_bytes()));
+        let nodes: Vec<serde_json::Value> = children
+            .iter()
+            .enumerate()
+            .map(|(k, c)| {
+                let mut n = serde_json::json!({ "children": c });
+                if k == 0 {
+                    n["mesh"] = 0.into();
+                }
+                n
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "asset": { "version": "2.0" },
+            "buffers": [ { "byteLength": 48 } ],
+            "bufferViews": [
+                { "buffer": 0, "byteOffset": 0, "byteLength": 36 },
+                { "buffer": 0, "byteOffset": 36, "byteLength": 12 }
+            ],
+            "accessors": [
+                { "bufferView": 0, "componentType": 5126, "count": positions, "type": "VEC3",
+                  "min": [0, 0, 0], "max": [1, 1, 0] },
+                { "bufferView": 1, "componentType": 5125, "count": indices, "type": "SCALAR" }
+            ],
+            "meshes": [ { "primitives": [ { "attributes": { "POSITION": 0 }, "indices": 1 } ] } ],
+            "nodes": nodes,
+            "scenes": [ { "nodes": [0] } ],
+            "scene": 0
+        });
+        let g = gltf::binary::Glb {
+            header: gltf::binary::Header { magic: *b"glTF", version: 2, length: 0 },
+            json: serde_json::to_vec(&doc).unwrap().into(),
+            bin: Some(bin.into()),
+        };
+        g.to_vec().unwrap()
+    }
+
+    fn load(bytes: &[u8], name: &str) -> Result<TriangleMesh, MeshError> {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(name);
+        std::fs::write(&p, bytes).unwrap();
+        load_mesh(&p, Some(true))
+    }
+
+    #[test]
+    fn a_well_formed_glb_loads() {
+        let m = load(&glb(3, 3, [0, 1, 2], &[&[]]), "ok.glb").unwrap();
+        assert_eq!((m.vertices.len(), m.triangles.len()), (3, 1));
+    }
+
+    #[test]
+    fn declared_sizes_beyond_the_buffers_are_refused_not_truncated() {
+        for (positions, indices, what) in [(1_000_000_000, 3, "positions"), (3, 1_000_000_000, "indices")] {
+            let e = load(&glb(positions, indices, [0, 1, 2], &[&[]]), "big.glb").unwrap_err().to_string();
+            assert!(e.contains(what) && e.contains("cannot be read"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_triangle_naming_a_missing_vertex_is_an_error() {
+        let e = load(&glb(3, 3, [0, 1, 7], &[&[]]), "bad.glb").unwrap_err().to_string();
+        assert!(e.contains("vertex 7") && e.contains("3 vertices"), "{e}");
+        let e = load(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 1000000000\n", "bad.obj").unwrap_err().to_string();
+        assert!(e.contains("out of bounds"), "{e}");
+    }
+
+    #[test]
+    fn a_node_cycle_ends_with_an_error() {
+        let r = load(&glb(3, 3, [0, 1, 2], &[&[1], &[0]]), "cycle.glb");
+        assert!(r.is_err(), "{r:?}");
+    }
+
+    #[test]
+    fn material_files_are_not_opened() {
+        // `/dev/zero` never ends: reading it as a material library would never return.
+        let m = load(b"mtllib /dev/zero\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "m.obj").unwrap();
+        assert_eq!(m.triangles.len(), 1);
+    }
+
+    #[test]
+    fn welding_merges_near_corners_and_drops_collapsed_triangles() {
+        let m = TriangleMesh {
+            vertices: vec![
+                Vector3::new(0.0, 0.0, 0.0),
+                Vector3::new(1.0, 0.0, 0.0),
+                Vector3::new(0.0, 1.0, 0.0),
+                Vector3::new(1.0 + 4e-5, 0.0, 0.0),
+                Vector3::new(0.0, 0.0, 1.0),
+            ],
+            triangles: vec![[0, 1, 2], [3, 4, 0], [1, 3, 2]],
+        };
+        let w = m.welded(1e-4);
+        assert_eq!(w.vertices.len(), 4);
+        assert_eq!(w.triangles, vec![[0, 1, 2], [1, 3, 0]]);
+        assert_eq!(m.welded(0.0).vertices.len(), 5);
+        assert_eq!(w.components().len(), 1);
+    }
 }

@@ -27,9 +27,11 @@ pub enum SdfError {
     /// The resolution is not a finite positive number.
     #[error("`resolution`: expected a finite number > 0 m, got {0}")]
     Resolution(f64),
-    /// The grid would not fit in memory.
+    /// The grid would be larger than [`MAX_NODES`] or not fit in memory.
     #[error(
-        "`resolution`: {resolution} m needs {nodes} nodes ({gib:.1} GiB), more than half of this machine's {avail_gib:.1} GiB of memory; use a coarser resolution"
+        "`resolution`: {resolution} m over the venue's `bounds` needs {nodes} nodes ({gib:.1} GiB); the most is {max} nodes ({max_gib:.1} GiB, and at most half of this machine's {avail_gib:.1} GiB of memory): use a coarser resolution or smaller bounds",
+        max = MAX_NODES,
+        max_gib = (MAX_NODES * 4) as f64 / (1u64 << 30) as f64
     )]
     TooLarge {
         /// Requested resolution.
@@ -42,6 +44,10 @@ pub enum SdfError {
         avail_gib: f64,
     },
 }
+
+/// The most nodes a field may have: 4 GiB of values (an open-air venue of 120 × 120 × 60 m at
+/// 0.1 m has 0.87 G; the indoor ones have 1–25 M).
+pub const MAX_NODES: u64 = 1 << 30;
 
 /// A signed distance field sampled on a regular grid (f32 values, x fastest).
 #[derive(Debug, Clone, PartialEq)]
@@ -80,7 +86,7 @@ impl SdfGrid {
         let nodes = dims_f.iter().product::<f64>();
         let bytes = nodes * 4.0;
         let avail = available_memory_bytes() as f64;
-        if !nodes.is_finite() || bytes > 0.5 * avail {
+        if !nodes.is_finite() || nodes > MAX_NODES as f64 || bytes > 0.5 * avail {
             return Err(SdfError::TooLarge {
                 resolution,
                 nodes: nodes.min(u64::MAX as f64) as u64,
@@ -327,6 +333,10 @@ pub fn load_or_build(
     let file = cache_dir().join(format!("{hex}.sdf"));
     if let Some(g) = SdfGrid::load(&file, &key) {
         return Ok((g, true));
+    }
+    // The file's name is its key: one there that does not load is torn or foreign.
+    if file.exists() {
+        eprintln!("note: {}", crate::io::set_aside(&file, "a truncated or foreign distance-field cache"));
     }
     let g = SdfGrid::build(world, resolution, padding)?;
     // A cache that cannot be written only costs time next run.

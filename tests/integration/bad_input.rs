@@ -153,3 +153,61 @@ fn frames_of_a_routine_that_names_its_venue_by_path_post_process_in_it() {
     assert_ne!(code, 0);
     assert!(err.contains("made for the venue \"room\""), "{err}");
 }
+
+#[test]
+fn a_few_bytes_do_not_ask_for_gigabytes() {
+    let dir = tempfile::tempdir().unwrap();
+    // A venue 10 km wide: at the field's resolution, 10¹² nodes.
+    let mut scene: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root().join("scenes/room.json")).unwrap()).unwrap();
+    scene["bounds"] = serde_json::json!({ "min": [-5000.0, -5000.0, 0.0], "max": [5000.0, 5000.0, 100.0] });
+    scene.as_object_mut().unwrap().remove("render_mesh");
+    let big = dir.path().join("big.json");
+    std::fs::write(&big, scene.to_string()).unwrap();
+    let (code, err) = aerodm(&["scene", "info", s(&big)]);
+    assert_ne!(code, 0);
+    assert!(err.contains("`resolution`") && err.contains("the most is 1073741824 nodes"), "{err}");
+    // A routine of 10⁵ primitives.
+    let routine = dir.path().join("long.json");
+    let prims: Vec<_> = (0..100_000)
+        .map(|i| serde_json::json!({ "target": [1.0 + (i % 8) as f64, 0.0, 1.2], "maneuver": "any" }))
+        .collect();
+    let text = serde_json::json!({
+        "format": "aerodm.routine", "version": 1, "scene": "room",
+        "start": { "pos": [1.0, 0.0, 1.2], "yaw": 0.0 }, "primitives": prims
+    });
+    std::fs::write(&routine, text.to_string()).unwrap();
+    let (code, err) = aerodm(&["plan", s(&routine), "-o", s(&dir.path().join("o.json"))]);
+    assert_ne!(code, 0);
+    assert!(err.contains("long.json") && err.contains("`primitives`") && err.contains("at most 1000"), "{err}");
+}
+
+#[test]
+fn a_torn_distance_field_cache_is_set_aside_and_rebuilt() {
+    let cache = tempfile::tempdir().unwrap();
+    let room = root().join("scenes/room.json");
+    let info = || {
+        let out = Command::new(env!("CARGO_BIN_EXE_aerodm"))
+            .args(["scene", "info", s(&room), "--resolution", "0.25"])
+            .env("XDG_CACHE_HOME", cache.path())
+            .output()
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+        (out.status.code(), v["sdf_cached"].clone(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (code, cached, err) = info();
+    assert_eq!(code, Some(0), "{err}");
+    let files: Vec<_> =
+        std::fs::read_dir(cache.path().join("aerodm/sdf")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(files.len(), 1, "{files:?} ({cached})");
+    // Torn as a crash mid-write of another tool would leave it.
+    let bytes = std::fs::read(&files[0]).unwrap();
+    std::fs::write(&files[0], &bytes[..bytes.len() / 3]).unwrap();
+    let (code, _, err) = info();
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("note:") && err.contains("set aside"), "{err}");
+    let (code, _, err) = info();
+    assert_eq!(code, Some(0), "{err}");
+    assert!(!err.contains("set aside"), "{err}");
+    assert_eq!(std::fs::read(&files[0]).unwrap(), bytes, "rebuilt as it was");
+}

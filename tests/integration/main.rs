@@ -2,6 +2,7 @@
 //! instead of once per file, and sharing what is costly to make — the tiny model of
 //! [`common::trained_model`] is trained once per run.
 
+mod bad_files;
 mod bad_input;
 mod classifier;
 mod cli;
