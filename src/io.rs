@@ -154,8 +154,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: bool) -> Result<(), Fi
     let werr = |source| FileError::Write { path: path.to_path_buf(), source };
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    let mut tmp =
-        tempfile::Builder::new().prefix(&format!(".{name}.")).suffix(".tmp").tempfile_in(dir).map_err(werr)?;
+    // The temporary file carries the writer's process id: one left by a writer that was
+    // killed mid-write (it cannot clean up after a SIGKILL) is removed by the next write.
+    let prefix = format!(".{name}.");
+    remove_stale_temporaries(dir, &prefix);
+    let mut tmp = tempfile::Builder::new()
+        .prefix(&format!("{prefix}{}.", std::process::id()))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(werr)?;
     #[cfg(test)]
     if let Some(room) = DISK_ROOM.get().filter(|&r| r < bytes.len()) {
         // A disk with `room` bytes left: what fits is written, then the device is full (ENOSPC).
@@ -193,6 +200,32 @@ pub fn set_aside(path: &Path, why: &str) -> String {
         }
         Err(e) => format!("{} was unreadable ({why}) and could not be set aside ({e}); it is ignored", path.display()),
     }
+}
+
+/// Removes the temporary files `PREFIX<pid>.<random>.tmp` in `dir` whose writer process is no
+/// longer running (killed mid-write).
+fn remove_stale_temporaries(dir: &Path, prefix: &str) {
+    let Ok(entries) = fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .strip_prefix(prefix)
+            .filter(|rest| rest.ends_with(".tmp"))
+            .and_then(|rest| rest.split('.').next())
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid != std::process::id() && !process_alive(pid) {
+            let _ = fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Whether a process with this id runs (on systems without `/proc`, assumed so).
+fn process_alive(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    !proc.is_dir() || proc.join(pid.to_string()).exists()
 }
 
 /// The folder where aerodm keeps its own files of `kind` ([`dirs::config_dir`] or

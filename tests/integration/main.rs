@@ -11,6 +11,7 @@ mod dataset;
 mod examples;
 mod exports;
 mod generate;
+mod kill;
 // The editor's planner systems: only with the editor built in.
 #[cfg(feature = "editor")]
 mod live;

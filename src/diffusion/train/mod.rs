@@ -172,7 +172,8 @@ pub fn train(
         (AdamW::new(&vars)?, 0, 0.0, (0.0, 0), 0, None)
     };
     let moment_steps = init_moment_steps.unwrap_or(init_step);
-    std::fs::write(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default())
+    // Both rewritten whole, atomically: a run killed while writing them leaves the old ones.
+    crate::io::write_atomic(&files.config, serde_json::to_string_pretty(cfg).unwrap_or_default().as_bytes(), true)
         .map_err(|e| file_err(&files.config, e))?;
     // The log keeps only rows up to the checkpoint (a killed run may have logged past it).
     let mut rows: Vec<String> = std::fs::read_to_string(&files.log)
@@ -183,7 +184,8 @@ pub fn train(
         .map(String::from)
         .collect();
     rows.insert(0, LOG_HEADER.to_string());
-    std::fs::write(&files.log, rows.join("\n") + "\n").map_err(|e| file_err(&files.log, e))?;
+    crate::io::write_atomic(&files.log, (rows.join("\n") + "\n").as_bytes(), true)
+        .map_err(|e| file_err(&files.log, e))?;
     let mut log = std::fs::OpenOptions::new().append(true).open(&files.log).map_err(|e| file_err(&files.log, e))?;
 
     let cum = data.cumulative_weights(&cfg.action_weights).map_err(|e| file_err(&dir.join("config.json"), e))?;
