@@ -6,14 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn aerodm(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_aerodm"))
-        .args(args)
-        .env("XDG_CACHE_HOME", std::env::temp_dir().join("aerodm-test-cache"))
-        .output()
-        .expect("runs");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!stderr.contains("panicked"), "no panic: {stderr}");
-    (out.status.code().unwrap_or(-1), stderr)
+    let (code, _, stderr) = crate::common::aerodm(args);
+    (code, stderr)
 }
 
 fn s(p: &Path) -> &str {

@@ -1,4 +1,4 @@
-//! Helpers shared by the test files that need a (tiny, freshly trained) model.
+//! Helpers shared by the test files: the (tiny, freshly trained) model, running the binary.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -76,4 +76,17 @@ fn copy_dir(from: &Path, to: &Path) {
             std::fs::copy(e.path(), dest).unwrap();
         }
     }
+}
+
+/// Runs the aerodm binary with `args` (its caches in a shared temporary folder): exit code,
+/// stdout, stderr; fails the test on a panic.
+pub fn aerodm(args: &[&str]) -> (i32, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_aerodm"))
+        .args(args)
+        .env("XDG_CACHE_HOME", std::env::temp_dir().join("aerodm-test-cache"))
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!stderr.contains("panicked"), "no panic: {stderr}");
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into_owned(), stderr)
 }

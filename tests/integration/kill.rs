@@ -148,10 +148,11 @@ fn kill_exports() {
         let old = read_all();
         let full = finish(export(&trajectories[0]));
         let mut tally = Tally::default();
-        for _ in 0..kills() {
+        while tally.killed < kills() {
+            assert!(tally.finished < 10 * kills(), "the writer is never caught: {tally:?}");
             // The old version in place, then killed somewhere in writing the new one.
             finish(export(&trajectories[0]));
-            let delay = Duration::from_secs_f64(rng.random_range(0.0..1.2) * full.as_secs_f64());
+            let delay = Duration::from_secs_f64(rng.random_range(0.0..1.0) * full.as_secs_f64());
             if kill_after(&mut export(&trajectories[1]), delay) {
                 tally.killed += 1;
             } else {
@@ -165,7 +166,6 @@ fn kill_exports() {
             no_strays(&out_dir);
         }
         tally.report(&format!("export {format}"));
-        assert!(tally.killed >= kills() * 3 / 4, "{tally:?}");
     }
 }
 
@@ -245,9 +245,10 @@ fn kill_sdf_cache() {
     let (file, whole) = (files[0].clone(), std::fs::read(&files[0]).unwrap());
     let mut rng = ChaCha8Rng::seed_from_u64(42);
     let mut tally = Tally::default();
-    for _ in 0..kills() {
+    while tally.killed < kills() {
+        assert!(tally.finished < 10 * kills(), "the writer is never caught: {tally:?}");
         let _ = std::fs::remove_file(&file);
-        let delay = Duration::from_secs_f64(rng.random_range(0.0..1.1) * full.as_secs_f64());
+        let delay = Duration::from_secs_f64(rng.random_range(0.0..1.0) * full.as_secs_f64());
         if kill_after(&mut info(), delay) {
             tally.killed += 1;
         } else {
@@ -260,7 +261,6 @@ fn kill_sdf_cache() {
     let out = info().stderr(Stdio::piped()).output().unwrap();
     assert!(out.status.success() && !String::from_utf8_lossy(&out.stderr).contains("set aside"));
     tally.report("sdf cache");
-    assert!(tally.killed >= kills() / 2, "{tally:?}");
 }
 
 /// A chunk's content: its records and what it says of them, less the seconds it took.

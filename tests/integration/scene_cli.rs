@@ -1,18 +1,8 @@
 //! `aerodm scene …` on the command line: generation, info, check, plot, import, and bad input.
 
 use std::path::Path;
-use std::process::Command;
 
-fn aerodm(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_aerodm"))
-        .args(args)
-        .env("XDG_CACHE_HOME", std::env::temp_dir().join("aerodm-test-cache"))
-        .output()
-        .expect("runs");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!stderr.contains("panicked"), "no panic: {stderr}");
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into_owned(), stderr)
-}
+use crate::common::aerodm;
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
