@@ -60,10 +60,39 @@ pub fn shipped(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
 }
 
+/// The largest JSON file aerodm reads (256 MiB: a routine or scene is kilobytes, the biggest
+/// trajectory of an hour's flight a few megabytes).
+pub const MAX_JSON_BYTES: u64 = 256 << 20;
+
 /// Reads a JSON file into `T`, with parse errors that give line, column and what was expected.
+/// Only a regular file of at most [`MAX_JSON_BYTES`] is read: a scene path that names a device
+/// (`/dev/zero`) or a pipe would never end.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FileError> {
-    let text = fs::read_to_string(path).map_err(|source| FileError::Read { path: path.to_path_buf(), source })?;
+    let text = read_text(path, MAX_JSON_BYTES)?;
     parse_json(path, &text)
+}
+
+/// The text of a regular file of at most `limit` bytes.
+pub fn read_text(path: &Path, limit: u64) -> Result<String, FileError> {
+    use std::io::{Error, ErrorKind, Read};
+    let fail = |source| FileError::Read { path: path.to_path_buf(), source };
+    let meta = fs::metadata(path).map_err(fail)?;
+    if meta.is_dir() {
+        return Err(fail(Error::new(ErrorKind::IsADirectory, "a folder, not a file")));
+    }
+    if !meta.is_file() {
+        return Err(fail(Error::new(ErrorKind::InvalidInput, "not a regular file (a device or a pipe)")));
+    }
+    let too_big = |n: u64| Error::new(ErrorKind::FileTooLarge, format!("{n} bytes; the most aerodm reads is {limit}"));
+    if meta.len() > limit {
+        return Err(fail(too_big(meta.len())));
+    }
+    let mut text = String::new();
+    fs::File::open(path).and_then(|f| f.take(limit + 1).read_to_string(&mut text)).map_err(fail)?;
+    if text.len() as u64 > limit {
+        return Err(fail(too_big(text.len() as u64)));
+    }
+    Ok(text)
 }
 
 /// Parses JSON text that came from `path` (for the error message). A struct is read from a JSON
@@ -311,6 +340,21 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T, overwrite: bool) -> Resu
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_device_a_folder_or_an_oversized_file_is_refused_before_it_is_read() {
+        // /dev/zero never ends: read whole, it would fill the memory.
+        let e = read_json::<serde_json::Value>(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert!(e.contains("/dev/zero") && e.contains("not a regular file"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let e = read_json::<serde_json::Value>(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("a folder"), "{e}");
+        let big = dir.path().join("big.json");
+        fs::write(&big, format!("[{}0]", "0,".repeat(600))).unwrap();
+        let e = read_text(&big, 1000).unwrap_err().to_string();
+        assert!(e.contains("1203 bytes") && e.contains("1000"), "{e}");
+        assert_eq!(read_text(&big, 2000).unwrap().len(), 1203);
+    }
 
     #[test]
     fn atomic_write_refuses_to_overwrite_unless_asked() {

@@ -24,6 +24,7 @@
 //! Everything but `editor` builds without Bevy.
 
 pub mod flight;
+pub mod inputs;
 pub mod io;
 pub mod progress;
 

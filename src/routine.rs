@@ -19,6 +19,49 @@ pub const ROUTINE_FORMAT: &str = "aerodm.routine";
 /// The maneuver name that lets the generator choose (no action condition).
 pub const ANY: &str = "any";
 
+/// The editor's own files at start-up: the recent list and the recovery copy of an unsaved
+/// routine. Either, if unreadable (torn by a crash of another program, edited by hand), is set
+/// aside with a note ([`crate::io::set_aside`]) and started afresh: aerodm's own state never
+/// stops it from starting.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SessionFiles {
+    /// Recently opened routines, newest first.
+    pub recent: Vec<PathBuf>,
+    /// A recovery copy to offer (a file that holds a routine), if any.
+    pub recovery: Option<PathBuf>,
+    /// What was set aside, and why.
+    pub notes: Vec<String>,
+}
+
+impl SessionFiles {
+    /// Reads the recent list and looks at the recovery copy (either path may be absent).
+    pub fn read(recent: Option<PathBuf>, recovery: Option<PathBuf>) -> SessionFiles {
+        let mut notes = Vec::new();
+        let recent = match recent.filter(|p| p.exists()) {
+            Some(p) => match read_json::<Vec<PathBuf>>(&p) {
+                Ok(r) => r,
+                Err(e) => {
+                    notes.push(crate::io::set_aside(&p, &e.to_string()));
+                    Vec::new()
+                }
+            },
+            None => Vec::new(),
+        };
+        let recovery = recovery.filter(|p| p.exists()).and_then(|p| match read_json::<serde_json::Value>(&p) {
+            Ok(v) if v.get("format").and_then(|f| f.as_str()) == Some(ROUTINE_FORMAT) => Some(p),
+            Ok(_) => {
+                notes.push(crate::io::set_aside(&p, "not a routine"));
+                None
+            }
+            Err(e) => {
+                notes.push(crate::io::set_aside(&p, &e.to_string()));
+                None
+            }
+        });
+        SessionFiles { recent, recovery, notes }
+    }
+}
+
 /// Where the drone starts.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

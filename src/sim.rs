@@ -256,6 +256,10 @@ pub fn fly(
         let b2 = b3.cross(&b1c).try_normalize(1e-9).unwrap_or_else(|| r.rot.column(1).into_owned());
         let r_des = Matrix3::from_columns(&[b2.cross(&b3), b2, b3]);
         let thrust_cmd = f_des.dot(&rot.column(2).into_owned()).clamp(f_lo, f_hi);
+        // A state or reference gone non-finite: the flight has diverged.
+        if !thrust_cmd.is_finite() {
+            return None;
+        }
         // Feed-forward rates of the reference, seen from the flown attitude.
         let ff = rot.transpose() * r.rot * r.omega;
         let mut w_cmd = match s.yaw_weight {

@@ -225,6 +225,17 @@ impl Records {
         if let Some(i) = r.frames.iter().position(|x| !x.is_finite()) {
             return Err(corrupt(format!("record {}: a non-finite frame value", i / (HORIZON * FRAME_DIM))));
         }
+        // A NaN in a history or a target would reach the training loss as silently as one in
+        // the frames.
+        if let Some(i) = r.history.iter().position(|x| !x.is_finite()) {
+            return Err(corrupt(format!("record {}: a non-finite history value", i / (HISTORY * FRAME_DIM))));
+        }
+        if let Some(i) = r.target.iter().position(|x| !x.is_finite()) {
+            return Err(corrupt(format!("record {}: a non-finite target", i / 3)));
+        }
+        if let Some(i) = r.split.iter().position(|&s| s > 1) {
+            return Err(corrupt(format!("record {i}: split {} (expected 0, training, or 1, validation)", r.split[i])));
+        }
         Ok((r, meta))
     }
 }

@@ -66,6 +66,55 @@ impl Default for Config {
     }
 }
 
+/// The most weights a network may have (2²⁸, 1 GiB of f32; the shipped one has 3.2 M): a
+/// configuration of a few bytes must not ask for terabytes before its weights file is opened.
+pub const MAX_PARAMETERS: u64 = 1 << 28;
+
+/// The most denoising steps a model may take (the shipped one takes 30; each is a network pass
+/// per sample).
+pub const MAX_DIFFUSION_STEPS: usize = 10_000;
+
+impl Config {
+    /// Checks the sizes (each at least 1, the heads dividing the width, at most
+    /// [`MAX_PARAMETERS`] weights in all), naming the field (under `model.`).
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        for (f, v) in [
+            ("d_model", self.d_model),
+            ("layers", self.layers),
+            ("heads", self.heads),
+            ("ff", self.ff),
+            ("actions", self.actions),
+        ] {
+            if v == 0 {
+                return Err(format!("model.{f}: expected at least 1, found 0"));
+            }
+        }
+        if !self.d_model.is_multiple_of(self.heads) {
+            return Err(format!(
+                "model.heads: expected a divisor of model.d_model = {}, found {}",
+                self.d_model, self.heads
+            ));
+        }
+        // Per block about 4 d² (attention) + 2 d ff (feed-forward) + 6 d² (the conditioning's
+        // modulation); the embeddings and the conditioning MLPs a few d² more.
+        let (d, ff, l, a) = (self.d_model as u64, self.ff as u64, self.layers as u64, self.actions as u64);
+        let params = d
+            .checked_mul(d)
+            .and_then(|dd| dd.checked_mul(10))
+            .and_then(|x| d.checked_mul(ff).and_then(|y| y.checked_mul(2)).and_then(|y| x.checked_add(y)))
+            .and_then(|per| per.checked_mul(l))
+            .and_then(|x| d.checked_mul(d.checked_mul(8)?).and_then(|y| x.checked_add(y)))
+            .and_then(|x| d.checked_mul(a.checked_add(1)?).and_then(|y| x.checked_add(y)));
+        match params {
+            Some(p) if p <= MAX_PARAMETERS => Ok(()),
+            p => Err(format!(
+                "model: about {} weights; the most a network may have is {MAX_PARAMETERS} (d_model, layers, ff too large?)",
+                p.map_or("more than 2^64".to_string(), |p| p.to_string())
+            )),
+        }
+    }
+}
+
 /// A two-layer MLP with SiLU, `i → d → d`.
 #[derive(Debug, Clone)]
 struct Mlp {
@@ -671,6 +720,19 @@ impl Denoiser {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_configuration_of_a_few_bytes_cannot_ask_for_terabytes() {
+        assert!(Config::default().validate().is_ok());
+        let huge = Config { d_model: 1 << 20, ..Config::default() };
+        let e = huge.validate().unwrap_err();
+        assert!(e.contains("weights") && e.contains(&MAX_PARAMETERS.to_string()), "{e}");
+        let overflow = Config { d_model: 1 << 62, ..Config::default() };
+        assert!(overflow.validate().unwrap_err().contains("2^64"));
+        assert!(Config { heads: 0, ..Config::default() }.validate().unwrap_err().contains("model.heads"));
+        assert!(Config { heads: 3, ..Config::default() }.validate().unwrap_err().contains("divisor"));
+        assert!(Config { layers: 0, ..Config::default() }.validate().unwrap_err().contains("model.layers"));
+    }
+
     use super::*;
     use candle_core::Device;
     use candle_nn::VarMap;

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use super::guidance::{Guide, Placement};
-use super::model::{Config, Denoiser, seeded_normal};
+use super::model::{Config, Denoiser, MAX_DIFFUSION_STEPS, seeded_normal};
 use super::schedule::Schedule;
 use super::train::{CheckpointInfo, Normalizer};
 use super::{Error, file_err, read_f32};
@@ -105,6 +105,15 @@ impl ModelFile {
                     "format: expected {MODEL_FORMAT:?} version 1, found {:?} version {}",
                     file.format, file.version
                 ),
+            ));
+        }
+        if let Err(msg) = file.model.validate() {
+            return Err(file_err(&cfg_path, msg));
+        }
+        if !(2..=MAX_DIFFUSION_STEPS).contains(&file.diffusion_steps) {
+            return Err(file_err(
+                &cfg_path,
+                format!("diffusion_steps: expected 2 to {MAX_DIFFUSION_STEPS}, found {}", file.diffusion_steps),
             ));
         }
         if file.actions.len() != file.model.actions {

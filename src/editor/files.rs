@@ -86,31 +86,9 @@ impl FileRequest {
 
     /// [`FileRequest::load`] from these files (the recent list, the recovery copy).
     fn load_from(recent: Option<PathBuf>, recovery: Option<PathBuf>) -> Self {
-        let mut notes = Vec::new();
-        let recent = match recent.filter(|p| p.exists()) {
-            Some(p) => match crate::io::read_json::<Vec<PathBuf>>(&p) {
-                Ok(r) => r,
-                Err(e) => {
-                    notes.push(crate::io::set_aside(&p, &e.to_string()));
-                    Vec::new()
-                }
-            },
-            None => Vec::new(),
-        };
-        let recovery =
-            recovery.filter(|p| p.exists()).and_then(|p| match crate::io::read_json::<serde_json::Value>(&p) {
-                Ok(v) if v.get("format").and_then(|f| f.as_str()) == Some(crate::routine::ROUTINE_FORMAT) => Some(p),
-                Ok(_) => {
-                    notes.push(crate::io::set_aside(&p, "not a routine"));
-                    None
-                }
-                Err(e) => {
-                    notes.push(crate::io::set_aside(&p, &e.to_string()));
-                    None
-                }
-            });
-        let note = (!notes.is_empty()).then(|| notes.join("\n"));
-        FileRequest { recent, recovery, note, ..default() }
+        let s = crate::routine::SessionFiles::read(recent, recovery);
+        let note = (!s.notes.is_empty()).then(|| s.notes.join("\n"));
+        FileRequest { recent: s.recent, recovery: s.recovery, note, ..default() }
     }
 
     /// Queues an action.

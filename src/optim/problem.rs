@@ -239,6 +239,11 @@ fn finite3(field: String, v: &[f64; 3]) -> Result<(), ProblemError> {
     if v.iter().all(|x| x.is_finite()) { Ok(()) } else { Err(err(field, "three finite numbers", format!("{v:?}"))) }
 }
 
+/// The most quadrature nodes (and post-check samples) a problem's first flight may ask for:
+/// the shipped problems use about a thousand; an hour's flight at the defaults 180,000 nodes and
+/// 360,000 samples.
+pub const MAX_QUADRATURE_NODES: usize = 1 << 22;
+
 impl Problem {
     /// Number of pieces (`waypoints − 1`).
     pub fn pieces(&self) -> usize {
@@ -422,6 +427,43 @@ impl Problem {
                     ));
                 }
             }
+        }
+        // The work a problem asks for is bounded before any is done: its first flight (the
+        // given times, or the distance at half the top speed) at most an hour, and the cost's
+        // quadrature and the post-check's samples over it within a few million.
+        let first_flight: f64 = (1..self.waypoints.len())
+            .map(|i| {
+                let w = &self.waypoints[i];
+                let d = (Vector3::from(w.pos) - Vector3::from(self.waypoints[i - 1].pos)).norm();
+                w.time.unwrap_or(d / (0.5 * self.vehicle.v_max)).max(2.0 * st.min_piece_time)
+            })
+            .sum();
+        if !first_flight.is_finite() || first_flight > super::file::MAX_DURATION {
+            return Err(err(
+                "waypoints",
+                format!(
+                    "a flight of at most {} s (its times, or its distances at half of v_max; split a longer one)",
+                    super::file::MAX_DURATION
+                ),
+                format!("{first_flight:.0} s"),
+            ));
+        }
+        let nodes = first_flight / st.quadrature_dt + (self.pieces() as f64) * st.min_quadrature as f64;
+        if !nodes.is_finite() || nodes > MAX_QUADRATURE_NODES as f64 {
+            return Err(err(
+                "settings.quadrature_dt",
+                format!(
+                    "a spacing that gives at most {MAX_QUADRATURE_NODES} quadrature nodes over the flight (with min_quadrature per piece)"
+                ),
+                format!("{nodes:.3e} nodes"),
+            ));
+        }
+        if first_flight / st.check_dt > MAX_QUADRATURE_NODES as f64 {
+            return Err(err(
+                "settings.check_dt",
+                format!("a step that gives at most {MAX_QUADRATURE_NODES} post-check samples over the flight"),
+                format!("{:.3e} samples", first_flight / st.check_dt),
+            ));
         }
         if let Some(b) = &self.bounds {
             finite3("bounds.min".into(), &b.min)?;

@@ -180,6 +180,14 @@ pub enum PostError {
     Stopped,
 }
 
+/// The shortest time step between frames a frames file may have (s).
+pub const MIN_FRAME_DT: f64 = 1e-3;
+/// The longest (s).
+pub const MAX_FRAME_DT: f64 = 10.0;
+/// The largest coordinate of a frame (m): far beyond any venue, and small enough that
+/// differences and squares of positions stay finite.
+pub const MAX_COORDINATE: f64 = 1e6;
+
 impl LabeledFrames {
     /// Frames from a frames file, validated: `dt`, the counts of `r6` and `primitive`, finite
     /// values, and the scene name if the file gives one.
@@ -188,17 +196,24 @@ impl LabeledFrames {
         if f.format != FRAMES_FORMAT {
             return Err(input("format", format!("expected {FRAMES_FORMAT:?}, found {:?}", f.format)));
         }
-        if !(f.dt.is_finite() && f.dt > 0.0) {
-            return Err(input("dt", format!("expected a finite time step > 0 s, found {}", f.dt)));
+        if !(f.dt.is_finite() && (MIN_FRAME_DT..=MAX_FRAME_DT).contains(&f.dt)) {
+            return Err(input(
+                "dt",
+                format!(
+                    "expected a time step from {MIN_FRAME_DT} to {MAX_FRAME_DT} s (the model's is 0.1 s), found {}",
+                    f.dt
+                ),
+            ));
         }
         let n = f.positions.len();
         if n < 2 {
             return Err(input("positions", format!("expected at least 2 frames, found {n}")));
         }
-        if let Some(k) = f.positions.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        if let Some(k) = f.positions.iter().position(|p| !p.iter().all(|v| v.is_finite() && v.abs() <= MAX_COORDINATE))
+        {
             return Err(input(
                 &format!("positions[{k}]"),
-                format!("expected finite numbers, found {:?}", f.positions[k]),
+                format!("expected finite numbers within ±{MAX_COORDINATE} m, found {:?}", f.positions[k]),
             ));
         }
         if let Some(s) = &f.scene
@@ -465,7 +480,7 @@ fn brake_after(
             continue;
         }
         let stop = speed / decel;
-        let steps = (stop / dt).ceil() as usize;
+        let steps = ((stop / dt).ceil() as usize).max(1);
         let path: Vec<Vector3<f64>> = (1..=steps)
             .map(|k| {
                 let t = (k as f64 * dt).min(stop);

@@ -223,8 +223,43 @@ fn y_up_to_z_up(p: [f32; 3]) -> Vector3<f64> {
     crate::base::axes::y_up_to_z_up(&Vector3::from(p).cast())
 }
 
+/// Refuses a primitive whose `POSITION` names an accessor the file does not have: gltf-json
+/// 1.4's validation indexes the accessors with it unchecked (and panics) before its own index
+/// check runs. Anything else is left to gltf's parser.
+fn check_position_accessors(bytes: &[u8]) -> Result<(), MeshError> {
+    let json: &[u8] = if bytes.starts_with(b"glTF") {
+        match gltf::binary::Glb::from_slice(bytes) {
+            Ok(glb) => return check_position_json(&glb.json),
+            Err(_) => return Ok(()),
+        }
+    } else {
+        bytes
+    };
+    check_position_json(json)
+}
+
+fn check_position_json(json: &[u8]) -> Result<(), MeshError> {
+    let Ok(v) = serde_json::from_slice::<serde_json::Value>(json) else { return Ok(()) };
+    let accessors = v.get("accessors").and_then(|a| a.as_array()).map_or(0, Vec::len);
+    let meshes = v.get("meshes").and_then(|m| m.as_array()).map(Vec::as_slice).unwrap_or_default();
+    for (m, mesh) in meshes.iter().enumerate() {
+        let prims = mesh.get("primitives").and_then(|p| p.as_array()).map(Vec::as_slice).unwrap_or_default();
+        for (k, prim) in prims.iter().enumerate() {
+            if let Some(i) = prim.get("attributes").and_then(|a| a.get("POSITION"))
+                && i.as_u64().is_none_or(|i| i as usize >= accessors)
+            {
+                return Err(MeshError::Read(format!(
+                    "meshes[{m}].primitives[{k}].attributes.POSITION: expected the index of one of the {accessors} accessors, found {i}"
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn load_gltf(path: &Path, z_up: bool) -> Result<TriangleMesh, MeshError> {
     let bytes = read_bounded(path)?;
+    check_position_accessors(&bytes)?;
     let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| MeshError::Read(e.to_string()))?;
     // The buffers, each within the byte limit: the embedded one, data URIs, and files beside
     // this one (regular files only).

@@ -273,11 +273,21 @@ impl SdfGrid {
         let n = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d))?;
         let mut raw = Vec::new();
         f.read_to_end(&mut raw).ok()?;
-        if raw.len() != n * 4 {
+        if n.checked_mul(4) != Some(raw.len()) {
             return None;
         }
-        let values = raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-        Some(SdfGrid { origin: Vector3::new(fl(72), fl(80), fl(88)), resolution: fl(64), dims, values })
+        let values: Vec<f32> = raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let (origin, resolution) = (Vector3::new(fl(72), fl(80), fl(88)), fl(64));
+        // What `build` always makes: at least two nodes per axis (one cell to interpolate in), a
+        // finite spacing and corner, finite values (a foreign file with the right key is still
+        // refused).
+        let sane = dims.iter().all(|&d| d >= 2)
+            && resolution.is_finite()
+            && resolution > 0.0
+            && origin.iter().all(|x| x.is_finite())
+            && (0..3).all(|k| (origin[k] + dims[k] as f64 * resolution).is_finite())
+            && values.iter().all(|v| v.is_finite());
+        sane.then_some(SdfGrid { origin, resolution, dims, values })
     }
 }
 

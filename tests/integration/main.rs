@@ -10,6 +10,8 @@ mod common;
 mod dataset;
 mod examples;
 mod exports;
+mod full_disk;
+mod fuzz_corpus;
 mod generate;
 mod kill;
 // The editor's planner systems: only with the editor built in.

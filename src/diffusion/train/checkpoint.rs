@@ -177,3 +177,17 @@ pub fn checkpoint_ema(path: &Path) -> Result<(HashMap<String, Tensor>, Checkpoin
     let ema = all.into_iter().filter_map(|(k, v)| k.strip_prefix("ema/").map(|n| (n.to_string(), v))).collect();
     Ok((ema, info))
 }
+
+/// Reads a checkpoint as a resumed run does: its description (whose configuration must be
+/// valid), then every weight, moment and EMA tensor into a network of that configuration.
+pub fn read_checkpoint(path: &Path) -> Result<CheckpointInfo, Error> {
+    let vm = VarMap::new();
+    let check = |info: &CheckpointInfo| info.config.validate().map_err(|e| file_err(path, format!("description: {e}")));
+    let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
+    let info = checkpoint_info(path, &bytes)?;
+    check(&info)?;
+    let vb = candle_nn::VarBuilder::from_varmap(&vm, candle_core::DType::F32, &Device::Cpu);
+    super::super::model::Denoiser::new(vb, info.config.model)?;
+    let vars = sorted_vars(&vm);
+    load_checkpoint(path, &vars, check).map(|(_, info)| info)
+}

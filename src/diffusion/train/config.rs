@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::super::model::Config;
+use super::super::model::{Config, MAX_DIFFUSION_STEPS};
 #[cfg(doc)]
 use super::loss::{acceleration_loss, anchor_loss, thrust_loss};
 
@@ -189,8 +189,12 @@ impl TrainConfig {
         if self.diffusion_steps < 2 {
             return bad("diffusion_steps", "at least 2");
         }
-        if self.model.heads == 0 || !self.model.d_model.is_multiple_of(self.model.heads) {
-            return bad("model.heads", "a divisor of model.d_model");
+        self.model.validate()?;
+        if self.diffusion_steps > MAX_DIFFUSION_STEPS {
+            return Err(format!(
+                "diffusion_steps: expected at most {MAX_DIFFUSION_STEPS}, found {}",
+                self.diffusion_steps
+            ));
         }
         if self.fine_tune && self.init.is_none() {
             return bad("fine_tune", "an `init` model directory to fine-tune");

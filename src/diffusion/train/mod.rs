@@ -28,7 +28,7 @@ use candle_nn::{VarBuilder, VarMap};
 use serde::Serialize;
 
 pub use adamw::{AdamW, StepSettings};
-pub use checkpoint::{CheckpointInfo, checkpoint_ema};
+pub use checkpoint::{CheckpointInfo, checkpoint_ema, read_checkpoint};
 use checkpoint::{init_from_model, load_checkpoint, save_checkpoint, sorted_vars};
 pub use config::TrainConfig;
 pub use data::TrainData;
