@@ -228,14 +228,10 @@ fn routine(fx: &Fixtures, path: &Path) -> Result<(), String> {
 /// nodes along the longest side, then asked for distances.
 fn scene(path: &Path) -> Result<(), String> {
     let w = World::load(path).map_err(|e| e.to_string())?;
-    use_world(&w)
-}
-
-fn use_world(w: &World) -> Result<(), String> {
     let (lo, hi) = (w.scene.bounds.lo(), w.scene.bounds.hi());
     let extent = (hi - lo).max();
     let res = (extent / 32.0).max(1e-3);
-    let g = crate::world::sdf::SdfGrid::build(w, res, 0.2).map_err(|e| e.to_string())?;
+    let g = crate::world::sdf::SdfGrid::build(&w, res, 0.2).map_err(|e| e.to_string())?;
     let mid = (lo + hi) / 2.0;
     let _ = (g.value_grad(&mid), w.nearest(&mid), w.signed_distance(&mid), w.sweep(&lo, &hi, 0.1));
     Ok(())

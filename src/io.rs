@@ -74,6 +74,16 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FileError> {
 
 /// The text of a regular file of at most `limit` bytes.
 pub fn read_text(path: &Path, limit: u64) -> Result<String, FileError> {
+    let bytes = read_bounded(path, limit, "a JSON file")?;
+    String::from_utf8(bytes).map_err(|e| FileError::Read {
+        path: path.to_path_buf(),
+        source: std::io::Error::new(std::io::ErrorKind::InvalidData, format!("not UTF-8 text: {e}")),
+    })
+}
+
+/// The bytes of a regular file of at most `limit` bytes (`what` it is, for the message): a
+/// folder, a device or a pipe is refused — a device such as /dev/zero never ends.
+pub fn read_bounded(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>, FileError> {
     use std::io::{Error, ErrorKind, Read};
     let fail = |source| FileError::Read { path: path.to_path_buf(), source };
     let meta = fs::metadata(path).map_err(fail)?;
@@ -83,16 +93,18 @@ pub fn read_text(path: &Path, limit: u64) -> Result<String, FileError> {
     if !meta.is_file() {
         return Err(fail(Error::new(ErrorKind::InvalidInput, "not a regular file (a device or a pipe)")));
     }
-    let too_big = |n: u64| Error::new(ErrorKind::FileTooLarge, format!("{n} bytes; the most aerodm reads is {limit}"));
+    let too_big = |n: u64| {
+        Error::new(ErrorKind::FileTooLarge, format!("{n} bytes; the most aerodm reads of {what} is {limit} bytes"))
+    };
     if meta.len() > limit {
         return Err(fail(too_big(meta.len())));
     }
-    let mut text = String::new();
-    fs::File::open(path).and_then(|f| f.take(limit + 1).read_to_string(&mut text)).map_err(fail)?;
-    if text.len() as u64 > limit {
-        return Err(fail(too_big(text.len() as u64)));
+    let mut bytes = Vec::new();
+    fs::File::open(path).and_then(|f| f.take(limit + 1).read_to_end(&mut bytes)).map_err(fail)?;
+    if bytes.len() as u64 > limit {
+        return Err(fail(too_big(bytes.len() as u64)));
     }
-    Ok(text)
+    Ok(bytes)
 }
 
 /// Parses JSON text that came from `path` (for the error message). A struct is read from a JSON

@@ -193,26 +193,9 @@ pub fn load_mesh(path: &Path, z_up: Option<bool>) -> Result<TriangleMesh, MeshEr
     Ok(mesh)
 }
 
-/// The bytes of a regular file of at most [`MAX_MESH_BYTES`] (a device or a pipe is refused:
-/// it may never end).
+/// The bytes of a regular file of at most [`MAX_MESH_BYTES`] (1 GiB).
 fn read_bounded(path: &Path) -> Result<Vec<u8>, MeshError> {
-    let meta = std::fs::metadata(path).map_err(|e| MeshError::Read(format!("{}: {e}", path.display())))?;
-    if !meta.is_file() {
-        return Err(MeshError::Read(format!("{}: not a regular file", path.display())));
-    }
-    if meta.len() > MAX_MESH_BYTES {
-        return Err(MeshError::Read(format!(
-            "{}: {} bytes; the most a mesh may have is {MAX_MESH_BYTES} (1 GiB)",
-            path.display(),
-            meta.len()
-        )));
-    }
-    use std::io::Read;
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|f| f.take(MAX_MESH_BYTES).read_to_end(&mut bytes))
-        .map_err(|e| MeshError::Read(format!("{}: {e}", path.display())))?;
-    Ok(bytes)
+    crate::io::read_bounded(path, MAX_MESH_BYTES, "a mesh").map_err(|e| MeshError::Read(e.to_string()))
 }
 
 fn too_many(what: &str, n: usize) -> MeshError {

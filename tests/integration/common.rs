@@ -39,6 +39,33 @@ pub fn tiny(steps: usize) -> TrainConfig {
     }
 }
 
+/// A tiny configuration for `aerodm train --config` (the smallest network of `d_model`,
+/// one layer, two heads), written as `dir/tiny.json`; and the command-line arguments of a run
+/// of it on the sample dataset into `run` (`--chunk` steps at a time where given).
+pub fn tiny_train_command(
+    dir: &Path,
+    d_model: usize,
+    cfg: TrainConfig,
+    run: &Path,
+    chunk: Option<usize>,
+) -> Vec<String> {
+    let cfg = TrainConfig { model: Config { d_model, layers: 1, heads: 2, ff: 2 * d_model, actions: 5 }, ..cfg };
+    let config = dir.join("tiny.json");
+    if !config.exists() {
+        std::fs::write(&config, serde_json::to_string_pretty(&cfg).unwrap()).unwrap();
+    }
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dataset_sample");
+    let mut args: Vec<String> = ["train", "--data", data.to_str().unwrap(), "--out", run.to_str().unwrap()]
+        .into_iter()
+        .map(String::from)
+        .collect();
+    args.extend(["--config".into(), config.to_str().unwrap().into()]);
+    if let Some(c) = chunk {
+        args.extend(["--chunk".into(), c.to_string()]);
+    }
+    args
+}
+
 pub fn data(n: usize) -> TrainData {
     let r = sample_records(n);
     let norm = Normalizer::fit(&r);

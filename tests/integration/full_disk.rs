@@ -8,9 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+use aerodm::diffusion::train::TrainConfig;
 
 /// A tmpfs of `kib` KiB mounted on a fresh folder, unmounted when dropped.
 struct Tmpfs {
@@ -90,22 +88,20 @@ fn no_temporaries(dir: &Path) {
 #[test]
 fn training_on_a_full_disk_stops_cleanly_and_resumes_to_the_uninterrupted_result() {
     let home = tempfile::tempdir().unwrap();
-    let config = home.path().join("tiny.json");
-    std::fs::write(
-        &config,
-        r#"{ "model": { "d_model": 16, "layers": 1, "heads": 2, "ff": 32, "actions": 5 },
-             "diffusion_steps": 4, "steps": 6, "batch": 4, "warmup": 1, "log_every": 1,
-             "validate_every": 3, "validation_samples": 8, "checkpoint_every": 1 }"#,
-    )
-    .unwrap();
-    let data = root().join("tests/data/dataset_sample");
-    let train = |run: &Path, chunk: Option<&str>| {
-        let mut args = vec!["train", "--data", data.to_str().unwrap(), "--out", run.to_str().unwrap()];
-        args.extend(["--config", config.to_str().unwrap()]);
-        if let Some(c) = chunk {
-            args.extend(["--chunk", c]);
-        }
-        aerodm(&args, home.path())
+    let cfg = TrainConfig {
+        diffusion_steps: 4,
+        steps: 6,
+        batch: 4,
+        warmup: 1,
+        log_every: 1,
+        validate_every: 3,
+        validation_samples: 8,
+        checkpoint_every: 1,
+        ..Default::default()
+    };
+    let train = |run: &Path, chunk: Option<usize>| {
+        let args = crate::common::tiny_train_command(home.path(), 16, cfg.clone(), run, chunk);
+        aerodm(&args.iter().map(String::as_str).collect::<Vec<_>>(), home.path())
     };
     let reference = home.path().join("reference");
     ok(&train(&reference, None));
@@ -115,7 +111,7 @@ fn training_on_a_full_disk_stops_cleanly_and_resumes_to_the_uninterrupted_result
 
     let disk = Tmpfs::new(2048);
     let run = disk.path().join("run");
-    ok(&train(&run, Some("3")));
+    ok(&train(&run, Some(3)));
     let ckpt = run.join("checkpoint.safetensors");
     let before = std::fs::read(&ckpt).unwrap();
     // Room for less than a checkpoint: the next one cannot be written.

@@ -3,7 +3,8 @@
 //! version or its new one, never torn, and the next run goes on without a manual step.
 //!
 //! Not run by CI (minutes each); run them with
-//! `cargo test --release --test integration -- --ignored kill:: --test-threads 1`.
+//! `cargo test --release --test integration -- --ignored kill:: --test-threads 1`; to rebuild
+//! while they run, copy the test binary and `aerodm` elsewhere and set `AERODM_KILL_BIN`.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -20,8 +21,11 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The program under test; `AERODM_KILL_BIN` names a copy, so that a long kill run is not
+/// disturbed by a rebuild of the target directory.
 fn aerodm(args: &[&str], cache: &Path) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_aerodm"));
+    let bin = std::env::var_os("AERODM_KILL_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_aerodm").into());
+    let mut c = Command::new(bin);
     c.args(args).env("XDG_CACHE_HOME", cache).env("XDG_CONFIG_HOME", cache).stdout(Stdio::null()).stderr(Stdio::null());
     c
 }
@@ -352,32 +356,20 @@ fn kill_dataset_generation() {
 #[ignore = "tens of minutes at 200 kills: run with --ignored"]
 fn kill_training() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("tiny.json");
-    std::fs::write(
-        &config,
-        r#"{ "model": { "d_model": 32, "layers": 1, "heads": 2, "ff": 64, "actions": 5 },
-             "diffusion_steps": 10, "steps": 400, "batch": 16, "warmup": 10, "log_every": 10,
-             "validate_every": 100, "validation_samples": 32, "checkpoint_every": 20 }"#,
-    )
-    .unwrap();
-    let data = root().join("tests/data/dataset_sample");
-    let run = dir.path().join("run");
-    let train = || {
-        aerodm(
-            &[
-                "train",
-                "--data",
-                data.to_str().unwrap(),
-                "--out",
-                run.to_str().unwrap(),
-                "--config",
-                config.to_str().unwrap(),
-                "--chunk",
-                "60",
-            ],
-            dir.path(),
-        )
+    let cfg = aerodm::diffusion::train::TrainConfig {
+        diffusion_steps: 10,
+        steps: 400,
+        batch: 16,
+        warmup: 10,
+        log_every: 10,
+        validate_every: 100,
+        validation_samples: 32,
+        checkpoint_every: 20,
+        ..Default::default()
     };
+    let run = dir.path().join("run");
+    let args = crate::common::tiny_train_command(dir.path(), 32, cfg, &run, Some(60));
+    let train = || aerodm(&args.iter().map(String::as_str).collect::<Vec<_>>(), dir.path());
     let full = finish(train());
     let mut rng = ChaCha8Rng::seed_from_u64(44);
     let mut tally = Tally::default();

@@ -105,7 +105,12 @@ pub(super) fn load_checkpoint(
     let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
     let info = checkpoint_info(path, &bytes)?;
     check(&info)?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| file_err(path, format!("corrupt: {e}")))?;
+    Ok((load_tensors(path, &bytes, vars)?, info))
+}
+
+/// The weights (into `vars`), moments and EMA of the checkpoint `bytes` read from `path`.
+fn load_tensors(path: &Path, bytes: &[u8], vars: &[(String, Var)]) -> Result<AdamW, Error> {
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| file_err(path, format!("corrupt: {e}")))?;
     let get = |name: &str, want: &[usize]| read_f32(&st, name, want, path);
     let mut s = AdamW { m: HashMap::new(), v: HashMap::new(), ema: HashMap::new() };
     for (n, var) in vars {
@@ -115,7 +120,7 @@ pub(super) fn load_checkpoint(
         s.v.insert(n.clone(), get(&format!("v/{n}"), &dims)?);
         s.ema.insert(n.clone(), get(&format!("ema/{n}"), &dims)?);
     }
-    Ok((s, info))
+    Ok(s)
 }
 
 /// The start of a run from a model directory (`TrainConfig::init`): its weights into `vars`
@@ -181,13 +186,12 @@ pub fn checkpoint_ema(path: &Path) -> Result<(HashMap<String, Tensor>, Checkpoin
 /// Reads a checkpoint as a resumed run does: its description (whose configuration must be
 /// valid), then every weight, moment and EMA tensor into a network of that configuration.
 pub fn read_checkpoint(path: &Path) -> Result<CheckpointInfo, Error> {
-    let vm = VarMap::new();
-    let check = |info: &CheckpointInfo| info.config.validate().map_err(|e| file_err(path, format!("description: {e}")));
     let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
     let info = checkpoint_info(path, &bytes)?;
-    check(&info)?;
+    info.config.validate().map_err(|e| file_err(path, format!("description: {e}")))?;
+    let vm = VarMap::new();
     let vb = candle_nn::VarBuilder::from_varmap(&vm, candle_core::DType::F32, &Device::Cpu);
     super::super::model::Denoiser::new(vb, info.config.model)?;
-    let vars = sorted_vars(&vm);
-    load_checkpoint(path, &vars, check).map(|(_, info)| info)
+    load_tensors(path, &bytes, &sorted_vars(&vm))?;
+    Ok(info)
 }
