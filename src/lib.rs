@@ -47,6 +47,7 @@ pub mod routine;
 pub mod diffusion;
 
 pub mod plan;
+pub mod show;
 
 #[cfg(feature = "editor")]
 pub mod editor;
