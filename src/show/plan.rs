@@ -13,7 +13,7 @@ use crate::maneuver::Library;
 use crate::minco::Trajectory;
 use crate::plan::PostResult;
 use crate::plan::preview::{self, PreviewSettings};
-use crate::routine::{Issue, Reach, Routine};
+use crate::routine::{Issue, IssueKind, Reach, Routine};
 use crate::world::World;
 
 /// One drone's planned flight.
@@ -23,7 +23,12 @@ pub struct DronePlan {
     pub name: String,
     /// Its routine (a copy's as resolved).
     pub routine: Routine,
-    /// What is wrong with its start and targets in the venue.
+    /// Its start or targets the flight cannot reach: outside the venue, or closer to an
+    /// obstacle than the drone's radius (inside one) — the post-processing keeps the flight
+    /// clear of it, so it ends elsewhere.
+    pub unreachable: Vec<Issue>,
+    /// What else is wrong with its start and targets (warnings: near an obstacle but within
+    /// reach, out of a primitive's usual reach).
     pub issues: Vec<Issue>,
     /// Its post-processed flight, or why there is none.
     pub result: Result<PostResult, String>,
@@ -35,14 +40,16 @@ impl DronePlan {
         self.result.as_ref().ok().map(|r| &r.trajectory)
     }
 
-    /// Whether it is flyable as planned: no venue issue, planned, every check passed.
+    /// Whether it is flyable as planned and flies where it was asked: planned, every check of
+    /// its post-processing passed, every target reachable.
     pub fn passed(&self) -> bool {
-        self.issues.is_empty() && self.result.as_ref().is_ok_and(|r| r.report.passed)
+        self.unreachable.is_empty() && self.result.as_ref().is_ok_and(|r| r.report.passed)
     }
 
-    /// What is wrong, one line each (empty when it passed).
+    /// What fails, one line each (empty when it passed).
     pub fn problems(&self) -> Vec<String> {
-        let mut out: Vec<String> = self.issues.iter().map(|i| i.to_string()).collect();
+        let mut out: Vec<String> =
+            self.unreachable.iter().map(|i| format!("{i}: the flight cannot reach it")).collect();
         match &self.result {
             Err(e) => out.push(format!("not planned: {e}")),
             Ok(r) => out.extend(r.report.failures.iter().map(|f| {
@@ -134,7 +141,11 @@ pub fn plan_drone(
     settings: &PreviewSettings,
     cancel: &AtomicBool,
 ) -> DronePlan {
-    let issues = routine.issues(world, &Reach::default());
+    let (unreachable, issues) = routine.issues(world, &Reach::default()).into_iter().partition(|i| match i.kind {
+        IssueKind::OutOfBounds => true,
+        IssueKind::InObstacle { clearance, .. } => clearance < world.scene.drone_radius,
+        IssueKind::OutOfReach { .. } => false,
+    });
     let result = if routine.primitives.is_empty() {
         Err("no primitives".to_string())
     } else {
@@ -142,5 +153,5 @@ pub fn plan_drone(
             .and_then(|plans| preview::post_process(&plans, world, quad, settings, &routine))
             .map_err(|e| e.to_string())
     };
-    DronePlan { name: name.to_string(), routine, issues, result }
+    DronePlan { name: name.to_string(), routine, unreachable, issues, result }
 }

@@ -2,6 +2,7 @@
 """Consumer-side checks of aerodm's exports, sharing no code with aerodm.
 
 Usage: check_exports.py TRAJ.json STATE.csv CRAZYFLIE.csv SHOW.skyc
+       check_exports.py --show SHOW.skyc (TRAJ.json STATE.csv CRAZYFLIE.csv #rrggbb)...
 
 Each export is parsed the way its consumer parses it (formats.md) and compared with the aerodm
 trajectory, evaluated here from its JSON polynomials:
@@ -15,9 +16,13 @@ trajectory, evaluated here from its JSON polynomials:
     piece time); its attitude (built as uav_trajectory.py builds it from acceleration and yaw)
     and yaw rate against the full-state file where the Crazyflie's yaw convention is regular;
   * Skybrush .skyc: a ZIP with show.json and the $ref'd trajectory JSON, the structure of
-    Skybrush's test fixtures; Bezier segments evaluated by de Casteljau.
+    Skybrush's test fixtures; Bezier segments evaluated by de Casteljau; with --show, every
+    drone of the archive against its own trajectory over the whole show (held at its end, as
+    the player holds the last point) and its light program (base64 ledctrl bytecode, decoded
+    here as libskybrush's player reads it) against the drone's colour.
 Exits non-zero with a message on the first failure.
 """
+import base64
 import csv
 import json
 import bisect
@@ -358,7 +363,51 @@ def cross(a, b):
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
-def check_skyc(pieces, path):
+def decode_lights(data, path):
+    """A ledctrl light program (libskybrush's src/lights: opcodes of commands.h, durations a
+    varint of 20 ms units as executor.cpp reads them) run to its end: [(start s, (r, g, b))]."""
+    code = base64.b64decode(data, validate=True)
+    pc, t, out = 0, 0.0, []
+
+    def byte():
+        nonlocal pc
+        if pc >= len(code):
+            fail(f"{path}: light program runs past its end")
+        pc += 1
+        return code[pc - 1]
+
+    def varint():
+        result, shift = 0, 0
+        while True:
+            b = byte()
+            result |= (b & 0x7F) << shift
+            shift += 7
+            if not b & 0x80:
+                return result
+
+    while True:
+        op = byte()
+        if op == 0x00:  # END
+            return out, t
+        if op == 0x01:  # NOP
+            continue
+        if op == 0x02:  # SLEEP duration
+            t += varint() * 0.02
+        elif op == 0x04:  # SET_COLOR r g b duration
+            rgb = (byte(), byte(), byte())
+            out.append((t, rgb))
+            t += varint() * 0.02
+        elif op in (0x05, 0x06, 0x07):  # SET_GRAY g d, SET_BLACK d, SET_WHITE d
+            g = byte() if op == 0x05 else (0 if op == 0x06 else 255)
+            out.append((t, (g, g, g)))
+            t += varint() * 0.02
+        else:
+            fail(f"{path}: light program: opcode {op:#04x} not expected in an aerodm export")
+
+
+def check_skyc(drones, path, colours=None):
+    """drones: each drone's pieces, in the archive's order; colours: each drone's expected
+    light colour (r, g, b), or None for an archive without light programs."""
     z = zipfile.ZipFile(path)
     for info in z.infolist():
         if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
@@ -367,67 +416,107 @@ def check_skyc(pieces, path):
     if show.get("version") != 1:
         fail(f"{path}: show.json version {show.get('version')}")
     val = show["settings"]["validation"]
-    for k in ("maxAltitude", "maxVelocityXY", "maxVelocityZ", "maxVelocityZUp"):
+    for k in ("maxAltitude", "maxVelocityXY", "maxVelocityZ", "maxVelocityZUp", "minDistance"):
         if not isinstance(val.get(k), (int, float)):
             fail(f"{path}: settings.validation.{k} missing")
-    drones = show["swarm"]["drones"]
-    if len(drones) != 1 or drones[0]["type"] != "generic":
-        fail(f"{path}: expected one generic drone")
-    settings = drones[0]["settings"]
-    if len(settings["home"]) != 3:
-        fail(f"{path}: home must be [x, y, z]")
-    ref = settings["trajectory"]["$ref"]
-    name = ref.split("#")[0]
-    name = name[2:] if name.startswith("./") else name
-    if not name.endswith(".json"):
-        fail(f"{path}: referenced file {name} must end in .json")
-    traj = json.loads(z.read(name))
-    if traj.get("version") != 1:
-        fail(f"{path}: trajectory version {traj.get('version')}")
-    pts = traj["points"]
-    if any(len(p) != 3 for p in pts):
-        fail(f"{path}: every point must have exactly 3 elements")
-    if pts[0][2]:
-        fail(f"{path}: the first point has no control points")
-    if any(len(p[2]) > 2 for p in pts):
-        fail(f"{path}: a segment has more than 2 control points (degree > 3)")
-    ts = [p[0] for p in pts]
-    if any(b <= a for a, b in zip(ts, ts[1:])):
-        fail(f"{path}: point times must increase")
-    takeoff = traj.get("takeoffTime", 0.0)
+    entries = show["swarm"]["drones"]
+    if len(entries) != len(drones) or any(d["type"] != "generic" for d in entries):
+        fail(f"{path}: expected {len(drones)} generic drones, found {len(entries)}")
 
-    def casteljau(ctrl, u):
-        while len(ctrl) > 1:
-            ctrl = [[a + (b - a) * u for a, b in zip(p, q)] for p, q in zip(ctrl, ctrl[1:])]
-        return ctrl[0]
+    def referenced(ref):
+        name = ref.split("#")[0]
+        name = name[2:] if name.startswith("./") else name
+        if not (name.endswith(".json") or name.endswith(".yaml")):
+            fail(f"{path}: referenced file {name} must end in .json")
+        return json.loads(z.read(name))
 
-    def evaluate(t):
-        t -= takeoff
-        if t <= ts[0]:
-            return pts[0][1]
-        for prev, cur in zip(pts, pts[1:]):
-            if t <= cur[0]:
-                u = (t - prev[0]) / (cur[0] - prev[0])
-                return casteljau([prev[1]] + cur[2] + [cur[1]], u)
-        return pts[-1][1]
+    show_end = max(duration(p) for p in drones)
+    names, segments, worst = set(), 0, 0.0
+    for k, (entry, pieces) in enumerate(zip(entries, drones)):
+        settings = entry["settings"]
+        name = settings.get("name")
+        if not isinstance(name, str) or name in names:
+            fail(f"{path}: drone {k + 1}: a name of its own, got {name!r}")
+        names.add(name)
+        if len(settings["home"]) != 3:
+            fail(f"{path}: {name}: home must be [x, y, z]")
+        traj = referenced(settings["trajectory"]["$ref"])
+        if traj.get("version") != 1:
+            fail(f"{path}: {name}: trajectory version {traj.get('version')}")
+        pts = traj["points"]
+        if any(len(p) != 3 for p in pts):
+            fail(f"{path}: {name}: every point must have exactly 3 elements")
+        if pts[0][2]:
+            fail(f"{path}: {name}: the first point has no control points")
+        if any(len(p[2]) > 2 for p in pts):
+            fail(f"{path}: {name}: a segment has more than 2 control points (degree > 3)")
+        ts = [p[0] for p in pts]
+        if any(b <= a for a, b in zip(ts, ts[1:])):
+            fail(f"{path}: {name}: point times must increase")
+        takeoff = traj.get("takeoffTime", 0.0)
 
-    worst = 0.0
-    total = duration(pieces)
-    n = 4000
-    for i in range(n + 1):
-        t = total * i / n
-        worst = max(worst, math.dist(evaluate(t + takeoff), traj_pos(pieces, t)))
+        def casteljau(ctrl, u):
+            while len(ctrl) > 1:
+                ctrl = [[a + (b - a) * u for a, b in zip(p, q)] for p, q in zip(ctrl, ctrl[1:])]
+            return ctrl[0]
+
+        def evaluate(t):
+            t -= takeoff
+            if t <= ts[0]:
+                return pts[0][1]
+            for prev, cur in zip(pts, pts[1:]):
+                if t <= cur[0]:
+                    u = (t - prev[0]) / (cur[0] - prev[0])
+                    return casteljau([prev[1]] + cur[2] + [cur[1]], u)
+            return pts[-1][1]
+
+        # Over the whole show: the player holds the last point after a drone's flight ends.
+        n = 4000
+        end = duration(pieces)
+        for i in range(n + 1):
+            t = show_end * i / n
+            worst = max(worst, math.dist(evaluate(t + takeoff), traj_pos(pieces, min(t, end))))
+        segments += len(pts) - 1
+        lights = settings.get("lights")
+        if colours is None:
+            continue
+        if lights is None:
+            fail(f"{path}: {name}: no light program")
+        program = referenced(lights["$ref"])
+        if program.get("version") != 1:
+            fail(f"{path}: {name}: light program version {program.get('version')}")
+        steps, lit_until = decode_lights(program["data"], path)
+        if [rgb for _, rgb in steps] != [tuple(colours[k])]:
+            fail(f"{path}: {name}: lights {steps}, expected {colours[k]} throughout")
+        if lit_until < show_end:
+            fail(f"{path}: {name}: lit until {lit_until} s, the show lasts {show_end} s")
     if worst > TOL:
         fail(f"{path}: position error {worst} m")
-    return f"Skybrush .skyc: {len(pts) - 1} segments, max position error {worst:.2e} m"
+    what = f"{len(drones)} drones with their light programs, " if colours is not None else ""
+    return f"Skybrush .skyc: {what}{segments} segments, max position error {worst:.2e} m"
 
 
 def main():
+    if len(sys.argv) >= 2 and sys.argv[1] == "--show":
+        # --show SHOW.skyc, then per drone in the archive's order: TRAJ.json STATE.csv CF.csv #rrggbb
+        rest = sys.argv[3:]
+        if len(sys.argv) < 4 or len(rest) % 4:
+            fail(__doc__)
+        drones, colours = [], []
+        for traj, state_csv, cf_csv, colour in zip(*[iter(rest)] * 4):
+            pieces = load_trajectory(traj)
+            state, rows = check_state_csv(pieces, state_csv)
+            print(f"{traj}: {state}; {check_crazyflie(pieces, cf_csv, rows)}")
+            drones.append(pieces)
+            colours.append(tuple(int(colour.lstrip("#")[i : i + 2], 16) for i in (0, 2, 4)))
+        print(check_skyc(drones, sys.argv[2], colours))
+        print(f"consumers: {3 * len(drones)} passed, 0 failed")
+        return
     if len(sys.argv) != 5:
         fail(__doc__)
     pieces = load_trajectory(sys.argv[1])
     state, rows = check_state_csv(pieces, sys.argv[2])
-    for msg in (state, check_crazyflie(pieces, sys.argv[3], rows), check_skyc(pieces, sys.argv[4])):
+    for msg in (state, check_crazyflie(pieces, sys.argv[3], rows), check_skyc([pieces], sys.argv[4])):
         print(msg)
     print("consumers: 3 passed, 0 failed")
 

@@ -265,8 +265,23 @@ fn every_command_refuses_every_kind_of_bad_file_naming_it() {
         case("plan", &["plan", "{}", "-o", "{o}"]),
         case("generate", &["generate", "{}", "-o", "{o}", "--batch", "4"]),
         case("export routine", &["export", "{}", "--format", "json", "-o", "{o}"]),
+        case("show check routine", &["show", "check", "{}"]),
     ];
     failures.extend(sweep(&f, "routine", &cases, &json_variants(&text(&f.routine)), "r.json", &nothing));
+
+    let show = json(serde_json::json!({
+        "format": "aerodm.show", "version": 1, "scene": scene, "separation": 1.0,
+        "drones": [
+            { "name": "lead", "colour": "#ff0000", "routine": {
+                "start": { "pos": [1.0, 0.0, 1.2], "yaw": 0.0 },
+                "primitives": [ { "target": [6.0, 0.3, 1.0], "maneuver": "power_loop" } ] } },
+            { "name": "wing", "copy": { "of": "lead", "offset": [0.0, 1.5, 0.0], "delay": 1.0,
+                "mirror": { "point": [0.0, 0.0, 0.0], "normal": [0.0, 1.0, 0.0] } } }
+        ]
+    }));
+    let cases =
+        [case("show check", &["show", "check", "{}"]), case("show export", &["show", "export", "{}", "--out", "{o}"])];
+    failures.extend(sweep(&f, "show", &cases, &json_variants(&show), "show.json", &nothing));
 
     let cases = [case("postprocess", &["postprocess", "{}", "--scene", &scene, "-o", "{o}"])];
     failures.extend(sweep(&f, "frames", &cases, &json_variants(&text(&f.frames)), "f.json", &nothing));

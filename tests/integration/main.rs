@@ -20,6 +20,7 @@ mod live;
 mod postprocess;
 mod routine;
 mod scene_cli;
+mod show;
 mod snapshots;
 mod training;
 mod world;

@@ -23,6 +23,7 @@ mod postprocess;
 mod sample;
 mod sampler;
 mod scene;
+mod show;
 mod simulate;
 mod train;
 mod vehicle;
@@ -85,6 +86,12 @@ enum Command {
     /// Plan a routine without the model: each primitive laid out from its target and maneuver
     /// and optimized, the chained frames post-processed into one checked trajectory.
     Plan(plan::PlanArgs),
+    /// Several drones in one show: check it (every flight, the separation of every pair) and
+    /// export it (one `.skyc` with every drone, CSVs per drone).
+    Show {
+        #[command(subcommand)]
+        what: show::ShowCommand,
+    },
     /// The experiments: reports in Markdown.
     Eval {
         #[command(subcommand)]
@@ -125,6 +132,7 @@ fn run() -> Result<ExitCode> {
         Command::Postprocess(args) => postprocess::run(&args),
         Command::Simulate(args) => simulate::run(&args),
         Command::Plan(args) => plan::run(&args),
+        Command::Show { what } => show::run(what),
         Command::Eval { what } => eval::run(&what),
         Command::Bench { what } => bench::run(what),
     }

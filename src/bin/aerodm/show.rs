@@ -1,0 +1,306 @@
+//! `aerodm show …`: several drones in one show — check it (every flight and the separation of
+//! every pair) and export it (one `.skyc` with every drone, CSVs per drone).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+
+use aerodm::export::gate::Gate;
+use aerodm::flight::Quadrotor;
+use aerodm::maneuver::Library;
+use aerodm::optim::TrajectoryFile;
+use aerodm::show::Show;
+use aerodm::show::plan::{ShowPlan, plan_show};
+
+use crate::vehicle::VehicleArgs;
+
+#[derive(Subcommand)]
+pub enum ShowCommand {
+    /// Plan every drone of a show (a routine file is a one-drone show) and check it: each
+    /// flight's limits, clearance and simulated tracking (the export gate), and the distance
+    /// between every pair of drones over the whole show. Exits 2 if anything fails.
+    Check {
+        /// The show file (`aerodm.show`) or a routine file.
+        show: PathBuf,
+        /// Also write what was found as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Replace an existing report.
+        #[arg(long)]
+        overwrite: bool,
+        #[command(flatten)]
+        vehicle: VehicleArgs,
+    },
+    /// Plan, check and export a show into a folder: `show.skyc` with every drone (its colour as
+    /// a light program) and per drone, named by it, `NAME.csv` (full state), `NAME.cf.csv`
+    /// (Crazyflie) and `NAME.traj.json`. Nothing is written if the check fails, unless --force.
+    Export {
+        /// The show file (`aerodm.show`) or a routine file.
+        show: PathBuf,
+        /// The folder to write into (made if missing).
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Full-state CSV sample rate (Hz).
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+        /// Skybrush Bézier fit tolerance (m).
+        #[arg(long, default_value_t = 0.001)]
+        tolerance: f64,
+        /// Crazyflie: split pieces longer than this (s).
+        #[arg(long, default_value_t = 60.0)]
+        max_piece_duration: f64,
+        /// Replace existing files.
+        #[arg(long)]
+        overwrite: bool,
+        /// Write the files even if a check fails (what fails is still printed).
+        #[arg(long)]
+        force: bool,
+        #[command(flatten)]
+        vehicle: VehicleArgs,
+    },
+}
+
+/// A show planned and checked, with each drone's export gate.
+struct Checked {
+    show: Show,
+    plan: ShowPlan,
+    gates: Vec<Option<(TrajectoryFile, Gate)>>,
+}
+
+impl Checked {
+    fn passed(&self) -> bool {
+        self.plan.separation.passed()
+            && self
+                .plan
+                .drones
+                .iter()
+                .zip(&self.gates)
+                .all(|(d, g)| d.unreachable.is_empty() && g.as_ref().is_some_and(|(_, g)| g.passed()))
+    }
+}
+
+fn check(path: &Path, vehicle: &VehicleArgs) -> Result<Checked> {
+    let quad = vehicle.apply(Quadrotor::default())?;
+    let library = Library::builtin()?;
+    let show = Show::load(path, &library)?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let world = crate::load_world(&show.scene_path(dir)).with_context(|| format!("{}: `scene`", path.display()))?;
+    let n = show.drones.len();
+    eprintln!("{}: {n} drone{} in {}", path.display(), if n == 1 { "" } else { "s" }, world.scene.name);
+    let t = std::time::Instant::now();
+    let cancel = std::sync::atomic::AtomicBool::new(false);
+    let settings = aerodm::plan::preview::PreviewSettings::default();
+    let plan = plan_show(&show, &library, &world, &quad, &settings, &cancel, &|i, p| {
+        eprintln!(
+            "  planned {} ({}/{n}): {}",
+            p.name,
+            i + 1,
+            match &p.result {
+                Ok(r) => format!("{:.2} s of flight", r.trajectory.duration()),
+                Err(e) => format!("not planned: {e}"),
+            }
+        );
+    });
+    eprintln!("planned in {:.1} s", t.elapsed().as_secs_f64());
+    let sim = aerodm::sim::SimSettings::default();
+    let gates =
+        plan.drones.iter().map(|d| d.result.as_ref().ok().map(|r| r.gate(Some(d.routine.seed), &sim))).collect();
+    Ok(Checked { show, plan, gates })
+}
+
+/// Prints each drone's verdict and the separation.
+fn print(c: &Checked) {
+    for (i, (d, gate)) in c.plan.drones.iter().zip(&c.gates).enumerate() {
+        let source = match &c.show.drones[i].copy {
+            Some(copy) => {
+                let mut how = Vec::new();
+                if copy.mirror.is_some() {
+                    how.push("mirrored".to_string());
+                }
+                if copy.offset != [0.0; 3] {
+                    how.push(format!("offset {:?} m", copy.offset));
+                }
+                if copy.delay > 0.0 {
+                    how.push(format!("{} s later", copy.delay));
+                }
+                format!("copy of {} ({})", copy.of, if how.is_empty() { "the same".into() } else { how.join(", ") })
+            }
+            None => "own routine".into(),
+        };
+        let verdict = match gate {
+            Some((_, g)) if g.passed() && d.unreachable.is_empty() => "passed".to_string(),
+            Some(_) => "FAILED".to_string(),
+            None => "NOT PLANNED".to_string(),
+        };
+        let flight = d.result.as_ref().map_or(String::new(), |r| {
+            let w = &r.report.whole;
+            format!(
+                ", {:.2} s, speed ≤ {:.2} m/s, thrust {:.1}–{:.1} m/s², |ω_xy| ≤ {:.2} rad/s, clearance ≥ {:.3} m",
+                r.trajectory.duration(),
+                w.max_speed,
+                w.thrust[0],
+                w.thrust[1],
+                w.max_omega_xy,
+                w.min_clearance
+            )
+        });
+        println!("{}: {verdict} — {source}, {} primitives{flight}", d.name, d.routine.primitives.len());
+        for issue in &d.unreachable {
+            println!("  FAILED {issue}: the flight cannot reach it");
+        }
+        for issue in &d.issues {
+            println!("  warning: {issue}");
+        }
+        match gate {
+            Some((_, g)) => {
+                if let Some(f) = &g.flight {
+                    println!(
+                        "  simulated flight: attitude error ≤ {:.1}°, position error ≤ {:.3} m",
+                        f.max_att_error_deg, f.max_pos_error
+                    );
+                }
+                for line in g.describe().lines() {
+                    println!("  FAILED {line}");
+                }
+            }
+            None => {
+                for p in d.problems() {
+                    println!("  {p}");
+                }
+            }
+        }
+    }
+    let s = &c.plan.separation;
+    let name = |i: usize| c.show.drones[i].name.as_str();
+    match s.closest() {
+        None => println!("separation: one drone, nothing to check"),
+        Some(cl) => println!(
+            "separation: closest {} and {} at {:.3} m at t = {:.2} s near ({:.1}, {:.1}, {:.1}); limit {:.2} m ({} m + two radii), checked every {} s over {:.1} s",
+            name(cl.a),
+            name(cl.b),
+            cl.distance,
+            cl.t,
+            cl.place[0],
+            cl.place[1],
+            cl.place[2],
+            s.limit,
+            c.show.separation,
+            s.dt,
+            s.duration
+        ),
+    }
+    for v in &s.violations {
+        let cl = &v.closest;
+        println!(
+            "  TOO CLOSE {} and {}: {:.2}–{:.2} s, {:.3} m at t = {:.2} s near ({:.1}, {:.1}, {:.1})",
+            name(cl.a),
+            name(cl.b),
+            v.from,
+            v.to,
+            cl.distance,
+            cl.t,
+            cl.place[0],
+            cl.place[1],
+            cl.place[2]
+        );
+    }
+    println!("{}", if c.passed() { "show passed every check" } else { "show FAILED: see above" });
+}
+
+fn report_json(c: &Checked) -> serde_json::Value {
+    let drones: Vec<_> = c
+        .plan
+        .drones
+        .iter()
+        .zip(&c.gates)
+        .enumerate()
+        .map(|(i, (d, g))| {
+            serde_json::json!({
+                "name": d.name,
+                "copy_of": c.show.drones[i].copy.as_ref().map(|x| x.of.clone()),
+                "passed": d.unreachable.is_empty() && g.as_ref().is_some_and(|(_, g)| g.passed()),
+                "duration": d.trajectory().map(|t| t.duration()),
+                "issues": d.issues.iter().map(|x| x.to_string()).collect::<Vec<_>>(),
+                "failures": match g {
+                    Some((_, g)) => d
+                        .unreachable
+                        .iter()
+                        .map(|x| format!("{x}: the flight cannot reach it"))
+                        .chain(g.describe().lines().map(String::from))
+                        .collect::<Vec<_>>(),
+                    None => d.problems(),
+                },
+                "report": d.result.as_ref().ok().map(|r| &r.report),
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "passed": c.passed(),
+        "drones": drones,
+        "separation": c.plan.separation,
+    })
+}
+
+pub fn run(what: ShowCommand) -> Result<ExitCode> {
+    match what {
+        ShowCommand::Check { show, report, overwrite, vehicle } => {
+            if let Some(r) = &report
+                && r.exists()
+                && !overwrite
+            {
+                return Err(aerodm::io::FileError::Exists { path: r.clone() }.into());
+            }
+            let c = check(&show, &vehicle)?;
+            print(&c);
+            if let Some(r) = &report {
+                aerodm::io::write_json(r, &report_json(&c), overwrite)?;
+            }
+            Ok(if c.passed() { ExitCode::SUCCESS } else { ExitCode::from(2) })
+        }
+        ShowCommand::Export { show, out, rate, tolerance, max_piece_duration, overwrite, force, vehicle } => {
+            let options = aerodm::export::Options { rate_hz: rate, tolerance, max_piece_duration };
+            // Before any planning: existing files are not replaced unless asked.
+            if !overwrite {
+                let doc = Show::load(&show, &Library::builtin()?)?;
+                let names: Vec<&str> = doc.drones.iter().map(|d| d.name.as_str()).collect();
+                let files = aerodm::show::export::files(&out, &aerodm::show::export::stems(&names));
+                if let Some(p) = files.iter().find(|p| p.exists()) {
+                    return Err(aerodm::io::FileError::Exists { path: p.clone() }.into());
+                }
+            }
+            let c = check(&show, &vehicle)?;
+            print(&c);
+            if !c.passed() && !force {
+                eprintln!("{} not written: the show fails its check (pass --force to write it anyway)", out.display());
+                return Ok(ExitCode::from(2));
+            }
+            let mut drones = Vec::new();
+            for ((d, g), sd) in c.plan.drones.iter().zip(&c.gates).zip(&c.show.drones) {
+                let Some((file, _)) = g else {
+                    anyhow::bail!("{}: drone {:?} has no flight to export", show.display(), d.name);
+                };
+                drones.push(aerodm::show::export::DroneExport {
+                    name: d.name.clone(),
+                    colour: sd.colour,
+                    file: file.clone(),
+                });
+            }
+            let title = if c.show.name.is_empty() {
+                format!("aerodm {}", env!("CARGO_PKG_VERSION"))
+            } else {
+                c.show.name.clone()
+            };
+            let w =
+                aerodm::show::export::export_show(&drones, &title, c.plan.separation.limit, &out, &options, overwrite)?;
+            for f in &w.files {
+                eprintln!("→ {}", f.display());
+            }
+            for n in &w.notes {
+                eprintln!("note: {n}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
