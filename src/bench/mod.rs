@@ -16,6 +16,7 @@ pub mod corridor;
 pub mod edit;
 pub mod model;
 pub mod sampling;
+pub mod show;
 
 /// The example problems shipped in `assets/problems/`, embedded so the binary runs anywhere.
 pub const EXAMPLE_PROBLEMS: [(&str, &str); 3] = [

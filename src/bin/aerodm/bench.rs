@@ -52,6 +52,16 @@ pub enum BenchCommand {
         #[arg(short, long, default_value = "reports/bench_edit.json")]
         output: PathBuf,
     },
+    /// A show of N drones (a leader and N − 1 offset copies on a lattice 4 m across and 5 m up):
+    /// every drone planned in its own place and the separation of every pair checked, at each N.
+    Show {
+        /// The leader's routine.
+        #[arg(long, default_value = "assets/routines/field5.json")]
+        routine: PathBuf,
+        /// Show sizes.
+        #[arg(long, value_delimiter = ',', default_value = "2,5,10,25")]
+        drones: Vec<usize>,
+    },
     /// FIRI per polytope (random points as GCOPTER measures it, and in each venue) and the
     /// corridor of each example maneuver placed in each venue.
     Corridor {
@@ -200,6 +210,34 @@ pub fn run(what: BenchCommand) -> Result<ExitCode> {
             };
             let r = aerodm::bench::model::run(&o)?;
             eprintln!("{}", aerodm::bench::model::table(&r));
+            serde_json::to_value(&r)?
+        }
+        BenchCommand::Show { routine, drones } => {
+            if drones.is_empty() || drones.iter().any(|&n| n == 0 || n > aerodm::show::MAX_DRONES) {
+                bail!("--drones: expected show sizes from 1 to {}, got {drones:?}", aerodm::show::MAX_DRONES);
+            }
+            let library = aerodm::maneuver::Library::builtin()?;
+            let leader = aerodm::routine::Routine::load(&routine, &library)?;
+            let dir = routine.parent().unwrap_or(Path::new("."));
+            let world = crate::load_world(&leader.scene_path(dir))?;
+            let r = aerodm::bench::show::bench_show(&leader, &world, &drones);
+            for t in &r {
+                eprintln!(
+                    "{:>3} drones: plan {:7.1} s ({:.2} s/drone, {} passed), separation {:8.4} s ({} pairs × {} steps, {:.1e} pair-steps/s), closest {:.2} m, {} violations, tracks {:.1} MB, peak RSS {:.0} MB",
+                    t.drones,
+                    t.plan_seconds,
+                    t.plan_seconds_per_drone,
+                    t.passed,
+                    t.separation_seconds,
+                    t.pairs,
+                    t.steps,
+                    t.pair_steps_per_second,
+                    t.closest,
+                    t.violations,
+                    t.track_mb,
+                    t.peak_rss_mb
+                );
+            }
             serde_json::to_value(&r)?
         }
         BenchCommand::Corridor { scenes, polytopes } => {
