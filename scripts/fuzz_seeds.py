@@ -109,10 +109,11 @@ def main():
     put("settings", "train.json", json.dumps(cfg))
     # Routines, scenes, problems, maneuvers.
     for d, target in [("tests/data/routines", "routine"), ("assets/routines", "routine"), ("scenes", "scene"),
-                      ("assets/problems", "problem"), ("assets/maneuvers", "settings")]:
+                      ("assets/problems", "problem"), ("assets/maneuvers", "settings"), ("assets/shows", "show")]:
         for f in sorted(os.listdir(os.path.join(ROOT, d))):
             if f.endswith(".json"):
                 copy(target, os.path.join(d, f))
+    copy("show", "assets/routines/room5.json")  # a routine file opens as a one-drone show
     copy("settings", "assets/train/small.json")
     for name, text in [("empty.json", "{}"), ("vehicle.json", '{"mass": 1.0, "v_max": 8.0}'),
                        ("sim.json", '{"dt": 0.001, "k_p": 6.0}'), ("post.json", '{"alpha_deg": 30.0}'),

@@ -48,11 +48,13 @@ pub enum Kind {
     SdfCache,
     /// The editor's recent-files list and recovery copy (each input is read as both).
     EditorState,
+    /// A show file (or a routine file, which opens as a one-drone show).
+    Show,
 }
 
 impl Kind {
     /// Every kind.
-    pub const ALL: [Kind; 14] = [
+    pub const ALL: [Kind; 15] = [
         Kind::Routine,
         Kind::Scene,
         Kind::Mesh,
@@ -67,6 +69,7 @@ impl Kind {
         Kind::Checkpoint,
         Kind::SdfCache,
         Kind::EditorState,
+        Kind::Show,
     ];
 
     /// The fuzz target's (and the corpus folder's) name.
@@ -86,6 +89,7 @@ impl Kind {
             Kind::Checkpoint => "checkpoint",
             Kind::SdfCache => "sdf_cache",
             Kind::EditorState => "editor_state",
+            Kind::Show => "show",
         }
     }
 
@@ -152,6 +156,7 @@ pub fn drive_within(kind: Kind, bytes: &[u8], limit: Duration) -> Result<(), Str
     };
     match kind {
         Kind::Routine => routine(fx, &put("routine.json", bytes)?),
+        Kind::Show => show(fx, &put("show.json", bytes)?),
         Kind::Scene => {
             std::fs::copy(fx.root.join("tests/data/block.obj"), d.join("block.obj")).map_err(|e| e.to_string())?;
             scene(&put("scene.json", bytes)?)
@@ -220,6 +225,24 @@ fn routine(fx: &Fixtures, path: &Path) -> Result<(), String> {
     let back = Routine::load(&again, &fx.library).map_err(|e| format!("saved routine does not load: {e}"))?;
     if back != r {
         panic!("a routine changed on saving and reading back: {r:?} became {back:?}");
+    }
+    Ok(())
+}
+
+/// Loaded, every drone's routine resolved (copies of copies, mirrors, offsets) and judged in
+/// the room, then saved and read back unchanged.
+fn show(fx: &Fixtures, path: &Path) -> Result<(), String> {
+    use crate::routine::Reach;
+    use crate::show::Show;
+    let s = Show::load(path, &fx.library).map_err(|e| e.to_string())?;
+    for r in s.routines() {
+        let _ = r.issues(&fx.room, &Reach::default());
+    }
+    let again = path.with_extension("saved.json");
+    crate::io::write_json(&again, &s, true).map_err(|e| e.to_string())?;
+    let back = Show::load(&again, &fx.library).map_err(|e| format!("saved show does not load: {e}"))?;
+    if back != s {
+        panic!("a show changed on saving and reading back: {s:?} became {back:?}");
     }
     Ok(())
 }
