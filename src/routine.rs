@@ -670,6 +670,43 @@ impl Edit {
     }
 }
 
+/// An edit a [`History`] can undo, redo and merge.
+pub trait Undoable: Clone + std::fmt::Debug {
+    /// The document it changes.
+    type Doc;
+    /// Applies the edit, or says why it does not fit (the document is then unchanged).
+    fn apply_to(&self, doc: &mut Self::Doc) -> Result<(), EditError>;
+    /// The edit that undoes this one.
+    fn undo_edit(&self) -> Self;
+    /// Folds `next` (applied right after this one, in the same drag) into this one, if it is
+    /// the same change carried further; whether it did.
+    fn absorb(&mut self, next: &Self) -> bool;
+}
+
+impl Undoable for Edit {
+    type Doc = Routine;
+
+    fn apply_to(&self, doc: &mut Routine) -> Result<(), EditError> {
+        self.apply(doc)
+    }
+
+    fn undo_edit(&self) -> Edit {
+        self.inverse()
+    }
+
+    /// A target, the start, a hold or the start's delay changed again.
+    fn absorb(&mut self, next: &Edit) -> bool {
+        match (self, next) {
+            (Edit::SetTarget { index: a, to, .. }, Edit::SetTarget { index: b, to: new, .. }) if a == b => *to = *new,
+            (Edit::SetStart { to, .. }, Edit::SetStart { to: new, .. }) => *to = *new,
+            (Edit::SetHold { index: a, to, .. }, Edit::SetHold { index: b, to: new, .. }) if a == b => *to = *new,
+            (Edit::SetDelay { to, .. }, Edit::SetDelay { to: new, .. }) => *to = *new,
+            _ => return false,
+        }
+        true
+    }
+}
+
 /// The undo/redo stack of one document. Edits pushed with the same `merge` key one after
 /// another (the moves of one drag) become one undo step.
 ///
@@ -677,12 +714,12 @@ impl Edit {
 /// makes a new id; undo and redo return to the ids they left), so "unsaved" means "not the state
 /// that was saved" — not "a different number of edits from it", which a save, an undo and another
 /// edit would give back.
-#[derive(Debug, Clone, Default)]
-pub struct History {
+#[derive(Debug, Clone)]
+pub struct History<E: Undoable = Edit> {
     /// Applied steps: the edit, its merge key and the id of the state before it.
-    undo: Vec<(Edit, Option<u64>, u64)>,
+    undo: Vec<(E, Option<u64>, u64)>,
     /// Undone steps: the edit and the id of the state it leads back to.
-    redo: Vec<(Edit, u64)>,
+    redo: Vec<(E, u64)>,
     /// The id of the current state (0: as opened or created).
     state: u64,
     /// The last id handed out.
@@ -691,46 +728,36 @@ pub struct History {
     saved: u64,
 }
 
-impl History {
+impl<E: Undoable> Default for History<E> {
+    fn default() -> Self {
+        History { undo: Vec::new(), redo: Vec::new(), state: 0, last_id: 0, saved: 0 }
+    }
+}
+
+impl<E: Undoable> History<E> {
     /// Applies `edit` to `r` and records it. A `merge` key equal to the last edit's merges the
-    /// two into one step (only for a target, the start, a hold or the start's delay changed again).
-    pub fn apply(&mut self, r: &mut Routine, edit: Edit, merge: Option<u64>) -> Result<(), EditError> {
-        edit.apply(r)?;
+    /// two into one step where the edit can ([`Undoable::absorb`]: for a routine, a target,
+    /// the start, a hold or the start's delay changed again).
+    pub fn apply(&mut self, r: &mut E::Doc, edit: E, merge: Option<u64>) -> Result<(), EditError> {
+        edit.apply_to(r)?;
         self.redo.clear();
         let before = self.state;
         self.last_id += 1;
         self.state = self.last_id;
         if let (Some(key), Some((last, Some(k), _))) = (merge, self.undo.last_mut())
             && *k == key
+            && last.absorb(&edit)
         {
-            match (last, &edit) {
-                (Edit::SetTarget { index: a, to, .. }, Edit::SetTarget { index: b, to: new, .. }) if a == b => {
-                    *to = *new;
-                    return Ok(());
-                }
-                (Edit::SetStart { to, .. }, Edit::SetStart { to: new, .. }) => {
-                    *to = *new;
-                    return Ok(());
-                }
-                (Edit::SetHold { index: a, to, .. }, Edit::SetHold { index: b, to: new, .. }) if a == b => {
-                    *to = *new;
-                    return Ok(());
-                }
-                (Edit::SetDelay { to, .. }, Edit::SetDelay { to: new, .. }) => {
-                    *to = *new;
-                    return Ok(());
-                }
-                _ => {}
-            }
+            return Ok(());
         }
         self.undo.push((edit, merge, before));
         Ok(())
     }
 
     /// Undoes the last step; returns it (as applied before the undo) or `None` if there is none.
-    pub fn undo(&mut self, r: &mut Routine) -> Option<Edit> {
+    pub fn undo(&mut self, r: &mut E::Doc) -> Option<E> {
         let (edit, _, before) = self.undo.pop()?;
-        if edit.inverse().apply(r).is_err() {
+        if edit.undo_edit().apply_to(r).is_err() {
             return None;
         }
         self.redo.push((edit.clone(), self.state));
@@ -739,9 +766,9 @@ impl History {
     }
 
     /// Redoes the last undone step.
-    pub fn redo(&mut self, r: &mut Routine) -> Option<Edit> {
+    pub fn redo(&mut self, r: &mut E::Doc) -> Option<E> {
         let (edit, after) = self.redo.pop()?;
-        if edit.apply(r).is_err() {
+        if edit.apply_to(r).is_err() {
             return None;
         }
         self.undo.push((edit.clone(), None, self.state));

@@ -13,6 +13,7 @@
 //! A routine file opens as a one-drone show ([`Show::from_routine`]) and a one-drone show whose
 //! drone has its own routine turns back into that routine unchanged ([`Show::as_routine`]).
 
+pub mod edit;
 pub mod export;
 pub mod plan;
 pub mod separation;
