@@ -16,6 +16,10 @@ use crate::world::World;
 /// `format` of a routine file.
 pub const ROUTINE_FORMAT: &str = "aerodm.routine";
 
+/// `format` of a show file ([`crate::show`]: several drones; the editor's recovery copy holds
+/// either).
+pub const SHOW_FORMAT: &str = "aerodm.show";
+
 /// The maneuver name that lets the generator choose (no action condition).
 pub const ANY: &str = "any";
 
@@ -27,7 +31,7 @@ pub const ANY: &str = "any";
 pub struct SessionFiles {
     /// Recently opened routines, newest first.
     pub recent: Vec<PathBuf>,
-    /// A recovery copy to offer (a file that holds a routine), if any.
+    /// A recovery copy to offer (a file that holds a routine or a show), if any.
     pub recovery: Option<PathBuf>,
     /// What was set aside, and why.
     pub notes: Vec<String>,
@@ -48,9 +52,9 @@ impl SessionFiles {
             None => Vec::new(),
         };
         let recovery = recovery.filter(|p| p.exists()).and_then(|p| match read_json::<serde_json::Value>(&p) {
-            Ok(v) if v.get("format").and_then(|f| f.as_str()) == Some(ROUTINE_FORMAT) => Some(p),
+            Ok(v) if matches!(v.get("format").and_then(|f| f.as_str()), Some(ROUTINE_FORMAT | SHOW_FORMAT)) => Some(p),
             Ok(_) => {
-                notes.push(crate::io::set_aside(&p, "not a routine"));
+                notes.push(crate::io::set_aside(&p, "not a routine or a show"));
                 None
             }
             Err(e) => {

@@ -13,6 +13,7 @@ use bevy_egui::egui;
 use super::state::Doc;
 use crate::io::write_json;
 use crate::routine::Routine;
+use crate::show::Show;
 use crate::world::World;
 
 /// What the user asked for.
@@ -235,10 +236,10 @@ impl FileRequest {
                 ui.horizontal(|ui| {
                     if ui.button("Recover").clicked() {
                         self.recovery = None;
-                        match Routine::load(&rec, &doc.library) {
-                            Ok(r) => {
+                        match Show::load(&rec, &doc.library) {
+                            Ok(show) => {
                                 let world = doc.world.clone();
-                                doc.replace(r, None, world);
+                                doc.replace_show(show, None, world);
                             }
                             Err(e) => doc.message = Some(format!("could not recover: {e}")),
                         }
@@ -339,10 +340,12 @@ pub fn load_venue(routine: &Routine, path: &Path) -> (Arc<World>, Option<String>
     }
 }
 
-/// Opens a routine and its venue. A routine file that cannot be read leaves the document as it
-/// was (the error says why); a venue that cannot be loaded is reported ([`load_venue`]).
+/// Opens a show or a routine (a one-drone show) and its venue. A file that cannot be read
+/// leaves the document as it was (the error says why); a venue that cannot be loaded is
+/// reported ([`load_venue`]).
 pub fn open(path: &Path, doc: &mut Doc) -> Result<(), String> {
-    let r = Routine::load(path, &doc.library).map_err(|e| e.to_string())?;
+    let show = Show::load(path, &doc.library).map_err(|e| e.to_string())?;
+    let r = show.routine(0).ok_or_else(|| format!("{}: no drone with a routine", path.display()))?;
     let scene = r.scene_path(path.parent().unwrap_or(Path::new(".")));
     let (world, message) = if scene == r.scene_path(Path::new("."))
         && doc.world.scene.name == r.scene
@@ -352,7 +355,7 @@ pub fn open(path: &Path, doc: &mut Doc) -> Result<(), String> {
     } else {
         load_venue(&r, path)
     };
-    doc.replace(r, Some(path.to_path_buf()), world);
+    doc.replace_show(show, Some(path.to_path_buf()), world);
     doc.message = message;
     Ok(())
 }
@@ -363,7 +366,7 @@ fn save(doc: &mut Doc, files: &mut FileRequest) -> bool {
         files.ask_path(FileAction::SaveAs, doc);
         return false;
     };
-    match write_json(&path, &doc.routine, true) {
+    match doc.show.save(&path, true) {
         Ok(()) => {
             doc.history.mark_saved();
             files.remember(&path);
@@ -407,7 +410,7 @@ pub fn file_system(
         files.autosaved = doc.revision;
         if let (Some(p), Some(dir)) = (recovery_path(), config_dir()) {
             let _ = std::fs::create_dir_all(dir);
-            let _ = write_json(&p, &doc.routine, true);
+            let _ = doc.show.save(&p, true);
         }
     }
     if files.quit {
@@ -429,6 +432,53 @@ mod tests {
         r.name = "mine".into();
         r.primitives.push(crate::routine::Primitive::new([5.0, 0.0, 1.5], "barrel_roll"));
         Doc::new(r, None, Arc::new(world), Arc::new(library), Quadrotor::default())
+    }
+
+    #[test]
+    fn a_show_is_edited_undone_saved_and_opened_whole_and_a_routine_stays_a_routine() {
+        use crate::show::edit::ShowEdit;
+        use crate::show::{Colour, Copy, Drone};
+        let dir = tempfile::tempdir().unwrap();
+        let mut d = doc();
+        // A one-drone show saves as the routine file it is.
+        let single = dir.path().join("single.json");
+        d.path = Some(single.clone());
+        assert!(save(&mut d, &mut FileRequest::default()));
+        let text = std::fs::read_to_string(&single).unwrap();
+        assert!(text.contains("\"aerodm.routine\"") && !text.contains("drones"), "{text}");
+        // A mirrored copy: planned from its own routine, edits of it refused, the leader's
+        // edits carried to it, all one history.
+        let wing = Drone {
+            name: "wing".into(),
+            colour: Colour::palette(1),
+            routine: None,
+            copy: Some(Copy { of: "drone 1".into(), offset: [0.0, 0.0, 0.5], mirror: None, delay: 1.0 }),
+        };
+        d.show_edit(ShowEdit::Insert { index: 1, drone: wing }, None);
+        d.select(1);
+        assert_eq!(d.routine.primitives[0].target, [5.0, 0.0, 2.0]);
+        assert_eq!(d.routine.start.delay, 1.0);
+        let before = d.show.clone();
+        d.edit(crate::routine::Edit::SetHold { index: 0, from: 0.0, to: 1.0 }, None);
+        assert!(d.message.take().unwrap().contains("is a copy of"));
+        assert_eq!(d.show, before);
+        d.select(0);
+        d.edit(crate::routine::Edit::SetTarget { index: 0, from: [5.0, 0.0, 1.5], to: [6.0, 0.0, 1.5] }, None);
+        assert_eq!(d.show.routine(1).unwrap().primitives[0].target, [6.0, 0.0, 2.0]);
+        d.undo();
+        assert_eq!(d.show, before);
+        d.redo();
+        // Saved as a show and opened again whole.
+        let path = dir.path().join("show.json");
+        d.path = Some(path.clone());
+        assert!(save(&mut d, &mut FileRequest::default()));
+        assert!(!d.history.dirty());
+        let saved = d.show.clone();
+        let mut e = doc();
+        open(&path, &mut e).unwrap();
+        assert_eq!(e.show, saved);
+        assert_eq!(e.drone, 0);
+        assert!(std::fs::read_to_string(&path).unwrap().contains("\"aerodm.show\""));
     }
 
     #[test]

@@ -226,12 +226,13 @@ fn initial_doc(routine: Option<&Path>, scene: &str, quad: Quadrotor) -> Result<D
     let library = Arc::new(Library::builtin()?);
     match routine {
         Some(p) => {
-            let r = Routine::load(p, &library)?;
+            let show = crate::show::Show::load(p, &library)?;
+            let r = show.routine(0).with_context(|| format!("{}: no drone with a routine", p.display()))?;
             let (world, message) = files::load_venue(&r, p);
             if let Some(m) = &message {
                 eprintln!("warning: {m}");
             }
-            let mut doc = Doc::new(r, Some(p.to_path_buf()), world, library, quad);
+            let mut doc = Doc::with_show(show, Some(p.to_path_buf()), world, library, quad);
             doc.message = message;
             Ok(doc)
         }
@@ -378,14 +379,14 @@ fn capture_when_ready(
 /// every render pipeline is compiled.
 pub fn render(opts: &RenderOptions) -> Result<image::RgbaImage> {
     let library = Library::builtin()?;
-    let mut routine = Routine::load(&opts.routine, &library)?;
+    let mut show = crate::show::Show::load(&opts.routine, &library)?;
     if let Some(s) = &opts.scene {
-        routine.scene = s.clone();
+        show.scene = s.clone();
     }
     let dir = opts.routine.parent().unwrap_or(Path::new(".")).to_path_buf();
-    let world =
-        World::load(&routine.scene_path(&dir)).with_context(|| format!("{}: `scene`", opts.routine.display()))?;
-    let doc = Doc::new(routine, Some(opts.routine.clone()), Arc::new(world), Arc::new(library), Quadrotor::default());
+    let world = World::load(&show.scene_path(&dir)).with_context(|| format!("{}: `scene`", opts.routine.display()))?;
+    let doc =
+        Doc::with_show(show, Some(opts.routine.clone()), Arc::new(world), Arc::new(library), Quadrotor::default());
     let (w, h) = opts.size;
     if !(16..=8192).contains(&w) || !(16..=8192).contains(&h) {
         bail!("--size: expected WxH between 16 and 8192 pixels, got {w}x{h}");

@@ -17,15 +17,30 @@ use crate::plan::generate::GenerateSettings;
 use crate::plan::live::{Job, News, PREVIEW_BATCH, Update, Worker};
 use crate::plan::preview::{PreviewSettings, PrimitivePlan};
 use crate::routine::{Edit, History, Issue, Reach, Routine};
+use crate::show::Show;
+use crate::show::edit::ShowEdit;
+
+/// Drone `i`'s routine as the editor shows it (named as the show, which an [`Edit::Rename`]
+/// renames).
+fn selected_routine(show: &Show, i: usize) -> Routine {
+    let mut r = show.routine(i).or_else(|| show.routine(0)).expect("a show has a drone with a routine");
+    r.name = show.name.clone();
+    r
+}
 use crate::world::World;
 
-/// The open document.
+/// The open document: a show of one or more drones, the selected drone's routine beside it.
 #[derive(Resource)]
 pub struct Doc {
-    /// The routine.
+    /// The show (a routine file opens as a one-drone show and is saved back as a routine).
+    pub show: Show,
+    /// The selected drone (the one edited, planned live and plotted).
+    pub drone: usize,
+    /// The selected drone's routine (a copy's as its copy makes it): kept in step with the
+    /// show by every change; edits go through [`Doc::edit`].
     pub routine: Routine,
-    /// Its undo/redo stack.
-    pub history: History,
+    /// The show's undo/redo stack.
+    pub history: History<ShowEdit>,
     /// Where it is saved (`None`: never saved).
     pub path: Option<PathBuf>,
     /// The venue.
@@ -45,7 +60,7 @@ pub struct Doc {
 }
 
 impl Doc {
-    /// A document over `routine` in `world`.
+    /// A document over `routine` (a one-drone show) in `world`.
     pub fn new(
         routine: Routine,
         path: Option<PathBuf>,
@@ -53,7 +68,21 @@ impl Doc {
         library: Arc<Library>,
         quad: Quadrotor,
     ) -> Self {
+        Doc::with_show(Show::from_routine(routine), path, world, library, quad)
+    }
+
+    /// A document over `show` in `world`, its first drone selected.
+    pub fn with_show(
+        show: Show,
+        path: Option<PathBuf>,
+        world: Arc<World>,
+        library: Arc<Library>,
+        quad: Quadrotor,
+    ) -> Self {
+        let routine = selected_routine(&show, 0);
         let mut d = Doc {
+            show,
+            drone: 0,
             routine,
             history: History::default(),
             path,
@@ -70,6 +99,8 @@ impl Doc {
     }
 
     fn refresh(&mut self) {
+        self.drone = self.drone.min(self.show.drones.len().saturating_sub(1));
+        self.routine = selected_routine(&self.show, self.drone);
         self.issues = self.routine.issues(&self.world, &Reach::default());
         self.revision += 1;
     }
@@ -81,30 +112,64 @@ impl Doc {
         self.dirty_from = Some(self.dirty_from.map_or(from, |d| d.min(from)));
     }
 
-    /// Applies an edit through the history (`merge`: the drag it belongs to).
+    /// What a show edit invalidates of the selected drone's plan.
+    fn invalidate_for(&mut self, e: &ShowEdit) {
+        match e {
+            ShowEdit::Routine { drone, edit } if *drone == self.drone => self.invalidate(edit.first_affected()),
+            ShowEdit::Routine { edit: crate::routine::Edit::Rename { .. }, .. } => {}
+            e => match e.affected(&self.show) {
+                Some(v) if !v.contains(&self.drone) => {}
+                _ => self.invalidate(0),
+            },
+        }
+    }
+
+    /// Applies an edit of the selected drone's routine through the history (`merge`: the drag
+    /// it belongs to). A copy has no routine of its own to edit: the message says so.
     pub fn edit(&mut self, edit: Edit, merge: Option<u64>) {
-        let from = edit.first_affected();
-        match self.history.apply(&mut self.routine, edit, merge) {
+        let d = &self.show.drones[self.drone];
+        if let Some(c) = &d.copy {
+            self.message = Some(format!(
+                "{:?} is a copy of {:?}: edit {:?}, or make {:?} a routine of its own",
+                d.name, c.of, c.of, d.name
+            ));
+            return;
+        }
+        self.show_edit(ShowEdit::Routine { drone: self.drone, edit }, merge);
+    }
+
+    /// Applies an edit of the show through the history.
+    pub fn show_edit(&mut self, edit: ShowEdit, merge: Option<u64>) {
+        match self.history.apply(&mut self.show, edit.clone(), merge) {
             Ok(()) => {
-                self.invalidate(from);
+                self.invalidate_for(&edit);
                 self.refresh();
             }
             Err(e) => self.message = Some(e.to_string()),
         }
     }
 
+    /// Selects drone `i` (its routine is planned live and plotted).
+    pub fn select(&mut self, i: usize) {
+        if i < self.show.drones.len() && i != self.drone {
+            self.drone = i;
+            self.invalidate(0);
+            self.refresh();
+        }
+    }
+
     /// Undoes the last step.
     pub fn undo(&mut self) {
-        if let Some(e) = self.history.undo(&mut self.routine) {
-            self.invalidate(e.first_affected());
+        if let Some(e) = self.history.undo(&mut self.show) {
+            self.invalidate_for(&e);
             self.refresh();
         }
     }
 
     /// Redoes the last undone step.
     pub fn redo(&mut self) {
-        if let Some(e) = self.history.redo(&mut self.routine) {
-            self.invalidate(e.first_affected());
+        if let Some(e) = self.history.redo(&mut self.show) {
+            self.invalidate_for(&e);
             self.refresh();
         }
     }
@@ -115,9 +180,15 @@ impl Doc {
         self.revision += 1;
     }
 
-    /// Replaces the whole document (new / open).
+    /// Replaces the whole document (new / open) with a one-drone show of `routine`.
     pub fn replace(&mut self, routine: Routine, path: Option<PathBuf>, world: Arc<World>) {
-        self.routine = routine;
+        self.replace_show(Show::from_routine(routine), path, world);
+    }
+
+    /// Replaces the whole document (new / open).
+    pub fn replace_show(&mut self, show: Show, path: Option<PathBuf>, world: Arc<World>) {
+        self.show = show;
+        self.drone = 0;
         self.path = path;
         self.world = world;
         self.history.clear();

@@ -1183,7 +1183,9 @@ mod tests {
     #[test]
     fn a_hold_and_the_start_delay_are_typed_in_the_panel_and_undone_like_any_edit() {
         let mut st = state(&[[4.0, 0.0, 2.0], [8.0, 0.0, 2.0]]);
-        st.doc.routine.start.delay = 0.5;
+        let (mut r, world) = (st.doc.routine.clone(), st.doc.world.clone());
+        r.start.delay = 0.5;
+        st.doc.replace(r, None, world);
         st.sel.primitive = Some(0);
         let mut h = harness(st);
         h.run();

@@ -27,8 +27,7 @@ use crate::io::read_json;
 use crate::maneuver::Library;
 use crate::routine::{End, MAX_HOLD, Primitive, ROUTINE_FORMAT, Routine, RoutineError, Start, valid_hold};
 
-/// `format` of a show file.
-pub const SHOW_FORMAT: &str = "aerodm.show";
+pub use crate::routine::SHOW_FORMAT;
 
 /// The default minimum distance (m) between two drones' centres beyond their two radii.
 pub const DEFAULT_SEPARATION: f64 = 1.0;
@@ -271,6 +270,16 @@ impl Show {
             end: f.end,
             export: self.routine_export.clone(),
         })
+    }
+
+    /// Writes the show to `path` (atomically): as a routine file when it is one
+    /// ([`Show::as_routine`]: one drone with a routine of its own and nothing else a routine
+    /// file cannot hold), so that a routine opened as a show is saved back as a routine.
+    pub fn save(&self, path: &Path, overwrite: bool) -> Result<(), crate::io::FileError> {
+        match self.as_routine() {
+            Some(r) => crate::io::write_json(path, &r, overwrite),
+            None => crate::io::write_json(path, self, overwrite),
+        }
     }
 
     /// Reads a show file, or a routine file as a one-drone show, and validates it.
