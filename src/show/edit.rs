@@ -38,9 +38,9 @@ pub enum ShowEdit {
         /// Which drone.
         index: usize,
         /// Before.
-        from: Drone,
+        from: Box<Drone>,
         /// After.
-        to: Drone,
+        to: Box<Drone>,
     },
     /// A drone renamed, and the copies that follow it with it.
     Rename {
@@ -148,7 +148,7 @@ impl ShowEdit {
                     return fail("a drone is renamed with ShowEdit::Rename".into());
                 }
                 let mut next = show.clone();
-                next.drones[*index] = to.clone();
+                next.drones[*index] = (**to).clone();
                 if let Err(reason) = next.check_drones() {
                     return fail(reason);
                 }
@@ -294,7 +294,7 @@ mod tests {
                 drone: 0,
                 edit: Edit::Insert { index: 1, primitive: Primitive::new([12.0, 6.5, 2.0], "barrel_roll") },
             },
-            ShowEdit::Set { index: 1, from: wing("drone 1", "wing"), to: moved.clone() },
+            ShowEdit::Set { index: 1, from: Box::new(wing("drone 1", "wing")), to: Box::new(moved.clone()) },
             ShowEdit::Insert { index: 2, drone: wing("wing", "tail") },
             ShowEdit::Rename { index: 0, from: "drone 1".into(), to: "lead".into() },
             ShowEdit::SetSeparation { from: 1.0, to: 2.0 },
@@ -331,7 +331,7 @@ mod tests {
             ShowEdit::Remove { index: 0, drone: s.drones[0].clone() },
             ShowEdit::Insert { index: 2, drone: wing("nobody", "x") },
             ShowEdit::Insert { index: 2, drone: wing("drone 1", "wing") },
-            ShowEdit::Set { index: 0, from: s.drones[0].clone(), to: wing("wing", "drone 1") },
+            ShowEdit::Set { index: 0, from: Box::new(s.drones[0].clone()), to: Box::new(wing("wing", "drone 1")) },
             ShowEdit::Rename { index: 1, from: "wing".into(), to: "drone 1".into() },
             ShowEdit::Routine { drone: 1, edit: Edit::SetDelay { from: 0.0, to: 1.0 } },
             ShowEdit::SetSeparation { from: 1.0, to: f64::NAN },
@@ -355,7 +355,7 @@ mod tests {
             let from = s.drones[1].clone();
             let mut to = from.clone();
             to.copy.as_mut().unwrap().offset[1] = -3.0 - 0.1 * k as f64;
-            h.apply(&mut s, ShowEdit::Set { index: 1, from, to }, Some(7)).unwrap();
+            h.apply(&mut s, ShowEdit::Set { index: 1, from: Box::new(from), to: Box::new(to) }, Some(7)).unwrap();
         }
         assert!((s.drones[1].copy.as_ref().unwrap().offset[1] + 4.0).abs() < 1e-12);
         h.undo(&mut s).unwrap();
