@@ -26,15 +26,8 @@ pub struct ExportArgs {
     /// The file to write.
     #[arg(short, long)]
     output: PathBuf,
-    /// Full-state CSV sample rate (Hz).
-    #[arg(long, default_value_t = 100.0)]
-    rate: f64,
-    /// Skybrush Bézier fit tolerance (m).
-    #[arg(long, default_value_t = 0.001)]
-    tolerance: f64,
-    /// Crazyflie: split pieces longer than this (s).
-    #[arg(long, default_value_t = 60.0)]
-    max_piece_duration: f64,
+    #[command(flatten)]
+    writers: WriterArgs,
     /// Replace an existing file.
     #[arg(long)]
     overwrite: bool,
@@ -50,6 +43,31 @@ pub struct ExportArgs {
     generation: GenerateOptions,
     #[command(flatten)]
     vehicle: VehicleArgs,
+}
+
+/// How the writers write (shared by `aerodm export` and `aerodm show export`).
+#[derive(Args)]
+pub struct WriterArgs {
+    /// Full-state CSV sample rate (Hz).
+    #[arg(long, default_value_t = 100.0)]
+    rate: f64,
+    /// Skybrush Bézier fit tolerance (m).
+    #[arg(long, default_value_t = 0.001)]
+    tolerance: f64,
+    /// Crazyflie: split pieces longer than this (s).
+    #[arg(long, default_value_t = 60.0)]
+    max_piece_duration: f64,
+}
+
+impl WriterArgs {
+    /// The writers' options.
+    pub fn options(&self) -> aerodm::export::Options {
+        aerodm::export::Options {
+            rate_hz: self.rate,
+            tolerance: self.tolerance,
+            max_piece_duration: self.max_piece_duration,
+        }
+    }
 }
 
 /// What the input file is, from its `format` field.
@@ -157,8 +175,7 @@ pub fn run(a: &ExportArgs) -> Result<ExitCode> {
         }
         eprintln!("--force: writing it anyway");
     }
-    let options =
-        aerodm::export::Options { rate_hz: a.rate, tolerance: a.tolerance, max_piece_duration: a.max_piece_duration };
+    let options = a.writers.options();
     let summary =
         aerodm::export::export(&file, &a.input.display().to_string(), a.format, &a.output, &options, a.overwrite)?;
     eprintln!("{}: {} items, max position error {:.2e} m", a.output.display(), summary.items, summary.max_error);

@@ -42,15 +42,8 @@ pub enum ShowCommand {
         /// The folder to write into (made if missing).
         #[arg(short, long)]
         out: PathBuf,
-        /// Full-state CSV sample rate (Hz).
-        #[arg(long, default_value_t = 100.0)]
-        rate: f64,
-        /// Skybrush Bézier fit tolerance (m).
-        #[arg(long, default_value_t = 0.001)]
-        tolerance: f64,
-        /// Crazyflie: split pieces longer than this (s).
-        #[arg(long, default_value_t = 60.0)]
-        max_piece_duration: f64,
+        #[command(flatten)]
+        writers: crate::export::WriterArgs,
         /// Replace existing files.
         #[arg(long)]
         overwrite: bool,
@@ -259,8 +252,8 @@ pub fn run(what: ShowCommand) -> Result<ExitCode> {
             }
             Ok(if c.passed() { ExitCode::SUCCESS } else { ExitCode::from(2) })
         }
-        ShowCommand::Export { show, out, rate, tolerance, max_piece_duration, overwrite, force, vehicle } => {
-            let options = aerodm::export::Options { rate_hz: rate, tolerance, max_piece_duration };
+        ShowCommand::Export { show, out, writers, overwrite, force, vehicle } => {
+            let options = writers.options();
             // Before any planning: existing files are not replaced unless asked.
             if !overwrite {
                 let doc = Show::load(&show, &Library::builtin()?)?;
