@@ -6,7 +6,7 @@
 //! is refused and changes nothing.
 
 use super::{Drone, Flight, MAX_DRONES, Show};
-use crate::routine::{Edit, EditError, ROUTINE_FORMAT, Routine, Undoable};
+use crate::routine::{Edit, EditError, MAX_HOLD, ROUTINE_FORMAT, Routine, Undoable, valid_hold};
 
 /// One change of a show.
 #[derive(Debug, Clone, PartialEq)]
@@ -230,8 +230,9 @@ impl Show {
         out
     }
 
-    /// What makes the drones invalid as a set (names, kinds, copies' leaders and loops), if
-    /// anything: the checks [`Show::validate`] makes of them, without a file to name.
+    /// What makes the drones invalid as a set (names, kinds, copies' leaders and loops, their
+    /// offsets, planes and delays), if anything: the checks [`Show::validate`] makes of them,
+    /// without a file to name — so that an edited show always saves as a file that opens.
     pub fn check_drones(&self) -> Result<(), String> {
         for (i, d) in self.drones.iter().enumerate() {
             if d.name.trim().is_empty() || d.name.len() > 64 || d.name.chars().any(|c| c.is_control()) {
@@ -252,6 +253,19 @@ impl Show {
         }
         for i in 0..self.drones.len() {
             self.leaders(i).map_err(|chain| format!("{:?}: {chain}", self.drones[i].name))?;
+        }
+        for (i, d) in self.drones.iter().enumerate() {
+            let Some(c) = &d.copy else { continue };
+            let name = &d.name;
+            if let Some((field, expected, got)) = c.problem() {
+                return Err(format!("{name:?}: `{field}`: expected {expected}, got {got}"));
+            }
+            let delay = self.routine(i).map_or(f64::NAN, |r| r.start.delay);
+            if !valid_hold(delay) {
+                return Err(format!(
+                    "{name:?}: a start delay of at most {MAX_HOLD} s with its leaders', got {delay} s"
+                ));
+            }
         }
         Ok(())
     }
@@ -327,6 +341,14 @@ mod tests {
         let mut s = show();
         ShowEdit::Insert { index: 1, drone: wing("drone 1", "wing") }.apply(&mut s).unwrap();
         let before = s.clone();
+        // Numbers a file could not hold: an offset past any venue, a delay past the longest
+        // hold, a mirror plane with no normal.
+        let mut far = s.drones[1].clone();
+        far.copy.as_mut().unwrap().offset[0] = 1e300;
+        let mut late = s.drones[1].clone();
+        late.copy.as_mut().unwrap().delay = MAX_HOLD + 1.0;
+        let mut flat_mirror = wing("drone 1", "m");
+        flat_mirror.copy.as_mut().unwrap().mirror = Some(crate::show::Plane { point: [0.0; 3], normal: [0.0; 3] });
         let refused = [
             ShowEdit::Remove { index: 0, drone: s.drones[0].clone() },
             ShowEdit::Insert { index: 2, drone: wing("nobody", "x") },
@@ -335,6 +357,9 @@ mod tests {
             ShowEdit::Rename { index: 1, from: "wing".into(), to: "drone 1".into() },
             ShowEdit::Routine { drone: 1, edit: Edit::SetDelay { from: 0.0, to: 1.0 } },
             ShowEdit::SetSeparation { from: 1.0, to: f64::NAN },
+            ShowEdit::Set { index: 1, from: Box::new(s.drones[1].clone()), to: Box::new(far.clone()) },
+            ShowEdit::Set { index: 1, from: Box::new(s.drones[1].clone()), to: Box::new(late.clone()) },
+            ShowEdit::Insert { index: 2, drone: flat_mirror.clone() },
         ];
         for e in refused {
             assert!(e.apply(&mut s).is_err(), "{e:?} applied");

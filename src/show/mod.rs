@@ -167,6 +167,30 @@ pub struct Copy {
     pub delay: f64,
 }
 
+impl Copy {
+    /// What is wrong with the copy's numbers, if anything: `(field, expected, got)`.
+    pub fn problem(&self) -> Option<(&'static str, String, String)> {
+        if !self.offset.iter().all(|v| v.is_finite() && v.abs() <= MAX_OFFSET) {
+            let expected = format!("three finite numbers within ±{MAX_OFFSET} m");
+            return Some(("offset", expected, format!("{:?}", self.offset)));
+        }
+        if let Some(m) = &self.mirror {
+            if !m.point.iter().all(|v| v.is_finite() && v.abs() <= MAX_OFFSET) {
+                return Some(("mirror.point", "three finite numbers (m)".into(), format!("{:?}", m.point)));
+            }
+            let n = Vector3::from(m.normal);
+            if !(n.iter().all(|v| v.is_finite()) && n.norm() > 1e-9 && n.norm() < 1e9) {
+                let expected = "a direction (three finite numbers, not all zero)".to_string();
+                return Some(("mirror.normal", expected, format!("{:?}", m.normal)));
+            }
+        }
+        if !valid_hold(self.delay) {
+            return Some(("delay", format!("a time from 0 to {MAX_HOLD} s"), self.delay.to_string()));
+        }
+        None
+    }
+}
+
 fn is_zero3(v: &[f64; 3]) -> bool {
     *v == [0.0; 3]
 }
@@ -342,36 +366,8 @@ impl Show {
                         let names: Vec<_> = self.drones.iter().map(|o| format!("{:?}", o.name)).collect();
                         return bad(field("copy.of"), &format!("one of {}", names.join(", ")), format!("{:?}", c.of));
                     }
-                    if !c.offset.iter().all(|v| v.is_finite() && v.abs() <= MAX_OFFSET) {
-                        return bad(
-                            field("copy.offset"),
-                            &format!("three finite numbers within ±{MAX_OFFSET} m"),
-                            format!("{:?}", c.offset),
-                        );
-                    }
-                    if let Some(m) = &c.mirror {
-                        if !m.point.iter().all(|v| v.is_finite() && v.abs() <= MAX_OFFSET) {
-                            return bad(
-                                field("copy.mirror.point"),
-                                "three finite numbers (m)",
-                                format!("{:?}", m.point),
-                            );
-                        }
-                        let n = Vector3::from(m.normal);
-                        if !(n.iter().all(|v| v.is_finite()) && n.norm() > 1e-9 && n.norm() < 1e9) {
-                            return bad(
-                                field("copy.mirror.normal"),
-                                "a direction (three finite numbers, not all zero)",
-                                format!("{:?}", m.normal),
-                            );
-                        }
-                    }
-                    if !valid_hold(c.delay) {
-                        return bad(
-                            field("copy.delay"),
-                            &format!("a time from 0 to {MAX_HOLD} s"),
-                            c.delay.to_string(),
-                        );
+                    if let Some((f, expected, got)) = c.problem() {
+                        return bad(field(&format!("copy.{f}")), &expected, got);
                     }
                 }
                 (r, c) => {
