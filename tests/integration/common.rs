@@ -66,6 +66,18 @@ pub fn tiny_train_command(
     args
 }
 
+/// The chunk files of a dataset folder, sorted.
+pub fn chunk_names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".safetensors"))
+        .collect();
+    v.sort();
+    v
+}
+
 pub fn data(n: usize) -> TrainData {
     let r = sample_records(n);
     let norm = Normalizer::fit(&r);

@@ -143,16 +143,7 @@ fn dataset_generation_on_a_full_disk_stops_cleanly_and_resumes_to_the_uninterrup
     };
     let reference = home.path().join("reference");
     ok(&generate(&reference));
-    let chunks = |d: &Path| -> Vec<String> {
-        let mut v: Vec<String> = std::fs::read_dir(d)
-            .unwrap()
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.ends_with(".safetensors"))
-            .collect();
-        v.sort();
-        v
-    };
+    let chunks = crate::common::chunk_names;
     let want = chunks(&reference);
     assert!(want.len() >= 2, "the test needs a dataset of several chunks: {want:?}");
     let records = |p: &Path| read_chunk(p).unwrap().0;

@@ -290,16 +290,7 @@ fn kill_dataset_generation() {
     };
     let reference = dir.path().join("reference");
     let full = finish(generate(&reference));
-    let names = |d: &Path| -> Vec<String> {
-        let mut v: Vec<_> = std::fs::read_dir(d)
-            .unwrap()
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.ends_with(".safetensors"))
-            .collect();
-        v.sort();
-        v
-    };
+    let names = crate::common::chunk_names;
     let want = names(&reference);
     let content: std::collections::HashMap<String, _> =
         want.iter().map(|n| (n.clone(), chunk_content(&reference.join(n)))).collect();

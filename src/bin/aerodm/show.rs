@@ -74,10 +74,14 @@ impl Checked {
     }
 }
 
-fn check(path: &Path, vehicle: &VehicleArgs) -> Result<Checked> {
-    let quad = vehicle.apply(Quadrotor::default())?;
+/// Reads the show in `path` (a routine file is a one-drone show).
+fn load(path: &Path) -> Result<(Show, Library)> {
     let library = Library::builtin()?;
     let show = Show::load(path, &library)?;
+    Ok((show, library))
+}
+
+fn check(path: &Path, (show, library): (Show, Library), quad: Quadrotor) -> Result<Checked> {
     let dir = path.parent().unwrap_or(Path::new("."));
     let world = crate::load_world(&show.scene_path(dir)).with_context(|| format!("{}: `scene`", path.display()))?;
     let n = show.drones.len();
@@ -245,7 +249,9 @@ pub fn run(what: ShowCommand) -> Result<ExitCode> {
             {
                 return Err(aerodm::io::FileError::Exists { path: r.clone() }.into());
             }
-            let c = check(&show, &vehicle)?;
+            // The flags first: a mistyped limit is told before any file is read.
+            let quad = vehicle.apply(Quadrotor::default())?;
+            let c = check(&show, load(&show)?, quad)?;
             print(&c);
             if let Some(r) = &report {
                 aerodm::io::write_json(r, &report_json(&c), overwrite)?;
@@ -254,16 +260,17 @@ pub fn run(what: ShowCommand) -> Result<ExitCode> {
         }
         ShowCommand::Export { show, out, writers, overwrite, force, vehicle } => {
             let options = writers.options();
+            let quad = vehicle.apply(Quadrotor::default())?;
+            let loaded = load(&show)?;
             // Before any planning: existing files are not replaced unless asked.
             if !overwrite {
-                let doc = Show::load(&show, &Library::builtin()?)?;
-                let names: Vec<&str> = doc.drones.iter().map(|d| d.name.as_str()).collect();
+                let names: Vec<&str> = loaded.0.drones.iter().map(|d| d.name.as_str()).collect();
                 let files = aerodm::show::export::files(&out, &aerodm::show::export::stems(&names));
                 if let Some(p) = files.iter().find(|p| p.exists()) {
                     return Err(aerodm::io::FileError::Exists { path: p.clone() }.into());
                 }
             }
-            let c = check(&show, &vehicle)?;
+            let c = check(&show, loaded, quad)?;
             print(&c);
             if !c.passed() && !force {
                 eprintln!("{} not written: the show fails its check (pass --force to write it anyway)", out.display());
