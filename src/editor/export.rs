@@ -8,12 +8,18 @@
 //! planning runs the bar says so and can wait for it; after a failed plan it says why. The
 //! gate's simulation runs on its own thread, so the window keeps drawing. The last export
 //! (format and path) is kept in the routine and the bar starts from it.
+//!
+//! A show of several drones is exported whole into a folder ("Show folder"): `show.skyc` with
+//! every drone and its colour, and per drone its CSVs and JSON ([`crate::show::export`]). Every
+//! drone's flight must be planned and current; each passes the gate on the same thread, the
+//! separation is the fleet's, and a show that fails either is written only when confirmed.
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, TryRecvError, channel};
 
 use bevy_egui::egui;
 
+use super::drones::Fleet;
 use super::state::{Doc, PlanStatus, Plans};
 use crate::export::gate::Gate;
 use crate::export::{Format, Options};
@@ -29,22 +35,51 @@ enum Question {
     Replace(PathBuf),
 }
 
-/// A trajectory being checked for export, off the frame.
+/// The trajectories being checked for export (one, or every drone's), off the frame.
 struct Checking {
     revision: u64,
     /// (In a mutex: a resource is shared between threads, a receiver may not be.)
-    answer: std::sync::Mutex<Receiver<(TrajectoryFile, Gate)>>,
+    answer: std::sync::Mutex<Receiver<Vec<(TrajectoryFile, Gate)>>>,
+    /// For a show: its drones and what the separation check found wrong.
+    show: Option<ShowPart>,
 }
 
-/// A checked trajectory on its way to the file: what the designer has confirmed so far.
+/// What a show's export needs beside the drones' flights.
+#[derive(Clone)]
+struct ShowPart {
+    drones: Vec<(String, crate::show::Colour)>,
+    limit: f64,
+    /// The separation's violations, one line each (empty: passed).
+    violations: Vec<String>,
+}
+
+/// Checked trajectories on their way to the files: what the designer has confirmed so far.
 struct Pending {
     revision: u64,
-    file: Box<TrajectoryFile>,
-    gate: Gate,
+    files: Vec<(TrajectoryFile, Gate)>,
     format: Format,
     path: PathBuf,
+    show: Option<ShowPart>,
     gate_confirmed: bool,
     replace_confirmed: bool,
+}
+
+impl Pending {
+    /// Whether every flight passes its gate and the drones keep apart.
+    fn passed(&self) -> bool {
+        self.files.iter().all(|(_, g)| g.passed()) && self.show.as_ref().is_none_or(|s| s.violations.is_empty())
+    }
+
+    /// What fails, by drone for a show.
+    fn describe(&self) -> String {
+        let Some(show) = &self.show else { return self.files.first().map(|(_, g)| g.describe()).unwrap_or_default() };
+        let mut out: Vec<String> = Vec::new();
+        for ((_, g), (name, _)) in self.files.iter().zip(&show.drones) {
+            out.extend(g.describe().lines().filter(|l| !l.is_empty()).map(|l| format!("{name}: {l}")));
+        }
+        out.extend(show.violations.iter().cloned());
+        out.join("\n")
+    }
 }
 
 /// The export bar and its work.
@@ -53,6 +88,8 @@ pub struct ExportBar {
     /// Whether the bar is shown.
     pub open: bool,
     format: Option<Format>,
+    /// The whole show into a folder (else the selected drone's flight into one file).
+    folder: bool,
     path: String,
     /// What the bar says (an error, or what it is waiting for).
     pub note: Option<String>,
@@ -85,16 +122,52 @@ fn not_ready(doc: &Doc, plans: &Plans) -> Option<(String, bool)> {
     None
 }
 
+/// What stands between the fleet's flights and a show export, if anything.
+fn show_not_ready(doc: &Doc, fleet: &Fleet) -> Option<(String, bool)> {
+    let failed: Vec<String> = fleet
+        .drones
+        .iter()
+        .zip(&doc.show.drones)
+        .filter(|(f, _)| f.flight.is_none() && f.failed.is_some())
+        .map(|(f, d)| format!("{} ({})", d.name, f.failed.as_deref().unwrap_or("")))
+        .collect();
+    if !failed.is_empty() {
+        return Some((format!("not every drone has a flight: {}", failed.join("; ")), false));
+    }
+    if fleet.drones.len() != doc.show.drones.len() || !fleet.complete() {
+        return Some(("the drones' flights are being planned".into(), true));
+    }
+    None
+}
+
+/// The folder a show is exported to by default: beside the show file, named after it.
+fn default_folder(doc: &Doc) -> PathBuf {
+    let stem = doc.path.as_ref().and_then(|p| p.file_stem()).map_or_else(
+        || if doc.show.name.is_empty() { "show".to_string() } else { doc.show.name.replace(['/', ' '], "_") },
+        |s| s.to_string_lossy().into_owned(),
+    );
+    let dir = doc
+        .path
+        .as_ref()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .or_else(|| std::env::current_dir().ok())
+        .unwrap_or_default();
+    dir.join(format!("{stem}_export"))
+}
+
 impl ExportBar {
-    /// Opens the bar, starting from the routine's last export, else a file beside the routine
-    /// named after it.
+    /// Opens the bar, starting from the show's last export (a folder, for a show of several
+    /// drones) or the routine's, else beside the file, named after it.
     pub fn open(&mut self, doc: &Doc) {
         self.open = true;
         self.note = None;
         self.question = None;
         self.pending = None;
         self.waiting = false;
-        if let Some(last) = &doc.routine.export {
+        self.folder = doc.show.drones.len() > 1;
+        if self.folder {
+            self.path = doc.show.export.clone().unwrap_or_else(|| default_folder(doc)).display().to_string();
+        } else if let Some(last) = &doc.routine.export {
             self.format = Some(last.format);
             self.path = last.path.display().to_string();
         } else {
@@ -125,9 +198,24 @@ impl ExportBar {
         self.format.unwrap_or(Format::Skyc)
     }
 
-    /// The path typed, checked: a file name with the format's ending in a folder that exists.
+    /// The path typed, checked: a file name with the format's ending in a folder that exists
+    /// (for a show: a folder, new or existing, in a folder that exists).
     fn target(&self) -> Result<PathBuf, String> {
         let text = self.path.trim();
+        if self.folder {
+            if text.is_empty() {
+                return Err("give the folder to write the show into".into());
+            }
+            let path = PathBuf::from(text);
+            if path.exists() && !path.is_dir() {
+                return Err(format!("{text}: a file; the show is written into a folder"));
+            }
+            let parent = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            if !path.is_dir() && !parent.is_dir() {
+                return Err(format!("{}: the folder does not exist", parent.display()));
+            }
+            return Ok(path);
+        }
         let format = self.format();
         if text.is_empty() {
             return Err(format!("give the file to write, e.g. {}", format.file_name("show")));
@@ -154,9 +242,14 @@ impl ExportBar {
         Ok(path)
     }
 
-    /// Starts an export of the current flight: refused with the reason, waited for, or its
-    /// gate check started on its own thread.
-    fn start(&mut self, doc: &Doc, plans: &Plans) {
+    /// What stands between the plans and this export, if anything.
+    fn not_ready(&self, doc: &Doc, plans: &Plans, fleet: &Fleet) -> Option<(String, bool)> {
+        if self.folder { show_not_ready(doc, fleet) } else { not_ready(doc, plans) }
+    }
+
+    /// Starts an export of the current flight (or every drone's): refused with the reason,
+    /// waited for, or its gate check started on its own thread.
+    fn start(&mut self, doc: &Doc, plans: &Plans, fleet: &Fleet) {
         if self.checking.is_some() {
             return;
         }
@@ -167,32 +260,68 @@ impl ExportBar {
             self.note = Some(e);
             return;
         }
-        if let Some((why, can_wait)) = not_ready(doc, plans) {
+        if let Some((why, can_wait)) = self.not_ready(doc, plans, fleet) {
             self.waiting = can_wait;
             self.note = Some(if can_wait { format!("{why}; the export waits for it") } else { why });
             return;
         }
         self.waiting = false;
-        let Some(post) = plans.post.clone() else { return };
-        let seed = Some(doc.routine.seed);
+        // Each flight with the seed of the routine it flies.
+        let (flights, show): (Vec<(crate::plan::PostResult, u64)>, Option<ShowPart>) = if self.folder {
+            let flights = fleet
+                .drones
+                .iter()
+                .enumerate()
+                .filter_map(|(i, d)| Some((d.flight.as_ref()?.post.clone(), doc.show.routine(i)?.seed)))
+                .collect();
+            let sep = fleet.separation.as_ref();
+            let violations = sep
+                .map(|s| {
+                    s.violations
+                        .iter()
+                        .map(|v| {
+                            format!(
+                                "separation: {} {:.2} m against {:.2} m at t = {:.2} s",
+                                super::drones::pair(&doc.show, v.closest.a, v.closest.b),
+                                v.closest.distance,
+                                s.limit,
+                                v.closest.t
+                            )
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            let part = ShowPart {
+                drones: doc.show.drones.iter().map(|d| (d.name.clone(), d.colour)).collect(),
+                limit: crate::show::plan::separation_limit(&doc.show, &doc.world),
+                violations,
+            };
+            (flights, Some(part))
+        } else {
+            let Some(post) = plans.post.clone() else { return };
+            (vec![(post, doc.routine.seed)], None)
+        };
         let (tx, rx) = channel();
         let spawned = std::thread::Builder::new().name("export gate".into()).spawn(move || {
-            let _ = tx.send(post.gate(seed, &crate::sim::SimSettings::default()));
+            use rayon::prelude::*;
+            let sim = crate::sim::SimSettings::default();
+            let _ = tx.send(flights.par_iter().map(|(post, seed)| post.gate(Some(*seed), &sim)).collect());
         });
         match spawned {
             Ok(_) => {
-                self.note = Some("checking the flight (limits, clearance, simulated tracking)…".into());
-                self.checking = Some(Checking { revision: doc.revision, answer: std::sync::Mutex::new(rx) });
+                let what = if self.folder { "every drone's flight" } else { "the flight" };
+                self.note = Some(format!("checking {what} (limits, clearance, simulated tracking)…"));
+                self.checking = Some(Checking { revision: doc.revision, answer: std::sync::Mutex::new(rx), show });
             }
             Err(e) => self.note = Some(format!("could not start the check: {e}")),
         }
     }
 
     /// Moves the work on: a wait that can end, a check that has answered, a confirmed step.
-    pub fn poll(&mut self, doc: &mut Doc, plans: &Plans) {
-        if self.waiting && self.open && not_ready(doc, plans).is_none_or(|(_, wait)| !wait) {
+    pub fn poll(&mut self, doc: &mut Doc, plans: &Plans, fleet: &Fleet) {
+        if self.waiting && self.open && self.not_ready(doc, plans, fleet).is_none_or(|(_, wait)| !wait) {
             self.waiting = false;
-            self.start(doc, plans);
+            self.start(doc, plans, fleet);
         }
         if let Some(c) = &self.checking {
             let answer = match c.answer.lock() {
@@ -200,8 +329,9 @@ impl ExportBar {
                 Err(_) => Err(TryRecvError::Disconnected),
             };
             match answer {
-                Ok((file, gate)) => {
+                Ok(files) => {
                     let revision = c.revision;
+                    let show = c.show.clone();
                     self.checking = None;
                     if revision != doc.revision {
                         self.note = Some("the routine changed while its flight was checked: export again".into());
@@ -211,10 +341,10 @@ impl ExportBar {
                     self.note = None;
                     self.pending = Some(Pending {
                         revision,
-                        file: Box::new(file),
-                        gate,
+                        files,
                         format: self.format(),
                         path,
+                        show,
                         gate_confirmed: false,
                         replace_confirmed: false,
                     });
@@ -240,8 +370,46 @@ impl ExportBar {
             self.note = Some("the routine changed: export again".into());
             return;
         }
-        if !p.gate.passed() && !p.gate_confirmed {
-            self.question = Some(Question::Gate(p.gate.describe()));
+        if !p.passed() && !p.gate_confirmed {
+            self.question = Some(Question::Gate(p.describe()));
+            return;
+        }
+        if let Some(show) = p.show.clone() {
+            let stems = crate::show::export::stems(&show.drones.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>());
+            let existing = crate::show::export::files(&p.path, &stems).into_iter().find(|f| f.exists());
+            if let Some(f) = existing
+                && !p.replace_confirmed
+            {
+                self.question = Some(Question::Replace(f));
+                return;
+            }
+            let Some(p) = self.pending.take() else { return };
+            let drones: Vec<crate::show::export::DroneExport> = p
+                .files
+                .iter()
+                .zip(&show.drones)
+                .map(|((file, _), (name, colour))| crate::show::export::DroneExport {
+                    name: name.clone(),
+                    colour: *colour,
+                    file: file.clone(),
+                })
+                .collect();
+            let title = if doc.show.name.is_empty() { doc.title() } else { doc.show.name.clone() };
+            let forced = if p.passed() { "" } else { " — exported past the checks" };
+            match crate::show::export::export_show(&drones, &title, show.limit, &p.path, &Options::default(), true) {
+                Ok(w) => {
+                    self.done = Some(format!(
+                        "exported {} drones to {} ({} files: show.skyc, and each drone's CSVs and JSON){forced}",
+                        drones.len(),
+                        p.path.display(),
+                        w.files.len()
+                    ));
+                    self.note = None;
+                    self.open = false;
+                    doc.show.export = Some(p.path);
+                }
+                Err(e) => self.note = Some(format!("could not export: {e}")),
+            }
             return;
         }
         let sidecar = crate::export::state_csv::sidecar_path(&p.path);
@@ -251,10 +419,11 @@ impl ExportBar {
             return;
         }
         let Some(p) = self.pending.take() else { return };
+        let Some((file, _)) = p.files.first() else { return };
         let origin = doc.title();
-        match crate::export::export(&p.file, &origin, p.format, &p.path, &Options::default(), exists) {
+        match crate::export::export(file, &origin, p.format, &p.path, &Options::default(), exists) {
             Ok(summary) => {
-                let forced = if p.gate.passed() { String::new() } else { " — exported past the gate".to_string() };
+                let forced = if p.passed() { String::new() } else { " — exported past the gate".to_string() };
                 self.done = Some(format!(
                     "exported {} ({}, {} items){forced}",
                     p.path.display(),
@@ -263,29 +432,49 @@ impl ExportBar {
                 ));
                 self.note = None;
                 self.open = false;
-                doc.routine.export = Some(ExportTarget { format: p.format, path: p.path });
+                doc.remember_export(ExportTarget { format: p.format, path: p.path });
             }
             Err(e) => self.note = Some(format!("could not export: {e}")),
         }
     }
 
     /// The bar (under the menu while open) with its questions.
-    pub fn show(&mut self, root: &mut egui::Ui, doc: &mut Doc, plans: &Plans) {
+    pub fn show(&mut self, root: &mut egui::Ui, doc: &mut Doc, plans: &Plans, fleet: &Fleet) {
         if !self.open {
             return;
         }
         let mut go = false;
         let mut close = false;
-        super::files::banner(root, "Export the flight", |ui| {
+        let several = doc.show.drones.len() > 1;
+        let title = if self.folder { "Export the show" } else { "Export the flight" };
+        super::files::banner(root, title, |ui| {
             ui.horizontal(|ui| {
                 let before = self.format();
-                egui::ComboBox::from_id_salt("export format").selected_text(before.label()).show_ui(ui, |ui| {
+                let was_folder = self.folder;
+                const FOLDER: &str = "Show folder (show.skyc + each drone's CSVs and JSON)";
+                let label = if self.folder { FOLDER.to_string() } else { before.label().to_string() };
+                egui::ComboBox::from_id_salt("export format").selected_text(label).show_ui(ui, |ui| {
+                    if several {
+                        ui.selectable_value(&mut self.folder, true, FOLDER);
+                    }
                     for f in Format::ALL {
-                        ui.selectable_value(&mut self.format, Some(f), f.label());
+                        if ui.selectable_label(!self.folder && before == f, f.label()).clicked() {
+                            self.folder = false;
+                            self.format = Some(f);
+                        }
                     }
                 });
                 let after = self.format();
-                if after != before {
+                if self.folder != was_folder {
+                    // A folder for the show; a file of the chosen format for one drone.
+                    self.path = if self.folder {
+                        doc.show.export.clone().unwrap_or_else(|| default_folder(doc)).display().to_string()
+                    } else {
+                        let stem = doc.show.drones[doc.drone].name.replace(['/', ' '], "_");
+                        default_folder(doc).with_file_name(after.file_name(&stem)).display().to_string()
+                    };
+                    self.note = None;
+                } else if after != before && !self.folder {
                     // The ending follows the format.
                     let p = PathBuf::from(self.path.trim());
                     if let Some(name) = p.file_name().map(|n| n.to_string_lossy().into_owned()) {
@@ -307,7 +496,9 @@ impl ExportBar {
             }
             match self.question.clone() {
                 Some(Question::Gate(lines)) => {
-                    ui.colored_label(egui::Color32::from_rgb(255, 130, 110), "This flight fails the export gate:");
+                    let what =
+                        if self.folder { "This show fails its checks:" } else { "This flight fails the export gate:" };
+                    ui.colored_label(egui::Color32::from_rgb(255, 130, 110), what);
                     for l in lines.lines() {
                         ui.label(l);
                     }
@@ -362,7 +553,7 @@ impl ExportBar {
             }
         });
         if go && self.question.is_none() {
-            self.start(doc, plans);
+            self.start(doc, plans, fleet);
         }
         if close {
             self.open = false;
@@ -371,7 +562,7 @@ impl ExportBar {
             self.question = None;
             self.note = None;
         }
-        self.poll(doc, plans);
+        self.poll(doc, plans, fleet);
     }
 }
 
@@ -395,6 +586,7 @@ pub(crate) mod tests {
         doc: Doc,
         plans: Plans,
         bar: ExportBar,
+        fleet: Fleet,
     }
 
     fn root() -> &'static Path {
@@ -445,13 +637,13 @@ pub(crate) mod tests {
         bar.open(&doc);
         bar.format = Some(Format::from_path(path));
         bar.path = path.display().to_string();
-        State { doc, plans, bar }
+        State { doc, plans, bar, fleet: Fleet::default() }
     }
 
     fn harness(st: State) -> Harness<'static, State> {
         Harness::builder()
             .with_size(egui::vec2(1000.0, 500.0))
-            .build_ui_state(|ui, st: &mut State| st.bar.show(ui, &mut st.doc, &st.plans), st)
+            .build_ui_state(|ui, st: &mut State| st.bar.show(ui, &mut st.doc, &st.plans, &st.fleet), st)
     }
 
     /// Steps the frames until the gate's thread has answered.
@@ -645,5 +837,108 @@ pub(crate) mod tests {
         h.get_by_label("Export").click();
         h.run_steps(2);
         h.get_by_label_contains("the last plan failed (frame 3 hits the wall)");
+    }
+
+    /// A two-drone show in the room: the loop, and a copy of it `offset` (m) to its side, both
+    /// planned (the copy in its own place, as the fleet plans it); the bar open on `dir`.
+    fn show_state(dir: &Path, offset: f64) -> State {
+        use super::super::drones::{DroneFlight, DroneState};
+        use crate::show::{Copy, Drone, Show};
+        let (world, post) = planned();
+        let library = Library::load(&root().join("assets/maneuvers")).unwrap();
+        let mut show = Show::from_routine(routine(world));
+        show.drones.push(Drone {
+            name: "wing".into(),
+            colour: crate::show::Colour([255, 0, 128]),
+            routine: None,
+            copy: Some(Copy { of: "drone 1".into(), offset: [0.0, offset, 0.0], mirror: None, delay: 0.0 }),
+        });
+        let doc = Doc::with_show(show, None, world.clone(), Arc::new(library), Quadrotor::default());
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let wing = crate::show::plan::plan_drone(
+            "wing",
+            doc.show.routine(1).unwrap(),
+            &doc.library,
+            world,
+            &doc.quad,
+            &crate::plan::preview::PreviewSettings::default(),
+            &stop,
+        )
+        .result
+        .unwrap();
+        let mut fleet = Fleet::default();
+        for p in [post.clone(), wing] {
+            let flown = crate::plan::live::sample_flown(&p, world);
+            fleet.drones.push(DroneState {
+                key: String::new(),
+                flight: Some(Arc::new(DroneFlight { post: p, flown })),
+                failed: None,
+            });
+        }
+        let flights: Vec<_> = fleet.drones.iter().map(|d| d.flight.as_ref().map(|f| &f.post.trajectory)).collect();
+        let limit = crate::show::plan::separation_limit(&doc.show, world);
+        fleet.separation = Some(crate::show::plan::check_separation(&flights, limit, 0.01));
+        let mut bar = ExportBar::default();
+        bar.open(&doc);
+        assert!(bar.folder, "a show of several drones exports into a folder");
+        bar.path = dir.join("show").display().to_string();
+        State { doc, plans: Plans::default(), bar, fleet }
+    }
+
+    #[test]
+    fn a_show_is_exported_whole_into_its_folder_and_remembered() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut h = harness(show_state(dir.path(), -1.8));
+        h.run();
+        h.get_by_label("Export").click();
+        settle(&mut h);
+        let fails = h.state().bar.pending.as_ref().map(Pending::describe);
+        assert!(h.query_by_label_contains("fails its checks").is_none(), "{fails:?}");
+        let out = dir.path().join("show");
+        let skyc = std::fs::read(out.join("show.skyc")).unwrap();
+        assert_eq!(&skyc[..2], b"PK", "a zip archive");
+        for stem in ["drone_1", "wing"] {
+            for end in ["traj.json", "csv", "meta.json", "cf.csv"] {
+                assert!(out.join(format!("{stem}.{end}")).is_file(), "{stem}.{end} written");
+            }
+        }
+        let back: TrajectoryFile = crate::io::read_json(&out.join("wing.traj.json")).unwrap();
+        assert_eq!(back.trajectory, h.state().fleet.drones[1].flight.as_ref().unwrap().post.trajectory);
+        assert_eq!(h.state().doc.show.export.as_deref(), Some(out.as_path()), "the folder is remembered");
+        assert!(h.state().bar.done.as_deref().is_some_and(|d| d.contains("exported 2 drones")));
+        // Again: the files exist, so it asks before replacing them.
+        let st = h.state_mut();
+        st.bar.open(&st.doc);
+        assert_eq!(st.bar.path, out.display().to_string(), "the bar starts from the last export");
+        h.run();
+        h.get_by_label("Export").click();
+        settle(&mut h);
+        h.get_by_label_contains("exists. Replace it?");
+        h.get_by_label("Keep it").click();
+        h.run_steps(2);
+        assert_eq!(std::fs::read(out.join("show.skyc")).unwrap(), skyc);
+    }
+
+    #[test]
+    fn a_show_whose_drones_come_too_close_asks_and_says_which_and_when() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut h = harness(show_state(dir.path(), -0.8));
+        h.run();
+        h.get_by_label("Export").click();
+        settle(&mut h);
+        h.get_by_label("This show fails its checks:");
+        h.get_by_label_contains("separation: drone 1–wing 0.80 m against 1.50 m");
+        h.get_by_label("Don't export").click();
+        h.run_steps(2);
+        assert!(!dir.path().join("show").exists(), "nothing written");
+        // A drone without a flight: refused, naming it and why.
+        h.state_mut().fleet.drones[1] = super::super::drones::DroneState {
+            key: String::new(),
+            flight: None,
+            failed: Some("frame 3 hits the wall".into()),
+        };
+        h.get_by_label("Export").click();
+        h.run_steps(2);
+        h.get_by_label_contains("not every drone has a flight: wing (frame 3 hits the wall)");
     }
 }

@@ -207,9 +207,15 @@ impl FileRequest {
     /// The questions to the designer, each a bar under the menu (the open / save-as path, the
     /// unsaved-changes guard, the recovery offer): bars, not floating windows, so they take
     /// the pointer whatever the frame rate.
-    pub fn show_dialogs(&mut self, root: &mut egui::Ui, doc: &mut Doc, plans: &super::state::Plans) {
+    pub fn show_dialogs(
+        &mut self,
+        root: &mut egui::Ui,
+        doc: &mut Doc,
+        plans: &super::state::Plans,
+        fleet: &super::drones::Fleet,
+    ) {
         self.show_prompt(root, doc);
-        self.export.show(root, doc, plans);
+        self.export.show(root, doc, plans, fleet);
         if let Some(action) = self.guard.clone() {
             banner(root, "Unsaved changes", |ui| {
                 ui.label(format!("{} has changes that are not saved.", doc.title()));

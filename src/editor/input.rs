@@ -251,8 +251,13 @@ pub fn shortcuts(
 }
 
 /// Advances playback with real time.
-pub fn advance_playback(time: Res<Time>, plans: Res<Plans>, mut playback: ResMut<Playback>) {
-    let total = plans.duration();
+pub fn advance_playback(
+    time: Res<Time>,
+    plans: Res<Plans>,
+    fleet: Res<super::drones::Fleet>,
+    mut playback: ResMut<Playback>,
+) {
+    let total = plans.duration().max(fleet.duration());
     if playback.playing {
         playback.t += time.delta_secs_f64() * playback.speed;
         if playback.t >= total {

@@ -13,6 +13,7 @@
 pub mod camera;
 pub mod check;
 pub mod convert;
+pub mod drones;
 pub mod export;
 pub mod files;
 pub mod input;
@@ -75,6 +76,7 @@ impl Plugin for CorePlugin {
             .init_resource::<ViewOptions>()
             .init_resource::<ViewRequest>()
             .init_resource::<check::FlightCheck>()
+            .init_resource::<drones::Fleet>()
             .configure_sets(
                 Update,
                 (EditorSet::Input, EditorSet::Files, EditorSet::Camera, EditorSet::Plan, EditorSet::Draw).chain(),
@@ -125,7 +127,13 @@ impl Plugin for PlanningPlugin {
     fn build(&self, app: &mut App) {
         app.add_systems(
             Update,
-            (state::apply_planner_commands, state::request_plans, state::receive_plans, check::update_check)
+            (
+                state::apply_planner_commands,
+                state::request_plans,
+                state::receive_plans,
+                check::update_check,
+                drones::update_fleet,
+            )
                 .chain()
                 .in_set(EditorSet::Plan),
         );
@@ -340,6 +348,7 @@ fn capture_when_ready(
     mut commands: Commands,
     ready: Res<PipelinesReady>,
     plans: Res<Plans>,
+    fleet: Res<drones::Fleet>,
     target: Res<OffscreenTarget>,
     captured: Res<Captured>,
     mut frames: Local<u32>,
@@ -357,7 +366,7 @@ fn capture_when_ready(
         exit.write(AppExit::Success);
         return;
     }
-    let planned = !matches!(plans.status, state::PlanStatus::Running { .. });
+    let planned = !matches!(plans.status, state::PlanStatus::Running { .. }) && !fleet.busy();
     if ready.0.load(Ordering::Relaxed) && planned {
         *frames += 1;
     } else {

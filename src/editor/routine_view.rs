@@ -37,8 +37,11 @@ pub struct RoutineViewPlugin;
 
 impl Plugin for RoutineViewPlugin {
     fn build(&self, app: &mut App) {
-        app.add_systems(Startup, spawn_drone)
-            .add_systems(Update, (draw_routine, move_drone, super::check::draw_ghost).in_set(super::EditorSet::Draw));
+        app.add_systems(Startup, spawn_drone).add_systems(
+            Update,
+            (draw_routine, move_drone, super::check::draw_ghost, super::drones::draw_fleet)
+                .in_set(super::EditorSet::Draw),
+        );
     }
 }
 

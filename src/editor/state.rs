@@ -25,6 +25,7 @@ use crate::show::edit::ShowEdit;
 fn selected_routine(show: &Show, i: usize) -> Routine {
     let mut r = show.routine(i).or_else(|| show.routine(0)).expect("a show has a drone with a routine");
     r.name = show.name.clone();
+    r.export = show.routine_export.clone();
     r
 }
 use crate::world::World;
@@ -194,6 +195,12 @@ impl Doc {
         self.history.clear();
         self.invalidate(0);
         self.refresh();
+    }
+
+    /// Remembers the last single-file export (with the show, so that it is saved).
+    pub fn remember_export(&mut self, target: crate::routine::ExportTarget) {
+        self.show.routine_export = Some(target.clone());
+        self.routine.export = Some(target);
     }
 
     /// The title for the window and the status bar.

@@ -82,7 +82,7 @@ pub fn panels(
     mut cams: Query<&mut Camera, With<ViewportCamera>>,
     windows: Query<&Window, With<PrimaryWindow>>,
     mut drag_id: Local<u64>,
-    mut check: ResMut<super::check::FlightCheck>,
+    (mut check, mut fleet): (ResMut<super::check::FlightCheck>, ResMut<super::drones::Fleet>),
 ) -> Result {
     let ctx = contexts.ctx_mut()?.clone();
     let mut root = egui::Ui::new(
@@ -107,8 +107,9 @@ pub fn panels(
     } else {
         root.painter().rect_filled(full, 0.0, fill);
     }
-    egui::Panel::top("menu")
-        .show(&mut root, |ui| menu_bar(ui, &mut doc, &mut sel, &mut view, &mut view_req, &mut files, &mut check));
+    egui::Panel::top("menu").show(&mut root, |ui| {
+        menu_bar(ui, &mut doc, &mut sel, (&mut view, &mut view_req), &mut files, (&mut check, &mut fleet))
+    });
     if let Some(msg) = doc.message.clone() {
         let mut dismiss = false;
         super::files::banner(&mut root, "Problem", |ui| {
@@ -119,7 +120,7 @@ pub fn panels(
             doc.message = None;
         }
     }
-    files.show_dialogs(&mut root, &mut doc, &plans);
+    files.show_dialogs(&mut root, &mut doc, &plans, &fleet);
     egui::Panel::bottom("status").exact_size(22.0).show(&mut root, |ui| {
         let mut asks = Vec::new();
         status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }, &mut asks);
@@ -128,7 +129,7 @@ pub fn panels(
     egui::Panel::bottom("timeline").exact_size(240.0).show(&mut root, |ui| {
         // The tracking plot while the flight check (or its ghost) is on.
         let sim = if check.open || check.ghost { check.current(&plans) } else { None };
-        bottom_panel(ui, &doc, &plans, &mut sel, &mut playback, sim)
+        bottom_panel(ui, &doc, &plans, &fleet, &mut sel, &mut playback, sim)
     });
     if check.open {
         egui::Panel::right("flight check").resizable(true).default_size(380.0).show(&mut root, |ui| {
@@ -140,6 +141,10 @@ pub fn panels(
     }
     egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| {
         let mut asks = Vec::new();
+        if doc.show.drones.len() > 1 || fleet.show_panel {
+            super::drones::panel(ui, &mut doc, &mut fleet, &mut sel, &mut playback, &mut drag_id);
+            ui.separator();
+        }
         side_panel(ui, &mut doc, &plans, (&planner, &mut asks), &mut sel, &mut drag_id);
         to_planner.write_batch(asks);
     });
@@ -174,10 +179,9 @@ fn menu_bar(
     ui: &mut egui::Ui,
     doc: &mut Doc,
     sel: &mut Selection,
-    view: &mut ViewOptions,
-    view_req: &mut ViewRequest,
+    (view, view_req): (&mut ViewOptions, &mut ViewRequest),
     files: &mut FileRequest,
-    check: &mut super::check::FlightCheck,
+    (check, fleet): (&mut super::check::FlightCheck, &mut super::drones::Fleet),
 ) {
     egui::MenuBar::new().ui(ui, |ui| {
         ui.menu_button("File", |ui| {
@@ -243,6 +247,15 @@ fn menu_bar(
             }
             ui.checkbox(&mut check.open, "Flight check  (C)");
             ui.checkbox(&mut check.ghost, "Simulated ghost");
+            let several = doc.show.drones.len() > 1;
+            let mut drones = fleet.show_panel || several;
+            if ui
+                .add_enabled(!several, egui::Checkbox::new(&mut drones, "Drones (formation copies)"))
+                .on_hover_text("The drones panel: add offset, mirrored or delayed copies of this drone")
+                .changed()
+            {
+                fleet.show_panel = drones;
+            }
             ui.separator();
             ui.radio_value(&mut view.color_by, ColorBy::Speed, "Colour path by speed");
             ui.radio_value(&mut view.color_by, ColorBy::Clearance, "Colour path by clearance");
@@ -528,7 +541,7 @@ fn proposer(ui: &mut egui::Ui, planner: &super::state::Planner, asks: &mut Vec<s
 
 /// A time in seconds (a hold, the start's delay: 0 to [`MAX_HOLD`]) as a labelled drag value;
 /// the new value when it changed. A drag of it is one merge key.
-fn seconds(ui: &mut egui::Ui, label: &str, value: f64, hint: &str, drag_id: &mut u64) -> Option<f64> {
+pub(crate) fn seconds(ui: &mut egui::Ui, label: &str, value: f64, hint: &str, drag_id: &mut u64) -> Option<f64> {
     let mut v = value;
     let r = ui
         .horizontal(|ui| {
@@ -543,7 +556,7 @@ fn seconds(ui: &mut egui::Ui, label: &str, value: f64, hint: &str, drag_id: &mut
     (r.changed() && v != value && v.is_finite()).then_some(v)
 }
 
-fn xyz(ui: &mut egui::Ui, id: &str, v: &mut [f64; 3], drag_id: &mut u64) -> bool {
+pub(crate) fn xyz(ui: &mut egui::Ui, id: &str, v: &mut [f64; 3], drag_id: &mut u64) -> bool {
     let mut changed = false;
     ui.horizontal(|ui| {
         for (k, axis) in ["x", "y", "z"].iter().enumerate() {
@@ -564,11 +577,13 @@ fn bottom_panel(
     ui: &mut egui::Ui,
     doc: &Doc,
     plans: &Plans,
+    fleet: &super::drones::Fleet,
     sel: &mut Selection,
     playback: &mut Playback,
     sim: Option<&crate::sim::SimResult>,
 ) {
-    let total = plans.duration();
+    // The whole show's length: the other drones' flights may be longer.
+    let total = plans.duration().max(fleet.duration());
     // Playback controls.
     ui.horizontal(|ui| {
         if ui.button(if playback.playing { "Pause" } else { "Play" }).clicked() {
@@ -656,6 +671,16 @@ fn bottom_panel(
             if known { egui::Color32::BLACK } else { egui::Color32::from_gray(200) },
         );
     }
+    // Where two drones come too close: red bars over the timeline.
+    if let Some(sep) = &fleet.separation {
+        for v in &sep.violations {
+            let r = egui::Rect::from_min_max(
+                egui::pos2(x_of(v.from), rect.top()),
+                egui::pos2(x_of(v.to).max(x_of(v.from) + 3.0), rect.top() + 5.0),
+            );
+            painter.rect_filled(r, 1.0, egui::Color32::from_rgb(255, 40, 40));
+        }
+    }
     if let Some(pos) = resp.interact_pointer_pos() {
         let t = ((pos.x - rect.left()) / rect.width()) as f64 * span;
         playback.t = t.clamp(0.0, total);
@@ -685,7 +710,8 @@ fn bottom_panel(
     };
     let band = egui::Color32::from_rgba_unmultiplied(255, 90, 80, 150);
     let h = (ui.available_height() - 8.0).max(60.0);
-    let n_plots = if sim.is_some() { 4.0 } else { 3.0 };
+    let separation = fleet.separation.as_ref().filter(|_| doc.show.drones.len() > 1);
+    let n_plots = 3.0 + f32::from(sim.is_some()) + f32::from(separation.is_some());
     let w = (ui.available_width() / n_plots - 8.0).max(100.0);
     let mut set_t: Option<f64> = None;
     ui.horizontal(|ui| {
@@ -764,6 +790,25 @@ fn bottom_panel(
                     p.vline(VLine::new("", playback.t).color(egui::Color32::WHITE));
                     p.pointer_coordinate()
                 });
+            if r.response.clicked() || r.response.dragged() {
+                set_t = r.inner.map(|c| c.x);
+            }
+        }
+        // The show's closest pair of drones over time against the separation limit.
+        if let Some(sep) = separation {
+            let pts: PlotPoints<'static> = sep
+                .closest_over_time
+                .chunks(5)
+                .enumerate()
+                .map(|(k, d)| [(5 * k) as f64 * sep.dt, f64::from(d.iter().copied().fold(f32::INFINITY, f32::min))])
+                .collect::<Vec<_>>()
+                .into();
+            let r = plot("separation", "closest pair (m)").include_y(0.0).include_y(sep.limit * 2.0).show(ui, |p| {
+                p.line(Line::new("closest pair", pts).color(egui::Color32::from_rgb(230, 230, 120)));
+                p.hline(HLine::new("", sep.limit).color(band));
+                p.vline(VLine::new("", playback.t).color(egui::Color32::WHITE));
+                p.pointer_coordinate()
+            });
             if r.response.clicked() || r.response.dragged() {
                 set_t = r.inner.map(|c| c.x);
             }
@@ -1055,6 +1100,8 @@ mod tests {
         view_req: ViewRequest,
         files: FileRequest,
         check: super::super::check::FlightCheck,
+        fleet: super::super::drones::Fleet,
+        playback: Playback,
         planner: super::super::state::Planner,
         /// What the panels asked of the planner.
         asks: Vec<super::super::state::PlannerCommand>,
@@ -1077,6 +1124,8 @@ mod tests {
             view_req: ViewRequest::default(),
             files: FileRequest::default(),
             check: Default::default(),
+            fleet: Default::default(),
+            playback: Playback::default(),
             planner: super::super::state::Planner::default(),
             asks: Vec::new(),
         }
@@ -1086,8 +1135,25 @@ mod tests {
         Harness::builder().with_size(egui::vec2(900.0, 900.0)).build_ui_state(
             |ui, st: &mut State| {
                 egui::Panel::top("menu").show(ui, |ui| {
-                    menu_bar(ui, &mut st.doc, &mut st.sel, &mut st.view, &mut st.view_req, &mut st.files, &mut st.check)
+                    menu_bar(
+                        ui,
+                        &mut st.doc,
+                        &mut st.sel,
+                        (&mut st.view, &mut st.view_req),
+                        &mut st.files,
+                        (&mut st.check, &mut st.fleet),
+                    )
                 });
+                if st.doc.show.drones.len() > 1 || st.fleet.show_panel {
+                    super::super::drones::panel(
+                        ui,
+                        &mut st.doc,
+                        &mut st.fleet,
+                        &mut st.sel,
+                        &mut st.playback,
+                        &mut st.drag_id,
+                    );
+                }
                 side_panel(ui, &mut st.doc, &st.plans, (&st.planner, &mut st.asks), &mut st.sel, &mut st.drag_id);
             },
             st,
@@ -1254,7 +1320,7 @@ mod tests {
         let mut h = Harness::builder().with_size(egui::vec2(900.0, 400.0)).build_ui_state(
             move |ui, st: &mut State| {
                 egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, &st.doc, &st.plans, None, &mut st.asks));
-                bottom_panel(ui, &st.doc, &st.plans, &mut st.sel, &mut playback, None);
+                bottom_panel(ui, &st.doc, &st.plans, &st.fleet, &mut st.sel, &mut playback, None);
             },
             st,
         );
@@ -1316,5 +1382,50 @@ mod tests {
         h.get_by_label("Press").click();
         h.run();
         assert!(*h.state());
+    }
+
+    #[test]
+    fn formation_copies_are_added_edited_detached_and_undone_from_the_drones_panel() {
+        let mut st = state(&[[6.0, 6.5, 2.0], [10.0, 6.0, 2.5]]);
+        st.doc.routine.start.pos = [2.0, 6.5, 1.5];
+        st.fleet.show_panel = true;
+        let mut h = harness(st);
+        h.run();
+        h.get_by_label("+ offset").click();
+        h.run();
+        let doc = &h.state().doc;
+        assert_eq!(doc.show.drones.len(), 2, "{:?}", doc.message);
+        assert_eq!(doc.drone, 1, "the new copy is selected");
+        assert_eq!(doc.show.drones[1].copy.as_ref().map(|c| c.offset), Some([0.0, -3.0, 0.0]));
+        // Its routine is the leader's, 3 m to the right (the leader heads along +x).
+        let (lead, wing) = (doc.show.routine(0).unwrap(), doc.show.routine(1).unwrap());
+        assert!((wing.primitives[1].target[1] - (lead.primitives[1].target[1] - 3.0)).abs() < 1e-9);
+        // A copy cannot be edited as a routine: the panel says what to do instead.
+        h.state_mut().doc.edit(Edit::SetHold { index: 0, from: 0.0, to: 1.0 }, None);
+        assert!(h.state().doc.message.as_deref().is_some_and(|m| m.contains("make \"wing\" a routine of its own")));
+        h.get_by_label("Mirror image").click();
+        h.run();
+        assert!(h.state().doc.show.drones[1].copy.as_ref().unwrap().mirror.is_some());
+        h.get_by_label("Make it a routine of its own").click();
+        h.run();
+        let doc = &h.state().doc;
+        assert!(doc.show.drones[1].copy.is_none() && doc.show.drones[1].routine.is_some(), "detached");
+        assert_eq!(doc.routine.primitives.len(), 2);
+        // Three steps, three undos: back to the one drone, which saves as the routine it was.
+        for _ in 0..3 {
+            h.state_mut().doc.undo();
+        }
+        h.run();
+        let doc = &h.state().doc;
+        assert_eq!(doc.show.drones.len(), 1);
+        assert!(doc.show.as_routine().is_some());
+        // Hidden drones are kept hidden by name.
+        h.get_by_label("+ mirror").click();
+        h.run();
+        assert_eq!(h.state().doc.show.drones[1].name, "mirror");
+        assert!(h.state().doc.show.drones[1].copy.as_ref().unwrap().mirror.is_some());
+        h.get_by_label("Remove").click();
+        h.run();
+        assert_eq!(h.state().doc.show.drones.len(), 1, "the selected copy removed");
     }
 }
