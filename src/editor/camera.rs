@@ -65,10 +65,15 @@ impl Orbit {
     }
 }
 
-/// The box the routine occupies (start, targets, and the planned flight), or the venue's.
+/// The box the routine occupies (start, targets, and the planned flight) with every other
+/// drone's start and targets, or the venue's.
 pub fn routine_box(doc: &Doc, plans: &Plans) -> (Vector3<f64>, Vector3<f64>) {
-    let mut pts: Vec<Vector3<f64>> = std::iter::once(Vector3::from(doc.routine.start.pos))
-        .chain(doc.routine.primitives.iter().map(|p| Vector3::from(p.target)))
+    let others = if doc.show.drones.len() > 1 { doc.show.routines() } else { Vec::new() };
+    let mut pts: Vec<Vector3<f64>> = std::iter::once(&doc.routine)
+        .chain(&others)
+        .flat_map(|r| {
+            std::iter::once(Vector3::from(r.start.pos)).chain(r.primitives.iter().map(|p| Vector3::from(p.target)))
+        })
         .collect();
     for p in &plans.primitives {
         pts.extend(p.trajectory.sample(0.25).iter().map(|s| s.pos));

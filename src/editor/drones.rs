@@ -81,11 +81,12 @@ pub struct Fleet {
     separation_of: Vec<Option<String>>,
     separation_limit: f64,
     selected: usize,
+    shares: bool,
 }
 
 /// What a drone's flight depends on: the proposer, its batch, and the routine (its name, which
 /// only labels it, left out).
-fn key(routine: &Routine, planner: &Planner) -> String {
+pub fn key(routine: &Routine, planner: &Planner) -> String {
     let r = Routine { name: String::new(), export: None, ..routine.clone() };
     let proposer = match (planner.proposer, &planner.model) {
         (Proposer::Model, Ok(_)) => format!("model/{}", planner.generate.batch),
@@ -114,6 +115,11 @@ impl Fleet {
         self.drones.iter().filter_map(|d| d.flight.as_ref()).map(|f| f.post.trajectory.duration()).fold(0.0, f64::max)
     }
 
+    /// The flight planned for `key` ([`key`]), if any.
+    pub fn flight_for(&self, key: &str) -> Option<&Arc<DroneFlight>> {
+        self.flights.get(key)
+    }
+
     /// Whether drone `name` is drawn.
     pub fn visible(&self, name: &str) -> bool {
         !self.hidden.contains(name)
@@ -130,7 +136,7 @@ impl Fleet {
             self.keyed = Some((doc.revision, n));
             self.drones = (0..n)
                 .map(|i| {
-                    let key = doc.show.routine(i).map_or_else(String::new, |r| key(&r, planner));
+                    let key = key(&doc.drone_routine(i), planner);
                     DroneState { key, ..DroneState::default() }
                 })
                 .collect();
@@ -142,8 +148,10 @@ impl Fleet {
             let sel = self.drones.get(doc.drone).map(|d| d.key.clone());
             match (&plans.status, &plans.post, sel) {
                 (PlanStatus::Done { .. }, Some(post), Some(k)) if !plans.post_preview => {
-                    let f = DroneFlight { post: post.clone(), flown: plans.flown.clone() };
-                    self.flights.insert(k.clone(), Arc::new(f));
+                    // (A flight adopted from here on selection is already here.)
+                    self.flights
+                        .entry(k.clone())
+                        .or_insert_with(|| Arc::new(DroneFlight { post: post.clone(), flown: plans.flown.clone() }));
                     self.failures.remove(&k);
                     self.taken = Some(plans.revision);
                 }
@@ -171,7 +179,14 @@ impl Fleet {
                 i != doc.drone && !k.is_empty() && !self.flights.contains_key(k) && !self.failures.contains_key(k)
             });
             let Some(i) = next else { break };
-            let Some(routine) = doc.show.routine(i) else { break };
+            // The routine as the live planner would plan it (the same name and all), so that the
+            // shared engine serves either from what the other made.
+            let routine = doc.drone_routine(i);
+            if !self.shares {
+                self.worker = Worker::sharing(&planner.worker);
+                self.worker.blocking = self.blocking;
+                self.shares = true;
+            }
             self.revisions += 1;
             let model = match (planner.proposer, &planner.model) {
                 (Proposer::Model, Ok(m)) => Some(m.clone()),
@@ -249,6 +264,20 @@ pub fn update_fleet(mut fleet: ResMut<Fleet>, doc: Res<Doc>, plans: Res<Plans>, 
     fleet.update(&doc, &plans, &planner);
 }
 
+/// The lines of the other drones' flights: thinner than the selected one's.
+#[derive(Default, Reflect, GizmoConfigGroup)]
+pub struct FleetLines;
+
+/// The selected drone's flight in a show of several: bolder than the others'.
+#[derive(Default, Reflect, GizmoConfigGroup)]
+pub struct SelectedLine;
+
+/// The two line groups' widths (pixels): the other drones', and the selected one's.
+pub fn gizmo_configs(app: &mut App) {
+    let width = |w: f32| GizmoConfig { line: GizmoLineConfig { width: w, ..default() }, ..default() };
+    app.insert_gizmo_config(FleetLines, width(1.3)).insert_gizmo_config(SelectedLine, width(3.5));
+}
+
 /// The colour of drone `i` for drawing.
 pub fn colour_of(show: &Show, i: usize) -> Color {
     let c = show.drones.get(i).map_or(Colour::WHITE, |d| d.colour).0;
@@ -258,7 +287,13 @@ pub fn colour_of(show: &Show, i: usize) -> Color {
 /// Draws the other drones' flights (in their colours), where every drone is at the playback
 /// time, and each separation violation: the closest place marked, and the two drones joined in
 /// red while it lasts.
-pub fn draw_fleet(doc: Res<Doc>, fleet: Res<Fleet>, playback: Res<Playback>, mut gizmos: Gizmos) {
+pub fn draw_fleet(
+    doc: Res<Doc>,
+    fleet: Res<Fleet>,
+    playback: Res<Playback>,
+    mut gizmos: Gizmos,
+    mut lines: Gizmos<FleetLines>,
+) {
     if doc.show.drones.len() < 2 {
         return;
     }
@@ -281,7 +316,7 @@ pub fn draw_fleet(doc: Res<Doc>, fleet: Res<Fleet>, playback: Res<Playback>, mut
         }
         let Some(f) = &d.flight else { continue };
         let pts: Vec<Vec3> = f.flown.iter().step_by(4).map(|s| to_bevy(&s.pos)).collect();
-        gizmos.linestrip(pts, colour.with_alpha(0.55));
+        lines.linestrip(pts, colour.with_alpha(0.8));
         if let Some(s) = f.at(playback.t) {
             gizmos.sphere(iso(&s.pos), radius, colour);
             let up = s.pos + s.rot.column(2).into_owned() * 0.5;

@@ -37,6 +37,7 @@ pub struct RoutineViewPlugin;
 
 impl Plugin for RoutineViewPlugin {
     fn build(&self, app: &mut App) {
+        super::drones::gizmo_configs(app);
         app.add_systems(Startup, spawn_drone).add_systems(
             Update,
             (draw_routine, move_drone, super::check::draw_ghost, super::drones::draw_fleet)
@@ -87,7 +88,14 @@ fn spawn_drone(
     });
 }
 
-fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res<ViewOptions>, mut gizmos: Gizmos) {
+fn draw_routine(
+    doc: Res<Doc>,
+    plans: Res<Plans>,
+    sel: Res<Selection>,
+    view: Res<ViewOptions>,
+    mut gizmos: Gizmos,
+    mut bold: Gizmos<super::drones::SelectedLine>,
+) {
     let floor = doc.world.scene.bounds.min[2];
     let start = Vector3::from(doc.routine.start.pos);
     let iso = |p: &Vector3<f64>| Isometry3d::from_translation(to_bevy(p));
@@ -135,7 +143,12 @@ fn draw_routine(doc: Res<Doc>, plans: Res<Plans>, sel: Res<Selection>, view: Res
                 (to_bevy(&s.pos), c)
             })
             .collect();
-        gizmos.linestrip_gradient(pts);
+        // Bold among several drones (theirs are thin, in their colours).
+        if doc.show.drones.len() > 1 {
+            bold.linestrip_gradient(pts);
+        } else {
+            gizmos.linestrip_gradient(pts);
+        }
     }
     // Until the final flight: what the planner has made so far (over a preview flight too).
     if plans.post.is_none() || plans.post_preview {

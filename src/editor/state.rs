@@ -159,6 +159,11 @@ impl Doc {
         }
     }
 
+    /// Drone `i`'s routine as the editor plans it (the selected drone's is [`Doc::routine`]).
+    pub fn drone_routine(&self, i: usize) -> Routine {
+        selected_routine(&self.show, i)
+    }
+
     /// Undoes the last step.
     pub fn undo(&mut self) {
         if let Some(e) = self.history.undo(&mut self.show) {
@@ -376,8 +381,29 @@ impl Planner {
 /// Starts planning when the document changed: the worker gets a job for the new revision
 /// (superseding the one under way); with the layouts, primitives before the first changed one
 /// keep their plans.
-pub fn request_plans(mut doc: ResMut<Doc>, mut plans: ResMut<Plans>, mut planner: ResMut<Planner>, time: Res<Time>) {
+pub fn request_plans(
+    mut doc: ResMut<Doc>,
+    mut plans: ResMut<Plans>,
+    mut planner: ResMut<Planner>,
+    time: Res<Time>,
+    fleet: Option<Res<super::drones::Fleet>>,
+) {
     let Some(from) = doc.dirty_from.take() else { return };
+    // A flight the show's planning already made for this routine (another drone's turn, an
+    // earlier selection, an undone edit): shown at once, nothing planned.
+    let cached = fleet.and_then(|f| f.flight_for(&super::drones::key(&doc.routine, &planner)).cloned());
+    if let Some(f) = cached {
+        planner.worker.cancel();
+        *plans = Plans {
+            post: Some(f.post.clone()),
+            flown: f.flown.clone(),
+            stages: vec![Stage::Flyable; doc.routine.primitives.len()],
+            revision: doc.revision,
+            status: PlanStatus::Done { seconds: 0.0 },
+            ..Plans::default()
+        };
+        return;
+    }
     let model = match (planner.proposer, &planner.model) {
         (Proposer::Model, Ok(m)) => Some(m.clone()),
         _ => None,

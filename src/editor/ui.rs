@@ -123,7 +123,7 @@ pub fn panels(
     files.show_dialogs(&mut root, &mut doc, &plans, &fleet);
     egui::Panel::bottom("status").exact_size(22.0).show(&mut root, |ui| {
         let mut asks = Vec::new();
-        status_bar(ui, &doc, &plans, if planner.blocking { None } else { Some(fps.0) }, &mut asks);
+        status_bar(ui, (&doc, &fleet), &plans, if planner.blocking { None } else { Some(fps.0) }, &mut asks);
         to_planner.write_batch(asks);
     });
     egui::Panel::bottom("timeline").exact_size(240.0).show(&mut root, |ui| {
@@ -889,7 +889,7 @@ fn progress(plans: &Plans) -> f32 {
 /// `fps`: `None` in headless renders, which show nothing that depends on the clock.
 fn status_bar(
     ui: &mut egui::Ui,
-    doc: &Doc,
+    (doc, fleet): (&Doc, &super::drones::Fleet),
     plans: &Plans,
     fps: Option<f64>,
     asks: &mut Vec<super::state::PlannerCommand>,
@@ -912,6 +912,25 @@ fn status_bar(
             .on_hover_text(doc.issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("\n"));
         }
         ui.separator();
+        // The other drones' planning, in a show of several.
+        let n = fleet.drones.len();
+        if n > 1 {
+            let planned = fleet.drones.iter().filter(|d| d.flight.is_some()).count();
+            let failed = fleet.drones.iter().filter(|d| d.failed.is_some()).count();
+            if fleet.busy() {
+                ui.spinner();
+            }
+            let text = format!(
+                "drones: {planned} of {n} planned{}",
+                if failed > 0 { format!(", {failed} failed") } else { String::new() }
+            );
+            if failed > 0 {
+                ui.colored_label(egui::Color32::from_rgb(255, 110, 100), text);
+            } else {
+                ui.label(text);
+            }
+            ui.separator();
+        }
         match &plans.status {
             PlanStatus::Idle => {
                 ui.label("no primitives");
@@ -1024,12 +1043,14 @@ fn help(ui: &mut egui::Ui, open: &mut bool) {
     }
 }
 
-/// With `AERODM_FRAME_LOG=FILE` set, every frame appends `seconds,frame_ms,planning` to FILE
+/// With `AERODM_FRAME_LOG=FILE` set, every frame appends `seconds,frame_ms,planning,drones`
+/// (`drones`: other drones of the show still being planned) to FILE
 /// (`planning` 1 while the planner works): how `BENCHMARKS.md` measures the frame time during
 /// generation against idle.
 pub fn log_frame(
     time: Res<Time<Real>>,
     plans: Res<Plans>,
+    fleet: Res<super::drones::Fleet>,
     mut log: Local<Option<Option<std::io::BufWriter<std::fs::File>>>>,
 ) {
     use std::io::Write;
@@ -1042,7 +1063,14 @@ pub fn log_frame(
     });
     if let Some(w) = file {
         let planning = matches!(plans.status, PlanStatus::Running { .. });
-        let _ = writeln!(w, "{:.4},{:.2},{}", time.elapsed_secs_f64(), time.delta_secs_f64() * 1e3, u8::from(planning));
+        let _ = writeln!(
+            w,
+            "{:.4},{:.2},{},{}",
+            time.elapsed_secs_f64(),
+            time.delta_secs_f64() * 1e3,
+            u8::from(planning),
+            u8::from(fleet.busy())
+        );
         let _ = w.flush();
     }
 }
@@ -1319,7 +1347,8 @@ mod tests {
         let mut playback = Playback::default();
         let mut h = Harness::builder().with_size(egui::vec2(900.0, 400.0)).build_ui_state(
             move |ui, st: &mut State| {
-                egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, &st.doc, &st.plans, None, &mut st.asks));
+                egui::Panel::bottom("status")
+                    .show(ui, |ui| status_bar(ui, (&st.doc, &st.fleet), &st.plans, None, &mut st.asks));
                 bottom_panel(ui, &st.doc, &st.plans, &st.fleet, &mut st.sel, &mut playback, None);
             },
             st,
@@ -1338,7 +1367,8 @@ mod tests {
         st.plans.status = PlanStatus::Running { primitive: Some(0), since: 0.0, step: Some(12) };
         let mut h = Harness::builder().with_size(egui::vec2(900.0, 100.0)).build_ui_state(
             |ui, st: &mut State| {
-                egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, &st.doc, &st.plans, None, &mut st.asks));
+                egui::Panel::bottom("status")
+                    .show(ui, |ui| status_bar(ui, (&st.doc, &st.fleet), &st.plans, None, &mut st.asks));
             },
             st,
         );

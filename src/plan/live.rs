@@ -629,6 +629,13 @@ impl Default for Worker {
 }
 
 impl Worker {
+    /// A second worker planning on `other`'s engine, so that each serves what the other made
+    /// (frames, flights). Their jobs take turns on it: one waits while the other's runs (a
+    /// cancelled job lets go within one denoising step).
+    pub fn sharing(other: &Worker) -> Worker {
+        Worker { engine: other.engine.clone(), ..Worker::default() }
+    }
+
     /// Plans `job`, superseding whatever job runs.
     pub fn submit(&mut self, job: Job) {
         self.wanted.store(job.revision, Ordering::Relaxed);
