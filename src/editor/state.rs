@@ -399,6 +399,7 @@ pub fn request_plans(
             flown: f.flown.clone(),
             stages: vec![Stage::Flyable; doc.routine.primitives.len()],
             revision: doc.revision,
+            // (0 s: the status bar says it was planned with the show.)
             status: PlanStatus::Done { seconds: 0.0 },
             ..Plans::default()
         };

@@ -996,7 +996,12 @@ fn status_bar(
                     }
                 }
                 if fps.is_some() {
-                    ui.label(format!("planned in {seconds:.1} s"));
+                    // (0 s: a flight the show's planning had made, shown at once.)
+                    ui.label(if *seconds > 0.0 {
+                        format!("planned in {seconds:.1} s")
+                    } else {
+                        "planned with the show".to_string()
+                    });
                 }
             }
             PlanStatus::Failed(e) => {

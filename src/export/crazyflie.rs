@@ -71,8 +71,10 @@ pub const YAW_TOLERANCE_DEG: f64 = 0.5;
 /// the convention is regular; a row that misses it is split too.
 pub const YAW_RATE_TOLERANCE: f64 = 0.03;
 
-/// Shortest row a split makes (s).
-const MIN_ROW: f64 = 0.02;
+/// Shortest row a split makes (s): short enough for a heading that turns most of a turn
+/// within 40 ms beside an inversion (a flight the model planned: rows of 20 ms missed the
+/// rate there by 6 rad/s); the format takes any positive duration.
+const MIN_ROW: f64 = 0.005;
 
 /// Nodes per row at which the heading is fitted and checked.
 const NODES: usize = 40;

@@ -382,3 +382,22 @@ fn a_hold_and_a_start_delay_are_in_every_export_as_an_exact_hover() {
     assert!(in_hold[0] >= 150 && in_hold[1] >= 200, "rows in the hovers: {in_hold:?}");
     consumers_pass("held", &traj, &outs);
 }
+
+/// A flight whose Crazyflie heading turns 6 rad within 38 ms beside an inversion (the mirrored
+/// drone of `assets/shows/factory3.json` as the shipped model planned it in the editor): its
+/// Crazyflie CSV splits that row finely enough that the consumer checks find the yaw rate
+/// within tolerance wherever the convention is regular (with rows of at least 20 ms it missed
+/// by 6 rad/s at t = 7.85 s).
+#[test]
+fn a_heading_that_spins_beside_an_inversion_still_exports_within_the_crazyflie_tolerances() {
+    let dir = tempfile::tempdir().unwrap();
+    let traj = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/flights/factory3_mirror_model.traj.json");
+    let mut outs = Vec::new();
+    for (format, ext) in [("csv", "csv"), ("crazyflie", "cf.csv"), ("skyc", "skyc")] {
+        let out = dir.path().join(format!("mirror.{ext}"));
+        let (code, err) = aerodm(&["export", s(&traj), "--format", format, "-o", s(&out)]);
+        assert_eq!(code, 0, "{format}: {err}");
+        outs.push(out);
+    }
+    consumers_pass("the mirrored factory flight", &traj, &outs);
+}
