@@ -14,9 +14,9 @@ use bevy_egui::egui;
 use nalgebra::Vector3;
 
 use super::convert::to_bevy;
-use super::state::{Doc, FLOWN_DT, FlownSample, PlanStatus, Planner, Plans, Playback, Proposer, Selection};
+use super::state::{Doc, FlownSample, PlanStatus, Planner, Plans, Playback, Selection};
 use crate::plan::PostResult;
-use crate::plan::live::{Job, News, Worker};
+use crate::plan::live::{News, Worker};
 use crate::routine::Routine;
 use crate::show::edit::ShowEdit;
 use crate::show::plan::{check_separation, separation_limit};
@@ -28,15 +28,14 @@ use crate::show::{Colour, Copy, Drone, Flight, Plane, Show};
 pub struct DroneFlight {
     /// The post-processed flight.
     pub post: PostResult,
-    /// Its flown samples every [`FLOWN_DT`].
+    /// Its flown samples every [`FLOWN_DT`](super::state::FLOWN_DT).
     pub flown: Vec<FlownSample>,
 }
 
 impl DroneFlight {
     /// Where the drone is at `t` (it holds its last point after its flight, as in the checks).
     pub fn at(&self, t: f64) -> Option<&FlownSample> {
-        let last = self.flown.len().checked_sub(1)?;
-        self.flown.get(((t / FLOWN_DT).round().max(0.0) as usize).min(last))
+        super::state::flown_at(&self.flown, t)
     }
 }
 
@@ -67,8 +66,6 @@ pub struct Fleet {
     pub separation: Option<Separation>,
     /// The drones not drawn (by name, so that a hidden drone stays hidden through edits).
     pub hidden: HashSet<String>,
-    /// Plan on the calling thread (the headless render).
-    pub blocking: bool,
     /// Show the drones panel for a one-drone show too (View → Drones), to add copies.
     pub show_panel: bool,
     flights: HashMap<String, Arc<DroneFlight>>,
@@ -88,9 +85,9 @@ pub struct Fleet {
 /// only labels it, left out).
 pub fn key(routine: &Routine, planner: &Planner) -> String {
     let r = Routine { name: String::new(), export: None, ..routine.clone() };
-    let proposer = match (planner.proposer, &planner.model) {
-        (Proposer::Model, Ok(_)) => format!("model/{}", planner.generate.batch),
-        _ => "layouts".to_string(),
+    let proposer = match planner.proposing_model() {
+        Some(_) => format!("model/{}", planner.generate.batch),
+        None => "layouts".to_string(),
     };
     format!("{proposer}/{}", serde_json::to_string(&r).unwrap_or_default())
 }
@@ -131,6 +128,8 @@ impl Fleet {
     /// and the separation checked again when the flights changed.
     pub fn update(&mut self, doc: &Doc, plans: &Plans, planner: &Planner) {
         let n = doc.show.drones.len();
+        // On the calling thread when the live planner is (the headless render, tests).
+        let blocking = planner.blocking;
         self.selected = doc.drone;
         if self.keyed != Some((doc.revision, n)) {
             self.keyed = Some((doc.revision, n));
@@ -167,13 +166,13 @@ impl Fleet {
         // A background drone gives way to the live planner, and to an edit that changed it.
         if let Some(r) = &self.running {
             let stale = self.drones.get(r.drone).is_none_or(|d| d.key != r.key) || r.drone == doc.drone;
-            if stale || (live_busy && !self.blocking) {
+            if stale || (live_busy && !blocking) {
                 self.worker.cancel();
                 self.running = None;
             }
         }
-        self.worker.blocking = self.blocking;
-        while self.running.is_none() && (!live_busy || self.blocking) {
+        self.worker.blocking = blocking;
+        while self.running.is_none() && (!live_busy || blocking) {
             let next = (0..n).find(|&i| {
                 let k = &self.drones[i].key;
                 i != doc.drone && !k.is_empty() && !self.flights.contains_key(k) && !self.failures.contains_key(k)
@@ -184,30 +183,15 @@ impl Fleet {
             let routine = doc.drone_routine(i);
             if !self.shares {
                 self.worker = Worker::sharing(&planner.worker);
-                self.worker.blocking = self.blocking;
+                self.worker.blocking = blocking;
                 self.shares = true;
             }
             self.revisions += 1;
-            let model = match (planner.proposer, &planner.model) {
-                (Proposer::Model, Ok(m)) => Some(m.clone()),
-                _ => None,
-            };
-            let job = Job {
-                revision: self.revisions,
-                routine,
-                world: doc.world.clone(),
-                library: doc.library.clone(),
-                quad: doc.quad,
-                preview: planner.settings,
-                generate: planner.generate,
-                model,
-                preview_batch: 0,
-                keep: Vec::new(),
-            };
+            let job = planner.job(self.revisions, routine, doc, 0, Vec::new());
             self.running = Some(Running { drone: i, key: self.drones[i].key.clone(), revision: self.revisions });
             self.worker.submit(job);
             self.receive();
-            if !self.blocking {
+            if !blocking {
                 break;
             }
         }
@@ -258,9 +242,6 @@ impl Fleet {
 
 /// Keeps the fleet in step with the document and the live planner.
 pub fn update_fleet(mut fleet: ResMut<Fleet>, doc: Res<Doc>, plans: Res<Plans>, planner: Res<Planner>) {
-    if planner.blocking {
-        fleet.blocking = true;
-    }
     fleet.update(&doc, &plans, &planner);
 }
 
@@ -363,6 +344,12 @@ pub enum CopyKind {
     Echo,
 }
 
+/// The centre of the venue's bounds (a mirror plane through it splits the venue in two).
+fn venue_centre(world: &crate::world::World) -> [f64; 3] {
+    let b = &world.scene.bounds;
+    std::array::from_fn(|k| (b.min[k] + b.max[k]) / 2.0)
+}
+
 /// A new copy of drone `of` (its name, colour and settings for `kind`).
 pub fn new_copy(show: &Show, of: usize, kind: CopyKind, centre: [f64; 3]) -> Drone {
     let leader = &show.drones[of].name;
@@ -423,10 +410,7 @@ pub fn panel(
     let n = doc.show.drones.len();
     ui.horizontal(|ui| {
         ui.label(egui::RichText::new(format!("Drones ({n})")).strong());
-        let centre = {
-            let b = &doc.world.scene.bounds;
-            [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0, (b.min[2] + b.max[2]) / 2.0]
-        };
+        let centre = venue_centre(&doc.world);
         for (label, kind, hint) in [
             ("+ offset", CopyKind::Offset, "Add a copy of the selected drone 3 m to its right"),
             ("+ mirror", CopyKind::Mirror, "Add the selected drone's mirror image across the venue's centre"),
@@ -605,8 +589,7 @@ fn selected_drone(ui: &mut egui::Ui, doc: &mut Doc, sel: &mut Selection, drag_id
         .on_hover_text("Reflected across a plane (its maneuvers flown on their other side)")
         .changed()
     {
-        let b = &doc.world.scene.bounds;
-        let centre = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0, 0.0];
+        let centre = venue_centre(&doc.world);
         set(doc, Copy { mirror: mirrored.then(|| Plane::across(1, centre)), ..c.clone() }, None);
     }
     if let Some(m) = c.mirror {

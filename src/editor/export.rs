@@ -140,10 +140,11 @@ fn show_not_ready(doc: &Doc, fleet: &Fleet) -> Option<(String, bool)> {
     None
 }
 
-/// The folder a show is exported to by default: beside the show file, named after it.
-fn default_folder(doc: &Doc) -> PathBuf {
+/// Where a document's exports go by default: its folder (else the working one) and a stem —
+/// its file's, else `name` made file-safe, else `fallback`.
+fn beside(doc: &Doc, name: &str, fallback: &str) -> (PathBuf, String) {
     let stem = doc.path.as_ref().and_then(|p| p.file_stem()).map_or_else(
-        || if doc.show.name.is_empty() { "show".to_string() } else { doc.show.name.replace(['/', ' '], "_") },
+        || if name.is_empty() { fallback.to_string() } else { name.replace(['/', ' '], "_") },
         |s| s.to_string_lossy().into_owned(),
     );
     let dir = doc
@@ -152,6 +153,12 @@ fn default_folder(doc: &Doc) -> PathBuf {
         .and_then(|p| p.parent().map(Path::to_path_buf))
         .or_else(|| std::env::current_dir().ok())
         .unwrap_or_default();
+    (dir, stem)
+}
+
+/// The folder a show is exported to by default: beside the show file, named after it.
+fn default_folder(doc: &Doc) -> PathBuf {
+    let (dir, stem) = beside(doc, &doc.show.name, "show");
     dir.join(format!("{stem}_export"))
 }
 
@@ -174,22 +181,7 @@ impl ExportBar {
             // This document's own default (not a path typed for another one).
             let format = self.format.unwrap_or(Format::Skyc);
             self.format = Some(format);
-            let stem = doc.path.as_ref().and_then(|p| p.file_stem()).map_or_else(
-                || {
-                    if doc.routine.name.is_empty() {
-                        "routine".to_string()
-                    } else {
-                        doc.routine.name.replace(['/', ' '], "_")
-                    }
-                },
-                |s| s.to_string_lossy().into_owned(),
-            );
-            let dir = doc
-                .path
-                .as_ref()
-                .and_then(|p| p.parent().map(Path::to_path_buf))
-                .or_else(|| std::env::current_dir().ok())
-                .unwrap_or_default();
+            let (dir, stem) = beside(doc, &doc.routine.name, "routine");
             self.path = dir.join(format.file_name(&stem)).display().to_string();
         }
     }

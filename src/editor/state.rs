@@ -371,6 +371,37 @@ impl Planner {
         Planner { model, proposer, ..Planner::default() }
     }
 
+    /// The model, when it is what proposes the flights (else the layouts do).
+    pub fn proposing_model(&self) -> Option<Arc<Model>> {
+        match (self.proposer, &self.model) {
+            (Proposer::Model, Ok(m)) => Some(m.clone()),
+            _ => None,
+        }
+    }
+
+    /// A job planning `routine` in the document's venue with this planner's settings.
+    pub fn job(
+        &self,
+        revision: u64,
+        routine: Routine,
+        doc: &Doc,
+        preview_batch: usize,
+        keep: Vec<PrimitivePlan>,
+    ) -> Job {
+        Job {
+            revision,
+            routine,
+            world: doc.world.clone(),
+            library: doc.library.clone(),
+            quad: doc.quad,
+            preview: self.settings,
+            generate: self.generate,
+            model: self.proposing_model(),
+            preview_batch,
+            keep,
+        }
+    }
+
     /// Primitives the model has sampled at full quality since the planner was made (kept,
     /// resumed and served ones are not counted): what edits recomputed.
     pub fn sampled_primitives(&self) -> usize {
@@ -405,10 +436,7 @@ pub fn request_plans(
         };
         return;
     }
-    let model = match (planner.proposer, &planner.model) {
-        (Proposer::Model, Ok(m)) => Some(m.clone()),
-        _ => None,
-    };
+    let model = planner.proposing_model();
     // The model resumes from the worker's cached generations (frames, not per-primitive plans,
     // so none are kept here); the layouts keep the plans before the first change.
     let keep_n = if model.is_some() { 0 } else { from.min(doc.routine.primitives.len()) };
@@ -438,18 +466,7 @@ pub fn request_plans(
     }
     plans.status = PlanStatus::Running { primitive: Some(keep.len()), since: time.elapsed_secs_f64(), step: None };
     planner.started = Some(Instant::now());
-    let job = Job {
-        revision: doc.revision,
-        routine: doc.routine.clone(),
-        world: doc.world.clone(),
-        library: doc.library.clone(),
-        quad: doc.quad,
-        preview: planner.settings,
-        generate: planner.generate,
-        model,
-        preview_batch: planner.preview_batch,
-        keep,
-    };
+    let job = planner.job(doc.revision, doc.routine.clone(), &doc, planner.preview_batch, keep);
     planner.worker.blocking = planner.blocking;
     planner.worker.submit(job);
 }
@@ -537,11 +554,7 @@ pub struct Selection {
 impl Plans {
     /// The flown sample nearest to `t`.
     pub fn flown_at(&self, t: f64) -> Option<&FlownSample> {
-        if self.flown.is_empty() {
-            return None;
-        }
-        let k = ((t / FLOWN_DT).round().max(0.0) as usize).min(self.flown.len() - 1);
-        self.flown.get(k)
+        flown_at(&self.flown, t)
     }
 
     /// Duration (s) of the flight shown (post-processed, else the primitives planned so far).
@@ -552,6 +565,12 @@ impl Plans {
             None => 0.0 + self.primitives.iter().map(|p| p.trajectory.duration()).sum::<f64>(),
         }
     }
+}
+
+/// The sample of `flown` (every [`FLOWN_DT`]) nearest to `t`; after the flight its last one.
+pub fn flown_at(flown: &[FlownSample], t: f64) -> Option<&FlownSample> {
+    let last = flown.len().checked_sub(1)?;
+    flown.get(((t / FLOWN_DT).round().max(0.0) as usize).min(last))
 }
 
 /// Playback of the planned flight.
