@@ -70,15 +70,15 @@ pub struct Fleet {
     pub show_panel: bool,
     flights: HashMap<String, Arc<DroneFlight>>,
     failures: HashMap<String, String>,
-    worker: Worker,
+    /// Made on first use, sharing the live planner's engine.
+    worker: Option<Worker>,
     running: Option<Running>,
     revisions: u64,
     keyed: Option<(u64, usize)>,
     taken: Option<u64>,
-    separation_of: Vec<Option<String>>,
+    /// The flights the separation was checked over.
+    separation_of: Vec<Option<Arc<DroneFlight>>>,
     separation_limit: f64,
-    selected: usize,
-    shares: bool,
 }
 
 /// What a drone's flight depends on: the proposer, its batch, and the routine (its name, which
@@ -93,13 +93,13 @@ pub fn key(routine: &Routine, planner: &Planner) -> String {
 }
 
 impl Fleet {
-    /// Whether another drone's flight than the selected one's (which the live planner's status
-    /// tells) is still to come: planning under way or waiting for its turn.
-    pub fn busy(&self) -> bool {
+    /// Whether another drone's flight than the `selected` one's (which the live planner's
+    /// status tells) is still to come: planning under way or waiting for its turn.
+    pub fn busy(&self, selected: usize) -> bool {
         self.drones
             .iter()
             .enumerate()
-            .any(|(i, d)| i != self.selected && !d.key.is_empty() && d.flight.is_none() && d.failed.is_none())
+            .any(|(i, d)| i != selected && !d.key.is_empty() && d.flight.is_none() && d.failed.is_none())
     }
 
     /// Whether every drone has its flight.
@@ -130,7 +130,6 @@ impl Fleet {
         let n = doc.show.drones.len();
         // On the calling thread when the live planner is (the headless render, tests).
         let blocking = planner.blocking;
-        self.selected = doc.drone;
         if self.keyed != Some((doc.revision, n)) {
             self.keyed = Some((doc.revision, n));
             self.drones = (0..n)
@@ -167,11 +166,12 @@ impl Fleet {
         if let Some(r) = &self.running {
             let stale = self.drones.get(r.drone).is_none_or(|d| d.key != r.key) || r.drone == doc.drone;
             if stale || (live_busy && !blocking) {
-                self.worker.cancel();
+                if let Some(w) = &self.worker {
+                    w.cancel();
+                }
                 self.running = None;
             }
         }
-        self.worker.blocking = blocking;
         while self.running.is_none() && (!live_busy || blocking) {
             let next = (0..n).find(|&i| {
                 let k = &self.drones[i].key;
@@ -181,15 +181,12 @@ impl Fleet {
             // The routine as the live planner would plan it (the same name and all), so that the
             // shared engine serves either from what the other made.
             let routine = doc.drone_routine(i);
-            if !self.shares {
-                self.worker = Worker::sharing(&planner.worker);
-                self.worker.blocking = blocking;
-                self.shares = true;
-            }
             self.revisions += 1;
             let job = planner.job(self.revisions, routine, doc, 0, Vec::new());
             self.running = Some(Running { drone: i, key: self.drones[i].key.clone(), revision: self.revisions });
-            self.worker.submit(job);
+            let worker = self.worker.get_or_insert_with(|| Worker::sharing(&planner.worker));
+            worker.blocking = blocking;
+            worker.submit(job);
             self.receive();
             if !blocking {
                 break;
@@ -199,20 +196,26 @@ impl Fleet {
             d.flight = self.flights.get(&d.key).cloned();
             d.failed = if d.flight.is_some() { None } else { self.failures.get(&d.key).cloned() };
         }
-        let of: Vec<Option<String>> = self.drones.iter().map(|d| d.flight.as_ref().map(|_| d.key.clone())).collect();
+        let same = |a: &Option<Arc<DroneFlight>>, b: &Option<Arc<DroneFlight>>| match (a, b) {
+            (Some(a), Some(b)) => Arc::ptr_eq(a, b),
+            (a, b) => a.is_none() && b.is_none(),
+        };
+        let unchanged = self.separation_of.len() == n
+            && self.drones.iter().zip(&self.separation_of).all(|(d, s)| same(&d.flight, s));
         let limit = separation_limit(&doc.show, &doc.world);
-        if of != self.separation_of || limit != self.separation_limit {
+        if !unchanged || limit != self.separation_limit {
             let flights: Vec<_> = self.drones.iter().map(|d| d.flight.as_ref().map(|f| &f.post.trajectory)).collect();
             self.separation = (flights.iter().flatten().count() >= 2 && n >= 2)
                 .then(|| check_separation(&flights, limit, SEPARATION_DT));
-            self.separation_of = of;
+            self.separation_of = self.drones.iter().map(|d| d.flight.clone()).collect();
             self.separation_limit = limit;
         }
     }
 
     /// Takes the background worker's news of the drone it plans.
     fn receive(&mut self) {
-        for u in self.worker.drain() {
+        let updates = self.worker.as_ref().map(Worker::drain).unwrap_or_default();
+        for u in updates {
             let Some(r) = self.running.as_ref().filter(|r| r.revision == u.revision) else { continue };
             match u.news {
                 News::Flight(f) if !f.preview => {

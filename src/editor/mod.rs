@@ -348,7 +348,7 @@ fn capture_when_ready(
     mut commands: Commands,
     ready: Res<PipelinesReady>,
     plans: Res<Plans>,
-    fleet: Res<drones::Fleet>,
+    (doc, fleet): (Res<Doc>, Res<drones::Fleet>),
     target: Res<OffscreenTarget>,
     captured: Res<Captured>,
     mut frames: Local<u32>,
@@ -366,7 +366,7 @@ fn capture_when_ready(
         exit.write(AppExit::Success);
         return;
     }
-    let planned = !matches!(plans.status, state::PlanStatus::Running { .. }) && !fleet.busy();
+    let planned = !matches!(plans.status, state::PlanStatus::Running { .. }) && !fleet.busy(doc.drone);
     if ready.0.load(Ordering::Relaxed) && planned {
         *frames += 1;
     } else {

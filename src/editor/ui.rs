@@ -917,7 +917,7 @@ fn status_bar(
         if n > 1 {
             let planned = fleet.drones.iter().filter(|d| d.flight.is_some()).count();
             let failed = fleet.drones.iter().filter(|d| d.failed.is_some()).count();
-            if fleet.busy() {
+            if fleet.busy(doc.drone) {
                 ui.spinner();
             }
             let text = format!(
@@ -1055,7 +1055,7 @@ fn help(ui: &mut egui::Ui, open: &mut bool) {
 pub fn log_frame(
     time: Res<Time<Real>>,
     plans: Res<Plans>,
-    fleet: Res<super::drones::Fleet>,
+    (doc, fleet): (Res<Doc>, Res<super::drones::Fleet>),
     mut log: Local<Option<Option<std::io::BufWriter<std::fs::File>>>>,
 ) {
     use std::io::Write;
@@ -1074,7 +1074,7 @@ pub fn log_frame(
             time.elapsed_secs_f64(),
             time.delta_secs_f64() * 1e3,
             u8::from(planning),
-            u8::from(fleet.busy())
+            u8::from(fleet.busy(doc.drone))
         );
         let _ = w.flush();
     }
