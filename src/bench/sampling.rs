@@ -26,7 +26,7 @@ pub fn run(m: &Model, dir: &Path, scene: &str, world: &World, batches: &[usize])
     let mut rows = Vec::new();
     for &b in batches {
         let copies = vec![&track; b];
-        let ask = Ask { target: tg[0], action: None };
+        let ask = Ask { target: tg[0], action: None, time: 0.0 };
         let time = |guided: bool| -> anyhow::Result<f64> {
             let t = std::time::Instant::now();
             step(m, &venue, &copies, ask, guided.then_some(&g), 1, |_, _| ControlFlow::Continue(()))?;

@@ -45,7 +45,7 @@ use serde::{Deserialize, Serialize};
 
 use super::train::Normalizer;
 use crate::base::DistanceField;
-use crate::base::FRAME_DIM;
+use crate::base::{DT, FRAME_DIM};
 use crate::dataset::{HISTORY, HORIZON};
 
 /// When and how strongly the sampler is guided.
@@ -94,6 +94,12 @@ pub struct GuidanceConfig {
     pub continuity_weight: f64,
     /// Frames over which [`Continuity`]'s correction fades out (≥ 1).
     pub continuity_frames: usize,
+    /// Weight of [`OtherDrones`] (0: off) where a show's other drones are given
+    /// ([`Guide::with_traffic`]); its margin beyond their distance limit is `margin`. Left out
+    /// of the serialized settings at its default, so the protocol of runs with no other drones
+    /// (`eval collision`'s kept runs) reads as before the term existed.
+    #[serde(skip_serializing_if = "is_default_traffic_weight")]
+    pub traffic_weight: f64,
 }
 
 impl Default for GuidanceConfig {
@@ -113,8 +119,13 @@ impl Default for GuidanceConfig {
             target_weight: 1.0,
             continuity_weight: 1.0,
             continuity_frames: 10,
+            traffic_weight: 1.0,
         }
     }
+}
+
+fn is_default_traffic_weight(w: &f64) -> bool {
+    *w == GuidanceConfig::default().traffic_weight
 }
 
 impl GuidanceConfig {
@@ -133,6 +144,7 @@ impl GuidanceConfig {
             ("smooth_weight", self.smooth_weight),
             ("target_weight", self.target_weight),
             ("continuity_weight", self.continuity_weight),
+            ("traffic_weight", self.traffic_weight),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(f, "a finite number >= 0", v.to_string());
@@ -180,6 +192,9 @@ pub struct GuideFrames<'a> {
     pub target: Option<Vector3<f64>>,
     /// Index of its last real frame (by the flag channel now).
     pub end: usize,
+    /// The time (s) of its last history frame, where it departs: frame `i` is at
+    /// `time + (i + 1)·DT` (the clock of [`Traffic`]).
+    pub time: f64,
 }
 
 /// One cost term on a sample's frames.
@@ -388,6 +403,132 @@ impl Cost for Continuity {
     }
 }
 
+/// The other drones of a show as moving obstacles: each one's position every `dt` from t = 0,
+/// on the clock of the frames being guided ([`GuideFrames::time`]), holding its first position
+/// before it and its last after its end; and the least centre-to-centre distance to keep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Traffic {
+    /// Period (s) of the tracks.
+    pub dt: f64,
+    /// Each other drone's positions (world), one per `dt` from t = 0 (none empty).
+    pub tracks: Vec<Vec<Vector3<f64>>>,
+    /// The least centre-to-centre distance (m) the flights must keep.
+    pub limit: f64,
+}
+
+impl Traffic {
+    /// Other drones from timed points (each track's times non-decreasing; a hover is two points
+    /// at one place; a track with no points is left out), resampled every `dt` (linear between
+    /// points) up to the last point of the longest.
+    pub fn from_timed(tracks: &[Vec<(f64, Vector3<f64>)>], dt: f64, limit: f64) -> Traffic {
+        let end = tracks.iter().filter_map(|t| t.last()).map(|p| p.0).fold(0.0, f64::max);
+        let n = (end / dt).ceil() as usize + 1;
+        let tracks = tracks
+            .iter()
+            .filter(|t| !t.is_empty())
+            .map(|track| {
+                let mut j = 0;
+                (0..n)
+                    .map(|k| {
+                        let t = k as f64 * dt;
+                        while j + 1 < track.len() && track[j + 1].0 <= t {
+                            j += 1;
+                        }
+                        let (t0, p0) = track[j];
+                        match track.get(j + 1) {
+                            Some(&(t1, p1)) if t > t0 && t1 > t0 => p0 + (p1 - p0) * ((t - t0) / (t1 - t0)).min(1.0),
+                            _ => p0,
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        Traffic { dt, tracks, limit }
+    }
+
+    /// Where drone `j` is at `t` (linear between its samples).
+    pub fn at(&self, j: usize, t: f64) -> Vector3<f64> {
+        let track = &self.tracks[j];
+        let u = (t / self.dt).clamp(0.0, (track.len() - 1) as f64);
+        let k = (u.floor() as usize).min(track.len() - 1);
+        match track.get(k + 1) {
+            Some(next) => track[k] + (next - track[k]) * (u - k as f64),
+            None => track[k],
+        }
+    }
+
+    /// The least distance (m) from `p` at time `t` to any of the drones (infinite if none).
+    pub fn nearest(&self, p: &Vector3<f64>, t: f64) -> f64 {
+        (0..self.tracks.len()).map(|j| (p - self.at(j, t)).norm()).fold(f64::INFINITY, f64::min)
+    }
+
+    /// The least distance (m) to any of the drones of a path departing `from` at `time`, one
+    /// point every [`crate::base::DT`] (`points`), looked at there and at `between` points
+    /// between consecutive ones (the drones moving meanwhile).
+    pub fn closest(&self, from: &Vector3<f64>, time: f64, points: &[Vector3<f64>], between: usize) -> f64 {
+        let mut prev = *from;
+        let mut least = f64::INFINITY;
+        for (i, p) in points.iter().enumerate() {
+            for m in 1..=between + 1 {
+                let s = m as f64 / (between + 1) as f64;
+                let q = prev * (1.0 - s) + p * s;
+                least = least.min(self.nearest(&q, time + (i as f64 + s) * DT));
+            }
+            prev = *p;
+        }
+        least
+    }
+}
+
+/// The other drones of a show as moving obstacles: `Σ max(0, limit + d − ‖q − o_j(t)‖)` over
+/// the frames up to the last real one, `interpolate` points between consecutive frames (from
+/// the last history frame on) and every other drone `j`, each point `q` at its own time on the
+/// traffic's clock (frame `i` at [`GuideFrames::time`] `+ (i + 1)·DT`); a point between two
+/// frames passes its gradient to both, as in [`Collision`]. Padding frames after the last real
+/// one are not looked at: the drone is on to its next primitive by then.
+#[derive(Debug, Clone)]
+pub struct OtherDrones {
+    /// Where the other drones are.
+    pub traffic: Arc<Traffic>,
+    /// Margin `d` (m) beyond the traffic's limit.
+    pub margin: f64,
+    /// Points between consecutive frames.
+    pub interpolate: usize,
+}
+
+impl Cost for OtherDrones {
+    fn name(&self) -> &'static str {
+        "other_drones"
+    }
+    fn add_gradient(&self, f: &GuideFrames<'_>, grad: &mut [Vector3<f64>]) -> f64 {
+        let reach = self.traffic.limit + self.margin;
+        let mut cost = 0.0;
+        let last = f.end.min(f.frames.len().saturating_sub(1));
+        for i in 0..=last {
+            let b = f.frames[i];
+            let a = if i == 0 { f.history.last().copied().unwrap_or(b) } else { f.frames[i - 1] };
+            for m in 1..=self.interpolate + 1 {
+                let s = m as f64 / (self.interpolate + 1) as f64;
+                let q = a * (1.0 - s) + b * s;
+                let t = f.time + (i as f64 + s) * DT;
+                for j in 0..self.traffic.tracks.len() {
+                    let v = q - self.traffic.at(j, t);
+                    let d = v.norm();
+                    if d < reach && d > 1e-9 {
+                        cost += reach - d;
+                        let g = -v / d;
+                        grad[i] += s * g;
+                        if i > 0 {
+                            grad[i - 1] += (1.0 - s) * g;
+                        }
+                    }
+                }
+            }
+        }
+        cost
+    }
+}
+
 /// Probes per segment of the final pass's closest-point search: ≤ 0.1 m apart on the longest
 /// frame steps guidance leaves (1.6 m), finer than the 0.2 m partitions and posts.
 pub const FINAL_PROBES: usize = 15;
@@ -421,6 +562,8 @@ pub struct Placement {
     pub histories: Vec<[Vector3<f64>; HISTORY]>,
     /// Each sample's target (world), if it has one.
     pub targets: Vec<Option<Vector3<f64>>>,
+    /// Each sample's departure time (s) on [`Traffic`]'s clock (missing: 0).
+    pub times: Vec<f64>,
 }
 
 impl Guide {
@@ -446,6 +589,17 @@ impl Guide {
             costs.push((config.continuity_weight, Box::new(Continuity { frames: config.continuity_frames })));
         }
         Guide { config, costs, final_costs }
+    }
+
+    /// This guide with a show's other drones as moving obstacles ([`OtherDrones`], weight
+    /// `traffic_weight`, margin `margin` beyond the traffic's limit); unchanged when there are
+    /// none or the weight is 0.
+    pub fn with_traffic(mut self, traffic: Option<Arc<Traffic>>) -> Guide {
+        if let Some(traffic) = traffic.filter(|t| !t.tracks.is_empty() && self.config.traffic_weight > 0.0) {
+            let term = OtherDrones { traffic, margin: self.config.margin, interpolate: self.config.interpolate };
+            self.costs.push((self.config.traffic_weight, Box::new(term)));
+        }
+        self
     }
 
     /// Runs `config.steps` guide steps on the normalized frames `x` (`[b][HORIZON][FRAME_DIM]`
@@ -507,6 +661,7 @@ impl Guide {
                     .max(1)
                     - 1;
                 let target = at.targets.get(b).copied().flatten();
+                let time = at.times.get(b).copied().unwrap_or(0.0);
                 let mut frames = reference.clone();
                 let mut grad = vec![Vector3::zeros(); HORIZON];
                 // One cost's gradient before its weight (one buffer for all steps and costs).
@@ -514,8 +669,14 @@ impl Guide {
                 let mut first = 0.0;
                 for step in 0..steps {
                     grad.iter_mut().for_each(|g| *g = Vector3::zeros());
-                    let gf =
-                        GuideFrames { history: &at.histories[b], reference: &reference, frames: &frames, target, end };
+                    let gf = GuideFrames {
+                        history: &at.histories[b],
+                        reference: &reference,
+                        frames: &frames,
+                        target,
+                        end,
+                        time,
+                    };
                     let (mut cost, mut violation) = (0.0, 0.0);
                     for (w, c) in costs {
                         g.iter_mut().for_each(|g| *g = Vector3::zeros());
@@ -576,7 +737,7 @@ mod tests {
         let hist = [Vector3::zeros(); HISTORY];
         let mut g = vec![Vector3::zeros(); f.len()];
         cost.add_gradient(
-            &GuideFrames { history: &hist, reference, frames: f, target: None, end: f.len() - 1 },
+            &GuideFrames { history: &hist, reference, frames: f, target: None, end: f.len() - 1, time: 0.0 },
             &mut g,
         );
         let h = 1e-6;
@@ -588,11 +749,11 @@ mod tests {
                 b[i][k] -= h;
                 let mut sink = vec![Vector3::zeros(); f.len()];
                 let ca = cost.add_gradient(
-                    &GuideFrames { history: &hist, reference, frames: &a, target: None, end: f.len() - 1 },
+                    &GuideFrames { history: &hist, reference, frames: &a, target: None, end: f.len() - 1, time: 0.0 },
                     &mut sink,
                 );
                 let cb = cost.add_gradient(
-                    &GuideFrames { history: &hist, reference, frames: &b, target: None, end: f.len() - 1 },
+                    &GuideFrames { history: &hist, reference, frames: &b, target: None, end: f.len() - 1, time: 0.0 },
                     &mut sink,
                 );
                 let fd = (ca - cb) / (2.0 * h);
@@ -615,6 +776,67 @@ mod tests {
             .map(|(i, p)| p + Vector3::new(0.1 * (i as f64).cos(), 0.05 * i as f64, -0.02))
             .collect();
         check(&SmoothPush, &f, &r);
+    }
+
+    /// Two drones near the frames: one crossing them, one hovering beside them.
+    fn traffic() -> Traffic {
+        let crossing: Vec<(f64, Vector3<f64>)> =
+            (0..=30).map(|k| (k as f64 * 0.1, Vector3::new(1.5, -1.0 + 0.15 * k as f64, 0.3))).collect();
+        let hover = vec![(0.0, Vector3::new(2.4, 0.2, 1.0)), (5.0, Vector3::new(2.4, 0.2, 1.0))];
+        Traffic::from_timed(&[crossing, hover], 0.05, 1.2)
+    }
+
+    #[test]
+    fn other_drones_gradient_matches_finite_differences() {
+        let f = frames(12);
+        let traffic = Arc::new(traffic());
+        let term = OtherDrones { traffic: traffic.clone(), margin: 0.5, interpolate: 2 };
+        // The frames are within reach of both drones somewhere (else the test tests nothing).
+        let hist = [Vector3::zeros(); HISTORY];
+        let mut g = vec![Vector3::zeros(); f.len()];
+        let gf = GuideFrames { history: &hist, reference: &f, frames: &f, target: None, end: f.len() - 1, time: 0.0 };
+        assert!(term.add_gradient(&gf, &mut g) > 0.0);
+        for j in 0..2 {
+            let near = (0..f.len()).any(|i| (f[i] - traffic.at(j, (i + 1) as f64 * DT)).norm() < 1.7);
+            assert!(near, "drone {j} is out of reach of every frame");
+        }
+        check(&term, &f, &f);
+    }
+
+    #[test]
+    fn traffic_is_where_each_drone_is_at_that_time_holds_included() {
+        let (a, b, c) = (Vector3::new(0.0, 0.0, 1.0), Vector3::new(2.0, 0.0, 1.0), Vector3::new(2.0, 4.0, 1.0));
+        // To b in 1 s, a hold of 2 s there, on to c in 1 s; the other drone only hovers 1 s.
+        let t =
+            Traffic::from_timed(&[vec![(0.0, a), (1.0, b), (3.0, b), (4.0, c)], vec![(0.0, c), (1.0, c)]], 0.1, 1.0);
+        assert_eq!(t.tracks[0].len(), 41);
+        assert_eq!(t.tracks[1].len(), 41, "every track spans the longest");
+        let close = |p: Vector3<f64>, q: Vector3<f64>| (p - q).norm() < 1e-9;
+        assert!(close(t.at(0, 0.5), Vector3::new(1.0, 0.0, 1.0)));
+        assert!(close(t.at(0, 2.05), b), "held: {:?}", t.at(0, 2.05));
+        assert!(close(t.at(0, 3.5), Vector3::new(2.0, 2.0, 1.0)));
+        assert!(close(t.at(0, 9.0), c) && close(t.at(0, -1.0), a), "before and after: its ends");
+        assert!(close(t.at(1, 3.0), c), "a finished drone stays where it ended");
+        assert!((t.nearest(&Vector3::new(2.0, 3.0, 1.0), 2.0) - 1.0).abs() < 1e-9, "the hovering one, 1 m");
+        assert!((t.nearest(&Vector3::new(2.0, 3.0, 1.0), 3.5) - 1.0).abs() < 1e-9, "the moving one, 1 m");
+    }
+
+    #[test]
+    fn a_path_closest_to_traffic_is_no_farther_than_a_dense_look_and_close_to_it() {
+        let t = traffic();
+        let from = Vector3::zeros();
+        let pts = frames(12);
+        let fast = t.closest(&from, 0.0, &pts, 2);
+        let mut dense = f64::INFINITY;
+        let mut prev = from;
+        for (i, p) in pts.iter().enumerate() {
+            for m in 1..=200 {
+                let s = m as f64 / 200.0;
+                dense = dense.min(t.nearest(&(prev * (1.0 - s) + p * s), (i as f64 + s) * DT));
+            }
+            prev = *p;
+        }
+        assert!(fast >= dense - 1e-12 && fast - dense < 0.05, "closest {fast:.4} against a dense look {dense:.4}");
     }
 
     #[test]

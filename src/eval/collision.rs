@@ -342,9 +342,15 @@ pub fn run_with(
     let mut hits = BTreeMap::new();
     for (i, target) in targets.iter().enumerate() {
         let refs: Vec<&FrameChain> = tracks.iter().collect();
-        let out = step(model, venue, &refs, Ask { target: *target, action: None }, guidance, rng.random(), |k, _| {
-            on_step(i, k)
-        })?;
+        let out = step(
+            model,
+            venue,
+            &refs,
+            Ask { target: *target, action: None, time: 0.0 },
+            guidance,
+            rng.random(),
+            |k, _| on_step(i, k),
+        )?;
         target_error.push(
             crate::base::stats(
                 tracks

@@ -41,7 +41,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::base::{DT, Frame, FramesFile, Hold, departure, frame_pos, make_frame};
 use crate::dataset::HISTORY;
-use crate::diffusion::guidance::{GuidanceConfig, Guide, Placement};
+use crate::diffusion::guidance::{GuidanceConfig, Guide, Placement, Traffic};
 use crate::diffusion::sampler::{Conditions, MAX_BATCH, Model, SampleError, truncate};
 use crate::flight::Quadrotor;
 use crate::flight::rotation::r6_to_matrix;
@@ -202,6 +202,34 @@ impl FrameChain {
         }
     }
 
+    /// The time (s) at which the next primitive departs from [`Self::origin`] in `routine`'s
+    /// flight as the frames time it: 0.1 s per frame from the start frame on, and the start's
+    /// delay and the holds of the primitives so far (a hold at the origin included).
+    pub fn departure(&self, routine: &Routine) -> f64 {
+        let k = self.pos.len() - HISTORY;
+        k as f64 * DT + self.holds(routine).iter().filter(|h| h.frame <= k).map(|h| h.seconds).sum::<f64>()
+    }
+
+    /// The flight from the start frame on as timed points on the clock of [`Self::departure`]:
+    /// each frame at its time, and at a hold the same place again at the hold's end.
+    pub fn timeline(&self, routine: &Routine) -> Vec<(f64, Vector3<f64>)> {
+        let holds = self.holds(routine);
+        let mut t = 0.0;
+        let mut out = Vec::with_capacity(self.pos.len() + holds.len());
+        for (k, p) in self.pos[HISTORY - 1..].iter().enumerate() {
+            if k > 0 {
+                t += DT;
+            }
+            out.push((t, *p));
+            let held: f64 = holds.iter().filter(|h| h.frame == k).map(|h| h.seconds).sum();
+            if held > 0.0 {
+                t += held;
+                out.push((t, *p));
+            }
+        }
+        out
+    }
+
     /// Frames `from..` with their times (the start frame, `HISTORY − 1`, at t = 0).
     pub fn timed(&self, from: usize) -> Vec<(f64, Vector3<f64>)> {
         (from..self.pos.len()).map(|i| ((i as f64 - (HISTORY - 1) as f64) * DT, self.pos[i])).collect()
@@ -240,6 +268,8 @@ pub struct Ask {
     pub target: Vector3<f64>,
     /// Action id, if conditioned.
     pub action: Option<u32>,
+    /// When the samples depart (s), on the clock of [`Venue::traffic`] (0 without one).
+    pub time: f64,
 }
 
 /// What [`step`] needs from the venue.
@@ -258,6 +288,9 @@ pub struct Venue<'a> {
     /// Points between consecutive frames (from the origin on) the coarse check also looks
     /// at ([`COARSE_INTERPOLATE`]).
     pub coarse_interpolate: usize,
+    /// A show's other drones, as moving obstacles of guidance and of the choice of a sample
+    /// (none: [`Venue::new`]).
+    pub traffic: Option<Arc<Traffic>>,
 }
 
 /// The coarse check's points between consecutive frames: frames 0.1 s apart are up to 1 m
@@ -267,6 +300,17 @@ pub struct Venue<'a> {
 /// workshop's partitions: Ours 59–81 % after 10 primitives there at B = 100, against 87–92 %
 /// with 15.)
 pub const COARSE_INTERPOLATE: usize = 15;
+
+/// Points between consecutive frames at which the choice of a sample looks at the other drones
+/// ([`Venue::separation`]): the drones close at up to ~16 m/s, 1.6 m per frame; two points put
+/// ≤ 0.55 m between looks, well inside the 1.5 m a show keeps.
+pub const TRAFFIC_BETWEEN: usize = 2;
+
+/// What a sample's score pays per metre it comes closer to another drone than the show's limit
+/// ([`Traffic::limit`]): a good sample scores under 1 (its target error, seam and turn), so
+/// 0.1 m too close costs as much as all of that, and a sample clear of the others is taken over
+/// any that is not.
+pub const TRAFFIC_PENALTY: f64 = 10.0;
 
 impl<'a> Venue<'a> {
     /// The venue of `world`, or an error if it has no field.
@@ -285,6 +329,7 @@ impl<'a> Venue<'a> {
             radius: world.scene.drone_radius,
             coarse_threshold: 0.0,
             coarse_interpolate: COARSE_INTERPOLATE,
+            traffic: None,
         })
     }
 
@@ -301,6 +346,15 @@ impl<'a> Venue<'a> {
             prev = p;
         }
         self.field.coarse_check(&pts, self.coarse_threshold).is_some()
+    }
+
+    /// The least distance (m) of a sampled primitive placed at `origin` and departing at `time`
+    /// to the other drones of [`Venue::traffic`] (looked at at each frame and two points
+    /// between), `None` without them.
+    pub fn separation(&self, origin: &Vector3<f64>, time: f64, frames: &[Frame]) -> Option<f64> {
+        let traffic = self.traffic.as_ref().filter(|t| !t.tracks.is_empty())?;
+        let pts: Vec<Vector3<f64>> = frames.iter().map(|f| origin + frame_pos(f)).collect();
+        Some(traffic.closest(origin, time, &pts, TRAFFIC_BETWEEN))
     }
 
     /// The least clearance beyond the drone radius (m) of a sampled primitive's frames by the
@@ -330,11 +384,13 @@ pub fn step(
             Conditions { history: t.history(), target: Some([d.x as f32, d.y as f32, d.z as f32]), action: ask.action }
         })
         .collect();
-    let guide = guidance.map(|g| Guide::collision(*g, venue.field.clone(), venue.radius));
+    let guide =
+        guidance.map(|g| Guide::collision(*g, venue.field.clone(), venue.radius).with_traffic(venue.traffic.clone()));
     let at = Placement {
         origins: tracks.iter().map(|t| t.origin()).collect(),
         histories: tracks.iter().map(|t| t.history_world()).collect(),
         targets: vec![Some(ask.target); tracks.len()],
+        times: vec![ask.time; tracks.len()],
     };
     let out = model.sample_guided(&conds, seed, guide.as_ref().map(|g| (g, &at)), |k, x0| on_step(k, x0))?;
     Ok(out.iter().map(|s| truncate(s).to_vec()).collect())
@@ -361,6 +417,10 @@ pub struct PrimitiveOutcome {
     pub tries: usize,
     /// Least exact clearance of its frames (m).
     pub min_clearance: f64,
+    /// Least distance (m) of its frames to a show's other drones, as the frames time them
+    /// (only when generated among them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub separation: Option<f64>,
 }
 
 /// A generated routine.
@@ -542,7 +602,7 @@ pub fn generate(
     classifier: &Classifier,
     on_event: impl FnMut(Event<'_>) -> ControlFlow<()>,
 ) -> Result<Generated, GenerateError> {
-    generate_from(model, world, routine, settings, library, classifier, None, on_event)
+    generate_from(model, world, routine, settings, library, classifier, None, None, on_event)
 }
 
 /// [`generate`], resuming from the first `k` primitives of an earlier generation `(earlier, k)`:
@@ -552,6 +612,12 @@ pub fn generate(
 /// routine whose start, seed and first `k` primitives are those of `routine` — the caller's
 /// promise (the editor's planner compares all of them before it resumes). A `k` beyond what the earlier
 /// generation holds resumes from all of it.
+///
+/// `traffic`: a show's other drones, on the clock of [`FrameChain::departure`] (their frames'
+/// time, holds included). Guidance then keeps the samples away from them ([`Guide::with_traffic`])
+/// and the choice of a sample pays [`TRAFFIC_PENALTY`] per metre one comes closer than their
+/// limit — a preference, not a check: the show's separation check on the flights says whether it
+/// held. A resumed generation must have been made among the same traffic.
 #[allow(clippy::too_many_arguments)]
 pub fn generate_from(
     model: &Model,
@@ -561,10 +627,12 @@ pub fn generate_from(
     library: &Library,
     classifier: &Classifier,
     resume: Option<(&Generated, usize)>,
+    traffic: Option<Arc<Traffic>>,
     mut on_event: impl FnMut(Event<'_>) -> ControlFlow<()>,
 ) -> Result<Generated, GenerateError> {
     validate(routine, world, model, settings)?;
-    let venue = Venue::new(world)?;
+    let venue = Venue { traffic, ..Venue::new(world)? };
+    let limit = venue.traffic.as_ref().map_or(0.0, |t| t.limit);
     let mut track = FrameChain::hover(Vector3::from(routine.start.pos), routine.start.yaw);
     let mut outcomes = Vec::new();
     let mut from = 0;
@@ -579,7 +647,7 @@ pub fn generate_from(
     for (i, p) in routine.primitives.iter().enumerate().skip(from) {
         let mut rng = primitive_rng(routine.seed, i, p.seed);
         let action = if settings.action && p.maneuver != ANY { model.action_id(&p.maneuver) } else { None };
-        let ask = Ask { target: Vector3::from(p.target), action };
+        let ask = Ask { target: Vector3::from(p.target), action, time: track.departure(routine) };
         // The side asked of a mirrored maneuver, and the maneuver's local y axis in the world
         // as the optimizer's layouts would turn it from here.
         let side = match (action, p.mirrored, library.get(&p.maneuver)) {
@@ -624,6 +692,9 @@ pub fn generate_from(
                         && crate::maneuver::design::flies_mirrored(f, local_y) != Some(*mirrored)
                     {
                         score += 1.0;
+                    }
+                    if let Some(d) = venue.separation(&o, ask.time, f) {
+                        score += TRAFFIC_PENALTY * (limit - d).max(0.0);
                     }
                     (score, j, venue.coarse_collides(&o, f), venue.field_clearance(&o, f) >= 0.0)
                 })
@@ -688,6 +759,7 @@ pub fn generate_from(
             coarse_free,
             tries,
             min_clearance,
+            separation: venue.separation(&track.origin(), ask.time, f),
         });
         track = t;
         if p.rests() {

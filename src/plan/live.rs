@@ -369,7 +369,7 @@ impl Engine {
                 report(e, true, steps, model, venue.as_ref(), send);
                 ControlFlow::Continue(())
             };
-            let r = generate_from(model, world, routine, &fast, library, &classifier, resume, &mut on);
+            let r = generate_from(model, world, routine, &fast, library, &classifier, resume, None, &mut on);
             if matches!(r, Err(GenerateError::Cancelled)) || !alive() {
                 return;
             }
@@ -397,7 +397,7 @@ impl Engine {
             report(e, false, steps, model, venue.as_ref(), send);
             ControlFlow::Continue(())
         };
-        let result = generate_from(model, world, routine, &job.generate, library, &classifier, resume, &mut on);
+        let result = generate_from(model, world, routine, &job.generate, library, &classifier, resume, None, &mut on);
         if result.is_err()
             && let Some((track, outcomes)) = partial.filter(|(_, o)| o.len() > keep)
         {

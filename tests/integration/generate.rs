@@ -4,10 +4,11 @@
 
 use std::ops::ControlFlow;
 use std::path::Path;
+use std::sync::Arc;
 
 use aerodm::base::{DT, FRAME_DIM, frame_pos};
 use aerodm::dataset::{HISTORY, HORIZON};
-use aerodm::diffusion::guidance::{Collision, Cost, GuidanceConfig, Guide, GuideFrames, Placement};
+use aerodm::diffusion::guidance::{Collision, Cost, GuidanceConfig, Guide, GuideFrames, Placement, Traffic};
 use aerodm::diffusion::sampler::{Conditions, Model, hover_history, truncate};
 use aerodm::diffusion::train::Normalizer;
 use aerodm::eval::collision::{Seams, seams};
@@ -71,7 +72,8 @@ fn a_guide_step_moves_frames_in_metres_along_the_world_normal_whatever_the_norma
         ..Default::default()
     };
     let guide = Guide::collision(config, field.clone(), 0.25);
-    let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![None] };
+    let at =
+        Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![None], times: vec![] };
     guide.apply(&mut x, &norm, &at);
     let mut moved = 0;
     for i in 0..HORIZON {
@@ -124,7 +126,12 @@ fn the_target_pull_moves_the_end_onto_the_target_and_ramps_in_from_the_start() {
         ..Default::default()
     };
     let guide = Guide::collision(config, w.field().unwrap(), 0.25);
-    let at = Placement { origins: vec![origin], histories: vec![[origin; HISTORY]], targets: vec![Some(target)] };
+    let at = Placement {
+        origins: vec![origin],
+        histories: vec![[origin; HISTORY]],
+        targets: vec![Some(target)],
+        times: vec![],
+    };
     guide.apply(&mut x, &norm, &at);
     let dp = |i: usize| -> Vector3<f64> {
         Vector3::from_fn(|k, _| {
@@ -169,7 +176,7 @@ fn the_continuity_term_pulls_the_first_frame_onto_the_historys_velocity_and_fade
         ..Default::default()
     };
     let guide = Guide::collision(config, w.field().unwrap(), 0.25);
-    let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![None] };
+    let at = Placement { origins: vec![origin], histories: vec![history], targets: vec![None], times: vec![] };
     guide.apply(&mut x, &norm, &at);
     let dp = |i: usize| -> Vector3<f64> {
         Vector3::from_fn(|k, _| {
@@ -238,6 +245,57 @@ fn straight_flight(origin: Vector3<f64>, step: f64, norm: &Normalizer) -> ([Vect
 }
 
 #[test]
+fn guidance_keeps_a_sample_clear_of_another_drone_where_it_is_then_and_not_where_it_was() {
+    // A level flight at 6 m/s along x; another drone hovers 0.5 m beside its path at x = 6 m for
+    // the first 5 s, then is gone (far to the side). The venue's one ball is far away.
+    let w = ball_world([30.0, 8.0, 6.0], 0.3, [-4.0, -10.0, -2.0], [40.0, 10.0, 8.0]);
+    let norm = skewed_normalizer();
+    let origin = Vector3::new(0.0, 0.0, 2.0);
+    let (history, x) = straight_flight(origin, 0.6, &norm);
+    let (beside, away) = (Vector3::new(6.0, 0.5, 2.0), Vector3::new(6.0, 9.0, 2.0));
+    let traffic = Arc::new(Traffic::from_timed(&[vec![(0.0, beside), (5.0, beside), (6.0, away)]], 0.05, 1.5));
+    let config = GuidanceConfig {
+        steps: 30,
+        smooth_weight: 0.5,
+        target_weight: 0.0,
+        continuity_weight: 0.0,
+        ..Default::default()
+    };
+    let guide = Guide::collision(config, w.field().unwrap(), 0.25).with_traffic(Some(traffic.clone()));
+    let at = |time: f64| Placement {
+        origins: vec![origin],
+        histories: vec![history],
+        targets: vec![None],
+        times: vec![time],
+    };
+    // The least distance to the drone along the whole path, densely, at the times it is flown.
+    let closest = |x: &[f32], time: f64| {
+        world_frames(x, &norm, origin)
+            .windows(2)
+            .flat_map(|s| {
+                (0..=50).map(move |q| {
+                    let u = q as f64 / 50.0;
+                    (s[0].0 + (s[1].0 - s[0].0) * u, s[0].1 + (s[1].1 - s[0].1) * u)
+                })
+            })
+            .map(|(t, p)| traffic.nearest(&p, time + t))
+            .fold(f64::INFINITY, f64::min)
+    };
+    assert!(closest(&x, 0.0) < 0.6, "the straight path passes within 0.5 m of the drone");
+    let mut y = x.clone();
+    guide.apply(&mut y, &norm, &at(0.0));
+    assert!(closest(&y, 0.0) >= 1.5, "guided: {:.2} m from the drone, limit 1.5 m", closest(&y, 0.0));
+    assert!(w.check_frames(&world_frames(&y, &norm, origin), 0.25).collision.is_none());
+    // The same sample departing at t = 10 s, when the drone has left: nothing moves.
+    let mut z = x.clone();
+    guide.apply(&mut z, &norm, &at(10.0));
+    assert_eq!(z, x, "pushed off a drone that was there 10 s before");
+    // And with no traffic at all the guide is the venue's alone.
+    let plain = Guide::collision(config, w.field().unwrap(), 0.25).with_traffic(None);
+    assert_eq!(plain.costs.len(), guide.costs.len() - 1);
+}
+
+#[test]
 fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_and_spares_clear_ones() {
     // A straight flight at 1.2 m per frame passing 0.2 m beside the centre of a 1 m ball: the
     // drone sphere is ~1 m deep inside it, more than `steps` (10) guide steps of 0.1 m can undo.
@@ -253,6 +311,7 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
         origins: vec![origin],
         histories: vec![history],
         targets: vec![Some(origin + Vector3::new(24.0, 0.0, 0.0))],
+        times: vec![],
     };
     assert!(
         w.check_frames(&world_frames(&x, &norm, origin), 0.25).collision.is_some(),
@@ -291,6 +350,7 @@ fn the_final_pass_clears_a_sample_the_per_step_guide_leaves_inside_the_radius_an
         origins: vec![origin + Vector3::new(0.0, 6.0, 0.0)],
         histories: vec![history.map(|h| h + Vector3::new(0.0, 6.0, 0.0))],
         targets: vec![Some(origin + Vector3::new(25.0, 6.0, 0.0))],
+        times: vec![],
     };
     let mut z = start.clone();
     guide.finish(&mut z, &norm, &far);
@@ -305,7 +365,7 @@ fn the_closest_approach_of_a_segment_is_found_and_pushed_across_it() {
     let w = ball_world([c.x, c.y, c.z], 0.5, [-2.0, -6.0, 0.0], [14.0, 6.0, 6.0]);
     let frames = [Vector3::new(4.0, 0.0, 2.0), Vector3::new(6.0, 0.0, 2.0)];
     let history = [Vector3::new(2.0, 0.0, 2.0); HISTORY];
-    let at = GuideFrames { history: &history, reference: &frames, frames: &frames, target: None, end: 1 };
+    let at = GuideFrames { history: &history, reference: &frames, frames: &frames, target: None, end: 1, time: 0.0 };
     let cost = Collision { field: w.field().unwrap(), radius: 0.25, margin: 0.1, interpolate: 15, closest: true };
     let mut g = vec![Vector3::zeros(); 2];
     let v = cost.add_gradient(&at, &mut g);
@@ -351,6 +411,7 @@ fn the_final_pass_lifts_a_fast_segment_off_a_partition_top_under_a_low_ceiling()
         origins: vec![origin],
         histories: vec![history],
         targets: vec![Some(origin + Vector3::new(30.0, 0.0, 0.0))],
+        times: vec![],
     };
     let hit = w.check_frames(&world_frames(&x, &norm, origin), 0.25).collision;
     assert!(
@@ -402,7 +463,12 @@ fn guided_samples_of_the_shipped_model_bend_around_a_ball_on_their_path() {
         samples.iter().filter(|s| w.check_frames(&flight(origin, truncate(s)), 0.25).collision.is_some()).count()
     };
     let guide = Guide::collision(GuidanceConfig::default(), w.field().unwrap(), 0.25);
-    let at = Placement { origins: vec![origin; b], histories: vec![[origin; HISTORY]; b], targets: vec![None; b] };
+    let at = Placement {
+        origins: vec![origin; b],
+        histories: vec![[origin; HISTORY]; b],
+        targets: vec![None; b],
+        times: vec![],
+    };
     let guided = m.sample_guided(&vec![cond; b], 11, Some((&guide, &at)), |_, _| ControlFlow::Continue(())).unwrap();
     let (hp, hg) = (hits(&plain), hits(&guided));
     eprintln!("ball at {center:?}: {hp}/{b} unguided samples hit it, {hg}/{b} guided");
@@ -690,7 +756,7 @@ fn resuming_after_an_edit_keeps_the_prefix_and_equals_a_fresh_generation() {
     let s = GenerateSettings { batch: 6, ..Default::default() };
     let go = |r: &Routine, resume: Option<(&Generated, usize)>| {
         let mut sampled = Vec::new();
-        let g = generate_from(&m, &w, r, &s, &lib, &c, resume, |e| {
+        let g = generate_from(&m, &w, r, &s, &lib, &c, resume, None, |e| {
             if let Event::Step { primitive, .. } = e
                 && !sampled.contains(&primitive)
             {

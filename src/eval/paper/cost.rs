@@ -91,7 +91,7 @@ pub fn batches(
     let target = tg.first().copied().unwrap_or_else(|| Vector3::from(s.pos) + Vector3::new(4.0, 0.0, 0.0));
     let track = FrameChain::hover(Vector3::from(s.pos), s.yaw);
     let guidance = GuidanceConfig::default();
-    let ask = Ask { target, action: None };
+    let ask = Ask { target, action: None, time: 0.0 };
     let mut out = Vec::new();
     for &b in sizes {
         let copies = vec![&track; b];
