@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::flight::Quadrotor;
 use crate::maneuver::Library;
 use crate::routine::Routine;
-use crate::show::plan::{check_separation, plan_show, separation_limit};
+use crate::show::plan::{Proposer, check_separation, plan_show, separation_limit};
 use crate::show::separation::SEPARATION_DT;
 use crate::show::{Colour, Copy, Drone, Show};
 use crate::world::World;
@@ -98,7 +98,8 @@ pub fn bench_show(leader: &Routine, world: &World, counts: &[usize]) -> Vec<Show
     for &n in counts {
         let show = formation(leader, n);
         let t = Instant::now();
-        let plan = plan_show(&show, &library, world, &quad, &Default::default(), &cancel, &|_, _| {});
+        let plan =
+            plan_show(&show, &library, world, &quad, &Default::default(), Proposer::Layouts, &cancel, &|_, _| {});
         let plan_seconds = t.elapsed().as_secs_f64();
         let flights: Vec<_> = plan.drones.iter().map(|d| d.trajectory()).collect();
         let limit = separation_limit(&show, world);

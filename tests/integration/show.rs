@@ -7,7 +7,7 @@ use std::process::Command;
 
 use aerodm::maneuver::Library;
 use aerodm::routine::{IssueKind, Routine};
-use aerodm::show::plan::plan_show;
+use aerodm::show::plan::{Proposer, plan_show};
 use aerodm::show::{Colour, Copy, Drone, Show};
 
 fn root() -> PathBuf {
@@ -90,8 +90,16 @@ fn a_copy_that_would_meet_the_venue_is_flagged_not_shifted() {
     show.drones.push(copy("wing", Copy { of: "drone 1".into(), offset: offset.into(), mirror: None, delay: 2.0 }));
     show.validate(Path::new("show.json"), &lib).unwrap();
     let cancel = std::sync::atomic::AtomicBool::new(false);
-    let plan =
-        plan_show(&show, &lib, &world, &aerodm::flight::Quadrotor::default(), &Default::default(), &cancel, &|_, _| {});
+    let plan = plan_show(
+        &show,
+        &lib,
+        &world,
+        &aerodm::flight::Quadrotor::default(),
+        &Default::default(),
+        Proposer::Layouts,
+        &cancel,
+        &|_, _| {},
+    );
     assert!(plan.drones[0].passed(), "{:?}", plan.drones[0].problems());
     let wing = &plan.drones[1];
     assert!(!wing.passed(), "the copy flies into an obstacle and passes");

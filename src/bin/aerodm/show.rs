@@ -4,17 +4,36 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
-use clap::Subcommand;
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
 
 use aerodm::export::gate::Gate;
 use aerodm::flight::Quadrotor;
 use aerodm::maneuver::Library;
 use aerodm::optim::TrajectoryFile;
 use aerodm::show::Show;
-use aerodm::show::plan::{ShowPlan, plan_show};
+use aerodm::show::plan::{Proposer, ShowPlan, plan_show};
 
+use crate::generate::GenerateOptions;
+use crate::sampler::{guidance_from, load_model, model_dir};
 use crate::vehicle::VehicleArgs;
+
+/// How a show's flights are proposed (`aerodm show check` and `export`).
+#[derive(Args)]
+pub struct ShowGeneration {
+    /// Generate every drone's primitives with the shipped model (`--model` names another), drone
+    /// after drone in the show's order, instead of the maneuvers' layouts; post-processed as the
+    /// editor does.
+    #[arg(long)]
+    generate: bool,
+    /// With the model: each drone generated among the flights of the drones before it as moving
+    /// obstacles (guidance keeps its samples off them, and a sample that keeps the show's
+    /// distance is preferred).
+    #[arg(long)]
+    avoid_others: bool,
+    #[command(flatten)]
+    options: GenerateOptions,
+}
 
 #[derive(Subcommand)]
 pub enum ShowCommand {
@@ -30,6 +49,8 @@ pub enum ShowCommand {
         /// Replace an existing report.
         #[arg(long)]
         overwrite: bool,
+        #[command(flatten)]
+        generation: ShowGeneration,
         #[command(flatten)]
         vehicle: VehicleArgs,
     },
@@ -50,6 +71,8 @@ pub enum ShowCommand {
         /// Write the files even if a check fails (what fails is still printed).
         #[arg(long)]
         force: bool,
+        #[command(flatten)]
+        generation: ShowGeneration,
         #[command(flatten)]
         vehicle: VehicleArgs,
     },
@@ -81,22 +104,76 @@ fn load(path: &Path) -> Result<(Show, Library)> {
     Ok((show, library))
 }
 
-fn check(path: &Path, (show, library): (Show, Library), quad: Quadrotor) -> Result<Checked> {
+fn check(
+    path: &Path,
+    (mut show, library): (Show, Library),
+    quad: Quadrotor,
+    generation: &ShowGeneration,
+) -> Result<Checked> {
+    let o = &generation.options;
+    let generate = generation.generate || o.model.is_some();
+    if o.scene.is_some() {
+        bail!("--scene: a show flies in the venue it names");
+    }
+    if generation.avoid_others && !generate {
+        bail!("--avoid-others: the other drones are avoided by the model's guidance; give --generate");
+    }
     let dir = path.parent().unwrap_or(Path::new("."));
     let world = crate::load_world(&show.scene_path(dir)).with_context(|| format!("{}: `scene`", path.display()))?;
+    if let Some(seed) = o.seed {
+        // Every drone's own routine (a copy flies its leader's).
+        show.drones.iter_mut().filter_map(|d| d.routine.as_mut()).for_each(|r| r.seed = seed);
+    }
+    let model = if generate {
+        let settings = aerodm::plan::generate::GenerateSettings {
+            batch: o.batch,
+            guidance: guidance_from(&o.guidance, o.no_guidance)?,
+            check: !o.no_check,
+            action: !o.no_action,
+            retries: o.retries,
+        };
+        let model = load_model(&model_dir(&o.model, o.no_history), o.no_history, &o.sampler)?;
+        for (i, r) in show.routines().iter().enumerate() {
+            aerodm::plan::generate::validate(r, &world, &model, &settings)
+                .with_context(|| format!("{}: drone {:?}", path.display(), show.drones[i].name))?;
+        }
+        Some((model, settings))
+    } else {
+        None
+    };
+    let proposer = match &model {
+        Some((model, settings)) => Proposer::Model { model, settings: *settings, avoid: generation.avoid_others },
+        None => Proposer::Layouts,
+    };
     let n = show.drones.len();
-    eprintln!("{}: {n} drone{} in {}", path.display(), if n == 1 { "" } else { "s" }, world.scene.name);
+    eprintln!(
+        "{}: {n} drone{} in {}, {}",
+        path.display(),
+        if n == 1 { "" } else { "s" },
+        world.scene.name,
+        match proposer {
+            Proposer::Layouts => "the maneuvers' layouts",
+            Proposer::Model { avoid: true, .. } => "the model, each drone among those before it",
+            Proposer::Model { avoid: false, .. } => "the model",
+        }
+    );
     let t = std::time::Instant::now();
     let cancel = std::sync::atomic::AtomicBool::new(false);
     let settings = aerodm::plan::preview::PreviewSettings::default();
-    let plan = plan_show(&show, &library, &world, &quad, &settings, &cancel, &|i, p| {
+    let plan = plan_show(&show, &library, &world, &quad, &settings, proposer, &cancel, &|i, p| {
+        let apart = p.outcomes.iter().filter_map(|o| o.separation).fold(f64::INFINITY, f64::min);
         eprintln!(
-            "  planned {} ({}/{n}): {}",
+            "  planned {} ({}/{n}): {}{}",
             p.name,
             i + 1,
             match &p.result {
                 Ok(r) => format!("{:.2} s of flight", r.trajectory.duration()),
                 Err(e) => format!("not planned: {e}"),
+            },
+            if apart.is_finite() {
+                format!(", its frames ≥ {apart:.2} m from those before it")
+            } else {
+                String::new()
             }
         );
     });
@@ -242,7 +319,7 @@ fn report_json(c: &Checked) -> serde_json::Value {
 
 pub fn run(what: ShowCommand) -> Result<ExitCode> {
     match what {
-        ShowCommand::Check { show, report, overwrite, vehicle } => {
+        ShowCommand::Check { show, report, overwrite, generation, vehicle } => {
             if let Some(r) = &report
                 && r.exists()
                 && !overwrite
@@ -251,14 +328,14 @@ pub fn run(what: ShowCommand) -> Result<ExitCode> {
             }
             // The flags first: a mistyped limit is told before any file is read.
             let quad = vehicle.apply(Quadrotor::default())?;
-            let c = check(&show, load(&show)?, quad)?;
+            let c = check(&show, load(&show)?, quad, &generation)?;
             print(&c);
             if let Some(r) = &report {
                 aerodm::io::write_json(r, &report_json(&c), overwrite)?;
             }
             Ok(if c.passed() { ExitCode::SUCCESS } else { ExitCode::from(2) })
         }
-        ShowCommand::Export { show, out, writers, overwrite, force, vehicle } => {
+        ShowCommand::Export { show, out, writers, overwrite, force, generation, vehicle } => {
             let options = writers.options();
             let quad = vehicle.apply(Quadrotor::default())?;
             let loaded = load(&show)?;
@@ -270,7 +347,7 @@ pub fn run(what: ShowCommand) -> Result<ExitCode> {
                     return Err(aerodm::io::FileError::Exists { path: p.clone() }.into());
                 }
             }
-            let c = check(&show, loaded, quad)?;
+            let c = check(&show, loaded, quad, &generation)?;
             print(&c);
             if !c.passed() && !force {
                 eprintln!("{} not written: the show fails its check (pass --force to write it anyway)", out.display());
