@@ -183,6 +183,8 @@ pub fn plan_show(
                 let mut traffic = (avoid && !timelines.is_empty())
                     .then(|| Arc::new(Traffic::from_timed(&timelines, TRAFFIC_DT, limit)));
                 let mut best: Option<(DronePlan, Option<Generated>, f64)> = None;
+                // The distance the next pass's frames are asked to keep.
+                let mut reach = limit;
                 for pass in 1..=if traffic.is_some() { AVOID_PASSES } else { 1 } {
                     let (mut plan, g) = generate_drone(
                         name,
@@ -213,11 +215,21 @@ pub fn plan_show(
                         }
                         _ => None,
                     };
+                    let frames_apart = plan
+                        .outcomes
+                        .iter()
+                        .filter_map(|o| o.separation)
+                        .fold(f64::INFINITY, f64::min)
+                        .min(apart.max(limit) + 1.0);
                     if best.as_ref().is_none_or(|b| apart > b.2) {
                         best = Some((plan, g, apart));
                     }
+                    // What the frames kept beyond what the flight did: post-processing moves the
+                    // path within its corridor (which knows the venue, not the drones) and the
+                    // others' flights are not where their frames were.
+                    reach = (reach + (limit - apart)).max(limit + (frames_apart - apart).max(0.0)) + REACH_STEP;
                     match retimed {
-                        Some(r) => traffic = Some(Arc::new(flights_on_clock(&others, &r, limit))),
+                        Some(r) => traffic = Some(Arc::new(flights_on_clock(&others, &r, reach))),
                         None => break,
                     }
                 }
@@ -243,6 +255,9 @@ pub const TRAFFIC_DT: f64 = crate::base::DT;
 /// Generations of a drone among the others at most: the first among their frames, the others
 /// among their flights on its measured clock, while it comes too close.
 pub const AVOID_PASSES: usize = 3;
+
+/// How much farther than the shortfall a drone's next pass is asked to keep (m).
+pub const REACH_STEP: f64 = 0.1;
 
 /// The flight time of each point of a generated drone's `timeline` (its frames on their clock,
 /// [`crate::plan::generate::FrameChain::timeline`]) in its post-processed `flight`: the time of

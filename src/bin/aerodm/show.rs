@@ -163,7 +163,7 @@ fn check(
     let plan = plan_show(&show, &library, &world, &quad, &settings, proposer, &cancel, &|i, p| {
         let apart = p.outcomes.iter().filter_map(|o| o.separation).fold(f64::INFINITY, f64::min);
         eprintln!(
-            "  planned {} ({}/{n}): {}{}",
+            "  planned {} ({}/{n}): {}{}{}",
             p.name,
             i + 1,
             match &p.result {
@@ -174,7 +174,8 @@ fn check(
                 format!(", its frames ≥ {apart:.2} m from those before it")
             } else {
                 String::new()
-            }
+            },
+            if p.passes > 1 { format!(" (generated {} times: it came too close)", p.passes) } else { String::new() }
         );
     });
     eprintln!("planned in {:.1} s", t.elapsed().as_secs_f64());
@@ -296,6 +297,8 @@ fn report_json(c: &Checked) -> serde_json::Value {
                 "copy_of": c.show.drones[i].copy.as_ref().map(|x| x.of.clone()),
                 "passed": d.unreachable.is_empty() && g.as_ref().is_some_and(|(_, g)| g.passed()),
                 "duration": d.trajectory().map(|t| t.duration()),
+                "passes": d.passes,
+                "frames_apart": d.outcomes.iter().filter_map(|o| o.separation).reduce(f64::min),
                 "issues": d.issues.iter().map(|x| x.to_string()).collect::<Vec<_>>(),
                 "failures": match g {
                     Some((_, g)) => d
