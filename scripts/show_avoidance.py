@@ -38,16 +38,12 @@ def variants():
 def run(aerodm, show, report, extra):
     if report.exists():
         return json.loads(report.read_text()), None
-    t = time.time()
+    t = time.time()  # shown as progress only: the machine may be shared
     cmd = [aerodm, "show", "check", str(show), "--report", str(report), "--overwrite", *extra]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode not in (0, 2) or not report.exists():
         raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode}):\n{p.stderr}")
-    seconds = time.time() - t
-    r = json.loads(report.read_text())
-    r["seconds"] = seconds
-    report.write_text(json.dumps(r))
-    return r, seconds
+    return json.loads(report.read_text()), time.time() - t
 
 
 def summary(r):
@@ -55,7 +51,7 @@ def summary(r):
     closest = min((c["distance"] for c in sep["pairs"]), default=float("inf"))
     flyable = all(not d["failures"] for d in r["drones"])
     passes = sum(d.get("passes", 1) for d in r["drones"])
-    return closest, sep["limit"], flyable, r["passed"], passes, r.get("seconds")
+    return closest, sep["limit"], flyable, r["passed"], passes
 
 
 def main():
@@ -99,8 +95,8 @@ def write(rows, seeds):
         " gate (limits, clearance, simulated tracking). Generations = model generations of whole routines"
         " for the show (one per drone without avoiding)." % seeds,
         "",
-        "| show | proposer | seeds | shows passing | closest (m): median | min | max | all flyable | generations (mean) | s per show (mean) |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| show | proposer | seeds | shows passing | closest (m): median | min | max | all flyable | generations (mean) |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name in variants():
         for mode in ("layouts", "model", "model, avoiding"):
@@ -108,12 +104,10 @@ def write(rows, seeds):
             if not rs:
                 continue
             closest = [r[0] for r in rs]
-            secs = [r[5] for r in rs if r[5]]
             lines.append(
                 f"| {name} | {mode} | {len(rs) if mode != 'layouts' else '—'} | {sum(r[3] for r in rs)} of {len(rs)} "
                 f"| {statistics.median(closest):.2f} | {min(closest):.2f} | {max(closest):.2f} "
-                f"| {sum(r[2] for r in rs)} of {len(rs)} | {statistics.mean(r[4] for r in rs):.1f} "
-                f"| {statistics.mean(secs):.0f} |" if secs else "| — |"
+                f"| {sum(r[2] for r in rs)} of {len(rs)} | {statistics.mean(r[4] for r in rs):.1f} |"
             )
     lines += ["", "Per seed (closest pair, m; ✓ the show passed):", "",
               "| show | seed | model | model, avoiding | generations avoiding |", "| --- | ---: | ---: | ---: | ---: |"]

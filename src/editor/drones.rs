@@ -5,9 +5,19 @@
 //! changes; the flights drawn in their drones' colours and flown together at the playback time;
 //! violations marked in the viewport. The drones panel lists the drones (visibility, selection,
 //! colour, status) and adds, edits, detaches and removes formation copies.
+//!
+//! **Keeping clear of each other** ([`Fleet::plan_clear`], with the model): the whole show
+//! generated again drone after drone, each among the drones before it
+//! ([`crate::show::plan`]'s avoidance, what `aerodm show check --generate --avoid-others` does),
+//! on a background thread; each flight replaces the drone's under the same key, so selection,
+//! undo and export take it like any other, and the drone is marked "clear". An edit stops it
+//! (what landed stays); a drone edited later is planned alone again, as usual.
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::Instant;
 
 use bevy::prelude::*;
 use bevy_egui::egui;
@@ -16,10 +26,10 @@ use nalgebra::Vector3;
 use super::convert::to_bevy;
 use super::state::{Doc, FlownSample, PlanStatus, Planner, Plans, Playback, Selection};
 use crate::plan::PostResult;
-use crate::plan::live::{News, Worker};
+use crate::plan::live::{News, Worker, sample_flown};
 use crate::routine::Routine;
 use crate::show::edit::ShowEdit;
-use crate::show::plan::{check_separation, separation_limit};
+use crate::show::plan::{Proposer, check_separation, plan_show, separation_limit};
 use crate::show::separation::{SEPARATION_DT, Separation};
 use crate::show::{Colour, Copy, Drone, Flight, Plane, Show};
 
@@ -48,6 +58,25 @@ pub struct DroneState {
     pub flight: Option<Arc<DroneFlight>>,
     /// Why it could not be planned.
     pub failed: Option<String>,
+    /// Whether its flight was planned clear of the drones before it ([`Fleet::plan_clear`]).
+    pub clear: bool,
+}
+
+/// What the show's planning clear of each other sends: a drone's flight (or why it has none)
+/// and the generations it took.
+type Cleared = (usize, Result<DroneFlight, String>, usize);
+
+/// The show being planned clear of each other.
+struct Clearing {
+    /// The revision it plans, and each drone's key then.
+    revision: u64,
+    keys: Vec<String>,
+    cancel: Arc<AtomicBool>,
+    /// (A resource is shared between threads; only the fleet's update reads it.)
+    rx: std::sync::Mutex<Receiver<Cleared>>,
+    started: Instant,
+    landed: usize,
+    passes: usize,
 }
 
 /// A drone planned in the background.
@@ -79,6 +108,13 @@ pub struct Fleet {
     /// The flights the separation was checked over.
     separation_of: Vec<Option<Arc<DroneFlight>>>,
     separation_limit: f64,
+    /// The keys whose flights were planned clear of the drones before them.
+    clear: HashSet<String>,
+    clearing: Option<Clearing>,
+    /// What the last planning clear of each other came to (the panel shows it).
+    pub clear_note: Option<String>,
+    /// A cleared flight for the selected drone, to be shown in its plans.
+    adopt: Option<String>,
 }
 
 /// What a drone's flight depends on: the proposer, its batch, and the routine (its name, which
@@ -100,6 +136,125 @@ impl Fleet {
             .iter()
             .enumerate()
             .any(|(i, d)| i != selected && !d.key.is_empty() && d.flight.is_none() && d.failed.is_none())
+    }
+
+    /// The drones planned clear of each other so far and of how many, while that runs.
+    pub fn clearing(&self) -> Option<(usize, usize)> {
+        self.clearing.as_ref().map(|c| (c.landed, c.keys.len()))
+    }
+
+    /// Plans the whole show again with the model, drone after drone, each among the drones
+    /// before it (see the module), on a background thread (on this one when the planner
+    /// blocks). Refused, saying why, without the model or with one drone.
+    pub fn plan_clear(&mut self, doc: &Doc, planner: &Planner) -> Result<(), String> {
+        let Some(model) = planner.proposing_model() else {
+            return Err(
+                "keeping clear of each other is the model's guidance: choose the AeroDM model as the proposer".into()
+            );
+        };
+        if doc.show.drones.len() < 2 {
+            return Err("one drone: there is no other to keep clear of".into());
+        }
+        self.stop_clearing();
+        if let Some(w) = &self.worker {
+            w.cancel();
+        }
+        self.running = None;
+        let keys: Vec<String> = (0..doc.show.drones.len()).map(|i| key(&doc.drone_routine(i), planner)).collect();
+        let (tx, rx) = channel::<Cleared>();
+        let cancel = Arc::new(AtomicBool::new(false));
+        let (show, library, world, quad) = (doc.show.clone(), doc.library.clone(), doc.world.clone(), doc.quad);
+        let (settings, generate, stop) = (planner.settings, planner.generate, cancel.clone());
+        let work = move |pool: Option<&rayon::ThreadPool>| {
+            let run = || {
+                let done = |i: usize, p: &crate::show::plan::DronePlan| {
+                    let flight = match &p.result {
+                        Ok(post) => Ok(DroneFlight { post: post.clone(), flown: sample_flown(post, &world) }),
+                        Err(e) => Err(e.clone()),
+                    };
+                    let _ = tx.send((i, flight, p.passes));
+                };
+                let proposer = Proposer::Model { model: &model, settings: generate, avoid: true };
+                plan_show(&show, &library, &world, &quad, &settings, proposer, &stop, &done);
+            };
+            match pool {
+                Some(p) => p.install(run),
+                None => run(),
+            }
+        };
+        if planner.blocking {
+            work(None);
+        } else {
+            crate::plan::live::in_background("aerodm-show", work).map_err(|e| format!("no thread to plan on: {e}"))?;
+        }
+        self.clearing = Some(Clearing {
+            revision: doc.revision,
+            keys,
+            cancel,
+            rx: std::sync::Mutex::new(rx),
+            started: Instant::now(),
+            landed: 0,
+            passes: 0,
+        });
+        self.clear_note = None;
+        Ok(())
+    }
+
+    /// Stops planning clear of each other (what landed stays).
+    pub fn stop_clearing(&mut self) {
+        if let Some(c) = self.clearing.take() {
+            c.cancel.store(true, Ordering::Relaxed);
+            self.clear_note =
+                Some(format!("stopped: {} of {} drones planned clear of each other", c.landed, c.keys.len()));
+        }
+    }
+
+    /// Takes what the planning clear of each other sent: each flight under its drone's key if
+    /// the drone is as it was then.
+    fn receive_clear(&mut self, doc: &Doc) {
+        let Some(c) = &mut self.clearing else { return };
+        let mut finished = false;
+        let Ok(rx) = c.rx.get_mut() else { return };
+        loop {
+            match rx.try_recv() {
+                Ok((i, flight, passes)) => {
+                    c.landed += 1;
+                    c.passes += passes;
+                    let k = &c.keys[i];
+                    match flight {
+                        Ok(f) if self.drones.get(i).is_some_and(|d| &d.key == k) => {
+                            self.flights.insert(k.clone(), Arc::new(f));
+                            self.failures.remove(k);
+                            self.clear.insert(k.clone());
+                            if i == doc.drone {
+                                self.adopt = Some(k.clone());
+                            }
+                        }
+                        Ok(_) => {}
+                        Err(e) => {
+                            let name = doc.show.drones.get(i).map_or("?", |d| d.name.as_str());
+                            self.clear_note = Some(format!("{name}: not planned clear of the others: {e}"));
+                        }
+                    }
+                }
+                Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                    finished = true;
+                    break;
+                }
+            }
+        }
+        if finished || c.landed == c.keys.len() {
+            let note = format!(
+                "{} of {} drones planned clear of each other in {:.0} s ({} generations)",
+                c.landed,
+                c.keys.len(),
+                c.started.elapsed().as_secs_f64(),
+                c.passes
+            );
+            self.clear_note = Some(self.clear_note.take().map_or(note.clone(), |n| format!("{note}; {n}")));
+            self.clearing = None;
+        }
     }
 
     /// Whether every drone has its flight.
@@ -126,8 +281,11 @@ impl Fleet {
     /// live planner's finished flight taken for the selected drone, the background worker's
     /// results taken, the next drone without a flight started while the live planner is idle,
     /// and the separation checked again when the flights changed.
-    pub fn update(&mut self, doc: &Doc, plans: &Plans, planner: &Planner) {
+    pub fn update(&mut self, doc: &Doc, plans: &mut Plans, planner: &Planner) {
         let n = doc.show.drones.len();
+        if self.clearing.as_ref().is_some_and(|c| c.revision != doc.revision) {
+            self.stop_clearing();
+        }
         // On the calling thread when the live planner is (the headless render, tests).
         let blocking = planner.blocking;
         if self.keyed != Some((doc.revision, n)) {
@@ -161,6 +319,14 @@ impl Fleet {
             }
         }
         self.receive();
+        self.receive_clear(doc);
+        if let Some(k) = self.adopt.take()
+            && self.drones.get(doc.drone).is_some_and(|d| d.key == k)
+            && let Some(f) = self.flights.get(&k)
+        {
+            planner.worker.cancel();
+            *plans = Plans::adopted(&f.post, &f.flown, doc.routine.primitives.len(), doc.revision);
+        }
         let live_busy = matches!(plans.status, PlanStatus::Running { .. });
         // A background drone gives way to the live planner, and to an edit that changed it.
         if let Some(r) = &self.running {
@@ -172,7 +338,7 @@ impl Fleet {
                 self.running = None;
             }
         }
-        while self.running.is_none() && (!live_busy || blocking) {
+        while self.running.is_none() && self.clearing.is_none() && (!live_busy || blocking) {
             let next = (0..n).find(|&i| {
                 let k = &self.drones[i].key;
                 i != doc.drone && !k.is_empty() && !self.flights.contains_key(k) && !self.failures.contains_key(k)
@@ -195,6 +361,7 @@ impl Fleet {
         for d in &mut self.drones {
             d.flight = self.flights.get(&d.key).cloned();
             d.failed = if d.flight.is_some() { None } else { self.failures.get(&d.key).cloned() };
+            d.clear = d.flight.is_some() && self.clear.contains(&d.key);
         }
         let same = |a: &Option<Arc<DroneFlight>>, b: &Option<Arc<DroneFlight>>| match (a, b) {
             (Some(a), Some(b)) => Arc::ptr_eq(a, b),
@@ -239,13 +406,14 @@ impl Fleet {
             let used: HashSet<&String> = self.drones.iter().map(|d| &d.key).collect();
             self.flights.retain(|k, _| used.contains(k));
             self.failures.retain(|k, _| used.contains(k));
+            self.clear.retain(|k| used.contains(k));
         }
     }
 }
 
 /// Keeps the fleet in step with the document and the live planner.
-pub fn update_fleet(mut fleet: ResMut<Fleet>, doc: Res<Doc>, plans: Res<Plans>, planner: Res<Planner>) {
-    fleet.update(&doc, &plans, &planner);
+pub fn update_fleet(mut fleet: ResMut<Fleet>, doc: Res<Doc>, mut plans: ResMut<Plans>, planner: Res<Planner>) {
+    fleet.update(&doc, &mut plans, &planner);
 }
 
 /// The lines of the other drones' flights: thinner than the selected one's.
@@ -393,7 +561,8 @@ fn status_text(d: &DroneState) -> (String, egui::Color32) {
         (Some(f), _) => {
             let ok = f.post.report.passed;
             let c = if ok { egui::Color32::from_rgb(130, 220, 130) } else { egui::Color32::from_rgb(255, 170, 80) };
-            (format!("{:.1} s{}", f.post.trajectory.duration(), if ok { "" } else { " (!)" }), c)
+            let clear = if d.clear { " · clear" } else { "" };
+            (format!("{:.1} s{}{clear}", f.post.trajectory.duration(), if ok { "" } else { " (!)" }), c)
         }
         (None, Some(_)) => ("failed".into(), egui::Color32::from_rgb(255, 110, 100)),
         (None, None) => ("planning…".into(), egui::Color32::from_gray(170)),
@@ -404,7 +573,7 @@ fn status_text(d: &DroneState) -> (String, egui::Color32) {
 /// its violations, and the selected drone's copy settings. Edits go through the show's history.
 pub fn panel(
     ui: &mut egui::Ui,
-    doc: &mut Doc,
+    (doc, planner): (&mut Doc, &Planner),
     fleet: &mut Fleet,
     sel: &mut Selection,
     playback: &mut Playback,
@@ -466,6 +635,8 @@ pub fn panel(
                     let r = ui.colored_label(c, text);
                     if let Some(why) = &s.failed {
                         r.on_hover_text(why);
+                    } else if s.clear {
+                        r.on_hover_text("Planned clear of the drones listed before it (Keep clear of each other)");
                     }
                 }
             });
@@ -476,7 +647,47 @@ pub fn panel(
         sel.primitive = None;
     }
     separation_summary(ui, doc, fleet, playback, drag_id);
+    keep_clear(ui, doc, planner, fleet);
     selected_drone(ui, doc, sel, drag_id);
+}
+
+/// The action planning the show clear of each other ([`Fleet::plan_clear`]), its progress and
+/// what it came to.
+fn keep_clear(ui: &mut egui::Ui, doc: &Doc, planner: &Planner, fleet: &mut Fleet) {
+    ui.horizontal(|ui| match fleet.clearing() {
+        Some((landed, n)) => {
+            ui.spinner();
+            ui.label(format!("keeping clear: {landed} of {n} drones…"));
+            if ui.small_button("Stop").clicked() {
+                fleet.stop_clearing();
+            }
+        }
+        None => {
+            let why = if planner.proposing_model().is_none() {
+                Some("the model's guidance does it: choose the AeroDM model as the proposer")
+            } else if doc.show.drones.len() < 2 {
+                Some("one drone: there is no other to keep clear of")
+            } else {
+                None
+            };
+            let b = ui
+                .add_enabled(why.is_none(), egui::Button::new("Keep clear of each other"))
+                .on_hover_text(
+                    "Generate every drone again, in the list's order, each among the flights of the drones \
+                     before it: guidance keeps its samples off them, and a drone that still comes too close \
+                     is generated again (as `aerodm show check --generate --avoid-others`)",
+                )
+                .on_disabled_hover_text(why.unwrap_or_default());
+            if b.clicked()
+                && let Err(e) = fleet.plan_clear(doc, planner)
+            {
+                fleet.clear_note = Some(e);
+            }
+        }
+    });
+    if let Some(note) = &fleet.clear_note {
+        ui.label(egui::RichText::new(note).small().weak());
+    }
 }
 
 fn separation_summary(ui: &mut egui::Ui, doc: &mut Doc, fleet: &Fleet, playback: &mut Playback, drag_id: &mut u64) {
@@ -657,6 +868,90 @@ mod tests {
                 (super::super::state::request_plans, super::super::state::receive_plans, update_fleet).chain(),
             );
         app
+    }
+
+    /// A leader flying a power loop and hovering at its end, and a drone crossing its hover
+    /// point in a barrel roll meanwhile, planned by the shipped model (blocking).
+    fn crossing_app() -> App {
+        let library = Library::builtin().unwrap();
+        let show: Show = serde_json::from_value(serde_json::json!({
+            "format": "aerodm.show", "version": 1, "name": "crossing", "scene": "factory",
+            "drones": [
+                { "name": "lead", "colour": "#ff5a28", "routine": {
+                    "start": { "pos": [2.0, 6.5, 1.5], "yaw": 0.0 },
+                    "primitives": [{ "target": [7.0, 6.5, 1.5], "maneuver": "power_loop", "hold": 12.0 }] } },
+                { "name": "crosser", "colour": "#50dc5a", "routine": {
+                    "start": { "pos": [8.5, 4.0, 1.6], "yaw": std::f64::consts::FRAC_PI_2, "delay": 8.0 },
+                    "primitives": [{ "target": [8.5, 9.0, 1.6], "maneuver": "barrel_roll" }] } }
+            ]
+        }))
+        .unwrap();
+        let world = World::load(&root().join("scenes/factory.json")).unwrap();
+        let doc = Doc::with_show(show, None, Arc::new(world), Arc::new(library), Quadrotor::default());
+        let mut planner = Planner::with_shipped_model();
+        planner.blocking = true;
+        planner.preview_batch = 0;
+        assert!(planner.proposing_model().is_some(), "the shipped model loads: {:?}", planner.model.as_ref().err());
+        let mut app = App::new();
+        app.insert_resource(doc)
+            .insert_resource(planner)
+            .init_resource::<Plans>()
+            .init_resource::<Fleet>()
+            .init_resource::<Time>()
+            .add_systems(
+                Update,
+                (super::super::state::request_plans, super::super::state::receive_plans, update_fleet).chain(),
+            );
+        app
+    }
+
+    #[test]
+    fn keeping_clear_replans_the_show_among_each_other_and_the_selected_drone_shows_its_flight() {
+        let mut app = crossing_app();
+        app.update();
+        app.update();
+        assert!(app.world().resource::<Fleet>().complete(), "both drones planned alone first");
+        app.world_mut().resource_mut::<Doc>().select(1);
+        app.update();
+        // Refused without the model, with a reason.
+        {
+            let world = app.world_mut();
+            let doc = world.resource::<Doc>();
+            let layouts = Planner::default();
+            let e = world.resource::<Fleet>().drones.len();
+            assert_eq!(e, 2);
+            let mut fleet = Fleet::default();
+            assert!(fleet.plan_clear(doc, &layouts).unwrap_err().contains("model"));
+        }
+        app.world_mut().resource_scope(|world, mut fleet: Mut<Fleet>| {
+            let (doc, planner) = (world.resource::<Doc>(), world.resource::<Planner>());
+            fleet.plan_clear(doc, planner).unwrap();
+        });
+        app.update();
+        let fleet = app.world().resource::<Fleet>();
+        assert!(fleet.clearing().is_none(), "done: {:?}", fleet.clear_note);
+        assert!(fleet.drones.iter().all(|d| d.clear), "both flights planned clear: {:?}", fleet.clear_note);
+        assert!(fleet.clear_note.as_ref().is_some_and(|n| n.starts_with("2 of 2 drones planned clear")));
+        // The flights are what the show's planning among each other makes (an independent run).
+        let doc = app.world().resource::<Doc>();
+        let planner = app.world().resource::<Planner>();
+        let model = planner.proposing_model().unwrap();
+        let cancel = AtomicBool::new(false);
+        let proposer = Proposer::Model { model: &model, settings: planner.generate, avoid: true };
+        let plan =
+            plan_show(&doc.show, &doc.library, &doc.world, &doc.quad, &planner.settings, proposer, &cancel, &|_, _| {});
+        for (d, p) in fleet.drones.iter().zip(&plan.drones) {
+            let (a, b) = (&d.flight.as_ref().unwrap().post.trajectory, p.trajectory().unwrap());
+            assert!((a.duration() - b.duration()).abs() < 1e-9 && (a.eval(1.0, 0) - b.eval(1.0, 0)).norm() < 1e-9);
+        }
+        let sep = fleet.separation.as_ref().unwrap();
+        assert!((sep.closest().unwrap().distance - plan.separation.closest().unwrap().distance).abs() < 1e-9);
+        assert!(sep.passed(), "clear of each other: {:?}", sep.violations);
+        // The selected drone's plans show its new flight.
+        let plans = app.world().resource::<Plans>();
+        let shown = &plans.post.as_ref().unwrap().trajectory;
+        assert!((shown.duration() - fleet.drones[1].flight.as_ref().unwrap().post.trajectory.duration()).abs() < 1e-12);
+        assert_eq!(plans.status, PlanStatus::Done { seconds: 0.0 });
     }
 
     #[test]

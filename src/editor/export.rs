@@ -864,7 +864,7 @@ pub(crate) mod tests {
             fleet.drones.push(DroneState {
                 key: String::new(),
                 flight: Some(Arc::new(DroneFlight { post: p, flown })),
-                failed: None,
+                ..DroneState::default()
             });
         }
         let flights: Vec<_> = fleet.drones.iter().map(|d| d.flight.as_ref().map(|f| &f.post.trajectory)).collect();
@@ -928,6 +928,7 @@ pub(crate) mod tests {
             key: String::new(),
             flight: None,
             failed: Some("frame 3 hits the wall".into()),
+            clear: false,
         };
         h.get_by_label("Export").click();
         h.run_steps(2);

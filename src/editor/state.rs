@@ -249,6 +249,22 @@ pub struct Plans {
     pub status: PlanStatus,
 }
 
+impl Plans {
+    /// The plans of a flight the show's planning made for this revision's routine: shown as it
+    /// is, nothing planned (status done in 0 s, which the status bar tells as planned with the
+    /// show).
+    pub fn adopted(post: &PostResult, flown: &[FlownSample], primitives: usize, revision: u64) -> Plans {
+        Plans {
+            post: Some(post.clone()),
+            flown: flown.to_vec(),
+            stages: vec![Stage::Flyable; primitives],
+            revision,
+            status: PlanStatus::Done { seconds: 0.0 },
+            ..Plans::default()
+        }
+    }
+}
+
 /// Where planning is.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub enum PlanStatus {
@@ -425,15 +441,7 @@ pub fn request_plans(
     let cached = fleet.and_then(|f| f.flight_for(&super::drones::key(&doc.routine, &planner)).cloned());
     if let Some(f) = cached {
         planner.worker.cancel();
-        *plans = Plans {
-            post: Some(f.post.clone()),
-            flown: f.flown.clone(),
-            stages: vec![Stage::Flyable; doc.routine.primitives.len()],
-            revision: doc.revision,
-            // (0 s: the status bar says it was planned with the show.)
-            status: PlanStatus::Done { seconds: 0.0 },
-            ..Plans::default()
-        };
+        *plans = Plans::adopted(&f.post, &f.flown, doc.routine.primitives.len(), doc.revision);
         return;
     }
     let model = planner.proposing_model();

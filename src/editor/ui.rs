@@ -142,7 +142,7 @@ pub fn panels(
     egui::Panel::left("routine").resizable(true).default_size(300.0).show(&mut root, |ui| {
         let mut asks = Vec::new();
         if doc.show.drones.len() > 1 || fleet.show_panel {
-            super::drones::panel(ui, &mut doc, &mut fleet, &mut sel, &mut playback, &mut drag_id);
+            super::drones::panel(ui, (&mut doc, &planner), &mut fleet, &mut sel, &mut playback, &mut drag_id);
             ui.separator();
         }
         side_panel(ui, &mut doc, &plans, (&planner, &mut asks), &mut sel, &mut drag_id);
@@ -1180,7 +1180,7 @@ mod tests {
                 if st.doc.show.drones.len() > 1 || st.fleet.show_panel {
                     super::super::drones::panel(
                         ui,
-                        &mut st.doc,
+                        (&mut st.doc, &st.planner),
                         &mut st.fleet,
                         &mut st.sel,
                         &mut st.playback,

@@ -685,14 +685,7 @@ impl Worker {
         let (jobs, queue) = channel::<Job>();
         let (engine, tx, wanted, sampled) =
             (self.engine.clone(), self.tx.clone(), self.wanted.clone(), self.sampled.clone());
-        let thread = std::thread::Builder::new().name("aerodm-planner".into()).spawn(move || {
-            lower_priority();
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(std::thread::available_parallelism().map_or(2, |n| n.get()))
-                .thread_name(|i| format!("aerodm-planner-{i}"))
-                .start_handler(|_| lower_priority())
-                .build()
-                .ok();
+        let thread = in_background("aerodm-planner", move |pool| {
             while let Ok(mut job) = queue.recv() {
                 // Only the newest job matters.
                 while let Ok(newer) = queue.try_recv() {
@@ -706,7 +699,7 @@ impl Worker {
                         run_job(&mut e, &job, &wanted, &tx, &sampled);
                     }
                 };
-                match &pool {
+                match pool {
                     Some(p) => p.install(work),
                     None => work(),
                 }
@@ -714,6 +707,26 @@ impl Worker {
         });
         thread.ok().map(|_| jobs)
     }
+}
+
+/// Runs `work` on a thread of its own named `name`, at the lower priority of the module's note,
+/// given a rayon pool of as many threads, as low, to compute on (`None` if it could not be made:
+/// then the global pool).
+pub fn in_background(
+    name: &str,
+    work: impl FnOnce(Option<&rayon::ThreadPool>) + Send + 'static,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    let pool_name = name.to_string();
+    std::thread::Builder::new().name(name.into()).spawn(move || {
+        lower_priority();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(std::thread::available_parallelism().map_or(2, |n| n.get()))
+            .thread_name(move |i| format!("{pool_name}-{i}"))
+            .start_handler(|_| lower_priority())
+            .build()
+            .ok();
+        work(pool.as_ref());
+    })
 }
 
 fn run_job(e: &mut Engine, job: &Job, wanted: &AtomicU64, tx: &Sender<Update>, sampled: &AtomicUsize) {

@@ -5,17 +5,20 @@
 //!
 //! **Other drones as moving obstacles** ([`Proposer::Model`] with `avoid`): the drones are
 //! generated one after the other in the show's order (priority planning: a leader before the
-//! copies listed after it), each among the flights of those before it — guidance pushes its
-//! samples off them and the choice of a sample prefers those that keep the show's distance
+//! copies listed after it). Each is generated and post-processed alone first, and its flight
+//! checked against the flights before it; while it comes too close it is generated again
+//! ([`AVOID_PASSES`] in all) among those flights — guidance pushes its samples off them and the
+//! choice of a sample prefers those that keep the show's distance
 //! ([`crate::plan::generate::generate_from`]). Guidance sees a drone's frames on their own clock
 //! (0.1 s per frame, holds included), but post-processing retimes a flight (the shipped model's
 //! factory routine flies 20.3 s of frames in 23.8 s), and not every drone alike (its mirror
-//! image flies the same frames' time in 26.8 s). So a drone is generated first among the others'
-//! frames on the frames' clock (drones flying the same maneuvers are retimed alike), then
-//! post-processed and its flight checked against the others' flights; while it comes too close,
-//! it is generated again ([`AVOID_PASSES`] in all) among the others' *flights* put on its own
-//! frames' clock by the retiming its last pass measured ([`retiming`]): each frame then meets
-//! the others where they will be when it is flown. The pass that keeps the most distance is kept.
+//! image flies the same frames' time in 26.8 s): so the others' flights are put on the drone's
+//! frames' clock by the retiming its last pass measured ([`retiming`]), and each frame meets the
+//! others where they will be when it is flown. Post-processing also moves the path within its
+//! corridor (which knows the venue, not the drones): a pass is asked to keep what the last one
+//! lost that way besides. The third pass draws from a new seed. The pass that keeps the most
+//! distance is kept (its routine carries the seed drawn), so a drone that was clear alone stays
+//! as it was, at no cost.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -175,20 +178,23 @@ pub fn plan_show(
         Proposer::Model { model, settings: generate, avoid } => {
             let classifier = Classifier::new(library);
             let limit = separation_limit(show, world);
-            // The frames of the drones generated so far, on their clock (see the module).
-            let mut timelines: Vec<Vec<(f64, Vector3<f64>)>> = Vec::new();
             let mut drones: Vec<DronePlan> = Vec::with_capacity(routines.len());
             for (i, routine) in routines.into_iter().enumerate() {
                 let name = &show.drones[i].name;
-                let mut traffic = (avoid && !timelines.is_empty())
-                    .then(|| Arc::new(Traffic::from_timed(&timelines, TRAFFIC_DT, limit)));
-                let mut best: Option<(DronePlan, Option<Generated>, f64)> = None;
+                // The first pass is the drone alone; the others among the flights before it.
+                let mut traffic: Option<Arc<Traffic>> = None;
+                let mut best: Option<(DronePlan, f64)> = None;
                 // The distance the next pass's frames are asked to keep.
                 let mut reach = limit;
-                for pass in 1..=if traffic.is_some() { AVOID_PASSES } else { 1 } {
+                let passes = if avoid && i > 0 { AVOID_PASSES } else { 1 };
+                for pass in 1..=passes {
+                    // The third pass and after also draw anew (as a generation's retry does).
+                    let mut drawn = routine.clone();
+                    drawn.seed =
+                        routine.seed.wrapping_add((pass.saturating_sub(2) as u64).wrapping_mul(PASS_SEED_STEP));
                     let (mut plan, g) = generate_drone(
                         name,
-                        routine.clone(),
+                        drawn,
                         (model, &generate, &classifier, traffic.clone()),
                         library,
                         world,
@@ -210,33 +216,29 @@ pub fn plan_show(
                             .fold(f64::INFINITY, f64::min)
                     });
                     let retimed = match (&g, plan.trajectory()) {
-                        (Some(g), Some(t)) if apart < limit && !cancel.load(Ordering::Relaxed) => {
+                        (Some(g), Some(t)) if pass < passes && apart < limit && !cancel.load(Ordering::Relaxed) => {
                             Some(retiming(&g.track.timeline(&plan.routine), t))
                         }
                         _ => None,
                     };
-                    let frames_apart = plan
+                    // What post-processing lost of the distance its frames kept (it moves the path
+                    // within a corridor that knows the venue, not the drones).
+                    let lost = plan
                         .outcomes
                         .iter()
                         .filter_map(|o| o.separation)
-                        .fold(f64::INFINITY, f64::min)
-                        .min(apart.max(limit) + 1.0);
-                    if best.as_ref().is_none_or(|b| apart > b.2) {
-                        best = Some((plan, g, apart));
+                        .reduce(f64::min)
+                        .map_or(0.0, |f| (f - apart).clamp(0.0, 1.0));
+                    if best.as_ref().is_none_or(|b| apart > b.1) {
+                        best = Some((plan, apart));
                     }
-                    // What the frames kept beyond what the flight did: post-processing moves the
-                    // path within its corridor (which knows the venue, not the drones) and the
-                    // others' flights are not where their frames were.
-                    reach = (reach + (limit - apart)).max(limit + (frames_apart - apart).max(0.0)) + REACH_STEP;
+                    reach = (reach + (limit - apart).max(0.0)).max(limit + lost) + REACH_STEP;
                     match retimed {
                         Some(r) => traffic = Some(Arc::new(flights_on_clock(&others, &r, reach))),
                         None => break,
                     }
                 }
-                let (plan, g, _) = best.expect("one pass at least");
-                if let Some(g) = &g {
-                    timelines.push(g.track.timeline(&plan.routine));
-                }
+                let (plan, _) = best.expect("one pass at least");
                 done(i, &plan);
                 drones.push(plan);
             }
@@ -248,13 +250,17 @@ pub fn plan_show(
     ShowPlan { drones, separation }
 }
 
-/// Period (s) at which the drones generated before one are given to it as traffic: the frames'
-/// own (the traffic interpolates between them).
+/// Period (s) at which the flights before a drone are given to it as traffic: its frames'
+/// (the traffic interpolates between them).
 pub const TRAFFIC_DT: f64 = crate::base::DT;
 
-/// Generations of a drone among the others at most: the first among their frames, the others
-/// among their flights on its measured clock, while it comes too close.
+/// Generations of a drone at most where the others are avoided: alone, then among their flights
+/// on its measured clock while it comes too close.
 pub const AVOID_PASSES: usize = 3;
+
+/// What a pass after the first adds to the routine's seed, per pass (the golden ratio's bits:
+/// far from the seeds a user picks).
+pub const PASS_SEED_STEP: u64 = 0x9E37_79B9_7F4A_7C15;
 
 /// How much farther than the shortfall a drone's next pass is asked to keep (m).
 pub const REACH_STEP: f64 = 0.1;
