@@ -35,9 +35,11 @@ def variants():
     return {"factory3": shipped, "tight": tight, "echo": echo}
 
 
-def run(aerodm, show, report, extra):
+def run(aerodm, show, report, extra, report_only=False):
     if report.exists():
         return json.loads(report.read_text()), None
+    if report_only:
+        return None, None
     t = time.time()  # shown as progress only: the machine may be shared
     cmd = [aerodm, "show", "check", str(show), "--report", str(report), "--overwrite", *extra]
     p = subprocess.run(cmd, capture_output=True, text=True)
@@ -51,26 +53,30 @@ def summary(r):
     closest = min((c["distance"] for c in sep["pairs"]), default=float("inf"))
     flyable = all(not d["failures"] for d in r["drones"])
     passes = sum(d.get("passes", 1) for d in r["drones"])
-    return closest, sep["limit"], flyable, r["passed"], passes
+    return closest, sep["limit"], flyable, r["passed"], passes, closest >= sep["limit"]
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--aerodm", default=str(pathlib.Path.home() / ".cache/aerodm-target/release/aerodm"))
+    ap.add_argument("--report-only", action="store_true", help="write the report from the runs kept so far")
     a = ap.parse_args()
     (OUT / "runs").mkdir(parents=True, exist_ok=True)
     rows = {}
     for name, show in variants().items():
         path = OUT / f"{name}.show.json"
         path.write_text(json.dumps(show, indent=2) + "\n")
-        r, _ = run(a.aerodm, path, OUT / "runs" / f"{name}.layouts.json", [])
-        rows[(name, "layouts", None)] = summary(r)
+        r, _ = run(a.aerodm, path, OUT / "runs" / f"{name}.layouts.json", [], a.report_only)
+        if r:
+            rows[(name, "layouts", None)] = summary(r)
         for seed in range(1, a.seeds + 1):
             for mode, extra in (("model", []), ("model, avoiding", ["--avoid-others"])):
                 tag = "avoid" if extra else "model"
                 r, s = run(a.aerodm, path, OUT / "runs" / f"{name}.{tag}.seed{seed}.json",
-                           ["--generate", "--seed", str(seed), *extra])
+                           ["--generate", "--seed", str(seed), *extra], a.report_only)
+                if not r:
+                    continue
                 rows[(name, mode, seed)] = summary(r)
                 print(f"{name} {mode} seed {seed}: closest {rows[(name, mode, seed)][0]:.2f} m"
                       + (f" ({s:.0f} s)" if s else " (kept)"), flush=True)
@@ -92,11 +98,11 @@ def write(rows, seeds):
         " is the leader and a wing 2.5 m beside it at the same time; `echo` the leader and a copy 3 m behind"
         " it 1.5 s later. Closest = the least centre-to-centre distance of any pair over the show (every"
         " 10 ms, swept); the limit is 1.0 m + two radii = 1.5 m. Flyable = every drone passes the export"
-        " gate (limits, clearance, simulated tracking). Generations = model generations of whole routines"
+        " gate (limits, clearance, simulated tracking); whole show passing = both. Generations = model generations of whole routines"
         " for the show (one per drone without avoiding)." % seeds,
         "",
-        "| show | proposer | seeds | shows passing | closest (m): median | min | max | all flyable | generations (mean) |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| show | proposer | seeds | separation kept | closest (m): median | min | max | all flyable | whole show passing | generations (mean) |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name in variants():
         for mode in ("layouts", "model", "model, avoiding"):
@@ -105,17 +111,18 @@ def write(rows, seeds):
                 continue
             closest = [r[0] for r in rs]
             lines.append(
-                f"| {name} | {mode} | {len(rs) if mode != 'layouts' else '—'} | {sum(r[3] for r in rs)} of {len(rs)} "
+                f"| {name} | {mode} | {len(rs) if mode != 'layouts' else '—'} | {sum(r[5] for r in rs)} of {len(rs)} "
                 f"| {statistics.median(closest):.2f} | {min(closest):.2f} | {max(closest):.2f} "
-                f"| {sum(r[2] for r in rs)} of {len(rs)} | {statistics.mean(r[4] for r in rs):.1f} |"
+                f"| {sum(r[2] for r in rs)} of {len(rs)} | {sum(r[3] for r in rs)} of {len(rs)} "
+                f"| {statistics.mean(r[4] for r in rs):.1f} |"
             )
-    lines += ["", "Per seed (closest pair, m; ✓ the show passed):", "",
+    lines += ["", "Per seed (closest pair, m; ✓ the separation kept):", "",
               "| show | seed | model | model, avoiding | generations avoiding |", "| --- | ---: | ---: | ---: | ---: |"]
     for name in variants():
         for seed in range(1, seeds + 1):
             m, v = rows.get((name, "model", seed)), rows.get((name, "model, avoiding", seed))
             if m and v:
-                lines.append(f"| {name} | {seed} | {m[0]:.2f}{' ✓' if m[3] else ''} | {v[0]:.2f}{' ✓' if v[3] else ''} | {v[4]} |")
+                lines.append(f"| {name} | {seed} | {m[0]:.2f}{' ✓' if m[5] else ''} | {v[0]:.2f}{' ✓' if v[5] else ''} | {v[4]} |")
     (ROOT / "reports" / "show_avoidance.md").write_text("\n".join(lines) + "\n")
     print("→ reports/show_avoidance.md")
 

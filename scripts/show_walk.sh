@@ -9,53 +9,18 @@
 # step go to OUT (default /tmp/aerodm-show-walk), with the frame log (frames.csv: seconds,
 # frame ms, live planning, other drones planning).
 # Needs: Xvfb, xdotool, x11-apps (xwd), imagemagick (convert), python3; a release build.
+# (scripts/keep_clear_walk.sh clears the same violation with Keep clear of each other instead.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
 OUT="${OUT:-/tmp/aerodm-show-walk}"
 BIN="${BIN:-${CARGO_TARGET_DIR:-$HOME/.cache/aerodm-target}/release/aerodm}"
 rm -rf "$OUT"
-mkdir -p "$OUT/config"
-export XDG_CONFIG_HOME="$OUT/config"
 export DISPLAY="${DISPLAY_NUM:-:79}"
+. scripts/walk_lib.sh
 # The show in a folder of its own (its export goes beside it), its venue by absolute path.
 sed "s#\"scene\": *\"factory\"#\"scene\": \"$ROOT/scenes/factory.json\"#" assets/shows/factory3.json >"$OUT/factory3.json"
-Xvfb "$DISPLAY" -screen 0 1280x800x24 >"$OUT/xvfb.log" 2>&1 &
-XVFB=$!
-EDITOR=""
-trap 'kill $EDITOR $XVFB 2>/dev/null || true' EXIT
-sleep 2
-AERODM_FRAME_LOG="$OUT/frames.csv" "$BIN" edit "$OUT/factory3.json" >"$OUT/editor.log" 2>&1 &
-EDITOR=$!
-win=""
-for _ in $(seq 60); do
-  win=$(xdotool search --name aerodm 2>/dev/null | head -1 || true)
-  [ -n "$win" ] && break
-  sleep 1
-done
-[ -n "$win" ] || { echo "no editor window"; exit 1; }
-sleep 5
-xdotool windowsize "$win" 1280 800
-xdotool windowfocus "$win"
-shot() { xwd -root -silent | convert xwd:- "$OUT/$1.png"; }
-click() { xdotool mousemove "$1" "$2"; sleep 0.4; xdotool mousedown 1; sleep 0.3; xdotool mouseup 1; sleep 1.5; }
-key() { xdotool keydown "$1"; sleep 0.35; xdotool keyup "$1"; sleep 0.5; }
-# Types into the drag value at (x, y): select its text, type, Enter.
-typein() {
-  click "$1" "$2"
-  xdotool keydown ctrl; key a; xdotool keyup ctrl
-  for k in $3; do key "$k"; done
-  key Return
-}
-# Waits until the live planner and the other drones are idle (the frame log's last columns).
-idle() {
-  local start=$SECONDS
-  sleep 5
-  for _ in $(seq 120); do
-    case "$(tail -1 "$OUT/frames.csv")" in *,0,0) echo "idle after $((SECONDS - start)) s"; return ;; esac
-    sleep 5
-  done
-}
+walk_start "$OUT/factory3.json"
 idle
 shot show_1_planned
 # The violation line under the closest pair: the time cursor goes to it.
@@ -66,11 +31,11 @@ click 90 97
 sleep 2
 shot show_3_wing_selected
 # 1 m further right (offset y −5 m): planned again, still too close elsewhere.
-typein 116 236 "minus 5"
+typein 116 258 "minus 5"
 idle
 shot show_4_moved
 # 3 s later instead of 1 s: only the post-processing runs again (the frames are kept).
-typein 82 278 "3"
+typein 82 300 "3"
 idle
 shot show_5_delayed
 # Played from the start for 12 s.

@@ -130,12 +130,15 @@ pub fn key(routine: &Routine, planner: &Planner) -> String {
 
 impl Fleet {
     /// Whether another drone's flight than the `selected` one's (which the live planner's
-    /// status tells) is still to come: planning under way or waiting for its turn.
+    /// status tells) is still to come: planning under way or waiting for its turn, or the show
+    /// being planned clear of each other.
     pub fn busy(&self, selected: usize) -> bool {
-        self.drones
-            .iter()
-            .enumerate()
-            .any(|(i, d)| i != selected && !d.key.is_empty() && d.flight.is_none() && d.failed.is_none())
+        self.clearing.is_some()
+            || self
+                .drones
+                .iter()
+                .enumerate()
+                .any(|(i, d)| i != selected && !d.key.is_empty() && d.flight.is_none() && d.failed.is_none())
     }
 
     /// The drones planned clear of each other so far and of how many, while that runs.

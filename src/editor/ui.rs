@@ -920,10 +920,13 @@ fn status_bar(
             if fleet.busy(doc.drone) {
                 ui.spinner();
             }
-            let text = format!(
-                "drones: {planned} of {n} planned{}",
-                if failed > 0 { format!(", {failed} failed") } else { String::new() }
-            );
+            let text = match fleet.clearing() {
+                Some((landed, of)) => format!("drones: keeping clear of each other, {landed} of {of}"),
+                None => format!(
+                    "drones: {planned} of {n} planned{}",
+                    if failed > 0 { format!(", {failed} failed") } else { String::new() }
+                ),
+            };
             if failed > 0 {
                 ui.colored_label(egui::Color32::from_rgb(255, 110, 100), text);
             } else {
