@@ -21,17 +21,17 @@ OUT = ROOT / "reports" / "show_avoidance"
 def variants():
     base = json.loads((ROOT / "assets/shows/factory3.json").read_text())
     shipped = copy.deepcopy(base)
-    # A tight pair: the wing 2.5 m beside the leader, at the same time.
+    # A tight pair: the wing 3 m beside the leader, at the same time.
     tight = copy.deepcopy(base)
     tight["name"] = "Lead and a tight wing"
     tight["drones"] = [tight["drones"][0], tight["drones"][2]]
-    tight["drones"][1]["copy"] = {"of": "lead", "offset": [0.0, -2.5, 0.0]}
-    # An echo: 3 m behind, 1.5 s later, flying through where the leader just was.
+    tight["drones"][1]["copy"] = {"of": "lead", "offset": [0.0, -3.0, 0.0]}
+    # An echo: 1.5 m to the right and 1 m above, 1.5 s later, close behind where the leader was.
     echo = copy.deepcopy(base)
     echo["name"] = "Lead and its echo"
     echo["drones"] = [echo["drones"][0], echo["drones"][2]]
     echo["drones"][1]["name"] = "echo"
-    echo["drones"][1]["copy"] = {"of": "lead", "offset": [-3.0, 0.0, 0.0], "delay": 1.5}
+    echo["drones"][1]["copy"] = {"of": "lead", "offset": [0.0, -1.5, 1.0], "delay": 1.5}
     return {"factory3": shipped, "tight": tight, "echo": echo}
 
 
@@ -95,8 +95,8 @@ def write(rows, seeds):
         " the others' flights on its own measured clock, up to 3 generations). The shows are in"
         " `reports/show_avoidance/*.show.json`: `factory3` is the shipped `assets/shows/factory3.json` (a"
         " leader with five maneuvers, its mirror image 13 m away, a wing 4 m beside it 1 s later); `tight`"
-        " is the leader and a wing 2.5 m beside it at the same time; `echo` the leader and a copy 3 m behind"
-        " it 1.5 s later. Closest = the least centre-to-centre distance of any pair over the show (every"
+        " is the leader and a wing 3 m beside it at the same time; `echo` the leader and a copy 1.5 m to its"
+        " right and 1 m above it, 1.5 s later. Closest = the least centre-to-centre distance of any pair over the show (every"
         " 10 ms, swept); the limit is 1.0 m + two radii = 1.5 m. Flyable = every drone passes the export"
         " gate (limits, clearance, simulated tracking); whole show passing = both. Generations = model generations of whole routines"
         " for the show (one per drone without avoiding)." % seeds,

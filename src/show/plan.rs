@@ -12,7 +12,7 @@
 //! ([`crate::plan::generate::generate_from`]). Guidance sees a drone's frames on their own clock
 //! (0.1 s per frame, holds included), but post-processing retimes a flight (the shipped model's
 //! factory routine flies 20.3 s of frames in 23.8 s), and not every drone alike (its mirror
-//! image flies the same frames' time in 26.8 s): so the others' flights are put on the drone's
+//! image's flight is 26.8 s): so the others' flights are put on the drone's
 //! frames' clock by the retiming its last pass measured ([`retiming`]), and each frame meets the
 //! others where they will be when it is flown. Post-processing also moves the path within its
 //! corridor (which knows the venue, not the drones): a pass is asked to keep what the last one
