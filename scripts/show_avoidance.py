@@ -52,7 +52,9 @@ def summary(r):
     sep = r["separation"]
     closest = min((c["distance"] for c in sep["pairs"]), default=float("inf"))
     flyable = all(not d["failures"] for d in r["drones"])
-    passes = sum(d.get("passes", 1) for d in r["drones"])
+    # Every generation made (a drone kept clear stops at the pass it flies, so "passes" is the
+    # count where "generations" is not reported).
+    passes = sum(d.get("generations", d.get("passes", 1)) for d in r["drones"])
     return closest, sep["limit"], flyable, r["passed"], passes, closest >= sep["limit"]
 
 
@@ -81,6 +83,11 @@ def main():
                 print(f"{name} {mode} seed {seed}: closest {rows[(name, mode, seed)][0]:.2f} m"
                       + (f" ({s:.0f} s)" if s else " (kept)"), flush=True)
     write(rows, a.seeds)
+
+
+def metres(x):
+    """A distance for the tables: none when fewer than two drones were planned."""
+    return "— (a drone not planned)" if x == float("inf") else f"{x:.2f}"
 
 
 def write(rows, seeds):
@@ -112,7 +119,7 @@ def write(rows, seeds):
             closest = [r[0] for r in rs]
             lines.append(
                 f"| {name} | {mode} | {len(rs) if mode != 'layouts' else '—'} | {sum(r[5] for r in rs)} of {len(rs)} "
-                f"| {statistics.median(closest):.2f} | {min(closest):.2f} | {max(closest):.2f} "
+                f"| {metres(statistics.median(closest))} | {metres(min(closest))} | {metres(max(closest))} "
                 f"| {sum(r[2] for r in rs)} of {len(rs)} | {sum(r[3] for r in rs)} of {len(rs)} "
                 f"| {statistics.mean(r[4] for r in rs):.1f} |"
             )
@@ -122,7 +129,7 @@ def write(rows, seeds):
         for seed in range(1, seeds + 1):
             m, v = rows.get((name, "model", seed)), rows.get((name, "model, avoiding", seed))
             if m and v:
-                lines.append(f"| {name} | {seed} | {m[0]:.2f}{' ✓' if m[5] else ''} | {v[0]:.2f}{' ✓' if v[5] else ''} | {v[4]} |")
+                lines.append(f"| {name} | {seed} | {metres(m[0])}{' ✓' if m[5] else ''} | {metres(v[0])}{' ✓' if v[5] else ''} | {v[4]} |")
     (ROOT / "reports" / "show_avoidance.md").write_text("\n".join(lines) + "\n")
     print("→ reports/show_avoidance.md")
 

@@ -175,7 +175,7 @@ impl Fleet {
                         Ok(post) => Ok(DroneFlight { post: post.clone(), flown: sample_flown(post, &world) }),
                         Err(e) => Err(e.clone()),
                     };
-                    let _ = tx.send((i, flight, p.passes));
+                    let _ = tx.send((i, flight, p.generations));
                 };
                 let proposer = Proposer::Model { model: &model, settings: generate, avoid: true };
                 plan_show(&show, &library, &world, &quad, &settings, proposer, &stop, &done);

@@ -76,8 +76,10 @@ pub struct DronePlan {
     pub result: Result<PostResult, String>,
     /// What happened to each primitive, when the model generated it (empty otherwise).
     pub outcomes: Vec<PrimitiveOutcome>,
-    /// Times it was generated among the other drones ([`AVOID_PASSES`] at most; 1 otherwise).
+    /// Which of its generations it flies (1: the first, alone; [`AVOID_PASSES`] at most).
     pub passes: usize,
+    /// How many times it was generated (more than 1 only where it came too close).
+    pub generations: usize,
 }
 
 impl DronePlan {
@@ -187,6 +189,7 @@ pub fn plan_show(
                 // The distance the next pass's frames are asked to keep.
                 let mut reach = limit;
                 let passes = if avoid && i > 0 { AVOID_PASSES } else { 1 };
+                let mut made = 0;
                 for pass in 1..=passes {
                     // The third pass and after also draw anew (as a generation's retry does).
                     let mut drawn = routine.clone();
@@ -203,6 +206,7 @@ pub fn plan_show(
                         cancel,
                     );
                     plan.passes = pass;
+                    made = pass;
                     // Its flight against the flights before it (infinite: none, or not planned).
                     let others: Vec<&Trajectory> = drones.iter().filter_map(DronePlan::trajectory).collect();
                     let apart = plan.trajectory().map_or(f64::NEG_INFINITY, |t| {
@@ -238,7 +242,8 @@ pub fn plan_show(
                         None => break,
                     }
                 }
-                let (plan, _) = best.expect("one pass at least");
+                let (mut plan, _) = best.expect("one pass at least");
+                plan.generations = made;
                 done(i, &plan);
                 drones.push(plan);
             }
@@ -369,7 +374,7 @@ fn generate_drone(
             (result, g.outcomes.clone(), Some(g))
         }
     };
-    (DronePlan { name: name.to_string(), routine, unreachable, issues, result, outcomes, passes: 1 }, g)
+    (DronePlan { name: name.to_string(), routine, unreachable, issues, result, outcomes, passes: 1, generations: 1 }, g)
 }
 
 /// One drone's routine planned and post-processed in `world`.
@@ -390,5 +395,14 @@ pub fn plan_drone(
             .and_then(|plans| preview::post_process(&plans, world, quad, settings, &routine))
             .map_err(|e| e.to_string())
     };
-    DronePlan { name: name.to_string(), routine, unreachable, issues, result, outcomes: Vec::new(), passes: 1 }
+    DronePlan {
+        name: name.to_string(),
+        routine,
+        unreachable,
+        issues,
+        result,
+        outcomes: Vec::new(),
+        passes: 1,
+        generations: 1,
+    }
 }

@@ -175,7 +175,11 @@ fn check(
             } else {
                 String::new()
             },
-            if p.passes > 1 { format!(" (generated {} times: it came too close)", p.passes) } else { String::new() }
+            if p.generations > 1 {
+                format!(" (generated {} times: it came too close; flies generation {})", p.generations, p.passes)
+            } else {
+                String::new()
+            }
         );
     });
     eprintln!("planned in {:.1} s", t.elapsed().as_secs_f64());
@@ -298,6 +302,7 @@ fn report_json(c: &Checked) -> serde_json::Value {
                 "passed": d.unreachable.is_empty() && g.as_ref().is_some_and(|(_, g)| g.passed()),
                 "duration": d.trajectory().map(|t| t.duration()),
                 "passes": d.passes,
+                "generations": d.generations,
                 "frames_apart": d.outcomes.iter().filter_map(|o| o.separation).reduce(f64::min),
                 "issues": d.issues.iter().map(|x| x.to_string()).collect::<Vec<_>>(),
                 "failures": match g {
