@@ -55,7 +55,7 @@ def summary(r):
     # Every generation made (a drone kept clear stops at the pass it flies, so "passes" is the
     # count where "generations" is not reported).
     passes = sum(d.get("generations", d.get("passes", 1)) for d in r["drones"])
-    return closest, sep["limit"], flyable, r["passed"], passes, closest >= sep["limit"]
+    return closest, sep["limit"], flyable, r["passed"], passes, sep["limit"] <= closest < float("inf")
 
 
 def main():
