@@ -860,6 +860,11 @@ mod tests {
         let doc = Doc::with_show(show, Some(path), Arc::new(world), Arc::new(library), Quadrotor::default());
         let mut planner = Planner::default();
         planner.blocking = true;
+        app_with(doc, planner)
+    }
+
+    /// `doc` planned by `planner`, with the systems of a frame that plan and take the flights.
+    fn app_with(doc: Doc, planner: Planner) -> App {
         let mut app = App::new();
         app.insert_resource(doc)
             .insert_resource(planner)
@@ -895,17 +900,7 @@ mod tests {
         planner.blocking = true;
         planner.preview_batch = 0;
         assert!(planner.proposing_model().is_some(), "the shipped model loads: {:?}", planner.model.as_ref().err());
-        let mut app = App::new();
-        app.insert_resource(doc)
-            .insert_resource(planner)
-            .init_resource::<Plans>()
-            .init_resource::<Fleet>()
-            .init_resource::<Time>()
-            .add_systems(
-                Update,
-                (super::super::state::request_plans, super::super::state::receive_plans, update_fleet).chain(),
-            );
-        app
+        app_with(doc, planner)
     }
 
     #[test]

@@ -76,6 +76,19 @@ pub struct Generated {
     pub frames: aerodm::base::FramesFile,
 }
 
+impl GenerateOptions {
+    /// The generation settings these options ask for.
+    pub fn settings(&self) -> Result<GenerateSettings> {
+        Ok(GenerateSettings {
+            batch: self.batch,
+            guidance: guidance_from(&self.guidance, self.no_guidance)?,
+            check: !self.no_check,
+            action: !self.no_action,
+            retries: self.retries,
+        })
+    }
+}
+
 /// Generates the primitives of the routine in `path` with the model, printing each one's
 /// outcome and the progress on stderr.
 pub fn generate_frames(path: &Path, a: &GenerateOptions) -> Result<Generated> {
@@ -90,13 +103,7 @@ pub fn generate_frames(path: &Path, a: &GenerateOptions) -> Result<Generated> {
         None => routine.scene_path(base),
     };
     let world = crate::load_world(&scene_path)?;
-    let settings = GenerateSettings {
-        batch: a.batch,
-        guidance: guidance_from(&a.guidance, a.no_guidance)?,
-        check: !a.no_check,
-        action: !a.no_action,
-        retries: a.retries,
-    };
+    let settings = a.settings()?;
     let model = load_model(&model_dir(&a.model, a.no_history), a.no_history, &a.sampler)?;
     aerodm::plan::generate::validate(&routine, &world, &model, &settings)
         .with_context(|| format!("{}", path.display()))?;

@@ -15,7 +15,7 @@ use aerodm::show::Show;
 use aerodm::show::plan::{Proposer, ShowPlan, plan_show};
 
 use crate::generate::GenerateOptions;
-use crate::sampler::{guidance_from, load_model, model_dir};
+use crate::sampler::{load_model, model_dir};
 use crate::vehicle::VehicleArgs;
 
 /// How a show's flights are proposed (`aerodm show check` and `export`).
@@ -125,13 +125,7 @@ fn check(
         show.drones.iter_mut().filter_map(|d| d.routine.as_mut()).for_each(|r| r.seed = seed);
     }
     let model = if generate {
-        let settings = aerodm::plan::generate::GenerateSettings {
-            batch: o.batch,
-            guidance: guidance_from(&o.guidance, o.no_guidance)?,
-            check: !o.no_check,
-            action: !o.no_action,
-            retries: o.retries,
-        };
+        let settings = o.settings()?;
         let model = load_model(&model_dir(&o.model, o.no_history), o.no_history, &o.sampler)?;
         for (i, r) in show.routines().iter().enumerate() {
             aerodm::plan::generate::validate(r, &world, &model, &settings)
